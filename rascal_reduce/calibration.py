@@ -1,0 +1,637 @@
+"""Laser calibration equations: fit, check, store and apply (``docs/calibration.md``).
+
+Per blade and per angle (β, ζ, θ), the calibration is a least-squares polynomial of total
+degree ``order`` in the standardised distances ``z_j = (d_j − mean_j) / scale_j``::
+
+    angle = Σ_m c_m · z1^i_m · z2^j_m · z3^k_m,      i_m + j_m + k_m ≤ order      (cal. 1)
+
+Order 2 is the seed paper's full quadratic surface (10 terms). Order ``auto`` chooses 2, 3
+or 4 per blade and per angle by k-fold cross-validation: the lowest order whose
+cross-validated RMS is within one standard error of the best (the one-standard-error rule).
+An order is only considered if every training fold has at least three points per term.
+
+Everything here is pure: the CSV and TOML readers and writers are the I/O edges.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import logging
+import math
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from itertools import combinations_with_replacement
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from . import __version__
+from .errors import CalibrationError, RascalWarning
+
+Array = NDArray[Any]  # float64 arrays; dtype left to numpy
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+ANGLES = ("beta", "zeta", "theta")
+HANGAR_COLUMNS = ("blade", "beta_rad", "zeta_rad", "theta_rad", "d1_m", "d2_m", "d3_m")
+ORDERS = (2, 3, 4)
+#: folds of the cross-validation
+CV_FOLDS = 5
+#: minimum points per polynomial term in every training fold
+POINTS_PER_TERM = 3
+#: margin of the calibrated envelope, as a fraction of the hangar span, each side
+ENVELOPE_MARGIN_FRACTION = 0.05
+
+
+class CalibrationWarning(RascalWarning):
+    """Numerical trouble in a calibration fit, or flight data outside its envelope."""
+
+
+def exponents(order: int) -> NDArray[np.int64]:
+    """Monomial exponents of total degree ≤ ``order`` in 3 variables, shape (n_terms, 3).
+
+    Ordered by degree, then lexicographically (``1, z1, z2, z3, z1², z1 z2, …``).
+    """
+    rows = []
+    for deg in range(order + 1):
+        for combo in combinations_with_replacement(range(3), deg):
+            e = [0, 0, 0]
+            for j in combo:
+                e[j] += 1
+            rows.append(e)
+    return np.array(rows, dtype=np.int64)
+
+
+def design_matrix(z: Array, exps: NDArray[np.int64]) -> Array:
+    """Monomials of standardised distances ``z`` (n, 3) for ``exps`` (m, 3): shape (n, m)."""
+    top = int(exps.max(initial=0))
+    powers = np.ones((top + 1,) + z.shape)
+    for p in range(1, top + 1):
+        powers[p] = powers[p - 1] * z
+    out = np.empty((z.shape[0], exps.shape[0]))
+    for m, (i, j, k) in enumerate(exps):
+        out[:, m] = powers[i, :, 0] * powers[j, :, 1] * powers[k, :, 2]
+    return out
+
+
+@dataclass(frozen=True)
+class AngleFit:
+    """One calibration equation (cal. 1) and its fit statistics.
+
+    Attributes
+    ----------
+    order : int
+    exponents : ndarray, shape (n_terms, 3)
+    coefficients : ndarray, shape (n_terms,)
+        rad.
+    fit_rms_rad, max_residual_rad, cv_rms_rad : float
+        RMS and largest residual on the fitting points, and k-fold cross-validated RMS.
+    condition_number : float
+        Of the standardised design matrix.
+    angle_min_rad, angle_max_rad : float
+        The angle range of the hangar points.
+    margin_rad : float
+        Margin of the envelope beyond that range.
+    n_points : int
+    cv_by_order : dict of int to float
+        Cross-validated RMS of every order considered (for the record).
+    """
+
+    order: int
+    exponents: NDArray[np.int64]
+    coefficients: Array
+    fit_rms_rad: float
+    max_residual_rad: float
+    cv_rms_rad: float
+    condition_number: float
+    angle_min_rad: float
+    angle_max_rad: float
+    margin_rad: float
+    n_points: int
+    cv_by_order: Mapping[int, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class BladeCalibration:
+    """A blade's standardisation, distance envelope and three angle equations."""
+
+    blade: int
+    mean_m: Array  # (3,)
+    scale_m: Array  # (3,)
+    d_min_m: Array  # (3,)
+    d_max_m: Array  # (3,)
+    d_margin_m: Array  # (3,)
+    angles: Mapping[str, AngleFit]
+
+    def standardise(self, d_m: Array) -> Array:
+        """``z = (d − mean) / scale``, shape (n, 3)."""
+        return (d_m - self.mean_m) / self.scale_m
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A whole laser calibration (``CAL.toml``)."""
+
+    blades: Mapping[int, BladeCalibration]
+    provenance: Mapping[str, str]
+    source: str = "<memory>"
+    sha256: str = ""
+
+
+@dataclass(frozen=True)
+class HangarData:
+    """Hangar calibration points (ICD section 4), arrays of shape (n,)."""
+
+    blade: NDArray[np.int64]
+    angles_rad: Array  # (n, 3): beta, zeta, theta
+    d_m: Array  # (n, 3)
+    source: str = "<memory>"
+    sha256: str = ""
+
+    def select(self, blade: int) -> tuple[Array, Array]:
+        """``(angles_rad, d_m)`` of one blade."""
+        m = self.blade == blade
+        return self.angles_rad[m], self.d_m[m]
+
+    @property
+    def blades(self) -> list[int]:
+        return sorted(int(b) for b in np.unique(self.blade))
+
+
+# --------------------------------------------------------------------------- hangar CSV
+
+
+def read_hangar_csv(path: str | Path) -> HangarData:
+    """Read hangar points (ICD section 4).
+
+    Raises
+    ------
+    CalibrationError
+        Missing file or column (named), or a non-numeric value (row and column given; rows
+        are counted as lines of the file, the header being line 1).
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except IsADirectoryError:
+        raise CalibrationError(f"{p}: is a directory, expected a hangar CSV file") from None
+    except OSError as exc:
+        raise CalibrationError(f"{p}: cannot read hangar data ({exc.strerror})") from None
+    import io
+
+    try:
+        df = pd.read_csv(io.BytesIO(raw), dtype=str, skipinitialspace=True)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{p}: not a readable CSV file ({' '.join(str(exc).split())})"
+                               ) from None
+    df.columns = [c.strip() for c in df.columns]
+    for col in HANGAR_COLUMNS:
+        if col not in df.columns:
+            raise CalibrationError(f"{p}: missing column '{col}' (expected "
+                                   f"{','.join(HANGAR_COLUMNS)})")
+    if len(df) == 0:
+        raise CalibrationError(f"{p}: no calibration points")
+    values = {}
+    for col in HANGAR_COLUMNS:
+        num = pd.to_numeric(df[col].str.strip(), errors="coerce")
+        bad = num.isna() | ~np.isfinite(num.to_numpy(dtype=float, na_value=np.nan))
+        if bad.any():
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            raise CalibrationError(f"{p}: line {i + 2}, column '{col}': non-numeric value "
+                                   f"{df[col].iloc[i]!r}")
+        values[col] = num.to_numpy(dtype=float)
+    blade = values["blade"]
+    if np.any(blade != np.round(blade)) or np.any(blade < 1):
+        i = int(np.flatnonzero((blade != np.round(blade)) | (blade < 1))[0])
+        raise CalibrationError(f"{p}: line {i + 2}, column 'blade': expected a blade number "
+                               f">= 1, got {df['blade'].iloc[i]!r}")
+    return HangarData(
+        blade=blade.astype(np.int64),
+        angles_rad=np.column_stack([values["beta_rad"], values["zeta_rad"],
+                                    values["theta_rad"]]),
+        d_m=np.column_stack([values["d1_m"], values["d2_m"], values["d3_m"]]),
+        source=str(p), sha256=hashlib.sha256(raw).hexdigest())
+
+
+# --------------------------------------------------------------------------- fitting
+
+
+def _lstsq(A: Array, y: Array) -> Array:
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    return coef
+
+
+def _folds(n: int, k: int, seed: int) -> list[NDArray[np.int64]]:
+    idx = np.random.default_rng(seed).permutation(n)
+    return [idx[i::k] for i in range(k)]
+
+
+def cross_validated_rms(z: Array, y: Array, exps: NDArray[np.int64], folds: Sequence[Array]
+                        ) -> tuple[float, float]:
+    """k-fold cross-validated RMS of a polynomial fit, and its standard error.
+
+    Returns
+    -------
+    rms, se : float
+        RMS over all held-out residuals; standard error from the spread of the folds'
+        mean squared errors.
+    """
+    A = design_matrix(z, exps)
+    sq = np.empty(y.size)
+    fold_mse = []
+    for test in folds:
+        train = np.setdiff1d(np.arange(y.size), test, assume_unique=True)
+        coef = _lstsq(A[train], y[train])
+        r = A[test] @ coef - y[test]
+        sq[test] = r * r
+        fold_mse.append(float(np.mean(r * r)))
+    mse = float(np.mean(sq))
+    se_mse = float(np.std(fold_mse, ddof=1) / math.sqrt(len(folds)))
+    rms = math.sqrt(mse)
+    return rms, se_mse / (2.0 * rms) if rms > 0 else 0.0
+
+
+def _fit_angle(z: Array, y: Array, order: int | str, folds: Sequence[Array], blade: int,
+               name: str) -> AngleFit:
+    n = y.size
+    n_train = n - max(len(f) for f in folds)
+    supported = [o for o in ORDERS if n_train >= POINTS_PER_TERM * len(exponents(o))]
+    if order == "auto":
+        if not supported:
+            need = POINTS_PER_TERM * len(exponents(2)) * CV_FOLDS // (CV_FOLDS - 1) + 1
+            raise CalibrationError(f"blade {blade}: {n} hangar points are too few for a "
+                                   f"quadratic calibration (need at least {need})")
+        candidates = supported
+    else:
+        o = int(order)
+        if o not in ORDERS:
+            raise CalibrationError(f"order must be 2, 3, 4 or 'auto', got {order!r}")
+        if len(exponents(o)) >= n:
+            raise CalibrationError(f"blade {blade}: {n} hangar points are too few for order "
+                                   f"{o} ({len(exponents(o))} terms)")
+        candidates = [o]
+    cv: dict[int, tuple[float, float]] = {}
+    for o in candidates:
+        exps = exponents(o)
+        if n_train > len(exps):
+            cv[o] = cross_validated_rms(z, y, exps, folds)
+        else:
+            cv[o] = (math.nan, math.nan)
+    if order == "auto":
+        best = min(cv, key=lambda o: cv[o][0])
+        limit = cv[best][0] + cv[best][1]
+        chosen = min(o for o in cv if cv[o][0] <= limit)
+    else:
+        chosen = candidates[0]
+    exps = exponents(chosen)
+    A = design_matrix(z, exps)
+    rank = np.linalg.matrix_rank(A)
+    if rank < A.shape[1]:
+        raise CalibrationError(f"blade {blade}, {name}: the hangar points are degenerate "
+                               f"(duplicate or collinear points; design rank {rank} of "
+                               f"{A.shape[1]} for order {chosen})")
+    coef = _lstsq(A, y)
+    resid = A @ coef - y
+    cond = float(np.linalg.cond(A))
+    if cond > 1e8:
+        import warnings
+
+        warnings.warn(f"blade {blade}, {name}: ill-conditioned calibration fit "
+                      f"(condition number {cond:.3g})", CalibrationWarning, stacklevel=3)
+    span = float(y.max() - y.min())
+    return AngleFit(
+        order=chosen, exponents=exps, coefficients=coef,
+        fit_rms_rad=float(np.sqrt(np.mean(resid**2))),
+        max_residual_rad=float(np.max(np.abs(resid))),
+        cv_rms_rad=float(cv[chosen][0]), condition_number=cond,
+        angle_min_rad=float(y.min()), angle_max_rad=float(y.max()),
+        margin_rad=ENVELOPE_MARGIN_FRACTION * span, n_points=int(n),
+        cv_by_order={o: float(v[0]) for o, v in cv.items()})
+
+
+def fit_blade(blade: int, angles_rad: Array, d_m: Array, order: int | str = "auto",
+              seed: int = 0) -> BladeCalibration:
+    """Fit the three calibration equations of one blade (cal. 1).
+
+    Parameters
+    ----------
+    angles_rad : ndarray, shape (n, 3)
+        β, ζ, θ set in the fixture.
+    d_m : ndarray, shape (n, 3)
+        d1, d2, d3.
+    order : 2, 3, 4 or "auto"
+    seed : int
+        Seed of the cross-validation folds.
+    """
+    n = d_m.shape[0]
+    if n < 2:
+        raise CalibrationError(f"blade {blade}: {n} hangar point(s) is too few")
+    mean = d_m.mean(axis=0)
+    scale = d_m.std(axis=0)
+    if np.any(scale <= 1e-9):
+        j = int(np.argmin(scale))
+        raise CalibrationError(f"blade {blade}: distance d{j + 1} does not vary across the "
+                               f"hangar points, so the fit is singular")
+    z = (d_m - mean) / scale
+    folds = _folds(n, CV_FOLDS, seed)
+    fits = {name: _fit_angle(z, angles_rad[:, i], order, folds, blade, name)
+            for i, name in enumerate(ANGLES)}
+    d_min, d_max = d_m.min(axis=0), d_m.max(axis=0)
+    return BladeCalibration(blade, mean, scale, d_min, d_max,
+                            ENVELOPE_MARGIN_FRACTION * (d_max - d_min), fits)
+
+
+def fit_calibration(hangar: HangarData, order: int | str = "auto",
+                    blades: Iterable[int] | None = None) -> Calibration:
+    """Fit every (or the selected) blade of a hangar run.
+
+    Raises
+    ------
+    CalibrationError
+        A selected blade missing from the data, too few points, or degenerate points.
+    """
+    chosen = hangar.blades if blades is None else sorted(set(blades))
+    for b in chosen:
+        if b not in hangar.blades:
+            raise CalibrationError(f"{hangar.source}: no hangar points for blade {b} "
+                                   f"(the file has blades {hangar.blades})")
+    fitted = {b: fit_blade(b, *hangar.select(b), order=order) for b in chosen}
+    prov = {
+        "hangar_file": Path(hangar.source).name,
+        "hangar_sha256": hangar.sha256,
+        "created_utc": _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat(),
+        "software_version": __version__,
+        "order_requested": str(order),
+    }
+    return Calibration(fitted, prov)
+
+
+# --------------------------------------------------------------------------- applying
+
+
+@dataclass(frozen=True)
+class LaserAngles:
+    """Laser-derived angles of one blade, shape (n,) each; NaN where invalid.
+
+    Attributes
+    ----------
+    beta, zeta, theta : ndarray
+        rad.
+    invalid : ndarray of bool
+        A distance was NaN or outside ``[laser_min_m, laser_max_m]`` (lost reflection).
+    outside_envelope : ndarray of bool
+        A valid sample beyond the calibrated envelope (its margin included); not
+        extrapolated: its angles are NaN.
+    """
+
+    beta: Array
+    zeta: Array
+    theta: Array
+    invalid: NDArray[np.bool_]
+    outside_envelope: NDArray[np.bool_]
+
+
+def evaluate(bc: BladeCalibration, d_m: Array, chunk: int = 1 << 16) -> Array:
+    """Raw polynomial evaluation (cal. 1), no validity checks: angles shape (n, 3)."""
+    out = np.empty((d_m.shape[0], 3))
+    top = max(f.order for f in bc.angles.values())
+    exps = exponents(top)
+    C = np.zeros((exps.shape[0], 3))
+    for i, name in enumerate(ANGLES):
+        f = bc.angles[name]
+        C[: f.exponents.shape[0], i] = f.coefficients
+    for a in range(0, d_m.shape[0], chunk):
+        z = bc.standardise(d_m[a:a + chunk])
+        out[a:a + chunk] = design_matrix(z, exps) @ C
+    return out
+
+
+def apply_calibration(bc: BladeCalibration, d_m: Array, laser_min_m: float,
+                      laser_max_m: float) -> LaserAngles:
+    """Turn flight distances into angles, vectorised (cal. 1), flagging what is not valid.
+
+    Parameters
+    ----------
+    d_m : ndarray, shape (n, 3)
+    laser_min_m, laser_max_m : float
+        The ICD's valid window; outside it a reading is a lost reflection.
+    """
+    d = np.asarray(d_m, float)
+    invalid = ~np.all(np.isfinite(d) & (d >= laser_min_m) & (d <= laser_max_m), axis=1)
+    ang = evaluate(bc, np.where(invalid[:, None], bc.mean_m, d))
+    lo, hi = bc.d_min_m - bc.d_margin_m, bc.d_max_m + bc.d_margin_m
+    outside = ~invalid & ~np.all((d >= lo) & (d <= hi), axis=1)
+    for i, name in enumerate(ANGLES):
+        f = bc.angles[name]
+        outside |= ~invalid & ((ang[:, i] < f.angle_min_rad - f.margin_rad)
+                               | (ang[:, i] > f.angle_max_rad + f.margin_rad))
+    ang[invalid | outside] = np.nan
+    return LaserAngles(ang[:, 0], ang[:, 1], ang[:, 2], invalid, outside)
+
+
+# --------------------------------------------------------------------------- checking
+
+
+@dataclass(frozen=True)
+class AngleCheck:
+    """Residuals of one calibration equation on a set of points."""
+
+    rms_rad: float
+    max_rad: float
+    n: int
+    cv_rms_rad: float
+    drifted: bool
+
+
+def check_calibration(cal: Calibration, hangar: HangarData) -> dict[int, dict[str, AngleCheck]]:
+    """Residuals of ``cal`` on other hangar points (a pre- or post-flight cal check).
+
+    An angle is flagged ``drifted`` when its RMS residual exceeds the fit's own
+    cross-validated RMS by more than three standard errors of an RMS of ``n`` points,
+    ``cv · (1 + 3/√(2n))``: more than the calibration's own error can explain.
+    """
+    out: dict[int, dict[str, AngleCheck]] = {}
+    for b in hangar.blades:
+        bc = cal.blades.get(b)
+        if bc is None:
+            raise CalibrationError(f"{cal.source}: calibration has no blade {b}, which "
+                                   f"{hangar.source} has")
+        ang, d = hangar.select(b)
+        pred = evaluate(bc, d)
+        out[b] = {}
+        for i, name in enumerate(ANGLES):
+            r = pred[:, i] - ang[:, i]
+            n = r.size
+            rms = float(np.sqrt(np.mean(r * r)))
+            cv = bc.angles[name].cv_rms_rad
+            out[b][name] = AngleCheck(rms, float(np.max(np.abs(r))), n, cv,
+                                      bool(rms > cv * (1 + 3 / math.sqrt(2 * n))))
+    return out
+
+
+def require_blades(cal: Calibration, n_blades: int) -> None:
+    """Raise if the calibration lacks a blade 1..``n_blades``, naming it."""
+    for b in range(1, n_blades + 1):
+        if b not in cal.blades:
+            raise CalibrationError(f"{cal.source}: calibration has no blade {b}, but the "
+                                   f"flight has {n_blades} blades")
+
+
+# --------------------------------------------------------------------------- TOML
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | np.integer):
+        return str(int(v))
+    if isinstance(v, float | np.floating):
+        f = float(v)
+        if math.isnan(f):
+            return "nan"
+        if math.isinf(f):
+            return "inf" if f > 0 else "-inf"
+        return repr(f)
+    if isinstance(v, list | tuple | np.ndarray):
+        return "[" + ", ".join(_fmt(x) for x in (v.tolist() if isinstance(v, np.ndarray)
+                                                 else v)) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def to_toml(cal: Calibration) -> str:
+    """Serialise a calibration (``docs/calibration.md`` gives the format)."""
+    lines = [f"format = {FORMAT_VERSION}", "", "[provenance]"]
+    lines += [f"{k} = {_fmt(v)}" for k, v in cal.provenance.items()]
+    for b, bc in sorted(cal.blades.items()):
+        lines += ["", f"[blade.{b}]", f"mean_m = {_fmt(bc.mean_m)}",
+                  f"scale_m = {_fmt(bc.scale_m)}",
+                  f"d_min_m = {_fmt(bc.d_min_m)}", f"d_max_m = {_fmt(bc.d_max_m)}",
+                  f"d_margin_m = {_fmt(bc.d_margin_m)}"]
+        for name in ANGLES:
+            f = bc.angles[name]
+            lines += ["", f"[blade.{b}.{name}]", f"order = {f.order}",
+                      f"exponents = {_fmt(f.exponents)}",
+                      f"coefficients = {_fmt(f.coefficients)}",
+                      f"fit_rms_rad = {_fmt(f.fit_rms_rad)}",
+                      f"max_residual_rad = {_fmt(f.max_residual_rad)}",
+                      f"cv_rms_rad = {_fmt(f.cv_rms_rad)}",
+                      f"condition_number = {_fmt(f.condition_number)}",
+                      f"angle_min_rad = {_fmt(f.angle_min_rad)}",
+                      f"angle_max_rad = {_fmt(f.angle_max_rad)}",
+                      f"margin_rad = {_fmt(f.margin_rad)}",
+                      f"n_points = {f.n_points}"]
+            if f.cv_by_order:
+                lines.append("cv_rms_by_order_rad = { " + ", ".join(
+                    f'"{o}" = {_fmt(v)}' for o, v in sorted(f.cv_by_order.items())) + " }")
+    return "\n".join(lines) + "\n"
+
+
+def _vec(tab: Mapping[str, Any], key: str, n: int | None, where: str, src: str) -> Array:
+    if key not in tab:
+        raise CalibrationError(f"{src}: missing key '{where}.{key}'")
+    try:
+        a = np.asarray(tab[key], dtype=float)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{src}: '{where}.{key}' must be an array of numbers") from None
+    if a.ndim != 1 or (n is not None and a.size != n):
+        raise CalibrationError(f"{src}: '{where}.{key}' has the wrong shape "
+                               f"{a.shape}; expected ({n if n is not None else 'n'},)")
+    if not np.all(np.isfinite(a)):
+        raise CalibrationError(f"{src}: '{where}.{key}' holds NaN or infinite values")
+    return a
+
+
+def _num(tab: Mapping[str, Any], key: str, where: str, src: str) -> float:
+    if key not in tab:
+        raise CalibrationError(f"{src}: missing key '{where}.{key}'")
+    v = tab[key]
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise CalibrationError(f"{src}: '{where}.{key}' must be a number, got {v!r}")
+    return float(v)
+
+
+def parse_calibration(doc: Mapping[str, Any], *, source: str = "<memory>", sha256: str = ""
+                      ) -> Calibration:
+    """Validate a parsed ``CAL.toml`` document."""
+    src = source
+    fmt = doc.get("format")
+    if fmt != FORMAT_VERSION:
+        raise CalibrationError(f"{src}: unknown calibration format {fmt!r} "
+                               f"(this version reads format = {FORMAT_VERSION})")
+    blades_tab = doc.get("blade")
+    if not isinstance(blades_tab, Mapping) or not blades_tab:
+        raise CalibrationError(f"{src}: no [blade.N] tables")
+    blades: dict[int, BladeCalibration] = {}
+    for key, tab in blades_tab.items():
+        if not (isinstance(key, str) and key.isdigit() and int(key) >= 1):
+            raise CalibrationError(f"{src}: unknown key 'blade.{key}' (expected a blade number)")
+        w = f"blade.{key}"
+        angles = {}
+        for name in ANGLES:
+            if name not in tab:
+                raise CalibrationError(f"{src}: missing table [{w}.{name}]")
+            at, aw = tab[name], f"{w}.{name}"
+            order = int(_num(at, "order", aw, src))
+            if order not in ORDERS:
+                raise CalibrationError(f"{src}: '{aw}.order' = {order}, expected 2, 3 or 4")
+            exps = exponents(order)
+            if "exponents" in at and np.asarray(at["exponents"]).tolist() != exps.tolist():
+                raise CalibrationError(f"{src}: '{aw}.exponents' do not match order {order}")
+            coef = _vec(at, "coefficients", exps.shape[0], aw, src)
+            angles[name] = AngleFit(
+                order=order, exponents=exps, coefficients=coef,
+                fit_rms_rad=_num(at, "fit_rms_rad", aw, src),
+                max_residual_rad=_num(at, "max_residual_rad", aw, src),
+                cv_rms_rad=_num(at, "cv_rms_rad", aw, src),
+                condition_number=_num(at, "condition_number", aw, src),
+                angle_min_rad=_num(at, "angle_min_rad", aw, src),
+                angle_max_rad=_num(at, "angle_max_rad", aw, src),
+                margin_rad=_num(at, "margin_rad", aw, src),
+                n_points=int(_num(at, "n_points", aw, src)),
+                cv_by_order={int(o): float(v)
+                             for o, v in at.get("cv_rms_by_order_rad", {}).items()},
+            )
+        scale = _vec(tab, "scale_m", 3, w, src)
+        if np.any(scale <= 0):
+            raise CalibrationError(f"{src}: '{w}.scale_m' must be positive")
+        blades[int(key)] = BladeCalibration(
+            int(key), _vec(tab, "mean_m", 3, w, src), scale, _vec(tab, "d_min_m", 3, w, src),
+            _vec(tab, "d_max_m", 3, w, src), _vec(tab, "d_margin_m", 3, w, src), angles)
+    prov = {str(k): str(v) for k, v in doc.get("provenance", {}).items()}
+    return Calibration(blades, prov, source=source, sha256=sha256)
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """Read and validate ``CAL.toml``.
+
+    Raises
+    ------
+    CalibrationError
+        Missing or unreadable file, not TOML, unknown format, wrong shapes, NaN values.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except IsADirectoryError:
+        raise CalibrationError(f"{p}: is a directory, expected a calibration TOML file") from None
+    except OSError as exc:
+        raise CalibrationError(f"{p}: cannot read calibration ({exc.strerror})") from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise CalibrationError(f"{p}: not valid TOML ({exc})") from None
+    return parse_calibration(doc, source=str(p), sha256=hashlib.sha256(raw).hexdigest())
+
+
+def shipped_calibration_path() -> Path:
+    """``calibrations/rascal-uh60-lasers.toml``, the default calibration of ``run``."""
+    from .resources import calibrations_dir
+
+    return calibrations_dir() / "rascal-uh60-lasers.toml"

@@ -1,0 +1,282 @@
+"""The ``rascal-reduce`` command line: a thin click group over the library.
+
+Errors become exit codes at exactly one boundary, :func:`main`:
+
+* 0 success (warnings allowed);
+* 1 a runtime failure (:class:`~rascal_reduce.errors.ReductionError`, an unexpected
+  exception), or a batch in which some flights failed;
+* 2 bad input or usage (:class:`~rascal_reduce.errors.InputError`, click usage errors).
+
+Every failure is one line on stderr naming the file, field or key. ``-v -v`` shows the
+traceback of an unexpected error.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import InputError, RascalError
+
+log = logging.getLogger("rascal_reduce")
+
+
+class _OneLineFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        msg = record.getMessage()
+        if record.levelno >= logging.WARNING:
+            return f"rascal-reduce: {record.levelname.lower()}: {msg}"
+        return f"rascal-reduce: {msg}"
+
+
+def _setup_logging(verbose: int, quiet: int) -> None:
+    n = verbose - quiet
+    levels = [logging.CRITICAL, logging.ERROR, logging.WARNING, logging.INFO, logging.DEBUG]
+    level = levels[min(max(n + 2, 0), len(levels) - 1)]
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_OneLineFormatter())
+    root = logging.getLogger("rascal_reduce")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+    logging.captureWarnings(True)
+    pyw = logging.getLogger("py.warnings")
+    pyw.handlers[:] = [handler]
+    pyw.propagate = False
+
+
+def _existing_file(ctx: click.Context, param: click.Parameter, value: str | None):
+    """Callback: the path exists and is a file (else a one-line usage error)."""
+    if value is None:
+        return None
+    p = Path(value)
+    if not p.exists():
+        raise click.BadParameter(f"{p}: no such file", ctx, param)
+    if p.is_dir():
+        raise click.BadParameter(f"{p}: is a directory, expected a file", ctx, param)
+    return p
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="rascal-reduce")
+@click.option("-v", "--verbose", count=True, help="More log output (repeatable).")
+@click.option("-q", "--quiet", count=True, help="Less log output (repeatable).")
+@click.pass_context
+def cli(ctx: click.Context, verbose: int, quiet: int) -> None:
+    """Reduce RASCAL UH-60 rotor-blade motion: flap, lag, feathering and the tip-path plane."""
+    _setup_logging(verbose, quiet)
+    ctx.obj = {"verbose": verbose - quiet}
+
+
+@cli.command()
+@click.argument("flight", callback=_existing_file)
+@click.option("--json", "as_json", is_flag=True, help="Print the inspection as JSON.")
+def inspect(flight: Path, as_json: bool) -> None:
+    """Summarise a flight log: topics, rates, spans, gaps, invalid samples, metadata."""
+    import orjson
+
+    from .flightlog.reader import read_flight
+    from .inspect import inspect_flight
+
+    result = inspect_flight(read_flight(flight))
+    if as_json:
+        click.echo(orjson.dumps(result.to_dict(), option=orjson.OPT_INDENT_2).decode())
+    else:
+        click.echo(result.format_text())
+
+
+@cli.command()
+@click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Output folder (must be new or empty, unless --overwrite).")
+@click.option("--duration", "duration_s", default=60.0, show_default=True, type=float,
+              help="Flight length, s.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Random seed.")
+@click.option("--scenario", default="nominal", show_default=True,
+              type=click.Choice(["nominal", "maneuver", "faults"]))
+@click.option("--encoding", default="json", show_default=True,
+              type=click.Choice(["json", "protobuf"]))
+@click.option("--rate-hz", type=float, default=None,
+              help="Set every sensor's rate (default: accel 1000, laser 500, azimuth 1000, "
+                   "hub 200 Hz).")
+@click.option("--config", "config_path", callback=_existing_file, default=None,
+              help="Aircraft TOML (default: the shipped calibrations/rascal-uh60.toml).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
+def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encoding: str,
+             rate_hz: float | None, config_path: Path | None, overwrite: bool) -> None:
+    """Simulate a flight: flight.mcap, hangar.csv, aircraft.toml, truth.parquet, truth.json."""
+    from .config import load_config, shipped_config_path
+    from .sim.simulate import SensorRates, SimulationOptions, simulate_flight, write_simulation
+
+    cfg = load_config(config_path or shipped_config_path())
+    rates = SensorRates() if rate_hz is None else SensorRates.all_at(rate_hz)
+    opt = SimulationOptions(duration_s=duration_s, seed=seed, scenario=scenario, rates=rates)
+    from .outputs import check_output_dir
+
+    check_output_dir(out_dir, overwrite)  # fail before the work, not after
+    sim = simulate_flight(cfg, opt)
+    write_simulation(out_dir, sim, cfg, encoding=encoding, overwrite=overwrite)
+    click.echo(f"simulated {scenario} flight ({duration_s:g} s, seed {seed}, {encoding}) "
+               f"written to {out_dir}/")
+
+
+@cli.group()
+def calibrate() -> None:
+    """Laser calibration equations: fit them, check them, plot them."""
+
+
+def _parse_blades(ctx: click.Context, param: click.Parameter, value: str | None):
+    if value is None:
+        return None
+    try:
+        blades = [int(b) for b in value.split(",") if b.strip()]
+    except ValueError:
+        raise click.BadParameter(f"expected blade numbers like 1,2,3, got {value!r}", ctx,
+                                 param) from None
+    if not blades or min(blades) < 1:
+        raise click.BadParameter(f"expected blade numbers >= 1, got {value!r}", ctx, param)
+    return blades
+
+
+@calibrate.command("fit")
+@click.argument("hangar", callback=_existing_file)
+@click.option("--out", "out_path", required=True, type=click.Path(path_type=Path),
+              help="Calibration TOML to write.")
+@click.option("--order", default="auto", show_default=True,
+              type=click.Choice(["2", "3", "4", "auto"]),
+              help="Polynomial order; 2 is the paper's quadratic; auto picks by cross-validation.")
+@click.option("--blades", callback=_parse_blades, default=None,
+              help="Comma-separated blades to fit (default: all in the file).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing calibration file.")
+def calibrate_fit(hangar: Path, out_path: Path, order: str, blades: list[int] | None,
+                  overwrite: bool) -> None:
+    """Fit the calibration equations to hangar data (ICD section 4)."""
+    from .calibration import fit_calibration, read_hangar_csv, to_toml
+    from .errors import OutputExistsError
+    from .outputs import atomic_write_bytes
+
+    if out_path.exists() and not overwrite:
+        raise OutputExistsError(f"{out_path}: exists (use --overwrite to replace it)")
+    cal = fit_calibration(read_hangar_csv(hangar), order=order if order == "auto" else int(order),
+                          blades=blades)
+    atomic_write_bytes(out_path, to_toml(cal).encode())
+    deg = 180.0 / 3.141592653589793
+    for b, bc in sorted(cal.blades.items()):
+        parts = [f"{n} order {f.order} fit {f.fit_rms_rad * deg:.4f} "
+                 f"cv {f.cv_rms_rad * deg:.4f} deg"
+                 for n, f in bc.angles.items()]
+        click.echo(f"blade {b}: " + "; ".join(parts))
+    click.echo(f"calibration written to {out_path}")
+
+
+@calibrate.command("check")
+@click.argument("calibration", callback=_existing_file)
+@click.argument("hangar", callback=_existing_file)
+@click.option("--json", "as_json", is_flag=True, help="Print the residuals as JSON.")
+def calibrate_check(calibration: Path, hangar: Path, as_json: bool) -> None:
+    """Residuals of a calibration against another hangar run (a pre- or post-flight check)."""
+    import orjson
+
+    from .calibration import check_calibration, load_calibration, read_hangar_csv
+
+    res = check_calibration(load_calibration(calibration), read_hangar_csv(hangar))
+    if as_json:
+        doc = {"blades": {str(b): {n: {"rms_rad": c.rms_rad, "max_rad": c.max_rad, "n": c.n}
+                                   for n, c in angles.items()} for b, angles in res.items()}}
+        click.echo(orjson.dumps(doc).decode())
+    else:
+        deg = 180.0 / 3.141592653589793
+        click.echo(f"{'blade':>5} {'angle':>6} {'rms deg':>9} {'max deg':>9} {'cv deg':>9} "
+                   f"{'n':>5}  verdict")
+        for b, angles in res.items():
+            for n, c in angles.items():
+                verdict = "DRIFTED: residuals exceed the fit's own cross-validated error" \
+                    if c.drifted else "ok"
+                click.echo(f"{b:>5} {n:>6} {c.rms_rad * deg:9.5f} {c.max_rad * deg:9.5f} "
+                           f"{c.cv_rms_rad * deg:9.5f} {c.n:>5}  {verdict}")
+    drifted = [(b, n) for b, a in res.items() for n, c in a.items() if c.drifted]
+    if drifted:
+        log.warning("calibration %s has drifted against %s: %s", calibration, hangar,
+                    ", ".join(f"blade {b} {n}" for b, n in drifted))
+
+
+@calibrate.command("plot")
+@click.argument("calibration", callback=_existing_file)
+@click.argument("hangar", callback=_existing_file)
+@click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Folder for the PNGs.")
+def calibrate_plot(calibration: Path, hangar: Path, out_dir: Path) -> None:
+    """Draw each blade's calibration surfaces (the paper's figure 3) with residual histograms."""
+    from .calibration import ANGLES, load_calibration, read_hangar_csv
+    from .plots.calibration import plot_surface
+
+    cal = load_calibration(calibration)
+    h = read_hangar_csv(hangar)
+    written = []
+    for b in h.blades:
+        if b not in cal.blades:
+            from .errors import CalibrationError
+
+            raise CalibrationError(f"{calibration}: calibration has no blade {b}, which "
+                                   f"{hangar} has")
+        ang, d = h.select(b)
+        for name in ANGLES:
+            written.append(plot_surface(cal.blades[b], name, ang, d,
+                                        out_dir / f"calibration_blade{b}_{name}.png"))
+    click.echo(f"{len(written)} plots written to {out_dir}/")
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console-script entry point: run the CLI and map every failure to an exit code."""
+    signal.signal(signal.SIGTERM, _terminate)
+    verbose = sum(a in ("-v", "--verbose") for a in (argv or sys.argv[1:]))
+    try:
+        cli.main(args=argv, prog_name="rascal-reduce", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code)
+    except click.ClickException as exc:
+        msg = exc.format_message().splitlines()[0] if exc.format_message() else str(exc)
+        ctx_name = ""
+        if isinstance(exc, click.UsageError) and exc.ctx is not None:
+            ctx_name = f"{exc.ctx.command_path}: "
+        click.echo(f"rascal-reduce: error: {ctx_name}{msg}", err=True)
+        return exc.exit_code
+    except click.exceptions.Abort:
+        click.echo("rascal-reduce: aborted", err=True)
+        return 1
+    except KeyboardInterrupt:
+        click.echo("rascal-reduce: interrupted; no partial outputs were left", err=True)
+        return 130
+    except RascalError as exc:
+        click.echo(f"rascal-reduce: error: {_one_line(exc)}", err=True)
+        return exc.exit_code
+    except Exception as exc:  # the one boundary: never a traceback unless asked
+        if verbose > 1:
+            raise
+        kind = "bad input" if isinstance(exc, InputError) else "internal error"
+        click.echo(f"rascal-reduce: {kind}: {type(exc).__name__}: {_one_line(exc)} "
+                   "(run with -v -v for the traceback)", err=True)
+        return 1
+    return 0
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
+
+
+def console_main() -> None:
+    """``rascal-reduce`` console script."""
+    sys.exit(main())

@@ -1,0 +1,53 @@
+"""The one exception hierarchy of rascal-reduce.
+
+Every error the library raises on purpose is a :class:`RascalError`. Each subclass also
+inherits the built-in exception it refines, so callers that catch ``ValueError`` or
+``OSError`` keep working. The CLI turns these into exit codes at exactly one boundary
+(:func:`rascal_reduce.cli.main`): input errors exit 2, runtime failures exit 1.
+
+Messages are one line. They quote the bad value and name the file, topic, field or key,
+and say what was expected.
+"""
+
+from __future__ import annotations
+
+
+class RascalError(Exception):
+    """Base class of every deliberate rascal-reduce error."""
+
+    #: process exit code the CLI uses for this error
+    exit_code: int = 1
+
+
+class InputError(RascalError, ValueError):
+    """Bad input: a file, a field or an option that cannot be used. Exit code 2."""
+
+    exit_code = 2
+
+
+class FlightLogError(InputError):
+    """A flight log (MCAP) that cannot be read, or that breaks the ICD."""
+
+
+class ConfigError(InputError):
+    """An aircraft configuration (TOML) that is malformed or non-physical."""
+
+
+class CalibrationError(InputError):
+    """A laser calibration or hangar data set that cannot be used."""
+
+
+class OutputExistsError(InputError):
+    """An output that exists and would be clobbered without ``--overwrite``."""
+
+
+class ReductionError(RascalError, RuntimeError):
+    """A failure while reducing valid input. Exit code 1."""
+
+
+class RascalWarning(UserWarning):
+    """Base class of rascal-reduce's own warnings (numerical trouble, recovered input)."""
+
+
+class TruncatedFlightWarning(RascalWarning):
+    """The flight log ends early or has damaged chunks; it was read up to the break."""

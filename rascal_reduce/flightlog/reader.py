@@ -1,0 +1,1018 @@
+"""Read a RASCAL flight log (MCAP, ICD section 3) into arrays.
+
+:func:`read_flight` walks the file once, front to back, with the record scanner of
+:mod:`~rascal_reduce.flightlog.mcapscan`, and decodes each ICD topic's blocks in bulk:
+one batch per topic per 16 MiB of decompressed records, one numpy array per field per
+batch, no Python loop per value (:mod:`~rascal_reduce.flightlog.protowire` for
+protobuf, :func:`decode_json_blocks` for JSON).
+It accepts every MCAP layout (chunked or not; chunks uncompressed, lz4 or zstd; with or
+without a summary section) and both ICD encodings (JSON and protobuf).
+
+Damage is recovered from where the data allow it and reported in the result
+(:attr:`Flight.truncated`, :attr:`Flight.lost_spans_ns`, :attr:`Flight.problems`) and in
+log warnings; see ``docs/flightlog.md`` for the rules. The library never prints.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import stat
+import struct
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from itertools import chain, compress
+from pathlib import Path
+
+import numpy as np
+import orjson
+
+from rascal_reduce.errors import FlightLogError
+from rascal_reduce.flightlog import mcapscan, protowire
+from rascal_reduce.flightlog.mcapscan import (
+    MAGIC,
+    MESSAGE_HEAD,
+    RECORD_HEAD,
+    ChannelRecord,
+    ChunkError,
+    Op,
+    RecordError,
+    RecordHead,
+    RecordStream,
+    SchemaRecord,
+    TruncatedRecord,
+)
+from rascal_reduce.flightlog.schemas import FLIGHT_METADATA_NAME, BlockSchema, schema_for_topic
+
+logger = logging.getLogger(__name__)
+
+#: default cap on one chunk's declared uncompressed size (and compressed size), bytes
+DEFAULT_MAX_CHUNK_BYTES = 512 * 2**20
+
+#: a value with ``|v|`` above this is not a measurement: it is made NaN and counted
+ABSURD_ABS_VALUE = 1e15
+
+#: decompressed records are collected in a window of this size; when it is full, every
+#: topic's messages in it are decoded in one batch per topic and the window is reused
+_WINDOW_BYTES = 16 * 2**20
+
+_INT64_MAX = np.iinfo(np.int64).max
+_HEAD = struct.Struct("<BQ")
+_HEAD_CH = struct.Struct("<BQH")  # record framing + a Message's channel id
+_U16 = struct.Struct("<H")
+_CHUNK_FIXED = 32  # times u64 x2, size u64, crc u32, compression-name length u32
+
+
+@dataclass(frozen=True)
+class TopicData:
+    """The decoded samples of one ICD topic.
+
+    Attributes
+    ----------
+    topic : str
+        e.g. ``"/blade/1/accel"``.
+    schema_name : str
+        e.g. ``"rascal.AccelBlock"``.
+    message_encoding : str
+        ``"json"`` or ``"protobuf"`` (comma-joined if channels of the topic differ).
+    t_ns : ndarray of int64, shape (n,)
+        Sample times, ns since the Unix epoch: ``t0_ns + dt_ns`` of each sample, blocks
+        in ``t0_ns`` order.
+    fields : dict of str to ndarray of float64, each shape (n,)
+        Value arrays in ICD order (SI units, see the ICD). Invalid samples are NaN.
+    n_messages : int
+        Blocks read on the topic, including the malformed ones that were skipped.
+    block_t0_ns : ndarray of int64, shape (n_blocks,)
+        ``t0_ns`` of each kept block (``n_blocks = n_messages - n_bad_blocks``).
+    block_start : ndarray of int64, shape (n_blocks,)
+        Index into ``t_ns`` of each kept block's first sample.
+    n_nonfinite : dict of str to int
+        Per field, samples that were null, NaN, infinite or absurd
+        (``|v| > 1e15``); all are NaN in ``fields``.
+    n_bad_blocks : int
+        Blocks skipped as malformed: array lengths that disagree, negative or
+        non-increasing ``dt_ns``, wrong value types, broken protobuf wire data.
+    """
+
+    topic: str
+    schema_name: str
+    message_encoding: str
+    t_ns: np.ndarray = field(repr=False)
+    fields: dict[str, np.ndarray] = field(repr=False)
+    n_messages: int
+    block_t0_ns: np.ndarray = field(repr=False)
+    block_start: np.ndarray = field(repr=False)
+    n_nonfinite: dict[str, int]
+    n_bad_blocks: int
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples, ``len(t_ns)``."""
+        return int(self.t_ns.size)
+
+
+@dataclass(frozen=True)
+class Flight:
+    """A flight log, decoded.
+
+    Attributes
+    ----------
+    path : Path
+        The file read.
+    topics : dict of str to TopicData
+        ICD topics with at least one message, in sorted topic order.
+    metadata : dict of str to str
+        The ``rascal.flight`` Metadata record (empty if absent).
+    truncated : bool
+        The file ends early (inside a record, or without footer and closing magic).
+    recovered_until_ns : int or None
+        Time of the last sample recovered (ns since the Unix epoch) when the file was
+        truncated or had damaged chunks; ``None`` for an undamaged file.
+    lost_spans_ns : tuple of (int, int)
+        ``(message_start_time, message_end_time)`` of each chunk skipped as damaged or
+        refused, ns since the Unix epoch.
+    ignored_topics : tuple of str
+        Topics in the file that the ICD does not define (sorted); their messages are
+        not decoded.
+    file_bytes : int
+        Size of the file.
+    problems : tuple of str
+        One line per thing recovered or skipped, in file order.
+    """
+
+    path: Path
+    topics: dict[str, TopicData]
+    metadata: dict[str, str]
+    truncated: bool
+    recovered_until_ns: int | None
+    lost_spans_ns: tuple[tuple[int, int], ...]
+    ignored_topics: tuple[str, ...]
+    file_bytes: int
+    problems: tuple[str, ...]
+
+
+def read_flight(
+    path: str | os.PathLike[str], *, max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES
+) -> Flight:
+    """Read a flight log.
+
+    Parameters
+    ----------
+    path : str or path-like
+        An MCAP file following ICD section 3.
+    max_chunk_bytes : int, optional
+        Memory cap: a chunk declaring more than this many uncompressed (or compressed)
+        bytes is refused without allocating anything for it, and reported like a damaged
+        chunk. Default 512 MiB. Peak memory of a read is about the decoded arrays plus
+        one chunk plus a few MiB of batches.
+
+    Returns
+    -------
+    Flight
+
+    Raises
+    ------
+    FlightLogError
+        The file is missing, unreadable, a directory, empty, not MCAP, holds no
+        readable ICD block, or breaks the ICD on an ICD topic (wrong schema name, wrong
+        encodings, a protobuf schema without the ICD fields, a JSON block missing a
+        field). The message names the file and, where it applies, the topic and field.
+    """
+    p = Path(path)
+    scan = _FlightScan(p, max_chunk_bytes)
+    f, size = _open(p)
+    try:
+        scan.scan(f, size)
+    except OSError as exc:
+        raise FlightLogError(f"{p}: read failed ({exc.strerror or exc})") from None
+    finally:
+        f.close()
+    return scan.result(size)
+
+
+def _open(p: Path) -> tuple[io.BufferedIOBase, int]:
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        raise FlightLogError(f"{p}: no such file") from None
+    except OSError as exc:
+        raise FlightLogError(f"{p}: cannot access ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise FlightLogError(f"{p}: is a directory, not an MCAP flight log")
+    try:
+        f = io.BufferedReader(io.FileIO(p, "r"), buffer_size=256 * 1024)  # read_flight closes it
+    except OSError as exc:
+        raise FlightLogError(f"{p}: cannot open ({exc.strerror or exc})") from None
+    try:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(len(MAGIC))
+    except OSError as exc:
+        f.close()
+        raise FlightLogError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    if size == 0 or not head:
+        f.close()
+        raise FlightLogError(f"{p}: file is empty, expected an MCAP flight log")
+    if head != MAGIC:
+        f.close()
+        if len(head) < len(MAGIC) and MAGIC.startswith(head):
+            raise FlightLogError(f"{p}: file is cut inside the MCAP magic ({size} bytes)")
+        raise FlightLogError(
+            f"{p}: not an MCAP file (starts with {head!r}, expected the MCAP magic {MAGIC!r})"
+        )
+    return f, size
+
+
+# --------------------------------------------------------------------------------------
+# per-topic accumulation
+
+
+class _Column:
+    """A 1-D array filled batch by batch, without holding a topic twice.
+
+    Capacity is reserved ahead (``np.empty``: pages not written are not resident) from a
+    projection of the topic's final size, and the array is shrunk to its length at the
+    end (``ndarray.resize``: ``realloc``, no copy). A list of parts concatenated at the
+    end would hold every topic twice at the end and leave scattered freed parts behind.
+    """
+
+    __slots__ = ("a", "n")
+
+    def __init__(self, dtype: type) -> None:
+        self.a: np.ndarray = np.empty(0, dtype=dtype)
+        self.n = 0
+
+    def reserve(self, cap: int) -> None:
+        """Make room for ``cap`` elements (one copy of what is there)."""
+        if cap > self.a.size:
+            new = np.empty(cap, dtype=self.a.dtype)
+            new[: self.n] = self.a[: self.n]
+            self.a = new
+
+    def extend(self, v: np.ndarray) -> np.ndarray:
+        """Append ``v``; returns the (writeable) view of the appended part."""
+        n0 = self.n
+        n1 = n0 + v.size
+        if n1 > self.a.size:
+            self.reserve(max(n1, self.a.size + self.a.size // 4 + 4096))
+        out = self.a[n0:n1]
+        out[...] = v
+        self.n = n1
+        return out
+
+    def take(self) -> np.ndarray:
+        """The array, shrunk to its length; the column is left empty."""
+        a = self.a
+        self.a = np.empty(0, dtype=a.dtype)
+        if a.size != self.n:
+            if a.flags.owndata:
+                a.resize(self.n, refcheck=False)  # no view of the buffer is kept anywhere
+            else:
+                a = a[: self.n].copy()
+        self.n = 0
+        return a
+
+
+class _TopicParts:
+    """Decoded batches of one topic, appended to growing columns."""
+
+    def __init__(self, topic: str, schema: BlockSchema) -> None:
+        self.topic = topic
+        self.schema = schema
+        self.encodings: list[str] = []
+        self.t_col = _Column(np.int64)
+        self.v_cols = [_Column(np.float64) for _ in schema.fields]
+        self.t0_parts: list[np.ndarray] = []
+        self.count_parts: list[np.ndarray] = []
+        self.n_messages = 0
+        self.n_blocks = 0
+        self.n_bad = 0
+        self.n_nonfinite = np.zeros(len(schema.fields), dtype=np.int64)
+
+    def plan(self, fraction_read: float) -> None:
+        """Reserve the columns' projected final size once ``fraction_read`` of the file is read.
+
+        Reserved pages that are never written cost address space, not memory, so the
+        projection errs high (+10 %) to make a second copy of the columns rare.
+        """
+        if self.t_col.n == 0 or fraction_read <= 0:
+            return
+        projected = int(self.t_col.n / min(fraction_read, 1.0)) + 4096
+        if projected > self.t_col.a.size:
+            for col in (self.t_col, *self.v_cols):
+                col.reserve(int(projected * 1.1))
+
+    def add(self, raw: protowire.RawBlocks) -> None:
+        """Check a decoded batch sample by sample (vectorised) and keep its good blocks."""
+        m = raw.t0_ns.size
+        self.n_messages += m
+        t0, counts, dt, values = raw.t0_ns, raw.counts, raw.dt_ns, raw.values
+        bad = raw.bad.copy()
+        ends = np.cumsum(counts)
+        if dt.size:
+            # dt_ns must be >= 0 and strictly increasing within a block
+            viol = np.flatnonzero(dt < 0)
+            d = np.diff(dt)
+            inner = np.ones(d.size, dtype=bool)
+            inner[ends[:-1][(ends[:-1] > 0) & (ends[:-1] <= d.size)] - 1] = False
+            viol2 = np.flatnonzero((d <= 0) & inner) + 1
+            for v in (viol, viol2):
+                if v.size:
+                    bad[np.searchsorted(ends, v, side="right")] = True
+            # t0_ns + dt_ns must fit in int64
+            if t0.size and int(t0.max()) > _INT64_MAX - max(int(dt.max()), 0):
+                t0_rep = np.repeat(t0, counts)
+                over = np.flatnonzero(t0_rep > _INT64_MAX - np.maximum(dt, 0))
+                bad[np.searchsorted(ends, over, side="right")] = True
+        n_bad = int(np.count_nonzero(bad))
+        if n_bad:
+            keep_s = np.repeat(~bad, counts)
+            dt = dt[keep_s]
+            values = [v[keep_s] for v in values]
+            t0 = t0[~bad]
+            counts = counts[~bad]
+            self.n_bad += n_bad
+        if not t0.size:
+            return
+        self.n_blocks += t0.size
+        self.t0_parts.append(t0)
+        self.count_parts.append(counts)
+        t_ns = self.t_col.extend(np.repeat(t0, counts))
+        t_ns += dt
+        for i, v in enumerate(values):
+            seg = self.v_cols[i].extend(v)
+            invalid = ~(np.abs(seg) <= ABSURD_ABS_VALUE)  # NaN, inf and absurd values
+            k = int(np.count_nonzero(invalid))
+            if k:
+                seg[invalid] = np.nan
+                self.n_nonfinite[i] += k
+
+    def finish(self, report: Callable[[str], None]) -> TopicData:
+        """The topic's arrays (the columns are handed over), blocks in ``t0_ns`` order."""
+        t_ns = self.t_col.take()
+        block_t0 = _concat(self.t0_parts, np.int64)
+        counts = _concat(self.count_parts, np.int64)
+        self.t0_parts.clear()
+        self.count_parts.clear()
+        block_start = np.cumsum(counts) - counts
+        sample_idx = None
+        if block_t0.size > 1 and bool(np.any(block_t0[1:] < block_t0[:-1])):
+            order = np.argsort(block_t0, kind="stable")
+            counts = counts[order]
+            new_start = np.cumsum(counts) - counts
+            sample_idx = np.repeat(block_start[order] - new_start, counts)
+            sample_idx += np.arange(sample_idx.size)
+            block_t0 = block_t0[order]
+            block_start = new_start
+            t_ns = t_ns[sample_idx]
+            report(f"topic {self.topic}: blocks were out of time order; sorted by t0_ns")
+        fields: dict[str, np.ndarray] = {}
+        for name, col in zip(self.schema.fields, self.v_cols, strict=True):
+            v = col.take()
+            fields[name] = v if sample_idx is None else v[sample_idx]
+            del v
+        if self.n_bad:
+            report(f"topic {self.topic}: {self.n_bad} malformed blocks skipped")
+        return TopicData(
+            topic=self.topic,
+            schema_name=self.schema.name,
+            message_encoding=",".join(self.encodings),
+            t_ns=t_ns,
+            fields=fields,
+            n_messages=self.n_messages,
+            block_t0_ns=block_t0,
+            block_start=block_start,
+            n_nonfinite={
+                n: int(k) for n, k in zip(self.schema.fields, self.n_nonfinite, strict=True)
+            },
+            n_bad_blocks=self.n_bad,
+        )
+
+
+def _concat(parts: list[np.ndarray], dtype: type) -> np.ndarray:
+    if not parts:
+        return np.zeros(0, dtype=dtype)
+    return np.concatenate(parts).astype(dtype, copy=False)
+
+
+class _Batch:
+    """The messages of one channel in the current window, as record offsets."""
+
+    __slots__ = ("parts", "schema", "topic", "protobuf", "offsets")
+
+    def __init__(self, parts: _TopicParts, protobuf: bool, offsets: list[int]) -> None:
+        self.parts = parts
+        self.schema = parts.schema
+        self.topic = parts.topic
+        self.protobuf = protobuf
+        self.offsets = offsets
+
+
+# --------------------------------------------------------------------------------------
+# JSON blocks
+
+
+class _NotFast(Exception):
+    pass
+
+
+def decode_json_blocks(
+    payloads: Sequence[bytes | memoryview], schema: BlockSchema, topic: str
+) -> protowire.RawBlocks:
+    """Decode a batch of JSON ICD blocks of one topic in bulk.
+
+    One ``orjson.loads`` of the whole batch as a JSON array, then one ``np.array`` per
+    field over the chained lists (``null`` becomes NaN). Only when that fails is the
+    batch checked block by block, to find the malformed ones.
+
+    Parameters
+    ----------
+    payloads : sequence of bytes-like, length n_blocks
+    schema : BlockSchema
+    topic : str
+        For error messages.
+
+    Returns
+    -------
+    protowire.RawBlocks
+
+    Raises
+    ------
+    FlightLogError
+        A block (a JSON object) lacks ``t0_ns``, ``dt_ns`` or a value field.
+    """
+    objs: list[object]
+    try:
+        objs = orjson.loads(b"".join((b"[", b",".join(payloads), b"]")))
+        if len(objs) != len(payloads):
+            raise ValueError("payload count changed")
+    except (orjson.JSONDecodeError, ValueError):
+        objs = [_loads_or_none(p) for p in payloads]
+    try:
+        return _json_fast(objs, schema.fields)
+    except (_NotFast, KeyError, TypeError, ValueError, OverflowError):
+        return _json_checked(objs, schema, topic)
+
+
+def _loads_or_none(p: bytes | memoryview) -> object:
+    try:
+        return orjson.loads(p)
+    except orjson.JSONDecodeError:
+        return None
+
+
+def _json_fast(objs: list, names: tuple[str, ...]) -> protowire.RawBlocks:
+    """The bulk path: one ``np.fromiter`` per field over the chained block lists.
+
+    Raises (``_NotFast``, ``KeyError``, ``TypeError``, ``ValueError``) on anything
+    unusual, for :func:`_json_checked` to sort out block by block.
+    """
+    m = len(objs)
+    t0 = np.array([o["t0_ns"] for o in objs])
+    if m and t0.dtype.kind != "i":
+        raise _NotFast
+    t0 = t0.astype(np.int64, copy=False)
+    dts = [o["dt_ns"] for o in objs]
+    cols = [[o[name] for o in objs] for name in names]
+    for col in (dts, *cols):
+        if m and set(map(type, col)) != {list}:
+            raise _NotFast
+    counts = np.fromiter(map(len, dts), dtype=np.int64, count=m)
+    bad = np.zeros(m, dtype=bool)
+    for col in cols:
+        bad |= np.fromiter(map(len, col), dtype=np.int64, count=m) != counts
+    if bad.any():
+        good = (~bad).tolist()
+        dts = list(compress(dts, good))
+        cols = [list(compress(col, good)) for col in cols]
+        counts = np.where(bad, 0, counts)
+    total = int(counts.sum())
+    # dt_ns through float64 (exact below 2**53 ns, 104 days): fromiter is twice as fast
+    # as np.array(list); null or a fraction sends the batch to the checked path
+    dt_f = np.fromiter(chain.from_iterable(dts), dtype=np.float64, count=total)
+    dt = dt_f.astype(np.int64)
+    if not bool((dt == dt_f).all()) or (total and float(np.abs(dt_f).max()) >= 2.0**53):
+        raise _NotFast
+    values = [_floats(col, total) for col in cols]
+    return protowire.RawBlocks(t0, counts, dt, values, bad)
+
+
+def _floats(col: list[list], total: int) -> np.ndarray:
+    """One float64 array of the chained lists; ``null`` becomes NaN."""
+    try:
+        return np.fromiter(chain.from_iterable(col), dtype=np.float64, count=total)
+    except TypeError:  # numpy < 2 does not turn None into NaN in fromiter
+        return np.array(list(chain.from_iterable(col)), dtype=np.float64)
+
+
+def _is_int64(x: object) -> bool:
+    return type(x) is int and -(2**63) <= x < 2**63
+
+
+def _is_dt(x: object) -> bool:
+    if type(x) is int:
+        return abs(x) < 2**53
+    return type(x) is float and x.is_integer() and abs(x) < 2**53
+
+
+def _is_value(x: object) -> bool:
+    return x is None or type(x) is float or _is_int64(x)
+
+
+def _json_checked(objs: list, schema: BlockSchema, topic: str) -> protowire.RawBlocks:
+    required = ("t0_ns", "dt_ns", *schema.fields)
+    good = np.ones(len(objs), dtype=bool)
+    for i, o in enumerate(objs):
+        if type(o) is not dict:
+            good[i] = False
+            continue
+        for name in required:
+            if name not in o:
+                raise FlightLogError(
+                    f"topic {topic!r}: block (t0_ns={o.get('t0_ns')!r}) has no field "
+                    f"{name!r}; the ICD requires {', '.join(required)}"
+                )
+        dt = o["dt_ns"]
+        ok = _is_int64(o["t0_ns"]) and type(dt) is list and all(map(_is_dt, dt))
+        if ok:
+            for name in schema.fields:
+                v = o[name]
+                if type(v) is not list or len(v) != len(dt) or not all(map(_is_value, v)):
+                    ok = False
+                    break
+        good[i] = ok
+    kept = list(compress(objs, good.tolist()))
+    raw = _json_fast(kept, schema.fields)
+    t0 = np.zeros(len(objs), dtype=np.int64)
+    t0[good] = raw.t0_ns
+    counts = np.zeros(len(objs), dtype=np.int64)
+    counts[good] = raw.counts
+    return protowire.RawBlocks(t0, counts, raw.dt_ns, raw.values, ~good)
+
+
+# --------------------------------------------------------------------------------------
+# the scan
+
+
+class _FlightScan:
+    """State of one front-to-back scan of a flight log.
+
+    Decompressed chunk records (and, in unchunked files, top-level Message records) are
+    copied into one reusable window buffer. The per-record loop (:meth:`scan_records`)
+    only notes each message's offset under its channel; when the window is full,
+    :meth:`flush_all` decodes every channel's messages in it in one batch per topic.
+    """
+
+    def __init__(self, path: Path, max_chunk_bytes: int) -> None:
+        self.path = path
+        self.max_chunk_bytes = int(max_chunk_bytes)
+        self.schemas: dict[int, SchemaRecord] = {}
+        self.channels: dict[int, ChannelRecord] = {}
+        # channel id -> list of Message record offsets in the window (None: a channel on a
+        # topic the ICD does not define); bound ICD channels also have a _Batch
+        self.offsets: dict[int, list[int] | None] = {}
+        self.batches: dict[int, _Batch] = {}
+        self.pending: dict[int, ChannelRecord] = {}  # ICD channels waiting for a schema
+        self.topics: dict[str, _TopicParts] = {}
+        self.ignored_topics: set[str] = set()
+        self.metadata: dict[str, str] = {}
+        self.problems: list[str] = []
+        self.lost_spans: list[tuple[int, int]] = []
+        self.truncated = False
+        self.damaged = False
+        self.unbound_messages: dict[int, int] = {}  # channel id -> messages skipped
+        self.short_messages = 0
+        self.n_unbound = 0
+        self.refused_chunks = 0
+        self.window = bytearray(0)
+        self.wn = 0  # bytes of the window in use
+        self.size = 0
+        self.rs: RecordStream | None = None
+
+    # ---- definitions
+
+    def add_schema(self, rec: SchemaRecord) -> None:
+        old = self.schemas.get(rec.id)
+        if old is not None:
+            if old != rec:
+                self.problem(f"schema id {rec.id} defined twice differently; kept the first")
+            return
+        self.schemas[rec.id] = rec
+
+    def add_channel(self, rec: ChannelRecord) -> None:
+        old = self.channels.get(rec.id)
+        if old is not None:
+            if old != rec:
+                self.problem(
+                    f"channel id {rec.id} defined twice differently ({old.topic!r}, "
+                    f"{rec.topic!r}); kept the first"
+                )
+            return
+        self.channels[rec.id] = rec
+        schema = schema_for_topic(rec.topic)
+        if schema is None:
+            if rec.topic not in self.ignored_topics:
+                logger.debug("%s: ignoring topic %r (not in the ICD)", self.path, rec.topic)
+            self.ignored_topics.add(rec.topic)
+            self.offsets[rec.id] = None
+            return
+        if rec.schema_id != 0 and rec.schema_id not in self.schemas:
+            self.pending[rec.id] = rec  # the schema may still come (e.g. a later chunk)
+            return
+        self.bind(rec, schema)
+
+    def bind(self, rec: ChannelRecord, schema: BlockSchema) -> None:
+        """Check an ICD channel's schema and encodings, and start collecting its messages."""
+        topic = rec.topic
+        srec = self.schemas.get(rec.schema_id) if rec.schema_id else None
+        if srec is None:
+            what = (
+                "no schema"
+                if rec.schema_id == 0
+                else f"schema id {rec.schema_id}, which the file does not define"
+            )
+            raise FlightLogError(
+                f"{self.path}: topic {topic!r} has {what}; the ICD requires schema {schema.name!r}"
+            )
+        if srec.name != schema.name:
+            raise FlightLogError(
+                f"{self.path}: topic {topic!r} carries schema {srec.name!r}; "
+                f"the ICD requires {schema.name!r}"
+            )
+        pair = (rec.message_encoding, srec.encoding)
+        if pair == ("protobuf", "protobuf"):
+            try:
+                protowire.check_descriptor_set(srec.data, schema, topic)
+            except FlightLogError as exc:
+                raise FlightLogError(f"{self.path}: {exc}") from None
+        elif pair != ("json", "jsonschema"):
+            raise FlightLogError(
+                f"{self.path}: topic {topic!r} has message encoding {rec.message_encoding!r} "
+                f"with schema encoding {srec.encoding!r}; the ICD allows json/jsonschema "
+                "or protobuf/protobuf"
+            )
+        parts = self.topics.get(topic)
+        if parts is None:
+            parts = self.topics[topic] = _TopicParts(topic, schema)
+        if rec.message_encoding not in parts.encodings:
+            parts.encodings.append(rec.message_encoding)
+        offsets: list[int] = []
+        self.offsets[rec.id] = offsets
+        self.batches[rec.id] = _Batch(parts, rec.message_encoding == "protobuf", offsets)
+
+    def message_on_unbound(self, channel_id: int, offset: int) -> None:
+        """A message whose channel has no batch yet: bind a pending channel, or count it."""
+        rec = self.pending.get(channel_id)
+        if rec is not None and rec.schema_id in self.schemas:
+            del self.pending[channel_id]
+            schema = schema_for_topic(rec.topic)
+            assert schema is not None
+            self.bind(rec, schema)
+            self.batches[channel_id].offsets.append(offset)
+            return
+        # an undefined channel, or an ICD channel whose schema is not (yet) known: the
+        # definitions were lost (e.g. in a damaged chunk); count and skip
+        self.unbound_messages[channel_id] = self.unbound_messages.get(channel_id, 0) + 1
+
+    # ---- the window
+
+    def reserve(self, n: int) -> int:
+        """Room for ``n`` more bytes in the window (decoding what it holds if needed)."""
+        if self.wn + n > len(self.window):
+            self.flush_all()
+            if n > len(self.window):
+                self.window = bytearray(max(n, min(_WINDOW_BYTES, 4 * len(self.window))))
+        return self.wn
+
+    def flush_all(self) -> None:
+        """Decode every channel's messages in the window; the window is then empty."""
+        if self.wn:
+            for b in self.batches.values():
+                if b.offsets:
+                    self.flush(b)
+            if self.rs is not None and self.size:
+                fraction = self.rs.pos / self.size
+                for parts in self.topics.values():
+                    parts.plan(fraction)
+        self.wn = 0
+
+    def flush(self, b: _Batch) -> None:
+        offs = np.array(b.offsets, dtype=np.int64)
+        b.offsets.clear()
+        # Message record: opcode, length u64, channel u16, sequence u32, 2 x time u64, data
+        length = protowire.unaligned_view(self.window, "<u8")[offs + 1].astype(np.int64)
+        short = length < MESSAGE_HEAD
+        if short.any():
+            self.short_messages += int(np.count_nonzero(short))
+            offs, length = offs[~short], length[~short]
+        starts = offs + (RECORD_HEAD + MESSAGE_HEAD)
+        ends = offs + RECORD_HEAD + length
+        if b.protobuf:
+            u8 = np.frombuffer(self.window, dtype=np.uint8, count=self.wn)
+            raw = protowire.decode_blocks(u8, starts, ends, len(b.schema.fields))
+            del u8
+        else:
+            mv = memoryview(self.window)
+            items = [mv[s:e] for s, e in zip(starts.tolist(), ends.tolist(), strict=True)]
+            try:
+                raw = decode_json_blocks(items, b.schema, b.topic)
+            except FlightLogError as exc:
+                raise FlightLogError(f"{self.path}: {exc}") from None
+            finally:
+                del items, mv
+        b.parts.add(raw)
+
+    def scan_records(self, start: int, end: int, where: str, complete: bool) -> None:
+        """Walk the Schema / Channel / Message records in ``window[start:end]``.
+
+        This is the per-message hot loop: it only notes the offset of each message
+        under its channel; decoding happens in bulk in :meth:`flush_all`.
+        """
+        data = self.window
+        offsets = self.offsets
+        head_ch = _HEAD_CH.unpack_from
+        pos = start
+        while pos < end:
+            if pos + 11 <= end:
+                op, length, ch = head_ch(data, pos)
+            elif pos + RECORD_HEAD <= end:
+                op, length = _HEAD.unpack_from(data, pos)
+                ch = -1
+            else:
+                break
+            nxt = pos + RECORD_HEAD + length
+            if nxt > end:
+                break
+            if op == 5:  # Message
+                lst = offsets.get(ch)
+                if lst is not None:
+                    lst.append(pos)
+                elif ch not in offsets:
+                    self.message_on_unbound(ch, pos)
+            elif op == 3 or op == 4:
+                body = pos + RECORD_HEAD
+                try:
+                    if op == 3:
+                        self.add_schema(mcapscan.parse_schema(data, body, nxt))
+                    else:
+                        self.add_channel(mcapscan.parse_channel(data, body, nxt))
+                except RecordError as exc:
+                    self.problem(
+                        f"{where}: malformed {'schema' if op == 3 else 'channel'} record "
+                        f"skipped ({exc})"
+                    )
+            pos = nxt
+        if pos < end and complete:
+            self.problem(
+                f"{where}: record at offset {pos - start} runs past the chunk's end; "
+                "rest of the chunk skipped"
+            )
+            self.damaged = True
+
+    def top_message(self, rs: RecordStream, h: RecordHead) -> None:
+        """A Message record outside any chunk (unchunked files): into the window."""
+        n = RECORD_HEAD + h.length
+        dst = self.reserve(n)
+        self.window[dst : dst + RECORD_HEAD] = _HEAD.pack(h.opcode, h.length)
+        self.window[dst + RECORD_HEAD : dst + n] = rs.read(h.length)
+        self.wn = dst + n
+        self.scan_records(dst, dst + n, f"message at byte {h.offset}", True)
+
+    # ---- chunks
+
+    def chunk(self, rs: RecordStream, h: RecordHead) -> None:
+        where = f"chunk at byte {h.offset}"
+        header = self.chunk_header(rs, h)
+        if header is None:
+            return
+        used = rs.pos - h.body_offset
+        rest = h.length - used - header.data_length
+        if not self.chunk_size_ok(header, where):
+            rs.skip(h.length - used)
+            return
+        size = header.uncompressed_size
+        if header.compression == "" and header.data_length == size:
+            # uncompressed: read straight into the window
+            dst = self.reserve(size)
+            with memoryview(self.window) as mv, mv[dst : dst + size] as sub:
+                rs.readinto(sub)
+                try:
+                    mcapscan.check_records(header, sub)
+                except ChunkError as exc:
+                    self.lose_chunk(header, f"{where}: {exc}; skipped")
+                    rs.skip(rest)
+                    return
+        else:
+            data = rs.read(header.data_length)
+            try:
+                records = mcapscan.decompress_chunk(header, data)
+            except ChunkError as exc:
+                self.lose_chunk(header, f"{where}: {exc}; skipped")
+                rs.skip(rest)
+                return
+            del data
+            dst = self.reserve(size)
+            self.window[dst : dst + size] = records
+            del records
+        rs.skip(rest)
+        self.wn = dst + size
+        self.scan_records(dst, dst + size, where, complete=True)
+
+    def chunk_header(self, rs: RecordStream, h: RecordHead) -> mcapscan.ChunkHeader | None:
+        """Read and parse a chunk's fixed header from the stream (None: malformed, skipped)."""
+        avail = min(h.length, rs.size - h.body_offset)
+        first = rs.read(min(avail, _CHUNK_FIXED))
+        header = None
+        if len(first) == _CHUNK_FIXED:
+            (n_name,) = struct.unpack_from("<I", first, 28)
+            if _CHUNK_FIXED + n_name + 8 <= avail:
+                rest = rs.read(n_name + 8)
+                try:
+                    header = mcapscan.parse_chunk_header(first + rest, 0, h.length)
+                except RecordError as exc:
+                    if h.complete:
+                        self.problem(f"chunk at byte {h.offset}: malformed header ({exc}); skipped")
+                        self.damaged = True
+                        rs.skip(h.length - (rs.pos - h.body_offset))
+                    return None
+        if header is None and h.complete:
+            self.problem(f"chunk at byte {h.offset}: header shorter than its fields; skipped")
+            self.damaged = True
+            rs.skip(h.length - (rs.pos - h.body_offset))
+        return header
+
+    def chunk_size_ok(self, header: mcapscan.ChunkHeader, where: str) -> bool:
+        cap = self.max_chunk_bytes
+        if header.uncompressed_size > cap or header.data_length > cap:
+            self.refused_chunks += 1
+            self.lose_chunk(
+                header,
+                f"{where}: declares {header.uncompressed_size} uncompressed / "
+                f"{header.data_length} compressed bytes, over max_chunk_bytes={cap}; refused",
+            )
+            return False
+        return True
+
+    def partial_chunk(self, rs: RecordStream, h: RecordHead) -> None:
+        """Recover the complete records at the start of a chunk the file ends inside."""
+        where = f"chunk at byte {h.offset} (cut by the end of the file)"
+        header = self.chunk_header(rs, h)
+        if header is None or not self.chunk_size_ok(header, where):
+            return
+        data = rs.read(min(header.data_length, rs.remaining()))
+        records = mcapscan.decompress_partial(header, data)
+        del data
+        if records:
+            dst = self.reserve(len(records))
+            self.window[dst : dst + len(records)] = records
+            self.wn = dst + len(records)
+            self.scan_records(dst, self.wn, where, complete=False)
+
+    def lose_chunk(self, header: mcapscan.ChunkHeader, why: str) -> None:
+        span = (int(header.message_start_time_ns), int(header.message_end_time_ns))
+        self.lost_spans.append(span)
+        self.damaged = True
+        self.problem(f"{why} (lost messages from t={span[0]} ns to t={span[1]} ns)")
+
+    # ---- top level
+
+    def problem(self, line: str) -> None:
+        logger.warning("%s: %s", self.path, line)
+        self.problems.append(line)
+
+    def truncate(self, offset: int, size: int, inside: str) -> None:
+        self.truncated = True
+        self.problem(
+            f"file ends at byte {size} inside {inside} at byte {offset}; read everything before it"
+        )
+
+    def scan(self, f: io.BufferedIOBase, size: int) -> None:
+        self.size = size
+        schemas, channels = mcapscan.read_summary_definitions(f, size)
+        for srec in schemas:
+            self.add_schema(srec)
+        for crec in channels:
+            self.add_channel(crec)
+        f.seek(len(MAGIC))
+        rs = self.rs = RecordStream(f, size)
+        self.window = bytearray(min(_WINDOW_BYTES, max(size, 4096)))
+        while True:
+            try:
+                h = rs.next_head()
+            except TruncatedRecord as exc:
+                self.truncate(exc.args[0], size, "a record header")
+                break
+            if h is None:
+                self.truncated = True
+                self.problem(f"file ends at byte {size} without a footer and closing magic")
+                break
+            op = h.opcode
+            if not h.complete:
+                name = Op(op).name.lower() if op in Op._value2member_map_ else f"opcode {op:#04x}"
+                if op == Op.CHUNK:
+                    self.partial_chunk(rs, h)
+                self.truncate(h.offset, size, f"a {name} record of {h.length} bytes")
+                break
+            if op == Op.CHUNK:
+                self.chunk(rs, h)
+            elif op == Op.MESSAGE:
+                self.top_message(rs, h)
+            elif op in (Op.SCHEMA, Op.CHANNEL, Op.METADATA):
+                body = rs.read(h.length)
+                try:
+                    if op == Op.SCHEMA:
+                        self.add_schema(mcapscan.parse_schema(body, 0, len(body)))
+                    elif op == Op.CHANNEL:
+                        self.add_channel(mcapscan.parse_channel(body, 0, len(body)))
+                    else:
+                        md = mcapscan.parse_metadata(body, 0, len(body))
+                        if md.name == FLIGHT_METADATA_NAME:
+                            self.metadata.update(md.metadata)
+                        else:
+                            logger.debug("%s: ignoring metadata record %r", self.path, md.name)
+                except RecordError as exc:
+                    self.problem(f"record at byte {h.offset}: malformed, skipped ({exc})")
+                    self.damaged = True
+            elif op == Op.FOOTER:
+                rs.skip(h.length)
+                left = rs.remaining()
+                if left < len(MAGIC):
+                    self.truncated = True
+                    self.problem(f"file ends at byte {size} inside the closing magic")
+                elif rs.read(len(MAGIC)) != MAGIC:
+                    self.problem("closing magic after the footer is damaged")
+                elif left > len(MAGIC):
+                    self.problem(f"{left - len(MAGIC)} bytes after the closing magic ignored")
+                break
+            else:
+                rs.skip(h.length)
+        self.flush_all()
+        self.window = bytearray(0)
+        self.rs = None
+
+    def result(self, size: int) -> Flight:
+        self.n_unbound = sum(self.unbound_messages.values())
+        if self.n_unbound or self.short_messages:
+            self.damaged = True
+        for ch, rec in self.pending.items():
+            n = self.unbound_messages.pop(ch, 0)
+            self.problem(
+                f"topic {rec.topic!r}: channel {ch} references schema id {rec.schema_id}, "
+                f"which the file does not define; its {n} messages skipped"
+            )
+        if self.unbound_messages:
+            n = sum(self.unbound_messages.values())
+            ids = ", ".join(str(i) for i in sorted(self.unbound_messages))
+            self.problem(f"{n} messages on undefined channel ids ({ids}) skipped")
+        if self.short_messages:
+            self.problem(f"{self.short_messages} message records shorter than their header skipped")
+        n_blocks = sum(p.n_blocks for p in self.topics.values())
+        if n_blocks == 0:
+            raise FlightLogError(
+                f"{self.path}: no ICD topics with readable blocks ({self._why_empty()})"
+            )
+        topics: dict[str, TopicData] = {}
+        for name in sorted(self.topics):
+            parts = self.topics.pop(name)
+            if parts.n_messages:
+                topics[name] = parts.finish(self.problem)
+            else:
+                logger.debug("%s: topic %r has a channel but no messages", self.path, name)
+            del parts
+        recovered = None
+        if self.truncated or self.damaged:
+            ends = [int(td.t_ns.max()) for td in topics.values() if td.t_ns.size]
+            recovered = max(ends) if ends else None
+        return Flight(
+            path=self.path,
+            topics=topics,
+            metadata=dict(self.metadata),
+            truncated=self.truncated,
+            recovered_until_ns=recovered,
+            lost_spans_ns=tuple(self.lost_spans),
+            ignored_topics=tuple(sorted(self.ignored_topics)),
+            file_bytes=size,
+            problems=tuple(self.problems),
+        )
+
+    def _why_empty(self) -> str:
+        why = []
+        if not self.topics:
+            why.append("no channel on an ICD topic")
+        else:
+            n_msg = sum(p.n_messages for p in self.topics.values())
+            n_bad = sum(p.n_bad for p in self.topics.values())
+            why.append(f"{n_msg} ICD messages, {n_bad} malformed")
+        if self.ignored_topics:
+            why.append("other topics: " + ", ".join(sorted(self.ignored_topics)))
+        if self.n_unbound:
+            why.append(f"{self.n_unbound} messages on channels without a (surviving) definition")
+        if self.refused_chunks:
+            why.append(
+                f"{self.refused_chunks} chunks refused over max_chunk_bytes={self.max_chunk_bytes}"
+            )
+        if len(self.lost_spans) > self.refused_chunks:
+            why.append(f"{len(self.lost_spans) - self.refused_chunks} damaged chunks skipped")
+        if self.truncated:
+            why.append("file truncated")
+        return "; ".join(why)

@@ -1,0 +1,75 @@
+"""The ICD's MCAP topics and block schemas (ICD section 3), in one place.
+
+Readers, writers and ``inspect`` all take topic names, schema names and field lists from
+here, so the contract is written down once.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+#: Metadata record name for flight metadata (ICD section 3).
+FLIGHT_METADATA_NAME = "rascal.flight"
+
+
+@dataclass(frozen=True)
+class BlockSchema:
+    """One ICD block schema.
+
+    Attributes
+    ----------
+    name : str
+        Schema name, e.g. ``"rascal.AccelBlock"``.
+    fields : tuple of str
+        Value fields in ICD order. In protobuf they are field numbers 3, 4, ...
+    """
+
+    name: str
+    fields: tuple[str, ...]
+
+    @property
+    def short_name(self) -> str:
+        """The message name without its package, e.g. ``"AccelBlock"``."""
+        return self.name.split(".", 1)[1]
+
+
+AZIMUTH = BlockSchema("rascal.AzimuthBlock", ("psi",))
+ACCEL = BlockSchema("rascal.AccelBlock", ("f1", "f2", "l1", "l2"))
+LASER = BlockSchema("rascal.LaserBlock", ("d1", "d2", "d3"))
+HUB_FORCE = BlockSchema("rascal.HubForceBlock", ("fx", "fy", "fz"))
+
+ALL_SCHEMAS: tuple[BlockSchema, ...] = (AZIMUTH, ACCEL, LASER, HUB_FORCE)
+SCHEMAS_BY_NAME = {s.name: s for s in ALL_SCHEMAS}
+
+AZIMUTH_TOPIC = "/rotor/azimuth"
+HUB_FORCE_TOPIC = "/aircraft/hub_force"
+_BLADE_TOPIC = re.compile(r"^/blade/([1-9][0-9]*)/(accel|laser)$")
+
+
+def accel_topic(k: int) -> str:
+    """Topic of blade ``k``'s accelerometer blocks (k = 1..N)."""
+    return f"/blade/{k}/accel"
+
+
+def laser_topic(k: int) -> str:
+    """Topic of blade ``k``'s laser blocks (k = 1..N)."""
+    return f"/blade/{k}/laser"
+
+
+def schema_for_topic(topic: str) -> BlockSchema | None:
+    """The ICD schema a topic must carry, or ``None`` for a topic the ICD does not define."""
+    if topic == AZIMUTH_TOPIC:
+        return AZIMUTH
+    if topic == HUB_FORCE_TOPIC:
+        return HUB_FORCE
+    m = _BLADE_TOPIC.match(topic)
+    if m is None:
+        return None
+    return ACCEL if m.group(2) == "accel" else LASER
+
+
+def blade_of_topic(topic: str) -> int | None:
+    """Blade number of a ``/blade/{k}/...`` topic, else ``None``."""
+    m = _BLADE_TOPIC.match(topic)
+    return int(m.group(1)) if m else None

@@ -1,0 +1,67 @@
+"""Calibration plots: the seed paper's figure 3 (surface with hangar points), residuals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..calibration import ANGLES, BladeCalibration, evaluate
+from .style import COLORS, RC, save
+
+DEG = 180.0 / np.pi
+_LABEL = {"beta": "flap β", "zeta": "lag ζ", "theta": "feathering θ"}
+
+
+def dominant_distances(bc: BladeCalibration, name: str) -> tuple[int, int, int]:
+    """The two distances an angle depends on most (by standardised linear coefficient), and
+    the third."""
+    f = bc.angles[name]
+    lin = np.abs(f.coefficients[1:4])
+    order = np.argsort(-lin)
+    return int(order[0]), int(order[1]), int(order[2])
+
+
+def plot_surface(bc: BladeCalibration, name: str, angles_rad: NDArray[np.float64],
+                 d_m: NDArray[np.float64], path: str | Path) -> Path:
+    """Figure-3 style: ``name`` against its two dominant distances (the third at its
+    median), the hangar points over it, and a residual histogram beside it."""
+    import matplotlib.pyplot as plt
+
+    i, j, k = dominant_distances(bc, name)
+    a = ANGLES.index(name)
+    with plt.rc_context(RC):
+        fig = plt.figure(figsize=(11, 4.8))
+        ax = fig.add_subplot(1, 2, 1, projection="3d")
+        gi = np.linspace(d_m[:, i].min(), d_m[:, i].max(), 30)
+        gj = np.linspace(d_m[:, j].min(), d_m[:, j].max(), 30)
+        GI, GJ = np.meshgrid(gi, gj)
+        grid = np.empty((GI.size, 3))
+        grid[:, i], grid[:, j], grid[:, k] = GI.ravel(), GJ.ravel(), np.median(d_m[:, k])
+        surf = evaluate(bc, grid)[:, a].reshape(GI.shape)
+        ax.plot_surface(GI * 1e3, GJ * 1e3, surf * DEG, cmap="viridis", alpha=0.6,
+                        linewidth=0)
+        # the points near the surface's slice: third distance within ±15 % of its span
+        dk = d_m[:, k]
+        near = np.abs(dk - np.median(dk)) <= 0.15 * np.ptp(dk)
+        ax.scatter(d_m[near, i] * 1e3, d_m[near, j] * 1e3, angles_rad[near, a] * DEG, s=5,
+                   color=COLORS["points"], depthshade=False,
+                   label=f"hangar points with d{k + 1} near its median ({near.sum()})")
+        ax.set_xlabel(f"d{i + 1} (mm)")
+        ax.set_ylabel(f"d{j + 1} (mm)")
+        ax.set_zlabel(f"{_LABEL[name]} (deg)")
+        f = bc.angles[name]
+        ax.set_title(f"{_LABEL[name].capitalize()} calibration surface, blade {bc.blade} "
+                     f"(order {f.order}, d{k + 1} at its median)")
+        ax.legend(loc="upper left")
+        fig.subplots_adjust(wspace=0.35)
+        ax2 = fig.add_subplot(1, 2, 2)
+        resid = (evaluate(bc, d_m)[:, a] - angles_rad[:, a]) * DEG
+        ax2.hist(resid * 1e3, bins=40, color=COLORS["laser"])
+        ax2.set_xlabel("residual, calibration − fixture (mdeg)")
+        ax2.set_ylabel("points (count)")
+        ax2.set_title(f"Residuals: RMS {np.sqrt(np.mean(resid**2)) * 1e3:.2f} mdeg, "
+                      f"CV RMS {f.cv_rms_rad * DEG * 1e3:.2f} mdeg, n = {resid.size}")
+        ax2.axvline(0.0, color="k", lw=0.8)
+    return save(fig, path)

@@ -1,0 +1,18 @@
+"""Locating the shipped ``calibrations/`` folder.
+
+In a source checkout (``pip install -e .``) the folder sits beside the package. In a
+wheel it is installed as package data under ``rascal_reduce/_calibrations``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def calibrations_dir() -> Path:
+    """The folder holding the shipped aircraft configuration and laser calibration."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here.parent / "calibrations", here / "_calibrations"):
+        if candidate.is_dir():
+            return candidate
+    raise FileNotFoundError("the shipped calibrations/ folder is missing from this install")

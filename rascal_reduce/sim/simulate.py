@@ -1,0 +1,387 @@
+"""The flight simulator: truth, sensors, faults, and the files ``simulate`` writes.
+
+:func:`simulate_flight` is pure (arrays in, arrays out). :func:`write_simulation` is the
+I/O edge: ``flight.mcap``, ``hangar.csv``, ``aircraft.toml``, ``truth.parquet`` and
+``truth.json`` in one atomically renamed folder. See ``docs/simulator.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import pandas as pd
+from numpy.typing import NDArray
+
+from .. import __version__
+from ..accel_model import BladeMotion, specific_force_exact
+from ..config import AircraftConfig, to_toml
+from ..errors import InputError
+from ..flightlog import schemas
+from ..outputs import atomic_output_dir
+from . import hangar as hangar_rig
+from . import lasers as laser_model
+from .motion import MotionModel
+from .scenarios import make_profile
+from .sensors import (
+    AA_OVERSAMPLE,
+    ACCEL_CHANNELS,
+    ACCEL_NOISE_M_S2,
+    HUB_NOISE_M_S2,
+    AccelError,
+    ElasticContent,
+    anti_aliased_noise,
+    draw_accel_errors,
+    quantise_azimuth,
+)
+
+Array = NDArray[Any]  # float64 arrays; dtype left to numpy
+log = logging.getLogger(__name__)
+
+#: flight start, ns since the Unix epoch: 2026-03-02T10:00:00Z
+DEFAULT_T_START_NS = 1_772_445_600_000_000_000
+#: laser noise (1 sigma), m
+LASER_NOISE_M = 10e-6
+#: timestamp jitter (1 sigma), ns
+JITTER_NS = 1_000
+
+
+@dataclass(frozen=True)
+class SensorRates:
+    """Sample rates of the sensor groups, Hz (RASCAL itself logged everything at 263 Hz)."""
+
+    accel_hz: float = 1000.0
+    laser_hz: float = 500.0
+    azimuth_hz: float = 1000.0
+    hub_hz: float = 200.0
+
+    @classmethod
+    def all_at(cls, rate_hz: float) -> SensorRates:
+        return cls(rate_hz, rate_hz, rate_hz, rate_hz)
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """What to simulate."""
+
+    duration_s: float = 60.0
+    seed: int = 0
+    scenario: str = "nominal"
+    rates: SensorRates = field(default_factory=SensorRates)
+    t_start_ns: int = DEFAULT_T_START_NS
+    laser_geometry_seed: int = 0  # the aircraft's own mounting: fixed, not per flight
+
+
+@dataclass(frozen=True)
+class Fault:
+    """An injected fault, in the ICD section-6 ``faults`` form."""
+
+    blade: int
+    sensor: str  # "laser" | "accel"
+    channel: str
+    start_ns: int
+    end_ns: int
+    kind: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"blade": self.blade, "sensor": self.sensor, "channel": self.channel,
+                "start_ns": int(self.start_ns), "end_ns": int(self.end_ns), "kind": self.kind}
+
+
+@dataclass(frozen=True)
+class SimulatedFlight:
+    """Everything one simulated flight consists of.
+
+    Attributes
+    ----------
+    series : dict of topic to (t_ns, fields)
+        Sensor samples per ICD topic: ``t_ns`` int64 (n,), fields float64 (n,).
+    truth : pandas.DataFrame
+        ``t_ns, psi, omega, omega_dot`` and per blade ``beta_k, zeta_k, theta_k, beta_dot_k,
+        zeta_dot_k, beta_ddot_k, zeta_ddot_k`` at the accelerometer sample times.
+    accel_errors : dict
+        True scale factor and bias per blade and channel.
+    faults : list of Fault
+    hangar : pandas.DataFrame
+        The hangar calibration run (ICD section 4).
+    metadata : dict of str to str
+        The ``rascal.flight`` metadata.
+    """
+
+    series: dict[str, tuple[NDArray[np.int64], dict[str, Array]]]
+    truth: pd.DataFrame
+    accel_errors: dict[int, dict[str, AccelError]]
+    faults: list[Fault]
+    hangar: pd.DataFrame
+    metadata: dict[str, str]
+    options: SimulationOptions
+    events_s: dict[str, float]
+
+    def truth_summary(self) -> dict[str, Any]:
+        """``truth.json``: the ICD section-6 summary structure, holding the true values."""
+        return {
+            "accelerometers": {
+                str(k): {ch: {"scale_factor": e.scale_factor, "bias_m_s2": e.bias_m_s2}
+                         for ch, e in chans.items()}
+                for k, chans in self.accel_errors.items()
+            },
+            "faults": [f.to_dict() for f in self.faults],
+            "simulation": {
+                "scenario": self.options.scenario,
+                "seed": self.options.seed,
+                "duration_s": self.options.duration_s,
+                "rates_hz": self.options.rates.__dict__,
+                "t_start_ns": self.options.t_start_ns,
+                "events_s": self.events_s,
+                "software_version": __version__,
+            },
+        }
+
+
+def sample_times_ns(t_start_ns: int, duration_s: float, fs_hz: float, offset_ns: int,
+                    rng: np.random.Generator) -> NDArray[np.int64]:
+    """Sample clock: nominal period, a fixed offset and 1 µs of jitter, strictly increasing."""
+    n = int(np.floor(duration_s * fs_hz))
+    nominal = np.round(np.arange(n) * (1e9 / fs_hz)).astype(np.int64) + offset_ns
+    jitter = np.clip(np.round(rng.normal(0.0, JITTER_NS, n)), -3 * JITTER_NS, 3 * JITTER_NS)
+    return t_start_ns + nominal + jitter.astype(np.int64)
+
+
+def _seconds(t_ns: NDArray[np.int64], t_start_ns: int) -> Array:
+    return (t_ns - t_start_ns).astype(np.float64) * 1e-9
+
+
+def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFlight:
+    """Simulate one flight with full nonlinear kinematics (physics.md sections 2 and 4).
+
+    Raises
+    ------
+    InputError
+        For an unknown scenario, or a duration too short for it.
+    """
+    if opt.scenario == "faults" and opt.duration_s < 30.0:
+        raise InputError(f"--duration must be at least 30 s for the 'faults' scenario, "
+                         f"got {opt.duration_s}")
+    for name, hz in opt.rates.__dict__.items():
+        if not 20.0 <= hz <= 20000.0:
+            raise InputError(f"rate {name} = {hz} Hz is outside 20..20000 Hz")
+    rng = np.random.default_rng(opt.seed)
+    N = cfg.n_blades
+    e = cfg.rotor.hinge_offset_m
+    profile = make_profile(opt.scenario, opt.duration_s, rng, cfg.rotor.nominal_speed_rad_s)
+    model = MotionModel.from_profile(profile, N, rng)
+    bad_blade = int(rng.integers(1, N + 1))
+    errors = draw_accel_errors(N, rng, bad_blade=bad_blade)
+    elastic = ElasticContent.draw(N, rng)
+    geoms = {k: laser_model.rascal_laser_geometry(k, seed=opt.laser_geometry_seed)
+             for k in range(1, N + 1)}
+    T0, D, R = opt.t_start_ns, opt.duration_s, opt.rates
+
+    # ---- clocks
+    t_acc = sample_times_ns(T0, D, R.accel_hz, 0, rng)
+    t_las = sample_times_ns(T0, D, R.laser_hz, 250_000, rng)
+    t_azi = sample_times_ns(T0, D, R.azimuth_hz, 100_000, rng)
+    t_hub = sample_times_ns(T0, D, R.hub_hz, 400_000, rng)
+    ts_acc, ts_las = _seconds(t_acc, T0), _seconds(t_las, T0)
+
+    # ---- truth at the accelerometer clock
+    rot = model.rotor(ts_acc)
+    coeffs = model.evaluate(ts_acc)
+    hub_true = model.hub_force(ts_acc, rot)
+    level = 0.5 + 2.7 * coeffs["mu"][0]  # elastic content grows with speed
+    truth: dict[str, Array] = {"t_ns": t_acc, "psi": np.mod(rot.psi, 2 * np.pi),
+                               "omega": rot.omega, "omega_dot": rot.omega_dot}
+    series: dict[str, tuple[NDArray[np.int64], dict[str, Array]]] = {}
+    faults: list[Fault] = []
+    fault_plan = _fault_plan(opt, N)
+    for k in range(1, N + 1):
+        m = model.blade(ts_acc, k, rot, coeffs)
+        for name in ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot",
+                     "zeta_ddot"):
+            truth[f"{name}_{k}"] = getattr(m, name)
+        series[schemas.accel_topic(k)] = _accelerometers(
+            cfg, k, m, e, hub_true, errors[k], elastic, level, rot.psi, rng, fault_plan,
+            t_acc, faults)
+    # ---- lasers at their own clock
+    rot_l = model.rotor(ts_las)
+    coeffs_l = model.evaluate(ts_las)
+    for k in range(1, N + 1):
+        m = model.blade(ts_las, k, rot_l, coeffs_l)
+        d = laser_model.laser_distances(geoms[k], m.beta, m.zeta, m.theta)
+        d = d + rng.normal(0.0, LASER_NOISE_M, d.shape)
+        series[schemas.laser_topic(k)] = _laser_faults(
+            k, t_las, d, fault_plan, rng, faults, opt)
+    # ---- azimuth encoder and INS
+    series[schemas.AZIMUTH_TOPIC] = (t_azi, {"psi": quantise_azimuth(
+        model.rotor(_seconds(t_azi, T0)).psi)})
+    ts_hub = _seconds(t_hub, T0)
+    hub = model.hub_force(ts_hub) + rng.normal(0.0, HUB_NOISE_M_S2, (t_hub.size, 3))
+    series[schemas.HUB_FORCE_TOPIC] = (t_hub, {"fx": hub[:, 0], "fy": hub[:, 1],
+                                               "fz": hub[:, 2]})
+    hangar = hangar_rig.hangar_points(geoms, rng=np.random.default_rng([opt.seed, 7]))
+    flight_id = f"SIM-{opt.scenario}-{opt.seed}"
+    metadata = {
+        "flight_id": flight_id,
+        "aircraft": "RASCAL UH-60A (simulated)",
+        "date": pd.Timestamp(T0, unit="ns", tz="UTC").isoformat(),
+        "description": f"rascal-reduce {__version__} simulator, scenario {opt.scenario}, "
+                       f"seed {opt.seed}, {D:g} s",
+    }
+    faults.sort(key=lambda f: (f.start_ns, f.blade, f.sensor, f.channel))
+    return SimulatedFlight(series, pd.DataFrame(truth), errors, faults, hangar, metadata,
+                           opt, dict(profile.events_s))
+
+
+@dataclass(frozen=True)
+class _FaultPlan:
+    """When and where the ``faults`` scenario breaks things (times in s from start)."""
+
+    stuck_laser: tuple[int, float, float] | None = None  # blade, start, length
+    lost_reflection: tuple[int, str, float, float] | None = None  # blade, channel, ...
+    accel_dropout: tuple[int, float, float] | None = None
+    saturation: tuple[int, str, float, float] | None = None
+    sporadic_laser_rate_hz: float = 0.0  # isolated invalid laser samples, per blade
+
+
+def _fault_plan(opt: SimulationOptions, n_blades: int) -> _FaultPlan:
+    if opt.scenario != "faults":
+        return _FaultPlan()
+    D = opt.duration_s
+
+    def blade(k: int) -> int:
+        return (k - 1) % n_blades + 1
+
+    return _FaultPlan(
+        stuck_laser=(blade(3), 0.40 * D, 10.0),
+        lost_reflection=(blade(2), "d2", 0.22 * D, 0.3),
+        accel_dropout=(blade(4), 0.62 * D, 2.0),
+        saturation=(blade(1), "f2", 0.80 * D, 0.25),
+        sporadic_laser_rate_hz=0.05,
+    )
+
+
+def _accelerometers(cfg: AircraftConfig, k: int, m: BladeMotion, e: float, hub_true: Array,
+                    errs: dict[str, AccelError], elastic: ElasticContent, level: Array,
+                    psi: Array, rng: np.random.Generator, plan: _FaultPlan,
+                    t_ns: NDArray[np.int64], faults: list[Fault]):
+    """One blade's four accelerometer channels, with the planned faults."""
+    geo = cfg.accel_for(k)
+    out: dict[str, Array] = {}
+    radii = {"f1": geo.r_f1_m, "f2": geo.r_f2_m, "l1": geo.r_l1_m, "l2": geo.r_l2_m}
+    r_ref = max(geo.r_f2_m, geo.r_l2_m) - e
+    n = t_ns.size
+    for j, ch in enumerate(ACCEL_CHANNELS):
+        r = radii[ch]
+        axis = "flap" if ch.startswith("f") else "lag"
+        f = specific_force_exact(m, r, e, hub_true, axis)
+        f = f + elastic(psi, k, cfg.n_blades, j, level, (r - e) / r_ref)
+        burst = None
+        if plan.saturation is not None and plan.saturation[:2] == (k, ch):
+            _, _, start_s, length_s = plan.saturation
+            burst = _impact_burst(n, t_ns, start_s, length_s, 900.0)
+        err = errs[ch]
+        # reading = k_true * specific_force + bias + noise                   (ICD section 2)
+        reading = err.scale_factor * f + err.bias_m_s2 + anti_aliased_noise(
+            n, ACCEL_NOISE_M_S2, rng, burst)
+        rng_m_s2 = geo.range_m_s2
+        clipped = np.abs(reading) >= rng_m_s2
+        reading = np.clip(reading, -rng_m_s2, rng_m_s2)
+        if clipped.any():
+            idx = np.flatnonzero(clipped)
+            faults.append(Fault(k, "accel", ch, int(t_ns[idx[0]]), int(t_ns[idx[-1]]),
+                                "saturated"))
+        out[ch] = reading
+    keep = np.ones(n, dtype=bool)
+    if plan.accel_dropout is not None and plan.accel_dropout[0] == k:
+        _, start_s, length_s = plan.accel_dropout
+        ts = (t_ns - t_ns[0]) * 1e-9
+        gap = (ts >= start_s) & (ts < start_s + length_s)
+        keep &= ~gap
+        idx = np.flatnonzero(gap)
+        for ch in ACCEL_CHANNELS:
+            faults.append(Fault(k, "accel", ch, int(t_ns[idx[0]]), int(t_ns[idx[-1]]),
+                                "dropout"))
+    return t_ns[keep], {ch: v[keep] for ch, v in out.items()}
+
+
+def _impact_burst(n: int, t_ns: NDArray[np.int64], start_s: float, length_s: float,
+                  amp_m_s2: float) -> Array:
+    """A decaying 60 Hz impact transient on the oversampled grid that drives a sensor
+    into its range."""
+    dt_s = float(np.median(np.diff(t_ns))) * 1e-9 / AA_OVERSAMPLE
+    ts = np.arange(n * AA_OVERSAMPLE) * dt_s  # s from the first sample
+    ts0 = (ts - start_s)
+    on = (ts0 >= 0) & (ts0 < length_s)
+    b = np.zeros_like(ts)
+    b[on] = amp_m_s2 * np.sin(2 * np.pi * 60.0 * ts0[on]) * np.exp(-ts0[on] / (0.6 * length_s))
+    return b
+
+
+def _laser_faults(k: int, t_ns: NDArray[np.int64], d: Array, plan: _FaultPlan,
+                  rng: np.random.Generator, faults: list[Fault], opt: SimulationOptions):
+    ts = (t_ns - opt.t_start_ns) * 1e-9
+    d = d.copy()
+    busy = np.zeros(t_ns.size, dtype=bool)  # spans of a larger fault: no sporadic events
+    if plan.stuck_laser is not None and plan.stuck_laser[0] == k:
+        _, start_s, length_s = plan.stuck_laser
+        span = (ts >= start_s) & (ts < start_s + length_s)
+        idx = np.flatnonzero(span)
+        d[span] = d[idx[0]]
+        busy |= span
+        for j in range(3):
+            faults.append(Fault(k, "laser", f"d{j + 1}", int(t_ns[idx[0]]), int(t_ns[idx[-1]]),
+                                "stuck"))
+    if plan.lost_reflection is not None and plan.lost_reflection[0] == k:
+        _, ch, start_s, length_s = plan.lost_reflection
+        span = (ts >= start_s) & (ts < start_s + length_s)
+        idx = np.flatnonzero(span)
+        d[span, int(ch[1]) - 1] = 0.0  # the transducer's out-of-range code
+        busy |= span
+        faults.append(Fault(k, "laser", ch, int(t_ns[idx[0]]), int(t_ns[idx[-1]]), "invalid"))
+    if plan.sporadic_laser_rate_hz > 0:
+        n_events = rng.poisson(plan.sporadic_laser_rate_hz * opt.duration_s)
+        for i in rng.integers(0, t_ns.size, n_events):
+            if busy[max(i - 1, 0):i + 2].any():
+                continue
+            j = int(rng.integers(0, 3))
+            d[i, j] = np.nan  # flagged invalid by the sensor: null in JSON
+            faults.append(Fault(k, "laser", f"d{j + 1}", int(t_ns[i]), int(t_ns[i]), "invalid"))
+    return t_ns, {f"d{j + 1}": d[:, j] for j in range(3)}
+
+
+def write_simulation(out_dir: str | Path, sim: SimulatedFlight, cfg: AircraftConfig, *,
+                     encoding: str = "json", overwrite: bool = False,
+                     segment_s: float = 10.0) -> Path:
+    """Write the five simulator files into ``out_dir`` atomically.
+
+    Returns
+    -------
+    Path
+        The output folder.
+    """
+    from ..flightlog.writer import FlightWriter
+
+    with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
+        with FlightWriter(tmp / "flight.mcap", encoding=encoding,
+                          metadata=sim.metadata) as w:
+            t0 = sim.options.t_start_ns
+            step = int(segment_s * 1e9)
+            t_end = max(int(t[-1]) for t, _ in sim.series.values()) + 1
+            for a in range(t0, t_end, step):
+                seg = {}
+                for topic, (t, fields) in sim.series.items():
+                    i0, i1 = np.searchsorted(t, [a, a + step])
+                    if i1 > i0:
+                        seg[topic] = (t[i0:i1], {f: v[i0:i1] for f, v in fields.items()})
+                w.write_segment(seg)
+        hangar_rig.write_hangar_csv(sim.hangar, tmp / "hangar.csv")
+        (tmp / "aircraft.toml").write_text(to_toml(cfg))
+        sim.truth.to_parquet(tmp / "truth.parquet", index=False)
+        (tmp / "truth.json").write_bytes(orjson.dumps(sim.truth_summary(),
+                                                      option=orjson.OPT_INDENT_2))
+    log.info("simulated %s flight written to %s", sim.options.scenario, out_dir)
+    return Path(out_dir)

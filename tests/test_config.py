@@ -1,0 +1,113 @@
+"""Aircraft configuration (ICD section 5): loading, overrides, and every error naming its key."""
+
+from __future__ import annotations
+
+import pytest
+
+from rascal_reduce.config import load_config, parse_config, shipped_config_path, to_toml
+from rascal_reduce.errors import ConfigError
+
+BASE = """
+[rotor]
+blades = 4
+radius_m = 8.178
+hinge_offset_m = 0.381
+nominal_speed_rad_s = 27.0
+
+[accelerometers]
+r_f1_m = 0.75
+r_f2_m = 1.05
+r_l1_m = 0.75
+r_l2_m = 1.05
+range_m_s2 = 500.0
+
+[lasers]
+laser_min_m = 0.03
+laser_max_m = 0.25
+"""
+
+
+def write(tmp_path, text):
+    p = tmp_path / "aircraft.toml"
+    p.write_text(text)
+    return p
+
+
+def test_shipped_config_is_the_uh60():
+    # Reference values: UH-60A, 4 blades, R = 26.83 ft, e = 1.25 ft, 258 rpm.
+    cfg = load_config(shipped_config_path())
+    assert cfg.n_blades == 4
+    assert cfg.rotor.radius_m == pytest.approx(8.178)
+    assert cfg.rotor.hinge_offset_m == pytest.approx(0.381)
+    assert cfg.rotor.nominal_speed_rad_s == pytest.approx(27.0)
+    a = cfg.accelerometers
+    assert a.r_f2_m - a.r_f1_m == pytest.approx(0.3048, abs=0.01)  # one foot apart
+    assert len(cfg.sha256) == 64
+
+
+def test_per_blade_override_merges_over_defaults(tmp_path):
+    cfg = load_config(write(tmp_path, BASE + "\n[blade.2.accelerometers]\nr_f2_m = 1.10\n"))
+    assert cfg.accel_for(2).r_f2_m == 1.10
+    assert cfg.accel_for(2).r_f1_m == 0.75
+    assert cfg.accel_for(1).r_f2_m == 1.05
+
+
+def test_round_trip_through_toml(tmp_path):
+    cfg = load_config(write(tmp_path, BASE + "\n[blade.3.accelerometers]\nrange_m_s2 = 250.0\n"))
+    again = load_config(write(tmp_path, to_toml(cfg)))
+    assert again.rotor == cfg.rotor
+    assert again.accelerometers == cfg.accelerometers
+    assert dict(again.blade_accelerometers) == dict(cfg.blade_accelerometers)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (("blades = 4", "blades = 4\ncolour = 'red'"), "unknown key 'rotor.colour'"),
+        (("[lasers]", "[laser]"), "unknown key 'laser'"),
+        (("hinge_offset_m = 0.381", "hinge_offset_m = 0.0"), "rotor.hinge_offset_m"),
+        (("hinge_offset_m = 0.381", "hinge_offset_m = -0.1"), "0 < e"),
+        (("r_f1_m = 0.75", "r_f1_m = 0.30"), "'accelerometers.r_f1_m' = 0.3 m must lie between"),
+        (("r_f1_m = 0.75", "r_f1_m = 1.20"), "'accelerometers.r_f1_m' = 1.2 m must be less than"),
+        (("blades = 4", "blades = 2"), "'rotor.blades' = 2"),
+        (("blades = 4", "blades = 4.5"), "'rotor.blades' must be an integer"),
+        (("radius_m = 8.178", "radius_m = 'big'"), "'rotor.radius_m' must be a number"),
+        (("radius_m = 8.178\n", ""), "missing key 'rotor.radius_m'"),
+        (("laser_max_m = 0.25", "laser_max_m = 0.01"), "'lasers.laser_min_m' = 0.03"),
+        (("range_m_s2 = 500.0", "range_m_s2 = 0"), "range_m_s2"),
+    ],
+)
+def test_bad_configuration_names_the_key(tmp_path, edit, message):
+    old, new = edit
+    assert old in BASE
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(".", r"\.")):
+        load_config(write(tmp_path, BASE.replace(old, new, 1)))
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ("\n[blade.5.accelerometers]\nr_f1_m = 0.8\n", "'blade.5'"),
+        ("\n[blade.2.lasers]\nlaser_min_m = 0.01\n", "'blade.2.lasers'"),
+        ("\n[blade.2.accelerometers]\nr_f2_m = 0.70\n", "'blade.2.accelerometers.r_f1_m'"),
+        ("\n[blade.2.accelerometers]\ngain = 1.0\n", "'blade.2.accelerometers.gain'"),
+    ],
+)
+def test_bad_override_names_the_key(tmp_path, extra, message):
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
+        load_config(write(tmp_path, BASE + extra))
+
+
+def test_unreadable_and_non_toml_files_name_the_path(tmp_path):
+    with pytest.raises(ConfigError, match="missing.toml"):
+        load_config(tmp_path / "missing.toml")
+    with pytest.raises(ConfigError, match="is a directory"):
+        load_config(tmp_path)
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(write(tmp_path, "[rotor\nblades = 4"))
+
+
+def test_config_is_frozen():
+    cfg = parse_config(__import__("tomllib").loads(BASE))
+    with pytest.raises(AttributeError):
+        cfg.rotor.blades = 5  # type: ignore[misc]

@@ -1,0 +1,158 @@
+"""The simulator end to end: files, truth, sensor errors, faults, and both encodings.
+
+Oracles: the truth (the simulator's own exact motion), the closed-form accelerometer model
+(an implementation independent of the one the simulator uses), the ICD, and the plain
+``mcap`` reader with the schemas embedded in the file.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import orjson
+import pandas as pd
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from rascal_reduce.accel_model import BladeMotion, specific_force_small_angle
+from rascal_reduce.cli import main
+from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
+
+CFG = load_config(shipped_config_path())
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return simulate_flight(CFG, SimulationOptions(duration_s=20.0, seed=4, scenario="nominal"))
+
+
+@pytest.fixture(scope="module")
+def faulty():
+    return simulate_flight(CFG, SimulationOptions(duration_s=40.0, seed=5, scenario="faults"))
+
+
+def _truth_motion(truth: pd.DataFrame, k: int) -> BladeMotion:
+    c = {n: truth[f"{n}_{k}"].to_numpy() for n in
+         ("beta", "beta_dot", "beta_ddot", "zeta", "zeta_dot", "zeta_ddot", "theta")}
+    psi_k = truth["psi"].to_numpy() + (k - 1) * np.pi / 2
+    return BladeMotion(omega=truth["omega"].to_numpy(), omega_dot=truth["omega_dot"].to_numpy(),
+                       psi_k=psi_k, **c)
+
+
+def test_scale_factors_are_what_truth_says(nominal):
+    """Regress each recorded channel on the closed-form specific force from the truth."""
+    from rascal_reduce.sim.motion import MotionModel  # noqa: F401  (truth only via the frame)
+
+    truth = nominal.truth
+    sf = nominal.truth_summary()["accelerometers"]
+    assert sorted(float(sf[str(k)]["f1"]["scale_factor"]) for k in range(1, 5))[-1] == 1.30
+    t_ns = truth["t_ns"].to_numpy()
+    for k in range(1, 5):
+        t_acc, fields = nominal.series[f"/blade/{k}/accel"]
+        np.testing.assert_array_equal(t_acc, t_ns)
+        m = _truth_motion(truth, k)
+        hub = np.array([0.0, 0.0, 9.80665])  # the mean hub force; the 1/rev part is small
+        geo = CFG.accel_for(k)
+        for ch, r, axis in (("f1", geo.r_f1_m, "flap"), ("f2", geo.r_f2_m, "flap"),
+                            ("l1", geo.r_l1_m, "lag"), ("l2", geo.r_l2_m, "lag")):
+            model = specific_force_small_angle(m, r, CFG.rotor.hinge_offset_m, hub, axis)
+            A = np.column_stack([model, np.ones_like(model)])
+            slope, _ = np.linalg.lstsq(A, fields[ch], rcond=None)[0]
+            true_k = sf[str(k)][ch]["scale_factor"]
+            tol = 0.01 if axis == "flap" else 0.04  # lag: smaller signal vs elastic content
+            assert slope == pytest.approx(true_k, rel=tol), (k, ch)
+
+
+def test_truth_and_sensor_sanity(nominal):
+    truth = nominal.truth
+    assert truth["t_ns"].dtype == np.int64
+    assert np.all(np.diff(truth["t_ns"].to_numpy()) > 0)
+    for k in range(1, 5):
+        for name in ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot", "zeta_ddot"):
+            assert f"{name}_{k}" in truth
+        t, d = nominal.series[f"/blade/{k}/laser"]
+        assert np.all(np.isfinite(d["d1"]))
+        for f in ("d1", "d2", "d3"):
+            assert CFG.lasers.laser_min_m < d[f].min() and d[f].max() < CFG.lasers.laser_max_m
+    rate = 1e9 / np.median(np.diff(nominal.series["/blade/1/laser"][0]))
+    assert rate == pytest.approx(500.0, rel=1e-3)
+    assert nominal.faults == []
+
+
+def test_faults_scenario_injects_every_kind(faulty):
+    kinds = {(f.sensor, f.kind) for f in faulty.faults}
+    assert {("laser", "stuck"), ("laser", "invalid"), ("accel", "dropout"),
+            ("accel", "saturated")} <= kinds
+    stuck = [f for f in faulty.faults if f.kind == "stuck"]
+    assert len(stuck) == 3
+    assert (stuck[0].end_ns - stuck[0].start_ns) / 1e9 == pytest.approx(10.0, abs=0.01)
+    b = stuck[0].blade
+    t, d = faulty.series[f"/blade/{b}/laser"]
+    span = (t >= stuck[0].start_ns) & (t <= stuck[0].end_ns)
+    assert np.ptp(d["d1"][span]) == 0.0
+    sat = next(f for f in faulty.faults if f.kind == "saturated")
+    t, a = faulty.series[f"/blade/{sat.blade}/accel"]
+    assert np.max(np.abs(a[sat.channel])) == CFG.accel_for(sat.blade).range_m_s2
+    drop = next(f for f in faulty.faults if f.kind == "dropout")
+    t, _ = faulty.series[f"/blade/{drop.blade}/accel"]
+    assert np.max(np.diff(t)) / 1e9 == pytest.approx(2.0, abs=0.01)
+
+
+def test_faults_scenario_needs_thirty_seconds():
+    from rascal_reduce.errors import InputError
+
+    with pytest.raises(InputError, match="at least 30 s"):
+        simulate_flight(CFG, SimulationOptions(duration_s=10.0, scenario="faults"))
+
+
+@pytest.mark.parametrize("encoding", ["json", "protobuf"])
+def test_files_decode_with_an_independent_reader(tmp_path, nominal, encoding):
+    out = write_simulation(tmp_path / "sim", nominal, CFG, encoding=encoding)
+    for name in ("flight.mcap", "hangar.csv", "aircraft.toml", "truth.parquet", "truth.json"):
+        assert (out / name).stat().st_size > 0
+    assert load_config(out / "aircraft.toml").rotor == CFG.rotor
+    hangar = pd.read_csv(out / "hangar.csv")
+    assert list(hangar.columns) == ["blade", "beta_rad", "zeta_rad", "theta_rad",
+                                    "d1_m", "d2_m", "d3_m"]
+    truth_json = json.loads((out / "truth.json").read_text())
+    assert set(truth_json["accelerometers"]) == {"1", "2", "3", "4"}
+    # the plain mcap reader, decoding from the schemas embedded in the file
+    got: dict[str, list] = {}
+    with open(out / "flight.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages() \
+                if encoding == "protobuf" else ((s, c, m, None)
+                                                for s, c, m in reader.iter_messages()):
+            assert message.log_time == message.publish_time
+            if encoding == "json":
+                assert schema.encoding == "jsonschema"
+                block = orjson.loads(message.data)
+                assert block["t0_ns"] == message.log_time
+                got.setdefault(channel.topic, []).append(np.array(block["f1"], float)
+                                                         if "f1" in block else None)
+            else:
+                assert schema.encoding == "protobuf"
+                assert decoded.t0_ns == message.log_time
+                got.setdefault(channel.topic, []).append(np.array(decoded.f1)
+                                                         if hasattr(decoded, "f1") else None)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["rascal.flight"]["flight_id"] == "SIM-nominal-4"
+    f1 = np.concatenate(got["/blade/2/accel"])
+    np.testing.assert_array_equal(f1, nominal.series["/blade/2/accel"][1]["f1"])
+    assert len(got) == 10  # 4 accel + 4 laser + azimuth + hub force
+
+
+def test_cli_simulate_refuses_to_clobber(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert main(["simulate", "--out", str(out), "--duration", "6", "--rate-hz", "263"]) == 0
+    before = (out / "flight.mcap").read_bytes()
+    assert main(["simulate", "--out", str(out), "--duration", "6", "--seed", "9"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not empty" in err[0] and str(out) in err[0]
+    assert (out / "flight.mcap").read_bytes() == before
+    assert main(["simulate", "--out", str(out), "--duration", "6", "--seed", "9",
+                 "--overwrite"]) == 0
+    assert (out / "flight.mcap").read_bytes() != before
