@@ -81,6 +81,79 @@ def hub_force_rotating(hub_force_S: ArrayLike, psi_k_rad: ArrayLike) -> Array:
                      np.broadcast_to(h[..., 2], np.shape(c))], axis=-1)
 
 
+@dataclass(frozen=True)
+class AxisProjections:
+    """The exact reading of a sensor at distance ρ outboard of the hinge is affine in ρ:
+    ``a(ρ) = c0 + ρ · c1`` on each axis (physics.md eq. 2.7 with eqs. 2.2–2.4).
+
+    Attributes
+    ----------
+    flap0, flap1, lag0, lag1 : ndarray, shape (n,)
+        ``c0`` and ``c1`` for the flap axis (+z_B) and the lag axis (−y_B).
+    """
+
+    flap0: Array
+    flap1: Array
+    lag0: Array
+    lag1: Array
+
+    def reading(self, rho_m: float, axis: str) -> Array:
+        """Specific force on ``axis`` for a sensor at ``rho_m = r − e``, m/s²."""
+        if axis == "flap":
+            return self.flap0 + rho_m * self.flap1
+        if axis == "lag":
+            return self.lag0 + rho_m * self.lag1
+        raise ValueError(f"axis must be 'flap' or 'lag', got {axis!r}")
+
+
+def axis_projections(m: BladeMotion, e_m: float, hub_force_S: ArrayLike) -> AxisProjections:
+    """Exact kinematics of one blade, shared by all its sensors (physics.md eqs. 2.1–2.7).
+
+    With ``p = e x_R + ρ u``, ``ṗ = ρ u̇`` and ``p̈ = ρ ü`` (eqs. 2.2–2.3), the
+    rotating-frame acceleration (eq. 2.4) splits into a part independent of ρ and a part
+    proportional to it::
+
+        a = (−Ω² e, Ω̇ e, 0) + ρ (ü + 2 ω × u̇ + ω̇ × u + ω × (ω × u))
+    """
+    cb, sb = np.cos(m.beta), np.sin(m.beta)
+    cz, sz = np.cos(m.zeta), np.sin(m.zeta)
+    ct, st = np.cos(m.theta), np.sin(m.theta)
+    bd, zd, bdd, zdd = m.beta_dot, m.zeta_dot, m.beta_ddot, m.zeta_ddot
+    W, Wd = m.omega, m.omega_dot
+    # u = x_B and its time derivatives from the partials of eq. 2.1 (the z parts of u and
+    # u̇ do not enter eq. 2.4: the rotation is about z)
+    ux, uy = cb * cz, -cb * sz
+    vx = -sb * cz * bd - cb * sz * zd
+    vy = sb * sz * bd - cb * cz * zd
+    bd2, zd2, bzd = bd * bd, zd * zd, bd * zd
+    accx = -cb * cz * (bd2 + zd2) + 2.0 * sb * sz * bzd - sb * cz * bdd - cb * sz * zdd
+    accy = cb * sz * (bd2 + zd2) + 2.0 * sb * cz * bzd + sb * sz * bdd - cb * cz * zdd
+    accz = -sb * bd2 + cb * bdd
+    # per-unit-ρ rotating-frame acceleration (eq. 2.4)
+    W2 = W * W
+    gx = accx - 2.0 * W * vy - Wd * uy - W2 * ux
+    gy = accy + 2.0 * W * vx + Wd * ux - W2 * uy
+    gz = accz
+    # ρ-independent part: the hinge's own centripetal and Euler acceleration, plus the hub
+    h = np.asarray(hub_force_S, float)
+    cp, sp = np.cos(m.psi_k), np.sin(m.psi_k)
+    # h_R = Rz(psi_k)^T h_S                                                  (eq. 2.5)
+    hx = cp * h[..., 0] + sp * h[..., 1]
+    hy = -sp * h[..., 0] + cp * h[..., 1]
+    hz = h[..., 2]
+    f0x = hx - W2 * e_m
+    f0y = hy + Wd * e_m
+    # axes: z_B and −y_B, columns of R_B (eq. 2.7)
+    nFx, nFy, nFz = -st * sz - ct * cz * sb, -st * cz + ct * sz * sb, ct * cb
+    nLx, nLy, nLz = -(ct * sz - st * cz * sb), -(ct * cz + st * sz * sb), -st * cb
+    return AxisProjections(
+        flap0=nFx * f0x + nFy * f0y + nFz * hz,
+        flap1=nFx * gx + nFy * gy + nFz * gz,
+        lag0=nLx * f0x + nLy * f0y + nLz * hz,
+        lag1=nLx * gx + nLy * gy + nLz * gz,
+    )
+
+
 def specific_force_exact(
     m: BladeMotion, r_m: ArrayLike, e_m: float, hub_force_S: ArrayLike, axis: str
 ) -> Array:
@@ -104,52 +177,10 @@ def specific_force_exact(
     a : ndarray, shape (n,)
         Specific force along the sensitive axis, m/s².
     """
-    rho = np.asarray(r_m, float) - e_m
-    cb, sb = np.cos(m.beta), np.sin(m.beta)
-    cz, sz = np.cos(m.zeta), np.sin(m.zeta)
-    ct, st = np.cos(m.theta), np.sin(m.theta)
-    bd, zd = m.beta_dot, m.zeta_dot
-    # span axis u = x_B = Rz(-zeta) Ry(-beta) e_x and its partial derivatives   (eq. 2.1)
-    u = np.stack([cb * cz, -cb * sz, sb], -1)
-    u_b = np.stack([-sb * cz, sb * sz, cb], -1)
-    u_z = np.stack([-cb * sz, -cb * cz, np.zeros_like(cb)], -1)
-    u_bb = np.stack([-cb * cz, cb * sz, -sb], -1)
-    u_bz = np.stack([sb * sz, sb * cz, np.zeros_like(cb)], -1)
-    u_zz = np.stack([-cb * cz, cb * sz, np.zeros_like(cb)], -1)
-    # p = e x_R + rho u;  p' = rho (u_b b' + u_z z')                        (eq. 2.2)
-    p = rho[..., None] * u if np.ndim(rho) else rho * u
-    p = p + np.array([e_m, 0.0, 0.0])
-    v = rho_mul(rho, u_b * bd[..., None] + u_z * zd[..., None])
-    # p'' = rho (u_bb b'^2 + 2 u_bz b' z' + u_zz z'^2 + u_b b'' + u_z z'')    (eq. 2.3)
-    acc = rho_mul(
-        rho,
-        u_bb * (bd * bd)[..., None]
-        + 2.0 * u_bz * (bd * zd)[..., None]
-        + u_zz * (zd * zd)[..., None]
-        + u_b * m.beta_ddot[..., None]
-        + u_z * m.zeta_ddot[..., None],
-    )
-    W, Wd = m.omega, m.omega_dot
-    # a = p'' + 2 w x p' + w' x p + w x (w x p),  w = (0, 0, Omega)          (eq. 2.4)
-    ax = acc[..., 0] - 2.0 * W * v[..., 1] - Wd * p[..., 1] - W * W * p[..., 0]
-    ay = acc[..., 1] + 2.0 * W * v[..., 0] + Wd * p[..., 0] - W * W * p[..., 1]
-    az = acc[..., 2]
-    h = hub_force_rotating(hub_force_S, m.psi_k)
-    # f = h_R + a                                                             (eq. 2.6)
-    f = np.stack([ax, ay, az], -1) + h
-    # sensitive axes: z_B and y_B, columns of R_B = Rz(-zeta) Ry(-beta) Rx(theta)  (eq. 2.7)
-    if axis == "flap":
-        n = np.stack([-st * sz - ct * cz * sb, -st * cz + ct * sz * sb, ct * cb], -1)
-    elif axis == "lag":
-        n = -np.stack([ct * sz - st * cz * sb, ct * cz + st * sz * sb, st * cb], -1)
-    else:
+    if axis not in ("flap", "lag"):
         raise ValueError(f"axis must be 'flap' or 'lag', got {axis!r}")
-    return np.einsum("...i,...i->...", n, f)
-
-
-def rho_mul(rho: Array, vec: Array) -> Array:
-    """``rho * vec`` for a scalar or per-sample ``rho`` against vectors of shape (..., 3)."""
-    return rho[..., None] * vec if np.ndim(rho) else rho * vec
+    rho = np.asarray(r_m, float) - e_m
+    return axis_projections(m, e_m, hub_force_S).reading(rho, axis)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 from . import __version__
@@ -183,6 +182,8 @@ def read_hangar_csv(path: str | Path) -> HangarData:
     except OSError as exc:
         raise CalibrationError(f"{p}: cannot read hangar data ({exc.strerror})") from None
     import io
+
+    import pandas as pd  # only here: the reduction itself never needs pandas
 
     try:
         df = pd.read_csv(io.BytesIO(raw), dtype=str, skipinitialspace=True)

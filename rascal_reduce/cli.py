@@ -13,15 +13,22 @@ traceback of an unexpected error.
 
 from __future__ import annotations
 
-import logging
-import signal
-import sys
-from pathlib import Path
+import os
 
-import click
+# One BLAS thread: the reduction parallelises itself (blades in threads, flights in
+# processes), and a threaded BLAS on tall-by-3 products only burns the other core.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from . import __version__
-from .errors import InputError, RascalError
+import logging  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import click  # noqa: E402
+
+from . import __version__  # noqa: E402
+from .errors import InputError, RascalError  # noqa: E402
 
 log = logging.getLogger("rascal_reduce")
 
@@ -122,6 +129,43 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
     write_simulation(out_dir, sim, cfg, encoding=encoding, overwrite=overwrite)
     click.echo(f"simulated {scenario} flight ({duration_s:g} s, seed {seed}, {encoding}) "
                f"written to {out_dir}/")
+
+
+@cli.command()
+@click.argument("flight", callback=_existing_file)
+@click.option("--config", "config_path", callback=_existing_file, default=None,
+              help="Aircraft TOML (default: calibrations/rascal-uh60.toml).")
+@click.option("--calibration", "cal_path", callback=_existing_file, default=None,
+              help="Laser calibration TOML (default: calibrations/rascal-uh60-lasers.toml).")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+              help="Output folder (default: reduced/<flight stem>/).")
+@click.option("--mode", default="offline", show_default=True,
+              type=click.Choice(["offline", "causal"]),
+              help="offline: zero-phase prefilter, filter and smoother; causal: the paper's "
+                   "causal prefilter and the forward filter only.")
+@click.option("--prefilter-order", type=click.IntRange(1, 12), default=None,
+              help="Butterworth order (default: 8 offline, 6 causal).")
+@click.option("--prefilter-cutoff-hz", type=click.FloatRange(0.5, None), default=None,
+              help="Butterworth corner, Hz (default: 2.4/rev offline, 12 Hz causal).")
+@click.option("--blade", "figure_blade", type=click.IntRange(1, None), default=1,
+              show_default=True, help="Blade of the figure-4 comparison plot.")
+@click.option("--no-plots", is_flag=True, help="Do not draw plots.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
+def run(flight: Path, config_path: Path | None, cal_path: Path | None, out_dir: Path | None,
+        mode: str, prefilter_order: int | None, prefilter_cutoff_hz: float | None,
+        figure_blade: int, no_plots: bool, overwrite: bool) -> None:
+    """Reduce a flight: blade states, the tip-path plane, a summary and the figure-4 plot."""
+    from .pipeline import run_flight
+
+    out = out_dir or Path("reduced") / flight.stem
+    result = run_flight(flight, out, config_path=config_path, calibration_path=cal_path,
+                        mode=mode, prefilter_order=prefilter_order,
+                        prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade,
+                        plots=not no_plots, overwrite=overwrite)
+    click.echo(f"reduced {flight} ({result.duration_s:.1f} s, {result.n_blades} blades, "
+               f"{mode}) into {out}/")
+    if result.plots:
+        click.echo(f"plots: {', '.join(str(out / p) for p in result.plots)}")
 
 
 @cli.group()

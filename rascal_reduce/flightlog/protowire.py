@@ -509,6 +509,7 @@ def _lockstep_fields(
         p = pos[act]
         lim = ends[act]
         tag, tag_n, ok = _varints_at(u8, p, lim)
+        ok &= (tag_n <= 5) & (tag < np.uint64(1 << 32))  # a tag is a 32-bit varint
         p = p + tag_n
         field = (tag >> np.uint64(3)).astype(np.int64)
         wt = (tag & np.uint64(7)).astype(np.int64)

@@ -1,0 +1,340 @@
+"""Steady-state Kalman filter and Rauch–Tung–Striebel smoother as LTI filters.
+
+``docs/estimation.md`` §5 gives the derivation. Each decoupled block is the seed paper's
+eq. 2 for one axis, a triple integrator driven by white jerk:
+
+    x = [α, α̇, α̈],   x_{k+1} = F x_k + w_k,   z_k = H x_k + v_k              (est. 5.1)
+
+The model is time-invariant, because ``measurements.py`` moves every time-varying
+coefficient (Ω, θ, hub force) into the measurement transform. The optimal gain is
+therefore the steady-state gain of the discrete algebraic Riccati equation, as in the
+paper, and the filter is an LTI system:
+
+    x_k = A x_{k−1} + K z_k,   A = (I − K H) F                               (est. 5.3)
+
+The RTS smoother with steady-state covariances is LTI too, run backwards in time:
+
+    x^s_k = C x^s_{k+1} + (I − C F) x_k,   C = P F' P⁻¹_pred                   (est. 5.5)
+
+Both recursions are evaluated in modal coordinates (``A = V Λ V⁻¹``): one complex
+first-order ``scipy.signal.lfilter`` per mode, with no Python loop per sample.
+Measurement availability may change along the record (a failed sensor, a dropout). Each
+run of constant availability gets its own steady-state gain, and the state is carried
+across the boundaries: the filter is gain-scheduled.
+
+Index convention (``style.md`` §4): ``F`` maps step k to k+1. ``x[k]`` is the filtered
+estimate after the measurement at step k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import linalg, signal
+
+Array = NDArray[Any]  # float64 arrays; dtype left to numpy
+
+
+def jerk_model(dt_s: float, q: float) -> tuple[Array, Array]:
+    """Exact discretisation of the triple integrator driven by white jerk (est. 5.2).
+
+    Parameters
+    ----------
+    dt_s : float
+        Step, s.
+    q : float
+        Jerk power spectral density, (rad/s³)²/Hz.
+
+    Returns
+    -------
+    F, Q : ndarray, shape (3, 3)
+    """
+    h = dt_s
+    F = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
+    # Q = q ∫ e^{A s} b b' e^{A' s} ds, b = (0, 0, 1)                       (est. 5.2)
+    Q = q * np.array([[h**5 / 20, h**4 / 8, h**3 / 6],
+                      [h**4 / 8, h**3 / 3, h**2 / 2],
+                      [h**3 / 6, h**2 / 2, h]])
+    return F, Q
+
+
+@dataclass(frozen=True)
+class SteadyState:
+    """Steady-state quantities of one (F, Q, H, R).
+
+    Attributes
+    ----------
+    K : ndarray, shape (3, m)
+        Filter gain ``K = P_pred H' S⁻¹`` (not the predictor gain ``F K``).
+    P_pred, P_filt, P_smooth : ndarray, shape (3, 3)
+        A-priori, a-posteriori and smoothed covariances.
+    S : ndarray, shape (m, m)
+        Innovation covariance.
+    C : ndarray, shape (3, 3)
+        RTS gain.
+    A : ndarray, shape (3, 3)
+        Closed-loop filter matrix ``(I − K H) F``.
+    """
+
+    K: Array
+    P_pred: Array
+    P_filt: Array
+    P_smooth: Array
+    S: Array
+    C: Array
+    A: Array
+
+
+def steady_state(F: Array, Q: Array, H: Array, R: Array) -> SteadyState:
+    """Solve the DARE and derive gain, covariances and RTS gain (est. 5.3–5.6)."""
+    n = F.shape[0]
+    if H.shape[0] == 0:  # no measurement: prediction only; covariance grows without bound
+        inf = np.full((n, n), np.inf)
+        return SteadyState(np.zeros((n, 0)), inf, inf, inf, np.zeros((0, 0)), F * 0 + np.eye(n),
+                           F.copy())
+    # P = F P F' − F P H' (H P H' + R)⁻¹ H P F' + Q  (a-priori form)        (est. 5.4)
+    P = linalg.solve_discrete_are(F.T, H.T, Q, R)
+    P = 0.5 * (P + P.T)
+    S = H @ P @ H.T + R
+    # K = P H' S⁻¹                                                           (est. 5.3)
+    K = linalg.solve(S, H @ P, assume_a="pos").T
+    IKH = np.eye(n) - K @ H
+    # Joseph form: P_f = (I − KH) P (I − KH)' + K R K'
+    P_f = IKH @ P @ IKH.T + K @ R @ K.T
+    # C = P_f F' P⁻¹                                                         (est. 5.5)
+    C = linalg.solve(P, F @ P_f, assume_a="pos").T
+    # P_s = P_f + C (P_s − P) C'  ⇒  P_s − C P_s C' = P_f − C P C'            (est. 5.6)
+    P_s = _stein(C, P_f - C @ P @ C.T)
+    return SteadyState(K, P, P_f, 0.5 * (P_s + P_s.T), S, C, IKH @ F)
+
+
+def rows_times(X: Array, M: Array) -> Array:
+    """``X @ M.T`` for tall X (n, a) and small M (b, a), elementwise, without BLAS.
+
+    For a 3×3 M, a threaded BLAS spends more time synchronising its threads than it saves,
+    and competes with the per-blade threads of the reduction.
+    """
+    out = np.empty((X.shape[0], M.shape[0]), dtype=np.result_type(X, M))
+    for j in range(M.shape[0]):
+        acc = X[:, 0] * M[j, 0]
+        for i in range(1, M.shape[1]):
+            acc = acc + X[:, i] * M[j, i]
+        out[:, j] = acc
+    return out
+
+
+def _stein(A: Array, X: Array, max_iter: int = 64) -> Array:
+    """Solve ``P − A P A' = X`` by doubling (Smith's method), for spectral radius < 1.
+
+    ``scipy.linalg.solve_discrete_lyapunov`` works through ``I − A ⊗ A``, which is nearly
+    singular when A has poles near 1 (a smoother at a high sample rate). Doubling sums the
+    series ``Σ A^j X A'^j`` in ``log₂`` steps and stays accurate there.
+    """
+    P = X.copy()
+    Ak = A.copy()
+    for _ in range(max_iter):
+        step = Ak @ P @ Ak.T
+        P = P + step
+        Ak = Ak @ Ak
+        if np.max(np.abs(step)) <= 1e-16 * max(np.max(np.abs(P)), 1e-300):
+            break
+    return P
+
+
+def _modal_recursion(M: Array, u: Array, x0: Array) -> Array:
+    """``x_k = M x_{k−1} + u_k`` for k = 0..n−1, with ``x_{−1} = x0``; u shape (n, 3).
+
+    In modal coordinates ``y = V⁻¹ x`` each mode is a first-order IIR,
+    ``y_k = λ y_{k−1} + w_k``, run by ``scipy.signal.lfilter``. A real mode is filtered in
+    real arithmetic. A complex-conjugate pair is filtered once, because its two modes
+    contribute ``2 Re(v y)`` together.
+    """
+    lam, V = np.linalg.eig(M)
+    if np.linalg.cond(V) > 1e8:  # near-defective: the modal form is ill-conditioned
+        return _scan_recursion(M, u, x0)
+    Vinv = np.linalg.inv(V)
+    y0 = Vinv @ x0
+    x = np.zeros(u.shape, dtype=float)
+    done = np.zeros(lam.size, dtype=bool)
+    for j, lj in enumerate(lam):
+        if done[j]:
+            continue
+        wj = rows_times(u, Vinv[j:j + 1])[:, 0]
+        if abs(lj.imag) < 1e-14 * max(1.0, abs(lj)):
+            yj = signal.lfilter([1.0], [1.0, -lj.real], wj.real,
+                                zi=np.array([lj.real * y0[j].real]))[0]
+            x += np.outer(yj, V[:, j].real)
+            done[j] = True
+        else:
+            # y_k = λ y_{k−1} + w_k, complex; its conjugate mode adds the conjugate
+            yj = signal.lfilter([1.0], [1.0, -lj], wj, zi=np.array([lj * y0[j]]))[0]
+            x += 2.0 * (np.outer(yj.real, V[:, j].real) - np.outer(yj.imag, V[:, j].imag))
+            done[j] = True
+            pair = np.flatnonzero(~done & np.isclose(lam, np.conj(lj)))
+            if pair.size == 0:  # pragma: no cover - eig returns conjugate pairs for real M
+                raise RuntimeError("complex eigenvalue without its conjugate")
+            done[pair[0]] = True
+    return x
+
+
+def _scan_recursion(M: Array, u: Array, x0: Array) -> Array:
+    """The same recursion by a vectorised prefix scan (Hillis–Steele), O(n log n).
+
+    Used when ``M`` is close to defective, where the modal form is ill-conditioned.
+    """
+    y = np.vstack([np.asarray(x0, float)[None, :], u])
+    P = M.copy()
+    d = 1
+    while d < y.shape[0]:
+        # y_k += M^d y_{k−d}: after step j, y_k sums the last 2^j terms
+        y[d:] = y[d:] + y[:-d] @ P.T
+        P = P @ P
+        d *= 2
+    return y[1:]
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """Output of :func:`run_filter`.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n, 3)
+        Filtered (a-posteriori) state.
+    x_pred : ndarray, shape (n, 3)
+        Predicted (a-priori) state ``F x_{k−1}``.
+    innovation : ndarray, shape (n, m)
+        ``z_k − H x_pred,k``; NaN where the measurement was unavailable.
+    segments : list of (start, stop, mask)
+        Runs of constant measurement availability, ``mask`` of shape (m,).
+    """
+
+    x: Array
+    x_pred: Array
+    innovation: Array
+    segments: list[tuple[int, int, tuple[bool, ...]]]
+
+
+@dataclass(frozen=True)
+class SmootherResult:
+    """Output of :func:`rts_smooth`: smoothed state x, shape (n, 3), and its steady-state
+    covariance per sample, shape (n, 3, 3) (``P_smooth`` of each segment's gain)."""
+
+    x: Array
+    P: Array
+
+
+@lru_cache(maxsize=256)
+def _cached_steady_state(key: tuple) -> SteadyState:
+    F, Q, H, R, mask = key[0], key[1], key[2], key[3], key[4]
+    F, Q, H, R = (np.array(a) for a in (F, Q, H, R))
+    sel = np.array(mask, bool)
+    return steady_state(F, Q, H[sel], R[np.ix_(sel, sel)])
+
+
+def _key(F: Array, Q: Array, H: Array, R: Array, mask: tuple[bool, ...]) -> tuple:
+    def t(a: Array) -> tuple:
+        return tuple(map(tuple, np.asarray(a).tolist()))
+
+    return (t(F), t(Q), t(H), t(R), mask)
+
+
+def gains(F: Array, Q: Array, H: Array, R: Array, mask: tuple[bool, ...]) -> SteadyState:
+    """Steady state for the measurement rows selected by ``mask`` (cached)."""
+    return _cached_steady_state(_key(F, Q, H, R, mask))
+
+
+def availability_runs(avail: NDArray[np.bool_]) -> list[tuple[int, int, tuple[bool, ...]]]:
+    """Runs of constant availability: ``[(start, stop, mask), …]`` covering all samples."""
+    n = avail.shape[0]
+    if n == 0:
+        return []
+    change = np.flatnonzero(np.any(avail[1:] != avail[:-1], axis=1)) + 1
+    starts = np.r_[0, change]
+    stops = np.r_[change, n]
+    return [(int(a), int(b), tuple(bool(v) for v in avail[a])) for a, b in zip(starts, stops,
+                                                                               strict=True)]
+
+
+def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array) -> FilterResult:
+    """Gain-scheduled steady-state Kalman filter over measurements ``z`` (est. 5.3).
+
+    Parameters
+    ----------
+    F, Q : ndarray, shape (3, 3)
+    H : ndarray, shape (m, 3)
+    R : ndarray, shape (m, m)
+    z : ndarray, shape (n, m)
+        Measurements; NaN where unavailable at that step.
+    x0 : ndarray, shape (3,)
+        State before the first step (``x_{−1}``).
+    """
+    n = z.shape[0]
+    avail = np.isfinite(z)
+    x = np.empty((n, F.shape[0]))
+    prev = np.asarray(x0, float)
+    runs = availability_runs(avail)
+    for a, b, mask in runs:
+        ss = gains(F, Q, H, R, mask)
+        sel = np.array(mask, bool)
+        zz = z[a:b][:, sel]
+        # x_k = (I − K H) F x_{k−1} + K z_k                                   (est. 5.3)
+        x[a:b] = _modal_recursion(ss.A, rows_times(zz, ss.K), prev)
+        prev = x[b - 1]
+    x_pred = np.empty_like(x)
+    x_pred[0] = F @ np.asarray(x0, float)
+    x_pred[1:] = rows_times(x[:-1], F)
+    innov = z - rows_times(x_pred, H)
+    return FilterResult(x, x_pred, innov, runs)
+
+
+def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> SmootherResult:
+    """Steady-state RTS smoother over a filter result (est. 5.5), run backwards.
+
+    ``x^s_{n−1} = x_{n−1}``; then for k = n−2 … 0,
+    ``x^s_k = C_k x^s_{k+1} + (I − C_k F) x_k`` with the steady-state C of the run holding
+    step k. In a run without any measurement, ``C = F⁻¹``: the state is carried back from
+    the far side of the gap.
+    """
+    n = fr.x.shape[0]
+    xs = np.empty_like(fr.x)
+    Ps = np.empty((n, 3, 3))
+    xs[n - 1] = fr.x[n - 1]
+    nxt = xs[n - 1]
+    I3 = np.eye(3)
+    for a, b, mask in reversed(fr.segments):
+        ss = gains(F, Q, H, R, mask)
+        Ps[a:b] = ss.P_smooth
+        C = ss.C if any(mask) else np.linalg.inv(F)
+        hi = b if b < n else n - 1
+        if hi > a:
+            # x^s_k = C x^s_{k+1} + (I − C F) x_k                             (est. 5.5)
+            u = rows_times(fr.x[a:hi], I3 - C @ F)
+            xs[a:hi] = _modal_recursion(C, u[::-1], nxt)[::-1]
+        nxt = xs[a]
+    return SmootherResult(xs, Ps)
+
+
+def log_likelihood(fr: FilterResult, F: Array, Q: Array, H: Array, R: Array,
+                   skip: int = 0) -> float:
+    """Innovation log-likelihood ``−½ Σ (eᵀ S⁻¹ e + log det S + m log 2π)`` (est. 6.2)."""
+    total = 0.0
+    for a, b, mask in fr.segments:
+        if not any(mask):
+            continue
+        a = max(a, skip)
+        if a >= b:
+            continue
+        ss = gains(F, Q, H, R, mask)
+        sel = np.array(mask, bool)
+        e = fr.innovation[a:b][:, sel]
+        Sinv = np.linalg.inv(ss.S)
+        m = int(sel.sum())
+        quad = np.einsum("ki,ij,kj->k", e, Sinv, e)
+        total += -0.5 * float(np.sum(quad) + (b - a) * (np.linalg.slogdet(ss.S)[1]
+                                                         + m * np.log(2 * np.pi)))
+    return total

@@ -1,0 +1,146 @@
+"""Multi-blade coordinates: the tip-path plane (ICD section 6; ``docs/estimation.md`` §7).
+
+ICD section 6 defines
+
+    β_k = β_0 + β_1c cos ψ_k + β_1s sin ψ_k + β_d (−1)^(k−1)                    (mbc. 1)
+
+and the same for lag. With N = 4 healthy blades, (mbc. 1) is square and the transform is
+exact:
+
+    β_0 = (1/N) Σ β_k,   β_1c = (2/N) Σ β_k cos ψ_k,   β_1s = (2/N) Σ β_k sin ψ_k,
+    β_d = (1/N) Σ β_k (−1)^(k−1)                                              (mbc. 2)
+
+With other sets of blades, (mbc. 1) is solved by least squares per sample, over the
+blades that are healthy at that instant. Three blades suffice for (β_0, β_1c, β_1s).
+Rates are the time derivatives of (mbc. 1), with ψ̇_k = Ω:
+
+    β̇_k = β̇_0 + (β̇_1c + Ω β_1s) cos ψ_k + (β̇_1s − Ω β_1c) sin ψ_k + β̇_d (−1)^(k−1)   (mbc. 3)
+
+Solving (mbc. 1) for the rates gives each coefficient's rate from the blades' rates.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[Any]  # float64 arrays; dtype left to numpy
+
+
+def basis(psi_k: Array, with_d: bool) -> Array:
+    """Rows of (mbc. 1) per sample and blade: shape (n, N, 3 or 4)."""
+    N = psi_k.shape[1]
+    cols = [np.ones_like(psi_k), np.cos(psi_k), np.sin(psi_k)]
+    if with_d:
+        sign = (-1.0) ** np.arange(N)
+        cols.append(np.broadcast_to(sign, psi_k.shape))
+    return np.stack(cols, axis=-1)
+
+
+def fit_coefficients(values: Array, psi_k: Array, used: NDArray[np.bool_] | None = None,
+                     weights: Array | None = None,
+                     trig: tuple[Array, Array] | None = None) -> tuple[Array, NDArray[np.int64]]:
+    """Per-sample (weighted) least squares for (·_0, ·_1c, ·_1s, ·_d).
+
+    Parameters
+    ----------
+    values : ndarray, shape (n, N)
+        Per-blade angles (or rates); NaN marks a blade that is not usable.
+    psi_k : ndarray, shape (n, N)
+        Blade azimuths.
+    used : ndarray of bool, shape (n, N), optional
+        Blades allowed at each sample (default: the finite ones).
+    weights : ndarray, shape (n, N), optional
+        Inverse variances; default 1.
+    trig : (cos ψ_k, sin ψ_k), optional
+        Precomputed, to share between calls.
+
+    Returns
+    -------
+    coef : ndarray, shape (n, 4)
+        ``(·_0, ·_1c, ·_1s, ·_d)``. ``·_d`` is NaN unless all N = 4 blades are used. All
+        are NaN with fewer than 3 blades.
+    blades_used : ndarray of int64, shape (n,)
+        Bitmask, bit k−1 set when blade k was used.
+    """
+    n, N = values.shape
+    ok = np.isfinite(values) & np.isfinite(psi_k)
+    if used is not None:
+        ok &= used
+    # small-axis reductions column by column: numpy is slow reducing an axis of length 4
+    count = np.zeros(n, dtype=np.int64)
+    mask = np.zeros(n, dtype=np.int64)
+    for k in range(N):
+        count += ok[:, k]
+        mask |= ok[:, k].astype(np.int64) << k
+    coef = np.full((n, 4), np.nan)
+    with_d = N == 4
+    if with_d:
+        # all four blades: (mbc. 1) is square, and (mbc. 2) is its exact inverse
+        full = count == 4
+        sel: Any = slice(None) if full.all() else full
+        cos_k, sin_k = trig if trig is not None else (np.cos(psi_k), np.sin(psi_k))
+        c0 = c1 = c2 = c3 = 0.0
+        for k in range(4):
+            v = values[sel, k]
+            c0 = c0 + v
+            c1 = c1 + v * cos_k[sel, k]
+            c2 = c2 + v * sin_k[sel, k]
+            c3 = c3 + (v if k % 2 == 0 else -v)
+        coef[sel, 0] = 0.25 * c0
+        coef[sel, 1] = 0.5 * c1
+        coef[sel, 2] = 0.5 * c2
+        coef[sel, 3] = 0.25 * c3
+        part = count == 3
+    else:
+        part = count >= 3
+    if part.any():
+        # (weighted) least squares for (·_0, ·_1c, ·_1s) over the healthy blades
+        idx = np.flatnonzero(part)
+        w = np.ones((idx.size, N)) if weights is None else np.nan_to_num(weights[idx])
+        w = np.where(ok[idx], w, 0.0)
+        A = basis(np.nan_to_num(psi_k[idx]), False)  # (m, N, 3)
+        Aw = A * w[..., None]
+        normal = np.einsum("mki,mkj->mij", Aw, A)
+        rhs = np.einsum("mki,mk->mi", Aw, np.where(ok[idx], values[idx], 0.0))
+        coef[idx, :3] = np.linalg.solve(normal, rhs[..., None])[..., 0]
+    return coef, np.where(count >= 3, mask, 0)
+
+
+def tpp_from_blades(beta: Array, zeta: Array, beta_dot: Array, zeta_dot: Array,
+                    psi_k: Array, omega: Array, used: NDArray[np.bool_] | None = None,
+                    weights: dict[str, Array] | None = None) -> dict[str, Array]:
+    """``tpp.parquet`` columns (ICD section 6) from per-blade estimates, shape (n, N) each.
+
+    Returns
+    -------
+    dict
+        ``beta_0, beta_1c, beta_1s, beta_d, zeta_0, …, zeta_d``, their ``*_dot`` rates, and
+        ``blades_used`` (bitmask, int64).
+    """
+    out: dict[str, Array] = {}
+    wts = weights or {}
+    mask_all = None
+    trig = (np.cos(psi_k), np.sin(psi_k))
+    for name, ang, rate in (("beta", beta, beta_dot), ("zeta", zeta, zeta_dot)):
+        c, mask = fit_coefficients(ang, psi_k, used, wts.get(name), trig)
+        cr, _ = fit_coefficients(rate, psi_k, used, wts.get(name), trig)
+        # (mbc. 3): the fit of the rates gives (ẋ_0, ẋ_1c + Ω x_1s, ẋ_1s − Ω x_1c, ẋ_d)
+        d0, dd = cr[:, 0], cr[:, 3]
+        d1c, d1s = cr[:, 1] - omega * c[:, 2], cr[:, 2] + omega * c[:, 1]
+        for j, suffix in enumerate(("0", "1c", "1s", "d")):
+            out[f"{name}_{suffix}"] = c[:, j]
+        for suffix, v in (("0", d0), ("1c", d1c), ("1s", d1s), ("d", dd)):
+            out[f"{name}_{suffix}_dot"] = v
+        mask_all = mask if mask_all is None else mask_all & mask
+    out["blades_used"] = mask_all if mask_all is not None else np.zeros(beta.shape[0], np.int64)
+    return out
+
+
+def blades_from_tpp(coef: Array, psi_k: Array) -> Array:
+    """Inverse of (mbc. 1): per-blade values from ``(·_0, ·_1c, ·_1s, ·_d)``, shape (n, N)."""
+    A = basis(psi_k, coef.shape[1] == 4 and psi_k.shape[1] == 4)
+    c = np.where(np.isfinite(coef), coef, 0.0)[:, : A.shape[-1]]
+    return np.einsum("nkp,np->nk", A, c)

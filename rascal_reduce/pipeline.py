@@ -1,0 +1,61 @@
+"""One flight, end to end: read, reduce, write. The library call behind ``rascal-reduce run``
+(and, later, each task of a batch)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .calibration import load_calibration, require_blades, shipped_calibration_path
+from .config import load_config, shipped_config_path
+from .flightlog.reader import read_flight
+from .outputs import check_output_dir
+from .products import reduce_to_folder
+from .reduce import ReduceOptions
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What :func:`run_flight` did."""
+
+    out_dir: Path
+    duration_s: float
+    n_blades: int
+    truncated: bool
+    plots: tuple[str, ...]
+
+
+def run_flight(flight_path: str | Path, out_dir: str | Path, *,
+               config_path: str | Path | None = None,
+               calibration_path: str | Path | None = None, mode: str = "offline",
+               prefilter_order: int | None = None, prefilter_cutoff_hz: float | None = None,
+               figure_blade: int = 1, plots: bool = True, overwrite: bool = False) -> RunResult:
+    """Reduce ``flight_path`` into ``out_dir`` (ICD section 6), atomically.
+
+    Inputs are checked before any work: an existing non-empty ``out_dir`` without
+    ``overwrite``, the configuration, the calibration and its blades.
+    """
+    out = Path(out_dir)
+    check_output_dir(out, overwrite)
+    cfg = load_config(config_path or shipped_config_path())
+    cal = load_calibration(calibration_path or shipped_calibration_path())
+    require_blades(cal, cfg.n_blades)
+    t0 = time.perf_counter()
+    flight = read_flight(flight_path)
+    t1 = time.perf_counter()
+    log.info("read %s in %.2f s", flight_path, t1 - t0)
+    if flight.truncated:
+        log.warning("%s: truncated recording, reduced up to %s ns (the last good sample)",
+                    flight_path, flight.recovered_until_ns)
+    opts = ReduceOptions(mode=mode, prefilter_order=prefilter_order,
+                         prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade)
+    _, r, files = reduce_to_folder(out, flight, cfg, cal, opts, overwrite=overwrite, plots=plots)
+    log.info("reduced and wrote %s in %.2f s", out, time.perf_counter() - t1)
+    del flight
+    return RunResult(out, float(r.input_facts["duration_s"]), cfg.n_blades,
+                     bool(r.input_facts["truncated"]),
+                     tuple(f for f in files if f.startswith("plots/")))

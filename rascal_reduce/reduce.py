@@ -1,0 +1,802 @@
+"""The reduction pipeline: a decoded flight in, blade states and the tip-path plane out.
+
+Pure: arrays and frozen dataclasses in, named results out. Results arrive chunk by chunk
+at a *sink*, which may collect them (the default) or write them out (``products.py``). The
+stages and the documents that derive them:
+
+1. time base and alignment        ``align.py``          estimation.md §1
+2. rotor ψ, Ω, Ω̇                  ``rotor.py``          estimation.md §2
+3. lasers → β, ζ, θ               ``calibration.py``    calibration.md
+4. prefilter                      ``prefilter.py``      estimation.md §3
+5. accelerometer errors           ``accel_errors.py``   estimation.md §3
+6. pseudo-measurements (eq. 2.11) ``measurements.py``   estimation.md §4
+7. filter and smoother            ``kalman.py``         estimation.md §5
+8. noise from the data            ``noise.py``          estimation.md §6
+9. multi-blade coordinates        ``mbc.py``            estimation.md §7
+
+**Chunks** (estimation.md §8). The flight is processed in time chunks, each with margins
+either side: a one-minute core with two seconds each side. Pass A gathers the
+scale-factor evidence from every chunk. Pass B runs the filter forwards, carrying its
+state exactly from chunk to chunk, and the smoother backwards from the end of each
+chunk's margin. The prefilter transients and the smoother's start-up die out within the
+margins (both decay to below 1e-15 in 2 s). The results therefore match a whole-flight
+pass, and memory is bounded by the chunk, not by the flight.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from . import calibration as cal_mod
+from . import kalman, mbc, noise
+from . import prefilter as pf_mod
+from .accel_errors import AccelErrorEstimate, fit_scale_and_bias
+from .accel_model import G_M_S2, BladeMotion
+from .align import MAX_GAP_PERIODS, interp_gapped, nominal_period_ns, uniform_time_base
+from .calibration import Calibration
+from .config import AircraftConfig
+from .errors import CalibrationError, InputError
+from .flightlog import schemas
+from .flightlog.reader import Flight, TopicData
+from .frames import blade_azimuth
+from .measurements import (
+    CHANNELS,
+    _pair_transform,
+    derotated,
+    predicted_readings,
+    pseudo_measurements,
+)
+from .rotor import RotorState, RotorTrack, rotor_track
+
+Array = NDArray[Any]  # float64 arrays; dtype left to numpy
+log = logging.getLogger(__name__)
+
+#: zero-phase smoothing of the laser angles before differentiation: far above the rigid
+#: content (≤ 2/rev), it removes only noise
+LASER_SMOOTH_HZ = 30.0
+#: the offline prefilter's default corner, per rev, and order
+OFFLINE_CUTOFF_PER_REV, OFFLINE_ORDER = 2.4, 8
+#: measurement rows of a block: (pseudo α, pseudo α̈, laser α)
+H_BLOCK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+#: log10 bounds of the jerk spectral density search, (rad/s³)²/Hz
+Q_LOG10_BOUNDS = (0.0, 9.0)
+AXES = ("flap", "lag")
+OUT_COLUMNS = ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot", "zeta_ddot")
+
+
+@dataclass(frozen=True)
+class ReduceOptions:
+    """Options of a reduction (``rascal-reduce run``)."""
+
+    mode: str = "offline"
+    prefilter_order: int | None = None
+    prefilter_cutoff_hz: float | None = None
+    q_window_s: float = 15.0
+    figure_blade: int = 1
+    chunk_s: float = 60.0
+    margin_s: float = 2.0
+    baseline: bool = False  # also run the laser-only smoother (for accuracy tables)
+    threads: int = 0  # blades reduced in parallel threads; 0 = one per CPU, at most 4
+
+
+@dataclass(frozen=True)
+class ChunkResult:
+    """Estimates over one chunk's core rows of the time base.
+
+    Attributes
+    ----------
+    start : int
+        Index of the first row in the whole time base.
+    t_ns : ndarray of int64, shape (m,)
+    psi_rad, omega_rad_s : ndarray, shape (m,)
+        Azimuth of blade 1 (unwrapped) and rotor speed.
+    blades : dict of int to dict of str to ndarray
+        Per blade, ``OUT_COLUMNS`` (best estimates) plus ``laser_beta``, ``laser_zeta``
+        and, with ``baseline``, ``laser_only_beta`` … (shape (m,) each).
+    tpp : dict of str to ndarray
+        ``mbc.tpp_from_blades`` columns.
+    """
+
+    start: int
+    t_ns: NDArray[np.int64]
+    psi_rad: Array
+    omega_rad_s: Array
+    blades: dict[int, dict[str, Array]]
+    tpp: dict[str, Array]
+
+
+@dataclass(frozen=True)
+class Figure4:
+    """Data of the seed paper's figure 4 for one blade: laser flap, causal filter, smoother."""
+
+    blade: int
+    t_ns: NDArray[np.int64]
+    laser: Array
+    causal: Array
+    smooth: Array
+    delay_ms: float
+    omega_rad_s: float = 27.0
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """The result of :func:`reduce_flight`, apart from the chunked time histories.
+
+    Attributes
+    ----------
+    n_samples, t_start_ns, t_end_ns : int
+        The time base.
+    accel_errors : dict of blade to dict of channel to AccelErrorEstimate
+    sigma : dict of blade to dict of str to float
+        Steady-state smoothed 1-σ with every measurement present (rad, rad/s, rad/s²).
+    laser_counts : dict of blade to dict of str to int
+    noise, prefilter, input_facts : dict
+        For ``summary.json``.
+    faults : list of dict
+        ICD section-6 fault records.
+    figure4 : Figure4 or None
+    causal_delay_ms : float
+        Median over blades of the causal filter's delay against the lasers.
+    chunks : list of ChunkResult
+        Present when the default (collecting) sink was used.
+    """
+
+    n_samples: int
+    t_start_ns: int
+    t_end_ns: int
+    accel_errors: dict[int, dict[str, AccelErrorEstimate]]
+    sigma: dict[int, dict[str, float]]
+    laser_counts: dict[int, dict[str, int]]
+    noise: dict[str, Any]
+    faults: list[dict[str, Any]]
+    input_facts: dict[str, Any]
+    figure4: Figure4 | None
+    causal_delay_ms: float
+    prefilter: dict[str, Any]
+    warnings: list[str] = field(default_factory=list)
+    chunks: list[ChunkResult] = field(default_factory=list)
+
+    def column(self, name: str) -> Array:
+        """A whole-flight column from the collected chunks: ``t_ns``, ``psi_rad``,
+        ``omega_rad_s``, ``beta_2`` (blade columns as ``{name}_{k}``) or a tpp column."""
+        parts = []
+        for c in self.chunks:
+            if name in ("t_ns", "psi_rad", "omega_rad_s"):
+                parts.append(getattr(c, name))
+            elif name in c.tpp:
+                parts.append(c.tpp[name])
+            else:
+                base, k = name.rsplit("_", 1)
+                parts.append(c.blades[int(k)][base])
+        return np.concatenate(parts) if parts else np.empty(0)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+class _Inline:
+    """A one-thread stand-in for an executor: runs each call in the caller's thread."""
+
+    def map(self, fn, *its):  # noqa: ANN001, ANN201
+        return map(fn, *its)
+
+    def shutdown(self) -> None:
+        pass
+
+
+def _pool(threads: int) -> Any:
+    """Threads for the per-blade stages (numpy and scipy release the GIL in their loops);
+    with one thread, everything runs inline (batch workers, profiling)."""
+    n = threads if threads > 0 else min(4, os.cpu_count() or 1)
+    if n <= 1:
+        return _Inline()
+    return ThreadPoolExecutor(max_workers=n, thread_name_prefix="rascal-blade")
+
+
+def _smooth(x: Array, fs_hz: float, corner_hz: float) -> Array:
+    sos = signal.butter(4, min(corner_hz, 0.4 * fs_hz), fs=fs_hz, output="sos")
+    return pf_mod.apply(pf_mod.Prefilter(sos, "offline", 4, corner_hz, fs_hz), x)
+
+
+def _motion(ang: Array, dt_s: float, rot: RotorState, psi_k: Array, fs_hz: float
+            ) -> BladeMotion:
+    """Laser-derived motion: smoothed β, ζ, θ and their time derivatives."""
+    s = _smooth(ang, fs_hz, LASER_SMOOTH_HZ)
+    d1 = np.gradient(s, dt_s, axis=0)
+    d2 = np.gradient(d1, dt_s, axis=0)
+    return BladeMotion(s[:, 0], d1[:, 0], d2[:, 0], s[:, 1], d1[:, 1], d2[:, 1], s[:, 2],
+                       rot.omega_rad_s, rot.omega_dot_rad_s2, psi_k)
+
+
+def _initial_state(z: Array, dt_s: float) -> Array:
+    """x_{−1} from the first valid measurements: α from the laser (else pseudo), α̈ from the
+    pseudo-measurement, α̇ from a line through the first 20 ms of α."""
+    n = min(z.shape[0], max(int(0.02 / dt_s), 3))
+    a = z[:n, 2] if np.isfinite(z[:n, 2]).sum() >= 3 else z[:n, 0]
+    ok = np.isfinite(a)
+    x0 = np.zeros(3)
+    if ok.sum() >= 2:
+        tt = np.arange(n)[ok] * dt_s
+        slope, icpt = np.polyfit(tt, a[ok], 1)
+        x0[:2] = icpt - slope * dt_s, slope
+    acc = z[:n, 1]
+    if np.isfinite(acc).any():
+        x0[2] = float(np.nanmean(acc))
+    return x0
+
+
+def delay_ms(ref: Array, est: Array, dt_s: float, max_lag_s: float = 0.12) -> float:
+    """Delay of ``est`` behind ``ref`` from the cross-correlation peak, with a parabolic
+    sub-sample refinement (estimation.md §9). Positive: ``est`` lags."""
+    ok = np.isfinite(ref) & np.isfinite(est)
+    if ok.sum() < 1000:
+        return float("nan")
+    a = np.where(ok, ref - np.nanmean(ref[ok]), 0.0)
+    b = np.where(ok, est - np.nanmean(est[ok]), 0.0)
+    L = int(max_lag_s / dt_s)
+    n = a.size
+    lags = np.arange(-L, L + 1)
+    c = np.array([np.dot(a[max(0, -int(k)):n - max(0, int(k))],
+                         b[max(0, int(k)):n - max(0, -int(k))]) for k in lags])
+    i = int(np.argmax(c))
+    frac = 0.0
+    if 0 < i < c.size - 1:
+        den = c[i - 1] - 2 * c[i] + c[i + 1]
+        frac = 0.5 * (c[i - 1] - c[i + 1]) / den if den != 0 else 0.0
+    return float((lags[i] + frac) * dt_s * 1e3)
+
+
+def blades_in_flight(flight: Flight) -> list[int]:
+    """Blade numbers that have an accel or laser topic in the flight."""
+    ks = {schemas.blade_of_topic(t) for t in flight.topics}
+    return sorted(k for k in ks if k is not None)
+
+
+def _window(td: TopicData, t_lo: int, t_hi: int, pad_ns: float) -> slice:
+    """Rows of a topic within ``[t_lo − pad, t_hi + pad]``."""
+    i0, i1 = np.searchsorted(td.t_ns, [t_lo - pad_ns, t_hi + pad_ns], side="left")
+    return slice(int(i0), int(i1) + 1)
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    core: slice  # rows of the time base whose estimates this chunk delivers
+    ext: slice  # rows it computes, margins included
+
+    @property
+    def lo(self) -> int:
+        """Index of the core's first row within the extended rows."""
+        return self.core.start - self.ext.start
+
+
+def _chunks(n: int, length: int, margin: int) -> list[_Chunk]:
+    starts = list(range(0, n, length))
+    if len(starts) > 1 and n - starts[-1] < length // 4:  # no tiny last chunk
+        starts.pop()
+    out = []
+    for i, a in enumerate(starts):
+        b = starts[i + 1] if i + 1 < len(starts) else n
+        out.append(_Chunk(slice(a, b), slice(max(0, a - margin), min(n, b + margin))))
+    return out
+
+
+# --------------------------------------------------------------------------- the context
+
+
+@dataclass
+class _Context:
+    """What every chunk of one reduction needs (mutable only while setting up)."""
+
+    flight: Flight
+    cfg: AircraftConfig
+    cal: Calibration
+    opts: ReduceOptions
+    t_ns: NDArray[np.int64]
+    dt_s: float
+    fs_hz: float
+    rev_hz: float
+    track: RotorTrack
+    pf_off: pf_mod.Prefilter
+    pf_causal: pf_mod.Prefilter
+    hub: TopicData | None
+    faults: list[dict[str, Any]]
+    warnings: list[str]
+    errs: dict[int, dict[str, AccelErrorEstimate]] = field(default_factory=dict)
+    noise_var: dict[int, dict[str, float]] = field(default_factory=dict)
+    laser_var: dict[int, dict[str, float]] = field(default_factory=dict)
+    R: dict[int, dict[str, Array]] = field(default_factory=dict)
+    models: dict[str, tuple[Array, Array]] = field(default_factory=dict)
+    periods: dict[str, float] = field(default_factory=dict)
+    lasers: dict[int, Any] = field(default_factory=dict)
+
+    def period(self, topic: str) -> float:
+        """Nominal sample period of a topic, ns (computed once)."""
+        if topic not in self.periods:
+            self.periods[topic] = nominal_period_ns(self.flight.topics[topic].t_ns)
+        return self.periods[topic]
+
+    def laser_angles(self, k: int) -> Any:
+        """The calibration applied to blade k's whole laser record, once (cal. 1)."""
+        if k not in self.lasers:
+            td = self.flight.topics[schemas.laser_topic(k)]
+            d = np.column_stack([td.fields[f] for f in ("d1", "d2", "d3")])
+            self.lasers[k] = cal_mod.apply_calibration(
+                self.cal.blades[k], d, self.cfg.lasers.laser_min_m, self.cfg.lasers.laser_max_m)
+        return self.lasers[k]
+
+    def shared(self, ch: _Chunk) -> tuple[NDArray[np.int64], RotorState, Array]:
+        """Time base, rotor state and hub specific force over a chunk's extended rows."""
+        t = self.t_ns[ch.ext]
+        rot = self.track.at(t)
+        if self.hub is not None:
+            gap = MAX_GAP_PERIODS * self.period(schemas.HUB_FORCE_TOPIC)
+            w = _window(self.hub, int(t[0]), int(t[-1]), 2 * gap)
+            h = interp_gapped(self.hub.t_ns[w], np.column_stack(
+                [self.hub.fields[f][w] for f in ("fx", "fy", "fz")]), t, gap)
+            h[~np.all(np.isfinite(h), axis=1)] = (0.0, 0.0, G_M_S2)
+        else:
+            h = np.tile([0.0, 0.0, G_M_S2], (t.size, 1))
+        return t, rot, h
+
+    def blade_inputs(self, k: int, ch: _Chunk, t: NDArray[np.int64], rot: RotorState,
+                     count: bool) -> dict[str, Any]:
+        """Laser angles, laser-derived motion and raw accelerometers of blade k on a chunk."""
+        n = t.size
+        lt, at = schemas.laser_topic(k), schemas.accel_topic(k)
+        psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
+        counts = {"laser_samples": 0, "laser_invalid": 0, "laser_outside_envelope": 0}
+        laser_t = laser_ang = None
+        if lt in self.flight.topics:
+            td = self.flight.topics[lt]
+            per = self.period(lt)
+            w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
+            la_all = self.laser_angles(k)
+            laser_t = td.t_ns[w]
+            laser_ang = np.column_stack([la_all.beta[w], la_all.zeta[w], la_all.theta[w]])
+            invalid, outside = la_all.invalid[w], la_all.outside_envelope[w]
+            ang = interp_gapped(laser_t, laser_ang, t, MAX_GAP_PERIODS * per)
+            if count:  # each laser sample is counted by the chunk whose core holds it
+                t0 = self.t_ns[ch.core.start]
+                t1 = self.t_ns[ch.core.stop - 1] if ch.core.stop < self.t_ns.size else np.inf
+                first = ch.core.start == 0
+                inside = ((laser_t >= t0) | first) & ((laser_t < t1) if np.isfinite(t1)
+                                                      else True)
+                counts = {"laser_samples": int(inside.sum()),
+                          "laser_invalid": int((invalid & inside).sum()),
+                          "laser_outside_envelope": int((outside & inside).sum())}
+        else:
+            ang = np.full((n, 3), np.nan)
+        if at in self.flight.topics:
+            td = self.flight.topics[at]
+            per = self.period(at)
+            w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
+            vals = interp_gapped(td.t_ns[w], np.column_stack([td.fields[c][w] for c in CHANNELS]),
+                                 t, MAX_GAP_PERIODS * per)
+            raw = {c: vals[:, j] for j, c in enumerate(CHANNELS)}
+        else:
+            raw = {c: np.full(n, np.nan) for c in CHANNELS}
+        rng_lim = 0.98 * self.cfg.accel_for(k).range_m_s2
+        for c in CHANNELS:  # a saturated reading is not a measurement
+            raw[c] = np.where(np.abs(raw[c]) >= rng_lim, np.nan, raw[c])
+        prior = _motion(ang, self.dt_s, rot, psi_k, self.fs_hz)
+        return {"ang": ang, "prior": prior, "raw": raw, "counts": counts, "psi_k": psi_k,
+                "laser_t": laser_t, "laser_ang": laser_ang}
+
+    def blocks(self, k: int, inp: dict[str, Any], h: Array, pf: pf_mod.Prefilter
+               ) -> dict[str, Array]:
+        """Measurements ``[pseudo α, pseudo α̈, laser α]`` of both axes (est. 4, eq. 2.11)."""
+        geo = self.cfg.accel_for(k)
+        e = self.cfg.rotor.hinge_offset_m
+        corrected = {c: (inp["raw"][c] - self.errs[k][c].bias_m_s2 if np.isfinite(
+            self.errs[k][c].bias_m_s2) else inp["raw"][c]) / _k(self.errs[k][c])
+            for c in CHANNELS}
+        PQ = derotated(corrected, inp["prior"], geo, e, h)
+        pm = pseudo_measurements(PQ, inp["prior"], geo, e, pf)
+        ang = inp["ang"]
+        if pf.mode == "causal":  # keep the sensors time-aligned: the lasers pass it too
+            ang = pf_mod.apply(pf, ang[:, :2])
+        return {"flap": np.column_stack([pm.z_flap, ang[:, 0]]),
+                "lag": np.column_stack([pm.z_lag, ang[:, 1]])}
+
+
+def _k(e: AccelErrorEstimate) -> float:
+    return e.scale_factor if np.isfinite(e.scale_factor) and e.scale_factor > 0.2 else 1.0
+
+
+# --------------------------------------------------------------------------- pipeline
+
+
+def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
+                  opts: ReduceOptions = ReduceOptions(),
+                  sink: Callable[[ChunkResult], None] | None = None) -> Reduction:
+    """Reduce one flight (the stages above).
+
+    Parameters
+    ----------
+    sink : callable, optional
+        Receives each :class:`ChunkResult` in time order. By default the chunks are
+        collected into ``Reduction.chunks``.
+
+    Raises
+    ------
+    InputError
+        ``/rotor/azimuth`` missing; more blades in the flight than in the configuration;
+        no accelerometer topic at all.
+    CalibrationError
+        The calibration lacks one of the configuration's blades.
+    """
+    N = cfg.n_blades
+    faults: list[dict[str, Any]] = []
+    warnings_out: list[str] = []
+    if schemas.AZIMUTH_TOPIC not in flight.topics:
+        raise InputError(f"{flight.path}: topic {schemas.AZIMUTH_TOPIC} is missing; the "
+                         "reduction needs the rotor azimuth")
+    present = blades_in_flight(flight)
+    if present and max(present) > N:
+        raise InputError(f"{flight.path}: the flight has {max(present)} blades but the "
+                         f"configuration {cfg.source} has {N}")
+    missing_cal = [k for k in range(1, N + 1) if k not in cal.blades]
+    if missing_cal:
+        raise CalibrationError(f"{cal.source}: calibration has no blade {missing_cal[0]}, but "
+                               f"the flight has {N} blades")
+    accel_topics = [schemas.accel_topic(k) for k in range(1, N + 1)
+                    if schemas.accel_topic(k) in flight.topics]
+    if not accel_topics:
+        raise InputError(f"{flight.path}: no /blade/k/accel topic; nothing to reduce")
+    if opts.mode not in pf_mod.MODES:
+        raise InputError(f"--mode must be offline or causal, got {opts.mode!r}")
+    for k in range(1, N + 1):
+        for topic, sensor in ((schemas.laser_topic(k), "laser"), (schemas.accel_topic(k), "accel")):
+            if topic not in flight.topics:
+                msg = f"blade {k}: topic {topic} is missing; its {sensor} measurements are absent"
+                log.warning(msg)
+                warnings_out.append(msg)
+                faults.append({"blade": k, "sensor": sensor, "channel": "*",
+                               "start_ns": 0, "end_ns": 0, "kind": "missing_topic"})
+
+    # 1–2. time base and rotor ----------------------------------------------------------
+    az = flight.topics[schemas.AZIMUTH_TOPIC]
+    t_ns = uniform_time_base([flight.topics[t].t_ns for t in accel_topics],
+                             int(az.t_ns[0]), int(az.t_ns[-1]))
+    for f in faults:
+        f["start_ns"], f["end_ns"] = int(t_ns[0]), int(t_ns[-1])
+    n = t_ns.size
+    dt_s = float(np.median(np.diff(t_ns))) * 1e-9
+    fs_hz = 1.0 / dt_s
+    track = rotor_track(az.t_ns, az.fields["psi"], int(t_ns[0]),
+                        max_gap_s=max(0.05, 10 * MAX_GAP_PERIODS * nominal_period_ns(az.t_ns)
+                                      * 1e-9))
+    rev_hz = track.omega_bar / (2 * np.pi)
+
+    # 4. prefilters ------------------------------------------------------------------------
+    def pick(mode: str, value, default):
+        return value if (value and opts.mode == mode) else default
+
+    pf_off = pf_mod.design("offline", fs_hz, pick("offline", opts.prefilter_order, OFFLINE_ORDER),
+                           pick("offline", opts.prefilter_cutoff_hz,
+                                OFFLINE_CUTOFF_PER_REV * rev_hz))
+    pf_causal = pf_mod.design("causal", fs_hz,
+                              pick("causal", opts.prefilter_order, pf_mod.PAPER_ORDER),
+                              pick("causal", opts.prefilter_cutoff_hz, pf_mod.PAPER_CUTOFF_HZ))
+    hub = flight.topics.get(schemas.HUB_FORCE_TOPIC)
+    ctx = _Context(flight, cfg, cal, opts, t_ns, dt_s, fs_hz, rev_hz, track, pf_off, pf_causal,
+                   hub, faults, warnings_out)
+    margin = max(int(opts.margin_s * fs_hz), 4 * pf_off.settle_samples)
+    chunks = _chunks(n, max(int(opts.chunk_s * fs_hz), 4 * margin), margin)
+    mid = next(i for i, c in enumerate(chunks) if c.core.start <= n // 2 < c.core.stop)
+    pool = _pool(opts.threads)
+    try:
+        for topic in flight.topics:  # once, before the threads share the context
+            ctx.period(topic)
+        list(pool.map(ctx.laser_angles, [k for k in range(1, N + 1)
+                                         if schemas.laser_topic(k) in flight.topics]))
+        tic = time.perf_counter()
+        _pass_a(ctx, chunks, mid, pool)
+        tac = time.perf_counter()
+        q, q_evals = _fit_process_noise(ctx, chunks[mid], pool)
+        toc = time.perf_counter()
+        ctx.models = {a: kalman.jerk_model(dt_s, 10.0 ** q[a]) for a in AXES}
+        collected: list[ChunkResult] = []
+        out = sink if sink is not None else collected.append
+        fig4, delays, counts = _pass_b(ctx, chunks, mid, pool, out)
+        log.debug("pass A %.2f s, noise fit %.2f s, pass B %.2f s", tac - tic, toc - tac,
+                  time.perf_counter() - toc)
+    finally:
+        pool.shutdown()
+    sigma = {}
+    for k in range(1, N + 1):
+        sig = {}
+        for axis, name in (("flap", "beta"), ("lag", "zeta")):
+            F, Q = ctx.models[axis]
+            ss = kalman.gains(F, Q, H_BLOCK, ctx.R[k][axis], (True, True, True))
+            s = np.sqrt(np.diag(ss.P_smooth))
+            sig.update({f"{name}_rad": float(s[0]), f"{name}_dot_rad_s": float(s[1]),
+                        f"{name}_ddot_rad_s2": float(s[2])})
+        sigma[k] = sig
+    for k, c in counts.items():
+        if c["laser_outside_envelope"]:
+            msg = (f"blade {k}: {c['laser_outside_envelope']} laser samples outside the "
+                   "calibrated envelope were not extrapolated (set invalid)")
+            log.warning(msg)
+            warnings_out.append(msg)
+    noise_doc = {
+        "method": "measurement noise: white floor of each signal's PSD above the rotor "
+                  "harmonics (estimation.md §6.1); process noise: jerk spectral density by "
+                  "maximum innovation likelihood of the steady-state filter over a "
+                  f"{opts.q_window_s:g} s window (§6.2)",
+        "process_jerk_psd": {a: 10.0 ** q[a] for a in q},
+        "likelihood_evaluations": q_evals,
+        "accel_var_m2_s4": {str(k): v for k, v in ctx.noise_var.items()},
+        "laser_var_rad2": {str(k): v for k, v in ctx.laser_var.items()},
+        "R": {str(k): {a: r.tolist() for a, r in ctx.R[k].items()} for k in ctx.R},
+    }
+    prefilter_doc = {
+        "mode": opts.mode,
+        "offline": {"order": pf_off.order, "cutoff_hz": pf_off.cutoff_hz, "zero_phase": True},
+        "causal": {"order": pf_causal.order, "cutoff_hz": pf_causal.cutoff_hz,
+                   "group_delay_ms": pf_causal.group_delay_s * 1e3},
+        "hub_force": schemas.HUB_FORCE_TOPIC if hub is not None
+        else "ICD default (0, 0, 9.80665)",
+        "chunk_s": opts.chunk_s, "margin_s": margin * dt_s,
+    }
+    return Reduction(n, int(t_ns[0]), int(t_ns[-1]), ctx.errs, sigma, counts, noise_doc,
+                     faults, _input_facts(flight, t_ns), fig4,
+                     float(np.nanmedian(delays)) if np.isfinite(delays).any() else float("nan"),
+                     prefilter_doc, warnings_out, collected)
+
+
+def _input_facts(flight: Flight, t_ns: NDArray[np.int64]) -> dict[str, Any]:
+    rates = {}
+    for topic, td in flight.topics.items():
+        if td.n_samples > 1:
+            rates[topic] = 1e9 / nominal_period_ns(td.t_ns)
+    return {
+        "file": str(flight.path),
+        "file_bytes": flight.file_bytes,
+        "metadata": dict(flight.metadata),
+        "start_ns": int(t_ns[0]),
+        "end_ns": int(t_ns[-1]),
+        "duration_s": float((t_ns[-1] - t_ns[0]) * 1e-9),
+        "rates_hz": rates,
+        "truncated": bool(flight.truncated),
+        "recovered_until_ns": flight.recovered_until_ns,
+        "lost_spans_ns": [list(s) for s in flight.lost_spans_ns],
+        "ignored_topics": list(flight.ignored_topics),
+        "problems": list(flight.problems),
+    }
+
+
+# --------------------------------------------------------------------------- pass A
+
+
+def _pass_a(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any) -> None:
+    """Scale factors and biases (est. 3.1) from every chunk; noise from the middle one."""
+    N = ctx.cfg.n_blades
+    e = ctx.cfg.rotor.hinge_offset_m
+    ys: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
+    fs: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
+    raw_var: dict[int, dict[str, float]] = {}
+
+    # The comparison runs at about 100 Hz: every D-th sample of the readings and of the
+    # laser-derived motion. Above 50 Hz the readings hold only noise, which aliases
+    # harmlessly, and both sides get the same prefilter, designed for the lower rate.
+    D = max(1, int(ctx.fs_hz // 100))
+    pf_a = pf_mod.design("offline", ctx.fs_hz / D, ctx.pf_off.order, ctx.pf_off.cutoff_hz)
+
+    def one(k: int, ch: _Chunk, t, rot, h, is_mid: bool) -> None:
+        inp = ctx.blade_inputs(k, ch, t, rot, count=False)
+        sub = slice((-ch.ext.start) % D, None, D)  # rows on the global grid of every D-th
+        pr = inp["prior"]
+        prior_d = BladeMotion(*(getattr(pr, f)[sub] for f in (
+            "beta", "beta_dot", "beta_ddot", "zeta", "zeta_dot", "zeta_ddot", "theta",
+            "omega", "omega_dot", "psi_k")))
+        pred = predicted_readings(prior_d, ctx.cfg.accel_for(k), e, h[sub])
+        rows = np.arange(ch.ext.start, ch.ext.stop)[sub]
+        keep = (rows >= ch.core.start) & (rows < ch.core.stop)
+        for c in CHANNELS:
+            ys[k][c].append(pf_mod.apply(pf_a, inp["raw"][c][sub])[keep])
+            fs[k][c].append(pf_mod.apply(pf_a, pred[c])[keep])
+        if is_mid:
+            raw_var[k] = {c: noise.white_noise_variance(inp["raw"][c], ctx.fs_hz,
+                                                        7 * ctx.rev_hz, 0.35 * ctx.fs_hz)
+                          for c in CHANNELS}
+            lv = {}
+            if inp["laser_ang"] is not None:
+                las_fs = 1e9 / ctx.period(schemas.laser_topic(k))
+                for i, name in enumerate(("beta", "zeta")):
+                    lv[name] = noise.white_noise_variance(inp["laser_ang"][:, i], las_fs,
+                                                          6 * ctx.rev_hz, 0.45 * las_fs)
+            ctx.laser_var[k] = lv
+
+    for i, ch in enumerate(chunks):
+        t, rot, h = ctx.shared(ch)
+        list(pool.map(lambda k, ch=ch, t=t, rot=rot, h=h, i=i: one(k, ch, t, rot, h, i == mid),
+                      range(1, N + 1)))
+    for k in range(1, N + 1):
+        ctx.errs[k] = {}
+        ctx.noise_var[k] = {}
+        for c in CHANNELS:
+            y, f = np.concatenate(ys[k][c]), np.concatenate(fs[k][c])
+            est = fit_scale_and_bias(y, f, np.isfinite(y) & np.isfinite(f), decimate=1)
+            ctx.errs[k][c] = est
+            v = raw_var.get(k, {}).get(c, np.nan)
+            # the corrected reading (y − b)/k has the raw noise divided by k²
+            v = v / _k(est) ** 2 if np.isfinite(v) else 0.05**2
+            ctx.noise_var[k][c] = v
+
+
+# --------------------------------------------------------------------------- noise fit
+
+
+def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any
+                       ) -> tuple[dict[str, float], dict[str, int]]:
+    """log10 q per axis by maximum innovation likelihood over a window (est. 6.2).
+
+    The window is the middle of the middle chunk. The measurement noise R of each blade
+    is fixed here too, from the noise floors and that chunk's median θ and Ω (est. 4.3).
+    """
+    N = ctx.cfg.n_blades
+    e = ctx.cfg.rotor.hinge_offset_m
+    t, rot, h = ctx.shared(ch)
+    w = min(ch.core.stop - ch.core.start, int(ctx.opts.q_window_s * ctx.fs_hz))
+    a0 = ch.lo + (ch.core.stop - ch.core.start - w) // 2
+    win = slice(a0, a0 + w)
+    blocks: dict[str, list[tuple[Array, Array]]] = {a: [] for a in AXES}
+
+    def one(k: int) -> tuple[int, dict[str, Array], dict[str, Array]]:
+        inp = ctx.blade_inputs(k, ch, t, rot, count=False)
+        z = ctx.blocks(k, inp, h, ctx.pf_off)
+        geo = ctx.cfg.accel_for(k)
+        th = float(np.nanmedian(inp["prior"].theta)) if np.isfinite(
+            inp["prior"].theta).any() else 0.2
+        w2 = float(np.nanmedian(rot.omega_rad_s)) ** 2
+        c2, s2 = np.cos(th) ** 2, np.sin(th) ** 2
+        nv = ctx.noise_var[k]
+        R = {}
+        for axis, name in (("flap", "beta"), ("lag", "zeta")):
+            if axis == "flap":
+                v = np.array([c2 * nv["f1"] + s2 * nv["l1"], c2 * nv["f2"] + s2 * nv["l2"]])
+            else:
+                v = np.array([s2 * nv["f1"] + c2 * nv["l1"], s2 * nv["f2"] + c2 * nv["l2"]])
+            T = _pair_transform(geo.r_f1_m, geo.r_f2_m, e, w2, axis)
+            Rb = np.zeros((3, 3))
+            Rb[:2, :2] = T @ np.diag(v) @ T.T
+            lv = ctx.laser_var.get(k, {}).get(name, np.nan)
+            Rb[2, 2] = lv if np.isfinite(lv) and lv > 0 else (1e-4) ** 2
+            R[axis] = Rb
+        return k, R, {a: z[a][win] for a in AXES}
+
+    for k, R, zw in pool.map(one, range(1, N + 1)):
+        ctx.R[k] = R
+        for a in AXES:
+            if np.isfinite(zw[a]).any():
+                blocks[a].append((zw[a], R[a]))
+
+    def fit(axis: str) -> tuple[float, int]:
+        bl = blocks[axis]
+        if not bl:
+            return 5.0, 0
+
+        def loglik(log10q: float) -> float:
+            F, Q = kalman.jerk_model(ctx.dt_s, 10.0**log10q)
+            total = 0.0
+            for zz, R in bl:
+                fr = kalman.run_filter(F, Q, H_BLOCK, R, zz, _initial_state(zz, ctx.dt_s))
+                total += kalman.log_likelihood(fr, F, Q, H_BLOCK, R, skip=200)
+            return total
+
+        return noise.maximise_likelihood(loglik, *Q_LOG10_BOUNDS)
+
+    res = dict(zip(AXES, pool.map(fit, AXES), strict=True))
+    return {a: r[0] for a, r in res.items()}, {a: r[1] for a, r in res.items()}
+
+
+# --------------------------------------------------------------------------- pass B
+
+
+def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
+            sink: Callable[[ChunkResult], None]
+            ) -> tuple[Figure4 | None, Array, dict[int, dict[str, int]]]:
+    """Filter forwards across chunks (state carried), smooth each chunk from its margin."""
+    N = ctx.cfg.n_blades
+    opts = ctx.opts
+    causal_mode = opts.mode == "causal"
+    state: dict[tuple[int, str, str], Array] = {}  # (blade, axis, engine) -> x at core end
+    counts = {k: {"laser_samples": 0, "laser_invalid": 0, "laser_outside_envelope": 0}
+              for k in range(1, N + 1)}
+    fig4: Figure4 | None = None
+    delays = np.full(N, np.nan)
+
+    def run(k: int, axis: str, engine: str, z: Array, lo: int, m: int, smooth: bool
+            ) -> tuple[Array, Array]:
+        """Filter ``z`` from row ``lo`` (carrying the state in), smooth if asked.
+
+        Returns the estimate over rows ``lo..`` and the filtered state at the core's last
+        row, which seeds the next chunk.
+        """
+        F, Q = ctx.models[axis]
+        R = ctx.R[k][axis]
+        zz = z[lo:]
+        x0 = state.get((k, axis, engine))
+        if x0 is None:
+            x0 = _initial_state(zz, ctx.dt_s)
+        fr = kalman.run_filter(F, Q, H_BLOCK, R, zz, x0)
+        x = kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
+        return x, fr.x[m - 1]
+
+    for ci, ch in enumerate(chunks):
+        t, rot, h = ctx.shared(ch)
+        m = ch.core.stop - ch.core.start
+        lo = ch.lo
+
+        def one(k: int, ch=ch, t=t, rot=rot, h=h, lo=lo, m=m, ci=ci):
+            inp = ctx.blade_inputs(k, ch, t, rot, count=True)
+            out: dict[str, Array] = {}
+            z = ctx.blocks(k, inp, h, ctx.pf_causal if causal_mode else ctx.pf_off)
+            new_state = {}
+            for axis, name in (("flap", "beta"), ("lag", "zeta")):
+                x, new_state[(k, axis, "best")] = run(k, axis, "best", z[axis], lo, m,
+                                                      smooth=not causal_mode)
+                out[name], out[f"{name}_dot"], out[f"{name}_ddot"] = (x[:m, 0], x[:m, 1],
+                                                                      x[:m, 2])
+                if opts.baseline:
+                    zl = z[axis].copy()
+                    zl[:, :2] = np.nan
+                    xl, new_state[(k, axis, "laser")] = run(k, axis, "laser", zl, lo, m, True)
+                    out[f"laser_only_{name}"] = xl[:m, 0]
+                    out[f"laser_only_{name}_dot"] = xl[:m, 1]
+                    out[f"laser_only_{name}_ddot"] = xl[:m, 2]
+            theta = inp["prior"].theta
+            out["theta"] = (pf_mod.apply(ctx.pf_causal, theta) if causal_mode else theta)[lo:lo + m]
+            out["laser_beta"] = inp["ang"][lo:lo + m, 0]
+            out["laser_zeta"] = inp["ang"][lo:lo + m, 1]
+            extra = None
+            if ci == mid:
+                # the causal filter on this chunk, for figure 4 and the delay
+                if causal_mode:
+                    causal_beta = out["beta"]
+                else:
+                    zc = ctx.blocks(k, inp, h, ctx.pf_causal)["flap"]
+                    F, Q = ctx.models["flap"]
+                    xc = kalman.run_filter(F, Q, H_BLOCK, ctx.R[k]["flap"], zc,
+                                           _initial_state(zc, ctx.dt_s)).x[lo:lo + m, 0]
+                    causal_beta = xc
+                extra = (causal_beta, out["beta"] if not causal_mode else None)
+            return k, out, new_state, inp["counts"], extra
+
+        results = list(pool.map(one, range(1, N + 1)))
+        blades: dict[int, dict[str, Array]] = {}
+        for k, out, new_state, cnt, extra in results:
+            blades[k] = out
+            state.update(new_state)
+            for key in counts[k]:
+                counts[k][key] += cnt[key]
+            if extra is not None:
+                causal_beta, smooth_beta = extra
+                d = delay_ms(out["laser_beta"], causal_beta, ctx.dt_s)
+                delays[k - 1] = d
+                if k == opts.figure_blade or (fig4 is None and k == N):
+                    fig4 = Figure4(k, t[lo:lo + m], out["laser_beta"], causal_beta,
+                                   smooth_beta if smooth_beta is not None
+                                   else np.full(m, np.nan), d, ctx.track.omega_bar)
+        psi = rot.psi_rad[lo:lo + m]
+        psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
+
+        def stack(col: str, blades: dict[int, dict[str, Array]] = blades) -> Array:
+            return np.column_stack([blades[k][col] for k in range(1, N + 1)])
+
+        tpp = mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
+                                  stack("zeta_dot"), psi_k, rot.omega_rad_s[lo:lo + m])
+        sink(ChunkResult(ch.core.start, t[lo:lo + m], psi, rot.omega_rad_s[lo:lo + m], blades,
+                         tpp))
+    return fig4, delays, counts
