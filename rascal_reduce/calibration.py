@@ -480,7 +480,7 @@ def require_blades(cal: Calibration, n_blades: int) -> None:
     for b in range(1, n_blades + 1):
         if b not in cal.blades:
             raise CalibrationError(f"{cal.source}: calibration has no blade {b}, but the "
-                                   f"flight has {n_blades} blades")
+                                   f"aircraft configuration has {n_blades} blades")
 
 
 # --------------------------------------------------------------------------- TOML

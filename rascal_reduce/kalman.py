@@ -118,7 +118,9 @@ def rows_times(X: Array, M: Array) -> Array:
     For a 3×3 M, a threaded BLAS spends more time synchronising its threads than it saves,
     and competes with the per-blade threads of the reduction.
     """
-    out = np.empty((X.shape[0], M.shape[0]), dtype=np.result_type(X, M))
+    out = np.zeros((X.shape[0], M.shape[0]), dtype=np.result_type(X, M))
+    if M.shape[1] == 0:  # no measurement rows: nothing to add
+        return out
     for j in range(M.shape[0]):
         acc = X[:, 0] * M[j, 0]
         for i in range(1, M.shape[1]):

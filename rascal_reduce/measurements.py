@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from .accel_model import BladeMotion, axis_projections
 from .config import AccelerometerConfig
+from .errors import InputError
 from .prefilter import Prefilter
 from .prefilter import apply as prefilter_apply
 
@@ -125,8 +126,9 @@ def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig,
         The prior estimate x̂, with θ, Ω, Ω̇ and ψ_k on the same time base.
     """
     if not (np.isclose(geo.r_f1_m, geo.r_l1_m) and np.isclose(geo.r_f2_m, geo.r_l2_m)):
-        raise NotImplementedError("flap and lag sensors at different radii: "
-                                  "docs/estimation.md §4.4")  # pragma: no cover
+        raise InputError(f"flap and lag accelerometers at different radii (r_f1 {geo.r_f1_m}, "
+                         f"r_l1 {geo.r_l1_m}, r_f2 {geo.r_f2_m}, r_l2 {geo.r_l2_m} m) are not "
+                         "supported yet (docs/estimation.md §4.4)")
     u = known_input(prior, geo, e_m, hub_force_S, pred)
     ct, st = np.cos(prior.theta), np.sin(prior.theta)
     y = {ch: a[ch] - u[ch] for ch in CHANNELS}

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from .calibration import load_calibration, require_blades, shipped_calibration_path
 from .config import load_config, shipped_config_path
+from .errors import InputError
 from .flightlog.reader import read_flight
 from .outputs import check_output_dir
 from .products import reduce_to_folder
@@ -44,6 +45,9 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
     cfg = load_config(config_path or shipped_config_path())
     cal = load_calibration(calibration_path or shipped_calibration_path())
     require_blades(cal, cfg.n_blades)
+    if not 1 <= figure_blade <= cfg.n_blades:
+        raise InputError(f"--blade {figure_blade} is not a blade of this rotor "
+                         f"(1..{cfg.n_blades}, from {cfg.source})")
     t0 = time.perf_counter()
     flight = read_flight(flight_path)
     t1 = time.perf_counter()

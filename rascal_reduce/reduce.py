@@ -71,6 +71,8 @@ H_BLOCK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 #: log10 bounds of the jerk spectral density search, (rad/s³)²/Hz
 Q_LOG10_BOUNDS = (0.0, 9.0)
 AXES = ("flap", "lag")
+#: a run longer than this with no measurement at all is reported NaN, not extrapolated
+MAX_BLIND_SAMPLES = 20
 OUT_COLUMNS = ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot", "zeta_ddot")
 
 
@@ -448,13 +450,15 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     missing_cal = [k for k in range(1, N + 1) if k not in cal.blades]
     if missing_cal:
         raise CalibrationError(f"{cal.source}: calibration has no blade {missing_cal[0]}, but "
-                               f"the flight has {N} blades")
+                               f"the aircraft configuration has {N} blades")
     accel_topics = [schemas.accel_topic(k) for k in range(1, N + 1)
                     if schemas.accel_topic(k) in flight.topics]
     if not accel_topics:
         raise InputError(f"{flight.path}: no /blade/k/accel topic; nothing to reduce")
     if opts.mode not in pf_mod.MODES:
         raise InputError(f"--mode must be offline or causal, got {opts.mode!r}")
+    if not 1 <= opts.figure_blade <= N:
+        raise InputError(f"--blade {opts.figure_blade} is not a blade of this rotor (1..{N})")
     for k in range(1, N + 1):
         for topic, sensor in ((schemas.laser_topic(k), "laser"), (schemas.accel_topic(k), "accel")):
             if topic not in flight.topics:
@@ -494,6 +498,9 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     margin = max(int(opts.margin_s * fs_hz), 4 * pf_off.settle_samples)
     chunks = _chunks(n, max(int(opts.chunk_s * fs_hz), 4 * margin), margin)
     mid = next(i for i, c in enumerate(chunks) if c.core.start <= n // 2 < c.core.stop)
+    nw = min(n, int(max(opts.q_window_s, 60.0) * fs_hz))
+    a0 = (n - nw) // 2
+    noise_chunk = _Chunk(slice(a0, a0 + nw), slice(max(0, a0 - margin), min(n, a0 + nw + margin)))
     pool = _pool(opts.threads)
     try:
         for topic in flight.topics:  # once, before the threads share the context
@@ -501,9 +508,9 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         list(pool.map(ctx.laser_angles, [k for k in range(1, N + 1)
                                          if schemas.laser_topic(k) in flight.topics]))
         tic = time.perf_counter()
-        _pass_a(ctx, chunks, mid, pool)
+        _pass_a(ctx, chunks, noise_chunk, pool)
         tac = time.perf_counter()
-        q, q_evals = _fit_process_noise(ctx, chunks[mid], pool)
+        q, q_evals = _fit_process_noise(ctx, noise_chunk, pool)
         toc = time.perf_counter()
         ctx.models = {a: kalman.jerk_model(dt_s, 10.0 ** q[a]) for a in AXES}
         collected: list[ChunkResult] = []
@@ -579,8 +586,9 @@ def _input_facts(flight: Flight, t_ns: NDArray[np.int64]) -> dict[str, Any]:
 # --------------------------------------------------------------------------- pass A
 
 
-def _pass_a(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any) -> None:
-    """Scale factors and biases (est. 3.1) from every chunk; noise from the middle one."""
+def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, pool: Any) -> None:
+    """Scale factors and biases (est. 3.1) from every chunk; noise levels (est. 6.1) from
+    a window at the middle of the flight, the same whatever the chunking."""
     N = ctx.cfg.n_blades
     e = ctx.cfg.rotor.hinge_offset_m
     ys: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
@@ -593,7 +601,7 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any) -> None:
     D = max(1, int(ctx.fs_hz // 100))
     pf_a = pf_mod.design("offline", ctx.fs_hz / D, ctx.pf_off.order, ctx.pf_off.cutoff_hz)
 
-    def one(k: int, ch: _Chunk, t, rot, h, is_mid: bool) -> None:
+    def one(k: int, ch: _Chunk, t, rot, h) -> None:
         inp = ctx.blade_inputs(k, ch, t, rot, count=False)
         sub = slice((-ch.ext.start) % D, None, D)  # rows on the global grid of every D-th
         pr = inp["prior"]
@@ -606,22 +614,26 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any) -> None:
         for c in CHANNELS:
             ys[k][c].append(pf_mod.apply(pf_a, inp["raw"][c][sub])[keep])
             fs[k][c].append(pf_mod.apply(pf_a, pred[c])[keep])
-        if is_mid:
-            raw_var[k] = {c: noise.white_noise_variance(inp["raw"][c], ctx.fs_hz,
-                                                        7 * ctx.rev_hz, 0.35 * ctx.fs_hz)
-                          for c in CHANNELS}
-            lv = {}
-            if inp["laser_ang"] is not None:
-                las_fs = 1e9 / ctx.period(schemas.laser_topic(k))
-                for i, name in enumerate(("beta", "zeta")):
-                    lv[name] = noise.white_noise_variance(inp["laser_ang"][:, i], las_fs,
-                                                          6 * ctx.rev_hz, 0.45 * las_fs)
-            ctx.laser_var[k] = lv
 
-    for i, ch in enumerate(chunks):
+    def levels(k: int, ch: _Chunk, t, rot) -> None:
+        inp = ctx.blade_inputs(k, ch, t, rot, count=False)
+        raw_var[k] = {c: noise.white_noise_variance(inp["raw"][c], ctx.fs_hz,
+                                                    7 * ctx.rev_hz, 0.35 * ctx.fs_hz)
+                      for c in CHANNELS}
+        lv = {}
+        if inp["laser_ang"] is not None:
+            las_fs = 1e9 / ctx.period(schemas.laser_topic(k))
+            for i, name in enumerate(("beta", "zeta")):
+                lv[name] = noise.white_noise_variance(inp["laser_ang"][:, i], las_fs,
+                                                      6 * ctx.rev_hz, 0.45 * las_fs)
+        ctx.laser_var[k] = lv
+
+    for ch in chunks:
         t, rot, h = ctx.shared(ch)
-        list(pool.map(lambda k, ch=ch, t=t, rot=rot, h=h, i=i: one(k, ch, t, rot, h, i == mid),
+        list(pool.map(lambda k, ch=ch, t=t, rot=rot, h=h: one(k, ch, t, rot, h),
                       range(1, N + 1)))
+    t, rot, _ = ctx.shared(noise_chunk)
+    list(pool.map(lambda k: levels(k, noise_chunk, t, rot), range(1, N + 1)))
     for k in range(1, N + 1):
         ctx.errs[k] = {}
         ctx.noise_var[k] = {}
@@ -642,7 +654,7 @@ def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any
                        ) -> tuple[dict[str, float], dict[str, int]]:
     """log10 q per axis by maximum innovation likelihood over a window (est. 6.2).
 
-    The window is the middle of the middle chunk. The measurement noise R of each blade
+    The window is the middle of the noise chunk. The measurement noise R of each blade
     is fixed here too, from the noise floors and that chunk's median θ and Ω (est. 4.3).
     """
     N = ctx.cfg.n_blades
@@ -732,6 +744,9 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
             x0 = _initial_state(zz, ctx.dt_s)
         fr = kalman.run_filter(F, Q, H_BLOCK, R, zz, x0)
         x = kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
+        for a, b, mask in fr.segments:  # too long without any measurement: not estimable
+            if not any(mask) and b - a > MAX_BLIND_SAMPLES:
+                x[a:b] = np.nan
         return x, fr.x[m - 1]
 
     for ci, ch in enumerate(chunks):

@@ -1,0 +1,246 @@
+"""Estimation core (docs/estimation.md): engines, invariants, and accuracy against truth.
+
+Oracles: the filterpy reference engine on the same model (time-varying Ω and θ in the
+measurement transform), closed-form steady states, covariance invariants, and the
+simulator's truth.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rascal_reduce import kalman
+from rascal_reduce.accel_errors import fit_scale_and_bias
+from rascal_reduce.accel_model import BladeMotion
+from rascal_reduce.calibration import load_calibration, shipped_calibration_path
+from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.flightlog.reader import read_flight
+from rascal_reduce.measurements import derotated, pseudo_measurements
+from rascal_reduce.prefilter import design
+from rascal_reduce.reduce import H_BLOCK, ReduceOptions, delay_ms, reduce_flight
+from rascal_reduce.rotor import rotor_state
+from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
+
+CFG = load_config(shipped_config_path())
+CAL = load_calibration(shipped_calibration_path())
+DEG = 180 / np.pi
+
+
+@pytest.fixture(scope="module")
+def maneuver(tmp_path_factory):
+    """A 40 s manoeuvre flight (pull-up with rotor droop at 12 s), written and read back."""
+    out = tmp_path_factory.mktemp("est") / "sim"
+    sim = simulate_flight(CFG, SimulationOptions(duration_s=40.0, seed=11, scenario="maneuver"))
+    write_simulation(out, sim, CFG)
+    return sim, read_flight(out / "flight.mcap")
+
+
+@pytest.fixture(scope="module")
+def reduced(maneuver):
+    return reduce_flight(maneuver[1], CFG, CAL, ReduceOptions(chunk_s=15.0))
+
+
+def _truth_motion(truth: pd.DataFrame, k: int, rows=slice(None)) -> BladeMotion:
+    c = {n: truth[f"{n}_{k}"].to_numpy()[rows] for n in
+         ("beta", "beta_dot", "beta_ddot", "zeta", "zeta_dot", "zeta_ddot", "theta")}
+    return BladeMotion(omega=truth["omega"].to_numpy()[rows],
+                       omega_dot=truth["omega_dot"].to_numpy()[rows],
+                       psi_k=truth["psi"].to_numpy()[rows] + (k - 1) * np.pi / 2, **c)
+
+
+# --------------------------------------------------------------------------- engines
+
+
+def test_steady_state_matches_scalar_closed_form():
+    # scalar random walk: P = (q + sqrt(q^2 + 4 q r)) / 2 (a priori), K = P / (P + r)
+    q, r = 0.3, 2.0
+    ss = kalman.steady_state(np.eye(1), np.array([[q]]), np.eye(1), np.array([[r]]))
+    P = (q + np.sqrt(q * q + 4 * q * r)) / 2
+    assert ss.P_pred[0, 0] == pytest.approx(P, rel=1e-12)
+    assert ss.K[0, 0] == pytest.approx(P / (P + r), rel=1e-12)
+
+
+@pytest.mark.parametrize("q", [1.0, 480.0, 1e6])
+def test_covariance_invariants(q):
+    F, Q = kalman.jerk_model(1e-3, q)
+    R = np.diag([2e-7, 1e-2, 4e-9])
+    ss = kalman.steady_state(F, Q, H_BLOCK, R)
+    for P in (ss.P_pred, ss.P_filt, ss.P_smooth):
+        np.testing.assert_allclose(P, P.T, rtol=0, atol=1e-12 * np.abs(P).max())
+        assert np.linalg.eigvalsh(P).min() > -1e-12 * np.abs(P).max()
+    # smoothing never loses information, and neither does a measurement
+    assert np.linalg.eigvalsh(ss.P_filt - ss.P_smooth).min() > -1e-12 * np.abs(ss.P_filt).max()
+    assert np.linalg.eigvalsh(ss.P_pred - ss.P_filt).min() > -1e-12 * np.abs(ss.P_pred).max()
+    # the steady state is a fixed point of the Riccati recursion
+    np.testing.assert_allclose(F @ ss.P_filt @ F.T + Q, ss.P_pred, rtol=1e-9,
+                               atol=1e-12 * np.abs(ss.P_pred).max())
+
+
+def test_production_engine_equals_filterpy_on_varying_omega_and_theta(maneuver):
+    """The LTI engine against filterpy's KalmanFilter + rts_smoother, same model.
+
+    The measurements are the production pseudo-measurements of a pull-up with a 2 %
+    rotor droop, so Ω(t) and θ(t) vary along the stretch, plus the laser flap.
+    """
+    from filterpy.kalman import KalmanFilter, rts_smoother
+
+    sim, _ = maneuver
+    truth = sim.truth
+    rows = slice(10_000, 16_000)  # 6 s through the pull-up
+    k = 2
+    m = _truth_motion(truth, k, rows)
+    assert np.ptp(m.omega) > 0.2 and np.ptp(m.theta) > 0.1
+    a = {c: sim.series[f"/blade/{k}/accel"][1][c][rows] for c in ("f1", "f2", "l1", "l2")}
+    err = sim.truth_summary()["accelerometers"][str(k)]
+    a = {c: (v - err[c]["bias_m_s2"]) / err[c]["scale_factor"] for c, v in a.items()}
+    pf = design("offline", 1000.0, 8, 10.3)
+    pm = pseudo_measurements(derotated(a, m, CFG.accel_for(k), 0.381, np.array([0, 0, 9.80665])),
+                             m, CFG.accel_for(k), 0.381, pf,
+                             {"f1": 0.0025, "f2": 0.0025, "l1": 0.0025, "l2": 0.0025})
+    rng = np.random.default_rng(5)
+    z = np.column_stack([pm.z_flap, m.beta + rng.normal(0, 7e-5, m.beta.size)])
+    R = np.zeros((3, 3))
+    R[:2, :2] = pm.R_flap
+    R[2, 2] = 7e-5**2
+    F, Q = kalman.jerk_model(1e-3, 480.0)
+    x0 = np.array([z[0, 2], 0.0, z[0, 1]])
+    ours = kalman.rts_smooth(F, Q, H_BLOCK, R, kalman.run_filter(F, Q, H_BLOCK, R, z, x0))
+    kf = KalmanFilter(dim_x=3, dim_z=3)
+    kf.F, kf.Q, kf.H, kf.R = F, Q, H_BLOCK, R
+    kf.x = x0.copy()  # 1-D x: filterpy 2.0's batch_filter breaks on a column vector
+    kf.P = kalman.steady_state(F, Q, H_BLOCK, R).P_filt.copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        mu, cov, _, _ = kf.batch_filter(z)
+        xs, _, _, _ = rts_smoother(mu, cov, [F] * len(z), [Q] * len(z))
+    assert np.max(np.abs(xs[:, 0] - ours.x[:, 0])) < 1e-6  # rad
+    assert np.max(np.abs(xs[:, 1] - ours.x[:, 1])) < 1e-6  # rad/s
+
+
+def test_gain_schedules_across_a_gap():
+    """A stretch without the laser row runs on the pseudo-measurements alone; the estimate
+    stays continuous across the switches (no jump at either boundary)."""
+    rng = np.random.default_rng(2)
+    n, dt = 4000, 1e-3
+    t = np.arange(n) * dt
+    beta = 0.06 + 0.03 * np.cos(27 * t)
+    bdd = -729 * 0.03 * np.cos(27 * t)
+    z = np.column_stack([beta + rng.normal(0, 5e-4, n), bdd + rng.normal(0, 0.1, n),
+                         beta + rng.normal(0, 7e-5, n)])
+    z[1500:2500, 2] = np.nan
+    R = np.diag([2.5e-7, 1e-2, 4.9e-9])
+    F, Q = kalman.jerk_model(dt, 480.0)
+    fr = kalman.run_filter(F, Q, H_BLOCK, R, z, np.array([0.09, 0.0, -21.87]))
+    assert [s[2] for s in fr.segments] == [(True, True, True), (True, True, False),
+                                           (True, True, True)]
+    sm = kalman.rts_smooth(F, Q, H_BLOCK, R, fr)
+    err = np.abs(sm.x[100:, 0] - beta[100:])
+    assert err[1400:1600].max() < 5 * err[:1400].std() + 2e-4
+    assert np.sqrt(np.mean(err[1500:2500] ** 2)) < 3e-4  # accelerometers alone carry it
+
+
+# --------------------------------------------------------------------------- stages
+
+
+def test_paper_prefilter_delay_is_about_fifty_ms():
+    # physics-checklist: a 6-pole Butterworth at 12 Hz delays by about 51 ms at low frequency
+    assert design("causal", 1000.0, 6, 12.0).group_delay_s * 1e3 == pytest.approx(51.2, abs=0.5)
+    assert design("offline", 1000.0, 8, 10.3).group_delay_s == 0.0
+
+
+def test_rotor_state_against_truth(maneuver):
+    sim, flight = maneuver
+    az = flight.topics["/rotor/azimuth"]
+    t = sim.truth["t_ns"].to_numpy()
+    rot = rotor_state(az.t_ns, az.fields["psi"], t, int(t[0]))
+    sl = slice(500, -500)
+    dpsi = np.angle(np.exp(1j * (rot.psi_rad - sim.truth["psi"].to_numpy())))[sl]
+    assert np.sqrt(np.mean(dpsi**2)) < 2e-4  # the encoder's own quantum is 3.8e-4 rad
+    assert np.sqrt(np.mean((rot.omega_rad_s - sim.truth["omega"])[sl] ** 2)) < 2e-3
+    assert np.sqrt(np.mean((rot.omega_dot_rad_s2 - sim.truth["omega_dot"])[sl] ** 2)) < 0.1
+
+
+def test_robust_scale_fit_ignores_outliers():
+    rng = np.random.default_rng(9)
+    f = 40 + 8 * np.sin(np.linspace(0, 200, 20_000))
+    y = 1.3 * f + 0.25 + rng.normal(0, 0.05, f.size)
+    y[::97] += rng.normal(0, 30, y[::97].size)  # 1 % gross outliers
+    est = fit_scale_and_bias(y, f, np.ones(f.size, bool), decimate=1)
+    assert est.scale_factor == pytest.approx(1.3, abs=1e-3)
+    assert est.bias_m_s2 == pytest.approx(0.25, abs=0.03)
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def test_accuracy_against_truth(maneuver, reduced):
+    """docs/accuracy.md targets, on the manoeuvre (edges of 1 s excluded)."""
+    sim, _ = maneuver
+    truth = sim.truth
+    T = reduced.column("t_ns")
+    tt = truth["t_ns"].to_numpy()
+    sl = slice(1000, -1000)
+
+    def err(col):
+        est, tru = reduced.column(col), np.interp(T, tt, truth[col].to_numpy())
+        return np.sqrt(np.mean((est[sl] - tru[sl]) ** 2)), np.sqrt(np.mean(tru[sl] ** 2))
+
+    for k in range(1, 5):
+        for name in ("beta", "zeta", "theta"):
+            assert err(f"{name}_{k}")[0] * DEG <= 0.01, (k, name)
+        for name in ("beta_dot", "zeta_dot"):
+            assert err(f"{name}_{k}")[0] <= 0.005, (k, name)
+        e, rms = err(f"beta_ddot_{k}")
+        assert e <= 0.03 * rms
+        e, rms = err(f"zeta_ddot_{k}")
+        assert e <= 0.10 * rms
+        true_sf = sim.truth_summary()["accelerometers"][str(k)]
+        for c in ("f1", "f2", "l1", "l2"):
+            assert reduced.accel_errors[k][c].scale_factor == pytest.approx(
+                true_sf[c]["scale_factor"], rel=0.01), (k, c)
+    # the 30 % sensor is found
+    worst = max(reduced.accel_errors[k][c].scale_factor for k in range(1, 5)
+                for c in ("f1", "f2", "l1", "l2"))
+    assert worst == pytest.approx(1.30, abs=0.01)
+    # no lag offline: the smoothed flap against the truth
+    d = delay_ms(np.interp(T, tt, truth["beta_1"].to_numpy()), reduced.column("beta_1"), 1e-3)
+    assert abs(d) <= 1.0
+    # the causal filter, as the flight-control system would see it, lags like the paper's
+    assert 45.0 <= reduced.causal_delay_ms <= 60.0
+
+
+def test_chunking_does_not_change_the_result(maneuver, reduced):
+    """Chunks of 15 s and one chunk of the whole flight: the margins make them agree."""
+    whole = reduce_flight(maneuver[1], CFG, CAL, ReduceOptions(chunk_s=1000.0))
+    assert len(whole.chunks) == 1 and len(reduced.chunks) > 2
+    for col, tol in (("beta_3", 1e-9), ("zeta_3", 1e-9), ("beta_ddot_3", 1e-5),
+                     ("theta_3", 1e-12)):
+        np.testing.assert_allclose(reduced.column(col), whole.column(col), rtol=0, atol=tol)
+    for c in ("f1", "l2"):
+        assert reduced.accel_errors[1][c].scale_factor == pytest.approx(
+            whole.accel_errors[1][c].scale_factor, rel=1e-6)
+
+
+def test_tpp_is_the_multiblade_transform_of_the_blades(reduced):
+    from rascal_reduce.mbc import blades_from_tpp
+
+    psi = reduced.column("psi_rad")
+    psi_k = np.column_stack([psi + (k - 1) * np.pi / 2 for k in range(1, 5)])
+    coef = np.column_stack([reduced.column(f"beta_{s}") for s in ("0", "1c", "1s", "d")])
+    back = blades_from_tpp(coef, psi_k)
+    for k in range(1, 5):
+        np.testing.assert_allclose(back[:, k - 1], reduced.column(f"beta_{k}"), atol=1e-12)
+    assert set(np.unique(reduced.column("blades_used"))) == {15}
+
+
+def test_summary_facts(reduced):
+    assert reduced.input_facts["duration_s"] == pytest.approx(40.0, abs=0.01)
+    assert reduced.input_facts["rates_hz"]["/blade/1/laser"] == pytest.approx(500.0, rel=1e-3)
+    q = reduced.noise["process_jerk_psd"]
+    assert q["flap"] > q["lag"] > 0
+    json.dumps(reduced.noise)  # JSON-able
