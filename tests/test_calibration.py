@@ -193,7 +193,8 @@ def test_format_and_blade_errors(rig):
     doc = tomllib.loads(to_toml(cal).replace("coefficients = [", "coefficients = [nan, ", 1))
     with pytest.raises(CalibrationError, match="wrong shape|NaN"):
         parse_calibration(doc)
-    with pytest.raises(CalibrationError, match="no blade 3, but the aircraft configuration has 4 blades"):
+    with pytest.raises(CalibrationError,
+                       match="no blade 3, but the aircraft configuration has 4 blades"):
         require_blades(cal, 4)
     with pytest.raises(CalibrationError, match="no hangar points for blade 7"):
         fit_calibration(_hangar(df), blades=[7])
