@@ -1,0 +1,242 @@
+"""Per-channel sensor validity: fault masks and fault intervals (``docs/faults.md``).
+
+Every detector is a pure, vectorised function of one channel's samples. Each returns a
+boolean mask over the samples, or, for gaps in time, intervals. Every threshold comes
+from the channel's own noise estimate (:func:`noise_sigma`), never from a constant in
+physical units.
+
+* ``invalid`` (:func:`invalid`): NaN, or outside the valid window (a lost reflection);
+* ``saturated`` (:func:`saturated`): ``|x| ≥ range``, less 1e-9 relative for rounding;
+* ``stuck`` (:func:`stuck`): the range of x over a sliding window below
+  ``STUCK_SIGMAS · σ``;
+* ``spike`` (:func:`spikes`): the residual from a local cubic above ``SPIKE_SIGMAS``
+  robust σ of that residual;
+* ``dropout`` (:func:`dropouts`): a sample interval above ``DROPOUT_FACTOR`` periods;
+* ``timing`` (:func:`timing`): non-increasing timestamps, in recorded order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage, signal
+
+Array = NDArray[Any]  # float64 arrays; dtype left to numpy
+Mask = NDArray[np.bool_]
+
+#: a window whose range stays below this many noise σ is stuck. Noise alone spans about
+#: 5 σ over the window (so a stuck but noisy channel is caught); a healthy blade signal
+#: spans hundreds of σ
+STUCK_SIGMAS = 8.0
+#: sliding window of the stuck test, s
+STUCK_WINDOW_S = 0.25
+#: a residual from the local cubic beyond this many robust σ is a spike
+SPIKE_SIGMAS = 12.0
+#: a sample interval beyond this many nominal periods is a dropout
+DROPOUT_FACTOR = 1.5
+#: flagged samples closer than this are one fault interval, s
+MERGE_GAP_S = 0.05
+
+
+@dataclass(frozen=True)
+class FaultInterval:
+    """One fault, in the ICD section-6 ``faults`` form."""
+
+    blade: int
+    sensor: str  # "laser" | "accel"
+    channel: str
+    start_ns: int
+    end_ns: int
+    kind: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"blade": self.blade, "sensor": self.sensor, "channel": self.channel,
+                "start_ns": int(self.start_ns), "end_ns": int(self.end_ns), "kind": self.kind}
+
+
+def noise_sigma(x: Array) -> float:
+    """Robust white-noise σ of a smooth, oversampled signal, from its third differences.
+
+    For white noise of σ, ``Δ³x`` has variance ``20 σ²``; the smooth signal's share is
+    ``(ωh)³`` of its amplitude, negligible when oversampled. The median absolute deviation
+    makes it robust to spikes and steps. Stuck stretches (zero differences) are left out,
+    so that a long stuck stretch cannot lower the floor.
+    """
+    x = np.asarray(x, float)
+    d3 = np.diff(x[np.isfinite(x)], 3)
+    d3 = d3[d3 != 0.0]
+    if d3.size < 16:
+        return float("nan")
+    return float(1.4826 * np.median(np.abs(d3 - np.median(d3))) / np.sqrt(20.0))
+
+
+def invalid(x: Array, lo: float | None = None, hi: float | None = None) -> Mask:
+    """NaN, infinite, or outside ``[lo, hi]``."""
+    x = np.asarray(x, float)
+    bad = ~np.isfinite(x)
+    if lo is not None:
+        bad |= x < lo
+    if hi is not None:
+        bad |= x > hi
+    return bad
+
+
+def saturated(x: Array, range_abs: float) -> Mask:
+    """At or beyond the sensor's range."""
+    return np.abs(np.asarray(x, float)) >= range_abs * (1.0 - 1e-9)
+
+
+def _sliding_range(x: Array, w: int) -> Array:
+    """max − min over the window of ``w`` samples centred on each sample (NaN-safe)."""
+    big = np.where(np.isfinite(x), x, np.nan)
+    hi = ndimage.maximum_filter1d(np.nan_to_num(big, nan=-np.inf), w, mode="nearest")
+    lo = ndimage.minimum_filter1d(np.nan_to_num(big, nan=np.inf), w, mode="nearest")
+    return hi - lo
+
+
+def stuck(x: Array, fs_hz: float, sigma: float, window_s: float = STUCK_WINDOW_S) -> Mask:
+    """Samples inside a window whose range stays below ``STUCK_SIGMAS · σ``.
+
+    A healthy channel's window spans its noise and its signal. A stuck channel's window
+    spans nothing, or noise alone without a signal (about 5 σ for 100 samples).
+    """
+    x = np.asarray(x, float)
+    w = max(int(round(window_s * fs_hz)), 5)
+    if x.size < w or not np.isfinite(sigma) or sigma <= 0:
+        return np.zeros(x.size, dtype=bool)
+    # only windows that are mostly valid samples can tell stuck from healthy
+    finite = ndimage.uniform_filter1d(np.isfinite(x).astype(float), w, mode="nearest")
+    flat = (_sliding_range(x, w) < STUCK_SIGMAS * sigma) & (finite >= 0.8)
+    # every sample of a flat window is stuck: spread each flat centre over its window
+    return ndimage.maximum_filter1d(flat.astype(np.uint8), w, mode="nearest").astype(bool) \
+        & np.isfinite(x)
+
+
+def spikes(x: Array, sigma: float | None = None, breaks: NDArray[np.int64] | None = None
+           ) -> Mask:
+    """Isolated outliers: the residual from a local cubic (Savitzky–Golay, 9 samples),
+    beyond ``SPIKE_SIGMAS`` robust σ of that residual.
+
+    A local cubic follows the blade's 1/rev and 2/rev motion, so the residual is the
+    noise plus any spike. A running median would leave the curvature at every peak, which
+    is many noise σ on a fast laser channel.
+
+    ``breaks`` are sample indices i with a gap in time between samples i and i+1 (a
+    dropout); the samples next to a break or to a NaN are not judged.
+    """
+    x = np.asarray(x, float)
+    ok = np.isfinite(x)
+    out = np.zeros(x.size, dtype=bool)
+    if ok.sum() < 16:
+        return out
+    pos = np.flatnonzero(ok)
+    v = x[ok]
+    if v.size < 9:
+        return out
+    r = v - signal.savgol_filter(v, 9, 3, mode="interp")
+    s = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    if s <= 0:
+        return out
+    ar = np.abs(r)
+    # the local cubic spreads a spike's residual over its neighbours: keep the peak only
+    flag = (ar > SPIKE_SIGMAS * s) & (ar >= ndimage.maximum_filter1d(ar, 9, mode="nearest"))
+    # the median runs over the valid samples only: next to a gap it straddles the gap,
+    # and a step across the gap is not a spike
+    jumps = np.flatnonzero(np.diff(pos) > 1)
+    if breaks is not None and breaks.size:
+        jumps = np.union1d(jumps, np.searchsorted(pos, breaks))
+    if jumps.size:
+        near = np.zeros(v.size, dtype=bool)
+        near[np.clip((jumps[:, None] + np.arange(-3, 5)[None, :]).ravel(), 0, v.size - 1)] = True
+        flag &= ~near
+    out[pos] = flag
+    return out
+
+
+def dropouts(t_ns: NDArray[np.int64], period_ns: float) -> list[tuple[int, int]]:
+    """Gaps in the sample times: ``(last sample before, first sample after)``, ns."""
+    if t_ns.size < 2:
+        return []
+    d = np.diff(t_ns)
+    idx = np.flatnonzero(d > DROPOUT_FACTOR * period_ns)
+    return [(int(t_ns[i]), int(t_ns[i + 1])) for i in idx]
+
+
+def timing(t_ns: NDArray[np.int64]) -> Mask:
+    """Samples whose time does not increase on the previous one (duplicates, or a clock
+    that ran backwards), in recorded order."""
+    bad = np.zeros(t_ns.size, dtype=bool)
+    if t_ns.size > 1:
+        bad[1:] = np.diff(t_ns) <= 0
+    return bad
+
+
+def intervals(t_ns: NDArray[np.int64], mask: Mask, merge_gap_ns: float) -> list[tuple[int, int]]:
+    """Runs of flagged samples as ``(start_ns, end_ns)``, merging runs closer than
+    ``merge_gap_ns``."""
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return []
+    t = t_ns[idx]
+    breaks = np.flatnonzero(np.diff(t) > merge_gap_ns)
+    starts = np.r_[0, breaks + 1]
+    stops = np.r_[breaks, idx.size - 1]
+    return [(int(t[a]), int(t[b])) for a, b in zip(starts, stops, strict=True)]
+
+
+@dataclass(frozen=True)
+class ChannelHealth:
+    """One channel's fault masks (over its own samples) and intervals.
+
+    Attributes
+    ----------
+    exclude : ndarray of bool
+        Samples that must not enter the estimator (any fault but a dropout, which has
+        no sample).
+    faults : list of FaultInterval
+    sigma : float
+        The channel's noise σ (same unit as the channel).
+    """
+
+    exclude: Mask
+    faults: list[FaultInterval]
+    sigma: float
+
+
+def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64], x: Array,
+                   period_ns: float, *, lo: float | None = None, hi: float | None = None,
+                   range_abs: float | None = None) -> ChannelHealth:
+    """Run every detector on one channel and collect its fault intervals.
+
+    A sample carries at most one kind. The precedence is invalid, then saturated, then
+    stuck, then spike: a saturated burst is not also a string of spikes.
+    """
+    fs = 1e9 / period_ns
+    merge = max(MERGE_GAP_S * 1e9, 3 * period_ns)
+    inv = invalid(x, lo, hi)
+    sat = saturated(x, range_abs) if range_abs is not None else np.zeros(x.size, bool)
+    sat &= ~inv
+    clean = np.where(inv | sat, np.nan, x)
+    sigma = noise_sigma(clean)
+    stk = stuck(clean, fs, sigma) & ~inv & ~sat
+    breaks = np.flatnonzero(np.diff(t_ns) > DROPOUT_FACTOR * period_ns)
+    spk = spikes(np.where(stk, np.nan, clean), sigma, breaks) & ~inv & ~sat & ~stk
+    # a spike next to a saturated span is the burst's shoulder: saturated too
+    if sat.any() and spk.any():
+        near = ndimage.maximum_filter1d(sat.astype(np.uint8), int(fs * 0.5) + 1) > 0
+        sat |= spk & near
+        spk &= ~near
+    faults: list[FaultInterval] = []
+    for kind, m in (("invalid", inv), ("saturated", sat), ("stuck", stk), ("spike", spk)):
+        for a, b in intervals(t_ns, m, merge):
+            faults.append(FaultInterval(blade, sensor, channel, a, b, kind))
+    for a, b in dropouts(t_ns, period_ns):
+        faults.append(FaultInterval(blade, sensor, channel, a, b, "dropout"))
+    tm = timing(t_ns)
+    for a, b in intervals(t_ns, tm, merge):
+        faults.append(FaultInterval(blade, sensor, channel, a, b, "timing"))
+    faults.sort(key=lambda f: (f.start_ns, f.kind))
+    return ChannelHealth(inv | sat | stk | spk | tm, faults, sigma)

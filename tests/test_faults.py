@@ -1,0 +1,127 @@
+"""Per-channel fault detectors (rascal_reduce/faults.py), one focused test per kind.
+
+Each test builds a hand-made channel: a smooth blade-like signal (1/rev and 2/rev at
+27 rad/s) plus white noise. It checks that the injected fault is found, and that the
+same signal without it gives no alarm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rascal_reduce import faults
+
+FS = 500.0
+PERIOD_NS = 1e9 / FS
+
+
+def _channel(seed: int, seconds: float = 20.0, sigma: float = 1e-5):
+    rng = np.random.default_rng(seed)
+    n = int(seconds * FS)
+    t_ns = (np.arange(n) * PERIOD_NS).astype(np.int64) + 1_700_000_000_000_000_000
+    ts = np.arange(n) / FS
+    x = 0.12 + 0.006 * np.cos(27 * ts + 0.3) + 0.001 * np.sin(54 * ts) \
+        + rng.normal(0, sigma, n)
+    return t_ns, x, sigma
+
+
+def _kinds(h):
+    return [(f.kind, f.start_ns, f.end_ns) for f in h.faults]
+
+
+def _health(t, x, **kw):
+    return faults.channel_health(2, "laser", "d1", t, x, PERIOD_NS, **kw)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_clean_channel_gives_no_alarm(seed):
+    t, x, sigma = _channel(seed, seconds=60.0)
+    h = _health(t, x, lo=0.03, hi=0.25)
+    assert h.faults == []
+    assert not h.exclude.any()
+    assert h.sigma == pytest.approx(sigma, rel=0.1)  # the channel's own noise estimate
+
+
+def test_noise_sigma_from_third_differences():
+    t, x, sigma = _channel(4, sigma=3e-5)
+    assert faults.noise_sigma(x) == pytest.approx(3e-5, rel=0.05)
+
+
+def test_invalid_nan_and_out_of_window():
+    t, x, _ = _channel(5)
+    x[1000:1150] = 0.0  # lost reflection: below laser_min_m
+    x[4000] = np.nan  # the sensor flagged one sample
+    h = _health(t, x, lo=0.03, hi=0.25)
+    assert [k for k, *_ in _kinds(h)] == ["invalid", "invalid"]
+    f = h.faults[0]
+    assert (f.start_ns, f.end_ns) == (t[1000], t[1149])
+    assert h.exclude[1000:1150].all() and h.exclude[4000] and h.exclude.sum() == 151
+
+
+def test_saturated_burst():
+    t, x, _ = _channel(6)
+    x = x * 1000.0  # an accelerometer-like scale, m/s²
+    x[3000:3100] = np.where(np.arange(100) % 2, 500.0, -500.0)  # clipped at ±range
+    h = faults.channel_health(1, "accel", "f2", t, x, PERIOD_NS, range_abs=500.0)
+    kinds = {k for k, *_ in _kinds(h)}
+    assert kinds == {"saturated"}
+    assert h.exclude[3000:3100].all()
+
+
+def test_stuck_exactly_and_stuck_with_noise():
+    t, x, sigma = _channel(7)
+    x[2000:7000] = x[2000]  # held reading
+    rng = np.random.default_rng(8)
+    x[8000:9000] = 0.121 + rng.normal(0, sigma, 1000)  # frozen signal, live noise
+    h = _health(t, x, lo=0.03, hi=0.25)
+    got = [f for f in h.faults if f.kind == "stuck"]
+    assert len(got) == 2
+    for f, (a, b) in zip(got, ((2000, 6999), (8000, 8999)), strict=True):
+        covered = (min(f.end_ns, t[b]) - max(f.start_ns, t[a])) / (t[b] - t[a])
+        assert covered >= 0.9
+        assert f.start_ns >= t[a] - 0.3e9 and f.end_ns <= t[b] + 0.3e9
+    assert {f.kind for f in h.faults} == {"stuck"}
+
+
+def test_spikes_are_found_and_steps_at_gaps_are_not():
+    t, x, sigma = _channel(9)
+    x[[1234, 5678, 9000]] += np.array([40, -25, 60]) * sigma
+    h = _health(t, x, lo=0.03, hi=0.25)
+    spikes = [f for f in h.faults if f.kind == "spike"]
+    assert [f.start_ns for f in spikes] == [t[1234], t[5678], t[9000]]
+    # a dropout: the samples either side of the gap are not spikes
+    keep = np.ones(t.size, bool)
+    keep[3000:3500] = False
+    h = _health(t[keep], x[keep], lo=0.03, hi=0.25)
+    assert {f.kind for f in h.faults} == {"spike", "dropout"}
+
+
+def test_dropout_interval_spans_the_gap():
+    t, x, _ = _channel(10)
+    keep = np.ones(t.size, bool)
+    keep[4000:5000] = False  # 2 s without samples
+    h = _health(t[keep], x[keep], lo=0.03, hi=0.25)
+    (f,) = h.faults
+    assert f.kind == "dropout" and (f.start_ns, f.end_ns) == (t[3999], t[5000])
+    assert not h.exclude.any()  # there is no sample to exclude
+
+
+def test_timing_duplicates_and_backwards_clock():
+    t, x, _ = _channel(11)
+    t = t.copy()
+    t[600] = t[599]  # a duplicate timestamp
+    t[2000:2003] -= int(5 * PERIOD_NS)  # the clock jumps back
+    h = _health(t, x, lo=0.03, hi=0.25)
+    timing = [f for f in h.faults if f.kind == "timing"]
+    assert len(timing) == 2
+    assert h.exclude[600] and h.exclude[2000]
+    assert faults.timing(np.array([1, 2, 2, 3, 1, 5])).tolist() == [False, False, True, False,
+                                                                      True, False]
+
+
+def test_intervals_merge_close_runs():
+    t = np.arange(100, dtype=np.int64) * 1000
+    m = np.zeros(100, bool)
+    m[[10, 11, 13, 50]] = True
+    assert faults.intervals(t, m, 2500) == [(10_000, 13_000), (50_000, 50_000)]
