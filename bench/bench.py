@@ -5,7 +5,9 @@ absolute figures for context. Sections grow with the issues:
 
 * simulate: a 10-minute flight (1 kHz accelerometers, 500 Hz lasers), target ≤ 60 s;
 * decode: JSON and protobuf reading speed against a bare decoder, and peak memory;
-* calibration: held-out accuracy of orders 2, 3 and auto in the flight envelope.
+* calibration: held-out accuracy of orders 2, 3 and auto in the flight envelope;
+* reduce: run speed against a bare decode, peak memory, filter cost against filterpy,
+  scaling with flight length, and the accuracy table of docs/accuracy.md.
 """
 
 from __future__ import annotations
@@ -75,6 +77,11 @@ def main() -> None:
         results["calibration"] = bench_calibration.run()
         for line in bench_calibration.format_lines(results["calibration"]):
             print(f"[calibration] {line}", flush=True)
+        import bench_reduce
+
+        results["reduce"] = bench_reduce.run(minutes=args.minutes)
+        for line in bench_reduce.format_lines(results["reduce"]):
+            print(f"[reduce] {line}", flush=True)
         results["wall_s"] = time.perf_counter() - t
     out = Path("bench-results.json")
     out.write_text(json.dumps(results, indent=2))
