@@ -113,20 +113,10 @@ def steady_state(F: Array, Q: Array, H: Array, R: Array) -> SteadyState:
 
 
 def rows_times(X: Array, M: Array) -> Array:
-    """``X @ M.T`` for tall X (n, a) and small M (b, a), elementwise, without BLAS.
-
-    For a 3×3 M, a threaded BLAS spends more time synchronising its threads than it saves,
-    and competes with the per-blade threads of the reduction.
-    """
-    out = np.zeros((X.shape[0], M.shape[0]), dtype=np.result_type(X, M))
+    """``X @ M.T`` for tall X (n, a) and small M (b, a); zeros when ``a == 0``."""
     if M.shape[1] == 0:  # no measurement rows: nothing to add
-        return out
-    for j in range(M.shape[0]):
-        acc = X[:, 0] * M[j, 0]
-        for i in range(1, M.shape[1]):
-            acc = acc + X[:, i] * M[j, i]
-        out[:, j] = acc
-    return out
+        return np.zeros((X.shape[0], M.shape[0]))
+    return X @ M.T
 
 
 def _stein(A: Array, X: Array, max_iter: int = 64) -> Array:
@@ -160,26 +150,30 @@ def _modal_recursion(M: Array, u: Array, x0: Array) -> Array:
         return _scan_recursion(M, u, x0)
     Vinv = np.linalg.inv(V)
     y0 = Vinv @ x0
-    x = np.zeros(u.shape, dtype=float)
+    cols = [np.zeros(u.shape[0]) for _ in range(u.shape[1])]
     done = np.zeros(lam.size, dtype=bool)
     for j, lj in enumerate(lam):
         if done[j]:
             continue
-        wj = rows_times(u, Vinv[j:j + 1])[:, 0]
+        wj = u @ Vinv[j]
         if abs(lj.imag) < 1e-14 * max(1.0, abs(lj)):
             yj = signal.lfilter([1.0], [1.0, -lj.real], wj.real,
                                 zi=np.array([lj.real * y0[j].real]))[0]
-            x += np.outer(yj, V[:, j].real)
+            for c in range(len(cols)):
+                cols[c] += V[c, j].real * yj
             done[j] = True
         else:
             # y_k = λ y_{k−1} + w_k, complex; its conjugate mode adds the conjugate
             yj = signal.lfilter([1.0], [1.0, -lj], wj, zi=np.array([lj * y0[j]]))[0]
-            x += 2.0 * (np.outer(yj.real, V[:, j].real) - np.outer(yj.imag, V[:, j].imag))
+            yr, yi = yj.real, yj.imag
+            for c in range(len(cols)):
+                cols[c] += (2.0 * V[c, j].real) * yr - (2.0 * V[c, j].imag) * yi
             done[j] = True
             pair = np.flatnonzero(~done & np.isclose(lam, np.conj(lj)))
             if pair.size == 0:  # pragma: no cover - eig returns conjugate pairs for real M
                 raise RuntimeError("complex eigenvalue without its conjugate")
             done[pair[0]] = True
+    x = np.column_stack(cols)
     return x
 
 

@@ -71,6 +71,8 @@ H_BLOCK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 #: log10 bounds of the jerk spectral density search, (rad/s³)²/Hz
 Q_LOG10_BOUNDS = (0.0, 9.0)
 AXES = ("flap", "lag")
+#: blades whose innovations enter the process-noise likelihood (the best-measured ones)
+ML_BLADES = 2
 #: a run longer than this with no measurement at all is reported NaN, not extrapolated
 MAX_BLIND_SAMPLES = 20
 OUT_COLUMNS = ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot", "zeta_ddot")
@@ -83,7 +85,7 @@ class ReduceOptions:
     mode: str = "offline"
     prefilter_order: int | None = None
     prefilter_cutoff_hz: float | None = None
-    q_window_s: float = 15.0
+    q_window_s: float | None = None  # default: 5 % of the flight, 3 to 30 s
     figure_blade: int = 1
     chunk_s: float = 60.0
     margin_s: float = 2.0
@@ -336,9 +338,11 @@ class _Context:
                 self.cal.blades[k], d, self.cfg.lasers.laser_min_m, self.cfg.lasers.laser_max_m)
         return self.lasers[k]
 
-    def shared(self, ch: _Chunk) -> tuple[NDArray[np.int64], RotorState, Array]:
-        """Time base, rotor state and hub specific force over a chunk's extended rows."""
-        t = self.t_ns[ch.ext]
+    def shared(self, ch: _Chunk, sub: slice = slice(None)
+               ) -> tuple[NDArray[np.int64], RotorState, Array]:
+        """Time base, rotor state and hub specific force over a chunk's extended rows
+        (every row, or the rows ``sub`` of them)."""
+        t = self.t_ns[ch.ext][sub]
         rot = self.track.at(t)
         if self.hub is not None:
             gap = MAX_GAP_PERIODS * self.period(schemas.HUB_FORCE_TOPIC)
@@ -393,6 +397,47 @@ class _Context:
         prior = _motion(ang, self.dt_s, rot, psi_k, self.fs_hz)
         return {"ang": ang, "prior": prior, "raw": raw, "counts": counts, "psi_k": psi_k,
                 "laser_t": laser_t, "laser_ang": laser_ang}
+
+    def sparse_inputs(self, k: int, t: NDArray[np.int64], rot: RotorState) -> dict[str, Any]:
+        """Laser-derived motion and raw accelerometers of blade k at sparse times ``t``.
+
+        The motion is smoothed and differentiated on the laser's own sample grid, then
+        interpolated. The readings are interpolated directly. This is cheaper than
+        :meth:`blade_inputs` when ``t`` is much sparser than the accelerometer rate
+        (pass A).
+        """
+        n = t.size
+        lt, at = schemas.laser_topic(k), schemas.accel_topic(k)
+        psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
+        mot = np.full((n, 7), np.nan)
+        if lt in self.flight.topics:
+            td = self.flight.topics[lt]
+            per = self.period(lt)
+            w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
+            la = self.laser_angles(k)
+            tl = td.t_ns[w]
+            if tl.size > 16:
+                ang = np.column_stack([la.beta[w], la.zeta[w], la.theta[w]])
+                sm = _smooth(ang, 1e9 / per, LASER_SMOOTH_HZ)
+                ts = (tl - tl[0]) * 1e-9
+                d1 = np.gradient(sm, ts, axis=0)
+                d2 = np.gradient(d1, ts, axis=0)
+                cols = np.column_stack([sm[:, 0], d1[:, 0], d2[:, 0], sm[:, 1], d1[:, 1],
+                                        d2[:, 1], sm[:, 2]])
+                mot = interp_gapped(tl, cols, t, MAX_GAP_PERIODS * per)
+        prior = BladeMotion(mot[:, 0], mot[:, 1], mot[:, 2], mot[:, 3], mot[:, 4], mot[:, 5],
+                            mot[:, 6], rot.omega_rad_s, rot.omega_dot_rad_s2, psi_k)
+        raw = {c: np.full(n, np.nan) for c in CHANNELS}
+        if at in self.flight.topics:
+            td = self.flight.topics[at]
+            per = self.period(at)
+            w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
+            vals = interp_gapped(td.t_ns[w], np.column_stack([td.fields[c][w] for c in CHANNELS]),
+                                 t, MAX_GAP_PERIODS * per)
+            lim = 0.98 * self.cfg.accel_for(k).range_m_s2
+            raw = {c: np.where(np.abs(vals[:, j]) >= lim, np.nan, vals[:, j])
+                   for j, c in enumerate(CHANNELS)}
+        return {"prior": prior, "raw": raw}
 
     def blocks(self, k: int, inp: dict[str, Any], h: Array, pf: pf_mod.Prefilter
                ) -> dict[str, Array]:
@@ -498,7 +543,10 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     margin = max(int(opts.margin_s * fs_hz), 4 * pf_off.settle_samples)
     chunks = _chunks(n, max(int(opts.chunk_s * fs_hz), 4 * margin), margin)
     mid = next(i for i, c in enumerate(chunks) if c.core.start <= n // 2 < c.core.stop)
-    nw = min(n, int(max(opts.q_window_s, 60.0) * fs_hz))
+    duration_s = n * dt_s
+    q_win = opts.q_window_s or float(np.clip(0.05 * duration_s, 3.0, 30.0))
+    # the noise window: 10 % of the flight, 6 to 60 s, so its cost grows with the flight
+    nw = min(n, int(max(q_win, float(np.clip(0.1 * duration_s, 6.0, 60.0))) * fs_hz))
     a0 = (n - nw) // 2
     noise_chunk = _Chunk(slice(a0, a0 + nw), slice(max(0, a0 - margin), min(n, a0 + nw + margin)))
     pool = _pool(opts.threads)
@@ -510,7 +558,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         tic = time.perf_counter()
         _pass_a(ctx, chunks, noise_chunk, pool)
         tac = time.perf_counter()
-        q, q_evals = _fit_process_noise(ctx, noise_chunk, pool)
+        q, q_evals = _fit_process_noise(ctx, noise_chunk, pool, q_win)
         toc = time.perf_counter()
         ctx.models = {a: kalman.jerk_model(dt_s, 10.0 ** q[a]) for a in AXES}
         collected: list[ChunkResult] = []
@@ -540,7 +588,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         "method": "measurement noise: white floor of each signal's PSD above the rotor "
                   "harmonics (estimation.md §6.1); process noise: jerk spectral density by "
                   "maximum innovation likelihood of the steady-state filter over a "
-                  f"{opts.q_window_s:g} s window (§6.2)",
+                  f"{q_win:g} s window (§6.2)",
         "process_jerk_psd": {a: 10.0 ** q[a] for a in q},
         "likelihood_evaluations": q_evals,
         "accel_var_m2_s4": {str(k): v for k, v in ctx.noise_var.items()},
@@ -601,18 +649,13 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, pool: Any)
     D = max(1, int(ctx.fs_hz // 100))
     pf_a = pf_mod.design("offline", ctx.fs_hz / D, ctx.pf_off.order, ctx.pf_off.cutoff_hz)
 
-    def one(k: int, ch: _Chunk, t, rot, h) -> None:
-        inp = ctx.blade_inputs(k, ch, t, rot, count=False)
-        sub = slice((-ch.ext.start) % D, None, D)  # rows on the global grid of every D-th
-        pr = inp["prior"]
-        prior_d = BladeMotion(*(getattr(pr, f)[sub] for f in (
-            "beta", "beta_dot", "beta_ddot", "zeta", "zeta_dot", "zeta_ddot", "theta",
-            "omega", "omega_dot", "psi_k")))
-        pred = predicted_readings(prior_d, ctx.cfg.accel_for(k), e, h[sub])
+    def one(k: int, ch: _Chunk, t, rot, h, sub) -> None:
+        inp = ctx.sparse_inputs(k, t, rot)
+        pred = predicted_readings(inp["prior"], ctx.cfg.accel_for(k), e, h)
         rows = np.arange(ch.ext.start, ch.ext.stop)[sub]
         keep = (rows >= ch.core.start) & (rows < ch.core.stop)
         for c in CHANNELS:
-            ys[k][c].append(pf_mod.apply(pf_a, inp["raw"][c][sub])[keep])
+            ys[k][c].append(pf_mod.apply(pf_a, inp["raw"][c])[keep])
             fs[k][c].append(pf_mod.apply(pf_a, pred[c])[keep])
 
     def levels(k: int, ch: _Chunk, t, rot) -> None:
@@ -629,8 +672,9 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, pool: Any)
         ctx.laser_var[k] = lv
 
     for ch in chunks:
-        t, rot, h = ctx.shared(ch)
-        list(pool.map(lambda k, ch=ch, t=t, rot=rot, h=h: one(k, ch, t, rot, h),
+        sub = slice((-ch.ext.start) % D, None, D)  # rows on the global grid of every D-th
+        t, rot, h = ctx.shared(ch, sub)
+        list(pool.map(lambda k, ch=ch, t=t, rot=rot, h=h, sub=sub: one(k, ch, t, rot, h, sub),
                       range(1, N + 1)))
     t, rot, _ = ctx.shared(noise_chunk)
     list(pool.map(lambda k: levels(k, noise_chunk, t, rot), range(1, N + 1)))
@@ -650,7 +694,7 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, pool: Any)
 # --------------------------------------------------------------------------- noise fit
 
 
-def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any
+def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any, window_s: float
                        ) -> tuple[dict[str, float], dict[str, int]]:
     """log10 q per axis by maximum innovation likelihood over a window (est. 6.2).
 
@@ -660,7 +704,7 @@ def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any
     N = ctx.cfg.n_blades
     e = ctx.cfg.rotor.hinge_offset_m
     t, rot, h = ctx.shared(ch)
-    w = min(ch.core.stop - ch.core.start, int(ctx.opts.q_window_s * ctx.fs_hz))
+    w = min(ch.core.stop - ch.core.start, int(window_s * ctx.fs_hz))
     a0 = ch.lo + (ch.core.stop - ch.core.start - w) // 2
     win = slice(a0, a0 + w)
     blocks: dict[str, list[tuple[Array, Array]]] = {a: [] for a in AXES}
@@ -693,6 +737,10 @@ def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any
         for a in AXES:
             if np.isfinite(zw[a]).any():
                 blocks[a].append((zw[a], R[a]))
+    # two blades suffice for one spectral density per axis: those with the most data
+    for a in AXES:
+        blocks[a].sort(key=lambda b: -int(np.isfinite(b[0]).all(axis=1).sum()))
+        del blocks[a][ML_BLADES:]
 
     def fit(axis: str) -> tuple[float, int]:
         bl = blocks[axis]
@@ -707,7 +755,7 @@ def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any
                 total += kalman.log_likelihood(fr, F, Q, H_BLOCK, R, skip=200)
             return total
 
-        return noise.maximise_likelihood(loglik, *Q_LOG10_BOUNDS)
+        return noise.maximise_likelihood(loglik, *Q_LOG10_BOUNDS, xatol=0.1)
 
     res = dict(zip(AXES, pool.map(fit, AXES), strict=True))
     return {a: r[0] for a, r in res.items()}, {a: r[1] for a, r in res.items()}
