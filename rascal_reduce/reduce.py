@@ -15,7 +15,7 @@ stages and the documents that derive them:
 9. multi-blade coordinates        ``mbc.py``            estimation.md §7
 
 **Chunks** (estimation.md §8). The flight is processed in time chunks, each with margins
-either side: a one-minute core with two seconds each side. Pass A gathers the
+either side: a 30-second core with two seconds each side. Pass A gathers the
 scale-factor evidence from every chunk. Pass B runs the filter forwards, carrying its
 state exactly from chunk to chunk, and the smoother backwards from the end of each
 chunk's margin. The prefilter transients and the smoother's start-up die out within the
@@ -87,7 +87,7 @@ class ReduceOptions:
     prefilter_cutoff_hz: float | None = None
     q_window_s: float | None = None  # default: 5 % of the flight, 3 to 30 s
     figure_blade: int = 1
-    chunk_s: float = 60.0
+    chunk_s: float = 30.0
     margin_s: float = 2.0
     baseline: bool = False  # also run the laser-only smoother (for accuracy tables)
     threads: int = 0  # blades reduced in parallel threads; 0 = one per CPU, at most 4
