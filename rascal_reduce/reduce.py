@@ -358,7 +358,7 @@ class _Context:
                      count: bool) -> dict[str, Any]:
         """Laser angles, laser-derived motion and raw accelerometers of blade k on a chunk."""
         n = t.size
-        lt, at = schemas.laser_topic(k), schemas.accel_topic(k)
+        lt = schemas.laser_topic(k)
         psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
         counts = {"laser_samples": 0, "laser_invalid": 0, "laser_outside_envelope": 0}
         laser_t = laser_ang = None
@@ -382,18 +382,7 @@ class _Context:
                           "laser_outside_envelope": int((outside & inside).sum())}
         else:
             ang = np.full((n, 3), np.nan)
-        if at in self.flight.topics:
-            td = self.flight.topics[at]
-            per = self.period(at)
-            w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
-            vals = interp_gapped(td.t_ns[w], np.column_stack([td.fields[c][w] for c in CHANNELS]),
-                                 t, MAX_GAP_PERIODS * per)
-            raw = {c: vals[:, j] for j, c in enumerate(CHANNELS)}
-        else:
-            raw = {c: np.full(n, np.nan) for c in CHANNELS}
-        rng_lim = 0.98 * self.cfg.accel_for(k).range_m_s2
-        for c in CHANNELS:  # a saturated reading is not a measurement
-            raw[c] = np.where(np.abs(raw[c]) >= rng_lim, np.nan, raw[c])
+        raw = self.accelerometers(k, t)
         prior = _motion(ang, self.dt_s, rot, psi_k, self.fs_hz)
         return {"ang": ang, "prior": prior, "raw": raw, "counts": counts, "psi_k": psi_k,
                 "laser_t": laser_t, "laser_ang": laser_ang}
@@ -407,7 +396,7 @@ class _Context:
         (pass A).
         """
         n = t.size
-        lt, at = schemas.laser_topic(k), schemas.accel_topic(k)
+        lt = schemas.laser_topic(k)
         psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
         mot = np.full((n, 7), np.nan)
         if lt in self.flight.topics:
@@ -427,17 +416,21 @@ class _Context:
                 mot = interp_gapped(tl, cols, t, MAX_GAP_PERIODS * per)
         prior = BladeMotion(mot[:, 0], mot[:, 1], mot[:, 2], mot[:, 3], mot[:, 4], mot[:, 5],
                             mot[:, 6], rot.omega_rad_s, rot.omega_dot_rad_s2, psi_k)
-        raw = {c: np.full(n, np.nan) for c in CHANNELS}
-        if at in self.flight.topics:
-            td = self.flight.topics[at]
-            per = self.period(at)
-            w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
-            vals = interp_gapped(td.t_ns[w], np.column_stack([td.fields[c][w] for c in CHANNELS]),
-                                 t, MAX_GAP_PERIODS * per)
-            lim = 0.98 * self.cfg.accel_for(k).range_m_s2
-            raw = {c: np.where(np.abs(vals[:, j]) >= lim, np.nan, vals[:, j])
-                   for j, c in enumerate(CHANNELS)}
-        return {"prior": prior, "raw": raw}
+        return {"prior": prior, "raw": self.accelerometers(k, t)}
+
+    def accelerometers(self, k: int, t: NDArray[np.int64]) -> dict[str, Array]:
+        """Blade k's raw readings at times ``t`` (§1); a saturated reading is NaN."""
+        at = schemas.accel_topic(k)
+        if at not in self.flight.topics:
+            return {c: np.full(t.size, np.nan) for c in CHANNELS}
+        td = self.flight.topics[at]
+        per = self.period(at)
+        w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
+        vals = interp_gapped(td.t_ns[w], np.column_stack([td.fields[c][w] for c in CHANNELS]),
+                             t, MAX_GAP_PERIODS * per)
+        lim = 0.98 * self.cfg.accel_for(k).range_m_s2
+        return {c: np.where(np.abs(vals[:, j]) >= lim, np.nan, vals[:, j])
+                for j, c in enumerate(CHANNELS)}
 
     def blocks(self, k: int, inp: dict[str, Any], h: Array, pf: pf_mod.Prefilter
                ) -> dict[str, Array]:

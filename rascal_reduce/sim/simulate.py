@@ -21,6 +21,7 @@ from .. import __version__
 from ..accel_model import BladeMotion, specific_force_exact
 from ..config import AircraftConfig, to_toml
 from ..errors import InputError
+from ..faults import FaultInterval as Fault
 from ..flightlog import schemas
 from ..outputs import atomic_output_dir
 from . import hangar as hangar_rig
@@ -74,22 +75,6 @@ class SimulationOptions:
     rates: SensorRates = field(default_factory=SensorRates)
     t_start_ns: int = DEFAULT_T_START_NS
     laser_geometry_seed: int = 0  # the aircraft's own mounting: fixed, not per flight
-
-
-@dataclass(frozen=True)
-class Fault:
-    """An injected fault, in the ICD section-6 ``faults`` form."""
-
-    blade: int
-    sensor: str  # "laser" | "accel"
-    channel: str
-    start_ns: int
-    end_ns: int
-    kind: str
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"blade": self.blade, "sensor": self.sensor, "channel": self.channel,
-                "start_ns": int(self.start_ns), "end_ns": int(self.end_ns), "kind": self.kind}
 
 
 @dataclass(frozen=True)
