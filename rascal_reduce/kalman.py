@@ -28,6 +28,7 @@ estimate after the measurement at step k.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -256,7 +257,9 @@ def availability_runs(avail: NDArray[np.bool_]) -> list[tuple[int, int, tuple[bo
                                                                                strict=True)]
 
 
-def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array) -> FilterResult:
+def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
+               max_blind: int | None = None,
+               reinit: Callable[[Array], Array] | None = None) -> FilterResult:
     """Gain-scheduled steady-state Kalman filter over measurements ``z`` (est. 5.3).
 
     Parameters
@@ -268,13 +271,25 @@ def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array) -> F
         Measurements; NaN where unavailable at that step.
     x0 : ndarray, shape (3,)
         State before the first step (``x_{−1}``).
+    max_blind : int, optional
+        A run without any measurement longer than this is a *break*: the prediction
+        across it is not trusted, and the filter restarts after it from
+        ``reinit(z_after)`` (a fresh initial state from the measurements that follow).
     """
     n = z.shape[0]
     avail = np.isfinite(z)
     x = np.empty((n, F.shape[0]))
     prev = np.asarray(x0, float)
     runs = availability_runs(avail)
+    broken = False
     for a, b, mask in runs:
+        if max_blind is not None and not any(mask) and b - a > max_blind:
+            x[a:b] = np.nan
+            broken = True
+            continue
+        if broken and reinit is not None:
+            prev = reinit(z[a:])
+            broken = False
         ss = gains(F, Q, H, R, mask)
         sel = np.array(mask, bool)
         zz = z[a:b][:, sel]
@@ -303,10 +318,18 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     nxt = xs[n - 1]
     I3 = np.eye(3)
     for a, b, mask in reversed(fr.segments):
+        if not any(mask) and np.isnan(fr.x[a:b]).all():
+            # a break (see run_filter): smooth what precedes it as the end of a record
+            xs[a:b] = np.nan
+            Ps[a:b] = np.nan
+            if a > 0:
+                xs[a - 1] = fr.x[a - 1]
+                nxt = fr.x[a - 1]
+            continue
         ss = gains(F, Q, H, R, mask)
         Ps[a:b] = ss.P_smooth
         C = ss.C if any(mask) else np.linalg.inv(F)
-        hi = b if b < n else n - 1
+        hi = b if (b < n and not np.isnan(xs[b]).all()) else b - 1
         if hi > a:
             # x^s_k = C x^s_{k+1} + (I − C F) x_k                             (est. 5.5)
             u = rows_times(fr.x[a:hi], I3 - C @ F)

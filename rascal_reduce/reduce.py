@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from . import calibration as cal_mod
+from . import faults as faults_mod
 from . import kalman, mbc, noise
 from . import prefilter as pf_mod
 from .accel_errors import AccelErrorEstimate, fit_scale_and_bias
@@ -322,6 +323,28 @@ class _Context:
     models: dict[str, tuple[Array, Array]] = field(default_factory=dict)
     periods: dict[str, float] = field(default_factory=dict)
     lasers: dict[int, Any] = field(default_factory=dict)
+    health: dict[tuple[str, str], faults_mod.ChannelHealth] = field(default_factory=dict)
+
+    def check_channels(self, topic: str) -> None:
+        """Run the fault detectors on every channel of a blade topic (faults.py)."""
+        k = schemas.blade_of_topic(topic)
+        if k is None or topic not in self.flight.topics:
+            return
+        td = self.flight.topics[topic]
+        laser = topic.endswith("/laser")
+        for ch in (("d1", "d2", "d3") if laser else CHANNELS):
+            kw: dict[str, Any] = ({"lo": self.cfg.lasers.laser_min_m,
+                                   "hi": self.cfg.lasers.laser_max_m} if laser
+                                  else {"range_abs": self.cfg.accel_for(k).range_m_s2})
+            self.health[(topic, ch)] = faults_mod.channel_health(
+                k, "laser" if laser else "accel", ch, td.t_ns, td.fields[ch],
+                self.period(topic), **kw)
+
+    def clean(self, topic: str, ch: str, rows: slice = slice(None)) -> Array:
+        """A channel's samples with every faulted sample set NaN (excluded)."""
+        x = self.flight.topics[topic].fields[ch][rows]
+        h = self.health.get((topic, ch))
+        return x if h is None else np.where(h.exclude[rows], np.nan, x)
 
     def period(self, topic: str) -> float:
         """Nominal sample period of a topic, ns (computed once)."""
@@ -332,8 +355,9 @@ class _Context:
     def laser_angles(self, k: int) -> Any:
         """The calibration applied to blade k's whole laser record, once (cal. 1)."""
         if k not in self.lasers:
-            td = self.flight.topics[schemas.laser_topic(k)]
-            d = np.column_stack([td.fields[f] for f in ("d1", "d2", "d3")])
+            lt = schemas.laser_topic(k)
+            # a faulted distance invalidates the sample: the angles need all three
+            d = np.column_stack([self.clean(lt, f) for f in ("d1", "d2", "d3")])
             self.lasers[k] = cal_mod.apply_calibration(
                 self.cal.blades[k], d, self.cfg.lasers.laser_min_m, self.cfg.lasers.laser_max_m)
         return self.lasers[k]
@@ -426,7 +450,7 @@ class _Context:
         td = self.flight.topics[at]
         per = self.period(at)
         w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
-        vals = interp_gapped(td.t_ns[w], np.column_stack([td.fields[c][w] for c in CHANNELS]),
+        vals = interp_gapped(td.t_ns[w], np.column_stack([self.clean(at, c, w) for c in CHANNELS]),
                              t, MAX_GAP_PERIODS * per)
         lim = 0.98 * self.cfg.accel_for(k).range_m_s2
         return {c: np.where(np.abs(vals[:, j]) >= lim, np.nan, vals[:, j])
@@ -546,6 +570,11 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     try:
         for topic in flight.topics:  # once, before the threads share the context
             ctx.period(topic)
+        # 0. sensor faults per channel: excluded from everything that follows
+        list(pool.map(ctx.check_channels, sorted(flight.topics)))
+        for h in ctx.health.values():
+            faults.extend(f.to_dict() for f in h.faults)
+        faults.sort(key=lambda f: (f["start_ns"], f["blade"], f["sensor"], f["channel"]))
         list(pool.map(ctx.laser_angles, [k for k in range(1, N + 1)
                                          if schemas.laser_topic(k) in flight.topics]))
         tic = time.perf_counter()
@@ -781,13 +810,12 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
         R = ctx.R[k][axis]
         zz = z[lo:]
         x0 = state.get((k, axis, engine))
-        if x0 is None:
+        if x0 is None or not np.all(np.isfinite(x0)):  # the start, or after a break
             x0 = _initial_state(zz, ctx.dt_s)
-        fr = kalman.run_filter(F, Q, H_BLOCK, R, zz, x0)
+        # too long without any measurement is a break: not estimable, and no bridge
+        fr = kalman.run_filter(F, Q, H_BLOCK, R, zz, x0, max_blind=MAX_BLIND_SAMPLES,
+                               reinit=lambda zr: _initial_state(zr, ctx.dt_s))
         x = kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
-        for a, b, mask in fr.segments:  # too long without any measurement: not estimable
-            if not any(mask) and b - a > MAX_BLIND_SAMPLES:
-                x[a:b] = np.nan
         return x, fr.x[m - 1]
 
     for ci, ch in enumerate(chunks):

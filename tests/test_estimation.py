@@ -244,3 +244,26 @@ def test_summary_facts(reduced):
     q = reduced.noise["process_jerk_psd"]
     assert q["flap"] > q["lag"] > 0
     json.dumps(reduced.noise)  # JSON-able
+
+
+def test_a_long_blind_stretch_is_a_break_not_a_bridge():
+    """No measurement for 2 s: NaN there, and no divergence leaks into either side."""
+    rng = np.random.default_rng(4)
+    n, dt = 6000, 1e-3
+    t = np.arange(n) * dt
+    beta = 0.06 + 0.03 * np.cos(27 * t)
+    bdd = -729 * 0.03 * np.cos(27 * t)
+    z = np.column_stack([beta + rng.normal(0, 5e-4, n), bdd + rng.normal(0, 0.1, n),
+                         beta + rng.normal(0, 7e-5, n)])
+    z[2000:4000] = np.nan
+    R = np.diag([2.5e-7, 1e-2, 4.9e-9])
+    F, Q = kalman.jerk_model(dt, 480.0)
+
+    def init(zz):
+        return np.array([zz[0, 2], 0.0, zz[0, 1]])
+
+    fr = kalman.run_filter(F, Q, H_BLOCK, R, z, init(z), max_blind=20, reinit=init)
+    sm = kalman.rts_smooth(F, Q, H_BLOCK, R, fr)
+    assert np.isnan(sm.x[2000:4000]).all()
+    err = np.abs(sm.x[:, 0] - beta)
+    assert np.nanmax(err[200:2000]) < 5e-4 and np.nanmax(err[4200:]) < 5e-4

@@ -125,3 +125,54 @@ def test_intervals_merge_close_runs():
     m = np.zeros(100, bool)
     m[[10, 11, 13, 50]] = True
     assert faults.intervals(t, m, 2500) == [(10_000, 13_000), (50_000, 50_000)]
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
+    """The simulator's `faults` flight: every injected fault is reported with >= 90 % of its
+    interval covered; a faulted blade gives NaN, not a wrong number; the others stay
+    accurate; the tip-path plane falls back to three blades."""
+    from rascal_reduce.calibration import load_calibration, shipped_calibration_path
+    from rascal_reduce.config import load_config, shipped_config_path
+    from rascal_reduce.flightlog.reader import read_flight
+    from rascal_reduce.reduce import ReduceOptions, reduce_flight
+    from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
+
+    cfg = load_config(shipped_config_path())
+    sim = simulate_flight(cfg, SimulationOptions(duration_s=40.0, seed=3, scenario="faults"))
+    write_simulation(tmp_path / "sim", sim, cfg)
+    r = reduce_flight(read_flight(tmp_path / "sim" / "flight.mcap"), cfg,
+                      load_calibration(shipped_calibration_path()), ReduceOptions())
+    found = r.faults
+    for tf in sim.faults:
+        span = max(tf.end_ns - tf.start_ns, 1)
+        cov = sum(max(0, min(f["end_ns"], tf.end_ns) - max(f["start_ns"], tf.start_ns))
+                  for f in found if (f["blade"], f["sensor"], f["channel"], f["kind"])
+                  == (tf.blade, tf.sensor, tf.channel, tf.kind))
+        hit = any((f["blade"], f["channel"], f["kind"]) == (tf.blade, tf.channel, tf.kind)
+                  and f["start_ns"] <= tf.end_ns and f["end_ns"] >= tf.start_ns for f in found)
+        assert hit and (tf.end_ns == tf.start_ns or cov >= 0.9 * span), tf
+    # nothing reported that was not injected
+    assert len(found) == len(sim.faults)
+    truth = sim.truth
+    T = r.column("t_ns")
+    stuck = next(f for f in sim.faults if f.kind == "stuck")
+    during = (T >= stuck.start_ns) & (T <= stuck.end_ns)
+    k = stuck.blade
+    beta_k = r.column(f"beta_{k}")
+    assert np.isnan(beta_k[during]).all()  # no laser, no θ: not estimable, so NaN
+    assert set(np.unique(r.column("blades_used")[during])) == {15 & ~(1 << (k - 1))}
+    edge = slice(1000, -1000)
+    for b in range(1, 5):
+        est = r.column(f"beta_{b}")[edge]
+        tru = np.interp(T, truth["t_ns"], truth[f"beta_{b}"])[edge]
+        ok = np.isfinite(est)
+        assert np.sqrt(np.mean((est[ok] - tru[ok]) ** 2)) * 180 / np.pi < 0.01, b
+    # scale factors: the faulted spans do not bias them
+    true_sf = sim.truth_summary()["accelerometers"]
+    for b in range(1, 5):
+        for c in ("f1", "f2", "l1", "l2"):
+            assert r.accel_errors[b][c].scale_factor == pytest.approx(
+                true_sf[str(b)][c]["scale_factor"], rel=0.005), (b, c)
