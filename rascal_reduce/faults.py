@@ -66,7 +66,7 @@ def noise_sigma(x: Array) -> float:
     so that a long stuck stretch cannot lower the floor.
     """
     x = np.asarray(x, float)
-    d3 = np.diff(x[np.isfinite(x)], 3)
+    d3 = np.diff(x[np.isfinite(x)], 3)[::3]  # every third: nearly independent, 3× cheaper
     d3 = d3[d3 != 0.0]
     if d3.size < 16:
         return float("nan")
@@ -137,7 +137,8 @@ def spikes(x: Array, sigma: float | None = None, breaks: NDArray[np.int64] | Non
     if v.size < 9:
         return out
     r = v - signal.savgol_filter(v, 9, 3, mode="interp")
-    s = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    rs = r[::4]  # the robust scale from a quarter of the residuals: plenty, and cheaper
+    s = 1.4826 * float(np.median(np.abs(rs - np.median(rs))))
     if s <= 0:
         return out
     ar = np.abs(r)

@@ -571,7 +571,9 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         for topic in flight.topics:  # once, before the threads share the context
             ctx.period(topic)
         # 0. sensor faults per channel: excluded from everything that follows
+        t_faults = time.perf_counter()
         list(pool.map(ctx.check_channels, sorted(flight.topics)))
+        log.debug("fault detection %.2f s", time.perf_counter() - t_faults)
         for h in ctx.health.values():
             faults.extend(f.to_dict() for f in h.faults)
         faults.sort(key=lambda f: (f["start_ns"], f["blade"], f["sensor"], f["channel"]))
