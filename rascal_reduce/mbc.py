@@ -144,3 +144,24 @@ def blades_from_tpp(coef: Array, psi_k: Array) -> Array:
     A = basis(psi_k, coef.shape[1] == 4 and psi_k.shape[1] == 4)
     c = np.where(np.isfinite(coef), coef, 0.0)[:, : A.shape[-1]]
     return np.einsum("nkp,np->nk", A, c)
+
+
+def rebuild_blade(values: Array, psi_k: Array, k: int, offset: float = 0.0) -> Array:
+    """Blade k's angle from the *other* blades' multi-blade fit (issue "Redundancy").
+
+    ``·_k = ·_0 + ·_1c cos ψ_k + ·_1s sin ψ_k + offset``, with (·_0, ·_1c, ·_1s) fitted
+    to the other blades at each sample (mbc. 1, least squares, at least 3 of them).
+    ``offset`` is the blade's own track offset from that fit, measured where every blade
+    is valid. Returns NaN where fewer than 3 other blades are valid.
+
+    Parameters
+    ----------
+    values, psi_k : ndarray, shape (n, N)
+    k : int
+        Blade number, 1-based.
+    """
+    others = values.copy()
+    others[:, k - 1] = np.nan
+    coef, _ = fit_coefficients(others, psi_k)
+    c = psi_k[:, k - 1]
+    return coef[:, 0] + coef[:, 1] * np.cos(c) + coef[:, 2] * np.sin(c) + offset

@@ -324,6 +324,7 @@ class _Context:
     periods: dict[str, float] = field(default_factory=dict)
     lasers: dict[int, Any] = field(default_factory=dict)
     health: dict[tuple[str, str], faults_mod.ChannelHealth] = field(default_factory=dict)
+    offsets: dict[tuple[int, int], float] = field(default_factory=dict)
 
     def check_channels(self, topic: str) -> None:
         """Run the fault detectors on every channel of a blade topic (faults.py)."""
@@ -379,7 +380,7 @@ class _Context:
         return t, rot, h
 
     def blade_inputs(self, k: int, ch: _Chunk, t: NDArray[np.int64], rot: RotorState,
-                     count: bool) -> dict[str, Any]:
+                     count: bool, prior: bool = True) -> dict[str, Any]:
         """Laser angles, laser-derived motion and raw accelerometers of blade k on a chunk."""
         n = t.size
         lt = schemas.laser_topic(k)
@@ -407,9 +408,15 @@ class _Context:
         else:
             ang = np.full((n, 3), np.nan)
         raw = self.accelerometers(k, t)
-        prior = _motion(ang, self.dt_s, rot, psi_k, self.fs_hz)
-        return {"ang": ang, "prior": prior, "raw": raw, "counts": counts, "psi_k": psi_k,
-                "laser_t": laser_t, "laser_ang": laser_ang}
+        inp = {"ang": ang, "raw": raw, "counts": counts, "psi_k": psi_k, "laser_t": laser_t,
+               "laser_ang": laser_ang, "rot": rot}
+        if prior:
+            self.with_prior(inp, ang)
+        return inp
+
+    def with_prior(self, inp: dict[str, Any], ang_prior: Array) -> None:
+        """The laser-derived motion x̂ (smoothed angles and their rates) from ``ang_prior``."""
+        inp["prior"] = _motion(ang_prior, self.dt_s, inp["rot"], inp["psi_k"], self.fs_hz)
 
     def sparse_inputs(self, k: int, t: NDArray[np.int64], rot: RotorState) -> dict[str, Any]:
         """Laser-derived motion and raw accelerometers of blade k at sparse times ``t``.
@@ -788,6 +795,38 @@ def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any, window_s: float
 # --------------------------------------------------------------------------- pass B
 
 
+def _rebuild_lost_angles(ctx: _Context, inputs: dict[int, dict[str, Any]], rot: RotorState
+                         ) -> None:
+    """Give each blade its prior motion, rebuilding lost laser angles from the others.
+
+    Where a blade's lasers are lost, its θ (needed to de-rotate its accelerometers) and
+    its prior β, ζ come from the other blades' multi-blade fit, plus the blade's own track
+    offset from that fit where every blade is valid (estimation.md §4.5). The rebuilt
+    angles feed only the prior and the de-rotation: the blade's laser measurement rows
+    stay missing, so its flap and lag come from its accelerometers alone.
+    """
+    N = ctx.cfg.n_blades
+    ang = np.stack([inputs[k]["ang"] for k in range(1, N + 1)], axis=1)  # (n, N, 3)
+    psi_k = np.column_stack([inputs[k]["psi_k"] for k in range(1, N + 1)])
+    lost = ~np.isfinite(ang).all(axis=2)  # (n, N)
+    all_ok = ~lost.any(axis=1)
+    for k in range(1, N + 1):
+        inp = inputs[k]
+        rebuilt = np.zeros(lost.shape[0], dtype=bool)
+        a_prior = inp["ang"]
+        if lost[:, k - 1].any() and N >= 4:
+            a_prior = a_prior.copy()
+            rows = lost[:, k - 1]
+            for i in range(3):
+                fit = mbc.rebuild_blade(ang[:, :, i], psi_k, k)
+                if all_ok.sum() > 100:  # the track offset, where every blade is valid
+                    ctx.offsets[(k, i)] = float(np.mean(ang[all_ok, k - 1, i] - fit[all_ok]))
+                a_prior[rows, i] = fit[rows] + ctx.offsets.get((k, i), 0.0)
+            rebuilt = rows & np.isfinite(a_prior).all(axis=1)
+        inp["rebuilt"] = rebuilt
+        ctx.with_prior(inp, a_prior)
+
+
 def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
             sink: Callable[[ChunkResult], None]
             ) -> tuple[Figure4 | None, Array, dict[int, dict[str, int]]]:
@@ -820,13 +859,19 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
         x = kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
         return x, fr.x[m - 1]
 
+    calibrated = {k: all(np.isfinite(ctx.errs[k][c].scale_factor) for c in CHANNELS)
+                  for k in range(1, N + 1)}
     for ci, ch in enumerate(chunks):
         t, rot, h = ctx.shared(ch)
         m = ch.core.stop - ch.core.start
         lo = ch.lo
 
-        def one(k: int, ch=ch, t=t, rot=rot, h=h, lo=lo, m=m, ci=ci):
-            inp = ctx.blade_inputs(k, ch, t, rot, count=True)
+        inputs = dict(pool.map(lambda k, ch=ch, t=t, rot=rot: (
+            k, ctx.blade_inputs(k, ch, t, rot, count=True, prior=False)), range(1, N + 1)))
+        _rebuild_lost_angles(ctx, inputs, rot)
+
+        def one(k: int, ch=ch, t=t, rot=rot, h=h, lo=lo, m=m, ci=ci, inputs=inputs):
+            inp = inputs[k]
             out: dict[str, Array] = {}
             z = ctx.blocks(k, inp, h, ctx.pf_causal if causal_mode else ctx.pf_off)
             new_state = {}
@@ -845,6 +890,7 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
             theta = inp["prior"].theta
             out["theta"] = (pf_mod.apply(ctx.pf_causal, theta) if causal_mode else theta)[lo:lo + m]
             out["laser_beta"] = inp["ang"][lo:lo + m, 0]
+            out["theta_rebuilt"] = inp["rebuilt"][lo:lo + m]
             out["laser_zeta"] = inp["ang"][lo:lo + m, 1]
             extra = None
             if ci == mid:
@@ -881,8 +927,15 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
         def stack(col: str, blades: dict[int, dict[str, Array]] = blades) -> Array:
             return np.column_stack([blades[k][col] for k in range(1, N + 1)])
 
+        # The tip-path plane's blades (estimation.md §7): a blade on its accelerometers
+        # alone enters it only if they were calibrated against its lasers; without a
+        # scale factor, its flap carries an unknown error of up to tens of percent.
+        used = np.column_stack([
+            np.isfinite(blades[k]["beta"]) & (calibrated[k] | np.isfinite(blades[k]["laser_beta"]))
+            for k in range(1, N + 1)])
         tpp = mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
-                                  stack("zeta_dot"), psi_k, rot.omega_rad_s[lo:lo + m])
+                                  stack("zeta_dot"), psi_k, rot.omega_rad_s[lo:lo + m],
+                                  used=used)
         sink(ChunkResult(ch.core.start, t[lo:lo + m], psi, rot.omega_rad_s[lo:lo + m], blades,
                          tpp))
     return fig4, delays, counts

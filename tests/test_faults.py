@@ -132,8 +132,9 @@ def test_intervals_merge_close_runs():
 
 def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
     """The simulator's `faults` flight: every injected fault is reported with >= 90 % of its
-    interval covered; a faulted blade gives NaN, not a wrong number; the others stay
-    accurate; the tip-path plane falls back to three blades."""
+    interval covered. The blade whose lasers stick keeps a flap estimate from its two flap
+    accelerometers, de-rotated by a θ rebuilt from the other blades, within 0.05° RMS of
+    the truth. The other blades stay accurate, and the tip-path plane keeps all four."""
     from rascal_reduce.calibration import load_calibration, shipped_calibration_path
     from rascal_reduce.config import load_config, shipped_config_path
     from rascal_reduce.flightlog.reader import read_flight
@@ -161,9 +162,14 @@ def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
     stuck = next(f for f in sim.faults if f.kind == "stuck")
     during = (T >= stuck.start_ns) & (T <= stuck.end_ns)
     k = stuck.blade
-    beta_k = r.column(f"beta_{k}")
-    assert np.isnan(beta_k[during]).all()  # no laser, no θ: not estimable, so NaN
-    assert set(np.unique(r.column("blades_used")[during])) == {15 & ~(1 << (k - 1))}
+    beta_k = r.column(f"beta_{k}")[during]
+    true_k = np.interp(T, truth["t_ns"], truth[f"beta_{k}"])[during]
+    assert np.isfinite(beta_k).all()
+    assert np.sqrt(np.mean((beta_k - true_k) ** 2)) * 180 / np.pi < 0.05
+    theta_k = r.column(f"theta_{k}")[during]
+    assert np.sqrt(np.mean((theta_k - np.interp(T, truth["t_ns"], truth[f"theta_{k}"])[during])
+                           ** 2)) * 180 / np.pi < 0.01  # rebuilt from the other blades
+    assert set(np.unique(r.column("blades_used")[during])) == {15}
     edge = slice(1000, -1000)
     for b in range(1, 5):
         est = r.column(f"beta_{b}")[edge]

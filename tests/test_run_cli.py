@@ -404,8 +404,10 @@ def test_missing_blade_laser_is_a_fault_not_a_failure(flight: Sim, full: Path,
             np.testing.assert_allclose(b[col], ref[col], rtol=0, atol=5e-5, err_msg=col)
             err_k = b[col].to_numpy() - _truth_at(flight.truth, t_ns, col)
             assert _rms_deg(err_k) < ANGLE_TOL_DEG, col
-    # no laser, no θ and no scale-factor evidence for blade 3's accelerometers
-    assert np.isnan(b["theta_3"]).all()
+    # no laser: θ_3 is rebuilt from the other blades' multi-blade fit (without blade 3's own
+    # track offset, which needs its lasers), and there is no scale-factor evidence
+    err_t = b["theta_3"].to_numpy() - _truth_at(flight.truth, t_ns, "theta_3")
+    assert np.isfinite(err_t).all() and _rms_deg(err_t) < 0.2
     for c in CHANNELS:
         assert doc["accelerometers"]["3"][c]["scale_factor"] is None
 
@@ -417,17 +419,19 @@ def test_missing_blade_laser_is_not_silently_wrong(flight: Sim,
     b = pd.read_parquet(out / "blades.parquet")
     tpp = pd.read_parquet(out / "tpp.parquet")
     t_ns = b["t_ns"].to_numpy()
-    # ICD section 6: NaN where a value cannot be estimated; a value that is given is right
-    for c in BLADE_COLS[:2]:
+    # ICD section 6: NaN where a value cannot be estimated; a value that is given is right.
+    # Blade 3 runs on its accelerometers alone, uncorrected (no laser to find k and b):
+    # degraded, but bounded.
+    for c, tol in zip(BLADE_COLS[:2], (5 * ANGLE_TOL_DEG, 10 * ANGLE_TOL_DEG), strict=True):
         v = b[f"{c}_3"].to_numpy()
         ok = np.isfinite(v)
         if ok.any():
             err_3 = v[ok] - _truth_at(flight.truth, t_ns[ok], f"{c}_3")
-            assert _rms_deg(err_3) < 5 * ANGLE_TOL_DEG, c
+            assert _rms_deg(err_3) < tol, c
     # the tip-path plane from the blades it says it used, each row against the truth
     used = tpp["blades_used"].to_numpy()
-    assert set(np.unique(used)) <= {0b1111, 0b1011}
-    assert ((used & 0b0100) == 0).sum() == np.isnan(b["beta_3"]).sum()
+    # blade 3 has neither lasers nor calibrated accelerometers: never in the tip-path plane
+    assert set(np.unique(used)) == {0b1011}
     for mask, blades in ((0b1011, (1, 2, 4)), (0b1111, (1, 2, 3, 4))):
         rows = used == mask
         if not rows.any():
