@@ -24,14 +24,23 @@ from .config import AircraftConfig
 from .flightlog.reader import Flight
 from .measurements import CHANNELS
 from .outputs import atomic_output_dir
-from .reduce import OUT_COLUMNS, ChunkResult, ReduceOptions, Reduction, reduce_flight
+from .reduce import (
+    HEALTH_NAMES,
+    OUT_COLUMNS,
+    ChunkResult,
+    ReduceOptions,
+    Reduction,
+    reduce_flight,
+)
 
 log = logging.getLogger(__name__)
 
 TPP_COLUMNS = tuple(f"{a}_{s}" for a in ("beta", "zeta") for s in ("0", "1c", "1s", "d")) + \
     tuple(f"{a}_{s}_dot" for a in ("beta", "zeta") for s in ("0", "1c", "1s", "d"))
 #: Parquet settings: no dictionary for float columns (it never pays), fast zstd
-PARQUET = {"compression": "zstd", "compression_level": 1, "use_dictionary": ["blades_used"]}
+PARQUET = {"compression": "zstd", "compression_level": 1,
+           "use_dictionary": ["blades_used"] + [f"{s}_{k}" for s in ("laser", "accel")
+                                                 for k in range(1, 33)]}
 
 
 def blade_columns(chunk: ChunkResult) -> dict[str, Any]:
@@ -52,8 +61,21 @@ def tpp_columns(chunk: ChunkResult) -> dict[str, Any]:
     return cols
 
 
+def health_columns(chunk: ChunkResult) -> dict[str, Any]:
+    """``health.parquet`` columns of one chunk: ``t_ns`` and, per blade k, ``laser_k`` and
+    ``accel_k``, each "ok", "degraded" or "failed" (dictionary-encoded)."""
+    names = pa.array(list(HEALTH_NAMES))
+    cols: dict[str, Any] = {"t_ns": chunk.t_ns.astype(np.int64)}
+    for k, b in sorted(chunk.blades.items()):
+        for system in ("laser", "accel"):
+            cols[f"{system}_{k}"] = pa.DictionaryArray.from_arrays(
+                pa.array(b[f"{system}_status"], pa.int8()), names)
+    return cols
+
+
 class ParquetSink:
-    """Append each chunk as a row group of ``blades.parquet`` and ``tpp.parquet``."""
+    """Append each chunk as a row group of ``blades.parquet``, ``tpp.parquet`` and
+    ``health.parquet``."""
 
     def __init__(self, folder: Path) -> None:
         self.folder = folder
@@ -71,6 +93,7 @@ class ParquetSink:
     def __call__(self, chunk: ChunkResult) -> None:
         self._write("blades.parquet", blade_columns(chunk))
         self._write("tpp.parquet", tpp_columns(chunk))
+        self._write("health.parquet", health_columns(chunk))
         self.rows += chunk.t_ns.size
 
     def close(self) -> None:
@@ -142,7 +165,7 @@ def reduce_to_folder(out_dir: str | Path, flight: Flight, cfg: AircraftConfig,
             r = reduce_flight(flight, cfg, cal, opts, sink=sink)
         finally:
             sink.close()
-        files = ["blades.parquet", "tpp.parquet", "summary.json"]
+        files = ["blades.parquet", "tpp.parquet", "health.parquet", "summary.json"]
         if plots and r.figure4 is not None:
             from .plots.figure4 import plot_figure4
 

@@ -72,6 +72,9 @@ H_BLOCK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 #: log10 bounds of the jerk spectral density search, (rad/s³)²/Hz
 Q_LOG10_BOUNDS = (0.0, 9.0)
 AXES = ("flap", "lag")
+#: health codes of ``health.parquet`` (outputs.md)
+HEALTH_OK, HEALTH_DEGRADED, HEALTH_FAILED = 0, 1, 2
+HEALTH_NAMES = ("ok", "degraded", "failed")
 #: blades whose innovations enter the process-noise likelihood (the best-measured ones)
 ML_BLADES = 2
 #: a run longer than this with no measurement at all is reported NaN, not extrapolated
@@ -457,8 +460,13 @@ class _Context:
         td = self.flight.topics[at]
         per = self.period(at)
         w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
-        vals = interp_gapped(td.t_ns[w], np.column_stack([self.clean(at, c, w) for c in CHANNELS]),
-                             t, MAX_GAP_PERIODS * per)
+        src = np.column_stack([self.clean(at, c, w) for c in CHANNELS])
+        gap = MAX_GAP_PERIODS * per
+        if np.isnan(src).any():  # the channels fail independently: align each on its own
+            vals = np.column_stack([interp_gapped(td.t_ns[w], src[:, j], t, gap)
+                                    for j in range(src.shape[1])])
+        else:
+            vals = interp_gapped(td.t_ns[w], src, t, gap)
         lim = 0.98 * self.cfg.accel_for(k).range_m_s2
         return {c: np.where(np.abs(vals[:, j]) >= lim, np.nan, vals[:, j])
                 for j, c in enumerate(CHANNELS)}
@@ -891,6 +899,12 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
             out["theta"] = (pf_mod.apply(ctx.pf_causal, theta) if causal_mode else theta)[lo:lo + m]
             out["laser_beta"] = inp["ang"][lo:lo + m, 0]
             out["theta_rebuilt"] = inp["rebuilt"][lo:lo + m]
+            # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample
+            las_ok = np.isfinite(inp["ang"][lo:lo + m]).all(axis=1)
+            out["laser_status"] = np.where(las_ok, HEALTH_OK, HEALTH_FAILED).astype(np.int8)
+            n_acc = sum(np.isfinite(inp["raw"][c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
+            out["accel_status"] = np.where(n_acc == len(CHANNELS), HEALTH_OK, np.where(
+                n_acc == 0, HEALTH_FAILED, HEALTH_DEGRADED)).astype(np.int8)
             out["laser_zeta"] = inp["ang"][lo:lo + m, 1]
             extra = None
             if ci == mid:

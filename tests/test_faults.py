@@ -176,6 +176,20 @@ def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
         tru = np.interp(T, truth["t_ns"], truth[f"beta_{b}"])[edge]
         ok = np.isfinite(est)
         assert np.sqrt(np.mean((est[ok] - tru[ok]) ** 2)) * 180 / np.pi < 0.01, b
+    # health: the stuck lasers failed, the dropped-out accelerometers failed, the saturated
+    # one degraded its blade's accelerometer system (three channels left)
+    from rascal_reduce.reduce import HEALTH_DEGRADED, HEALTH_FAILED, HEALTH_OK
+
+    assert (r.column(f"laser_status_{k}")[during] == HEALTH_FAILED).all()
+    assert (r.column(f"laser_status_{k}")[~during][1000:-1000] == HEALTH_OK).mean() > 0.99
+    drop = next(f for f in sim.faults if f.kind == "dropout")
+    span = (T > drop.start_ns) & (T < drop.end_ns)
+    assert (r.column(f"accel_status_{drop.blade}")[span] == HEALTH_FAILED).mean() > 0.9
+    sat = next(f for f in sim.faults if f.kind == "saturated")
+    span = (T > sat.start_ns) & (T < sat.end_ns)
+    status = r.column(f"accel_status_{sat.blade}")[span]
+    # the clipped peaks of the burst leave the other three channels: degraded, not failed
+    assert (status == HEALTH_DEGRADED).mean() > 0.3 and not (status == HEALTH_FAILED).any()
     # scale factors: the faulted spans do not bias them
     true_sf = sim.truth_summary()["accelerometers"]
     for b in range(1, 5):
