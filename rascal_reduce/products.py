@@ -43,6 +43,30 @@ PARQUET = {"compression": "zstd", "compression_level": 1,
                                                  for k in range(1, 33)]}
 
 
+_ARROW_TYPES = {np.dtype(np.float64): pa.float64(), np.dtype(np.int64): pa.int64(),
+                np.dtype(np.int8): pa.int8()}
+
+
+def _arrow(a: Any) -> pa.Array:
+    """A zero-copy Arrow view of a numpy array (float64, int64 or int8).
+
+    ``pa.array`` and ``pa.table`` probe every input for a pandas object, which imports
+    pandas: 50 MB of memory and half a second that the reduction has no use for.
+    """
+    if isinstance(a, pa.Array):
+        return a
+    a = np.ascontiguousarray(a)
+    return pa.Array.from_buffers(_ARROW_TYPES[a.dtype], a.size, [None, pa.py_buffer(a)])
+
+
+def _strings(values: tuple[str, ...]) -> pa.Array:
+    """An Arrow string array, built from buffers (see :func:`_arrow`)."""
+    data = "".join(values).encode()
+    offsets = np.cumsum([0] + [len(v.encode()) for v in values]).astype(np.int32)
+    return pa.Array.from_buffers(pa.string(), len(values),
+                                 [None, pa.py_buffer(offsets), pa.py_buffer(data)])
+
+
 def blade_columns(chunk: ChunkResult) -> dict[str, Any]:
     """``blades.parquet`` columns of one chunk: ``t_ns`` and, per blade k, the ICD seven."""
     cols: dict[str, Any] = {"t_ns": chunk.t_ns.astype(np.int64)}
@@ -64,12 +88,12 @@ def tpp_columns(chunk: ChunkResult) -> dict[str, Any]:
 def health_columns(chunk: ChunkResult) -> dict[str, Any]:
     """``health.parquet`` columns of one chunk: ``t_ns`` and, per blade k, ``laser_k`` and
     ``accel_k``, each "ok", "degraded" or "failed" (dictionary-encoded)."""
-    names = pa.array(list(HEALTH_NAMES))
+    names = _strings(HEALTH_NAMES)
     cols: dict[str, Any] = {"t_ns": chunk.t_ns.astype(np.int64)}
     for k, b in sorted(chunk.blades.items()):
         for system in ("laser", "accel"):
             cols[f"{system}_{k}"] = pa.DictionaryArray.from_arrays(
-                pa.array(b[f"{system}_status"], pa.int8()), names)
+                _arrow(b[f"{system}_status"].astype(np.int8)), names)
     return cols
 
 
@@ -83,7 +107,7 @@ class ParquetSink:
         self.rows = 0
 
     def _write(self, name: str, cols: dict[str, Any]) -> None:
-        table = pa.table(cols)
+        table = pa.Table.from_arrays([_arrow(v) for v in cols.values()], names=list(cols))
         w = self._writers.get(name)
         if w is None:
             w = pq.ParquetWriter(self.folder / name, table.schema, **PARQUET)
