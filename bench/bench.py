@@ -72,6 +72,11 @@ def main() -> None:
         results["decode"] = bench_decode.run(minutes=args.minutes)
         for line in bench_decode.format_lines(results["decode"]):
             print(f"[decode] {line}", flush=True)
+        import bench_faults
+
+        results["faults"] = bench_faults.run()
+        for line in bench_faults.format_lines(results["faults"]):
+            print(f"[faults] {line}", flush=True)
         import bench_calibration
 
         results["calibration"] = bench_calibration.run()
