@@ -161,6 +161,7 @@ def summary(r: Reduction, cfg: AircraftConfig, cal: Calibration, options: dict[s
         "noise": r.noise,
         "lasers": {str(k): v for k, v in sorted(r.laser_counts.items())},
         "steady_state_sigma": {str(k): v for k, v in sorted(r.sigma.items())},
+        "health_s": {str(k): v for k, v in sorted(r.health_s.items())},
         "warnings": list(r.warnings),
     }
 

@@ -173,6 +173,7 @@ class Reduction:
     prefilter: dict[str, Any]
     warnings: list[str] = field(default_factory=list)
     chunks: list[ChunkResult] = field(default_factory=list)
+    health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
 
     def column(self, name: str) -> Array:
         """A whole-flight column from the collected chunks: ``t_ns``, ``psi_rad``,
@@ -328,6 +329,7 @@ class _Context:
     lasers: dict[int, Any] = field(default_factory=dict)
     health: dict[tuple[str, str], faults_mod.ChannelHealth] = field(default_factory=dict)
     offsets: dict[tuple[int, int], float] = field(default_factory=dict)
+    health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
 
     def check_channels(self, topic: str) -> None:
         """Run the fault detectors on every channel of a blade topic (faults.py)."""
@@ -612,10 +614,14 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         sig = {}
         for axis, name in (("flap", "beta"), ("lag", "zeta")):
             F, Q = ctx.models[axis]
-            ss = kalman.gains(F, Q, H_BLOCK, ctx.R[k][axis], (True, True, True))
-            s = np.sqrt(np.diag(ss.P_smooth))
-            sig.update({f"{name}_rad": float(s[0]), f"{name}_dot_rad_s": float(s[1]),
-                        f"{name}_ddot_rad_s2": float(s[2])})
+            # with every measurement, and with the accelerometers alone (lasers lost): the
+            # degradation of a blade whose lasers fail (estimation.md §4.5)
+            for suffix, mask in (("", (True, True, True)), ("_accel_only", (True, True, False))):
+                ss = kalman.gains(F, Q, H_BLOCK, ctx.R[k][axis], mask)
+                s = np.sqrt(np.diag(ss.P_smooth))
+                sig.update({f"{name}_rad{suffix}": float(s[0]),
+                            f"{name}_dot_rad_s{suffix}": float(s[1]),
+                            f"{name}_ddot_rad_s2{suffix}": float(s[2])})
         sigma[k] = sig
     for k, c in counts.items():
         if c["laser_outside_envelope"]:
@@ -646,7 +652,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     return Reduction(n, int(t_ns[0]), int(t_ns[-1]), ctx.errs, sigma, counts, noise_doc,
                      faults, _input_facts(flight, t_ns), fig4,
                      float(np.nanmedian(delays)) if np.isfinite(delays).any() else float("nan"),
-                     prefilter_doc, warnings_out, collected)
+                     prefilter_doc, warnings_out, collected, ctx.health_s)
 
 
 def _input_facts(flight: Flight, t_ns: NDArray[np.int64]) -> dict[str, Any]:
@@ -869,6 +875,8 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
 
     calibrated = {k: all(np.isfinite(ctx.errs[k][c].scale_factor) for c in CHANNELS)
                   for k in range(1, N + 1)}
+    ctx.health_s = {k: {s: dict.fromkeys(HEALTH_NAMES, 0.0) for s in ("laser", "accel")}
+                    for k in range(1, N + 1)}
     for ci, ch in enumerate(chunks):
         t, rot, h = ctx.shared(ch)
         m = ch.core.stop - ch.core.start
@@ -927,6 +935,10 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
             state.update(new_state)
             for key in counts[k]:
                 counts[k][key] += cnt[key]
+            for system in ("laser", "accel"):
+                codes = np.bincount(out[f"{system}_status"], minlength=len(HEALTH_NAMES))
+                for i, name in enumerate(HEALTH_NAMES):
+                    ctx.health_s[k][system][name] += float(codes[i]) * ctx.dt_s
             if extra is not None:
                 causal_beta, smooth_beta = extra
                 d = delay_ms(out["laser_beta"], causal_beta, ctx.dt_s)

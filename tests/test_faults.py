@@ -181,6 +181,8 @@ def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
     from rascal_reduce.reduce import HEALTH_DEGRADED, HEALTH_FAILED, HEALTH_OK
 
     assert (r.column(f"laser_status_{k}")[during] == HEALTH_FAILED).all()
+    assert r.health_s[k]["laser"]["failed"] == pytest.approx(10.0, abs=0.05)  # the 10 s stuck
+    assert r.sigma[k]["beta_rad_accel_only"] > 3 * r.sigma[k]["beta_rad"]  # degraded, and says so
     assert (r.column(f"laser_status_{k}")[~during][1000:-1000] == HEALTH_OK).mean() > 0.99
     drop = next(f for f in sim.faults if f.kind == "dropout")
     span = (T > drop.start_ns) & (T < drop.end_ns)
