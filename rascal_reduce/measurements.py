@@ -169,17 +169,26 @@ def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerCon
     zdd = XL
     z = ((PQ[:, 2] - r1 * XL) / e + zdd) / W2
     if noise_var is None:
-        return PseudoMeasurements(np.column_stack([b, bdd]), np.column_stack([z, zdd]),
-                                  np.full((2, 2), np.nan), np.full((2, 2), np.nan))
-    # noise: the rotation mixes each radius's flap and lag noise              (est. 4.3)
-    ct, st = np.cos(prior.theta), np.sin(prior.theta)
-    c2, s2 = float(np.nanmedian(ct) ** 2), float(np.nanmedian(st) ** 2)
-    vP = np.array([c2 * noise_var["f1"] + s2 * noise_var["l1"],
-                   c2 * noise_var["f2"] + s2 * noise_var["l2"]])
-    vQ = np.array([s2 * noise_var["f1"] + c2 * noise_var["l1"],
-                   s2 * noise_var["f2"] + c2 * noise_var["l2"]])
-    w2 = float(np.nanmedian(W2))
-    TF = _pair_transform(r1, r2, e, w2, "flap")
-    TL = _pair_transform(r1, r2, e, w2, "lag")
+        R_flap = R_lag = np.full((2, 2), np.nan)
+    else:
+        R_flap, R_lag = pseudo_noise(geo, e, float(np.nanmedian(prior.theta)),
+                                     float(np.nanmedian(W2)), noise_var)
     return PseudoMeasurements(np.column_stack([b, bdd]), np.column_stack([z, zdd]),
-                              TF @ np.diag(vP) @ TF.T, TL @ np.diag(vQ) @ TL.T)
+                              R_flap, R_lag)
+
+
+def pseudo_noise(geo: AccelerometerConfig, e_m: float, theta_rad: float, omega2: float,
+                 noise_var: dict[str, float]) -> tuple[Array, Array]:
+    """Noise covariances of ``(β, β̈)`` and ``(ζ, ζ̈)`` from the sensors' (est. 4.3).
+
+    The de-rotation mixes each radius's flap and lag noise:
+    ``var P = cos²θ σ²_F + sin²θ σ²_L`` and ``var Q = sin²θ σ²_F + cos²θ σ²_L``; then
+    ``R = T diag(var₁, var₂) Tᵀ`` with T of (est. 4.2), at one θ and one Ω².
+    """
+    c2, s2 = np.cos(theta_rad) ** 2, np.sin(theta_rad) ** 2
+    nv = noise_var
+    vP = np.array([c2 * nv["f1"] + s2 * nv["l1"], c2 * nv["f2"] + s2 * nv["l2"]])
+    vQ = np.array([s2 * nv["f1"] + c2 * nv["l1"], s2 * nv["f2"] + c2 * nv["l2"]])
+    TF = _pair_transform(geo.r_f1_m, geo.r_f2_m, e_m, omega2, "flap")
+    TL = _pair_transform(geo.r_f1_m, geo.r_f2_m, e_m, omega2, "lag")
+    return TF @ np.diag(vP) @ TF.T, TL @ np.diag(vQ) @ TL.T

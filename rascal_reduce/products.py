@@ -38,9 +38,7 @@ log = logging.getLogger(__name__)
 TPP_COLUMNS = tuple(f"{a}_{s}" for a in ("beta", "zeta") for s in ("0", "1c", "1s", "d")) + \
     tuple(f"{a}_{s}_dot" for a in ("beta", "zeta") for s in ("0", "1c", "1s", "d"))
 #: Parquet settings: no dictionary for float columns (it never pays), fast zstd
-PARQUET = {"compression": "zstd", "compression_level": 1,
-           "use_dictionary": ["blades_used"] + [f"{s}_{k}" for s in ("laser", "accel")
-                                                 for k in range(1, 33)]}
+PARQUET = {"compression": "zstd", "compression_level": 1, "use_dictionary": ["blades_used"]}
 
 
 _ARROW_TYPES = {np.dtype(np.float64): pa.float64(), np.dtype(np.int64): pa.int64(),

@@ -35,7 +35,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from . import calibration as cal_mod
 from . import faults as faults_mod
@@ -52,10 +51,10 @@ from .flightlog.reader import Flight, TopicData
 from .frames import blade_azimuth
 from .measurements import (
     CHANNELS,
-    _pair_transform,
     derotated,
     predicted_readings,
     pseudo_measurements,
+    pseudo_noise,
 )
 from .rotor import RotorState, RotorTrack, rotor_track
 
@@ -213,8 +212,8 @@ def _pool(threads: int) -> Any:
 
 
 def _smooth(x: Array, fs_hz: float, corner_hz: float) -> Array:
-    sos = signal.butter(4, min(corner_hz, 0.4 * fs_hz), fs=fs_hz, output="sos")
-    return pf_mod.apply(pf_mod.Prefilter(sos, "offline", 4, corner_hz, fs_hz), x)
+    """Zero-phase 4th-order low-pass of the laser angles, NaN-aware (prefilter.apply)."""
+    return pf_mod.apply(pf_mod.design("offline", fs_hz, 4, min(corner_hz, 0.4 * fs_hz)), x)
 
 
 def _motion(ang: Array, dt_s: float, rot: RotorState, psi_k: Array, fs_hz: float
@@ -388,17 +387,13 @@ class _Context:
                      count: bool, prior: bool = True) -> dict[str, Any]:
         """Laser angles, laser-derived motion and raw accelerometers of blade k on a chunk."""
         n = t.size
-        lt = schemas.laser_topic(k)
         psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
         counts = {"laser_samples": 0, "laser_invalid": 0, "laser_outside_envelope": 0}
         laser_t = laser_ang = None
-        if lt in self.flight.topics:
-            td = self.flight.topics[lt]
-            per = self.period(lt)
-            w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
+        win = self.laser_window(k, t)
+        if win is not None:
+            laser_t, laser_ang, w, per = win
             la_all = self.laser_angles(k)
-            laser_t = td.t_ns[w]
-            laser_ang = np.column_stack([la_all.beta[w], la_all.zeta[w], la_all.theta[w]])
             invalid, outside = la_all.invalid[w], la_all.outside_envelope[w]
             ang = interp_gapped(laser_t, laser_ang, t, MAX_GAP_PERIODS * per)
             if count:  # each laser sample is counted by the chunk whose core holds it
@@ -419,6 +414,19 @@ class _Context:
             self.with_prior(inp, ang)
         return inp
 
+    def laser_window(self, k: int, t: NDArray[np.int64]
+                     ) -> tuple[NDArray[np.int64], Array, slice, float] | None:
+        """Blade k's laser samples around times ``t``: their times, angles (n, 3), rows and
+        nominal period (ns); ``None`` without a laser topic."""
+        lt = schemas.laser_topic(k)
+        if lt not in self.flight.topics:
+            return None
+        td = self.flight.topics[lt]
+        per = self.period(lt)
+        w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
+        la = self.laser_angles(k)
+        return td.t_ns[w], np.column_stack([la.beta[w], la.zeta[w], la.theta[w]]), w, per
+
     def with_prior(self, inp: dict[str, Any], ang_prior: Array) -> None:
         """The laser-derived motion x̂ (smoothed angles and their rates) from ``ang_prior``."""
         inp["prior"] = _motion(ang_prior, self.dt_s, inp["rot"], inp["psi_k"], self.fs_hz)
@@ -432,17 +440,12 @@ class _Context:
         (pass A).
         """
         n = t.size
-        lt = schemas.laser_topic(k)
         psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
         mot = np.full((n, 7), np.nan)
-        if lt in self.flight.topics:
-            td = self.flight.topics[lt]
-            per = self.period(lt)
-            w = _window(td, int(t[0]), int(t[-1]), 2 * MAX_GAP_PERIODS * per)
-            la = self.laser_angles(k)
-            tl = td.t_ns[w]
+        win = self.laser_window(k, t)
+        if win is not None:
+            tl, ang, _, per = win
             if tl.size > 16:
-                ang = np.column_stack([la.beta[w], la.zeta[w], la.theta[w]])
                 sm = _smooth(ang, 1e9 / per, LASER_SMOOTH_HZ)
                 ts = (tl - tl[0]) * 1e-9
                 d1 = np.gradient(sm, ts, axis=0)
@@ -597,9 +600,15 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         list(pool.map(ctx.laser_angles, [k for k in range(1, N + 1)
                                          if schemas.laser_topic(k) in flight.topics]))
         tic = time.perf_counter()
-        _pass_a(ctx, chunks, noise_chunk, pool)
+        # the noise window's inputs serve both the noise floors and the likelihood fit
+        t_n, rot_n, h_n = ctx.shared(noise_chunk)
+        noise_inputs = dict(pool.map(lambda k: (k, ctx.blade_inputs(
+            k, noise_chunk, t_n, rot_n, count=False)), range(1, N + 1)))
+        _pass_a(ctx, chunks, noise_inputs, pool)
         tac = time.perf_counter()
-        q, q_evals = _fit_process_noise(ctx, noise_chunk, pool, q_win)
+        q, q_evals = _fit_process_noise(ctx, noise_chunk, noise_inputs, rot_n, h_n, pool,
+                                        q_win)
+        del noise_inputs
         toc = time.perf_counter()
         ctx.models = {a: kalman.jerk_model(dt_s, 10.0 ** q[a]) for a in AXES}
         collected: list[ChunkResult] = []
@@ -679,9 +688,10 @@ def _input_facts(flight: Flight, t_ns: NDArray[np.int64]) -> dict[str, Any]:
 # --------------------------------------------------------------------------- pass A
 
 
-def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, pool: Any) -> None:
+def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_inputs: dict[int, dict[str, Any]],
+            pool: Any) -> None:
     """Scale factors and biases (est. 3.1) from every chunk; noise levels (est. 6.1) from
-    a window at the middle of the flight, the same whatever the chunking."""
+    the inputs of a window at the middle of the flight, the same whatever the chunking."""
     N = ctx.cfg.n_blades
     e = ctx.cfg.rotor.hinge_offset_m
     ys: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
@@ -703,8 +713,8 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, pool: Any)
             ys[k][c].append(pf_mod.apply(pf_a, inp["raw"][c])[keep])
             fs[k][c].append(pf_mod.apply(pf_a, pred[c])[keep])
 
-    def levels(k: int, ch: _Chunk, t, rot) -> None:
-        inp = ctx.blade_inputs(k, ch, t, rot, count=False)
+    def levels(k: int) -> None:
+        inp = noise_inputs[k]
         raw_var[k] = {c: noise.white_noise_variance(inp["raw"][c], ctx.fs_hz,
                                                     7 * ctx.rev_hz, 0.35 * ctx.fs_hz)
                       for c in CHANNELS}
@@ -721,8 +731,7 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, pool: Any)
         t, rot, h = ctx.shared(ch, sub)
         list(pool.map(lambda k, ch=ch, t=t, rot=rot, h=h, sub=sub: one(k, ch, t, rot, h, sub),
                       range(1, N + 1)))
-    t, rot, _ = ctx.shared(noise_chunk)
-    list(pool.map(lambda k: levels(k, noise_chunk, t, rot), range(1, N + 1)))
+    list(pool.map(levels, range(1, N + 1)))
     for k in range(1, N + 1):
         ctx.errs[k] = {}
         ctx.noise_var[k] = {}
@@ -739,7 +748,8 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, pool: Any)
 # --------------------------------------------------------------------------- noise fit
 
 
-def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any, window_s: float
+def _fit_process_noise(ctx: _Context, ch: _Chunk, inputs: dict[int, dict[str, Any]],
+                       rot: RotorState, h: Array, pool: Any, window_s: float
                        ) -> tuple[dict[str, float], dict[str, int]]:
     """log10 q per axis by maximum innovation likelihood over a window (est. 6.2).
 
@@ -748,30 +758,23 @@ def _fit_process_noise(ctx: _Context, ch: _Chunk, pool: Any, window_s: float
     """
     N = ctx.cfg.n_blades
     e = ctx.cfg.rotor.hinge_offset_m
-    t, rot, h = ctx.shared(ch)
     w = min(ch.core.stop - ch.core.start, int(window_s * ctx.fs_hz))
     a0 = ch.lo + (ch.core.stop - ch.core.start - w) // 2
     win = slice(a0, a0 + w)
     blocks: dict[str, list[tuple[Array, Array]]] = {a: [] for a in AXES}
 
     def one(k: int) -> tuple[int, dict[str, Array], dict[str, Array]]:
-        inp = ctx.blade_inputs(k, ch, t, rot, count=False)
+        inp = inputs[k]
         z = ctx.blocks(k, inp, h, ctx.pf_off)
-        geo = ctx.cfg.accel_for(k)
         th = float(np.nanmedian(inp["prior"].theta)) if np.isfinite(
             inp["prior"].theta).any() else 0.2
         w2 = float(np.nanmedian(rot.omega_rad_s)) ** 2
-        c2, s2 = np.cos(th) ** 2, np.sin(th) ** 2
-        nv = ctx.noise_var[k]
+        pseudo = dict(zip(AXES, pseudo_noise(ctx.cfg.accel_for(k), e, th, w2,
+                                             ctx.noise_var[k]), strict=True))
         R = {}
         for axis, name in (("flap", "beta"), ("lag", "zeta")):
-            if axis == "flap":
-                v = np.array([c2 * nv["f1"] + s2 * nv["l1"], c2 * nv["f2"] + s2 * nv["l2"]])
-            else:
-                v = np.array([s2 * nv["f1"] + c2 * nv["l1"], s2 * nv["f2"] + c2 * nv["l2"]])
-            T = _pair_transform(geo.r_f1_m, geo.r_f2_m, e, w2, axis)
             Rb = np.zeros((3, 3))
-            Rb[:2, :2] = T @ np.diag(v) @ T.T
+            Rb[:2, :2] = pseudo[axis]
             lv = ctx.laser_var.get(k, {}).get(name, np.nan)
             Rb[2, 2] = lv if np.isfinite(lv) and lv > 0 else (1e-4) ** 2
             R[axis] = Rb

@@ -122,18 +122,24 @@ def test_production_engine_equals_filterpy_on_varying_omega_and_theta(maneuver):
     assert np.max(np.abs(xs[:, 1] - ours.x[:, 1])) < 1e-6  # rad/s
 
 
-def test_gain_schedules_across_a_gap():
-    """A stretch without the laser row runs on the pseudo-measurements alone; the estimate
-    stays continuous across the switches (no jump at either boundary)."""
-    rng = np.random.default_rng(2)
-    n, dt = 4000, 1e-3
+def _one_per_rev_block(seed: int, n: int, dt: float = 1e-3):
+    """A flap block's measurements for β = 0.06 + 0.03 cos Ωt: noisy pseudo β (5e-4 rad),
+    pseudo β̈ (0.1 rad/s²) and laser β (7e-5 rad), with their R."""
+    rng = np.random.default_rng(seed)
     t = np.arange(n) * dt
     beta = 0.06 + 0.03 * np.cos(27 * t)
     bdd = -729 * 0.03 * np.cos(27 * t)
     z = np.column_stack([beta + rng.normal(0, 5e-4, n), bdd + rng.normal(0, 0.1, n),
                          beta + rng.normal(0, 7e-5, n)])
+    return beta, z, np.diag([2.5e-7, 1e-2, 4.9e-9])
+
+
+def test_gain_schedules_across_a_gap():
+    """A stretch without the laser row runs on the pseudo-measurements alone; the estimate
+    stays continuous across the switches (no jump at either boundary)."""
+    dt = 1e-3
+    beta, z, R = _one_per_rev_block(2, 4000, dt)
     z[1500:2500, 2] = np.nan
-    R = np.diag([2.5e-7, 1e-2, 4.9e-9])
     F, Q = kalman.jerk_model(dt, 480.0)
     fr = kalman.run_filter(F, Q, H_BLOCK, R, z, np.array([0.09, 0.0, -21.87]))
     assert [s[2] for s in fr.segments] == [(True, True, True), (True, True, False),
@@ -248,15 +254,9 @@ def test_summary_facts(reduced):
 
 def test_a_long_blind_stretch_is_a_break_not_a_bridge():
     """No measurement for 2 s: NaN there, and no divergence leaks into either side."""
-    rng = np.random.default_rng(4)
-    n, dt = 6000, 1e-3
-    t = np.arange(n) * dt
-    beta = 0.06 + 0.03 * np.cos(27 * t)
-    bdd = -729 * 0.03 * np.cos(27 * t)
-    z = np.column_stack([beta + rng.normal(0, 5e-4, n), bdd + rng.normal(0, 0.1, n),
-                         beta + rng.normal(0, 7e-5, n)])
+    dt = 1e-3
+    beta, z, R = _one_per_rev_block(4, 6000, dt)
     z[2000:4000] = np.nan
-    R = np.diag([2.5e-7, 1e-2, 4.9e-9])
     F, Q = kalman.jerk_model(dt, 480.0)
 
     def init(zz):

@@ -452,24 +452,8 @@ def test_missing_blade_laser_is_not_silently_wrong(flight: Sim,
 def test_more_blades_than_configuration(flight: Sim, tmp_path: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     cfg = tmp_path / "aircraft-small.toml"
-    cfg.write_text("""\
-[rotor]
-blades = 3
-radius_m = 8.178
-hinge_offset_m = 0.381
-nominal_speed_rad_s = 27.0
-
-[accelerometers]
-r_f1_m = 0.75
-r_f2_m = 1.05
-r_l1_m = 0.75
-r_l2_m = 1.05
-range_m_s2 = 500.0
-
-[lasers]
-laser_min_m = 0.03
-laser_max_m = 0.25
-""")
+    # the shipped configuration with one blade fewer
+    cfg.write_text(shipped_config_path().read_text().replace("blades = 4", "blades = 3"))
     out = tmp_path / "out"
     assert _run(flight.flight, "--config", cfg, "--calibration", flight.calibration,
                 "--out", out) == 2
