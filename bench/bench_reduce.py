@@ -7,10 +7,12 @@ All figures are measured in one run, with public tools only (``docs/accuracy.md`
    JSON flight (1 kHz accelerometers, 500 Hz lasers), against a *bare decode* process:
    ``mcap``'s ``iter_messages`` + ``orjson.loads`` per message, one ``np.array`` per field
    and message, concatenated per topic. Target: run/bare ≤ 1.5.
-2. **memory**: peak RSS (``VmHWM`` of ``/proc/self/status``, read by the process itself at
-   exit; ``getrusage``'s ``ru_maxrss`` would include the parent's high-water mark across
-   fork + exec) of the same run, against the decoded data (``t_ns`` and value arrays of
-   every topic), absolute and above an interpreter-plus-imports baseline. Target ≤ 4×.
+2. **memory**: the peak, over the run, of the *process tree's* proportional set size (PSS,
+   ``/proc/PID/smaps_rollup`` of the run and of its forked workers, sampled every 10 ms; PSS
+   counts a page shared by k processes 1/k times, so the inherited flight is counted
+   once), against the decoded data (``t_ns`` and value arrays of every topic), absolute
+   and above an interpreter-plus-imports baseline. Target ≤ 4×. The run's own peak RSS
+   (``VmHWM``) is reported beside it.
 3. **filterpy**: per-step cost of ``run_filter`` + ``rts_smooth`` (200 000 steps) against
    filterpy's ``KalmanFilter.batch_filter`` + ``rts_smoother`` (20 000 steps) on a 3-state
    jerk block with a real reduction's R; the two must agree to 1e-6. Target ≥ 100×.
@@ -135,6 +137,44 @@ print(sum(td.t_ns.nbytes + sum(v.nbytes for v in td.fields.values())
 """
 
 
+def _tree(pid: int) -> list[int]:
+    """``pid`` and its descendants (from ``/proc/PID/task/*/children``)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        for task in Path(f"/proc/{p}/task").glob("*/children"):
+            try:
+                todo.extend(int(c) for c in task.read_text().split())
+            except OSError:
+                pass
+    return out
+
+
+def _pss_bytes(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def _run_sampling_pss(cmd: list[str], period_s: float = 0.01) -> tuple[str, int]:
+    """Run ``cmd``; return its stderr and the peak PSS of its process tree."""
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True)
+        peak = 0
+        while proc.poll() is None:
+            peak = max(peak, sum(_pss_bytes(p) for p in _tree(proc.pid)))
+            time.sleep(period_s)
+        if proc.returncode != 0:
+            raise subprocess.CalledProcessError(proc.returncode, cmd)
+        err.seek(0)
+        return err.read(), peak
+
+
 def _cli() -> list[str]:
     exe = Path(sys.executable).with_name("rascal-reduce")
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "rascal_reduce"]
@@ -170,18 +210,21 @@ def speed_and_memory(tmp: Path, minutes: float, repeat: int = 3) -> dict:
         "met": run_s / bare_s <= TARGETS["run_over_bare"],
     }
 
-    # the same run once more, for its peak RSS; ``-v -v`` logs the stage times
-    proc = _py(_RUN_HWM, "-v", "-v", "run", str(flight), "--out", str(out), "--no-plots",
-               "--overwrite")
-    rss = int(proc.stderr.rsplit("VMHWM_KIB", 1)[1].split()[0]) * 1024
-    speed["stage_log"] = [ln.removeprefix("rascal-reduce: ") for ln in proc.stderr.splitlines()
+    # the same run once more, for its memory; ``-v -v`` logs the stage times
+    stderr, tree_pss = _run_sampling_pss([sys.executable, "-c", _RUN_HWM, "-v", "-v", "run",
+                                          str(flight), "--out", str(out), "--no-plots",
+                                          "--overwrite"])
+    rss = int(stderr.rsplit("VMHWM_KIB", 1)[1].split()[0]) * 1024
+    speed["stage_log"] = [ln.removeprefix("rascal-reduce: ") for ln in stderr.splitlines()
                           if ln.startswith("rascal-reduce: ") and re.search(r"\d s\b", ln)]
     base = int(_py(_IMPORTS_HWM).stdout.split()[-1]) * 1024
     decoded = int(_py(_DECODED_BYTES, str(flight)).stdout.split()[-1])
-    ratio, over = rss / decoded, (rss - base) / decoded
+    ratio, over = tree_pss / decoded, (tree_pss - base) / decoded
     memory = {
-        "decoded_bytes": decoded, "run_peak_rss_bytes": rss, "imports_peak_rss_bytes": base,
+        "decoded_bytes": decoded, "run_peak_tree_pss_bytes": tree_pss,
+        "run_peak_rss_bytes": rss, "imports_peak_rss_bytes": base,
         "rss_ratio": round(ratio, 3), "rss_over_imports_ratio": round(over, 3),
+        "parent_rss_ratio": round(rss / decoded, 3),
         "target": TARGETS["rss_ratio"],
         "met": ratio <= TARGETS["rss_ratio"],
         "met_over_imports": over <= TARGETS["rss_ratio"],
@@ -301,7 +344,7 @@ def scaling(tmp: Path, minutes: tuple[int, ...] = SCALING_MINUTES, repeat: int =
 
     The flights are simulated first; one child process then reads each and times
     ``reduce_flight`` on it, in-process, with one BLAS thread as the CLI sets (the
-    reduction threads over blades itself; the bench's own interpreter may have loaded
+    reduction runs its chunks in worker processes; the bench's own interpreter may have loaded
     numpy with a threaded BLAS already).
     """
     folders = {m: _simulate(tmp / f"scale-{m}", m * 60.0, 1, "maneuver") for m in minutes}
@@ -442,12 +485,15 @@ def format_lines(res: dict) -> list[str]:
     if s.get("stage_log"):
         lines.append("speed: stages of the memory run: " + "; ".join(s["stage_log"]))
     m = res["memory"]
-    lines.append(f"memory: run peak RSS {m['run_peak_rss_bytes'] / 2**20:.0f} MiB = "
+    lines.append(f"memory: run peak PSS of the process tree (the run and its workers) "
+                 f"{m['run_peak_tree_pss_bytes'] / 2**20:.0f} MiB = "
                  f"{m['rss_ratio']:.2f}x the decoded arrays "
                  f"({m['decoded_bytes'] / 2**20:.0f} MiB) (target <= {m['target']:g}x, "
                  f"{_met(m['met'])}); above the imports baseline "
                  f"({m['imports_peak_rss_bytes'] / 2**20:.0f} MiB) "
-                 f"{m['rss_over_imports_ratio']:.2f}x ({_met(m['met_over_imports'])})")
+                 f"{m['rss_over_imports_ratio']:.2f}x ({_met(m['met_over_imports'])}); "
+                 f"the run's own peak RSS {m['run_peak_rss_bytes'] / 2**20:.0f} MiB "
+                 f"({m['parent_rss_ratio']:.2f}x)")
     f = res["filterpy"]
     lines.append(f"filterpy: ours {f['ours_ns_per_step']:.0f} ns/step "
                  f"({f['steps_ours']} steps), filterpy batch_filter + rts_smoother "

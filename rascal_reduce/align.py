@@ -53,7 +53,9 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
 
     A row of ``values`` with any NaN is dropped first (a multi-column sample is valid
     only as a whole). A target whose bracketing samples are more than ``max_gap_ns``
-    apart, or which lies beyond the ends by more than half of that, is NaN.
+    apart, or which lies beyond the ends by more than half of that, is NaN. Beyond an end
+    that is an invalid row, nothing is extrapolated: a window that begins or ends inside
+    a stretch of invalid samples gives the same targets as the whole record would.
     """
     v = np.asarray(values, float)
     one_d = v.ndim == 1
@@ -80,5 +82,9 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
         for g in gaps:  # each is a dropout, not a sample
             bad |= (td > ts[g]) & (td < ts[g + 1])
     bad |= td > ts[-1] + max_gap_ns / 2
+    if not ok[0]:  # invalid samples before the first valid one: a gap, not an end
+        bad |= td < 0.0
+    if not ok[-1]:
+        bad |= td > ts[-1]
     out[bad] = np.nan
     return out[:, 0] if one_d else out

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 
-# One BLAS thread: the reduction parallelises itself (blades in threads, flights in
+# One BLAS thread: the reduction parallelises itself (chunks in processes, flights in
 # processes), and a threaded BLAS on tall-by-3 products only burns the other core.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")

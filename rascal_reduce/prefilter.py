@@ -13,6 +13,7 @@ within the filter's settling length of a gap are returned as NaN.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -52,7 +53,12 @@ class Prefilter:
         w, gd = signal.group_delay(signal.sos2tf(self.sos), w=[1e-4 * np.pi])
         return float(gd[0]) / self.fs_hz
 
-    @property
+    @cached_property
+    def zi(self) -> Array:
+        """Steady-state initial conditions per unit step, shape (n_sections, 2)."""
+        return signal.sosfilt_zi(self.sos)
+
+    @cached_property
     def settle_samples(self) -> int:
         """Samples after which the impulse response has decayed to 1e-4 of its peak."""
         imp = signal.sosfilt(self.sos, np.r_[1.0, np.zeros(int(20 * self.fs_hz / self.cutoff_hz))])
@@ -60,8 +66,10 @@ class Prefilter:
         return int(big[-1]) + 1
 
 
+@lru_cache(maxsize=64)
 def design(mode: str, fs_hz: float, order: int, cutoff_hz: float) -> Prefilter:
-    """Design the Butterworth prefilter (SOS, ``fs`` in Hz)."""
+    """Design the Butterworth prefilter (SOS, ``fs`` in Hz); the same design is returned
+    for the same arguments, with its ``zi`` and ``settle_samples`` computed once."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if not 0 < cutoff_hz < 0.5 * fs_hz:
@@ -78,12 +86,29 @@ def apply(pf: Prefilter, x: Array) -> Array:
         return np.full_like(x, np.nan)
     filled = _bridge(x, bad) if bad.any() else x
     if pf.mode == "offline":
-        y = signal.sosfiltfilt(pf.sos, filled, axis=0)
+        y = filtfilt(pf, filled)
     else:
         y = signal.sosfilt(pf.sos, filled, axis=0)
     if bad.any():
         y[_spread(bad, pf.settle_samples, pf.mode)] = np.nan
     return y
+
+
+def filtfilt(pf: Prefilter, x: Array) -> Array:
+    """Zero-phase filtering along axis 0, as ``scipy.signal.sosfiltfilt(sos, x, axis=0)``
+    (odd extension of ``3 (2 n_sections + 1)`` samples, steady-state initial conditions
+    both ways), with the initial conditions designed once per filter, not per call."""
+    sos = pf.sos
+    n_sec = sos.shape[0]
+    ntaps = 2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    edge = 3 * ntaps
+    if x.shape[0] <= edge:
+        raise ValueError(f"filtfilt: {x.shape[0]} samples, the padding needs more than {edge}")
+    ext = np.concatenate([2 * x[:1] - x[edge:0:-1], x, 2 * x[-1:] - x[-2:-edge - 2:-1]])
+    zi = pf.zi.reshape((n_sec, 2) + (1,) * (x.ndim - 1))
+    y, _ = signal.sosfilt(sos, ext, axis=0, zi=zi * ext[:1])
+    y, _ = signal.sosfilt(sos, y[::-1], axis=0, zi=zi * y[-1:])
+    return y[::-1][edge:-edge]
 
 
 def _bridge(x: Array, bad: NDArray[np.bool_]) -> Array:

@@ -16,20 +16,19 @@ stages and the documents that derive them:
 
 **Chunks** (estimation.md §8). The flight is processed in time chunks, each with margins
 either side: a 30-second core with two seconds each side. Pass A gathers the
-scale-factor evidence from every chunk. Pass B runs the filter forwards, carrying its
-state exactly from chunk to chunk, and the smoother backwards from the end of each
-chunk's margin. The prefilter transients and the smoother's start-up die out within the
-margins (both decay to below 1e-15 in 2 s). The results therefore match a whole-flight
-pass, and memory is bounded by the chunk, not by the flight.
+scale-factor evidence from every chunk. Pass B runs the filter forwards over each whole
+chunk from its first measurements, and the smoother backwards from the chunk's end. The
+prefilter transients, the filter's initial error and the smoother's start-up die out
+within the margins (all decay to below 1e-15 in 2 s). The chunks are therefore
+independent: they run in parallel processes (``workers.py``, estimation.md §8.1), the
+results match a whole-flight pass, and memory is bounded by the chunk, not by the flight.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,6 +56,7 @@ from .measurements import (
     pseudo_noise,
 )
 from .rotor import RotorState, RotorTrack, rotor_track
+from .workers import fork_map, resolve_workers
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 log = logging.getLogger(__name__)
@@ -93,7 +93,7 @@ class ReduceOptions:
     chunk_s: float = 30.0
     margin_s: float = 2.0
     baseline: bool = False  # also run the laser-only smoother (for accuracy tables)
-    threads: int = 0  # blades reduced in parallel threads; 0 = one per CPU, at most 4
+    workers: int = 0  # processes for the chunks (workers.py); 0 = one per CPU
 
 
 @dataclass(frozen=True)
@@ -192,25 +192,6 @@ class Reduction:
 # --------------------------------------------------------------------------- helpers
 
 
-class _Inline:
-    """A one-thread stand-in for an executor: runs each call in the caller's thread."""
-
-    def map(self, fn, *its):  # noqa: ANN001, ANN201
-        return map(fn, *its)
-
-    def shutdown(self) -> None:
-        pass
-
-
-def _pool(threads: int) -> Any:
-    """Threads for the per-blade stages (numpy and scipy release the GIL in their loops);
-    with one thread, everything runs inline (batch workers, profiling)."""
-    n = threads if threads > 0 else min(4, os.cpu_count() or 1)
-    if n <= 1:
-        return _Inline()
-    return ThreadPoolExecutor(max_workers=n, thread_name_prefix="rascal-blade")
-
-
 def _smooth(x: Array, fs_hz: float, corner_hz: float) -> Array:
     """Zero-phase 4th-order low-pass of the laser angles, NaN-aware (prefilter.apply)."""
     return pf_mod.apply(pf_mod.design("offline", fs_hz, 4, min(corner_hz, 0.4 * fs_hz)), x)
@@ -287,6 +268,41 @@ class _Chunk:
         return self.core.start - self.ext.start
 
 
+#: how far the filter's initial error and the smoother's terminal error must decay
+SETTLE_TOLERANCE = 1e-12
+#: the margin next to lost sensors is at most this long, s
+MAX_MARGIN_S = 30.0
+
+
+def _settling_rows(ctx: _Context) -> int:
+    """Rows for the slowest closed-loop mode of any measurement set to decay by
+    ``SETTLE_TOLERANCE`` (estimation.md §8): the margin a chunk edge needs where sensors
+    are lost. The filter (I − KH)F and the smoother C share their spectral radius."""
+    rho = 0.0
+    for k in ctx.R:
+        for axis in AXES:
+            F, Q = ctx.models[axis]
+            for mask in ((True, True, True), (True, True, False), (False, False, True)):
+                ss = kalman.gains(F, Q, H_BLOCK, ctx.R[k][axis], mask)
+                rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(ss.A)))))
+    if not 0.0 < rho < 1.0:
+        return int(MAX_MARGIN_S * ctx.fs_hz)
+    return min(int(np.ceil(np.log(SETTLE_TOLERANCE) / np.log(rho))), int(MAX_MARGIN_S * ctx.fs_hz))
+
+
+def _widened(ctx: _Context, ch: _Chunk, long_margin: int) -> _Chunk:
+    """``ch`` with a margin of ``long_margin`` rows at an edge where a sensor is lost
+    within the normal margin: the filter there settles at the rate of the remaining
+    measurements, more slowly than with every sensor (estimation.md §8)."""
+    n = ctx.t_ns.size
+    lo, hi = ch.ext.start, ch.ext.stop
+    if lo > 0 and ctx.sensors_lost(lo, ch.core.start):
+        lo = max(0, min(lo, ch.core.start - long_margin))
+    if hi < n and ctx.sensors_lost(ch.core.stop, hi):
+        hi = min(n, max(hi, ch.core.stop + long_margin))
+    return _Chunk(ch.core, slice(lo, hi))
+
+
 def _chunks(n: int, length: int, margin: int) -> list[_Chunk]:
     starts = list(range(0, n, length))
     if len(starts) > 1 and n - starts[-1] < length // 4:  # no tiny last chunk
@@ -330,20 +346,52 @@ class _Context:
     offsets: dict[tuple[int, int], float] = field(default_factory=dict)
     health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
 
-    def check_channels(self, topic: str) -> None:
-        """Run the fault detectors on every channel of a blade topic (faults.py)."""
+    def check_topic(self, topic: str, channels: tuple[str, ...]
+                    ) -> tuple[dict[tuple[str, str], faults_mod.ChannelHealth],
+                               dict[int, cal_mod.LaserAngles]]:
+        """The fault detectors on ``channels`` of a blade topic (faults.py) and, for a
+        laser topic (all three distances), the calibration applied to its whole record
+        without the faulted samples (cal. 1). Returns them, for :attr:`health` and
+        :attr:`lasers`."""
         k = schemas.blade_of_topic(topic)
-        if k is None or topic not in self.flight.topics:
-            return
+        assert k is not None
         td = self.flight.topics[topic]
         laser = topic.endswith("/laser")
-        for ch in (("d1", "d2", "d3") if laser else CHANNELS):
+        health = {}
+        for ch in channels:
             kw: dict[str, Any] = ({"lo": self.cfg.lasers.laser_min_m,
                                    "hi": self.cfg.lasers.laser_max_m} if laser
                                   else {"range_abs": self.cfg.accel_for(k).range_m_s2})
-            self.health[(topic, ch)] = faults_mod.channel_health(
+            health[(topic, ch)] = faults_mod.channel_health(
                 k, "laser" if laser else "accel", ch, td.t_ns, td.fields[ch],
                 self.period(topic), **kw)
+        if not laser:
+            return health, {}
+        # a faulted distance invalidates the sample: the angles need all three
+        d = np.column_stack([np.where(health[(topic, f)].exclude, np.nan, td.fields[f])
+                             for f in ("d1", "d2", "d3")])
+        return health, {k: cal_mod.apply_calibration(
+            self.cal.blades[k], d, self.cfg.lasers.laser_min_m, self.cfg.lasers.laser_max_m)}
+
+    def sensors_lost(self, a: int, b: int) -> bool:
+        """Whether any blade loses a laser sample, or an accelerometer channel a sample,
+        between rows ``a`` and ``b`` of the time base (a fault, a gap, or no topic)."""
+        t0, t1 = int(self.t_ns[a]), int(self.t_ns[min(b, self.t_ns.size) - 1])
+        for k in range(1, self.cfg.n_blades + 1):
+            for topic in (schemas.laser_topic(k), schemas.accel_topic(k)):
+                td = self.flight.topics.get(topic)
+                if td is None:
+                    return True
+                w = _window(td, t0, t1, 0.0)
+                if td.t_ns[w].size < 2 or np.diff(td.t_ns[w]).max() > \
+                        MAX_GAP_PERIODS * self.period(topic):
+                    return True
+                if topic in (schemas.laser_topic(k),):
+                    if self.lasers[k].invalid[w].any():
+                        return True
+                elif any(self.health[(topic, c)].exclude[w].any() for c in CHANNELS):
+                    return True
+        return False
 
     def clean(self, topic: str, ch: str, rows: slice = slice(None)) -> Array:
         """A channel's samples with every faulted sample set NaN (excluded)."""
@@ -357,14 +405,8 @@ class _Context:
             self.periods[topic] = nominal_period_ns(self.flight.topics[topic].t_ns)
         return self.periods[topic]
 
-    def laser_angles(self, k: int) -> Any:
-        """The calibration applied to blade k's whole laser record, once (cal. 1)."""
-        if k not in self.lasers:
-            lt = schemas.laser_topic(k)
-            # a faulted distance invalidates the sample: the angles need all three
-            d = np.column_stack([self.clean(lt, f) for f in ("d1", "d2", "d3")])
-            self.lasers[k] = cal_mod.apply_calibration(
-                self.cal.blades[k], d, self.cfg.lasers.laser_min_m, self.cfg.lasers.laser_max_m)
+    def laser_angles(self, k: int) -> cal_mod.LaserAngles:
+        """Blade k's calibrated laser record (from :meth:`check_topic`)."""
         return self.lasers[k]
 
     def shared(self, ch: _Chunk, sub: slice = slice(None)
@@ -586,38 +628,42 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     nw = min(n, int(max(q_win, float(np.clip(0.1 * duration_s, 6.0, 60.0))) * fs_hz))
     a0 = (n - nw) // 2
     noise_chunk = _Chunk(slice(a0, a0 + nw), slice(max(0, a0 - margin), min(n, a0 + nw + margin)))
-    pool = _pool(opts.threads)
-    try:
-        for topic in flight.topics:  # once, before the threads share the context
-            ctx.period(topic)
-        # 0. sensor faults per channel: excluded from everything that follows
-        t_faults = time.perf_counter()
-        list(pool.map(ctx.check_channels, sorted(flight.topics)))
-        log.debug("fault detection %.2f s", time.perf_counter() - t_faults)
-        for h in ctx.health.values():
-            faults.extend(f.to_dict() for f in h.faults)
-        faults.sort(key=lambda f: (f["start_ns"], f["blade"], f["sensor"], f["channel"]))
-        list(pool.map(ctx.laser_angles, [k for k in range(1, N + 1)
-                                         if schemas.laser_topic(k) in flight.topics]))
-        tic = time.perf_counter()
-        # the noise window's inputs serve both the noise floors and the likelihood fit
-        t_n, rot_n, h_n = ctx.shared(noise_chunk)
-        noise_inputs = dict(pool.map(lambda k: (k, ctx.blade_inputs(
-            k, noise_chunk, t_n, rot_n, count=False)), range(1, N + 1)))
-        _pass_a(ctx, chunks, noise_inputs, pool)
-        tac = time.perf_counter()
-        q, q_evals = _fit_process_noise(ctx, noise_chunk, noise_inputs, rot_n, h_n, pool,
-                                        q_win)
-        del noise_inputs
-        toc = time.perf_counter()
-        ctx.models = {a: kalman.jerk_model(dt_s, 10.0 ** q[a]) for a in AXES}
-        collected: list[ChunkResult] = []
-        out = sink if sink is not None else collected.append
-        fig4, delays, counts = _pass_b(ctx, chunks, mid, pool, out)
-        log.debug("pass A %.2f s, noise fit %.2f s, pass B %.2f s", tac - tic, toc - tac,
-                  time.perf_counter() - toc)
-    finally:
-        pool.shutdown()
+    workers = resolve_workers(opts.workers)
+    for topic in flight.topics:  # once, before the workers inherit the context
+        ctx.period(topic)
+    # 0. sensor faults per channel, excluded from everything that follows; the lasers'
+    # calibration (which needs its channels' faults) in the same task
+    t_faults = time.perf_counter()
+    # tasks: each laser topic whole (its three channels, then its calibration), then each
+    # accelerometer channel, the longest first
+    tasks: list[tuple[str, tuple[str, ...]]] = [
+        (t, ("d1", "d2", "d3")) for t in sorted(flight.topics)
+        if schemas.blade_of_topic(t) is not None and t.endswith("/laser")]
+    tasks += [(t, (c,)) for t in sorted(flight.topics) if schemas.blade_of_topic(t) is not None
+              and not t.endswith("/laser") for c in CHANNELS]
+    for health, lasers in fork_map(lambda i: ctx.check_topic(*tasks[i]), len(tasks), workers):
+        ctx.health.update(health)
+        ctx.lasers.update(lasers)
+    log.debug("fault detection %.2f s", time.perf_counter() - t_faults)
+    for h in ctx.health.values():
+        faults.extend(f.to_dict() for f in h.faults)
+    faults.sort(key=lambda f: (f["start_ns"], f["blade"], f["sensor"], f["channel"]))
+    tic = time.perf_counter()
+    evidence = _pass_a(ctx, chunks, noise_chunk, workers)
+    tac = time.perf_counter()
+    windows = _fit_blades(ctx, evidence, noise_chunk, q_win, workers)
+    del evidence
+    q, q_evals = _fit_process_noise(ctx, windows, workers)
+    del windows
+    toc = time.perf_counter()
+    ctx.models = {a: kalman.jerk_model(dt_s, 10.0 ** q[a]) for a in AXES}
+    collected: list[ChunkResult] = []
+    out = sink if sink is not None else collected.append
+    long_margin = _settling_rows(ctx)
+    chunks_b = [_widened(ctx, c, long_margin) for c in chunks]
+    fig4, delays, counts = _pass_b(ctx, chunks_b, mid, workers, out)
+    log.debug("pass A %.2f s, fits %.2f s, pass B %.2f s (%d workers)", tac - tic,
+              toc - tac, time.perf_counter() - toc, workers)
     sigma = {}
     for k in range(1, N + 1):
         sig = {}
@@ -657,6 +703,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         "hub_force": schemas.HUB_FORCE_TOPIC if hub is not None
         else "ICD default (0, 0, 9.80665)",
         "chunk_s": opts.chunk_s, "margin_s": margin * dt_s,
+        "margin_s_next_to_lost_sensors": max(margin, long_margin) * dt_s,
     }
     return Reduction(n, int(t_ns[0]), int(t_ns[-1]), ctx.errs, sigma, counts, noise_doc,
                      faults, _input_facts(flight, t_ns), fig4,
@@ -688,89 +735,120 @@ def _input_facts(flight: Flight, t_ns: NDArray[np.int64]) -> dict[str, Any]:
 # --------------------------------------------------------------------------- pass A
 
 
-def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_inputs: dict[int, dict[str, Any]],
-            pool: Any) -> None:
+def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: int
+            ) -> _Evidence:
     """Scale factors and biases (est. 3.1) from every chunk; noise levels (est. 6.1) from
-    the inputs of a window at the middle of the flight, the same whatever the chunking."""
+    the inputs of a window at the middle of the flight, the same whatever the chunking.
+
+    Tasks: one per chunk (its scale-factor evidence), one per blade (its inputs on the
+    noise window and their noise floors), and the blades' track offsets.
+    """
     N = ctx.cfg.n_blades
     e = ctx.cfg.rotor.hinge_offset_m
-    ys: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
-    fs: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
-    raw_var: dict[int, dict[str, float]] = {}
-
     # The comparison runs at about 100 Hz: every D-th sample of the readings and of the
     # laser-derived motion. Above 50 Hz the readings hold only noise, which aliases
     # harmlessly, and both sides get the same prefilter, designed for the lower rate.
     D = max(1, int(ctx.fs_hz // 100))
     pf_a = pf_mod.design("offline", ctx.fs_hz / D, ctx.pf_off.order, ctx.pf_off.cutoff_hz)
 
-    def one(k: int, ch: _Chunk, t, rot, h, sub) -> None:
-        inp = ctx.sparse_inputs(k, t, rot)
-        pred = predicted_readings(inp["prior"], ctx.cfg.accel_for(k), e, h)
+    def evidence(ch: _Chunk) -> dict[int, dict[str, tuple[Array, Array]]]:
+        sub = slice((-ch.ext.start) % D, None, D)  # rows on the global grid of every D-th
+        t, rot, h = ctx.shared(ch, sub)
         rows = np.arange(ch.ext.start, ch.ext.stop)[sub]
         keep = (rows >= ch.core.start) & (rows < ch.core.stop)
-        for c in CHANNELS:
-            ys[k][c].append(pf_mod.apply(pf_a, inp["raw"][c])[keep])
-            fs[k][c].append(pf_mod.apply(pf_a, pred[c])[keep])
+        out = {}
+        for k in range(1, N + 1):
+            inp = ctx.sparse_inputs(k, t, rot)
+            pred = predicted_readings(inp["prior"], ctx.cfg.accel_for(k), e, h)
+            out[k] = {c: (pf_mod.apply(pf_a, inp["raw"][c])[keep],
+                          pf_mod.apply(pf_a, pred[c])[keep]) for c in CHANNELS}
+        return out
 
-    def levels(k: int) -> None:
-        inp = noise_inputs[k]
-        raw_var[k] = {c: noise.white_noise_variance(inp["raw"][c], ctx.fs_hz,
-                                                    7 * ctx.rev_hz, 0.35 * ctx.fs_hz)
-                      for c in CHANNELS}
+    def levels(k: int) -> tuple[dict[str, Any], dict[str, float], dict[str, float]]:
+        t_n, rot_n, _ = ctx.shared(noise_chunk)
+        inp = ctx.blade_inputs(k, noise_chunk, t_n, rot_n, count=False)
+        raw_var = {c: noise.white_noise_variance(inp["raw"][c], ctx.fs_hz, 7 * ctx.rev_hz,
+                                                 0.35 * ctx.fs_hz) for c in CHANNELS}
         lv = {}
         if inp["laser_ang"] is not None:
             las_fs = 1e9 / ctx.period(schemas.laser_topic(k))
             for i, name in enumerate(("beta", "zeta")):
                 lv[name] = noise.white_noise_variance(inp["laser_ang"][:, i], las_fs,
                                                       6 * ctx.rev_hz, 0.45 * las_fs)
-        ctx.laser_var[k] = lv
+        return inp, raw_var, lv
 
-    for ch in chunks:
-        sub = slice((-ch.ext.start) % D, None, D)  # rows on the global grid of every D-th
-        t, rot, h = ctx.shared(ch, sub)
-        list(pool.map(lambda k, ch=ch, t=t, rot=rot, h=h, sub=sub: one(k, ch, t, rot, h, sub),
-                      range(1, N + 1)))
-    list(pool.map(levels, range(1, N + 1)))
-    for k in range(1, N + 1):
-        ctx.errs[k] = {}
-        ctx.noise_var[k] = {}
-        for c in CHANNELS:
-            y, f = np.concatenate(ys[k][c]), np.concatenate(fs[k][c])
-            est = fit_scale_and_bias(y, f, np.isfinite(y) & np.isfinite(f), decimate=1)
-            ctx.errs[k][c] = est
-            v = raw_var.get(k, {}).get(c, np.nan)
-            # the corrected reading (y − b)/k has the raw noise divided by k²
-            v = v / _k(est) ** 2 if np.isfinite(v) else 0.05**2
-            ctx.noise_var[k][c] = v
+    def task(i: int) -> Any:
+        if i < len(chunks):
+            return evidence(chunks[i])
+        return levels(i - len(chunks) + 1) if i < len(chunks) + N else _track_offsets(ctx)
+
+    ys: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
+    fs: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
+    raw_var: dict[int, dict[str, float]] = {}
+    noise_inputs: dict[int, dict[str, Any]] = {}
+    for i, res in enumerate(fork_map(task, len(chunks) + N + 1, workers)):
+        if i < len(chunks):
+            for k, per in res.items():
+                for c, (y, f) in per.items():
+                    ys[k][c].append(y)
+                    fs[k][c].append(f)
+        elif i < len(chunks) + N:
+            k = i - len(chunks) + 1
+            noise_inputs[k], raw_var[k], ctx.laser_var[k] = res
+        else:
+            ctx.offsets = res
+    return _Evidence({k: {c: np.concatenate(ys[k][c]) for c in CHANNELS} for k in ys},
+                     {k: {c: np.concatenate(fs[k][c]) for c in CHANNELS} for k in fs},
+                     raw_var, noise_inputs)
 
 
-# --------------------------------------------------------------------------- noise fit
+@dataclass(frozen=True)
+class _Evidence:
+    """Pass A's findings, per blade: readings ``y`` and laser-predicted specific forces
+    ``f`` per channel (about 100 Hz, faults excluded), the readings' white-noise
+    variances, and the inputs over the noise window."""
+
+    y: dict[int, dict[str, Array]]
+    f: dict[int, dict[str, Array]]
+    raw_var: dict[int, dict[str, float]]
+    noise_inputs: dict[int, dict[str, Any]]
 
 
-def _fit_process_noise(ctx: _Context, ch: _Chunk, inputs: dict[int, dict[str, Any]],
-                       rot: RotorState, h: Array, pool: Any, window_s: float
-                       ) -> tuple[dict[str, float], dict[str, int]]:
-    """log10 q per axis by maximum innovation likelihood over a window (est. 6.2).
+def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: float,
+                workers: int) -> dict[str, list[tuple[Array, Array]]]:
+    """Per blade, in parallel: the scale factors and biases of its accelerometers (est.
+    3.1), their noise after correction, its measurement noise R (est. 4.3, from the
+    noise floors and the noise window's median θ and Ω) and its measurements over the
+    likelihood window (the middle ``window_s`` of the noise chunk).
 
-    The window is the middle of the noise chunk. The measurement noise R of each blade
-    is fixed here too, from the noise floors and that chunk's median θ and Ω (est. 4.3).
+    Sets ``ctx.errs``, ``ctx.noise_var`` and ``ctx.R``; returns the windows and R per axis.
     """
     N = ctx.cfg.n_blades
     e = ctx.cfg.rotor.hinge_offset_m
+    ch = noise_chunk
+    _, rot, h = ctx.shared(ch)
     w = min(ch.core.stop - ch.core.start, int(window_s * ctx.fs_hz))
     a0 = ch.lo + (ch.core.stop - ch.core.start - w) // 2
     win = slice(a0, a0 + w)
-    blocks: dict[str, list[tuple[Array, Array]]] = {a: [] for a in AXES}
 
-    def one(k: int) -> tuple[int, dict[str, Array], dict[str, Array]]:
-        inp = inputs[k]
+    def one(i: int) -> tuple[dict[str, AccelErrorEstimate], dict[str, float],
+                             dict[str, Array], dict[str, Array]]:
+        k = i + 1
+        errs, nv = {}, {}
+        for c in CHANNELS:
+            y, f = ev.y[k][c], ev.f[k][c]
+            errs[c] = fit_scale_and_bias(y, f, np.isfinite(y) & np.isfinite(f), decimate=1)
+            v = ev.raw_var.get(k, {}).get(c, np.nan)
+            # the corrected reading (y − b)/k has the raw noise divided by k²
+            nv[c] = v / _k(errs[c]) ** 2 if np.isfinite(v) else 0.05**2
+        ctx.errs[k], ctx.noise_var[k] = errs, nv  # this process's copy: blocks() reads them
+        inp = ev.noise_inputs[k]
         z = ctx.blocks(k, inp, h, ctx.pf_off)
         th = float(np.nanmedian(inp["prior"].theta)) if np.isfinite(
             inp["prior"].theta).any() else 0.2
         w2 = float(np.nanmedian(rot.omega_rad_s)) ** 2
-        pseudo = dict(zip(AXES, pseudo_noise(ctx.cfg.accel_for(k), e, th, w2,
-                                             ctx.noise_var[k]), strict=True))
+        pseudo = dict(zip(AXES, pseudo_noise(ctx.cfg.accel_for(k), e, th, w2, nv),
+                          strict=True))
         R = {}
         for axis, name in (("flap", "beta"), ("lag", "zeta")):
             Rb = np.zeros((3, 3))
@@ -778,13 +856,24 @@ def _fit_process_noise(ctx: _Context, ch: _Chunk, inputs: dict[int, dict[str, An
             lv = ctx.laser_var.get(k, {}).get(name, np.nan)
             Rb[2, 2] = lv if np.isfinite(lv) and lv > 0 else (1e-4) ** 2
             R[axis] = Rb
-        return k, R, {a: z[a][win] for a in AXES}
+        return errs, nv, R, {a: z[a][win] for a in AXES}
 
-    for k, R, zw in pool.map(one, range(1, N + 1)):
-        ctx.R[k] = R
+    windows: dict[str, list[tuple[Array, Array]]] = {a: [] for a in AXES}
+    for k, (errs, nv, R, zw) in zip(range(1, N + 1), fork_map(one, N, workers), strict=True):
+        ctx.errs[k], ctx.noise_var[k], ctx.R[k] = errs, nv, R
         for a in AXES:
             if np.isfinite(zw[a]).any():
-                blocks[a].append((zw[a], R[a]))
+                windows[a].append((zw[a], R[a]))
+    return windows
+
+
+# --------------------------------------------------------------------------- noise fit
+
+
+def _fit_process_noise(ctx: _Context, blocks: dict[str, list[tuple[Array, Array]]],
+                       workers: int) -> tuple[dict[str, float], dict[str, int]]:
+    """log10 q per axis by maximum innovation likelihood over the blades' windows of
+    :func:`_fit_blades` (est. 6.2); the two axes in parallel."""
     # two blades suffice for one spectral density per axis: those with the most data
     for a in AXES:
         blocks[a].sort(key=lambda b: -int(np.isfinite(b[0]).all(axis=1).sum()))
@@ -805,20 +894,56 @@ def _fit_process_noise(ctx: _Context, ch: _Chunk, inputs: dict[int, dict[str, An
 
         return noise.maximise_likelihood(loglik, *Q_LOG10_BOUNDS, xatol=0.1)
 
-    res = dict(zip(AXES, pool.map(fit, AXES), strict=True))
+    res = dict(zip(AXES, fork_map(lambda i: fit(AXES[i]), len(AXES), workers), strict=True))
     return {a: r[0] for a, r in res.items()}, {a: r[1] for a, r in res.items()}
 
 
 # --------------------------------------------------------------------------- pass B
 
 
-def _rebuild_lost_angles(ctx: _Context, inputs: dict[int, dict[str, Any]], rot: RotorState
-                         ) -> None:
+def _track_offsets(ctx: _Context, max_rows: int = 20_000) -> dict[tuple[int, int], float]:
+    """Each blade's track offset from the other blades' multi-blade fit (estimation.md
+    §4.5): the mean of (its angle − the fit) where every blade's lasers are valid, over
+    the whole flight, on at most ``max_rows`` evenly spaced rows of the time base. One
+    number per blade and angle (β, ζ, θ), the same whatever the chunking; only for the
+    blades whose lasers are lost somewhere, and none with fewer than 4 blades."""
+    N = ctx.cfg.n_blades
+    if N < 4 or any(k not in ctx.lasers for k in range(1, N + 1)):
+        return {}
+
+    def lost_somewhere(k: int) -> bool:
+        lt = ctx.flight.topics[schemas.laser_topic(k)].t_ns
+        return bool(ctx.lasers[k].invalid.any() or lt[0] > ctx.t_ns[0] or lt[-1] < ctx.t_ns[-1]
+                    or (np.diff(lt) > MAX_GAP_PERIODS * ctx.period(schemas.laser_topic(k))).any())
+
+    needs = [k for k in range(1, N + 1) if lost_somewhere(k)]
+    if not needs:
+        return {}
+    t = ctx.t_ns[::max(1, ctx.t_ns.size // max_rows)]
+    psi = ctx.track.at(t).psi_rad
+    psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
+    cols = []
+    for k in range(1, N + 1):
+        laser_t, laser_ang, _, per = ctx.laser_window(k, t)  # type: ignore[misc]
+        cols.append(interp_gapped(laser_t, laser_ang, t, MAX_GAP_PERIODS * per))
+    ang = np.stack(cols, axis=1)  # (n, N, 3)
+    all_ok = np.isfinite(ang).all(axis=(1, 2))
+    if all_ok.sum() <= 100:
+        return {}
+    offsets = {}
+    for k in needs:
+        for i in range(3):
+            fit = mbc.rebuild_blade(ang[all_ok, :, i], psi_k[all_ok], k)
+            offsets[(k, i)] = float(np.mean(ang[all_ok, k - 1, i] - fit))
+    return offsets
+
+
+def _rebuild_lost_angles(ctx: _Context, inputs: dict[int, dict[str, Any]]) -> None:
     """Give each blade its prior motion, rebuilding lost laser angles from the others.
 
     Where a blade's lasers are lost, its θ (needed to de-rotate its accelerometers) and
     its prior β, ζ come from the other blades' multi-blade fit, plus the blade's own track
-    offset from that fit where every blade is valid (estimation.md §4.5). The rebuilt
+    offset from that fit (:func:`_track_offsets`, estimation.md §4.5). The rebuilt
     angles feed only the prior and the de-rotation: the blade's laser measurement rows
     stay missing, so its flap and lag come from its accelerometers alone.
     """
@@ -826,7 +951,6 @@ def _rebuild_lost_angles(ctx: _Context, inputs: dict[int, dict[str, Any]], rot: 
     ang = np.stack([inputs[k]["ang"] for k in range(1, N + 1)], axis=1)  # (n, N, 3)
     psi_k = np.column_stack([inputs[k]["psi_k"] for k in range(1, N + 1)])
     lost = ~np.isfinite(ang).all(axis=2)  # (n, N)
-    all_ok = ~lost.any(axis=1)
     for k in range(1, N + 1):
         inp = inputs[k]
         rebuilt = np.zeros(lost.shape[0], dtype=bool)
@@ -835,136 +959,142 @@ def _rebuild_lost_angles(ctx: _Context, inputs: dict[int, dict[str, Any]], rot: 
             a_prior = a_prior.copy()
             rows = lost[:, k - 1]
             for i in range(3):
-                fit = mbc.rebuild_blade(ang[:, :, i], psi_k, k)
-                if all_ok.sum() > 100:  # the track offset, where every blade is valid
-                    ctx.offsets[(k, i)] = float(np.mean(ang[all_ok, k - 1, i] - fit[all_ok]))
-                a_prior[rows, i] = fit[rows] + ctx.offsets.get((k, i), 0.0)
+                fit = mbc.rebuild_blade(ang[rows, :, i], psi_k[rows], k,
+                                        ctx.offsets.get((k, i), 0.0))
+                a_prior[rows, i] = fit
             rebuilt = rows & np.isfinite(a_prior).all(axis=1)
         inp["rebuilt"] = rebuilt
         ctx.with_prior(inp, a_prior)
 
 
-def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, pool: Any,
+@dataclass(frozen=True)
+class _ChunkOut:
+    """What one pass-B chunk task returns to the parent."""
+
+    result: ChunkResult
+    counts: dict[int, dict[str, int]]
+    health_s: dict[int, dict[str, Array]]  # blade -> system -> seconds per status code
+    figure: dict[int, tuple[Array, Array | None]] | None  # mid chunk: causal, smoothed β
+
+
+def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, workers: int,
             sink: Callable[[ChunkResult], None]
             ) -> tuple[Figure4 | None, Array, dict[int, dict[str, int]]]:
-    """Filter forwards across chunks (state carried), smooth each chunk from its margin."""
+    """The filter and the smoother on every chunk, chunks in parallel (estimation.md §8).
+
+    Each chunk's filter starts from its first margin row; its initial error has died out
+    (below 1e-15) by the core, so the chunks are independent and need no state from
+    one another.
+    """
     N = ctx.cfg.n_blades
     opts = ctx.opts
-    causal_mode = opts.mode == "causal"
-    state: dict[tuple[int, str, str], Array] = {}  # (blade, axis, engine) -> x at core end
     counts = {k: {"laser_samples": 0, "laser_invalid": 0, "laser_outside_envelope": 0}
               for k in range(1, N + 1)}
     fig4: Figure4 | None = None
     delays = np.full(N, np.nan)
-
-    def run(k: int, axis: str, engine: str, z: Array, lo: int, m: int, smooth: bool
-            ) -> tuple[Array, Array]:
-        """Filter ``z`` from row ``lo`` (carrying the state in), smooth if asked.
-
-        Returns the estimate over rows ``lo..`` and the filtered state at the core's last
-        row, which seeds the next chunk.
-        """
-        F, Q = ctx.models[axis]
-        R = ctx.R[k][axis]
-        zz = z[lo:]
-        x0 = state.get((k, axis, engine))
-        if x0 is None or not np.all(np.isfinite(x0)):  # the start, or after a break
-            x0 = _initial_state(zz, ctx.dt_s)
-        # too long without any measurement is a break: not estimable, and no bridge
-        fr = kalman.run_filter(F, Q, H_BLOCK, R, zz, x0, max_blind=MAX_BLIND_SAMPLES,
-                               reinit=lambda zr: _initial_state(zr, ctx.dt_s))
-        x = kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
-        return x, fr.x[m - 1]
-
     calibrated = {k: all(np.isfinite(ctx.errs[k][c].scale_factor) for c in CHANNELS)
                   for k in range(1, N + 1)}
     ctx.health_s = {k: {s: dict.fromkeys(HEALTH_NAMES, 0.0) for s in ("laser", "accel")}
                     for k in range(1, N + 1)}
-    for ci, ch in enumerate(chunks):
-        t, rot, h = ctx.shared(ch)
-        m = ch.core.stop - ch.core.start
-        lo = ch.lo
-
-        inputs = dict(pool.map(lambda k, ch=ch, t=t, rot=rot: (
-            k, ctx.blade_inputs(k, ch, t, rot, count=True, prior=False)), range(1, N + 1)))
-        _rebuild_lost_angles(ctx, inputs, rot)
-
-        def one(k: int, ch=ch, t=t, rot=rot, h=h, lo=lo, m=m, ci=ci, inputs=inputs):
-            inp = inputs[k]
-            out: dict[str, Array] = {}
-            z = ctx.blocks(k, inp, h, ctx.pf_causal if causal_mode else ctx.pf_off)
-            new_state = {}
-            for axis, name in (("flap", "beta"), ("lag", "zeta")):
-                x, new_state[(k, axis, "best")] = run(k, axis, "best", z[axis], lo, m,
-                                                      smooth=not causal_mode)
-                out[name], out[f"{name}_dot"], out[f"{name}_ddot"] = (x[:m, 0], x[:m, 1],
-                                                                      x[:m, 2])
-                if opts.baseline:
-                    zl = z[axis].copy()
-                    zl[:, :2] = np.nan
-                    xl, new_state[(k, axis, "laser")] = run(k, axis, "laser", zl, lo, m, True)
-                    out[f"laser_only_{name}"] = xl[:m, 0]
-                    out[f"laser_only_{name}_dot"] = xl[:m, 1]
-                    out[f"laser_only_{name}_ddot"] = xl[:m, 2]
-            theta = inp["prior"].theta
-            out["theta"] = (pf_mod.apply(ctx.pf_causal, theta) if causal_mode else theta)[lo:lo + m]
-            out["laser_beta"] = inp["ang"][lo:lo + m, 0]
-            out["theta_rebuilt"] = inp["rebuilt"][lo:lo + m]
-            # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample
-            las_ok = np.isfinite(inp["ang"][lo:lo + m]).all(axis=1)
-            out["laser_status"] = np.where(las_ok, HEALTH_OK, HEALTH_FAILED).astype(np.int8)
-            n_acc = sum(np.isfinite(inp["raw"][c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
-            out["accel_status"] = np.where(n_acc == len(CHANNELS), HEALTH_OK, np.where(
-                n_acc == 0, HEALTH_FAILED, HEALTH_DEGRADED)).astype(np.int8)
-            out["laser_zeta"] = inp["ang"][lo:lo + m, 1]
-            extra = None
-            if ci == mid:
-                # the causal filter on this chunk, for figure 4 and the delay
-                if causal_mode:
-                    causal_beta = out["beta"]
-                else:
-                    zc = ctx.blocks(k, inp, h, ctx.pf_causal)["flap"]
-                    F, Q = ctx.models["flap"]
-                    xc = kalman.run_filter(F, Q, H_BLOCK, ctx.R[k]["flap"], zc,
-                                           _initial_state(zc, ctx.dt_s)).x[lo:lo + m, 0]
-                    causal_beta = xc
-                extra = (causal_beta, out["beta"] if not causal_mode else None)
-            return k, out, new_state, inp["counts"], extra
-
-        results = list(pool.map(one, range(1, N + 1)))
-        blades: dict[int, dict[str, Array]] = {}
-        for k, out, new_state, cnt, extra in results:
-            blades[k] = out
-            state.update(new_state)
+    for res in fork_map(lambda ci: _chunk_b(ctx, chunks[ci], ci == mid, calibrated),
+                        len(chunks), workers):
+        r = res.result
+        m = r.t_ns.size
+        for k in range(1, N + 1):
             for key in counts[k]:
-                counts[k][key] += cnt[key]
-            for system in ("laser", "accel"):
-                codes = np.bincount(out[f"{system}_status"], minlength=len(HEALTH_NAMES))
+                counts[k][key] += res.counts[k][key]
+            for system, secs in res.health_s[k].items():
                 for i, name in enumerate(HEALTH_NAMES):
-                    ctx.health_s[k][system][name] += float(codes[i]) * ctx.dt_s
-            if extra is not None:
-                causal_beta, smooth_beta = extra
-                d = delay_ms(out["laser_beta"], causal_beta, ctx.dt_s)
+                    ctx.health_s[k][system][name] += float(secs[i])
+        if res.figure is not None:
+            for k, (causal_beta, smooth_beta) in res.figure.items():
+                laser_beta = r.blades[k]["laser_beta"]
+                d = delay_ms(laser_beta, causal_beta, ctx.dt_s)
                 delays[k - 1] = d
                 if k == opts.figure_blade or (fig4 is None and k == N):
-                    fig4 = Figure4(k, t[lo:lo + m], out["laser_beta"], causal_beta,
+                    fig4 = Figure4(k, r.t_ns, laser_beta, causal_beta,
                                    smooth_beta if smooth_beta is not None
                                    else np.full(m, np.nan), d, ctx.track.omega_bar)
-        psi = rot.psi_rad[lo:lo + m]
-        psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
-
-        def stack(col: str, blades: dict[int, dict[str, Array]] = blades) -> Array:
-            return np.column_stack([blades[k][col] for k in range(1, N + 1)])
-
-        # The tip-path plane's blades (estimation.md §7): a blade on its accelerometers
-        # alone enters it only if they were calibrated against its lasers; without a
-        # scale factor, its flap carries an unknown error of up to tens of percent.
-        used = np.column_stack([
-            np.isfinite(blades[k]["beta"]) & (calibrated[k] | np.isfinite(blades[k]["laser_beta"]))
-            for k in range(1, N + 1)])
-        tpp = mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
-                                  stack("zeta_dot"), psi_k, rot.omega_rad_s[lo:lo + m],
-                                  used=used)
-        sink(ChunkResult(ch.core.start, t[lo:lo + m], psi, rot.omega_rad_s[lo:lo + m], blades,
-                         tpp))
+        sink(r)
     return fig4, delays, counts
+
+
+def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool]
+             ) -> _ChunkOut:
+    """Pass B on one chunk: every blade's filter and smoother, and the tip-path plane."""
+    N = ctx.cfg.n_blades
+    opts = ctx.opts
+    causal_mode = opts.mode == "causal"
+    t, rot, h = ctx.shared(ch)
+    m = ch.core.stop - ch.core.start
+    lo = ch.lo
+
+    def run(k: int, axis: str, z: Array, smooth: bool) -> Array:
+        """Filter ``z`` from its first row; smooth if asked; the estimate over the core."""
+        F, Q = ctx.models[axis]
+        R = ctx.R[k][axis]
+        # too long without any measurement is a break: not estimable, and no bridge
+        fr = kalman.run_filter(F, Q, H_BLOCK, R, z, _initial_state(z, ctx.dt_s),
+                               max_blind=MAX_BLIND_SAMPLES,
+                               reinit=lambda zr: _initial_state(zr, ctx.dt_s))
+        x = kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
+        return x[lo:lo + m]
+
+    inputs = {k: ctx.blade_inputs(k, ch, t, rot, count=True, prior=False)
+              for k in range(1, N + 1)}
+    _rebuild_lost_angles(ctx, inputs)
+    blades: dict[int, dict[str, Array]] = {}
+    health_s: dict[int, dict[str, Array]] = {}
+    figure: dict[int, tuple[Array, Array | None]] | None = {} if is_mid else None
+    for k in range(1, N + 1):
+        inp = inputs[k]
+        out: dict[str, Array] = {}
+        z = ctx.blocks(k, inp, h, ctx.pf_causal if causal_mode else ctx.pf_off)
+        for axis, name in (("flap", "beta"), ("lag", "zeta")):
+            x = run(k, axis, z[axis], smooth=not causal_mode)
+            out[name], out[f"{name}_dot"], out[f"{name}_ddot"] = x[:, 0], x[:, 1], x[:, 2]
+            if opts.baseline:
+                zl = z[axis].copy()
+                zl[:, :2] = np.nan
+                xl = run(k, axis, zl, True)
+                out[f"laser_only_{name}"] = xl[:, 0]
+                out[f"laser_only_{name}_dot"] = xl[:, 1]
+                out[f"laser_only_{name}_ddot"] = xl[:, 2]
+        theta = inp["prior"].theta
+        out["theta"] = (pf_mod.apply(ctx.pf_causal, theta) if causal_mode else theta)[lo:lo + m]
+        out["laser_beta"] = inp["ang"][lo:lo + m, 0]
+        out["theta_rebuilt"] = inp["rebuilt"][lo:lo + m]
+        # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample
+        las_ok = np.isfinite(inp["ang"][lo:lo + m]).all(axis=1)
+        out["laser_status"] = np.where(las_ok, HEALTH_OK, HEALTH_FAILED).astype(np.int8)
+        n_acc = sum(np.isfinite(inp["raw"][c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
+        out["accel_status"] = np.where(n_acc == len(CHANNELS), HEALTH_OK, np.where(
+            n_acc == 0, HEALTH_FAILED, HEALTH_DEGRADED)).astype(np.int8)
+        out["laser_zeta"] = inp["ang"][lo:lo + m, 1]
+        health_s[k] = {system: np.bincount(out[f"{system}_status"], minlength=len(
+            HEALTH_NAMES)) * ctx.dt_s for system in ("laser", "accel")}
+        if figure is not None:
+            # the causal filter on this chunk, for figure 4 and the delay
+            if causal_mode:
+                figure[k] = (out["beta"], None)
+            else:
+                zc = ctx.blocks(k, inp, h, ctx.pf_causal)["flap"]
+                figure[k] = (run(k, "flap", zc, smooth=False)[:, 0], out["beta"])
+        blades[k] = out
+    psi = rot.psi_rad[lo:lo + m]
+    psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
+
+    def stack(col: str) -> Array:
+        return np.column_stack([blades[k][col] for k in range(1, N + 1)])
+
+    # The tip-path plane's blades (estimation.md §7): a blade on its accelerometers
+    # alone enters it only if they were calibrated against its lasers; without a
+    # scale factor, its flap carries an unknown error of up to tens of percent.
+    used = np.column_stack([
+        np.isfinite(blades[k]["beta"]) & (calibrated[k] | np.isfinite(blades[k]["laser_beta"]))
+        for k in range(1, N + 1)])
+    tpp = mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
+                              stack("zeta_dot"), psi_k, rot.omega_rad_s[lo:lo + m], used=used)
+    return _ChunkOut(ChunkResult(ch.core.start, t[lo:lo + m], psi, rot.omega_rad_s[lo:lo + m],
+                                 blades, tpp),
+                     {k: inputs[k]["counts"] for k in range(1, N + 1)}, health_s, figure)

@@ -232,6 +232,47 @@ def test_chunking_does_not_change_the_result(maneuver, reduced):
             whole.accel_errors[1][c].scale_factor, rel=1e-6)
 
 
+def test_worker_processes_do_not_change_the_result(maneuver, reduced):
+    """Stages run in forked processes (workers.py) or inline: bit-identical results."""
+    inline = reduce_flight(maneuver[1], CFG, CAL, ReduceOptions(chunk_s=15.0, workers=1))
+    two = reduce_flight(maneuver[1], CFG, CAL, ReduceOptions(chunk_s=15.0, workers=2))
+    for col in ("beta_1", "zeta_4", "theta_2", "beta_ddot_3", "beta_0", "t_ns"):
+        np.testing.assert_array_equal(two.column(col), inline.column(col))
+    assert two.faults == inline.faults
+    assert two.figure4.delay_ms == inline.figure4.delay_ms
+    assert two.noise == inline.noise
+    assert (two.accel_errors[2]["f1"].scale_factor == inline.accel_errors[2]["f1"].scale_factor)
+
+
+def test_alignment_never_extrapolates_into_invalid_samples():
+    from rascal_reduce.align import interp_gapped
+    t_src = np.arange(0, 100, 10, dtype=np.int64)  # 10 ns period
+    v = np.where((t_src >= 30) & (t_src <= 50), np.nan, t_src * 2.0)
+    t_dst = np.arange(0, 91, 1, dtype=np.int64)
+    whole = interp_gapped(t_src, v, t_dst, 30.0)
+    assert np.isnan(whole[(t_dst > 20) & (t_dst < 60)]).all()
+    np.testing.assert_allclose(whole[t_dst <= 20], 2.0 * t_dst[t_dst <= 20])
+    # windows that begin or end inside the invalid stretch: the same targets as the whole
+    for rows in (slice(4, None), slice(None, 5), slice(3, 6)):
+        part = interp_gapped(t_src[rows], v[rows], t_dst, 30.0)
+        inside = (t_dst >= t_src[rows][0]) & (t_dst <= t_src[rows][-1])
+        np.testing.assert_array_equal(part[inside], whole[inside])
+    # a valid end still extends by half the gap
+    assert np.isfinite(interp_gapped(t_src[:3], v[:3], np.array([25], np.int64), 30.0)).all()
+
+
+def test_filtfilt_is_scipys_sosfiltfilt():
+    from scipy import signal
+
+    from rascal_reduce.prefilter import filtfilt
+    rng = np.random.default_rng(5)
+    for fs, order, fc in ((1000.0, 8, 10.8), (500.0, 4, 30.0), (100.0, 6, 12.0)):
+        pf = design("offline", fs, order, fc)
+        for shape in ((4000,), (4000, 3), (200, 2)):
+            x = rng.normal(size=shape)
+            np.testing.assert_array_equal(filtfilt(pf, x), signal.sosfiltfilt(pf.sos, x, axis=0))
+
+
 def test_tpp_is_the_multiblade_transform_of_the_blades(reduced):
     from rascal_reduce.mbc import blades_from_tpp
 

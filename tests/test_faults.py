@@ -192,6 +192,18 @@ def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
     status = r.column(f"accel_status_{sat.blade}")[span]
     # the clipped peaks of the burst leave the other three channels: degraded, not failed
     assert (status == HEALTH_DEGRADED).mean() > 0.3 and not (status == HEALTH_FAILED).any()
+    # the same answer whatever the chunking, with a chunk edge inside the stuck stretch
+    # (chunks of 12.2 s: the edge at 24.4 s): windows that start inside invalid samples
+    # do not extrapolate, and the edge's margin widens to the accelerometers' settling
+    flight = read_flight(tmp_path / "sim" / "flight.mcap")
+    cal = load_calibration(shipped_calibration_path())
+    short = reduce_flight(flight, cfg, cal, ReduceOptions(chunk_s=10.0))
+    whole = reduce_flight(flight, cfg, cal, ReduceOptions(chunk_s=1000.0))
+    starts = [c.t_ns[0] for c in short.chunks]
+    assert any(stuck.start_ns < t < stuck.end_ns for t in starts)
+    for col, tol in ((f"beta_{k}", 1e-10), (f"zeta_{k}", 1e-10), (f"theta_{k}", 1e-12),
+                     ("beta_0", 1e-10)):
+        np.testing.assert_allclose(short.column(col), whole.column(col), rtol=0, atol=tol)
     # scale factors: the faulted spans do not bias them
     true_sf = sim.truth_summary()["accelerometers"]
     for b in range(1, 5):
