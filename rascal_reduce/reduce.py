@@ -29,13 +29,14 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import calibration as cal_mod
+from . import consistency as cons
 from . import faults as faults_mod
 from . import kalman, mbc, noise
 from . import prefilter as pf_mod
@@ -386,8 +387,8 @@ class _Context:
                 if td.t_ns[w].size < 2 or np.diff(td.t_ns[w]).max() > \
                         MAX_GAP_PERIODS * self.period(topic):
                     return True
-                if topic in (schemas.laser_topic(k),):
-                    if self.lasers[k].invalid[w].any():
+                if topic == schemas.laser_topic(k):
+                    if not np.isfinite(self.lasers[k].beta[w]).all():
                         return True
                 elif any(self.health[(topic, c)].exclude[w].any() for c in CHANNELS):
                     return True
@@ -751,7 +752,8 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
     D = max(1, int(ctx.fs_hz // 100))
     pf_a = pf_mod.design("offline", ctx.fs_hz / D, ctx.pf_off.order, ctx.pf_off.cutoff_hz)
 
-    def evidence(ch: _Chunk) -> dict[int, dict[str, tuple[Array, Array]]]:
+    def evidence(ch: _Chunk) -> tuple[NDArray[np.int64],
+                                      dict[int, dict[str, tuple[Array, Array]]]]:
         sub = slice((-ch.ext.start) % D, None, D)  # rows on the global grid of every D-th
         t, rot, h = ctx.shared(ch, sub)
         rows = np.arange(ch.ext.start, ch.ext.stop)[sub]
@@ -762,7 +764,7 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
             pred = predicted_readings(inp["prior"], ctx.cfg.accel_for(k), e, h)
             out[k] = {c: (pf_mod.apply(pf_a, inp["raw"][c])[keep],
                           pf_mod.apply(pf_a, pred[c])[keep]) for c in CHANNELS}
-        return out
+        return t[keep], out
 
     def levels(k: int) -> tuple[dict[str, Any], dict[str, float], dict[str, float]]:
         t_n, rot_n, _ = ctx.shared(noise_chunk)
@@ -786,9 +788,11 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
     fs: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
     raw_var: dict[int, dict[str, float]] = {}
     noise_inputs: dict[int, dict[str, Any]] = {}
+    times: list[NDArray[np.int64]] = []
     for i, res in enumerate(fork_map(task, len(chunks) + N + 1, workers)):
         if i < len(chunks):
-            for k, per in res.items():
+            times.append(res[0])
+            for k, per in res[1].items():
                 for c, (y, f) in per.items():
                     ys[k][c].append(y)
                     fs[k][c].append(f)
@@ -797,7 +801,8 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
             noise_inputs[k], raw_var[k], ctx.laser_var[k] = res
         else:
             ctx.offsets = res
-    return _Evidence({k: {c: np.concatenate(ys[k][c]) for c in CHANNELS} for k in ys},
+    return _Evidence(np.concatenate(times),
+                     {k: {c: np.concatenate(ys[k][c]) for c in CHANNELS} for k in ys},
                      {k: {c: np.concatenate(fs[k][c]) for c in CHANNELS} for k in fs},
                      raw_var, noise_inputs)
 
@@ -805,9 +810,10 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
 @dataclass(frozen=True)
 class _Evidence:
     """Pass A's findings, per blade: readings ``y`` and laser-predicted specific forces
-    ``f`` per channel (about 100 Hz, faults excluded), the readings' white-noise
-    variances, and the inputs over the noise window."""
+    ``f`` per channel at times ``t_ns`` (about 100 Hz, faults excluded), the readings'
+    white-noise variances, and the inputs over the noise window."""
 
+    t_ns: NDArray[np.int64]
     y: dict[int, dict[str, Array]]
     f: dict[int, dict[str, Array]]
     raw_var: dict[int, dict[str, float]]
@@ -831,13 +837,39 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
     a0 = ch.lo + (ch.core.stop - ch.core.start - w) // 2
     win = slice(a0, a0 + w)
 
+    # the consistency windows stay clear of the flight's ends, where the evidence carries
+    # the prefilter's edge transient
+    edge_ns = int(2 * ctx.pf_off.settle_samples * ctx.dt_s * 1e9)
+    starts = cons.window_starts(ev.t_ns, int(ctx.t_ns[0]) + edge_ns, int(ctx.t_ns[-1]) - edge_ns)
+    per_window = cons.WINDOW_S / float(np.median(np.diff(ev.t_ns)) * 1e-9) if \
+        ev.t_ns.size > 1 else 1.0
+
     def one(i: int) -> tuple[dict[str, AccelErrorEstimate], dict[str, float],
-                             dict[str, Array], dict[str, Array]]:
+                             dict[str, Array], dict[str, Array], list[faults_mod.FaultInterval]]:
         k = i + 1
         errs, nv = {}, {}
-        for c in CHANNELS:
+
+        def fit(c: str, drop: NDArray[np.bool_] | None = None) -> AccelErrorEstimate:
             y, f = ev.y[k][c], ev.f[k][c]
-            errs[c] = fit_scale_and_bias(y, f, np.isfinite(y) & np.isfinite(f), decimate=1)
+            use = np.isfinite(y) & np.isfinite(f)
+            return fit_scale_and_bias(y, f, use if drop is None else use & ~drop, decimate=1)
+
+        for c in CHANNELS:
+            errs[c] = fit(c)
+        # the two systems against each other, sensor by sensor (est. 10); what they find
+        # is left out of a second fit
+        tests = {c: cons.windowed_test(
+            ev.t_ns, ev.y[k][c] - (errs[c].scale_factor * ev.f[k][c] + errs[c].bias_m_s2),
+            errs[c].residual_rms_m_s2, starts, per_window) for c in CHANNELS
+            if np.isfinite(errs[c].scale_factor)}
+        found = cons.attribute(k, tests)
+        if found:
+            laser = [(f.start_ns, f.end_ns) for f in found if f.sensor == "laser"]
+            for c in CHANNELS:
+                spans = laser + [(f.start_ns, f.end_ns) for f in found if f.channel == c]
+                if spans and c in tests:
+                    errs[c] = fit(c, cons.in_intervals(ev.t_ns, spans))
+        for c in CHANNELS:
             v = ev.raw_var.get(k, {}).get(c, np.nan)
             # the corrected reading (y − b)/k has the raw noise divided by k²
             nv[c] = v / _k(errs[c]) ** 2 if np.isfinite(v) else 0.05**2
@@ -856,15 +888,50 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
             lv = ctx.laser_var.get(k, {}).get(name, np.nan)
             Rb[2, 2] = lv if np.isfinite(lv) and lv > 0 else (1e-4) ** 2
             R[axis] = Rb
-        return errs, nv, R, {a: z[a][win] for a in AXES}
+        return errs, nv, R, {a: z[a][win] for a in AXES}, found
 
     windows: dict[str, list[tuple[Array, Array]]] = {a: [] for a in AXES}
-    for k, (errs, nv, R, zw) in zip(range(1, N + 1), fork_map(one, N, workers), strict=True):
+    inconsistent: list[faults_mod.FaultInterval] = []
+    for k, (errs, nv, R, zw, found) in zip(range(1, N + 1), fork_map(one, N, workers),
+                                           strict=True):
         ctx.errs[k], ctx.noise_var[k], ctx.R[k] = errs, nv, R
+        inconsistent += found
         for a in AXES:
             if np.isfinite(zw[a]).any():
                 windows[a].append((zw[a], R[a]))
+    _exclude_inconsistent(ctx, inconsistent)
     return windows
+
+
+def _exclude_inconsistent(ctx: _Context, found: list[faults_mod.FaultInterval]) -> None:
+    """Exclude what the consistency test found from pass B, and report it: a laser
+    interval loses the blade's laser angles (θ is rebuilt from the other blades), an
+    accelerometer interval that channel. A spike of the same sensor inside the interval
+    is its onset or its end (a step looks like a spike to the per-channel detector):
+    it is reported as part of the inconsistency, not on its own."""
+    for f in found:
+        def onset(g: dict[str, Any], f: faults_mod.FaultInterval = f) -> bool:
+            return (g["kind"] == "spike" and g["blade"] == f.blade and g["sensor"] == f.sensor
+                    and f.channel in ("*", g["channel"])
+                    and f.start_ns <= g["start_ns"] and g["end_ns"] <= f.end_ns)
+
+        ctx.faults[:] = [g for g in ctx.faults if not onset(g)]
+        ctx.faults.append(f.to_dict())
+        log.warning("blade %d: %s %s inconsistent with the other system from %d to %d ns; "
+                    "excluded", f.blade, f.sensor, "lasers" if f.channel == "*" else f.channel,
+                    f.start_ns, f.end_ns)
+        if f.sensor == "laser":
+            lt = schemas.laser_topic(f.blade)
+            la = ctx.lasers[f.blade]
+            m = cons.in_intervals(ctx.flight.topics[lt].t_ns, [(f.start_ns, f.end_ns)])
+            ctx.lasers[f.blade] = replace(la, **{a: np.where(m, np.nan, getattr(la, a))
+                                                 for a in ("beta", "zeta", "theta")})
+        else:
+            at = schemas.accel_topic(f.blade)
+            h = ctx.health[(at, f.channel)]
+            m = cons.in_intervals(ctx.flight.topics[at].t_ns, [(f.start_ns, f.end_ns)])
+            ctx.health[(at, f.channel)] = replace(h, exclude=h.exclude | m)
+    ctx.faults.sort(key=lambda f: (f["start_ns"], f["blade"], f["sensor"], f["channel"]))
 
 
 # --------------------------------------------------------------------------- noise fit

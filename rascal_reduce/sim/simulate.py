@@ -230,6 +230,11 @@ class _FaultPlan:
     accel_dropout: tuple[int, float, float] | None = None
     saturation: tuple[int, str, float, float] | None = None
     sporadic_laser_rate_hz: float = 0.0  # isolated invalid laser samples, per blade
+    #: a knocked laser mount: blade, channel, start, length, shift (m); every sample
+    #: stays valid and smooth, only the two systems' comparison can see it
+    laser_shift: tuple[int, str, float, float, float] | None = None
+    #: a loosened accelerometer: blade, channel, start, length, gain factor
+    accel_gain: tuple[int, str, float, float, float] | None = None
 
 
 def _fault_plan(opt: SimulationOptions, n_blades: int) -> _FaultPlan:
@@ -246,6 +251,8 @@ def _fault_plan(opt: SimulationOptions, n_blades: int) -> _FaultPlan:
         accel_dropout=(blade(4), 0.62 * D, 2.0),
         saturation=(blade(1), "f2", 0.80 * D, 0.25),
         sporadic_laser_rate_hz=0.05,
+        laser_shift=(blade(1), "d1", 0.10 * D, 4.0, 1.0e-3),
+        accel_gain=(blade(2), "f2", 0.84 * D, 3.0, 0.8),
     )
 
 
@@ -269,8 +276,17 @@ def _accelerometers(cfg: AircraftConfig, k: int, m: BladeMotion, e: float, hub_t
             _, _, start_s, length_s = plan.saturation
             burst = _impact_burst(n, t_ns, start_s, length_s, 900.0)
         err = errs[ch]
+        gain = np.ones(n)
+        if plan.accel_gain is not None and plan.accel_gain[:2] == (k, ch):
+            _, _, start_s, length_s, factor = plan.accel_gain
+            ts = (t_ns - t_ns[0]) * 1e-9
+            span = (ts >= start_s) & (ts < start_s + length_s)
+            gain[span] = factor
+            idx = np.flatnonzero(span)
+            faults.append(Fault(k, "accel", ch, int(t_ns[idx[0]]), int(t_ns[idx[-1]]),
+                                "inconsistent"))
         # reading = k_true * specific_force + bias + noise                   (ICD section 2)
-        reading = err.scale_factor * f + err.bias_m_s2 + anti_aliased_noise(
+        reading = gain * err.scale_factor * f + err.bias_m_s2 + anti_aliased_noise(
             n, ACCEL_NOISE_M_S2, rng, burst)
         rng_m_s2 = geo.range_m_s2
         clipped = np.abs(reading) >= rng_m_s2
@@ -327,6 +343,15 @@ def _laser_faults(k: int, t_ns: NDArray[np.int64], d: Array, plan: _FaultPlan,
         d[span, int(ch[1]) - 1] = 0.0  # the transducer's out-of-range code
         busy |= span
         faults.append(Fault(k, "laser", ch, int(t_ns[idx[0]]), int(t_ns[idx[-1]]), "invalid"))
+    if plan.laser_shift is not None and plan.laser_shift[0] == k:
+        _, ch, start_s, length_s, shift_m = plan.laser_shift
+        span = (ts >= start_s) & (ts < start_s + length_s)
+        idx = np.flatnonzero(span)
+        d[span, int(ch[1]) - 1] += shift_m
+        busy |= span
+        # the comparison cannot tell which distance moved: the lasers as a system
+        faults.append(Fault(k, "laser", "*", int(t_ns[idx[0]]), int(t_ns[idx[-1]]),
+                            "inconsistent"))
     if plan.sporadic_laser_rate_hz > 0:
         n_events = rng.poisson(plan.sporadic_laser_rate_hz * opt.duration_s)
         for i in rng.integers(0, t_ns.size, n_events):
