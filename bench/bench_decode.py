@@ -6,14 +6,16 @@ jittered sample times, zstd chunks) in both ICD encodings to a temporary folder,
 measures in one run:
 
 - ``read_flight`` speed in samples/s, where a *sample* is one value of one value field
-  (``t_ns`` and ``dt_ns`` are not counted), best of ``repeat`` runs;
+  (``t_ns`` and ``dt_ns`` are not counted), best of ``repeat`` runs: with the default
+  workers (one per CPU: the parallel read) and serially (``workers=1``, the reference);
 - a "bare decode" baseline, the simplest honest decoder: ``mcap``'s ``make_reader``
   ``iter_messages`` + ``orjson.loads`` per message (JSON) or the ``mcap_protobuf``
   decoder (protobuf), values collected in lists and one ``np.array`` per field;
 - peak memory of a read, in a fresh subprocess: RSS high-water mark (``VmHWM``
   of ``/proc/self/status``; ``resource.getrusage``'s ``ru_maxrss`` would include the
   parent's across fork + exec) minus the RSS after imports, and the ``tracemalloc`` peak,
-  both against the bytes of the decoded arrays.
+  both against the bytes of the decoded arrays; for the parallel read, of the process
+  that calls it (its workers' memory is their own and freed when the read ends).
 
 Run ``python bench/bench_decode.py [minutes]``; :func:`run` returns the numbers as a dict.
 """
@@ -126,11 +128,11 @@ def status_kib(key):
     return 0
 from rascal_reduce.flightlog import read_flight
 import numpy as np
-mode, path = sys.argv[1], sys.argv[2]
+mode, path, workers = sys.argv[1], sys.argv[2], int(sys.argv[3])
 base = status_kib("VmRSS")
 if mode == "tracemalloc":
     tracemalloc.start()
-fl = read_flight(path)
+fl = read_flight(path, workers=workers)
 decoded = sum(td.t_ns.nbytes + sum(v.nbytes for v in td.fields.values())
               + td.block_t0_ns.nbytes + td.block_start.nbytes for td in fl.topics.values())
 out = {"decoded_bytes": decoded}
@@ -145,11 +147,11 @@ print(json.dumps(out))
 """
 
 
-def _memory(path: Path) -> dict:
+def _memory(path: Path, workers: int = 0) -> dict:
     res: dict = {}
     for mode in ("rss", "tracemalloc"):
         proc = subprocess.run(
-            [sys.executable, "-c", _MEM_CHILD, mode, str(path)],
+            [sys.executable, "-c", _MEM_CHILD, mode, str(path), str(workers)],
             capture_output=True,
             text=True,
             check=True,
@@ -179,8 +181,10 @@ def run(minutes: float = 10, repeat: int = 3, bare: bool = True, memory: bool = 
     Returns
     -------
     dict
-        Per encoding: file size, samples, ``read_flight`` seconds and samples/s, the
-        baseline's, their ratio, whether the target is met, and the memory figures.
+        Per encoding: file size, samples, ``read_flight`` seconds and samples/s (default
+        workers; ``serial_*``: ``workers=1``), the baseline's, their ratio, whether the
+        target is met (by the serial read: the target is per core), and the memory
+        figures of both.
     """
     out: dict = {"minutes": minutes, "sample": "one value of one value field"}
     with tempfile.TemporaryDirectory(prefix="rascal-bench-") as tmp:
@@ -197,10 +201,13 @@ def run(minutes: float = 10, repeat: int = 3, bare: bool = True, memory: bool = 
             got = sum(td.n_samples * len(td.fields) for td in fl.topics.values())  # type: ignore[attr-defined]
             assert got == n_values, (got, n_values)
             del fl
+            ssecs, _ = _timed(lambda p=path: read_flight(p, workers=1), repeat)
             res["read_s"] = round(secs, 4)
             res["read_samples_per_s"] = round(n_values / secs)
+            res["serial_read_s"] = round(ssecs, 4)
+            res["serial_read_samples_per_s"] = round(n_values / ssecs)
             res["target_samples_per_s"] = target
-            res["target_met"] = n_values / secs >= target
+            res["target_met"] = n_values / ssecs >= target
             if bare:
                 bsecs, bn = _timed(lambda p=path, e=encoding: _bare_decode(p, e), 1)
                 assert bn == n_values
@@ -209,6 +216,7 @@ def run(minutes: float = 10, repeat: int = 3, bare: bool = True, memory: bool = 
                 res["speedup_vs_bare"] = round(bsecs / secs, 1)
             if memory:
                 res["memory"] = _memory(path)
+                res["serial_memory"] = _memory(path, workers=1)
             out[encoding] = res
     return out
 
@@ -221,14 +229,16 @@ def format_lines(res: dict) -> list[str]:
         if not r:
             continue
         line = (f"{enc}: read_flight {r['read_samples_per_s'] / 1e6:.1f} M samples/s "
-                f"(target {r['target_samples_per_s'] / 1e6:.0f} M/s, "
-                f"{'met' if r['target_met'] else 'NOT met'}), {r['samples'] / 1e6:.2f} M samples "
-                f"in {r['read_s']:.2f} s")
+                f"({r['read_s']:.2f} s; serially {r['serial_read_samples_per_s'] / 1e6:.1f} "
+                f"M/s, {r['serial_read_s']:.2f} s, target {r['target_samples_per_s'] / 1e6:.0f} "
+                f"M/s {'met' if r['target_met'] else 'NOT met'}), {r['samples'] / 1e6:.2f} M "
+                "samples")
         if "bare_s" in r:
             line += (f"; bare decode {r['bare_samples_per_s'] / 1e6:.1f} M/s, "
                      f"ratio bare/ours {r['speedup_vs_bare']:.1f}x")
         if "memory" in r:
-            line += f"; peak RSS above baseline {r['memory']['rss_ratio']:.2f}x decoded arrays"
+            line += (f"; peak RSS above baseline {r['memory']['rss_ratio']:.2f}x decoded arrays "
+                     f"(serially {r['serial_memory']['rss_ratio']:.2f}x)")
         lines.append(line)
     return lines
 

@@ -1,5 +1,12 @@
 """One flight, end to end: read, reduce, write. The library call behind ``rascal-reduce run``
-(and, later, each task of a batch)."""
+(and, later, each task of a batch).
+
+The reduction's modules (``products``, ``reduce``: pyarrow, scipy.signal, about a
+second) are imported while the flight log is decoded: :func:`run_flight` starts the
+read (:func:`~rascal_reduce.flightlog.reader.start_read`, whose worker processes need
+only what the reader has imported), imports them, then collects the read. Importing
+this module stays light for the same reason.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +18,8 @@ from pathlib import Path
 from .calibration import load_calibration, require_blades, shipped_calibration_path
 from .config import load_config, shipped_config_path
 from .errors import InputError
-from .flightlog.reader import read_flight
+from .flightlog.reader import start_read
 from .outputs import check_output_dir
-from .products import reduce_to_folder
-from .reduce import ReduceOptions
 
 log = logging.getLogger(__name__)
 
@@ -49,9 +54,21 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
         raise InputError(f"--blade {figure_blade} is not a blade of this rotor "
                          f"(1..{cfg.n_blades}, from {cfg.source})")
     t0 = time.perf_counter()
-    flight = read_flight(flight_path)
+    with start_read(flight_path) as reading:  # cancelled if the imports fail
+        t_started = time.perf_counter()
+        # the reduction's heavy imports, while the workers decode
+        from .products import reduce_to_folder
+        from .reduce import ReduceOptions
+
+        t_imported = time.perf_counter()
+        flight = reading.result()
     t1 = time.perf_counter()
-    log.info("read %s in %.2f s", flight_path, t1 - t0)
+    if reading.parallel:
+        log.info("read %s in %.2f s, in parallel; the reduction's imports (%.2f s) ran "
+                 "meanwhile", flight_path, t1 - t0, t_imported - t_started)
+    else:
+        log.info("read %s in %.2f s; the reduction's imports took %.2f s", flight_path,
+                 (t_started - t0) + (t1 - t_imported), t_imported - t_started)
     if flight.truncated:
         log.warning("%s: truncated recording, reduced up to %s ns (the last good sample)",
                     flight_path, flight.recovered_until_ns)

@@ -208,6 +208,15 @@ def _motion(ang: Array, dt_s: float, rot: RotorState, psi_k: Array, fs_hz: float
                        rot.omega_rad_s, rot.omega_dot_rad_s2, psi_k)
 
 
+def _smoothing_gain(fs_hz: float) -> float:
+    """Variance ratio of white noise through the laser smoothing (:func:`_smooth`): the
+    sum of the squares of its zero-phase impulse response."""
+    n = int(2 * fs_hz)
+    imp = np.zeros(n)
+    imp[n // 2] = 1.0
+    return float(np.sum(_smooth(imp, fs_hz, LASER_SMOOTH_HZ) ** 2))
+
+
 def _initial_state(z: Array, dt_s: float) -> Array:
     """x_{−1} from the first valid measurements: α from the laser (else pseudo), α̈ from the
     pseudo-measurement, α̇ from a line through the first 20 ms of α."""
@@ -345,6 +354,7 @@ class _Context:
     lasers: dict[int, Any] = field(default_factory=dict)
     health: dict[tuple[str, str], faults_mod.ChannelHealth] = field(default_factory=dict)
     offsets: dict[tuple[int, int], float] = field(default_factory=dict)
+    rebuild_sigma: dict[tuple[int, int], float] = field(default_factory=dict)
     health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
 
     def check_topic(self, topic: str, channels: tuple[str, ...]
@@ -678,6 +688,14 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                 sig.update({f"{name}_rad{suffix}": float(s[0]),
                             f"{name}_dot_rad_s{suffix}": float(s[1]),
                             f"{name}_ddot_rad_s2{suffix}": float(s[2])})
+        # θ: the lasers' own, through the 30-Hz smoothing; where the lasers are lost, the
+        # scatter of the other blades' multi-blade fit about this blade (estimation.md §4.5)
+        v = ctx.laser_var.get(k, {}).get("theta", np.nan)
+        if schemas.laser_topic(k) in flight.topics and np.isfinite(v):
+            sig["theta_rad"] = float(np.sqrt(v * _smoothing_gain(
+                1e9 / ctx.period(schemas.laser_topic(k)))))
+        if (k, 2) in ctx.rebuild_sigma:
+            sig["theta_rad_rebuilt"] = ctx.rebuild_sigma[(k, 2)]
         sigma[k] = sig
     for k, c in counts.items():
         if c["laser_outside_envelope"]:
@@ -774,7 +792,7 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
         lv = {}
         if inp["laser_ang"] is not None:
             las_fs = 1e9 / ctx.period(schemas.laser_topic(k))
-            for i, name in enumerate(("beta", "zeta")):
+            for i, name in enumerate(("beta", "zeta", "theta")):
                 lv[name] = noise.white_noise_variance(inp["laser_ang"][:, i], las_fs,
                                                       6 * ctx.rev_hz, 0.45 * las_fs)
         return inp, raw_var, lv
@@ -800,7 +818,7 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
             k = i - len(chunks) + 1
             noise_inputs[k], raw_var[k], ctx.laser_var[k] = res
         else:
-            ctx.offsets = res
+            ctx.offsets, ctx.rebuild_sigma = res
     return _Evidence(np.concatenate(times),
                      {k: {c: np.concatenate(ys[k][c]) for c in CHANNELS} for k in ys},
                      {k: {c: np.concatenate(fs[k][c]) for c in CHANNELS} for k in fs},
@@ -968,15 +986,17 @@ def _fit_process_noise(ctx: _Context, blocks: dict[str, list[tuple[Array, Array]
 # --------------------------------------------------------------------------- pass B
 
 
-def _track_offsets(ctx: _Context, max_rows: int = 20_000) -> dict[tuple[int, int], float]:
+def _track_offsets(ctx: _Context, max_rows: int = 20_000
+                   ) -> tuple[dict[tuple[int, int], float], dict[tuple[int, int], float]]:
     """Each blade's track offset from the other blades' multi-blade fit (estimation.md
     §4.5): the mean of (its angle − the fit) where every blade's lasers are valid, over
-    the whole flight, on at most ``max_rows`` evenly spaced rows of the time base. One
-    number per blade and angle (β, ζ, θ), the same whatever the chunking; only for the
-    blades whose lasers are lost somewhere, and none with fewer than 4 blades."""
+    the whole flight, on at most ``max_rows`` evenly spaced rows of the time base; and
+    the standard deviation about it, the 1-σ of a rebuilt angle. One number each per
+    blade and angle (β, ζ, θ), the same whatever the chunking; only for the blades whose
+    lasers are lost somewhere, and none with fewer than 4 blades."""
     N = ctx.cfg.n_blades
     if N < 4 or any(k not in ctx.lasers for k in range(1, N + 1)):
-        return {}
+        return {}, {}
 
     def lost_somewhere(k: int) -> bool:
         lt = ctx.flight.topics[schemas.laser_topic(k)].t_ns
@@ -985,7 +1005,7 @@ def _track_offsets(ctx: _Context, max_rows: int = 20_000) -> dict[tuple[int, int
 
     needs = [k for k in range(1, N + 1) if lost_somewhere(k)]
     if not needs:
-        return {}
+        return {}, {}
     t = ctx.t_ns[::max(1, ctx.t_ns.size // max_rows)]
     psi = ctx.track.at(t).psi_rad
     psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
@@ -996,13 +1016,14 @@ def _track_offsets(ctx: _Context, max_rows: int = 20_000) -> dict[tuple[int, int
     ang = np.stack(cols, axis=1)  # (n, N, 3)
     all_ok = np.isfinite(ang).all(axis=(1, 2))
     if all_ok.sum() <= 100:
-        return {}
-    offsets = {}
+        return {}, {}
+    offsets, sigma = {}, {}
     for k in needs:
         for i in range(3):
-            fit = mbc.rebuild_blade(ang[all_ok, :, i], psi_k[all_ok], k)
-            offsets[(k, i)] = float(np.mean(ang[all_ok, k - 1, i] - fit))
-    return offsets
+            d = ang[all_ok, k - 1, i] - mbc.rebuild_blade(ang[all_ok, :, i], psi_k[all_ok], k)
+            offsets[(k, i)] = float(np.mean(d))
+            sigma[(k, i)] = float(np.std(d))
+    return offsets, sigma
 
 
 def _rebuild_lost_angles(ctx: _Context, inputs: dict[int, dict[str, Any]]) -> None:

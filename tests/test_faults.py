@@ -183,6 +183,11 @@ def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
     assert (r.column(f"laser_status_{k}")[during] == HEALTH_FAILED).all()
     assert r.health_s[k]["laser"]["failed"] == pytest.approx(10.0, abs=0.05)  # the 10 s stuck
     assert r.sigma[k]["beta_rad_accel_only"] > 3 * r.sigma[k]["beta_rad"]  # degraded, and says so
+    # θ too: rebuilt, its σ is the others' scatter about their fit, and covers its error
+    assert r.sigma[k]["theta_rad_rebuilt"] > 3 * r.sigma[k]["theta_rad"]
+    theta_err = r.column(f"theta_{k}")[during] - np.interp(T, truth["t_ns"],
+                                                           truth[f"theta_{k}"])[during]
+    assert np.sqrt(np.mean(theta_err**2)) < 2 * r.sigma[k]["theta_rad_rebuilt"]
     assert (r.column(f"laser_status_{k}")[~during][1000:-1000] == HEALTH_OK).mean() > 0.99
     drop = next(f for f in sim.faults if f.kind == "dropout")
     span = (T > drop.start_ns) & (T < drop.end_ns)

@@ -255,3 +255,24 @@ def assert_flight_matches(flight, series: Series) -> None:
         for f, v in fields.items():
             assert_same_values(td.fields[f], v)
         assert td.n_nonfinite == {f: int(np.isnan(v).sum()) for f, v in fields.items()}
+
+
+def assert_identical_flights(got, want) -> None:
+    """Two reads of one file agree exactly: every array bit for bit (dtype included),
+    every count, problem line, flag and span, and the order of topics and fields."""
+    assert list(got.topics) == list(want.topics)
+    for name, w in want.topics.items():
+        g = got.topics[name]
+        for attr in ("topic", "schema_name", "message_encoding", "n_messages",
+                     "n_nonfinite", "n_bad_blocks"):
+            assert getattr(g, attr) == getattr(w, attr), (name, attr)
+        for attr in ("t_ns", "block_t0_ns", "block_start"):
+            a, b = getattr(g, attr), getattr(w, attr)
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), (name, attr)
+        assert list(g.fields) == list(w.fields)
+        for f, b in w.fields.items():
+            a = g.fields[f]
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), (name, f)
+    for attr in ("path", "metadata", "truncated", "recovered_until_ns", "lost_spans_ns",
+                 "ignored_topics", "file_bytes", "problems"):
+        assert getattr(got, attr) == getattr(want, attr), attr

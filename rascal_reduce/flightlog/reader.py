@@ -11,19 +11,29 @@ without a summary section) and both ICD encodings (JSON and protobuf).
 Damage is recovered from where the data allow it and reported in the result
 (:attr:`Flight.truncated`, :attr:`Flight.lost_spans_ns`, :attr:`Flight.problems`) and in
 log warnings; see ``docs/flightlog.md`` for the rules. The library never prints.
+
+With more than one worker (the default: one per CPU), an intact chunked file whose
+summary defines its channels is decoded in parallel (:func:`start_read`): this process
+walks the top-level records, forked workers decode contiguous groups of chunks with the
+same code, and the groups are appended per topic in file order. A file that is damaged
+or unusual in any way is read by the serial reader, so both give identical results.
 """
 
 from __future__ import annotations
 
 import io
 import logging
+import mmap
 import os
 import stat
 import struct
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from itertools import chain, compress
 from pathlib import Path
+from types import TracebackType
+from typing import NamedTuple
 
 import numpy as np
 import orjson
@@ -44,6 +54,7 @@ from rascal_reduce.flightlog.mcapscan import (
     TruncatedRecord,
 )
 from rascal_reduce.flightlog.schemas import FLIGHT_METADATA_NAME, BlockSchema, schema_for_topic
+from rascal_reduce.workers import can_fork, fork_map, resolve_workers
 
 logger = logging.getLogger(__name__)
 
@@ -56,6 +67,19 @@ ABSURD_ABS_VALUE = 1e15
 #: decompressed records are collected in a window of this size; when it is full, every
 #: topic's messages in it are decoded in one batch per topic and the window is reused
 _WINDOW_BYTES = 16 * 2**20
+
+#: a parallel read gives each worker task a contiguous group of chunks holding about this
+#: many decompressed bytes (about one window); a file with less is read serially
+_GROUP_BYTES = 16 * 2**20
+
+#: a parallel read's workers decode JSON in windows of this size: the batches' Python
+#: objects then stay in cache (about 15 % faster than 16 MiB, measured); protobuf's
+#: vectorised decode prefers the full window
+_JSON_WORKER_WINDOW_BYTES = 4 * 2**20
+
+#: cap on the shared memory one task's arrays travel back in (a bigger result is pickled)
+_MAX_SLOT_BYTES = 256 * 2**20
+_ALIGN = 64
 
 _INT64_MAX = np.iinfo(np.int64).max
 _HEAD = struct.Struct("<BQ")
@@ -153,7 +177,10 @@ class Flight:
 
 
 def read_flight(
-    path: str | os.PathLike[str], *, max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES
+    path: str | os.PathLike[str],
+    *,
+    max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
+    workers: int = 0,
 ) -> Flight:
     """Read a flight log.
 
@@ -166,6 +193,9 @@ def read_flight(
         bytes is refused without allocating anything for it, and reported like a damaged
         chunk. Default 512 MiB. Peak memory of a read is about the decoded arrays plus
         one chunk plus a few MiB of batches.
+    workers : int, optional
+        Processes that decode chunks (:func:`start_read`); 0 (default) is one per CPU,
+        1 reads serially in this process. The result does not depend on it.
 
     Returns
     -------
@@ -178,8 +208,61 @@ def read_flight(
         readable ICD block, or breaks the ICD on an ICD topic (wrong schema name, wrong
         encodings, a protobuf schema without the ICD fields, a JSON block missing a
         field). The message names the file and, where it applies, the topic and field.
+    ReductionError
+        A worker process died (killed, or out of memory).
+    """
+    return start_read(path, max_chunk_bytes=max_chunk_bytes, workers=workers).result()
+
+
+def start_read(
+    path: str | os.PathLike[str],
+    *,
+    max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
+    workers: int = 0,
+) -> FlightRead:
+    """Start reading a flight log; :meth:`FlightRead.result` returns the :class:`Flight`.
+
+    When the file can be read in parallel (more than one worker, ``fork`` available, an
+    intact chunked file whose summary defines its channels, more than about 16 MiB of
+    decompressed records), this returns as soon as the worker processes are decoding: the
+    caller can do other work (imports, say) meanwhile, and this process appends the
+    groups' arrays as they arrive, in a background thread. Otherwise the file is read
+    here, serially, before this returns. Either way :meth:`FlightRead.result` returns
+    exactly what ``read_flight(path, workers=1)`` returns, or raises what it raises.
+
+    Until the read is collected (:meth:`FlightRead.result` or
+    :meth:`FlightRead.cancel`; or use the handle as a context manager) it holds the
+    process's one running :func:`~rascal_reduce.workers.fork_map` stage.
+
+    Parameters
+    ----------
+    path, max_chunk_bytes, workers
+        As for :func:`read_flight`.
+
+    Returns
+    -------
+    FlightRead
+
+    Raises
+    ------
+    FlightLogError
+        As :func:`read_flight`; a file that cannot be opened, or that the serial reader
+        reads, fails here, the others' errors come from :meth:`FlightRead.result`.
+    ReductionError
+        A worker process died (killed, or out of memory).
     """
     p = Path(path)
+    n_workers = resolve_workers(workers)
+    if n_workers > 1 and can_fork():
+        plan, why = _plan(p, max_chunk_bytes, n_workers)
+        if plan is not None:
+            return FlightRead._parallel(plan, n_workers)
+        logger.debug("%s: read serially (%s)", p, why)
+    return FlightRead._done(_read_serial(p, max_chunk_bytes))
+
+
+def _read_serial(p: Path, max_chunk_bytes: int) -> Flight:
+    """The serial reader, the reference: one front-to-back pass in this process."""
     scan = _FlightScan(p, max_chunk_bytes)
     f, size = _open(p)
     try:
@@ -259,6 +342,22 @@ class _Column:
         out[...] = v
         self.n = n1
         return out
+
+    def put(self, v: np.ndarray) -> None:
+        """Append ``v`` (same dtype) by one ``memcpy`` that keeps the GIL.
+
+        A parallel read appends in a background thread while the caller's thread may
+        run Python code (imports): a numpy copy would release the GIL and then wait for
+        it (up to the 5 ms switch interval) for every array.
+        """
+        n0 = self.n
+        n1 = n0 + v.size
+        if n1 > self.a.size:
+            self.reserve(max(n1, self.a.size + self.a.size // 4 + 4096))
+        assert v.dtype == self.a.dtype
+        if v.size:
+            self.a[n0:n1].data.cast("B")[:] = v.data.cast("B")
+        self.n = n1
 
     def take(self) -> np.ndarray:
         """The array, shrunk to its length; the column is left empty."""
@@ -347,6 +446,44 @@ class _TopicParts:
                 seg[invalid] = np.nan
                 self.n_nonfinite[i] += k
 
+    def share(self) -> _TopicShare:
+        """What this topic decoded, in file order, for a parallel read's parent to append.
+
+        The columns are handed over (the parts are left empty of samples).
+        """
+        out = _TopicShare(
+            n_messages=self.n_messages,
+            n_blocks=self.n_blocks,
+            n_nonfinite=self.n_nonfinite,
+            arrays=[
+                self.t_col.take(),
+                _concat(self.t0_parts, np.int64),
+                _concat(self.count_parts, np.int64),
+                *(col.take() for col in self.v_cols),
+            ],
+        )
+        self.t0_parts.clear()
+        self.count_parts.clear()
+        return out
+
+    def append(self, share: _TopicShare) -> None:
+        """Append the blocks of the next group of chunks (a worker's :meth:`share`).
+
+        The columns end up as :meth:`add` of the same batches, one after the other,
+        would have left them. ``share.arrays`` may be views of memory that is reused
+        afterwards: everything is copied.
+        """
+        t_ns, t0_ns, counts, *values = share.arrays
+        self.n_messages += share.n_messages
+        self.n_blocks += share.n_blocks
+        self.n_nonfinite += share.n_nonfinite
+        if t0_ns.size:
+            self.t0_parts.append(_copy_with_gil(t0_ns))
+            self.count_parts.append(_copy_with_gil(counts))
+        self.t_col.put(t_ns)
+        for col, v in zip(self.v_cols, values, strict=True):
+            col.put(v)
+
     def finish(self, report: Callable[[str], None]) -> TopicData:
         """The topic's arrays (the columns are handed over), blocks in ``t0_ns`` order."""
         t_ns = self.t_col.take()
@@ -387,6 +524,26 @@ class _TopicParts:
             },
             n_bad_blocks=self.n_bad,
         )
+
+
+class _TopicShare(NamedTuple):
+    """One topic's blocks decoded from one group of chunks (a worker's result), as
+    :class:`_TopicParts` holds them: good blocks only, samples checked, in file order."""
+
+    n_messages: int
+    n_blocks: int
+    n_nonfinite: np.ndarray
+    #: ``t_ns``, the blocks' ``t0_ns`` and sample counts, then the value fields
+    arrays: list[np.ndarray]
+
+
+def _copy_with_gil(a: np.ndarray) -> np.ndarray:
+    """A copy of the contiguous ``a`` by one ``memcpy`` that keeps the GIL (see
+    :meth:`_Column.put`)."""
+    out = np.empty_like(a)
+    if a.size:
+        out.data.cast("B")[:] = a.data.cast("B")
+    return out
 
 
 def _concat(parts: list[np.ndarray], dtype: type) -> np.ndarray:
@@ -587,7 +744,77 @@ class _FlightScan:
         self.window = bytearray(0)
         self.wn = 0  # bytes of the window in use
         self.size = 0
+        # file bytes this scan covers (the projection of the topics' final sizes uses it)
+        self.span = (0, 0)
         self.rs: RecordStream | None = None
+        # (schemas, channels) known once the summary's definitions are registered
+        self.n_summary_defs = (0, 0)
+        # log records held back instead of logged (a parallel read's plan and workers)
+        self.held: list[tuple[int, str, tuple[object, ...]]] | None = None
+
+    def log(self, level: int, msg: str, *args: object) -> None:
+        """Log, or hold the record back while :attr:`held` is a list."""
+        if self.held is not None:
+            self.held.append((level, msg, args))
+        else:
+            logger.log(level, msg, *args)
+
+    def release_logs(self) -> None:
+        """Log the held records, in order; log directly from now on."""
+        held, self.held = self.held or [], None
+        for level, msg, args in held:
+            logger.log(level, msg, *args)
+
+    # ---- parallel reads
+
+    def fresh(self) -> _FlightScan:
+        """A scan with this one's definitions and bound channels, nothing decoded, logs held.
+
+        A worker of a parallel read decodes its group of chunks with one, so that the
+        chunks go through exactly the serial reader's code.
+        """
+        new = _FlightScan(self.path, self.max_chunk_bytes)
+        new.held = []
+        new.size = self.size
+        new.schemas = dict(self.schemas)
+        new.channels = dict(self.channels)
+        new.pending = dict(self.pending)
+        new.ignored_topics = set(self.ignored_topics)
+        for ch, offsets in self.offsets.items():
+            b = self.batches.get(ch)
+            if offsets is None or b is None:
+                new.offsets[ch] = None
+                continue
+            parts = new.topics.get(b.topic)
+            if parts is None:
+                parts = new.topics[b.topic] = _TopicParts(b.topic, b.schema)
+                parts.encodings = list(self.topics[b.topic].encodings)
+            lst: list[int] = []
+            new.offsets[ch] = lst
+            new.batches[ch] = _Batch(parts, b.protobuf, lst)
+        return new
+
+    def unusual(self, template: _FlightScan) -> str:
+        """Why this worker's scan may differ from the serial read ('' if it cannot).
+
+        Anything but good blocks on the channels that ``template`` (the parent's scan)
+        bound: a problem line, damage, a definition that is new or bound here, messages
+        on unknown channels, short message records, malformed blocks.
+        """
+        if self.problems:
+            return self.problems[0]
+        if self.damaged or self.short_messages:
+            return "damaged records"
+        if (
+            len(self.schemas) != len(template.schemas)
+            or len(self.channels) != len(template.channels)
+            or len(self.batches) != len(template.batches)
+            or self.unbound_messages
+        ):
+            return "definitions inside chunks that the summary lacks"
+        if any(parts.n_bad for parts in self.topics.values()):
+            return "malformed blocks"
+        return ""
 
     # ---- definitions
 
@@ -612,7 +839,8 @@ class _FlightScan:
         schema = schema_for_topic(rec.topic)
         if schema is None:
             if rec.topic not in self.ignored_topics:
-                logger.debug("%s: ignoring topic %r (not in the ICD)", self.path, rec.topic)
+                self.log(logging.DEBUG, "%s: ignoring topic %r (not in the ICD)", self.path,
+                         rec.topic)
             self.ignored_topics.add(rec.topic)
             self.offsets[rec.id] = None
             return
@@ -690,8 +918,9 @@ class _FlightScan:
             for b in self.batches.values():
                 if b.offsets:
                     self.flush(b)
-            if self.rs is not None and self.size:
-                fraction = self.rs.pos / self.size
+            start, end = self.span
+            if self.rs is not None and end > start:
+                fraction = (self.rs.pos - start) / (end - start)
                 for parts in self.topics.values():
                     parts.plan(fraction)
         self.wn = 0
@@ -877,7 +1106,7 @@ class _FlightScan:
     # ---- top level
 
     def problem(self, line: str) -> None:
-        logger.warning("%s: %s", self.path, line)
+        self.log(logging.WARNING, "%s: %s", self.path, line)
         self.problems.append(line)
 
     def truncate(self, offset: int, size: int, inside: str) -> None:
@@ -886,16 +1115,22 @@ class _FlightScan:
             f"file ends at byte {size} inside {inside} at byte {offset}; read everything before it"
         )
 
+    def new_window(self, size: int) -> bytearray:
+        """The window for decoding ``size`` bytes of file."""
+        return bytearray(min(_WINDOW_BYTES, max(size, 4096)))
+
     def scan(self, f: io.BufferedIOBase, size: int) -> None:
         self.size = size
+        self.span = (0, size)
         schemas, channels = mcapscan.read_summary_definitions(f, size)
         for srec in schemas:
             self.add_schema(srec)
         for crec in channels:
             self.add_channel(crec)
+        self.n_summary_defs = (len(self.schemas), len(self.channels))
         f.seek(len(MAGIC))
         rs = self.rs = RecordStream(f, size)
-        self.window = bytearray(min(_WINDOW_BYTES, max(size, 4096)))
+        self.window = self.new_window(size)
         while True:
             try:
                 h = rs.next_head()
@@ -929,7 +1164,8 @@ class _FlightScan:
                         if md.name == FLIGHT_METADATA_NAME:
                             self.metadata.update(md.metadata)
                         else:
-                            logger.debug("%s: ignoring metadata record %r", self.path, md.name)
+                            self.log(logging.DEBUG, "%s: ignoring metadata record %r",
+                                     self.path, md.name)
                 except RecordError as exc:
                     self.problem(f"record at byte {h.offset}: malformed, skipped ({exc})")
                     self.damaged = True
@@ -977,7 +1213,8 @@ class _FlightScan:
             if parts.n_messages:
                 topics[name] = parts.finish(self.problem)
             else:
-                logger.debug("%s: topic %r has a channel but no messages", self.path, name)
+                self.log(logging.DEBUG, "%s: topic %r has a channel but no messages",
+                         self.path, name)
             del parts
         recovered = None
         if self.truncated or self.damaged:
@@ -1016,3 +1253,354 @@ class _FlightScan:
         if self.truncated:
             why.append("file truncated")
         return "; ".join(why)
+
+
+# --------------------------------------------------------------------------------------
+# the parallel read
+
+
+class _SerialOnly(Exception):
+    """The file needs the serial reader; ``args[0]`` says why."""
+
+
+class _ChunkRef(NamedTuple):
+    offset: int  # file offset of the Chunk record
+    end: int  # file offset just past it
+    size: int  # declared uncompressed size, bytes
+
+
+class _PlanScan(_FlightScan):
+    """A parallel read's pass in the parent: every top-level record handled exactly as
+    the serial read handles it, except that chunks are listed, not decoded.
+
+    Anything the serial read would report (a problem line, a cut chunk) or that it
+    handles outside chunks (messages) raises :class:`_SerialOnly` while planning.
+    """
+
+    def __init__(self, path: Path, max_chunk_bytes: int) -> None:
+        super().__init__(path, max_chunk_bytes)
+        self.held = []
+        self.planning = True
+        self.chunk_refs: list[_ChunkRef] = []
+
+    def new_window(self, size: int) -> bytearray:
+        return bytearray(0)  # nothing is decoded here
+
+    def problem(self, line: str) -> None:
+        if self.planning:
+            raise _SerialOnly(line)
+        super().problem(line)
+
+    def top_message(self, rs: RecordStream, h: RecordHead) -> None:
+        raise _SerialOnly("messages outside chunks")
+
+    def partial_chunk(self, rs: RecordStream, h: RecordHead) -> None:
+        raise _SerialOnly("the file ends inside a chunk")
+
+    def chunk(self, rs: RecordStream, h: RecordHead) -> None:
+        header = self.chunk_header(rs, h)
+        if header is None:
+            return
+        used = rs.pos - h.body_offset
+        if self.chunk_size_ok(header, f"chunk at byte {h.offset}"):
+            end = h.body_offset + h.length
+            self.chunk_refs.append(_ChunkRef(h.offset, end, header.uncompressed_size))
+        rs.skip(h.length - used)
+
+
+class _Plan(NamedTuple):
+    scan: _PlanScan  # definitions, metadata, the topics' (empty) parts
+    groups: list[list[_ChunkRef]]  # contiguous, in file order
+    group_bytes: list[int]  # decompressed bytes of each group
+    file_size: int
+    window: int  # tasks in flight (fork_map's window)
+    window_bytes: int  # of each task's window of decompressed records
+    # shared memory (MAP_SHARED, made before the fork) through which the workers hand
+    # their arrays over: window + 1 slots, task i writing slot i % (window + 1). The
+    # parent is done with that slot's previous task, i - window - 1: fork_map submits
+    # task i only when the parent asks for result i - window. None: results are
+    # pickled whole.
+    arena: mmap.mmap | None
+    slot_bytes: int
+
+
+def _plan(p: Path, max_chunk_bytes: int, n_workers: int) -> tuple[_Plan | None, str]:
+    """Plan a parallel read of ``p``, or say why it must be read serially.
+
+    Raises
+    ------
+    FlightLogError
+        The file cannot be opened (as the serial reader would say).
+    """
+    scan = _PlanScan(p, max_chunk_bytes)
+    f, size = _open(p)
+    try:
+        scan.scan(f, size)
+    except _SerialOnly as exc:
+        return None, str(exc.args[0])
+    except (OSError, FlightLogError) as exc:  # the serial reader reports these
+        return None, str(exc)
+    finally:
+        f.close()
+    refs = scan.chunk_refs
+    why = ""
+    if scan.truncated or scan.damaged:
+        why = "damaged"
+    elif (len(scan.schemas), len(scan.channels)) != scan.n_summary_defs:
+        why = "definitions outside the summary"
+    elif not scan.batches or scan.pending:
+        why = "the summary does not define the ICD channels"
+    elif len(scan.batches) != len(scan.topics):
+        why = "a topic on several channels"  # their batches interleave by window
+    if why:
+        return None, why
+    total = sum(r.size for r in refs)
+    n_groups = min(len(refs), -(-total // _GROUP_BYTES))
+    if n_groups < 2:
+        return None, f"{total} bytes of chunk records"
+    groups: list[list[_ChunkRef]] = [[]]
+    group_bytes = [0]
+    done = 0
+    for r in refs:  # contiguous groups of about total / n_groups bytes each
+        if group_bytes[-1] and done >= total * len(groups) / n_groups:
+            groups.append([])
+            group_bytes.append(0)
+        groups[-1].append(r)
+        group_bytes[-1] += r.size
+        done += r.size
+    window = 2 * n_workers
+    # decoded arrays are about 0.5x (JSON) to 1.1x (protobuf) the records; a group
+    # whose arrays do not fit is pickled whole
+    slot = min(2 * max(group_bytes), _MAX_SLOT_BYTES) + 64 * _ALIGN
+    slot = -(-slot // mmap.PAGESIZE) * mmap.PAGESIZE
+    try:
+        arena: mmap.mmap | None = mmap.mmap(-1, (window + 1) * slot, flags=mmap.MAP_SHARED)
+    except (OSError, ValueError, AttributeError):  # pragma: no cover - no shared mmap
+        arena = None
+    logger.debug("%s: %d chunks, %d MiB, in %d groups over %d workers", p, len(refs),
+                 total >> 20, len(groups), n_workers)
+    json = any(not b.protobuf for b in scan.batches.values())
+    window_bytes = _JSON_WORKER_WINDOW_BYTES if json else _WINDOW_BYTES
+    return _Plan(scan, groups, group_bytes, size, window, window_bytes, arena, slot), ""
+
+
+class _GroupResult(NamedTuple):
+    why: str  # '' or why the serial reader must read the file instead
+    topics: dict[str, _TopicShare]
+    # the shares' arrays are in the arena: (dtype, offset, length) of each, per topic
+    # (the shares' own lists are then empty); None: they are in the shares
+    in_arena: dict[str, list[tuple[str, int, int]]] | None = None
+
+
+def _decode_group(plan: _Plan, i: int) -> _GroupResult:
+    """Task ``i`` of a parallel read, in a worker: decode group ``i - 1``.
+
+    Task 0 is an empty group: its result arrives as soon as the workers run, which is
+    when :func:`start_read` returns.
+    """
+    if i == 0:
+        return _GroupResult("", {})
+    refs = plan.groups[i - 1]
+    scan = plan.scan.fresh()
+    try:
+        with io.BufferedReader(io.FileIO(plan.scan.path, "r"), buffer_size=256 * 1024) as f:
+            if os.fstat(f.fileno()).st_size != plan.file_size:
+                return _GroupResult("the file changed size", {})
+            scan.span = (refs[0].offset, refs[-1].end)
+            scan.window = scan.new_window(min(plan.group_bytes[i - 1], plan.window_bytes))
+            for ref in refs:
+                f.seek(ref.offset)
+                rs = scan.rs = RecordStream(f, plan.file_size)
+                h = rs.next_head()
+                if h is None or h.opcode != Op.CHUNK or not h.complete:
+                    return _GroupResult("the file changed", {})
+                scan.chunk(rs, h)
+            scan.flush_all()
+    except (OSError, TruncatedRecord, FlightLogError) as exc:  # the serial read reports it
+        return _GroupResult(str(exc) or type(exc).__name__, {})
+    why = scan.unusual(plan.scan)
+    if why:
+        return _GroupResult(why, {})
+    shares = {name: parts.share() for name, parts in scan.topics.items() if parts.n_messages}
+    return _stow(plan, i, shares)
+
+
+def _slot_offset(plan: _Plan, i: int) -> int:
+    return (i % (plan.window + 1)) * plan.slot_bytes
+
+
+def _stow(plan: _Plan, i: int, shares: dict[str, _TopicShare]) -> _GroupResult:
+    """Task ``i``'s result, its arrays copied into its arena slot if they fit."""
+    arena = plan.arena
+    need = sum(a.nbytes + _ALIGN for share in shares.values() for a in share.arrays)
+    if arena is None or need > plan.slot_bytes:
+        return _GroupResult("", shares)
+    at = _slot_offset(plan, i)
+    layout: dict[str, list[tuple[str, int, int]]] = {}
+    for name, share in shares.items():
+        entries = layout[name] = []
+        for a in share.arrays:
+            n = a.nbytes
+            arena[at : at + n] = a.data.cast("B")
+            entries.append((a.dtype.str, at, a.size))
+            at += -(-n // _ALIGN) * _ALIGN
+        share.arrays.clear()
+    return _GroupResult("", shares, layout)
+
+
+def _append_group(plan: _Plan, i: int, res: _GroupResult, fraction_read: float) -> None:
+    """Append task ``i``'s topics to the parent's parts, then free its arena slot."""
+    topics = plan.scan.topics
+    arena = plan.arena
+    for name, share in res.topics.items():
+        if res.in_arena is not None:
+            assert arena is not None
+            share.arrays[:] = [
+                np.frombuffer(arena, dtype=np.dtype(dt), count=n, offset=at)
+                for dt, at, n in res.in_arena[name]
+            ]
+        topics[name].append(share)
+        share.arrays.clear()
+    res.topics.clear()
+    if res.in_arena is not None and arena is not None:
+        # the copy mapped the slot's pages here too: unmap them from this process (its
+        # RSS), but keep them in the shared memory, where the next task to use the slot
+        # writes without faulting in new pages (MADV_REMOVE would free them: 10-15 %
+        # slower reads of protobuf); they are freed when the read ends
+        try:
+            arena.madvise(mmap.MADV_DONTNEED, _slot_offset(plan, i), plan.slot_bytes)
+        except (OSError, AttributeError):  # pragma: no cover - no madvise
+            pass
+    for parts in topics.values():
+        parts.plan(fraction_read)
+
+
+class FlightRead:
+    """A read started by :func:`start_read`.
+
+    Collect it once with :meth:`result`, or drop it with :meth:`cancel`; as a context
+    manager it is cancelled on exit unless collected.
+    """
+
+    def __init__(self, path: Path, max_chunk_bytes: int) -> None:
+        self._path = path
+        self._max_chunk_bytes = max_chunk_bytes
+        self._flight: Flight | None = None
+        self._plan: _Plan | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._why_serial = ""
+        self._collected = False
+        #: whether worker processes decoded the chunks (False: the serial reader read it)
+        self.parallel = False
+
+    @classmethod
+    def _done(cls, flight: Flight) -> FlightRead:
+        out = cls(flight.path, 0)
+        out._flight = flight
+        return out
+
+    @classmethod
+    def _parallel(cls, plan: _Plan, n_workers: int) -> FlightRead:
+        out = cls(plan.scan.path, plan.scan.max_chunk_bytes)
+        out._plan = plan
+        out.parallel = True
+        results = fork_map(
+            lambda i: _decode_group(plan, i), len(plan.groups) + 1, n_workers, plan.window
+        )
+        # the empty first group: the workers are forked (from this thread, before any
+        # other starts) and decoding once it is back
+        next(results)
+        out._thread = threading.Thread(
+            target=out._collect, args=(results,), name="rascal-read", daemon=True
+        )
+        out._thread.start()
+        return out
+
+    def _collect(self, results: Generator[_GroupResult, None, None]) -> None:
+        """Append the groups' arrays as they arrive (the background thread)."""
+        plan = self._plan
+        assert plan is not None
+        total = sum(plan.group_bytes)
+        done = 0
+        try:
+            for i, res in enumerate(results, start=1):
+                if self._stop.is_set():
+                    break
+                if res.why:
+                    self._why_serial = res.why
+                    break
+                done += plan.group_bytes[i - 1]
+                _append_group(plan, i, res, done / total)
+        except BaseException as exc:  # handed to result()
+            self._error = exc
+        finally:
+            try:
+                results.close()  # stops the workers still running, if any
+            except BaseException as exc:
+                self._error = self._error or exc
+
+    def _wait(self) -> None:
+        if self._thread is not None:
+            try:
+                self._thread.join()
+            except BaseException:  # Ctrl-C: stop the workers too
+                self.cancel()
+                raise
+            self._thread = None
+
+    def result(self) -> Flight:
+        """Wait for the read; the :class:`Flight` (once: the handle lets go of it).
+
+        Raises
+        ------
+        FlightLogError, ReductionError
+            As :func:`read_flight`.
+        RuntimeError
+            Called again, or after :meth:`cancel`.
+        """
+        if self._collected:
+            raise RuntimeError("FlightRead.result: already collected or cancelled")
+        self._wait()
+        self._collected = True
+        flight, self._flight = self._flight, None
+        plan, self._plan = self._plan, None
+        if flight is not None:
+            return flight
+        assert plan is not None
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+        if self._why_serial:
+            logger.debug("%s: read serially (%s)", self._path, self._why_serial)
+            self.parallel = False
+            del plan
+            return _read_serial(self._path, self._max_chunk_bytes)
+        scan = plan.scan
+        del plan
+        scan.planning = False
+        scan.release_logs()
+        return scan.result(scan.size)
+
+    def cancel(self) -> None:
+        """Stop the workers, if they still run, and drop the read. Idempotent."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        self._collected = True
+        self._flight = None
+        self._plan = None
+        self._error = None
+
+    def __enter__(self) -> FlightRead:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.cancel()
