@@ -37,8 +37,10 @@ log = logging.getLogger(__name__)
 
 TPP_COLUMNS = tuple(f"{a}_{s}" for a in ("beta", "zeta") for s in ("0", "1c", "1s", "d")) + \
     tuple(f"{a}_{s}_dot" for a in ("beta", "zeta") for s in ("0", "1c", "1s", "d"))
-#: Parquet settings: no dictionary for float columns (it never pays), fast zstd
-PARQUET = {"compression": "zstd", "compression_level": 1, "use_dictionary": ["blades_used"]}
+#: Parquet settings: no dictionary for float columns (it never pays); LZ4, which skips the
+#: noisy float columns almost for free (zstd at level 1 would save 7 % of the bytes for
+#: 50 % more writing time: 0.64 against 0.43 s on a 10-minute flight)
+PARQUET = {"compression": "lz4", "use_dictionary": ["blades_used"]}
 
 
 _ARROW_TYPES = {np.dtype(np.float64): pa.float64(), np.dtype(np.int64): pa.int64(),

@@ -15,7 +15,7 @@ stages and the documents that derive them:
 9. multi-blade coordinates        ``mbc.py``            estimation.md §7
 
 **Chunks** (estimation.md §8). The flight is processed in time chunks, each with margins
-either side: a 30-second core with two seconds each side. Pass A gathers the
+either side: a 20-second core with two seconds each side. Pass A gathers the
 scale-factor evidence from every chunk. Pass B runs the filter forwards over each whole
 chunk from its first measurements, and the smoother backwards from the chunk's end. The
 prefilter transients, the filter's initial error and the smoother's start-up die out
@@ -91,7 +91,7 @@ class ReduceOptions:
     prefilter_cutoff_hz: float | None = None
     q_window_s: float | None = None  # default: 5 % of the flight, 3 to 30 s
     figure_blade: int = 1
-    chunk_s: float = 30.0
+    chunk_s: float = 20.0
     margin_s: float = 2.0
     baseline: bool = False  # also run the laser-only smoother (for accuracy tables)
     workers: int = 0  # processes for the chunks (workers.py); 0 = one per CPU
@@ -109,8 +109,9 @@ class ChunkResult:
     psi_rad, omega_rad_s : ndarray, shape (m,)
         Azimuth of blade 1 (unwrapped) and rotor speed.
     blades : dict of int to dict of str to ndarray
-        Per blade, ``OUT_COLUMNS`` (best estimates) plus ``laser_beta``, ``laser_zeta``
-        and, with ``baseline``, ``laser_only_beta`` … (shape (m,) each).
+        Per blade, ``OUT_COLUMNS`` (best estimates), ``laser_status`` and
+        ``accel_status`` (int8 health codes) and, with ``baseline``, ``laser_only_beta`` …
+        (shape (m,) each).
     tpp : dict of str to ndarray
         ``mbc.tpp_from_blades`` columns.
     """
@@ -664,7 +665,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     tac = time.perf_counter()
     windows = _fit_blades(ctx, evidence, noise_chunk, q_win, workers)
     del evidence
-    q, q_evals = _fit_process_noise(ctx, windows, workers)
+    q, q_evals = _fit_process_noise(ctx, windows)
     del windows
     toc = time.perf_counter()
     ctx.models = {a: kalman.jerk_model(dt_s, 10.0 ** q[a]) for a in AXES}
@@ -955,10 +956,11 @@ def _exclude_inconsistent(ctx: _Context, found: list[faults_mod.FaultInterval]) 
 # --------------------------------------------------------------------------- noise fit
 
 
-def _fit_process_noise(ctx: _Context, blocks: dict[str, list[tuple[Array, Array]]],
-                       workers: int) -> tuple[dict[str, float], dict[str, int]]:
+def _fit_process_noise(ctx: _Context, blocks: dict[str, list[tuple[Array, Array]]]
+                       ) -> tuple[dict[str, float], dict[str, int]]:
     """log10 q per axis by maximum innovation likelihood over the blades' windows of
-    :func:`_fit_blades` (est. 6.2); the two axes in parallel."""
+    :func:`_fit_blades` (est. 6.2). In this process: about 0.1 s, less than forking
+    workers for it would save."""
     # two blades suffice for one spectral density per axis: those with the most data
     for a in AXES:
         blocks[a].sort(key=lambda b: -int(np.isfinite(b[0]).all(axis=1).sum()))
@@ -979,18 +981,19 @@ def _fit_process_noise(ctx: _Context, blocks: dict[str, list[tuple[Array, Array]
 
         return noise.maximise_likelihood(loglik, *Q_LOG10_BOUNDS, xatol=0.1)
 
-    res = dict(zip(AXES, fork_map(lambda i: fit(AXES[i]), len(AXES), workers), strict=True))
+    res = dict(zip(AXES, map(fit, AXES), strict=True))
     return {a: r[0] for a, r in res.items()}, {a: r[1] for a, r in res.items()}
 
 
 # --------------------------------------------------------------------------- pass B
 
 
-def _track_offsets(ctx: _Context, max_rows: int = 20_000
+def _track_offsets(ctx: _Context, max_rows: int = 4_000
                    ) -> tuple[dict[tuple[int, int], float], dict[tuple[int, int], float]]:
     """Each blade's track offset from the other blades' multi-blade fit (estimation.md
     §4.5): the mean of (its angle − the fit) where every blade's lasers are valid, over
-    the whole flight, on at most ``max_rows`` evenly spaced rows of the time base; and
+    the whole flight, on at most ``max_rows`` evenly spaced rows of the time base (the
+    mean of 4000 has an error of about 2e-6 rad, against a scatter of 1e-4); and
     the standard deviation about it, the 1-σ of a rebuilt angle. One number each per
     blade and angle (β, ζ, θ), the same whatever the chunking; only for the blades whose
     lasers are lost somewhere, and none with fewer than 4 blades."""
@@ -1062,7 +1065,8 @@ class _ChunkOut:
     result: ChunkResult
     counts: dict[int, dict[str, int]]
     health_s: dict[int, dict[str, Array]]  # blade -> system -> seconds per status code
-    figure: dict[int, tuple[Array, Array | None]] | None  # mid chunk: causal, smoothed β
+    #: the middle chunk's laser, causal and smoothed flap per blade (figure 4, the delay)
+    figure: dict[int, tuple[Array, Array, Array | None]] | None
 
 
 def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, workers: int,
@@ -1095,8 +1099,7 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, workers: int,
                 for i, name in enumerate(HEALTH_NAMES):
                     ctx.health_s[k][system][name] += float(secs[i])
         if res.figure is not None:
-            for k, (causal_beta, smooth_beta) in res.figure.items():
-                laser_beta = r.blades[k]["laser_beta"]
+            for k, (laser_beta, causal_beta, smooth_beta) in res.figure.items():
                 d = delay_ms(laser_beta, causal_beta, ctx.dt_s)
                 delays[k - 1] = d
                 if k == opts.figure_blade or (fig4 is None and k == N):
@@ -1133,7 +1136,8 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
     _rebuild_lost_angles(ctx, inputs)
     blades: dict[int, dict[str, Array]] = {}
     health_s: dict[int, dict[str, Array]] = {}
-    figure: dict[int, tuple[Array, Array | None]] | None = {} if is_mid else None
+    figure: dict[int, tuple[Array, Array, Array | None]] | None = {} if is_mid else None
+    laser_ok: dict[int, NDArray[np.bool_]] = {}
     for k in range(1, N + 1):
         inp = inputs[k]
         out: dict[str, Array] = {}
@@ -1150,24 +1154,23 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
                 out[f"laser_only_{name}_ddot"] = xl[:, 2]
         theta = inp["prior"].theta
         out["theta"] = (pf_mod.apply(ctx.pf_causal, theta) if causal_mode else theta)[lo:lo + m]
-        out["laser_beta"] = inp["ang"][lo:lo + m, 0]
-        out["theta_rebuilt"] = inp["rebuilt"][lo:lo + m]
+        laser_beta = inp["ang"][lo:lo + m, 0]
+        laser_ok[k] = np.isfinite(laser_beta)
         # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample
         las_ok = np.isfinite(inp["ang"][lo:lo + m]).all(axis=1)
         out["laser_status"] = np.where(las_ok, HEALTH_OK, HEALTH_FAILED).astype(np.int8)
         n_acc = sum(np.isfinite(inp["raw"][c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
         out["accel_status"] = np.where(n_acc == len(CHANNELS), HEALTH_OK, np.where(
             n_acc == 0, HEALTH_FAILED, HEALTH_DEGRADED)).astype(np.int8)
-        out["laser_zeta"] = inp["ang"][lo:lo + m, 1]
         health_s[k] = {system: np.bincount(out[f"{system}_status"], minlength=len(
             HEALTH_NAMES)) * ctx.dt_s for system in ("laser", "accel")}
         if figure is not None:
             # the causal filter on this chunk, for figure 4 and the delay
             if causal_mode:
-                figure[k] = (out["beta"], None)
+                figure[k] = (laser_beta, out["beta"], None)
             else:
                 zc = ctx.blocks(k, inp, h, ctx.pf_causal)["flap"]
-                figure[k] = (run(k, "flap", zc, smooth=False)[:, 0], out["beta"])
+                figure[k] = (laser_beta, run(k, "flap", zc, smooth=False)[:, 0], out["beta"])
         blades[k] = out
     psi = rot.psi_rad[lo:lo + m]
     psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
@@ -1179,7 +1182,7 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
     # alone enters it only if they were calibrated against its lasers; without a
     # scale factor, its flap carries an unknown error of up to tens of percent.
     used = np.column_stack([
-        np.isfinite(blades[k]["beta"]) & (calibrated[k] | np.isfinite(blades[k]["laser_beta"]))
+        np.isfinite(blades[k]["beta"]) & (calibrated[k] | laser_ok[k])
         for k in range(1, N + 1)])
     tpp = mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
                               stack("zeta_dot"), psi_k, rot.omega_rad_s[lo:lo + m], used=used)

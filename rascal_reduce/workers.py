@@ -19,6 +19,7 @@ The rules that keep this simple:
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing
 import os
@@ -45,6 +46,28 @@ def _init_worker() -> None:
 def _call(i: int) -> Any:
     assert _TASK is not None
     return _TASK(i)
+
+
+def _load_trim() -> Callable[[int], int] | None:
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim  # type: ignore[no-any-return]
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+_TRIM = _load_trim()
+
+
+def release_free_memory() -> None:
+    """Give the allocator's free pages back to the system (glibc ``malloc_trim``).
+
+    numpy's arrays of a few MB come from the heap, and freed heap pages stay with the
+    process. Before a fork they would be inherited, and counted in every worker that
+    writes to them. (Trimming in the workers between tasks costs more time in page
+    faults than it saves memory.)
+    """
+    if _TRIM is not None:
+        _TRIM(0)
 
 
 def cpu_count() -> int:
@@ -86,6 +109,7 @@ def fork_map(fn: Callable[[int], T], n_tasks: int, workers: int,
     if _TASK is not None:
         raise RuntimeError("fork_map: stages run one at a time")
     _TASK = fn
+    release_free_memory()
     window = window or 2 * workers
     ex = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
                              initializer=_init_worker)
