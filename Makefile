@@ -22,7 +22,9 @@ demo: $(STAMP)
 	$(BIN)/rascal-reduce simulate --out $(DEMO)/sim --duration 60 --scenario maneuver --seed 1 --overwrite
 	$(BIN)/rascal-reduce inspect $(DEMO)/sim/flight.mcap
 	$(BIN)/rascal-reduce run $(DEMO)/sim/flight.mcap --config $(DEMO)/sim/aircraft.toml --out $(DEMO)/reduced --overwrite
+	$(BIN)/rascal-reduce report $(DEMO)/reduced --overwrite
 	@echo "demo: plots in $(CURDIR)/$(DEMO)/reduced/plots/"
+	@echo "demo: report at $(CURDIR)/$(DEMO)/reduced/report/index.html"
 
 lint: $(STAMP)
 	$(BIN)/ruff check rascal_reduce tests bench

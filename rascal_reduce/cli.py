@@ -168,6 +168,57 @@ def run(flight: Path, config_path: Path | None, cal_path: Path | None, out_dir: 
         click.echo(f"plots: {', '.join(str(out / p) for p in result.plots)}")
 
 
+def _existing_dir(ctx: click.Context, param: click.Parameter, value: Path | None):
+    if value is None:
+        return None
+    p = Path(value)
+    if not p.is_dir():
+        raise InputError(f"{p}: not a folder of reduced outputs (no such directory)")
+    return p
+
+
+@cli.command()
+@click.argument("reduced", type=click.Path(path_type=Path), callback=_existing_dir)
+@click.option("--open", "open_browser", is_flag=True, help="Open the page in a browser.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing DIR/report/.")
+def report(reduced: Path, open_browser: bool, overwrite: bool) -> None:
+    """Build REDUCED/report/index.html: the summary table and every plot (docs/report.md)."""
+    from .report import build_report
+
+    index = build_report(reduced, overwrite=overwrite)
+    click.echo(f"report: {index}")
+    if open_browser:
+        import webbrowser
+
+        webbrowser.open(index.resolve().as_uri())
+
+
+@cli.command()
+@click.argument("reduced", type=click.Path(path_type=Path), callback=_existing_dir)
+@click.option("--format", "fmt", required=True, type=click.Choice(["csv", "mat", "mcap",
+                                                                   "parquet"]),
+              help="csv: one wide file; mat: MATLAB v5; mcap: for Foxglove; parquet: one "
+                   "wide file.")
+@click.option("--start", "start_s", type=float, default=None,
+              help="Start of the window, s from the first row.")
+@click.option("--end", "end_s", type=float, default=None,
+              help="End of the window, s from the first row.")
+@click.option("--rate", "rate_hz", type=click.FloatRange(min=0.001), default=None,
+              help="Resample to this rate, Hz (anti-aliased). For mcap, the rate of the "
+                   "scalar plot topics (default 100 Hz).")
+@click.option("--out", "out_path", type=click.Path(path_type=Path), default=None,
+              help="Output file (default: REDUCED/export/<stem>.<ext>).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+def export(reduced: Path, fmt: str, start_s: float | None, end_s: float | None,
+           rate_hz: float | None, out_path: Path | None, overwrite: bool) -> None:
+    """Export the reduced time histories to CSV, MATLAB, MCAP or Parquet (docs/export.md)."""
+    from .export import export_reduction
+
+    path = export_reduction(reduced, fmt, start_s=start_s, end_s=end_s, rate_hz=rate_hz,
+                            out=out_path, overwrite=overwrite)
+    click.echo(f"exported {fmt}: {path}")
+
+
 @cli.group()
 def calibrate() -> None:
     """Laser calibration equations: fit them, check them, plot them."""

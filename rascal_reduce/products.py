@@ -162,8 +162,50 @@ def summary(r: Reduction, cfg: AircraftConfig, cal: Calibration, options: dict[s
         "lasers": {str(k): v for k, v in sorted(r.laser_counts.items())},
         "steady_state_sigma": {str(k): v for k, v in sorted(r.sigma.items())},
         "health_s": {str(k): v for k, v in sorted(r.health_s.items())},
+        "consistency": {str(k): {c: {"centre": _f(w.centre), "nu_eff": _f(w.nu_eff),
+                                     "threshold": _f(w.threshold),
+                                     "windows_flagged": int(w.flagged.sum())}
+                                 for c, w in sorted(tests.items())}
+                        for k, tests in sorted(r.consistency.items())},
         "warnings": list(r.warnings),
     }
+
+
+def evidence_columns(r: Reduction) -> dict[str, Any]:
+    """``evidence.parquet``: the sample of scale-factor evidence, one row per sensor and
+    time (``docs/outputs.md``)."""
+    blade, chan, t, y, f = [], [], [], [], []
+    for k, chans in sorted(r.evidence.items()):
+        for j, c in enumerate(CHANNELS):
+            if c not in chans:
+                continue
+            tt, yy, ff = chans[c]
+            blade.append(np.full(tt.size, k, np.int8))
+            chan.append(np.full(tt.size, j, np.int8))
+            t.append(tt)
+            y.append(yy)
+            f.append(ff)
+
+    def cat(parts: list[Any], dtype: Any) -> Any:
+        return np.concatenate(parts).astype(dtype) if parts else np.empty(0, dtype)
+
+    return {"blade": cat(blade, np.int8),
+            "channel": pa.DictionaryArray.from_arrays(_arrow(cat(chan, np.int8)),
+                                                      _strings(CHANNELS)),
+            "t_ns": cat(t, np.int64), "reading_m_s2": cat(y, float),
+            "predicted_m_s2": cat(f, float)}
+
+
+def consistency_columns(r: Reduction) -> dict[str, Any]:
+    """``consistency.parquet``: every sensor's windowed test statistic (est. 10), one row
+    per window; the thresholds are in ``summary.json``."""
+    cols: dict[str, Any] = {}
+    for k, tests in sorted(r.consistency.items()):
+        for c, w in sorted(tests.items()):
+            if "start_ns" not in cols:
+                cols["start_ns"] = w.start_ns.astype(np.int64)
+            cols[f"mean_q_{k}_{c}"] = w.mean_q.astype(float)
+    return cols
 
 
 def reduce_to_folder(out_dir: str | Path, flight: Flight, cfg: AircraftConfig,
@@ -190,7 +232,14 @@ def reduce_to_folder(out_dir: str | Path, flight: Flight, cfg: AircraftConfig,
             r = reduce_flight(flight, cfg, cal, opts, sink=sink)
         finally:
             sink.close()
-        files = ["blades.parquet", "tpp.parquet", "health.parquet", "summary.json"]
+        files = ["blades.parquet", "tpp.parquet", "health.parquet"]
+        for name, cols in (("evidence.parquet", evidence_columns(r)),
+                           ("consistency.parquet", consistency_columns(r))):
+            if cols:
+                pq.write_table(pa.Table.from_arrays([_arrow(v) for v in cols.values()],
+                                                    names=list(cols)), tmp / name, **PARQUET)
+                files.append(name)
+        files.append("summary.json")
         if plots and r.figure4 is not None:
             from .plots.figure4 import plot_figure4
 

@@ -80,6 +80,8 @@ ML_BLADES = 2
 #: a run longer than this with no measurement at all is reported NaN, not extrapolated
 MAX_BLIND_SAMPLES = 20
 OUT_COLUMNS = ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot", "zeta_ddot")
+#: rows of scale-factor evidence kept per sensor for the report (evenly spaced)
+EVIDENCE_SAMPLES = 4000
 
 
 @dataclass(frozen=True)
@@ -175,6 +177,12 @@ class Reduction:
     warnings: list[str] = field(default_factory=list)
     chunks: list[ChunkResult] = field(default_factory=list)
     health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
+    #: per blade and channel, a sample of the scale-factor evidence: (t_ns, prefiltered
+    #: reading, laser-predicted specific force), at most ``EVIDENCE_SAMPLES`` rows
+    evidence: dict[int, dict[str, tuple[NDArray[np.int64], Array, Array]]] = field(
+        default_factory=dict)
+    #: per blade and channel, the windowed chi-square test of the two systems (est. 10)
+    consistency: dict[int, dict[str, cons.WindowedTest]] = field(default_factory=dict)
 
     def column(self, name: str) -> Array:
         """A whole-flight column from the collected chunks: ``t_ns``, ``psi_rad``,
@@ -356,6 +364,9 @@ class _Context:
     health: dict[tuple[str, str], faults_mod.ChannelHealth] = field(default_factory=dict)
     offsets: dict[tuple[int, int], float] = field(default_factory=dict)
     rebuild_sigma: dict[tuple[int, int], float] = field(default_factory=dict)
+    evidence: dict[int, dict[str, tuple[NDArray[np.int64], Array, Array]]] = field(
+        default_factory=dict)
+    consistency: dict[int, dict[str, cons.WindowedTest]] = field(default_factory=dict)
     health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
 
     def check_topic(self, topic: str, channels: tuple[str, ...]
@@ -728,7 +739,8 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     return Reduction(n, int(t_ns[0]), int(t_ns[-1]), ctx.errs, sigma, counts, noise_doc,
                      faults, _input_facts(flight, t_ns), fig4,
                      float(np.nanmedian(delays)) if np.isfinite(delays).any() else float("nan"),
-                     prefilter_doc, warnings_out, collected, ctx.health_s)
+                     prefilter_doc, warnings_out, collected, ctx.health_s, ctx.evidence,
+                     ctx.consistency)
 
 
 def _input_facts(flight: Flight, t_ns: NDArray[np.int64]) -> dict[str, Any]:
@@ -864,7 +876,8 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
         ev.t_ns.size > 1 else 1.0
 
     def one(i: int) -> tuple[dict[str, AccelErrorEstimate], dict[str, float],
-                             dict[str, Array], dict[str, Array], list[faults_mod.FaultInterval]]:
+                             dict[str, Array], dict[str, Array], list[faults_mod.FaultInterval],
+                             dict[str, cons.WindowedTest]]:
         k = i + 1
         errs, nv = {}, {}
 
@@ -907,13 +920,21 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
             lv = ctx.laser_var.get(k, {}).get(name, np.nan)
             Rb[2, 2] = lv if np.isfinite(lv) and lv > 0 else (1e-4) ** 2
             R[axis] = Rb
-        return errs, nv, R, {a: z[a][win] for a in AXES}, found
+        return errs, nv, R, {a: z[a][win] for a in AXES}, found, tests
 
     windows: dict[str, list[tuple[Array, Array]]] = {a: [] for a in AXES}
     inconsistent: list[faults_mod.FaultInterval] = []
-    for k, (errs, nv, R, zw, found) in zip(range(1, N + 1), fork_map(one, N, workers),
-                                           strict=True):
+    for k, (errs, nv, R, zw, found, tests) in zip(range(1, N + 1), fork_map(one, N, workers),
+                                                  strict=True):
         ctx.errs[k], ctx.noise_var[k], ctx.R[k] = errs, nv, R
+        ctx.consistency[k] = tests
+        ctx.evidence[k] = {}
+        for c in CHANNELS:
+            y, f = ev.y[k][c], ev.f[k][c]
+            rows = np.flatnonzero(np.isfinite(y) & np.isfinite(f))
+            rows = rows[np.linspace(0, rows.size - 1, min(rows.size, EVIDENCE_SAMPLES)
+                                    ).astype(int)] if rows.size else rows
+            ctx.evidence[k][c] = (ev.t_ns[rows], y[rows], f[rows])
         inconsistent += found
         for a in AXES:
             if np.isfinite(zw[a]).any():

@@ -308,13 +308,14 @@ def test_default_out_is_reduced_stem_in_cwd(flight: Sim, tmp_path: Path,
     monkeypatch.chdir(tmp_path)
     assert _run("logs/F0427.mcap", "--no-plots") == 0
     out = tmp_path / "reduced" / "F0427"
-    assert sorted(p.name for p in out.iterdir()) == ["blades.parquet", "health.parquet",
+    assert sorted(p.name for p in out.iterdir()) == ["blades.parquet", "consistency.parquet",
+                                                      "evidence.parquet", "health.parquet",
                                                       "summary.json", "tpp.parquet"]
     assert "reduced/F0427" in capsys.readouterr().out
     assert _siblings(out) == ["F0427"]  # no temporary folder left behind
     doc = json.loads((out / "summary.json").read_text())
     assert doc["outputs"] == ["blades.parquet", "tpp.parquet", "health.parquet",
-                              "summary.json"]
+                              "evidence.parquet", "consistency.parquet", "summary.json"]
     # no --config / --calibration: the shipped files, and their hashes
     for key, path in (("configuration", shipped_config_path()),
                       ("calibration", shipped_calibration_path())):
@@ -344,7 +345,8 @@ def test_existing_out_needs_overwrite(flight: Sim, full: Path, tmp_path: Path,
     assert (out / "keep.txt").read_text() == "precious"
 
     assert _run(*args, "--overwrite") == 0
-    assert sorted(p.name for p in out.iterdir()) == ["blades.parquet", "health.parquet",
+    assert sorted(p.name for p in out.iterdir()) == ["blades.parquet", "consistency.parquet",
+                                                      "evidence.parquet", "health.parquet",
                                                       "summary.json", "tpp.parquet"]
     assert _siblings(out) == ["out"]  # no .out.tmp-* nor .out.old-* left behind
     # deterministic, and --no-plots changes no number: identical to the reference run
