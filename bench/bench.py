@@ -87,6 +87,11 @@ def main() -> None:
         results["reduce"] = bench_reduce.run(minutes=args.minutes)
         for line in bench_reduce.format_lines(results["reduce"]):
             print(f"[reduce] {line}", flush=True)
+        import bench_batch
+
+        results["batch"] = bench_batch.run()
+        for line in bench_batch.format_lines(results["batch"]):
+            print(f"[batch] {line}", flush=True)
         results["wall_s"] = time.perf_counter() - t
     out = Path("bench-results.json")
     out.write_text(json.dumps(results, indent=2))

@@ -151,9 +151,11 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
               show_default=True, help="Blade of the figure-4 comparison plot.")
 @click.option("--no-plots", is_flag=True, help="Do not draw plots.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
+@click.option("--workers", type=click.IntRange(0, 64), default=0, show_default=True,
+              help="Worker processes for this flight's read and reduction (0: one per CPU).")
 def run(flight: Path, config_path: Path | None, cal_path: Path | None, out_dir: Path | None,
         mode: str, prefilter_order: int | None, prefilter_cutoff_hz: float | None,
-        figure_blade: int, no_plots: bool, overwrite: bool) -> None:
+        figure_blade: int, no_plots: bool, overwrite: bool, workers: int) -> None:
     """Reduce a flight: blade states, the tip-path plane, a summary and the figure-4 plot."""
     from .pipeline import run_flight
 
@@ -161,7 +163,7 @@ def run(flight: Path, config_path: Path | None, cal_path: Path | None, out_dir: 
     result = run_flight(flight, out, config_path=config_path, calibration_path=cal_path,
                         mode=mode, prefilter_order=prefilter_order,
                         prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade,
-                        plots=not no_plots, overwrite=overwrite)
+                        plots=not no_plots, overwrite=overwrite, workers=workers)
     click.echo(f"reduced {flight} ({result.duration_s:.1f} s, {result.n_blades} blades, "
                f"{mode}) into {out}/")
     if result.plots:
@@ -217,6 +219,103 @@ def export(reduced: Path, fmt: str, start_s: float | None, end_s: float | None,
     path = export_reduction(reduced, fmt, start_s=start_s, end_s=end_s, rate_hz=rate_hz,
                             out=out_path, overwrite=overwrite)
     click.echo(f"exported {fmt}: {path}")
+
+
+@cli.command()
+@click.argument("campaign", type=click.Path(path_type=Path))
+@click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Campaign output folder: OUT/<flight id>/ and the campaign table.")
+@click.option("--config", "config_path", callback=_existing_file, default=None,
+              help="Aircraft TOML for flights the manifest does not assign one.")
+@click.option("--calibration", "cal_path", callback=_existing_file, default=None,
+              help="Laser calibration for flights the manifest does not assign one.")
+@click.option("--workers", type=click.IntRange(0, 256), default=0, show_default=True,
+              help="Local worker processes (0: one per CPU).")
+@click.option("--scheduler", default=None,
+              help="An existing Dask scheduler, tcp://HOST:PORT, instead of local workers.")
+@click.option("--no-plots", is_flag=True, help="Do not draw each flight's plots.")
+@click.option("--force", is_flag=True, help="Reduce again the flights that are up to date.")
+@click.option("--mode", default=None, type=click.Choice(["offline", "causal"]),
+              help="Reduction mode (default: the manifest's, else offline).")
+@click.option("--timeout", "timeout_s", type=click.FloatRange(min=1.0), default=None,
+              help="Give up on a flight after this many seconds.")
+def batch(campaign: Path, out_dir: Path, config_path: Path | None, cal_path: Path | None,
+          workers: int, scheduler: str | None, no_plots: bool, force: bool, mode: str | None,
+          timeout_s: float | None) -> None:
+    """Reduce a campaign: a folder of .mcap flights or a campaign.toml (docs/campaign.md)."""
+    from .campaign.batch import BatchOptions, batch_lock, run_batch
+    from .campaign.manifest import load_campaign
+    from .campaign.table import write_campaign
+
+    if workers and scheduler:
+        raise InputError("--workers and --scheduler exclude each other")
+    c = load_campaign(campaign)
+    opts = BatchOptions(mode=mode or c.mode, plots=not no_plots, force=force,
+                        timeout_s=timeout_s)
+    progress = _Progress(len(c.flights), sys.stderr.isatty())
+    rows = []
+    with batch_lock(out_dir):
+        try:
+            for row in run_batch(c, out_dir, opts, workers=workers, scheduler=scheduler,
+                                 config=config_path, calibration=cal_path):
+                rows.append(row)
+                progress.update(row)
+        finally:
+            order = {f.id: i for i, f in enumerate(c.flights)}
+            rows.sort(key=lambda r: order.get(r["id"], len(order)))
+            if rows:
+                write_campaign(out_dir, rows)
+    progress.close()
+    failed = sum(r["status"] == "failed" for r in rows)
+    click.echo(f"campaign: {progress.summary()}; table {out_dir / 'campaign.parquet'}, "
+               f"page {out_dir / 'campaign.html'}")
+    if failed:
+        from .errors import ReductionError
+
+        raise ReductionError(f"{failed} of {len(rows)} flights failed; see "
+                             f"{out_dir / 'campaign.csv'}")
+
+
+class _Progress:
+    """A progress bar on a TTY (done, failed and skipped counts, ETA); one plain line per
+    flight otherwise."""
+
+    def __init__(self, total: int, tty: bool) -> None:
+        import time
+
+        self.total, self.tty, self.t0 = total, tty, time.monotonic()
+        self.counts = dict.fromkeys(("ok", "partial", "failed", "skipped"), 0)
+        self.worked = 0
+
+    def summary(self) -> str:
+        return ", ".join(f"{v} {k}" for k, v in self.counts.items()) + f" of {self.total}"
+
+    def update(self, row: dict) -> None:
+        import time
+
+        self.counts[row["status"]] = self.counts.get(row["status"], 0) + 1
+        done = sum(self.counts.values())
+        if row["status"] != "skipped":
+            self.worked += 1
+        if not self.tty:
+            err = f": {row['error']}" if row.get("error") else ""
+            click.echo(f"[{done}/{self.total}] {row['id']} {row['status']} "
+                       f"{row.get('wall_s', 0):.1f} s{err}", err=True)
+            return
+        elapsed = time.monotonic() - self.t0
+        left = self.total - done
+        eta = elapsed / self.worked * left if self.worked else float("nan")
+        width = 30
+        fill = int(width * done / max(self.total, 1))
+        eta_s = f"{eta:5.0f} s" if eta == eta else "    ? s"
+        click.echo(f"\r[{'#' * fill}{'.' * (width - fill)}] {done}/{self.total}  "
+                   f"ok {self.counts['ok'] + self.counts['partial']}  failed "
+                   f"{self.counts['failed']}  skipped {self.counts['skipped']}  ETA {eta_s}",
+                   err=True, nl=False)
+
+    def close(self) -> None:
+        if self.tty:
+            click.echo("", err=True)
 
 
 @cli.group()

@@ -41,6 +41,10 @@ class OutputExistsError(InputError):
     """An output that exists and would be clobbered without ``--overwrite``."""
 
 
+class BatchLockedError(InputError):
+    """Another batch holds the output folder's lock."""
+
+
 class ReductionError(RascalError, RuntimeError):
     """A failure while reducing valid input. Exit code 1."""
 

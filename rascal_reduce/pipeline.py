@@ -39,7 +39,8 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
                config_path: str | Path | None = None,
                calibration_path: str | Path | None = None, mode: str = "offline",
                prefilter_order: int | None = None, prefilter_cutoff_hz: float | None = None,
-               figure_blade: int = 1, plots: bool = True, overwrite: bool = False) -> RunResult:
+               figure_blade: int = 1, plots: bool = True, overwrite: bool = False,
+               workers: int = 0) -> RunResult:
     """Reduce ``flight_path`` into ``out_dir`` (ICD section 6), atomically.
 
     Inputs are checked before any work: an existing non-empty ``out_dir`` without
@@ -54,7 +55,7 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
         raise InputError(f"--blade {figure_blade} is not a blade of this rotor "
                          f"(1..{cfg.n_blades}, from {cfg.source})")
     t0 = time.perf_counter()
-    with start_read(flight_path) as reading:  # cancelled if the imports fail
+    with start_read(flight_path, workers=workers) as reading:  # cancelled if the imports fail
         t_started = time.perf_counter()
         # the reduction's heavy imports, while the workers decode
         from .products import reduce_to_folder
@@ -73,7 +74,8 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
         log.warning("%s: truncated recording, reduced up to %s ns (the last good sample)",
                     flight_path, flight.recovered_until_ns)
     opts = ReduceOptions(mode=mode, prefilter_order=prefilter_order,
-                         prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade)
+                         prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade,
+                         workers=workers)
     _, r, files = reduce_to_folder(out, flight, cfg, cal, opts, overwrite=overwrite, plots=plots)
     log.info("reduced and wrote %s in %.2f s", out, time.perf_counter() - t1)
     del flight

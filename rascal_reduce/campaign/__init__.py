@@ -1,0 +1,1 @@
+"""Campaign batch reprocessing (``rascal-reduce batch``, ``docs/campaign.md``)."""
