@@ -195,8 +195,18 @@ def _read(path: Path, workers: int, caplog, **kw):
     return flight, handle.parallel, [r.getMessage() for r in caplog.records]
 
 
+@pytest.fixture()
+def threads_before() -> set[threading.Thread]:
+    """The threads alive before the test (others' tests may leave some, e.g. Dask's)."""
+    return set(threading.enumerate())
+
+
+def _left(before: set[threading.Thread]) -> set[threading.Thread]:
+    return {t for t in threading.enumerate() if t not in before and t.is_alive()}
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_parallel_read_is_identical_to_serial(tmp_path, caplog, name):
+def test_parallel_read_is_identical_to_serial(tmp_path, caplog, name, threads_before):
     build, parallel = CASES[name]
     path = build(tmp_path)
     want, was_parallel, want_log = _read(path, 1, caplog)
@@ -205,7 +215,7 @@ def test_parallel_read_is_identical_to_serial(tmp_path, caplog, name):
     assert was_parallel == parallel
     assert_identical_flights(got, want)
     assert got_log == want_log  # the same warnings, once each
-    assert threading.active_count() == 1  # the read's threads are gone
+    assert not _left(threads_before)  # the read's threads are gone
 
 
 def test_parallel_read_round_trips(tmp_path):
@@ -238,7 +248,7 @@ def test_parallel_read_raises_like_serial(tmp_path, make, kw, match):
     assert str(parallel.value) == str(serial.value)
 
 
-def test_wrong_schema_fails_before_any_worker_starts(tmp_path):
+def test_wrong_schema_fails_before_any_worker_starts(tmp_path, threads_before):
     buf = io.BytesIO()
     w = Writer(buf, chunk_size=2048)
     w.start()
@@ -252,10 +262,10 @@ def test_wrong_schema_fails_before_any_worker_starts(tmp_path):
     path = write_bytes(tmp_path, buf.getvalue())
     with pytest.raises(FlightLogError, match=r"'/blade/2/laser'.*rascal\.LaserBlock"):
         start_read(path, workers=2)
-    assert threading.active_count() == 1
+    assert not _left(threads_before)
 
 
-def test_handle_collects_once_and_cancels(tmp_path):
+def test_handle_collects_once_and_cancels(tmp_path, threads_before):
     path = _writer_file(tmp_path, "json", "zstd")
     handle = start_read(path, workers=2)
     assert handle.parallel
@@ -269,7 +279,7 @@ def test_handle_collects_once_and_cancels(tmp_path):
     handle.result()
     with pytest.raises(RuntimeError, match="already collected"):
         handle.result()
-    assert threading.active_count() == 1
+    assert not _left(threads_before)
     # the process can run another parallel stage afterwards
     assert_identical_flights(read_flight(path, workers=2), read_flight(path, workers=1))
 
