@@ -243,7 +243,7 @@ def reduce_to_folder(out_dir: str | Path, flight: Flight, cfg: AircraftConfig,
         if plots and r.figure4 is not None:
             from .plots.figure4 import plot_figure4
 
-            plot_figure4(r.figure4, tmp / "plots" / "figure4.png")
+            plot_figure4(r.figure4, tmp / "plots" / "figure4.png", t0_ns=r.t_start_ns)
             files.append("plots/figure4.png")
         doc = summary(r, cfg, cal, options)
         doc["outputs"] = files

@@ -2,32 +2,51 @@
 
 from __future__ import annotations
 
+import datetime as _dt
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..reduce import Figure4
-from .style import COLORS, new_figure, save
+from .style import COLORS, TIME_LABEL, new_figure, save
 
 DEG = 180.0 / np.pi
 
 
-def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0) -> Path:
+def _clock(t_ns: int) -> str:
+    return _dt.datetime.fromtimestamp(t_ns * 1e-9, _dt.UTC).strftime("%H:%M:%S.%f")[:-3]
+
+
+def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
+                 t0_ns: int | None = None) -> Path:
     """Laser flap, causal filter and smoother over a few revolutions, with a zoom that
-    shows the causal delay, annotated in ms."""
-    t = (fig4.t_ns - fig4.t_ns[0]) * 1e-9
+    shows the causal delay, annotated in ms.
+
+    The top panel's time is from ``t0_ns`` (the flight's first row) when given, else from
+    the first sample of ``fig4`` (labelled with its UTC clock time). The zoom is centred
+    on the laser's steepest slope in the middle of the top panel; its time is in ms from
+    that instant, and an arrow from the laser there to the causal filter ``delay_ms``
+    later marks the delay.
+    """
+    t_ref = int(fig4.t_ns[0]) if t0_ns is None else int(t0_ns)
+    t = (fig4.t_ns - t_ref) * 1e-9
+    xlabel = TIME_LABEL if t0_ns is not None else f"time after {_clock(t_ref)} UTC (s)"
     ok = np.isfinite(fig4.causal) & np.isfinite(fig4.laser) & np.isfinite(fig4.smooth)
     idx = np.flatnonzero(ok)
     fig, axes = new_figure(2, 1, figsize=(9, 7.5), gridspec_kw={"height_ratios": [3, 2]})
     ax: Any = axes[0]  # type: ignore[index]
     az: Any = axes[1]  # type: ignore[index]
     if idx.size < 10:
-        ax.text(0.5, 0.5, "no stretch with laser, causal and smoothed flap together",
-                ha="center", transform=ax.transAxes)
+        for a in (ax, az):
+            a.text(0.5, 0.5, "no stretch with laser, causal and smoothed flap together",
+                   ha="center", transform=a.transAxes)
+            a.set_xlabel(xlabel)
+            a.set_ylabel("flap β (deg)")
         return save(fig, path)
     dt = float(np.median(np.diff(t)))
-    span = int(revs * 2 * np.pi / fig4.omega_rad_s / dt)
+    rev_s = 2 * np.pi / fig4.omega_rad_s
+    span = int(revs * rev_s / dt)
     mid = idx[idx.size // 2]
     sl = slice(max(idx[0], mid - span // 2), min(idx[-1], mid + span // 2))
     tt = t[sl]
@@ -37,28 +56,47 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0) -> Path:
             label="causal filter (paper's 6-pole prefilter)")
     ax.plot(tt, fig4.smooth[sl] * DEG, color=COLORS["smooth"], lw=1.2,
             label="smoother (offline, zero phase)")
-    ax.set_xlabel("time from the start of the record (s)")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("flap β (deg)")
     ax.set_title(f"Laser measured and filter estimated flap angle, blade {fig4.blade} "
                  "(seed paper, figure 4)")
-    ax.legend(loc="upper center", ncol=3, bbox_to_anchor=(0.5, -0.12))
-    # zoom: half a revolution around the steepest laser slope, delay marked
-    zs = slice(sl.start + span // 3, sl.start + span // 3 + int(np.pi / fig4.omega_rad_s / dt))
-    tz = t[zs]
+    ax.legend(loc="upper center", ncol=3, bbox_to_anchor=(0.5, -0.14))
+
+    # zoom: around the steepest laser slope of the middle revolution
+    d = float(fig4.delay_ms)
+    d_s = d * 1e-3 if np.isfinite(d) else 0.0
+    a0 = sl.start + int(0.5 * (span - rev_s / dt)) if span > rev_s / dt else sl.start
+    a1 = min(sl.stop, a0 + int(rev_s / dt))
+    slope = np.abs(np.gradient(np.where(ok, fig4.laser, np.nan)[a0:a1]))
+    k = a0 + int(np.nanargmax(slope)) if np.isfinite(slope).any() else (a0 + a1) // 2
+    half = max(0.3 * rev_s, 1.5 * d_s)
+    centre = t[k] + 0.5 * d_s
+    zs = slice(max(0, int(np.searchsorted(t, centre - half))),
+               int(np.searchsorted(t, centre + half)))
+    tz = (t[zs] - t[k]) * 1e3
     az.plot(tz, fig4.laser[zs] * DEG, color=COLORS["laser"], lw=4.0, alpha=0.35, label="laser")
     az.plot(tz, fig4.causal[zs] * DEG, "--", color=COLORS["causal"], label="causal filter")
     az.plot(tz, fig4.smooth[zs] * DEG, color=COLORS["smooth"], lw=1.2, label="smoother")
-    d = fig4.delay_ms
+    y0 = float(fig4.laser[k] * DEG)
+    az.plot([0.0], [y0], "o", color=COLORS["laser"], ms=5)
     if np.isfinite(d):
-        k = int(np.argmax(np.abs(np.gradient(fig4.laser[zs]))))
-        y0 = fig4.laser[zs][k] * DEG
-        az.annotate("", xy=(tz[k] + d * 1e-3, y0), xytext=(tz[k], y0),
-                    arrowprops={"arrowstyle": "<->", "color": "k"})
-        az.text(tz[k] + 0.5 * d * 1e-3, y0, f"  causal delay {d:.1f} ms", va="bottom",
-                ha="left")
-    az.set_xlabel("time from the start of the record (s)")
+        yc = float(np.interp(t[k] + d_s, t[zs], fig4.causal[zs]) * DEG)
+        az.plot([d], [yc], "o", color=COLORS["causal"], ms=5)
+        for x in (0.0, d):
+            az.axvline(x, color="k", lw=0.6, ls=":")
+        az.annotate("", xy=(d, y0), xytext=(0.0, y0),
+                    arrowprops={"arrowstyle": "<->", "color": "k", "lw": 1.2})
+        rng = np.nanmax(fig4.laser[zs] * DEG) - np.nanmin(fig4.laser[zs] * DEG)
+        az.text(0.5 * d, y0 + 0.04 * rng, f"causal delay {d:.1f} ms", ha="center",
+                va="bottom", fontsize=10, fontweight="bold",
+                bbox={"boxstyle": "round", "fc": "white", "ec": "none", "alpha": 0.8})
+        title = (f"Zoom: the causal filter lags the laser by {d:.1f} ms; the smoother "
+                 "does not")
+    else:
+        title = "Zoom: causal delay not computable on this flight"
+    az.set_xlabel("time from the marked laser sample (ms)")
     az.set_ylabel("flap β (deg)")
-    az.set_title("Zoom: the causal filter lags the laser; the smoother does not")
+    az.set_title(title)
     az.legend(loc="best")
     fig.tight_layout()
     return save(fig, path)

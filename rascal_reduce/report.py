@@ -1,0 +1,817 @@
+"""``rascal-reduce report DIR``: one static HTML page of a reduced flight (docs/report.md).
+
+:func:`build_report` reads the files ``run`` wrote into ``DIR`` (docs/outputs.md), draws
+every plot with the pure functions of :mod:`rascal_reduce.plots`, and writes
+``DIR/report/index.html`` with its PNGs beside it, atomically. The page has no network
+resources and no script: inline CSS, relative image paths.
+
+Only ``blades.parquet`` and ``summary.json`` are required. A plot whose input is missing
+(an older run without ``evidence.parquet``, a ``--no-plots`` run without figure 4, a
+calibration whose hangar data cannot be found) is replaced by a caption that says so.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import functools
+import html
+import json
+import logging
+import math
+import shutil
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError, RascalError
+from .outputs import atomic_output_dir, check_output_dir
+from .workers import fork_map, resolve_workers
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+REQUIRED = ("blades.parquet", "summary.json")
+CHANNELS = ("f1", "f2", "l1", "l2")
+#: a scale factor further than this from 1 is highlighted (the paper found a 30 % error)
+FAR_FROM_ONE = 0.05
+#: accepted rotor speeds, as a multiple of the configuration's nominal one
+OMEGA_PLAUSIBLE = (0.5, 1.5)
+
+
+# --------------------------------------------------------------------------- numerics
+
+
+def rotor_speed_from_mbc(t_ns: NDArray[np.int64], blades: Mapping[int, Mapping[str, Array]],
+                         tpp: Mapping[str, Array], n_blades: int) -> float:
+    """The mean rotor speed Ω (rad/s), recovered from the outputs alone.
+
+    Neither ``blades.parquet`` nor ``tpp.parquet`` has an Ω column, but together they hold
+    the azimuth: the multi-blade equation (docs/outputs.md) gives, for each usable blade,
+    ``r_k = β_k − β_0 − β_d (−1)^(k−1) = Re[w e^{i(k−1)2π/N}]`` with
+    ``w = (β_1c − iβ_1s) e^{iψ}``. A per-row least-squares solve for ``w`` over the blades
+    in ``blades_used`` then gives ``e^{iψ}``, flap and lag combined with weights
+    ``|β_1|²`` and ``|ζ_1|²``. For a four-blade fit this is exact. Ω is the mean of dψ/dt
+    over consecutive valid rows, after dropping rows more than 20 % from the median rate
+    (three-blade rows, whose fit is not exact).
+
+    Returns NaN when fewer than 100 row pairs are usable.
+    """
+    N = int(n_blades)
+    m = t_ns.size
+    used = tpp.get("blades_used")
+    bits = (np.asarray(used).astype(np.int64) if used is not None
+            else np.full(m, (1 << N) - 1, dtype=np.int64))
+    z = np.zeros(m, dtype=complex)
+    for axis in ("beta", "zeta"):
+        need = [f"{axis}_0", f"{axis}_1c", f"{axis}_1s"]
+        if not all(n in tpp for n in need):
+            continue
+        a0 = np.asarray(tpp[f"{axis}_0"], dtype=float)
+        ad = np.asarray(tpp.get(f"{axis}_d", np.zeros(m)), dtype=float)
+        ad = np.where(np.isfinite(ad), ad, 0.0)
+        c = np.asarray(tpp[f"{axis}_1c"], dtype=float) - 1j * np.asarray(tpp[f"{axis}_1s"],
+                                                                        dtype=float)
+        A00 = np.zeros(m)
+        A01 = np.zeros(m)
+        A11 = np.zeros(m)
+        b0 = np.zeros(m)
+        b1 = np.zeros(m)
+        for k in range(1, N + 1):
+            y = blades.get(k, {}).get(axis)
+            if y is None:
+                continue
+            r = np.asarray(y, dtype=float) - a0 - ad * (-1.0) ** (k - 1)
+            ok = ((bits >> (k - 1)) & 1).astype(bool) & np.isfinite(r)
+            d = (k - 1) * 2 * np.pi / N
+            cs, sn = math.cos(d), -math.sin(d)  # r = wr·cos δ + wi·(−sin δ)
+            r0 = np.where(ok, r, 0.0)
+            w8 = ok.astype(float)
+            A00 += w8 * cs * cs
+            A01 += w8 * cs * sn
+            A11 += w8 * sn * sn
+            b0 += r0 * cs
+            b1 += r0 * sn
+        det = A00 * A11 - A01 * A01
+        good = (det > 1e-6) & np.isfinite(c)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            wr = (A11 * b0 - A01 * b1) / det
+            wi = (A00 * b1 - A01 * b0) / det
+        contrib = (wr + 1j * wi) * np.conj(c)
+        z += np.where(good & np.isfinite(contrib), contrib, 0.0)
+    mag = np.abs(z)
+    if not (mag > 0).any():
+        return float("nan")
+    valid = mag > 1e-6 * float(np.median(mag[mag > 0]))
+    psi = np.angle(z)
+    pair = valid[1:] & valid[:-1]
+    dt = np.diff(t_ns).astype(np.float64) * 1e-9
+    dpsi = np.angle(np.exp(1j * np.diff(psi)))
+    pair &= dt > 0
+    if pair.sum() < 100:
+        return float("nan")
+    inst = dpsi[pair] / dt[pair]
+    med = float(np.median(inst))
+    keep = np.abs(inst - med) <= 0.2 * abs(med)
+    if keep.sum() < 100 or med <= 0:
+        return float("nan")
+    return float(np.sum(dpsi[pair][keep]) / np.sum(dt[pair][keep]))
+
+
+# --------------------------------------------------------------------------- reading DIR
+
+
+@dataclass
+class _Inputs:
+    """What the report reads from ``DIR``."""
+
+    folder: Path
+    summary: dict[str, Any]
+    t_ns: NDArray[np.int64]
+    blades: dict[int, dict[str, Array]]
+    n_blades: int
+    tpp: dict[str, Array] | None
+    health: dict[str, NDArray[np.int64]] | None
+    evidence: Any | None  # pandas.DataFrame
+    consistency: dict[str, Array] | None
+
+    @property
+    def t0_ns(self) -> int:
+        return int(self.t_ns[0]) if self.t_ns.size else int(self.summary["input"]["start_ns"])
+
+    def seconds(self, t_ns: Any) -> Any:
+        return (np.asarray(t_ns, dtype=np.int64) - self.t0_ns) * 1e-9
+
+
+def _read_table(path: Path, columns: Sequence[str] | None = None) -> Any:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(path, columns=list(columns) if columns is not None else None)
+    except (pa.ArrowInvalid, pa.ArrowKeyError, OSError, KeyError) as exc:
+        raise InputError(f"{path}: not a readable Parquet table of reduced outputs "
+                         f"({' '.join(str(exc).split())[:200]})") from None
+
+
+def _status_codes(col: Any) -> NDArray[np.int64]:
+    """A health column (dictionary strings) as codes 0 ok, 1 degraded, 2 failed, 3 other."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    from .plots.health import STATUSES
+
+    arr = col.combine_chunks() if hasattr(col, "combine_chunks") else col
+    if not pa.types.is_dictionary(arr.type):
+        arr = pc.dictionary_encode(arr)
+    names = arr.dictionary.to_pylist()
+    lut = np.array([STATUSES.index(v) if v in STATUSES else 3 for v in names] + [3],
+                   dtype=np.int64)
+    idx = pc.fill_null(arr.indices, len(names)).to_numpy(zero_copy_only=False)
+    return lut[idx.astype(np.int64)]
+
+
+def _load(folder: Path) -> _Inputs:
+    for name in REQUIRED:
+        if not (folder / name).is_file():
+            raise InputError(f"{folder / name}: missing; {folder} is not a folder of reduced "
+                             f"outputs (rascal-reduce run writes {' and '.join(REQUIRED)})")
+    try:
+        summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{folder / 'summary.json'}: not readable JSON ({exc})") from None
+    if not isinstance(summary, dict) or not isinstance(summary.get("input"), dict):
+        raise InputError(f"{folder / 'summary.json'}: not a rascal-reduce summary (no 'input' "
+                         "object)")
+    tb = _read_table(folder / "blades.parquet")
+    if "t_ns" not in tb.column_names:
+        raise InputError(f"{folder / 'blades.parquet'}: no 't_ns' column")
+    t_ns = tb.column("t_ns").to_numpy().astype(np.int64)
+    if t_ns.size < 2:
+        raise InputError(f"{folder / 'blades.parquet'}: {t_ns.size} rows; nothing to report")
+    ks = sorted({int(n.rsplit("_", 1)[1]) for n in tb.column_names
+                 if n.startswith("beta_") and n.rsplit("_", 1)[1].isdigit()})
+    blades = {k: {a: tb.column(f"{a}_{k}").to_numpy().astype(np.float64)
+                  for a in ("beta", "zeta", "theta") if f"{a}_{k}" in tb.column_names}
+              for k in ks}
+    n_blades = len(summary.get("accelerometers", {})) or len(ks)
+    tpp = None
+    if (folder / "tpp.parquet").is_file():
+        tt = _read_table(folder / "tpp.parquet")
+        tpp = {n: tt.column(n).to_numpy() for n in tt.column_names if n != "t_ns"}
+    health = None
+    if (folder / "health.parquet").is_file():
+        th = _read_table(folder / "health.parquet")
+        health = {n: _status_codes(th.column(n)) for n in th.column_names if n != "t_ns"}
+    evidence = None
+    if (folder / "evidence.parquet").is_file():
+        evidence = _read_table(folder / "evidence.parquet").to_pandas()
+    consistency = None
+    if (folder / "consistency.parquet").is_file():
+        tc = _read_table(folder / "consistency.parquet")
+        consistency = {n: tc.column(n).to_numpy() for n in tc.column_names}
+    return _Inputs(folder, summary, t_ns, blades, max(n_blades, len(ks)), tpp, health,
+                   evidence, consistency)
+
+
+def _num(x: Any) -> float:
+    """A summary.json number (``null`` for NaN) as a float."""
+    try:
+        return float(x) if x is not None else float("nan")
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _faults(inp: _Inputs) -> list[Any]:
+    from .plots.style import FaultSpan
+
+    out = []
+    for f in inp.summary.get("faults", []) or []:
+        try:
+            out.append(FaultSpan(int(f["blade"]), str(f["sensor"]), str(f["channel"]),
+                                 str(f["kind"]), float(inp.seconds(int(f["start_ns"]))),
+                                 float(inp.seconds(int(f["end_ns"])))))
+        except (KeyError, TypeError, ValueError):
+            log.warning("summary.json: skipped a malformed fault record %r", f)
+    return out
+
+
+# --------------------------------------------------------------------------- the sections
+
+
+@dataclass
+class Section:
+    """One plot of the page: its title, PNG (a file name in ``DIR/report/``, or ``None``
+    when it could not be drawn) and one-line caption."""
+
+    key: str
+    title: str
+    image: str | None
+    caption: str
+
+
+def _rotor_speed(inp: _Inputs) -> tuple[float, str]:
+    """Ω and where it came from (for the captions)."""
+    nominal = float("nan")
+    cfg_path = (inp.summary.get("provenance", {}).get("configuration", {}) or {}).get("path")
+    if cfg_path:
+        try:
+            from .config import load_config
+
+            nominal = load_config(cfg_path).rotor.nominal_speed_rad_s
+        except (RascalError, OSError) as exc:
+            log.info("report: configuration %s not readable for the nominal rotor speed: %s",
+                     cfg_path, exc)
+    if inp.tpp is not None:
+        om = rotor_speed_from_mbc(inp.t_ns, inp.blades, inp.tpp, inp.n_blades)
+        lo, hi = OMEGA_PLAUSIBLE
+        if np.isfinite(om) and (not np.isfinite(nominal) or lo * nominal <= om <= hi * nominal):
+            return om, "mean Ω recovered from the blade angles and the tip-path plane"
+    if np.isfinite(nominal):
+        return nominal, f"nominal Ω of the configuration {cfg_path}"
+    return float("nan"), "rotor speed unknown"
+
+
+def _copy_figure4(inp: _Inputs, out: Path) -> Section:
+    src = inp.folder / "plots" / "figure4.png"
+    opts = inp.summary.get("options", {}) or {}
+    blade = opts.get("figure_blade", 1)
+    d = _num(inp.summary.get("causal_delay_ms"))
+    title = "Figure 4: laser against filter"
+    if not src.is_file():
+        why = ("the run had --no-plots" if opts.get("plots") is False
+               else f"{src} is missing")
+        return Section("figure4", title, None, f"Not available: {why}; rerun rascal-reduce "
+                       "run without --no-plots to draw it.")
+    shutil.copyfile(src, out / "figure4.png")
+    return Section("figure4", title, "figure4.png",
+                   f"Blade {blade}: laser flap (wide pale line), causal filter (dashed) and "
+                   f"smoother over four revolutions; the zoom marks the causal delay "
+                   f"({d:.1f} ms, median over blades).")
+
+
+def _histories(inp: _Inputs, faults: list[Any], out: Path) -> Section:
+    from .plots.histories import plot_blade_histories
+
+    plot_blade_histories(inp.seconds(inp.t_ns), inp.blades, faults, out / "histories.png")
+    n = len(faults)
+    return Section("histories", "Blade angle histories", "histories.png",
+                   f"β, ζ, θ of every blade (min/max band per screen column with its mean); "
+                   f"the {n} fault interval{'s' if n != 1 else ''} of summary.json shaded, "
+                   "red for lasers, grey for accelerometers.")
+
+
+def _tpp(inp: _Inputs, out: Path, omega: float) -> list[Section]:
+    from .plots.tpp import plot_tpp
+
+    if inp.tpp is None:
+        return [Section("tpp", "Tip-path plane", None, "Not available: no tpp.parquet in "
+                        f"{inp.folder}.")]
+    t = inp.seconds(inp.t_ns)
+    sections = []
+    for axis, name, word in (("beta", "tpp_flap.png", "flap"), ("zeta", "tpp_lag.png", "lag")):
+        plot_tpp(t, inp.tpp, out / name, axis=axis, blades_used=inp.tpp.get("blades_used"),
+                 n_blades=inp.n_blades,
+                 rev_s=2 * np.pi / omega if np.isfinite(omega) and omega > 0 else None)
+        sym = "β" if axis == "beta" else "ζ"
+        sections.append(Section(
+            f"tpp_{word}", ("Tip-path plane (flap)" if axis == "beta"
+                            else "Lag multi-blade coordinates"), name,
+            f"{sym}_0, {sym}_1c, {sym}_1s against time (orange: rows fitted from fewer than "
+            f"all blades) and the {sym}_1c–{sym}_1s trace"
+            + (" of one-revolution means" if np.isfinite(omega) else "")
+            + " coloured by time, from the start (●) to the end (■)."))
+    return sections
+
+
+def _spectra(inp: _Inputs, out: Path, omega: float, how: str) -> list[Section]:
+    from .plots.spectra import plot_spectra, plot_spectrogram
+
+    if not np.isfinite(omega) or inp.t_ns.size < 2:
+        return [Section("spectra", "Spectra", None, f"Not drawn: {how}, so no per-rev axis.")]
+    fs = 1e9 / float(np.median(np.diff(inp.t_ns)))
+    pre = inp.summary.get("prefilter", {}) or {}
+    mode = pre.get("mode", inp.summary.get("mode", "offline"))
+    cutoff = _num((pre.get(mode, {}) or {}).get("cutoff_hz"))
+    plot_spectra(fs, inp.blades, omega, out / "spectra.png", cutoff_hz=cutoff,
+                 n_blades=inp.n_blades)
+    sec = [Section("spectra", "Spectra in per-rev terms", "spectra.png",
+                   f"Welch PSD of each blade's flap and lag against harmonic number, "
+                   f"Ω = {omega:.3f} rad/s ({how}); NaN stretches are skipped; dashed red: "
+                   f"the {mode} prefilter cutoff.")]
+    k = int((inp.summary.get("options", {}) or {}).get("figure_blade", 1) or 1)
+    if k not in inp.blades:
+        k = min(inp.blades) if inp.blades else 1
+    if k in inp.blades and "beta" in inp.blades[k]:
+        plot_spectrogram(inp.seconds(inp.t_ns), inp.blades[k]["beta"], fs, omega,
+                         out / "spectrogram.png", title=f"blade {k} flap β")
+        sec.append(Section("spectrogram", f"Spectrogram, blade {k} flap", "spectrogram.png",
+                           "Flap PSD over time against harmonic number: a manoeuvre shows as "
+                           "a change of the per-rev content; blank windows hold a NaN."))
+    return sec
+
+
+def _evidence(inp: _Inputs, faults: list[Any], out: Path) -> Section:
+    from .plots.evidence import Evidence, ScaleFit, plot_scale_evidence
+
+    title = "Scale-factor evidence"
+    acc = inp.summary.get("accelerometers", {}) or {}
+    fits = {(int(k), c): ScaleFit(_num(v.get("scale_factor")), _num(v.get("bias_m_s2")),
+                                  _num(v.get("scale_factor_se")),
+                                  _num(v.get("residual_rms_m_s2")))
+            for k, chans in acc.items() for c, v in (chans or {}).items()}
+    if inp.evidence is None:
+        return Section("evidence", title, None,
+                       f"Not available: no evidence.parquet in {inp.folder} (written by "
+                       "rascal-reduce run since the report was added; rerun it).")
+    ev: dict[tuple[int, str], Evidence] = {}
+    df = inp.evidence
+    for (k, c), g in df.groupby(["blade", "channel"], observed=True, sort=True):
+        ev[(int(k), str(c))] = Evidence(inp.seconds(g["t_ns"].to_numpy(np.int64)),
+                                        g["predicted_m_s2"].to_numpy(np.float64),
+                                        g["reading_m_s2"].to_numpy(np.float64))
+    blades = sorted({k for k, _ in fits} | {k for k, _ in ev})
+    plot_scale_evidence(ev, fits, out / "evidence.png", blades=blades, faults=faults)
+    far = [f"blade {k} {c} (k = {f.scale_factor:.3f})" for (k, c), f in sorted(fits.items())
+           if np.isfinite(f.scale_factor) and abs(f.scale_factor - 1) > FAR_FROM_ONE]
+    return Section("evidence", title, "evidence.png",
+                   "Each accelerometer's prefiltered reading against the specific force "
+                   "predicted from the laser motion, with the fitted line (red) and slope 1 "
+                   "(grey dashed), orange where a fault was found; "
+                   + (f"more than 5 % off: {', '.join(far)}." if far
+                      else "no scale factor is more than 5 % off."))
+
+
+def _health(inp: _Inputs, out: Path) -> Section:
+    from .plots.health import plot_health
+
+    if inp.health is None:
+        return Section("health", "Sensor health", None,
+                       f"Not available: no health.parquet in {inp.folder}.")
+    systems: dict[str, NDArray[np.int64]] = {}
+    for k in range(1, inp.n_blades + 1):
+        for sys_, word in (("laser", "laser"), ("accel", "accelerometers")):
+            col = inp.health.get(f"{sys_}_{k}")
+            if col is not None:
+                systems[f"blade {k} {word}"] = col
+    plot_health(inp.seconds(inp.t_ns[:next(iter(inp.health.values())).size]), systems,
+                out / "health.png")
+    return Section("health", "Sensor health", "health.png",
+                   "Each blade's laser and accelerometer systems along the flight: green ok, "
+                   "orange degraded (some accelerometer channels valid), red failed "
+                   "(lost, faulted or excluded).")
+
+
+def _consistency(inp: _Inputs, faults: list[Any], out: Path) -> Section:
+    from .plots.consistency import ChiSquareStats, plot_consistency
+
+    title = "Innovation statistics"
+    if inp.consistency is None or "start_ns" not in inp.consistency:
+        return Section("consistency", title, None,
+                       f"Not available: no consistency.parquet in {inp.folder}.")
+    summ = {}
+    for k, chans in (inp.summary.get("consistency", {}) or {}).items():
+        for c, v in (chans or {}).items():
+            summ[(int(k), c)] = ChiSquareStats(_num(v.get("centre")), _num(v.get("nu_eff")),
+                                               _num(v.get("threshold")),
+                                               int(v.get("windows_flagged") or 0))
+    q = {}
+    for name, col in inp.consistency.items():
+        parts = name.split("_")
+        if name.startswith("mean_q_") and len(parts) == 4 and parts[2].isdigit():
+            q[(int(parts[2]), parts[3])] = np.asarray(col, dtype=np.float64)
+    plot_consistency(inp.seconds(inp.consistency["start_ns"]), q, summ,
+                     out / "consistency.png", faults=faults)
+    flagged = sum(s.windows_flagged for s in summ.values())
+    return Section("consistency", title, "consistency.png",
+                   "Window mean of (residual/σ)² of each accelerometer against the lasers "
+                   "(0.5-s windows every 0.1 s, log scale) with its centre, 99 % χ² band and "
+                   f"alarm threshold; {flagged} windows flagged in all, shaded where found "
+                   "inconsistent.")
+
+
+def _hangar_candidates(inp: _Inputs, cal_path: Path, hangar_file: str) -> list[Path]:
+    flight = Path(str((inp.summary.get("input", {}) or {}).get("file", "")))
+    cands = [cal_path.parent / hangar_file, flight.parent / "hangar.csv",
+             flight.parent / hangar_file, inp.folder.parent / "hangar.csv"]
+    seen: list[Path] = []
+    for c in cands:
+        if c not in seen:
+            seen.append(c)
+    return seen
+
+
+@dataclass(frozen=True)
+class _CalPlan:
+    """What the calibration section draws: the calibration, the hangar points chosen,
+    and how to describe them."""
+
+    cal: Any  # calibration.Calibration
+    cal_path: Path
+    hangar: Any  # calibration.HangarData
+    blades: list[int]
+    note: str
+    how: str
+
+
+def _calibration_plan(inp: _Inputs) -> _CalPlan | Section:
+    """Find the calibration of the run and hangar points for it, or say why not."""
+    from .calibration import load_calibration, read_hangar_csv
+
+    title = "Calibration surfaces (figure 3)"
+    prov = (inp.summary.get("provenance", {}) or {}).get("calibration", {}) or {}
+    path = prov.get("path")
+    if not path:
+        return Section("calibration", title, None,
+                       "Not drawn: summary.json names no calibration.")
+    cal_path = Path(path)
+    try:
+        cal = load_calibration(cal_path)
+    except (RascalError, OSError) as exc:
+        return Section("calibration", title, None,
+                       f"Not drawn: the calibration {cal_path} cannot be read ({exc}).")
+    changed = bool(prov.get("sha256")) and cal.sha256 and cal.sha256 != prov.get("sha256")
+    want = str(prov.get("hangar_sha256") or cal.provenance.get("hangar_sha256", ""))
+    hangar_file = str(cal.provenance.get("hangar_file") or "hangar.csv")
+    found = []
+    for cand in _hangar_candidates(inp, cal_path, hangar_file):
+        if cand.is_file():
+            try:
+                found.append(read_hangar_csv(cand))
+            except (RascalError, OSError) as exc:
+                log.info("report: hangar candidate %s not readable: %s", cand, exc)
+    if not found:
+        return Section("calibration", title, None,
+                       f"Not drawn: no hangar CSV found for {cal_path} (looked for "
+                       f"{hangar_file} next to it and hangar.csv next to the flight).")
+    match = [h for h in found if want and h.sha256 == want]
+    hangar = (match or found)[0]
+    if match:
+        note = f"points: {Path(hangar.source).name}, the hangar run it was fitted to"
+        how = (f"the hangar run the calibration was fitted to ({hangar.source}, sha256 "
+               "matches)")
+    else:
+        note = f"points: {Path(hangar.source).name}, another hangar run (a check)"
+        how = (f"another hangar run, {hangar.source} (sha256 {hangar.sha256[:12]}… is not the "
+               f"fitted run's {want[:12]}…): a check of the calibration")
+    if changed:
+        how += "; the calibration file has changed since the run"
+    blades = [b for b in hangar.blades if b in cal.blades]
+    if not blades:
+        return Section("calibration", title, None,
+                       f"Not drawn: {hangar.source} has no blade of {cal_path}.")
+    return _CalPlan(cal, cal_path, hangar, blades, note, how)
+
+
+def _calibration_blade(plan: _CalPlan, b: int, out: Path) -> Section:
+    from .plots.calibration import plot_blade_surfaces
+
+    ang, d = plan.hangar.select(b)
+    name = f"calibration_blade{b}.png"
+    plot_blade_surfaces(plan.cal.blades[b], ang, d, out / name, note=plan.note)
+    return Section(f"calibration_{b}", f"Calibration surfaces (figure 3), blade {b}", name,
+                   f"Blade {b}'s β, ζ, θ equations of {plan.cal_path.name} over their two "
+                   f"dominant distances, with points from {plan.how}.")
+
+
+# --------------------------------------------------------------------------- the page
+
+_CSS = """
+body { font-family: -apple-system, "Segoe UI", Roboto, "DejaVu Sans", Arial, sans-serif;
+       margin: 0 auto; max-width: 1400px; padding: 16px 24px; color: #1a1a1a;
+       background: #ffffff; font-size: 14px; line-height: 1.4; }
+h1 { font-size: 24px; margin: 4px 0 2px; }
+h2 { font-size: 18px; margin: 28px 0 8px; border-bottom: 2px solid #dde3ea;
+     padding-bottom: 3px; }
+h3 { font-size: 15px; margin: 14px 0 6px; }
+.sub { color: #555; margin: 0 0 12px; }
+.grid { display: grid; grid-template-columns: repeat(auto-fit, minmax(420px, 1fr));
+        gap: 8px 28px; align-items: start; }
+table { border-collapse: collapse; margin: 4px 0 10px; }
+th, td { border: 1px solid #d0d7de; padding: 3px 8px; text-align: left;
+         vertical-align: top; }
+th { background: #f1f4f8; font-weight: 600; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+td.far { background: #ffd6d6; color: #8b0000; font-weight: 700; }
+td.na { color: #888; }
+code, .hash { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 12px;
+              word-break: break-all; }
+.scroll { max-height: 360px; overflow: auto; display: inline-block; }
+.ok { color: #1b7f2a; font-weight: 600; }
+.warn { color: #b35900; font-weight: 600; }
+.bad { color: #b00000; font-weight: 700; }
+figure { margin: 18px 0 26px; }
+figure img { max-width: 100%; height: auto; border: 1px solid #e3e7ec; display: block; }
+figcaption { margin-top: 5px; color: #333; }
+figcaption b { color: #000; }
+.missing { padding: 18px; background: #fff6e0; border: 1px dashed #d9a400; }
+nav a { margin-right: 12px; }
+.pairs { display: grid; grid-template-columns: repeat(auto-fit, minmax(560px, 1fr));
+         gap: 0 24px; }
+"""
+
+
+def _e(x: Any) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]], raw: bool = False) -> str:
+    """An HTML table; cells are escaped unless ``raw`` (then they are ``<td>`` markup)."""
+    h = "".join(f"<th>{_e(c)}</th>" for c in header)
+    body = []
+    for r in rows:
+        cells = "".join(c if raw else f"<td>{_e(c)}</td>" for c in r)
+        body.append(f"<tr>{cells}</tr>")
+    return f"<table><thead><tr>{h}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def _kv(rows: Sequence[tuple[str, str]]) -> str:
+    """A two-column key/value table; values are already HTML."""
+    body = "".join(f"<tr><th>{_e(k)}</th><td>{v}</td></tr>" for k, v in rows)
+    return f"<table><tbody>{body}</tbody></table>"
+
+
+def _utc(t_ns: Any) -> str:
+    try:
+        return _dt.datetime.fromtimestamp(int(t_ns) * 1e-9, _dt.UTC).strftime(
+            "%Y-%m-%d %H:%M:%S.%f")[:-3] + " UTC"
+    except (TypeError, ValueError, OverflowError, OSError):
+        return "–"
+
+
+def _summary_html(inp: _Inputs, faults: list[Any], omega: float, how: str) -> str:
+    s = inp.summary
+    inp_ = s.get("input", {}) or {}
+    meta = inp_.get("metadata", {}) or {}
+    parts = []
+    # ---- flight
+    rows = [(str(k), _e(v)) for k, v in meta.items()]
+    rows += [("flight file", f"<code>{_e(inp_.get('file', '–'))}</code> "
+              f"({_num(inp_.get('file_bytes')) / 1e6:.1f} MB)"),
+             ("reduced folder", f"<code>{_e(inp.folder)}</code>"),
+             ("mode", _e(s.get("mode", "–"))),
+             ("software", _e(f"rascal-reduce {s.get('software_version', '?')}")),
+             ("start", _e(_utc(inp_.get("start_ns")))),
+             ("duration", _e(f"{_num(inp_.get('duration_s')):.3f} s")),
+             ("blades", _e(f"{inp.n_blades}")),
+             ("rotor speed", _e(f"{omega:.3f} rad/s ({how})" if np.isfinite(omega) else how))]
+    d = _num(s.get("causal_delay_ms"))
+    rows.append(("causal delay", _e(f"{d:.1f} ms" if np.isfinite(d) else "not computable")
+                 + " <span class='sub'>(median over blades of the causal filter's flap "
+                   "delay behind the laser)</span>"))
+    if inp_.get("truncated"):
+        ru = inp_.get("recovered_until_ns")
+        trunc = ("<span class='bad'>truncated</span>: recovered until "
+                 + (_e(f"{float(inp.seconds(int(ru))):.3f} s from the first row "
+                       f"({_utc(ru)})") if ru is not None else "–"))
+    else:
+        trunc = "<span class='ok'>intact</span> (not truncated)"
+    lost = inp_.get("lost_spans_ns") or []
+    if lost:
+        trunc += _e(f"; {len(lost)} damaged span(s) skipped: " + ", ".join(
+            f"{float(inp.seconds(a)):.2f}–{float(inp.seconds(b)):.2f} s" for a, b in lost))
+    rows.append(("flight log", trunc))
+    parts.append("<div class='grid'><div><h3>Flight</h3>" + _kv(rows) + "</div>")
+    # ---- rates and provenance
+    rates = inp_.get("rates_hz", {}) or {}
+    rate_rows = [[t, f"{_num(hz):.2f}"] for t, hz in sorted(rates.items())]
+    rate_html = _table(["topic", "rate (Hz)"], [[f"<td><code>{_e(t)}</code></td>",
+                                                f"<td class='num'>{_e(h)}</td>"]
+                                               for t, h in rate_rows], raw=True)
+    prov = s.get("provenance", {}) or {}
+    prow = []
+    for what in ("configuration", "calibration"):
+        p = prov.get(what, {}) or {}
+        extra = ""
+        if what == "calibration":
+            extra = (f"<br>fitted to hangar data sha256 <span class='hash'>"
+                     f"{_e(p.get('hangar_sha256', '–'))}</span>, created "
+                     f"{_e(p.get('created_utc', '–'))}")
+        prow.append((what, f"<code>{_e(p.get('path', '–'))}</code><br>sha256 "
+                           f"<span class='hash'>{_e(p.get('sha256', '–'))}</span>{extra}"))
+    parts.append("<div><h3>Rates</h3>" + rate_html + "<h3>Provenance</h3>" + _kv(prow)
+                 + "</div></div>")
+    # ---- scale factors
+    acc = s.get("accelerometers", {}) or {}
+    srows = []
+    n_far = 0
+    for k in sorted(acc, key=lambda x: int(x)):
+        cells = [f"<td>blade {_e(k)}</td>"]
+        for c in CHANNELS:
+            v = (acc[k] or {}).get(c) or {}
+            kk, se, b = (_num(v.get("scale_factor")), _num(v.get("scale_factor_se")),
+                         _num(v.get("bias_m_s2")))
+            if not np.isfinite(kk):
+                cells.append("<td class='na'>not estimated</td>")
+                continue
+            far = abs(kk - 1.0) > FAR_FROM_ONE
+            n_far += far
+            txt = f"{kk:.4f}" + (f" ± {se:.4f}" if np.isfinite(se) else "")
+            txt += f" <br><small>b = {b:+.3f} m/s²</small>" if np.isfinite(b) else ""
+            cells.append(f"<td class='num{' far' if far else ''}'>{txt}"
+                         + (f"<br><small>{(kk - 1) * 100:+.1f} %</small>" if far else "")
+                         + "</td>")
+        srows.append(cells)
+    sf = _table(["", *CHANNELS], srows, raw=True) if srows else "<p>none</p>"
+    verdict = (f"<p class='bad'>{n_far} scale factor{'s' if n_far != 1 else ''} more than "
+               "5 % from 1 (highlighted): the reduction corrected "
+               f"{'them' if n_far != 1 else 'it'}; check the sensor.</p>" if n_far else
+               "<p class='ok'>All scale factors within 5 % of 1.</p>")
+    parts.append("<div class='grid'><div><h3>Accelerometer scale factors k (reading = k · "
+                 "specific force + b)</h3>" + sf + verdict + "</div>")
+    # ---- health seconds
+    hs = s.get("health_s", {}) or {}
+    hrows = []
+    for k in sorted(hs, key=lambda x: int(x)):
+        for sys_ in ("laser", "accel"):
+            v = (hs[k] or {}).get(sys_, {}) or {}
+            cells = [f"<td>blade {_e(k)} {_e(sys_)}</td>"]
+            for st in ("ok", "degraded", "failed"):
+                x = _num(v.get(st))
+                cls = "num" + (" far" if st == "failed" and x > 0 else "")
+                cells.append(f"<td class='{cls}'>{x:.2f}</td>")
+            hrows.append(cells)
+    parts.append("<div><h3>Time per health status (s)</h3>"
+                 + (_table(["system", "ok", "degraded", "failed"], hrows, raw=True)
+                    if hrows else "<p>none</p>") + "</div></div>")
+    # ---- faults
+    frows = [[str(f.blade), f.sensor, f.channel, f.kind, f"{f.start_s:.3f}", f"{f.end_s:.3f}",
+              f"{f.end_s - f.start_s:.3f}"]
+             for f in sorted(faults, key=lambda f: (f.start_s, f.blade, f.sensor, f.channel))]
+    if frows:
+        ftab = _table(["blade", "sensor", "channel", "kind", "start (s)", "end (s)",
+                       "length (s)"],
+                      [[f"<td>{_e(c)}</td>" if i < 4 else f"<td class='num'>{_e(c)}</td>"
+                        for i, c in enumerate(r)] for r in frows], raw=True)
+        fhtml = (f"<p>{len(frows)} fault record{'s' if len(frows) != 1 else ''} in time "
+                 "order; times in s from the first row, inclusive.</p>"
+                 f"<div class='scroll'>{ftab}</div>")
+    else:
+        fhtml = "<p class='ok'>No faults found.</p>"
+    parts.append("<h3>Faults</h3>" + fhtml)
+    # ---- warnings and problems
+    notes = [*(s.get("warnings") or []), *(inp_.get("problems") or [])]
+    if notes:
+        parts.append("<h3>Warnings</h3><ul>" + "".join(f"<li>{_e(n)}</li>" for n in notes)
+                     + "</ul>")
+    return "\n".join(parts)
+
+
+def _page(inp: _Inputs, summary_html: str, sections: Sequence[Section]) -> str:
+    meta = (inp.summary.get("input", {}) or {}).get("metadata", {}) or {}
+    fid = meta.get("flight_id") or Path(str(inp.summary.get("input", {}).get("file", "")
+                                            )).stem or inp.folder.name
+    nav = "".join(f"<a href='#{_e(s.key)}'>{_e(s.title)}</a>" for s in sections)
+    figs = []
+    in_pair = False
+    for s in sections:
+        if s.image:
+            body = (f"<a href='{_e(s.image)}'><img src='{_e(s.image)}' alt='{_e(s.title)}'>"
+                    "</a>")
+        else:
+            body = f"<div class='missing'>{_e(s.title)}: not drawn.</div>"
+        pair = s.key.startswith("calibration_")  # the per-blade surfaces, two a row
+        if pair and not in_pair:
+            figs.append("<div class='pairs'>")
+        elif in_pair and not pair:
+            figs.append("</div>")
+        in_pair = pair
+        figs.append(f"<figure id='{_e(s.key)}'><h2>{_e(s.title)}</h2>{body}"
+                    f"<figcaption>{_e(s.caption)}</figcaption></figure>")
+    if in_pair:
+        figs.append("</div>")
+    made = _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>Flight report {_e(fid)}</title>
+<style>{_CSS}</style>
+</head>
+<body>
+<h1>Flight report: {_e(fid)}</h1>
+<p class="sub">{_e(meta.get('aircraft', ''))} · reduced outputs in <code>{_e(inp.folder)}</code>
+ · report made {_e(made)} by rascal-reduce (docs/report.md)</p>
+<nav>{nav}</nav>
+<h2 id="summary">Summary</h2>
+{summary_html}
+{''.join(figs)}
+</body>
+</html>
+"""
+
+
+def build_report(reduced_dir: Path, *, overwrite: bool = False) -> Path:
+    """Build ``reduced_dir/report/index.html`` with its PNGs, atomically; return its path.
+
+    Raises
+    ------
+    InputError
+        ``reduced_dir`` lacks ``blades.parquet`` or ``summary.json`` (named), or a file in
+        it cannot be read.
+    OutputExistsError
+        ``reduced_dir/report/`` exists and is not empty, and ``overwrite`` is false.
+    """
+    folder = Path(reduced_dir)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: not a folder of reduced outputs (no such directory)")
+    for name in REQUIRED:
+        if not (folder / name).is_file():
+            raise InputError(f"{folder / name}: missing; {folder} is not a folder of reduced "
+                             f"outputs (rascal-reduce run writes {' and '.join(REQUIRED)})")
+    final = folder / "report"
+    check_output_dir(final, overwrite)  # before any work
+    t_start = time.perf_counter()
+    inp = _load(folder)
+    faults = _faults(inp)
+    omega, how = _rotor_speed(inp)
+    log.info("report: %s loaded in %.2f s; %s", folder, time.perf_counter() - t_start, how)
+    plan = _calibration_plan(inp)
+    with atomic_output_dir(final, overwrite=overwrite) as tmp:
+        # (page position, cost estimate in s, task); run costliest first, show in order
+        tasks: list[tuple[float, float, Callable[[], Section | list[Section]]]] = [
+            (1, 0.0, lambda: _copy_figure4(inp, tmp)),
+            (2, 1.2, lambda: _histories(inp, faults, tmp)),
+            (3, 1.0, lambda: _tpp(inp, tmp, omega)),
+            (4, 0.9, lambda: _spectra(inp, tmp, omega, how)),
+            (5, 1.7, lambda: _evidence(inp, faults, tmp)),
+            (6, 0.2, lambda: _health(inp, tmp)),
+            (8, 1.8, lambda: _consistency(inp, faults, tmp)),
+        ]
+        if isinstance(plan, _CalPlan):
+            for i, b in enumerate(plan.blades):
+                tasks.append((7 + 0.01 * i, 0.8, functools.partial(_calibration_blade, plan,
+                                                                   b, tmp)))
+        else:
+            tasks.append((7, 0.0, functools.partial(lambda sec: sec, plan)))
+        run = sorted(range(len(tasks)), key=lambda i: -tasks[i][1])
+
+        def task(j: int) -> tuple[int, list[Section], float]:
+            t = time.perf_counter()
+            try:
+                got = tasks[run[j]][2]()
+            except (RascalError, ValueError, KeyError, TypeError, OSError,
+                    FloatingPointError) as exc:
+                # one plot that cannot be drawn must not cost the engineer the page
+                log.warning("report: a plot could not be drawn: %s: %s",
+                            type(exc).__name__, exc, exc_info=log.isEnabledFor(logging.DEBUG))
+                got = Section(f"failed_{run[j]}", "Plot not drawn", None,
+                              f"This plot could not be drawn ({type(exc).__name__}: {exc}); "
+                              "see the log with -v -v.")
+            return run[j], got if isinstance(got, list) else [got], time.perf_counter() - t
+
+        done: dict[int, list[Section]] = {}
+        for i, got, secs in fork_map(task, len(run), resolve_workers(0)):
+            done[i] = got
+            log.info("report: %s in %.2f s", ", ".join(s.key for s in got), secs)
+        sections = [s for i in sorted(done, key=lambda i: tasks[i][0]) for s in done[i]]
+        page = _page(inp, _summary_html(inp, faults, omega, how), sections)
+        (tmp / "index.html").write_text(page, encoding="utf-8")
+    log.info("report: %s written in %.2f s", final / "index.html", time.perf_counter() - t_start)
+    return final / "index.html"
+
