@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 DEMO    ?= demo-out
 
-.PHONY: install test demo lint bench clean calibrations
+.PHONY: install test demo lint bench clean calibrations fuzz
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -25,6 +25,13 @@ demo: $(STAMP)
 	$(BIN)/rascal-reduce report $(DEMO)/reduced --overwrite
 	@echo "demo: plots in $(CURDIR)/$(DEMO)/reduced/plots/"
 	@echo "demo: report at $(CURDIR)/$(DEMO)/reduced/report/index.html"
+
+# Fuzz the flight-log reader (and the TOML parsers) far longer than CI does: fresh
+# randomness, the hypothesis "fuzz" profile's examples; shortened failing cases are saved
+# to tests/data/fuzz/ (add them to its index.json once fixed). docs/reliability.md.
+fuzz: $(STAMP)
+	HYPOTHESIS_PROFILE=fuzz RASCAL_FUZZ_CORPUS=tests/data/fuzz $(BIN)/pytest -q \
+		tests/test_reliability.py -k "fuzz or mutated"
 
 lint: $(STAMP)
 	$(BIN)/ruff check rascal_reduce tests bench

@@ -537,10 +537,11 @@ def to_toml(cal: Calibration) -> str:
 def _vec(tab: Mapping[str, Any], key: str, n: int | None, where: str, src: str) -> Array:
     if key not in tab:
         raise CalibrationError(f"{src}: missing key '{where}.{key}'")
-    try:
-        a = np.asarray(tab[key], dtype=float)
-    except (TypeError, ValueError):
-        raise CalibrationError(f"{src}: '{where}.{key}' must be an array of numbers") from None
+    v = tab[key]
+    if not isinstance(v, list | tuple | np.ndarray) or not all(
+            isinstance(x, int | float | np.number) and not isinstance(x, bool) for x in v):
+        raise CalibrationError(f"{src}: '{where}.{key}' must be an array of numbers")
+    a = np.asarray(v, dtype=float)
     if a.ndim != 1 or (n is not None and a.size != n):
         raise CalibrationError(f"{src}: '{where}.{key}' has the wrong shape "
                                f"{a.shape}; expected ({n if n is not None else 'n'},)")
@@ -549,21 +550,68 @@ def _vec(tab: Mapping[str, Any], key: str, n: int | None, where: str, src: str) 
     return a
 
 
-def _num(tab: Mapping[str, Any], key: str, where: str, src: str) -> float:
+def _num(tab: Mapping[str, Any], key: str, where: str, src: str, *,
+         finite: bool = False) -> float:
     if key not in tab:
         raise CalibrationError(f"{src}: missing key '{where}.{key}'")
     v = tab[key]
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise CalibrationError(f"{src}: '{where}.{key}' must be a number, got {v!r}")
+    if finite and not math.isfinite(v):
+        raise CalibrationError(f"{src}: '{where}.{key}' must be finite, got {v!r}")
     return float(v)
+
+
+def _int(tab: Mapping[str, Any], key: str, where: str, src: str, lo: int = 0) -> int:
+    if key not in tab:
+        raise CalibrationError(f"{src}: missing key '{where}.{key}'")
+    v = tab[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise CalibrationError(f"{src}: '{where}.{key}' must be an integer, got {v!r}")
+    if v < lo:
+        raise CalibrationError(f"{src}: '{where}.{key}' = {v} must be >= {lo}")
+    return v
+
+
+def _show(key: object) -> str:
+    """A key as it goes into a one-line message (control characters escaped)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(key))
+
+
+def _is_number(name: object) -> bool:
+    return isinstance(name, str) and name.isascii() and name.isdigit()
+
+
+def _table(doc: Any, where: str, src: str) -> Mapping[str, Any]:
+    if not isinstance(doc, Mapping):
+        raise CalibrationError(f"{src}: [{where}] must be a table, got {type(doc).__name__}")
+    return doc
+
+
+def _cv_by_order(at: Mapping[str, Any], where: str, src: str) -> dict[int, float]:
+    tab = _table(at.get("cv_rms_by_order_rad", {}), f"{where}.cv_rms_by_order_rad", src)
+    out: dict[int, float] = {}
+    for o in tab:
+        if not _is_number(o):
+            raise CalibrationError(f"{src}: unknown key '{where}.cv_rms_by_order_rad.{_show(o)}' "
+                                   "(expected a polynomial order)")
+        out[int(o)] = _num(tab, o, f"{where}.cv_rms_by_order_rad", src)
+    return out
 
 
 def parse_calibration(doc: Mapping[str, Any], *, source: str = "<memory>", sha256: str = ""
                       ) -> Calibration:
-    """Validate a parsed ``CAL.toml`` document."""
+    """Validate a parsed ``CAL.toml`` document.
+
+    Raises
+    ------
+    CalibrationError
+        Naming the key: unknown format, a missing blade or key, a wrong type or shape,
+        NaN or infinite values where the calibration equations need numbers.
+    """
     src = source
     fmt = doc.get("format")
-    if fmt != FORMAT_VERSION:
+    if isinstance(fmt, bool) or fmt != FORMAT_VERSION:
         raise CalibrationError(f"{src}: unknown calibration format {fmt!r} "
                                f"(this version reads format = {FORMAT_VERSION})")
     blades_tab = doc.get("blade")
@@ -571,41 +619,60 @@ def parse_calibration(doc: Mapping[str, Any], *, source: str = "<memory>", sha25
         raise CalibrationError(f"{src}: no [blade.N] tables")
     blades: dict[int, BladeCalibration] = {}
     for key, tab in blades_tab.items():
-        if not (isinstance(key, str) and key.isdigit() and int(key) >= 1):
-            raise CalibrationError(f"{src}: unknown key 'blade.{key}' (expected a blade number)")
+        if not (_is_number(key) and int(key) >= 1):
+            raise CalibrationError(f"{src}: unknown key 'blade.{_show(key)}' (expected a blade "
+                                   "number)")
         w = f"blade.{key}"
+        tab = _table(tab, w, src)
         angles = {}
         for name in ANGLES:
             if name not in tab:
                 raise CalibrationError(f"{src}: missing table [{w}.{name}]")
-            at, aw = tab[name], f"{w}.{name}"
-            order = int(_num(at, "order", aw, src))
+            aw = f"{w}.{name}"
+            at = _table(tab[name], aw, src)
+            order = _int(at, "order", aw, src)
             if order not in ORDERS:
                 raise CalibrationError(f"{src}: '{aw}.order' = {order}, expected 2, 3 or 4")
             exps = exponents(order)
-            if "exponents" in at and np.asarray(at["exponents"]).tolist() != exps.tolist():
-                raise CalibrationError(f"{src}: '{aw}.exponents' do not match order {order}")
+            if "exponents" in at:
+                try:
+                    same = np.array_equal(np.asarray(at["exponents"], dtype=float), exps)
+                except (TypeError, ValueError):
+                    same = False
+                if not same:
+                    raise CalibrationError(f"{src}: '{aw}.exponents' do not match order {order}")
             coef = _vec(at, "coefficients", exps.shape[0], aw, src)
+            lo = _num(at, "angle_min_rad", aw, src, finite=True)
+            hi = _num(at, "angle_max_rad", aw, src, finite=True)
+            if not lo <= hi:
+                raise CalibrationError(f"{src}: '{aw}.angle_min_rad' = {lo} must not exceed "
+                                       f"'{aw}.angle_max_rad' = {hi}")
+            margin = _num(at, "margin_rad", aw, src, finite=True)
+            if margin < 0:
+                raise CalibrationError(f"{src}: '{aw}.margin_rad' = {margin} must be >= 0")
             angles[name] = AngleFit(
                 order=order, exponents=exps, coefficients=coef,
                 fit_rms_rad=_num(at, "fit_rms_rad", aw, src),
                 max_residual_rad=_num(at, "max_residual_rad", aw, src),
                 cv_rms_rad=_num(at, "cv_rms_rad", aw, src),
                 condition_number=_num(at, "condition_number", aw, src),
-                angle_min_rad=_num(at, "angle_min_rad", aw, src),
-                angle_max_rad=_num(at, "angle_max_rad", aw, src),
-                margin_rad=_num(at, "margin_rad", aw, src),
-                n_points=int(_num(at, "n_points", aw, src)),
-                cv_by_order={int(o): float(v)
-                             for o, v in at.get("cv_rms_by_order_rad", {}).items()},
+                angle_min_rad=lo, angle_max_rad=hi, margin_rad=margin,
+                n_points=_int(at, "n_points", aw, src),
+                cv_by_order=_cv_by_order(at, aw, src),
             )
         scale = _vec(tab, "scale_m", 3, w, src)
         if np.any(scale <= 0):
             raise CalibrationError(f"{src}: '{w}.scale_m' must be positive")
+        d_min, d_max = _vec(tab, "d_min_m", 3, w, src), _vec(tab, "d_max_m", 3, w, src)
+        if np.any(d_min > d_max):
+            raise CalibrationError(f"{src}: '{w}.d_min_m' must not exceed '{w}.d_max_m'")
+        d_margin = _vec(tab, "d_margin_m", 3, w, src)
+        if np.any(d_margin < 0):
+            raise CalibrationError(f"{src}: '{w}.d_margin_m' must be >= 0")
         blades[int(key)] = BladeCalibration(
-            int(key), _vec(tab, "mean_m", 3, w, src), scale, _vec(tab, "d_min_m", 3, w, src),
-            _vec(tab, "d_max_m", 3, w, src), _vec(tab, "d_margin_m", 3, w, src), angles)
-    prov = {str(k): str(v) for k, v in doc.get("provenance", {}).items()}
+            int(key), _vec(tab, "mean_m", 3, w, src), scale, d_min, d_max, d_margin, angles)
+    prov_tab = _table(doc.get("provenance", {}), "provenance", src)
+    prov = {str(k): str(v) for k, v in prov_tab.items()}
     return Calibration(blades, prov, source=source, sha256=sha256)
 
 

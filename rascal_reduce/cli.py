@@ -443,7 +443,11 @@ def main(argv: list[str] | None = None) -> int:
             ctx_name = f"{exc.ctx.command_path}: "
         click.echo(f"rascal-reduce: error: {ctx_name}{msg}", err=True)
         return exc.exit_code
-    except click.exceptions.Abort:
+    except click.exceptions.Abort as exc:
+        # click turns a KeyboardInterrupt (Ctrl-C, or SIGTERM via _terminate) into Abort
+        if isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+            click.echo("rascal-reduce: interrupted; no partial outputs were left", err=True)
+            return 130
         click.echo("rascal-reduce: aborted", err=True)
         return 1
     except KeyboardInterrupt:

@@ -17,6 +17,19 @@ from typing import Any
 
 from .errors import ConfigError
 
+#: more blades than any rotorcraft has: a typo, not a rotor
+MAX_BLADES = 12
+
+
+def _show(key: object) -> str:
+    """A key as it goes into a one-line message (control characters escaped)."""
+    text = str(key)
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def _is_number(name: object) -> bool:
+    return isinstance(name, str) and name.isascii() and name.isdigit()
+
 
 @dataclass(frozen=True)
 class RotorConfig:
@@ -91,7 +104,8 @@ def _check_table(table: Any, where: str, cls: type, path: str, partial: bool = F
     for key, value in table.items():
         if key not in known:
             raise ConfigError(
-                f"{path}: unknown key '{where}.{key}' (expected one of {', '.join(known)})"
+                f"{path}: unknown key '{where}.{_show(key)}' (expected one of "
+                f"{', '.join(known)})"
             )
         want = known[key]
         if want == "int":
@@ -144,7 +158,8 @@ def parse_config(doc: Mapping[str, Any], *, source: str = "<built-in>",
     for key in doc:
         if key not in allowed:
             raise ConfigError(
-                f"{path}: unknown key '{key}' (expected one of {', '.join(sorted(allowed))})"
+                f"{path}: unknown key '{_show(key)}' (expected one of "
+                f"{', '.join(sorted(allowed))})"
             )
     for key in ("rotor", "accelerometers", "lasers"):
         if key not in doc:
@@ -153,6 +168,10 @@ def parse_config(doc: Mapping[str, Any], *, source: str = "<built-in>",
     if rotor.blades < 3:
         raise ConfigError(
             f"{path}: 'rotor.blades' = {rotor.blades}, but the tip-path plane needs at least 3"
+        )
+    if rotor.blades > MAX_BLADES:
+        raise ConfigError(
+            f"{path}: 'rotor.blades' = {rotor.blades} is not a rotor (at most {MAX_BLADES})"
         )
     if not rotor.radius_m > 0:
         raise ConfigError(f"{path}: 'rotor.radius_m' = {rotor.radius_m} must be > 0")
@@ -181,17 +200,24 @@ def parse_config(doc: Mapping[str, Any], *, source: str = "<built-in>",
     if not isinstance(blade_tables, Mapping):
         raise ConfigError(f"{path}: [blade] must be a table of per-blade overrides")
     for name, table in blade_tables.items():
-        if not (isinstance(name, str) and name.isdigit() and 1 <= int(name) <= rotor.blades):
+        if not (_is_number(name) and 1 <= int(name) <= rotor.blades):
             raise ConfigError(
-                f"{path}: unknown key 'blade.{name}' (expected a blade number 1..{rotor.blades})"
+                f"{path}: unknown key 'blade.{_show(name)}' (expected a blade number "
+                f"1..{rotor.blades})"
             )
         if not isinstance(table, Mapping):
             raise ConfigError(f"{path}: [blade.{name}] must be a table")
         for sub in table:
             if sub != "accelerometers":
                 raise ConfigError(
-                    f"{path}: unknown key 'blade.{name}.{sub}' (expected 'accelerometers')"
+                    f"{path}: unknown key 'blade.{name}.{_show(sub)}' (expected "
+                    "'accelerometers')"
                 )
+        if "accelerometers" not in table:
+            raise ConfigError(
+                f"{path}: missing key 'blade.{name}.accelerometers' (a [blade.{name}] table "
+                f"holds the overrides in [blade.{name}.accelerometers])"
+            )
         where = f"blade.{name}.accelerometers"
         values = _check_table(table["accelerometers"], where, AccelerometerConfig, path, True)
         merged = replace(accel, **values)

@@ -5,7 +5,9 @@ boolean mask over the samples, or, for gaps in time, intervals. Every threshold 
 from the channel's own noise estimate (:func:`noise_sigma`), never from a constant in
 physical units.
 
-* ``invalid`` (:func:`invalid`): NaN, or outside the valid window (a lost reflection);
+* ``invalid`` (:func:`invalid`): NaN or infinite, outside the valid window (a lost
+  reflection), or, for a sensor with a range, beyond ``ABSURD_RANGE_FACTOR`` times it
+  (:func:`absurd`: an accelerometer clips at its range, it cannot report more);
 * ``saturated`` (:func:`saturated`): ``|x| ≥ range``, less 1e-9 relative for rounding;
 * ``stuck`` (:func:`stuck`): the range of x over a sliding window below
   ``STUCK_SIGMAS · σ``;
@@ -39,6 +41,9 @@ SPIKE_SIGMAS = 12.0
 DROPOUT_FACTOR = 1.5
 #: flagged samples closer than this are one fault interval, s
 MERGE_GAP_S = 0.05
+#: a reading beyond this many times the sensor's range is not a measurement (a clipped
+#: sensor reports its range, never more): invalid, not saturated
+ABSURD_RANGE_FACTOR = 2.0
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,11 @@ def invalid(x: Array, lo: float | None = None, hi: float | None = None) -> Mask:
     if hi is not None:
         bad |= x > hi
     return bad
+
+
+def absurd(x: Array, range_abs: float) -> Mask:
+    """Beyond ``ABSURD_RANGE_FACTOR · range_abs`` (or not finite): not a measurement."""
+    return ~(np.abs(np.asarray(x, float)) <= ABSURD_RANGE_FACTOR * range_abs)
 
 
 def saturated(x: Array, range_abs: float) -> Mask:
@@ -213,11 +223,15 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
     """Run every detector on one channel and collect its fault intervals.
 
     A sample carries at most one kind. The precedence is invalid, then saturated, then
-    stuck, then spike: a saturated burst is not also a string of spikes.
+    stuck, then spike: a saturated burst is not also a string of spikes. With
+    ``range_abs``, a reading beyond twice the range (:func:`absurd`) is invalid; one at
+    the range (up to twice it) is saturated.
     """
     fs = 1e9 / period_ns
     merge = max(MERGE_GAP_S * 1e9, 3 * period_ns)
     inv = invalid(x, lo, hi)
+    if range_abs is not None:
+        inv |= absurd(x, range_abs)
     sat = saturated(x, range_abs) if range_abs is not None else np.zeros(x.size, bool)
     sat &= ~inv
     clean = np.where(inv | sat, np.nan, x)

@@ -160,7 +160,8 @@ def check_descriptor_set(data: bytes, schema: BlockSchema, topic: str) -> None:
             )
         is_repeated = got.label == _FDP.LABEL_REPEATED
         if got.name != name or got.type != ftype or is_repeated != repeated:
-            have = f"{'repeated ' if is_repeated else ''}{_type_name(got.type)} {got.name}"
+            shown = repr(got.name)[1:-1]  # from the file: no control characters in a message
+            have = f"{'repeated ' if is_repeated else ''}{_type_name(got.type)} {shown}"
             raise FlightLogError(
                 f"topic {topic!r}: protobuf field {number} of {schema.name} is '{have}'; "
                 f"expected '{want}'"

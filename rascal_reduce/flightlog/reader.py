@@ -21,6 +21,7 @@ or unusual in any way is read by the serial reader, so both give identical resul
 
 from __future__ import annotations
 
+import hashlib
 import io
 import logging
 import mmap
@@ -54,6 +55,7 @@ from rascal_reduce.flightlog.mcapscan import (
     TruncatedRecord,
 )
 from rascal_reduce.flightlog.schemas import FLIGHT_METADATA_NAME, BlockSchema, schema_for_topic
+from rascal_reduce.outputs import InterruptGuard, forking
 from rascal_reduce.workers import can_fork, fork_map, resolve_workers
 
 logger = logging.getLogger(__name__)
@@ -102,7 +104,9 @@ class TopicData:
         ``"json"`` or ``"protobuf"`` (comma-joined if channels of the topic differ).
     t_ns : ndarray of int64, shape (n,)
         Sample times, ns since the Unix epoch: ``t0_ns + dt_ns`` of each sample, blocks
-        in ``t0_ns`` order.
+        in ``t0_ns`` order. Strictly increasing: duplicate blocks and samples that
+        overlap earlier ones are dropped (see ``n_duplicate_blocks``,
+        ``n_overlap_samples``).
     fields : dict of str to ndarray of float64, each shape (n,)
         Value arrays in ICD order (SI units, see the ICD). Invalid samples are NaN.
     n_messages : int
@@ -117,6 +121,16 @@ class TopicData:
     n_bad_blocks : int
         Blocks skipped as malformed: array lengths that disagree, negative or
         non-increasing ``dt_ns``, wrong value types, broken protobuf wire data.
+    n_out_of_order_blocks : int
+        Blocks whose ``t0_ns`` is below that of an earlier block of the topic in file
+        order; the blocks were put in ``t0_ns`` order (a problem line says so).
+    n_duplicate_blocks : int
+        Blocks dropped as exact copies (same ``t0_ns``, ``dt_ns`` and values) of an
+        earlier block of the topic.
+    n_overlap_samples : int
+        Samples dropped because their time does not increase on an earlier sample of
+        the topic (overlapping blocks, or a block with the same ``t0_ns`` as another but
+        other content); the block that comes first in ``t0_ns`` order is kept.
     """
 
     topic: str
@@ -129,6 +143,9 @@ class TopicData:
     block_start: np.ndarray = field(repr=False)
     n_nonfinite: dict[str, int]
     n_bad_blocks: int
+    n_out_of_order_blocks: int = 0
+    n_duplicate_blocks: int = 0
+    n_overlap_samples: int = 0
 
     @property
     def n_samples(self) -> int:
@@ -485,24 +502,94 @@ class _TopicParts:
             col.put(v)
 
     def finish(self, report: Callable[[str], None]) -> TopicData:
-        """The topic's arrays (the columns are handed over), blocks in ``t0_ns`` order."""
+        """The topic's arrays (the columns are handed over), blocks in ``t0_ns`` order.
+
+        The ordering rule (``docs/flightlog.md``, "Time order"): blocks out of ``t0_ns``
+        order are put in order, whole (a stable sort: samples keep their order within a
+        block, and blocks with equal ``t0_ns`` their file order); then a block that is an
+        exact copy of an earlier one is dropped, and so is every sample whose time does
+        not increase on the samples before it. Each step that changes anything reports
+        one problem line with its counts and the first position, so that ``t_ns`` comes
+        out strictly increasing and nothing is re-sorted or dropped silently.
+        """
         t_ns = self.t_col.take()
         block_t0 = _concat(self.t0_parts, np.int64)
         counts = _concat(self.count_parts, np.int64)
         self.t0_parts.clear()
         self.count_parts.clear()
         block_start = np.cumsum(counts) - counts
-        sample_idx = None
-        if block_t0.size > 1 and bool(np.any(block_t0[1:] < block_t0[:-1])):
+        n_blocks = block_t0.size
+        order: np.ndarray | None = None  # file index of each block, in t0_ns order
+        n_late = 0
+        if n_blocks > 1 and bool(np.any(block_t0[1:] < block_t0[:-1])):
+            before = np.maximum.accumulate(block_t0)
+            late = np.flatnonzero(block_t0[1:] < before[:-1]) + 1
+            n_late = int(late.size)
+            i = int(late[0])
+            report(
+                f"topic {self.topic}: {n_late} of {n_blocks} blocks were out of time order "
+                f"(first: block {i} in file order, t0_ns={int(block_t0[i])}, after a block "
+                f"with t0_ns={int(before[i - 1])}); sorted by t0_ns, whole blocks (samples "
+                "keep their order within a block)"
+            )
             order = np.argsort(block_t0, kind="stable")
-            counts = counts[order]
-            new_start = np.cumsum(counts) - counts
-            sample_idx = np.repeat(block_start[order] - new_start, counts)
-            sample_idx += np.arange(sample_idx.size)
-            block_t0 = block_t0[order]
-            block_start = new_start
+        # samples of the blocks in t0_ns order: sorted position -> file position
+        s_counts = counts if order is None else counts[order]
+        s_t0 = block_t0 if order is None else block_t0[order]
+        s_src = block_start if order is None else block_start[order]
+        drop = np.zeros(n_blocks, dtype=np.int64)  # leading samples dropped per block
+        dup = self._duplicates(t_ns, s_t0, s_counts, s_src)
+        n_dup = int(np.count_nonzero(dup))
+        if n_dup:
+            j = int(np.flatnonzero(dup)[0])
+            report(
+                f"topic {self.topic}: {n_dup} duplicate blocks dropped (exact copies of an "
+                f"earlier block; first: block {self._file_index(order, j)} in file order, "
+                f"t0_ns={int(s_t0[j])})"
+            )
+            drop[dup] = s_counts[dup]
+        n_overlap = 0
+        nonempty = (s_counts > 0) & ~dup
+        if bool(nonempty.any()):
+            first = t_ns[np.where(nonempty, s_src, 0)]
+            last = t_ns[np.where(nonempty, s_src + s_counts - 1, 0)]
+            last = np.where(nonempty, last, np.iinfo(np.int64).min)
+            prev = np.empty_like(last)
+            prev[0] = np.iinfo(np.int64).min
+            np.maximum.accumulate(last[:-1], out=prev[1:])
+            hit = np.flatnonzero(nonempty & (first <= prev))
+            blocks_hit = 0
+            first_hit = None
+            for j in hit.tolist():
+                a = int(s_src[j])
+                k = int(np.searchsorted(t_ns[a : a + int(s_counts[j])], prev[j], side="right"))
+                if k:
+                    drop[j] = k
+                    n_overlap += k
+                    blocks_hit += 1
+                    if first_hit is None:
+                        first_hit = j
+            if first_hit is not None:
+                j = first_hit
+                report(
+                    f"topic {self.topic}: {n_overlap} samples in {blocks_hit} blocks do not "
+                    f"come after the samples before them (overlapping blocks); dropped, the "
+                    f"earlier block kept (first: block {self._file_index(order, j)} in file "
+                    f"order, t0_ns={int(s_t0[j])}, sample t_ns="
+                    f"{int(t_ns[int(s_src[j])])} <= {int(prev[j])})"
+                )
+        sample_idx = None
+        if order is not None or n_dup or n_overlap:
+            keep_counts = s_counts - drop
+            # sorted blocks' kept samples: each block's last keep_counts samples
+            sample_idx = np.repeat(s_src + drop, keep_counts)
+            offs = np.cumsum(keep_counts) - keep_counts
+            sample_idx += np.arange(sample_idx.size) - np.repeat(offs, keep_counts)
+            keep_block = ~(((keep_counts == 0) & (s_counts > 0)) | dup)
+            block_t0 = s_t0[keep_block]
+            kc = keep_counts[keep_block]
+            block_start = np.cumsum(kc) - kc
             t_ns = t_ns[sample_idx]
-            report(f"topic {self.topic}: blocks were out of time order; sorted by t0_ns")
         fields: dict[str, np.ndarray] = {}
         for name, col in zip(self.schema.fields, self.v_cols, strict=True):
             v = col.take()
@@ -523,7 +610,46 @@ class _TopicParts:
                 n: int(k) for n, k in zip(self.schema.fields, self.n_nonfinite, strict=True)
             },
             n_bad_blocks=self.n_bad,
+            n_out_of_order_blocks=n_late,
+            n_duplicate_blocks=n_dup,
+            n_overlap_samples=n_overlap,
         )
+
+    @staticmethod
+    def _file_index(order: np.ndarray | None, j: int) -> int:
+        return j if order is None else int(order[j])
+
+    def _duplicates(self, t_ns: np.ndarray, t0: np.ndarray, counts: np.ndarray,
+                    src: np.ndarray) -> np.ndarray:
+        """Blocks (in ``t0_ns`` order) that are exact copies of an earlier block with the
+        same ``t0_ns``: same sample times, same values (NaN equal to NaN). Linear in the
+        blocks that share a ``t0_ns`` (a digest per block), however many do."""
+        dup = np.zeros(t0.size, dtype=bool)
+        if t0.size < 2:
+            return dup
+        starts = np.flatnonzero(np.r_[True, t0[1:] != t0[:-1]])  # groups of equal t0
+        ends = np.r_[starts[1:], t0.size]
+        multi = np.flatnonzero(ends - starts > 1)
+        if not multi.size:
+            return dup
+        cols = [c.a for c in self.v_cols]
+
+        def digest(j: int) -> tuple[int, bytes]:
+            a, n = int(src[j]), int(counts[j])
+            h = hashlib.blake2b(t_ns[a : a + n].tobytes(), digest_size=16)
+            for c in cols:
+                h.update(c[a : a + n].tobytes())
+            return n, h.digest()
+
+        for g in multi.tolist():
+            seen: set[tuple[int, bytes]] = set()
+            for j in range(int(starts[g]), int(ends[g])):
+                key = digest(j)
+                if key in seen:
+                    dup[j] = True
+                else:
+                    seen.add(key)
+        return dup
 
 
 class _TopicShare(NamedTuple):
@@ -1241,7 +1367,7 @@ class _FlightScan:
             n_bad = sum(p.n_bad for p in self.topics.values())
             why.append(f"{n_msg} ICD messages, {n_bad} malformed")
         if self.ignored_topics:
-            why.append("other topics: " + ", ".join(sorted(self.ignored_topics)))
+            why.append("other topics: " + ", ".join(repr(t) for t in sorted(self.ignored_topics)))
         if self.n_unbound:
             why.append(f"{self.n_unbound} messages on channels without a (surviving) definition")
         if self.refused_chunks:
@@ -1480,6 +1606,13 @@ class FlightRead:
 
     Collect it once with :meth:`result`, or drop it with :meth:`cancel`; as a context
     manager it is cancelled on exit unless collected.
+
+    From :func:`start_read` until it is collected, a SIGINT or SIGTERM cannot get lost
+    (:class:`~rascal_reduce.outputs.InterruptGuard`): the caller's work meanwhile (the
+    reduction's imports, in ``rascal-reduce run``) may swallow a ``KeyboardInterrupt``
+    (one raised inside a C extension's import becomes an ``ImportError``, and libraries
+    catch those), so :meth:`result` raises it again, and an exception that leaves the
+    ``with`` block after an interrupt comes out as ``KeyboardInterrupt``.
     """
 
     def __init__(self, path: Path, max_chunk_bytes: int) -> None:
@@ -1492,6 +1625,7 @@ class FlightRead:
         self._error: BaseException | None = None
         self._why_serial = ""
         self._collected = False
+        self._guard = InterruptGuard().start()
         #: whether worker processes decoded the chunks (False: the serial reader read it)
         self.parallel = False
 
@@ -1511,7 +1645,15 @@ class FlightRead:
         )
         # the empty first group: the workers are forked (from this thread, before any
         # other starts) and decoding once it is back
-        next(results)
+        try:
+            with forking():
+                next(results)
+        except BaseException:
+            close = getattr(results, "close", None)
+            if close is not None:
+                close()  # stops the workers (a Ctrl-C during the fork, say)
+            out._guard.stop()
+            raise
         out._thread = threading.Thread(
             target=out._collect, args=(results,), name="rascal-read", daemon=True
         )
@@ -1557,11 +1699,29 @@ class FlightRead:
         ------
         FlightLogError, ReductionError
             As :func:`read_flight`.
+        KeyboardInterrupt
+            A SIGINT or SIGTERM arrived since :func:`start_read`.
         RuntimeError
             Called again, or after :meth:`cancel`.
         """
         if self._collected:
             raise RuntimeError("FlightRead.result: already collected or cancelled")
+        guard = self._guard
+        try:
+            guard.check()
+            flight = self._result()
+            guard.check()
+            return flight
+        except BaseException as exc:
+            self.cancel()
+            out = guard.translate(exc)
+            if out is not exc:
+                raise out from exc
+            raise
+        finally:
+            guard.stop()
+
+    def _result(self) -> Flight:
         self._wait()
         self._collected = True
         flight, self._flight = self._flight, None
@@ -1586,13 +1746,16 @@ class FlightRead:
     def cancel(self) -> None:
         """Stop the workers, if they still run, and drop the read. Idempotent."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
-        self._collected = True
-        self._flight = None
-        self._plan = None
-        self._error = None
+        try:
+            if self._thread is not None:
+                self._thread.join()
+                self._thread = None
+        finally:
+            self._collected = True
+            self._flight = None
+            self._plan = None
+            self._error = None
+            self._guard.stop()
 
     def __enter__(self) -> FlightRead:
         return self
@@ -1604,3 +1767,7 @@ class FlightRead:
         tb: TracebackType | None,
     ) -> None:
         self.cancel()
+        if exc is not None:
+            out = self._guard.translate(exc)
+            if out is not exc:  # what an interrupt became in the caller's work
+                raise out from exc
