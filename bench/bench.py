@@ -67,31 +67,16 @@ def main() -> None:
               f"(physics {results['simulate']['simulate_s']:.1f} s, "
               f"write {results['simulate']['write_s']:.1f} s), target <= 60 s; "
               f"peak RSS {results['simulate']['peak_rss_mb']:.0f} MB", flush=True)
-        import bench_decode
+        import importlib
 
-        results["decode"] = bench_decode.run(minutes=args.minutes)
-        for line in bench_decode.format_lines(results["decode"]):
-            print(f"[decode] {line}", flush=True)
-        import bench_faults
-
-        results["faults"] = bench_faults.run()
-        for line in bench_faults.format_lines(results["faults"]):
-            print(f"[faults] {line}", flush=True)
-        import bench_calibration
-
-        results["calibration"] = bench_calibration.run()
-        for line in bench_calibration.format_lines(results["calibration"]):
-            print(f"[calibration] {line}", flush=True)
-        import bench_reduce
-
-        results["reduce"] = bench_reduce.run(minutes=args.minutes)
-        for line in bench_reduce.format_lines(results["reduce"]):
-            print(f"[reduce] {line}", flush=True)
-        import bench_batch
-
-        results["batch"] = bench_batch.run()
-        for line in bench_batch.format_lines(results["batch"]):
-            print(f"[batch] {line}", flush=True)
+        # each section: its module's run(), then its lines, prefixed with its name
+        for name, kwargs in (("decode", {"minutes": args.minutes}), ("faults", {}),
+                             ("calibration", {}), ("reduce", {"minutes": args.minutes}),
+                             ("batch", {})):
+            mod = importlib.import_module(f"bench_{name}")
+            results[name] = mod.run(**kwargs)
+            for line in mod.format_lines(results[name]):
+                print(f"[{name}] {line}", flush=True)
         results["wall_s"] = time.perf_counter() - t
     out = Path("bench-results.json")
     out.write_text(json.dumps(results, indent=2))
