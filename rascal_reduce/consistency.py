@@ -81,7 +81,7 @@ class WindowedTest:
     flagged: NDArray[np.bool_]
 
 
-def window_starts(t_ns: NDArray[np.int64], t0_ns: int, t1_ns: int) -> NDArray[np.int64]:
+def window_starts(t0_ns: int, t1_ns: int) -> NDArray[np.int64]:
     """Starts of the windows inside ``[t0, t1]``, on a grid of ``HOP_S`` from ``t0``."""
     hop, win = int(HOP_S * 1e9), int(WINDOW_S * 1e9)
     n = max(0, (t1_ns - t0_ns - win) // hop + 1)

@@ -871,7 +871,7 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
     # the consistency windows stay clear of the flight's ends, where the evidence carries
     # the prefilter's edge transient
     edge_ns = int(2 * ctx.pf_off.settle_samples * ctx.dt_s * 1e9)
-    starts = cons.window_starts(ev.t_ns, int(ctx.t_ns[0]) + edge_ns, int(ctx.t_ns[-1]) - edge_ns)
+    starts = cons.window_starts(int(ctx.t_ns[0]) + edge_ns, int(ctx.t_ns[-1]) - edge_ns)
     per_window = cons.WINDOW_S / float(np.median(np.diff(ev.t_ns)) * 1e-9) if \
         ev.t_ns.size > 1 else 1.0
 

@@ -25,7 +25,7 @@ def _residuals(seed: int, seconds: float = 120.0) -> tuple[np.ndarray, dict[str,
 
 
 def _tests(t_ns, r):
-    starts = cons.window_starts(t_ns, int(t_ns[0]), int(t_ns[-1]))
+    starts = cons.window_starts(int(t_ns[0]), int(t_ns[-1]))
     return {c: cons.windowed_test(t_ns, r[c], 1.0, starts, cons.WINDOW_S * FS) for c in r}
 
 

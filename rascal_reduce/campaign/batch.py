@@ -165,10 +165,8 @@ def _run_child(cmd: list[str], timeout_s: float | None) -> tuple[int, str, int, 
     whether it was killed for the timeout. The child is reaped with ``wait4`` for its own
     resource usage."""
     with tempfile.TemporaryFile("w+b") as err:
-        env = dict(os.environ)
-        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            env.setdefault(var, "1")
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env,
+        # the child's cli pins BLAS to one thread itself
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err,
                                 start_new_session=True)
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         timed_out = False
@@ -254,7 +252,9 @@ def plan(campaign: Campaign, out: Path, opts: BatchOptions, config: Path | None,
                             "status": "failed", "error": f"{f.path}: no such file",
                             "fingerprint": "", "wall_s": 0.0, "peak_rss_mb": 0.0})
             continue
-        cfg, cal = resolve(campaign, f, _flight_date(f), config, calibration)
+        # the log's own date matters only for date-ranged sets: no read otherwise
+        date = _flight_date(f) if campaign.sets and f.date is None else f.date
+        cfg, cal = resolve(campaign, f, date, config, calibration)
         previous = recorded_fingerprint(dest)
         fp = fingerprint(f.path, cfg, cal, opts, previous)
         if not opts.force and previous and previous.get("sha256") == fp["sha256"]:
