@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import rows_finite
 from .errors import InputError
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
@@ -33,10 +34,14 @@ def nominal_period_ns(t_ns: IntArray) -> float:
 
 
 def uniform_time_base(t_ns_list: list[IntArray], t_lo_ns: int | None = None,
-                      t_hi_ns: int | None = None) -> IntArray:
+                      t_hi_ns: int | None = None,
+                      periods_ns: list[float] | None = None) -> IntArray:
     """A uniform grid at the median period of the given clocks, spanning their union
-    (clipped to ``[t_lo_ns, t_hi_ns]`` when given)."""
-    dt = float(np.median([nominal_period_ns(t) for t in t_ns_list]))
+    (clipped to ``[t_lo_ns, t_hi_ns]`` when given). ``periods_ns``: the clocks'
+    :func:`nominal_period_ns`, if known already."""
+    if periods_ns is None:
+        periods_ns = [nominal_period_ns(t) for t in t_ns_list]
+    dt = float(np.median(periods_ns))
     t0 = min(int(t[0]) for t in t_ns_list)
     t1 = max(int(t[-1]) for t in t_ns_list)
     if t_lo_ns is not None:
@@ -61,7 +66,7 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
     one_d = v.ndim == 1
     if one_d:
         v = v[:, None]
-    ok = np.all(np.isfinite(v), axis=1)
+    ok = rows_finite(v)
     t = t_src_ns[ok]
     out = np.full((t_dst_ns.size, v.shape[1]), np.nan)
     if t.size < 2:

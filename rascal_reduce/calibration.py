@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import __version__
+from .arrays import rows_all
 from .errors import CalibrationError, RascalWarning
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
@@ -423,10 +424,10 @@ def apply_calibration(bc: BladeCalibration, d_m: Array, laser_min_m: float,
         The ICD's valid window; outside it a reading is a lost reflection.
     """
     d = np.asarray(d_m, float)
-    invalid = ~np.all(np.isfinite(d) & (d >= laser_min_m) & (d <= laser_max_m), axis=1)
+    invalid = ~rows_all(np.isfinite(d) & (d >= laser_min_m) & (d <= laser_max_m))
     ang = evaluate(bc, np.where(invalid[:, None], bc.mean_m, d))
     lo, hi = bc.d_min_m - bc.d_margin_m, bc.d_max_m + bc.d_margin_m
-    outside = ~invalid & ~np.all((d >= lo) & (d <= hi), axis=1)
+    outside = ~invalid & ~rows_all((d >= lo) & (d <= hi))
     for i, name in enumerate(ANGLES):
         f = bc.angles[name]
         outside |= ~invalid & ((ang[:, i] < f.angle_min_rad - f.margin_rad)

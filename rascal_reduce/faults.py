@@ -115,8 +115,39 @@ def stuck(x: Array, fs_hz: float, sigma: float, window_s: float = STUCK_WINDOW_S
     """
     x = np.asarray(x, float)
     w = max(int(round(window_s * fs_hz)), 5)
+    out = np.zeros(x.size, dtype=bool)
     if x.size < w or not np.isfinite(sigma) or sigma <= 0:
-        return np.zeros(x.size, dtype=bool)
+        return out
+    # Screening, exact: a flat window (range below the bound) holds a whole block of
+    # ``L`` aligned samples with 2L − 1 ≤ w, whose range is no larger. Only the windows
+    # near such a block, and near the record's ends (where a window holds fewer
+    # samples), need the sliding test.
+    L = (w + 1) // 2
+    n_blk = x.size // L
+    blk = np.where(np.isfinite(x[:n_blk * L]), x[:n_blk * L], np.nan).reshape(n_blk, L)
+    with np.errstate(invalid="ignore"):
+        rng = np.fmax.reduce(blk, axis=1) - np.fmin.reduce(blk, axis=1)
+    # an all-invalid block has a NaN range: a candidate, as the full test would see it
+    cand = np.flatnonzero(~(rng >= STUCK_SIGMAS * sigma))
+    need = np.zeros(x.size + 1, dtype=np.int64)
+    for a, b in ((0, 3 * w), (x.size - 3 * w, x.size)):
+        need[max(a, 0)] += 1
+        need[min(b, x.size)] -= 1
+    np.add.at(need, np.maximum(cand * L - 2 * w, 0), 1)
+    np.add.at(need, np.minimum((cand + 1) * L + 2 * w, x.size), -1)
+    # runs of samples whose window or spread can touch a candidate; each is tested on its
+    # own with 2w samples of context each side, exactly as in the whole record (a sample's
+    # result depends on the samples within 2w of it)
+    on = np.cumsum(need[:-1]) > 0
+    edges = np.flatnonzero(np.diff(np.r_[False, on, False].astype(np.int8)))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        lo, hi = max(a - 2 * w, 0), min(b + 2 * w, x.size)
+        out[a:b] = _stuck_exact(x[lo:hi], w, sigma)[a - lo:b - lo]
+    return out
+
+
+def _stuck_exact(x: Array, w: int, sigma: float) -> Mask:
+    """:func:`stuck` on the whole of ``x``, without screening."""
     # only windows that are mostly valid samples can tell stuck from healthy
     finite = ndimage.uniform_filter1d(np.isfinite(x).astype(float), w, mode="nearest")
     flat = (_sliding_range(x, w) < STUCK_SIGMAS * sigma) & (finite >= 0.8)
@@ -153,7 +184,11 @@ def spikes(x: Array, sigma: float | None = None, breaks: NDArray[np.int64] | Non
         return out
     ar = np.abs(r)
     # the local cubic spreads a spike's residual over its neighbours: keep the peak only
-    flag = (ar > SPIKE_SIGMAS * s) & (ar >= ndimage.maximum_filter1d(ar, 9, mode="nearest"))
+    # (the peak of the 9 samples around it, tested only where the bound is exceeded)
+    big = np.flatnonzero(ar > SPIKE_SIGMAS * s)
+    near9 = np.clip(big[:, None] + np.arange(-4, 5)[None, :], 0, ar.size - 1)
+    flag = np.zeros(ar.size, dtype=bool)
+    flag[big[ar[big] >= ar[near9].max(axis=1, initial=0.0)]] = True
     # the median runs over the valid samples only: next to a gap it straddles the gap,
     # and a step across the gap is not a spike
     jumps = np.flatnonzero(np.diff(pos) > 1)

@@ -30,12 +30,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, signal
+
+from .arrays import rows_any
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
@@ -202,27 +204,49 @@ class FilterResult:
     ----------
     x : ndarray, shape (n, 3)
         Filtered (a-posteriori) state.
-    x_pred : ndarray, shape (n, 3)
-        Predicted (a-priori) state ``F x_{k−1}``.
-    innovation : ndarray, shape (n, m)
-        ``z_k − H x_pred,k``; NaN where the measurement was unavailable.
     segments : list of (start, stop, mask)
         Runs of constant measurement availability, ``mask`` of shape (m,).
+    x_pred : ndarray, shape (n, 3)
+        Predicted (a-priori) state ``F x_{k−1}`` (computed when first read).
+    innovation : ndarray, shape (n, m)
+        ``z_k − H x_pred,k``; NaN where the measurement was unavailable (computed when
+        first read: the smoother needs neither, the likelihood both).
     """
 
     x: Array
-    x_pred: Array
-    innovation: Array
     segments: list[tuple[int, int, tuple[bool, ...]]]
+    F: Array
+    H: Array
+    z: Array
+    x0: Array
+
+    @cached_property
+    def x_pred(self) -> Array:
+        x_pred = np.empty_like(self.x)
+        x_pred[0] = self.F @ self.x0
+        x_pred[1:] = rows_times(self.x[:-1], self.F)
+        return x_pred
+
+    @cached_property
+    def innovation(self) -> Array:
+        return self.z - rows_times(self.x_pred, self.H)
 
 
 @dataclass(frozen=True)
 class SmootherResult:
-    """Output of :func:`rts_smooth`: smoothed state x, shape (n, 3), and its steady-state
-    covariance per sample, shape (n, 3, 3) (``P_smooth`` of each segment's gain)."""
+    """Output of :func:`rts_smooth`: the smoothed state x, shape (n, 3), and the
+    steady-state covariance of each run, ``(start, stop, P_smooth)``; :attr:`P` expands
+    it per sample, shape (n, 3, 3)."""
 
     x: Array
-    P: Array
+    P_runs: list[tuple[int, int, Array]]
+
+    @property
+    def P(self) -> Array:
+        P = np.empty((self.x.shape[0], 3, 3))
+        for a, b, Pr in self.P_runs:
+            P[a:b] = Pr
+        return P
 
 
 @lru_cache(maxsize=256)
@@ -250,7 +274,7 @@ def availability_runs(avail: NDArray[np.bool_]) -> list[tuple[int, int, tuple[bo
     n = avail.shape[0]
     if n == 0:
         return []
-    change = np.flatnonzero(np.any(avail[1:] != avail[:-1], axis=1)) + 1
+    change = np.flatnonzero(rows_any(avail[1:] != avail[:-1])) + 1
     starts = np.r_[0, change]
     stops = np.r_[change, n]
     return [(int(a), int(b), tuple(bool(v) for v in avail[a])) for a, b in zip(starts, stops,
@@ -296,11 +320,7 @@ def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
         # x_k = (I − K H) F x_{k−1} + K z_k                                   (est. 5.3)
         x[a:b] = _modal_recursion(ss.A, rows_times(zz, ss.K), prev)
         prev = x[b - 1]
-    x_pred = np.empty_like(x)
-    x_pred[0] = F @ np.asarray(x0, float)
-    x_pred[1:] = rows_times(x[:-1], F)
-    innov = z - rows_times(x_pred, H)
-    return FilterResult(x, x_pred, innov, runs)
+    return FilterResult(x, runs, F, H, z, np.asarray(x0, float))
 
 
 def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> SmootherResult:
@@ -313,7 +333,7 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     """
     n = fr.x.shape[0]
     xs = np.empty_like(fr.x)
-    Ps = np.empty((n, 3, 3))
+    Ps: list[tuple[int, int, Array]] = []
     xs[n - 1] = fr.x[n - 1]
     nxt = xs[n - 1]
     I3 = np.eye(3)
@@ -321,13 +341,13 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
         if not any(mask) and np.isnan(fr.x[a:b]).all():
             # a break (see run_filter): smooth what precedes it as the end of a record
             xs[a:b] = np.nan
-            Ps[a:b] = np.nan
+            Ps.append((a, b, np.full((3, 3), np.nan)))
             if a > 0:
                 xs[a - 1] = fr.x[a - 1]
                 nxt = fr.x[a - 1]
             continue
         ss = gains(F, Q, H, R, mask)
-        Ps[a:b] = ss.P_smooth
+        Ps.append((a, b, ss.P_smooth))
         C = ss.C if any(mask) else np.linalg.inv(F)
         hi = b if (b < n and not np.isnan(xs[b]).all()) else b - 1
         if hi > a:

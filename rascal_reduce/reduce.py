@@ -27,6 +27,7 @@ results match a whole-flight pass, and memory is bounded by the chunk, not by th
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -43,6 +44,7 @@ from . import prefilter as pf_mod
 from .accel_errors import AccelErrorEstimate, fit_scale_and_bias
 from .accel_model import G_M_S2, BladeMotion
 from .align import MAX_GAP_PERIODS, interp_gapped, nominal_period_ns, uniform_time_base
+from .arrays import rows_finite
 from .calibration import Calibration
 from .config import AircraftConfig
 from .errors import CalibrationError, InputError
@@ -82,6 +84,9 @@ MAX_BLIND_SAMPLES = 20
 OUT_COLUMNS = ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot", "zeta_ddot")
 #: rows of scale-factor evidence kept per sensor for the report (evenly spaced)
 EVIDENCE_SAMPLES = 4000
+#: a chunk's margin, in prefilter settling times (the samples for its impulse response
+#: to decay to 1e-4; est. 8)
+MARGIN_SETTLES = 4
 
 
 @dataclass(frozen=True)
@@ -272,7 +277,9 @@ def blades_in_flight(flight: Flight) -> list[int]:
 
 def _window(td: TopicData, t_lo: int, t_hi: int, pad_ns: float) -> slice:
     """Rows of a topic within ``[t_lo − pad, t_hi + pad]``."""
-    i0, i1 = np.searchsorted(td.t_ns, [t_lo - pad_ns, t_hi + pad_ns], side="left")
+    # integer keys: a float key would make searchsorted convert the whole column
+    keys = np.array([t_lo - math.floor(pad_ns), t_hi + math.ceil(pad_ns)], np.int64)
+    i0, i1 = np.searchsorted(td.t_ns, keys, side="left")
     return slice(int(i0), int(i1) + 1)
 
 
@@ -443,14 +450,16 @@ class _Context:
             w = _window(self.hub, int(t[0]), int(t[-1]), 2 * gap)
             h = interp_gapped(self.hub.t_ns[w], np.column_stack(
                 [self.hub.fields[f][w] for f in ("fx", "fy", "fz")]), t, gap)
-            h[~np.all(np.isfinite(h), axis=1)] = (0.0, 0.0, G_M_S2)
+            h[~rows_finite(h)] = (0.0, 0.0, G_M_S2)
         else:
             h = np.tile([0.0, 0.0, G_M_S2], (t.size, 1))
         return t, rot, h
 
     def blade_inputs(self, k: int, ch: _Chunk, t: NDArray[np.int64], rot: RotorState,
-                     count: bool, prior: bool = True) -> dict[str, Any]:
-        """Laser angles, laser-derived motion and raw accelerometers of blade k on a chunk."""
+                     count: bool, prior: bool = True, raw: bool = True) -> dict[str, Any]:
+        """Laser angles, laser-derived motion and raw accelerometers of blade k on a chunk
+        (without ``prior``, no motion; without ``raw``, no readings: the caller adds them
+        when it needs them, :meth:`accelerometers` and :meth:`with_prior`)."""
         n = t.size
         psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
         counts = {"laser_samples": 0, "laser_invalid": 0, "laser_outside_envelope": 0}
@@ -472,9 +481,10 @@ class _Context:
                           "laser_outside_envelope": int((outside & inside).sum())}
         else:
             ang = np.full((n, 3), np.nan)
-        raw = self.accelerometers(k, t)
-        inp = {"ang": ang, "raw": raw, "counts": counts, "psi_k": psi_k, "laser_t": laser_t,
+        inp = {"ang": ang, "counts": counts, "psi_k": psi_k, "laser_t": laser_t,
                "laser_ang": laser_ang, "rot": rot}
+        if raw:
+            inp["raw"] = self.accelerometers(k, t)
         if prior:
             self.with_prior(inp, ang)
         return inp
@@ -617,16 +627,18 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
 
     # 1–2. time base and rotor ----------------------------------------------------------
     az = flight.topics[schemas.AZIMUTH_TOPIC]
+    # once: each is a median over the whole record
+    periods = {topic: nominal_period_ns(td.t_ns) for topic, td in flight.topics.items()}
     t_ns = uniform_time_base([flight.topics[t].t_ns for t in accel_topics],
-                             int(az.t_ns[0]), int(az.t_ns[-1]))
+                             int(az.t_ns[0]), int(az.t_ns[-1]),
+                             [periods[t] for t in accel_topics])
     for f in faults:
         f["start_ns"], f["end_ns"] = int(t_ns[0]), int(t_ns[-1])
     n = t_ns.size
     dt_s = float(np.median(np.diff(t_ns))) * 1e-9
     fs_hz = 1.0 / dt_s
-    track = rotor_track(az.t_ns, az.fields["psi"], int(t_ns[0]),
-                        max_gap_s=max(0.05, 10 * MAX_GAP_PERIODS * nominal_period_ns(az.t_ns)
-                                      * 1e-9))
+    az_gap_s = 10 * MAX_GAP_PERIODS * periods[schemas.AZIMUTH_TOPIC] * 1e-9
+    track = rotor_track(az.t_ns, az.fields["psi"], int(t_ns[0]), max_gap_s=max(0.05, az_gap_s))
     rev_hz = track.omega_bar / (2 * np.pi)
 
     # 4. prefilters ------------------------------------------------------------------------
@@ -642,7 +654,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     hub = flight.topics.get(schemas.HUB_FORCE_TOPIC)
     ctx = _Context(flight, cfg, cal, opts, t_ns, dt_s, fs_hz, rev_hz, track, pf_off, pf_causal,
                    hub, faults, warnings_out)
-    margin = max(int(opts.margin_s * fs_hz), 4 * pf_off.settle_samples)
+    margin = max(int(opts.margin_s * fs_hz), MARGIN_SETTLES * pf_off.settle_samples)
     chunks = _chunks(n, max(int(opts.chunk_s * fs_hz), 4 * margin), margin)
     mid = next(i for i, c in enumerate(chunks) if c.core.start <= n // 2 < c.core.stop)
     duration_s = n * dt_s
@@ -652,8 +664,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     a0 = (n - nw) // 2
     noise_chunk = _Chunk(slice(a0, a0 + nw), slice(max(0, a0 - margin), min(n, a0 + nw + margin)))
     workers = resolve_workers(opts.workers)
-    for topic in flight.topics:  # once, before the workers inherit the context
-        ctx.period(topic)
+    ctx.periods.update(periods)  # before the workers inherit the context
     # 0. sensor faults per channel, excluded from everything that follows; the lasers'
     # calibration (which needs its channels' faults) in the same task
     t_faults = time.perf_counter()
@@ -737,17 +748,16 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         "margin_s_next_to_lost_sensors": max(margin, long_margin) * dt_s,
     }
     return Reduction(n, int(t_ns[0]), int(t_ns[-1]), ctx.errs, sigma, counts, noise_doc,
-                     faults, _input_facts(flight, t_ns), fig4,
+                     faults, _input_facts(flight, t_ns, periods), fig4,
                      float(np.nanmedian(delays)) if np.isfinite(delays).any() else float("nan"),
                      prefilter_doc, warnings_out, collected, ctx.health_s, ctx.evidence,
                      ctx.consistency)
 
 
-def _input_facts(flight: Flight, t_ns: NDArray[np.int64]) -> dict[str, Any]:
-    rates = {}
-    for topic, td in flight.topics.items():
-        if td.n_samples > 1:
-            rates[topic] = 1e9 / nominal_period_ns(td.t_ns)
+def _input_facts(flight: Flight, t_ns: NDArray[np.int64], periods: dict[str, float]
+                 ) -> dict[str, Any]:
+    rates = {topic: 1e9 / periods[topic] for topic, td in flight.topics.items()
+             if td.n_samples > 1}
     return {
         "file": str(flight.path),
         "file_bytes": flight.file_bytes,
@@ -1038,7 +1048,7 @@ def _track_offsets(ctx: _Context, max_rows: int = 4_000
         laser_t, laser_ang, _, per = ctx.laser_window(k, t)  # type: ignore[misc]
         cols.append(interp_gapped(laser_t, laser_ang, t, MAX_GAP_PERIODS * per))
     ang = np.stack(cols, axis=1)  # (n, N, 3)
-    all_ok = np.isfinite(ang).all(axis=(1, 2))
+    all_ok = rows_finite(ang)
     if all_ok.sum() <= 100:
         return {}, {}
     offsets, sigma = {}, {}
@@ -1050,33 +1060,35 @@ def _track_offsets(ctx: _Context, max_rows: int = 4_000
     return offsets, sigma
 
 
-def _rebuild_lost_angles(ctx: _Context, inputs: dict[int, dict[str, Any]]) -> None:
-    """Give each blade its prior motion, rebuilding lost laser angles from the others.
+def _lost_angle_rebuilder(ctx: _Context, inputs: dict[int, dict[str, Any]]
+                          ) -> Callable[[int], Array]:
+    """Each blade's prior angles (β, ζ, θ), rebuilding lost laser angles from the others.
 
     Where a blade's lasers are lost, its θ (needed to de-rotate its accelerometers) and
     its prior β, ζ come from the other blades' multi-blade fit, plus the blade's own track
     offset from that fit (:func:`_track_offsets`, estimation.md §4.5). The rebuilt
     angles feed only the prior and the de-rotation: the blade's laser measurement rows
-    stay missing, so its flap and lag come from its accelerometers alone.
+    stay missing, so its flap and lag come from its accelerometers alone. Returns a
+    function of the blade number, so that one blade's rebuilt angles exist at a time.
     """
     N = ctx.cfg.n_blades
+    lost = ~np.column_stack([rows_finite(inputs[k]["ang"]) for k in range(1, N + 1)])  # (n, N)
+    if N < 4 or not lost.any():
+        return lambda k: inputs[k]["ang"]
     ang = np.stack([inputs[k]["ang"] for k in range(1, N + 1)], axis=1)  # (n, N, 3)
     psi_k = np.column_stack([inputs[k]["psi_k"] for k in range(1, N + 1)])
-    lost = ~np.isfinite(ang).all(axis=2)  # (n, N)
-    for k in range(1, N + 1):
-        inp = inputs[k]
-        rebuilt = np.zeros(lost.shape[0], dtype=bool)
-        a_prior = inp["ang"]
-        if lost[:, k - 1].any() and N >= 4:
+
+    def prior_angles(k: int) -> Array:
+        a_prior = inputs[k]["ang"]
+        rows = lost[:, k - 1]
+        if rows.any():
             a_prior = a_prior.copy()
-            rows = lost[:, k - 1]
             for i in range(3):
-                fit = mbc.rebuild_blade(ang[rows, :, i], psi_k[rows], k,
-                                        ctx.offsets.get((k, i), 0.0))
-                a_prior[rows, i] = fit
-            rebuilt = rows & np.isfinite(a_prior).all(axis=1)
-        inp["rebuilt"] = rebuilt
-        ctx.with_prior(inp, a_prior)
+                a_prior[rows, i] = mbc.rebuild_blade(ang[rows, :, i], psi_k[rows], k,
+                                                     ctx.offsets.get((k, i), 0.0))
+        return a_prior
+
+    return prior_angles
 
 
 @dataclass(frozen=True)
@@ -1152,20 +1164,26 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
         x = kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
         return x[lo:lo + m]
 
-    inputs = {k: ctx.blade_inputs(k, ch, t, rot, count=True, prior=False)
+    # every blade's laser angles first (a blade's lost angles are rebuilt from the
+    # others'); its readings and prior motion only while that blade is reduced
+    inputs = {k: ctx.blade_inputs(k, ch, t, rot, count=True, prior=False, raw=False)
               for k in range(1, N + 1)}
-    _rebuild_lost_angles(ctx, inputs)
+    prior_angles = _lost_angle_rebuilder(ctx, inputs)
     blades: dict[int, dict[str, Array]] = {}
     health_s: dict[int, dict[str, Array]] = {}
     figure: dict[int, tuple[Array, Array, Array | None]] | None = {} if is_mid else None
     laser_ok: dict[int, NDArray[np.bool_]] = {}
     for k in range(1, N + 1):
         inp = inputs[k]
+        inp["raw"] = ctx.accelerometers(k, t)
+        ctx.with_prior(inp, prior_angles(k))
         out: dict[str, Array] = {}
         z = ctx.blocks(k, inp, h, ctx.pf_causal if causal_mode else ctx.pf_off)
         for axis, name in (("flap", "beta"), ("lag", "zeta")):
             x = run(k, axis, z[axis], smooth=not causal_mode)
-            out[name], out[f"{name}_dot"], out[f"{name}_ddot"] = x[:, 0], x[:, 1], x[:, 2]
+            # contiguous copies of the core: the chunk's state arrays are freed at once
+            out[name], out[f"{name}_dot"], out[f"{name}_ddot"] = (
+                np.ascontiguousarray(x[:, j]) for j in range(3))
             if opts.baseline:
                 zl = z[axis].copy()
                 zl[:, :2] = np.nan
@@ -1178,7 +1196,7 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
         laser_beta = inp["ang"][lo:lo + m, 0]
         laser_ok[k] = np.isfinite(laser_beta)
         # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample
-        las_ok = np.isfinite(inp["ang"][lo:lo + m]).all(axis=1)
+        las_ok = rows_finite(inp["ang"][lo:lo + m])
         out["laser_status"] = np.where(las_ok, HEALTH_OK, HEALTH_FAILED).astype(np.int8)
         n_acc = sum(np.isfinite(inp["raw"][c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
         out["accel_status"] = np.where(n_acc == len(CHANNELS), HEALTH_OK, np.where(
@@ -1193,6 +1211,7 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
                 zc = ctx.blocks(k, inp, h, ctx.pf_causal)["flap"]
                 figure[k] = (laser_beta, run(k, "flap", zc, smooth=False)[:, 0], out["beta"])
         blades[k] = out
+        del inp["raw"], inp["prior"], z  # this blade's inputs are done with
     psi = rot.psi_rad[lo:lo + m]
     psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
 

@@ -1,0 +1,98 @@
+"""Fast paths against their definitions: each shortcut gives exactly what the plain
+computation gives (the oracle is the plain computation, written out here or kept in the
+library as the unscreened function)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage, signal
+
+from rascal_reduce import faults, kalman
+from rascal_reduce.arrays import rows_all, rows_any, rows_finite
+
+
+@pytest.mark.parametrize("shape", [(0, 3), (7, 1), (1000, 3), (500, 4, 3), (50, 0)])
+def test_row_tests_equal_numpy_reductions(shape):
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=shape)
+    x[rng.random(shape) < 0.05] = np.nan
+    m = rng.random(shape) < 0.7
+    axes = tuple(range(1, len(shape)))
+    np.testing.assert_array_equal(rows_finite(x), np.isfinite(x).all(axis=axes))
+    np.testing.assert_array_equal(rows_all(m), m.all(axis=axes))
+    np.testing.assert_array_equal(rows_any(m), m.any(axis=axes))
+
+
+def _signal(rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """A blade-like channel (noise σ = 1 on a sinusoid) with stuck, frozen-noisy and
+    invalid stretches at random places, some at the record's ends."""
+    n = int(rng.integers(20, 6000))
+    fs = float(rng.choice([200.0, 500.0, 1000.0]))
+    t = np.arange(n) / fs
+    x = rng.normal(size=n) + rng.uniform(0, 300) * np.sin(2 * np.pi * rng.uniform(0.5, 8) * t)
+    for _ in range(int(rng.integers(0, 4))):
+        a = int(rng.choice([0, n - 1, int(rng.integers(0, n))]))
+        b = min(n, a + int(rng.integers(1, 800)))
+        x[a:b] = x[a] + rng.normal(size=b - a) * rng.choice([0.0, 0.3, 1.0])
+    for _ in range(int(rng.integers(0, 3))):
+        a = int(rng.integers(0, n))
+        x[a:min(n, a + int(rng.integers(1, 300)))] = np.nan
+    return x, fs
+
+
+def test_screened_stuck_test_equals_the_sliding_test():
+    """faults.stuck screens by blocks and slides only near candidates; the answer is the
+    full sliding test's, sample for sample, ends and invalid stretches included."""
+    rng = np.random.default_rng(11)
+    found = 0
+    for _ in range(400):
+        x, fs = _signal(rng)
+        w = max(int(round(faults.STUCK_WINDOW_S * fs)), 5)
+        want = faults._stuck_exact(x, w, 1.0) if x.size >= w else np.zeros(x.size, bool)
+        got = faults.stuck(x, fs, 1.0)
+        np.testing.assert_array_equal(got, want)
+        found += int(want.any())
+    assert found > 100  # the cases do exercise stuck stretches
+
+
+def test_spike_peaks_equal_the_maximum_filter_definition():
+    """Only samples beyond the bound are compared with their 9 neighbours; the flags are
+    those of the whole-record maximum filter."""
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        n = int(rng.integers(20, 3000))
+        x = np.cumsum(rng.normal(size=n)) * 0.01 + rng.normal(size=n)
+        k = rng.integers(0, n, int(rng.integers(0, 6)))
+        x[k] += rng.choice([-1, 1], k.size) * rng.uniform(5, 60, k.size)
+        got = faults.spikes(x)
+        # the definition, written out
+        r = x - signal.savgol_filter(x, 9, 3, mode="interp")
+        rs = r[::4]
+        s = 1.4826 * np.median(np.abs(rs - np.median(rs)))
+        ar = np.abs(r)
+        want = (ar > faults.SPIKE_SIGMAS * s) & (ar >= ndimage.maximum_filter1d(ar, 9,
+                                                                              mode="nearest"))
+        np.testing.assert_array_equal(got, want)
+
+
+def test_lazy_filter_products_equal_their_definitions():
+    """x_pred, the innovation and the smoother's per-sample covariance are made on
+    demand; they are what the recursion defines."""
+    rng = np.random.default_rng(13)
+    F, Q = kalman.jerk_model(1e-3, 480.0)
+    H = np.array([[1.0, 0, 0], [0, 0, 1.0], [1.0, 0, 0]])
+    R = np.diag([2.5e-7, 1e-2, 4.9e-9])
+    z = rng.normal(size=(3000, 3)) * 1e-3
+    z[1000:1500, 2] = np.nan
+    x0 = np.array([0.01, 0.0, 0.0])
+    fr = kalman.run_filter(F, Q, H, R, z, x0)
+    x_pred = np.vstack([F @ x0, fr.x[:-1] @ F.T])
+    np.testing.assert_allclose(fr.x_pred, x_pred, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(fr.innovation, z - x_pred @ H.T, rtol=0, atol=1e-15)
+    sm = kalman.rts_smooth(F, Q, H, R, fr)
+    P = sm.P
+    assert P.shape == (3000, 3, 3)
+    for a, b, mask in fr.segments:
+        np.testing.assert_array_equal(P[a:b], np.broadcast_to(
+            kalman.gains(F, Q, H, R, mask).P_smooth, (b - a, 3, 3)))
