@@ -106,8 +106,22 @@ class AxisProjections:
         raise ValueError(f"axis must be 'flap' or 'lag', got {axis!r}")
 
 
-def axis_projections(m: BladeMotion, e_m: float, hub_force_S: ArrayLike) -> AxisProjections:
-    """Exact kinematics of one blade, shared by all its sensors (physics.md eqs. 2.1–2.7).
+@dataclass(frozen=True)
+class _Kinematics:
+    """Per-sample pieces of eq. 2.4 shared by every sensor axis: the blade's β and ζ
+    trig, the ρ-independent specific force ``f0`` and the per-unit-ρ one ``g`` (both in
+    the rotating frame R; hub force included in ``f0``)."""
+
+    cb: Array
+    sb: Array
+    cz: Array
+    sz: Array
+    f0: tuple[Array, Array, Array]
+    g: tuple[Array, Array, Array]
+
+
+def _kinematics(m: BladeMotion, e_m: float, hub_force_S: ArrayLike) -> _Kinematics:
+    """Exact kinematics of one blade (physics.md eqs. 2.1–2.5).
 
     With ``p = e x_R + ρ u``, ``ṗ = ρ u̇`` and ``p̈ = ρ ü`` (eqs. 2.2–2.3), the
     rotating-frame acceleration (eq. 2.4) splits into a part independent of ρ and a part
@@ -117,7 +131,6 @@ def axis_projections(m: BladeMotion, e_m: float, hub_force_S: ArrayLike) -> Axis
     """
     cb, sb = np.cos(m.beta), np.sin(m.beta)
     cz, sz = np.cos(m.zeta), np.sin(m.zeta)
-    ct, st = np.cos(m.theta), np.sin(m.theta)
     bd, zd, bdd, zdd = m.beta_dot, m.zeta_dot, m.beta_ddot, m.zeta_ddot
     W, Wd = m.omega, m.omega_dot
     # u = x_B and its time derivatives from the partials of eq. 2.1 (the z parts of u and
@@ -133,25 +146,46 @@ def axis_projections(m: BladeMotion, e_m: float, hub_force_S: ArrayLike) -> Axis
     W2 = W * W
     gx = accx - 2.0 * W * vy - Wd * uy - W2 * ux
     gy = accy + 2.0 * W * vx + Wd * ux - W2 * uy
-    gz = accz
     # ρ-independent part: the hinge's own centripetal and Euler acceleration, plus the hub
     h = np.asarray(hub_force_S, float)
     cp, sp = np.cos(m.psi_k), np.sin(m.psi_k)
     # h_R = Rz(psi_k)^T h_S                                                  (eq. 2.5)
     hx = cp * h[..., 0] + sp * h[..., 1]
     hy = -sp * h[..., 0] + cp * h[..., 1]
-    hz = h[..., 2]
-    f0x = hx - W2 * e_m
-    f0y = hy + Wd * e_m
-    # axes: z_B and −y_B, columns of R_B (eq. 2.7)
-    nFx, nFy, nFz = -st * sz - ct * cz * sb, -st * cz + ct * sz * sb, ct * cb
-    nLx, nLy, nLz = -(ct * sz - st * cz * sb), -(ct * cz + st * sz * sb), -st * cb
-    return AxisProjections(
-        flap0=nFx * f0x + nFy * f0y + nFz * hz,
-        flap1=nFx * gx + nFy * gy + nFz * gz,
-        lag0=nLx * f0x + nLy * f0y + nLz * hz,
-        lag1=nLx * gx + nLy * gy + nLz * gz,
-    )
+    f0 = (hx - W2 * e_m, hy + Wd * e_m, np.broadcast_to(h[..., 2], np.shape(cp)))
+    return _Kinematics(cb, sb, cz, sz, f0, (gx, gy, accz))
+
+
+def _project(n: tuple[Any, Any, Any], k: _Kinematics) -> tuple[Array, Array]:
+    """``(n·f0, n·g)``: the affine coefficients of a reading on the axis ``n``."""
+    return (n[0] * k.f0[0] + n[1] * k.f0[1] + n[2] * k.f0[2],
+            n[0] * k.g[0] + n[1] * k.g[1] + n[2] * k.g[2])
+
+
+def axis_projections(m: BladeMotion, e_m: float, hub_force_S: ArrayLike) -> AxisProjections:
+    """Exact kinematics of one blade, shared by all its sensors (physics.md eqs. 2.1–2.7),
+    projected on the sensor axes: z_B and −y_B, columns of R_B (eq. 2.7)."""
+    k = _kinematics(m, e_m, hub_force_S)
+    ct, st = np.cos(m.theta), np.sin(m.theta)
+    cb, sb, cz, sz = k.cb, k.sb, k.cz, k.sz
+    flap0, flap1 = _project((-st * sz - ct * cz * sb, -st * cz + ct * sz * sb, ct * cb), k)
+    lag0, lag1 = _project((-(ct * sz - st * cz * sb), -(ct * cz + st * sz * sb), -st * cb), k)
+    return AxisProjections(flap0, flap1, lag0, lag1)
+
+
+def derotated_projections(m: BladeMotion, e_m: float, hub_force_S: ArrayLike
+                          ) -> AxisProjections:
+    """The same kinematics on the de-rotated axes of est. 4.1 (physics.md eq. 2.10):
+    ``n_P = cos θ n_F − sin θ n_L = (−cos ζ sin β, sin ζ sin β, cos β)`` and
+    ``n_Q = sin θ n_F + cos θ n_L = (−sin ζ, −cos ζ, 0)``. Feathering drops out: θ
+    rotates the sensors about the feathering axis, and de-rotation undoes it. Returned
+    in the ``flap`` (P) and ``lag`` (Q) fields."""
+    k = _kinematics(m, e_m, hub_force_S)
+    cb, sb, cz, sz = k.cb, k.sb, k.cz, k.sz
+    p0, p1 = _project((-cz * sb, sz * sb, cb), k)
+    q0 = -sz * k.f0[0] - cz * k.f0[1]
+    q1 = -sz * k.g[0] - cz * k.g[1]
+    return AxisProjections(p0, p1, q0, q1)
 
 
 def specific_force_exact(

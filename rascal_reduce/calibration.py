@@ -67,16 +67,32 @@ def exponents(order: int) -> NDArray[np.int64]:
     return np.array(rows, dtype=np.int64)
 
 
+def monomials(zT: Array, exps: NDArray[np.int64]) -> Array:
+    """Monomials of standardised distances ``zT`` (3, n) for ``exps`` (m, 3): shape (m, n).
+
+    Each monomial of degree d ≥ 1 is one of degree d − 1 (earlier in ``exps``) times one
+    variable, so the m rows cost one product each, written contiguously.
+    """
+    out = np.empty((exps.shape[0], zT.shape[1]))
+    row = {}
+    for m, e in enumerate(map(tuple, exps.tolist())):
+        row[e] = m
+        nz = [j for j in range(3) if e[j]]
+        if not nz:
+            out[m] = 1.0
+            continue
+        j = nz[-1]
+        parent = tuple(v - (i == j) for i, v in enumerate(e))
+        if parent in row:
+            np.multiply(out[row[parent]], zT[j], out=out[m])
+        else:  # exponents not closed under lowering (not from exponents()): directly
+            out[m] = np.prod([zT[i] ** e[i] for i in range(3)], axis=0)
+    return out
+
+
 def design_matrix(z: Array, exps: NDArray[np.int64]) -> Array:
     """Monomials of standardised distances ``z`` (n, 3) for ``exps`` (m, 3): shape (n, m)."""
-    top = int(exps.max(initial=0))
-    powers = np.ones((top + 1,) + z.shape)
-    for p in range(1, top + 1):
-        powers[p] = powers[p - 1] * z
-    out = np.empty((z.shape[0], exps.shape[0]))
-    for m, (i, j, k) in enumerate(exps):
-        out[:, m] = powers[i, :, 0] * powers[j, :, 1] * powers[k, :, 2]
-    return out
+    return monomials(np.ascontiguousarray(np.asarray(z, float).T), exps).T
 
 
 @dataclass(frozen=True)
@@ -408,8 +424,8 @@ def evaluate(bc: BladeCalibration, d_m: Array, chunk: int = 1 << 16) -> Array:
         f = bc.angles[name]
         C[: f.exponents.shape[0], i] = f.coefficients
     for a in range(0, d_m.shape[0], chunk):
-        z = bc.standardise(d_m[a:a + chunk])
-        out[a:a + chunk] = design_matrix(z, exps) @ C
+        zT = np.ascontiguousarray(bc.standardise(d_m[a:a + chunk]).T)
+        out[a:a + chunk] = (C.T @ monomials(zT, exps)).T
     return out
 
 

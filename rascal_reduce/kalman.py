@@ -146,38 +146,51 @@ def _modal_recursion(M: Array, u: Array, x0: Array) -> Array:
     In modal coordinates ``y = V⁻¹ x`` each mode is a first-order IIR,
     ``y_k = λ y_{k−1} + w_k``, run by ``scipy.signal.lfilter``. A real mode is filtered in
     real arithmetic. A complex-conjugate pair is filtered once, because its two modes
-    contribute ``2 Re(v y)`` together.
+    contribute ``2 Re(v y)`` together. The projections in and out of modal coordinates
+    are real matrix products: ``W = u Pᵢₙᵀ`` with a row per real mode and two (the real
+    and imaginary parts of ``V⁻¹``'s row) per pair, and ``x = Y Pₒᵤₜ``.
     """
     lam, V = np.linalg.eig(M)
     if np.linalg.cond(V) > 1e8:  # near-defective: the modal form is ill-conditioned
         return _scan_recursion(M, u, x0)
     Vinv = np.linalg.inv(V)
     y0 = Vinv @ x0
-    cols = [np.zeros(u.shape[0]) for _ in range(u.shape[1])]
+    p_in: list[Array] = []
+    p_out: list[Array] = []
+    modes: list[tuple[int, bool]] = []  # (eigenvalue index, complex pair?)
     done = np.zeros(lam.size, dtype=bool)
     for j, lj in enumerate(lam):
         if done[j]:
             continue
-        wj = u @ Vinv[j]
+        done[j] = True
         if abs(lj.imag) < 1e-14 * max(1.0, abs(lj)):
-            yj = signal.lfilter([1.0], [1.0, -lj.real], wj.real,
-                                zi=np.array([lj.real * y0[j].real]))[0]
-            for c in range(len(cols)):
-                cols[c] += V[c, j].real * yj
-            done[j] = True
+            p_in.append(Vinv[j].real)
+            p_out.append(V[:, j].real)
+            modes.append((j, False))
         else:
-            # y_k = λ y_{k−1} + w_k, complex; its conjugate mode adds the conjugate
-            yj = signal.lfilter([1.0], [1.0, -lj], wj, zi=np.array([lj * y0[j]]))[0]
-            yr, yi = yj.real, yj.imag
-            for c in range(len(cols)):
-                cols[c] += (2.0 * V[c, j].real) * yr - (2.0 * V[c, j].imag) * yi
-            done[j] = True
             pair = np.flatnonzero(~done & np.isclose(lam, np.conj(lj)))
             if pair.size == 0:  # pragma: no cover - eig returns conjugate pairs for real M
                 raise RuntimeError("complex eigenvalue without its conjugate")
             done[pair[0]] = True
-    x = np.column_stack(cols)
-    return x
+            # y = y_r + i y_i adds 2 Re(v y) = 2 v_r y_r − 2 v_i y_i
+            p_in += [Vinv[j].real, Vinv[j].imag]
+            p_out += [2.0 * V[:, j].real, -2.0 * V[:, j].imag]
+            modes.append((j, True))
+    W = u @ np.array(p_in).T
+    Y = np.empty_like(W)
+    c = 0
+    for j, pair_ in modes:
+        lj = lam[j]
+        if pair_:
+            yj = signal.lfilter([1.0], [1.0, -lj], W[:, c] + 1j * W[:, c + 1],
+                                zi=np.array([lj * y0[j]]))[0]
+            Y[:, c], Y[:, c + 1] = yj.real, yj.imag
+            c += 2
+        else:
+            Y[:, c] = signal.lfilter([1.0], [1.0, -lj.real], W[:, c],
+                                     zi=np.array([lj.real * y0[j].real]))[0]
+            c += 1
+    return Y @ np.array(p_out)
 
 
 def _scan_recursion(M: Array, u: Array, x0: Array) -> Array:

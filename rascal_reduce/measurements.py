@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .accel_model import BladeMotion, axis_projections
+from .accel_model import BladeMotion, axis_projections, derotated_projections
 from .config import AccelerometerConfig
 from .errors import InputError
 from .prefilter import Prefilter
@@ -124,8 +124,14 @@ def _pair_transform(r1: float, r2: float, e: float, omega2: float, kind: str) ->
 
 
 def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig, e_m: float,
-              hub_force_S: Array, pred: dict[str, Array] | None = None) -> Array:
+              hub_force_S: Array) -> Array:
     """Steps 1–2: ``(P₁, P₂, Q₁, Q₂)`` before the prefilter, shape (n, 4) (est. 4.0–4.1).
+
+    The known input is subtracted in the de-rotated axes, where it is
+    ``u_P(r) = n_P·f(x̂) − P_L(x̂)`` and ``u_Q(r) = n_Q·f(x̂) − Q_L(x̂)``, with the θ-free
+    axes of :func:`~.accel_model.derotated_projections` and
+    ``P_L = rΩ²β + (r − e)β̈``, ``Q_L = eΩ²ζ + (r − e)ζ̈`` (est. 4.1). That equals
+    rotating ``y = a − u`` of step 1 by θ, term for term, in fewer operations.
 
     Parameters
     ----------
@@ -138,12 +144,19 @@ def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig,
         raise InputError(f"flap and lag accelerometers at different radii (r_f1 {geo.r_f1_m}, "
                          f"r_l1 {geo.r_l1_m}, r_f2 {geo.r_f2_m}, r_l2 {geo.r_l2_m} m) are not "
                          "supported yet (docs/estimation.md §4.4)")
-    u = known_input(prior, geo, e_m, hub_force_S, pred)
+    pq = derotated_projections(prior, e_m, hub_force_S)
     ct, st = np.cos(prior.theta), np.sin(prior.theta)
-    y = {ch: a[ch] - u[ch] for ch in CHANNELS}
-    # P = cos θ y_F − sin θ y_L ; Q = sin θ y_F + cos θ y_L                  (est. 4.1)
-    return np.column_stack([ct * y["f1"] - st * y["l1"], ct * y["f2"] - st * y["l2"],
-                            st * y["f1"] + ct * y["l1"], st * y["f2"] + ct * y["l2"]])
+    W2 = prior.omega**2
+    Pb, Qz = W2 * prior.beta, e_m * W2 * prior.zeta
+    out = np.empty((ct.size, 4))
+    for i, (f, lg, r) in enumerate((("f1", "l1", geo.r_f1_m), ("f2", "l2", geo.r_f2_m))):
+        rho = r - e_m
+        # P = cos θ a_F − sin θ a_L − u_P ; Q = sin θ a_F + cos θ a_L − u_Q      (est. 4.1)
+        out[:, i] = (ct * a[f] - st * a[lg]) - (pq.flap0 + rho * pq.flap1) \
+            + (r * Pb + rho * prior.beta_ddot)
+        out[:, 2 + i] = (st * a[f] + ct * a[lg]) - (pq.lag0 + rho * pq.lag1) \
+            + (Qz + rho * prior.zeta_ddot)
+    return out
 
 
 def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerConfig,

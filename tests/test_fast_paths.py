@@ -96,3 +96,31 @@ def test_lazy_filter_products_equal_their_definitions():
     for a, b, mask in fr.segments:
         np.testing.assert_array_equal(P[a:b], np.broadcast_to(
             kalman.gains(F, Q, H, R, mask).P_smooth, (b - a, 3, 3)))
+
+
+def test_derotation_in_theta_free_axes_equals_rotating_the_residual():
+    """measurements.derotated subtracts the known input in the de-rotated axes; the
+    definition (est. 4.0–4.1) rotates y = a − u by θ, with u = f_exact(x̂) − L(x̂)."""
+    from rascal_reduce.accel_model import BladeMotion
+    from rascal_reduce.config import load_config, shipped_config_path
+    from rascal_reduce.measurements import CHANNELS, derotated, known_input
+
+    cfg = load_config(shipped_config_path())
+    geo, e = cfg.accel_for(1), cfg.rotor.hinge_offset_m
+    rng = np.random.default_rng(14)
+    n = 5000
+    t = np.arange(n) * 1e-3
+    W = 27.0 + 0.3 * np.sin(0.7 * t)
+    m = BladeMotion(beta=0.06 + 0.03 * np.cos(W * t), beta_dot=-0.8 * np.sin(W * t),
+                    beta_ddot=-21.0 * np.cos(W * t), zeta=0.01 * np.sin(W * t),
+                    zeta_dot=0.27 * np.cos(W * t), zeta_ddot=-7.3 * np.sin(W * t),
+                    theta=0.17 + 0.1 * np.sin(W * t + 0.4), omega=W,
+                    omega_dot=0.21 * np.cos(0.7 * t), psi_k=W * t)
+    h = np.column_stack([rng.normal(0, 0.5, n), rng.normal(0, 0.5, n), 9.8 + rng.normal(0, 1, n)])
+    a = {c: rng.normal(0, 50, n) for c in CHANNELS}
+    u = known_input(m, geo, e, h)
+    y = {c: a[c] - u[c] for c in CHANNELS}
+    ct, st = np.cos(m.theta), np.sin(m.theta)
+    want = np.column_stack([ct * y["f1"] - st * y["l1"], ct * y["f2"] - st * y["l2"],
+                            st * y["f1"] + ct * y["l1"], st * y["f2"] + ct * y["l2"]])
+    np.testing.assert_allclose(derotated(a, m, geo, e, h), want, rtol=0, atol=1e-10)
