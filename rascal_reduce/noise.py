@@ -39,12 +39,26 @@ def white_noise_variance(x: Array, fs_hz: float, f_lo_hz: float, f_hi_hz: float)
     i = int(np.argmax(stops - starts))
     seg = x[starts[i]:stops[i]][: 1 << 17]  # 2^17 samples give a stable floor
     nper = int(min(4096, 2 ** np.floor(np.log2(max(seg.size // 8, 256)))))
-    f, P = signal.welch(seg, fs=fs_hz, nperseg=nper, detrend="constant")
+    f, P = welch_psd(seg, fs_hz, nper)
     band = (f >= f_lo_hz) & (f <= min(f_hi_hz, 0.5 * fs_hz))
     if band.sum() < 3:
         return float("nan")
     # σ² = S fs / 2                                                           (est. 6.1)
     return float(np.mean(P[band]) * fs_hz / 2.0)
+
+
+def welch_psd(x: Array, fs_hz: float, nperseg: int) -> tuple[Array, Array]:
+    """One-sided PSD by Welch's method, as ``scipy.signal.welch(x, fs, nperseg=nperseg,
+    detrend="constant")``: periodic Hann window, half-overlapping segments, each less
+    its mean, density scaling, mean over segments. All segments in one FFT call.
+    """
+    step = nperseg // 2
+    segs = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step]
+    win = signal.get_window("hann", nperseg)
+    X = np.fft.rfft((segs - segs.mean(axis=1, keepdims=True)) * win, axis=1)
+    P = (X.real**2 + X.imag**2).mean(axis=0) / (fs_hz * float(np.sum(win**2)))
+    P[1:-1 if nperseg % 2 == 0 else None] *= 2.0  # one-sided: DC and Nyquist once
+    return np.fft.rfftfreq(nperseg, 1.0 / fs_hz), P
 
 
 def maximise_likelihood(loglik: Callable[[float], float], lo_log10: float, hi_log10: float,

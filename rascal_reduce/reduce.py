@@ -30,7 +30,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -84,6 +84,9 @@ MAX_BLIND_SAMPLES = 20
 OUT_COLUMNS = ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot", "zeta_ddot")
 #: rows of scale-factor evidence kept per sensor for the report (evenly spaced)
 EVIDENCE_SAMPLES = 4000
+#: the stretch of the middle chunk on which the causal filter runs too (figure 4 and the
+#: causal delay), s: about 26 rotor revolutions
+FIGURE_S = 6.0
 #: a chunk's margin, in prefilter settling times (the samples for its impulse response
 #: to decay to 1e-4; est. 8)
 MARGIN_SETTLES = 4
@@ -659,10 +662,12 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     mid = next(i for i, c in enumerate(chunks) if c.core.start <= n // 2 < c.core.stop)
     duration_s = n * dt_s
     q_win = opts.q_window_s or float(np.clip(0.05 * duration_s, 3.0, 30.0))
-    # the noise window: 10 % of the flight, 6 to 60 s, so its cost grows with the flight
-    nw = min(n, int(max(q_win, float(np.clip(0.1 * duration_s, 6.0, 60.0))) * fs_hz))
+    # the noise window: 10 % of the flight, 6 to 60 s, so its cost grows with the flight.
+    # It needs no margins: the likelihood window sits in its middle, at least q_win/2
+    # (1.5 s, two prefilter settling times) from either end
+    nw = min(n, int(max(2 * q_win, float(np.clip(0.1 * duration_s, 6.0, 60.0))) * fs_hz))
     a0 = (n - nw) // 2
-    noise_chunk = _Chunk(slice(a0, a0 + nw), slice(max(0, a0 - margin), min(n, a0 + nw + margin)))
+    noise_chunk = _Chunk(slice(a0, a0 + nw), slice(a0, a0 + nw))
     workers = resolve_workers(opts.workers)
     ctx.periods.update(periods)  # before the workers inherit the context
     # 0. sensor faults per channel, excluded from everything that follows; the lasers'
@@ -687,6 +692,8 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     tac = time.perf_counter()
     windows = _fit_blades(ctx, evidence, noise_chunk, q_win, workers)
     del evidence
+    # after the consistency test: the lasers it excludes are lost too
+    ctx.offsets, ctx.rebuild_sigma = _track_offsets(ctx)
     q, q_evals = _fit_process_noise(ctx, windows)
     del windows
     toc = time.perf_counter()
@@ -782,8 +789,8 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
     """Scale factors and biases (est. 3.1) from every chunk; noise levels (est. 6.1) from
     the inputs of a window at the middle of the flight, the same whatever the chunking.
 
-    Tasks: one per chunk (its scale-factor evidence), one per blade (its inputs on the
-    noise window and their noise floors), and the blades' track offsets.
+    Tasks: one per chunk (its scale-factor evidence) and one per blade (its inputs on the
+    noise window and their noise floors).
     """
     N = ctx.cfg.n_blades
     e = ctx.cfg.rotor.hinge_offset_m
@@ -812,36 +819,36 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
         inp = ctx.blade_inputs(k, noise_chunk, t_n, rot_n, count=False)
         raw_var = {c: noise.white_noise_variance(inp["raw"][c], ctx.fs_hz, 7 * ctx.rev_hz,
                                                  0.35 * ctx.fs_hz) for c in CHANNELS}
+        # the lasers' floors from their own record at their own rate: its longest valid
+        # stretch, so that lasers lost over the noise window still get theirs
         lv = {}
-        if inp["laser_ang"] is not None:
+        if k in ctx.lasers:
             las_fs = 1e9 / ctx.period(schemas.laser_topic(k))
-            for i, name in enumerate(("beta", "zeta", "theta")):
-                lv[name] = noise.white_noise_variance(inp["laser_ang"][:, i], las_fs,
+            for name in ("beta", "zeta", "theta"):
+                lv[name] = noise.white_noise_variance(getattr(ctx.lasers[k], name), las_fs,
                                                       6 * ctx.rev_hz, 0.45 * las_fs)
         return inp, raw_var, lv
 
     def task(i: int) -> Any:
         if i < len(chunks):
             return evidence(chunks[i])
-        return levels(i - len(chunks) + 1) if i < len(chunks) + N else _track_offsets(ctx)
+        return levels(i - len(chunks) + 1)
 
     ys: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
     fs: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
     raw_var: dict[int, dict[str, float]] = {}
     noise_inputs: dict[int, dict[str, Any]] = {}
     times: list[NDArray[np.int64]] = []
-    for i, res in enumerate(fork_map(task, len(chunks) + N + 1, workers)):
+    for i, res in enumerate(fork_map(task, len(chunks) + N, workers)):
         if i < len(chunks):
             times.append(res[0])
             for k, per in res[1].items():
                 for c, (y, f) in per.items():
                     ys[k][c].append(y)
                     fs[k][c].append(f)
-        elif i < len(chunks) + N:
+        else:
             k = i - len(chunks) + 1
             noise_inputs[k], raw_var[k], ctx.laser_var[k] = res
-        else:
-            ctx.offsets, ctx.rebuild_sigma = res
     return _Evidence(np.concatenate(times),
                      {k: {c: np.concatenate(ys[k][c]) for c in CHANNELS} for k in ys},
                      {k: {c: np.concatenate(fs[k][c]) for c in CHANNELS} for k in fs},
@@ -1034,8 +1041,10 @@ def _track_offsets(ctx: _Context, max_rows: int = 4_000
 
     def lost_somewhere(k: int) -> bool:
         lt = ctx.flight.topics[schemas.laser_topic(k)].t_ns
-        return bool(ctx.lasers[k].invalid.any() or lt[0] > ctx.t_ns[0] or lt[-1] < ctx.t_ns[-1]
-                    or (np.diff(lt) > MAX_GAP_PERIODS * ctx.period(schemas.laser_topic(k))).any())
+        gap = MAX_GAP_PERIODS * ctx.period(schemas.laser_topic(k))
+        # beyond its ends by more than half a gap, the alignment gives no angle
+        return bool(not np.isfinite(ctx.lasers[k].beta).all() or lt[0] > ctx.t_ns[0] + gap / 2
+                    or lt[-1] < ctx.t_ns[-1] - gap / 2 or (np.diff(lt) > gap).any())
 
     needs = [k for k in range(1, N + 1) if lost_somewhere(k)]
     if not needs:
@@ -1058,6 +1067,23 @@ def _track_offsets(ctx: _Context, max_rows: int = 4_000
             offsets[(k, i)] = float(np.mean(d))
             sigma[(k, i)] = float(np.std(d))
     return offsets, sigma
+
+
+def _figure_rows(m: int, dt_s: float) -> slice:
+    """The rows of figure 4 within a core of ``m`` rows: its middle ``FIGURE_S`` (all of
+    it if shorter)."""
+    w = min(m, int(FIGURE_S / dt_s))
+    return slice((m - w) // 2, (m - w) // 2 + w)
+
+
+def _rows_of(inp: dict[str, Any], rows: slice) -> dict[str, Any]:
+    """A blade's readings, prior motion and angles (of :meth:`_Context.blade_inputs`)
+    on ``rows`` only."""
+    prior = inp["prior"]
+    return {"raw": {c: v[rows] for c, v in inp["raw"].items()},
+            "prior": replace(prior, **{f.name: getattr(prior, f.name)[rows]
+                                       for f in fields(prior)}),
+            "ang": inp["ang"][rows]}
 
 
 def _lost_angle_rebuilder(ctx: _Context, inputs: dict[int, dict[str, Any]]
@@ -1098,7 +1124,8 @@ class _ChunkOut:
     result: ChunkResult
     counts: dict[int, dict[str, int]]
     health_s: dict[int, dict[str, Array]]  # blade -> system -> seconds per status code
-    #: the middle chunk's laser, causal and smoothed flap per blade (figure 4, the delay)
+    #: over the middle of the middle chunk (FIGURE_S): the laser, causal and smoothed flap
+    #: per blade (figure 4, the delay)
     figure: dict[int, tuple[Array, Array, Array | None]] | None
 
 
@@ -1136,9 +1163,11 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, workers: int,
                 d = delay_ms(laser_beta, causal_beta, ctx.dt_s)
                 delays[k - 1] = d
                 if k == opts.figure_blade or (fig4 is None and k == N):
-                    fig4 = Figure4(k, r.t_ns, laser_beta, causal_beta,
+                    fig4 = Figure4(k, r.t_ns[_figure_rows(m, ctx.dt_s)], laser_beta,
+                                   causal_beta,
                                    smooth_beta if smooth_beta is not None
-                                   else np.full(m, np.nan), d, ctx.track.omega_bar)
+                                   else np.full(laser_beta.size, np.nan), d,
+                                   ctx.track.omega_bar)
         sink(r)
     return fig4, delays, counts
 
@@ -1153,8 +1182,9 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
     m = ch.core.stop - ch.core.start
     lo = ch.lo
 
-    def run(k: int, axis: str, z: Array, smooth: bool) -> Array:
-        """Filter ``z`` from its first row; smooth if asked; the estimate over the core."""
+    def run(k: int, axis: str, z: Array, smooth: bool, keep: slice | None = None) -> Array:
+        """Filter ``z`` from its first row; smooth if asked; the estimate over the core
+        (or the rows ``keep``)."""
         F, Q = ctx.models[axis]
         R = ctx.R[k][axis]
         # too long without any measurement is a break: not estimable, and no bridge
@@ -1162,7 +1192,7 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
                                max_blind=MAX_BLIND_SAMPLES,
                                reinit=lambda zr: _initial_state(zr, ctx.dt_s))
         x = kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
-        return x[lo:lo + m]
+        return x[lo:lo + m] if keep is None else x[keep]
 
     # every blade's laser angles first (a blade's lost angles are rebuilt from the
     # others'); its readings and prior motion only while that blade is reduced
@@ -1172,6 +1202,7 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
     blades: dict[int, dict[str, Array]] = {}
     health_s: dict[int, dict[str, Array]] = {}
     figure: dict[int, tuple[Array, Array, Array | None]] | None = {} if is_mid else None
+    fw = _figure_rows(m, ctx.dt_s)
     laser_ok: dict[int, NDArray[np.bool_]] = {}
     for k in range(1, N + 1):
         inp = inputs[k]
@@ -1204,12 +1235,16 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
         health_s[k] = {system: np.bincount(out[f"{system}_status"], minlength=len(
             HEALTH_NAMES)) * ctx.dt_s for system in ("laser", "accel")}
         if figure is not None:
-            # the causal filter on this chunk, for figure 4 and the delay
+            # the causal filter on the middle of this chunk, for figure 4 and the delay:
+            # from the chunk's margin before it, which the filter needs to settle
+            # (the chunk's own lead-in of ``lo`` rows)
             if causal_mode:
-                figure[k] = (laser_beta, out["beta"], None)
+                figure[k] = (laser_beta[fw], out["beta"][fw], None)
             else:
-                zc = ctx.blocks(k, inp, h, ctx.pf_causal)["flap"]
-                figure[k] = (laser_beta, run(k, "flap", zc, smooth=False)[:, 0], out["beta"])
+                sub = slice(fw.start, lo + fw.stop)  # rows of the extended chunk
+                zc = ctx.blocks(k, _rows_of(inp, sub), h[sub], ctx.pf_causal)["flap"]
+                xc = run(k, "flap", zc, False, slice(lo, lo + fw.stop - fw.start))
+                figure[k] = (laser_beta[fw], xc[:, 0], out["beta"][fw])
         blades[k] = out
         del inp["raw"], inp["prior"], z  # this blade's inputs are done with
     psi = rot.psi_rad[lo:lo + m]

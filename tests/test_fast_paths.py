@@ -124,3 +124,14 @@ def test_derotation_in_theta_free_axes_equals_rotating_the_residual():
     want = np.column_stack([ct * y["f1"] - st * y["l1"], ct * y["f2"] - st * y["l2"],
                             st * y["f1"] + ct * y["l1"], st * y["f2"] + ct * y["l2"]])
     np.testing.assert_allclose(derotated(a, m, geo, e, h), want, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("n, nper", [(5000, 512), (131072, 4096), (4100, 4096), (3001, 256)])
+def test_welch_psd_equals_scipy_welch(n, nper):
+    from rascal_reduce.noise import welch_psd
+
+    x = np.random.default_rng(15).normal(size=n) + np.sin(np.arange(n) * 0.01) * 5.0
+    f, P = welch_psd(x, 1000.0, nper)
+    fr, Pr = signal.welch(x, fs=1000.0, nperseg=nper, detrend="constant")
+    np.testing.assert_allclose(f, fr, rtol=1e-15)
+    np.testing.assert_allclose(P, Pr, rtol=1e-10, atol=0)
