@@ -88,8 +88,10 @@ EVIDENCE_SAMPLES = 4000
 #: causal delay), s: about 26 rotor revolutions
 FIGURE_S = 6.0
 #: a chunk's margin, in prefilter settling times (the samples for its impulse response
-#: to decay to 1e-4; est. 8)
+#: to decay to 1e-4; est. 8): pass A's (its evidence sets every sample's scale factor),
+#: and pass B's
 MARGIN_SETTLES = 4
+MARGIN_SETTLES_B = 2
 
 
 @dataclass(frozen=True)
@@ -319,17 +321,31 @@ def _settling_rows(ctx: _Context) -> int:
     return min(int(np.ceil(np.log(SETTLE_TOLERANCE) / np.log(rho))), int(MAX_MARGIN_S * ctx.fs_hz))
 
 
-def _widened(ctx: _Context, ch: _Chunk, long_margin: int) -> _Chunk:
-    """``ch`` with a margin of ``long_margin`` rows at an edge where a sensor is lost
-    within the normal margin: the filter there settles at the rate of the remaining
-    measurements, more slowly than with every sensor (estimation.md §8)."""
+def _pass_b_chunks(ctx: _Context, chunks: list[_Chunk], margin: int
+                   ) -> tuple[list[_Chunk], int | None]:
+    """Pass B's chunks: the same cores with ``margin`` rows each side, and a margin of
+    :func:`_settling_rows` at an edge where a sensor is lost within the normal margin:
+    the filter there settles at the rate of the remaining measurements, more slowly than
+    with every sensor (estimation.md §8). Returns them and the long margin (``None``
+    when no edge needed it: it is computed only then)."""
     n = ctx.t_ns.size
-    lo, hi = ch.ext.start, ch.ext.stop
-    if lo > 0 and ctx.sensors_lost(lo, ch.core.start):
-        lo = max(0, min(lo, ch.core.start - long_margin))
-    if hi < n and ctx.sensors_lost(ch.core.stop, hi):
-        hi = min(n, max(hi, ch.core.stop + long_margin))
-    return _Chunk(ch.core, slice(lo, hi))
+    out, lost = [], []
+    for c in chunks:
+        lo, hi = max(0, c.core.start - margin), min(n, c.core.stop + margin)
+        out.append(_Chunk(c.core, slice(lo, hi)))
+        lost.append((lo > 0 and ctx.sensors_lost(lo, c.core.start),
+                     hi < n and ctx.sensors_lost(c.core.stop, hi)))
+    if not any(a or b for a, b in lost):
+        return out, None
+    long_margin = _settling_rows(ctx)
+    for i, (c, (lost_lo, lost_hi)) in enumerate(zip(out, lost, strict=True)):
+        lo, hi = c.ext.start, c.ext.stop
+        if lost_lo:
+            lo = max(0, min(lo, c.core.start - long_margin))
+        if lost_hi:
+            hi = min(n, max(hi, c.core.stop + long_margin))
+        out[i] = _Chunk(c.core, slice(lo, hi))
+    return out, long_margin
 
 
 def _chunks(n: int, length: int, margin: int) -> list[_Chunk]:
@@ -658,6 +674,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     ctx = _Context(flight, cfg, cal, opts, t_ns, dt_s, fs_hz, rev_hz, track, pf_off, pf_causal,
                    hub, faults, warnings_out)
     margin = max(int(opts.margin_s * fs_hz), MARGIN_SETTLES * pf_off.settle_samples)
+    margin_b = max(int(opts.margin_s * fs_hz), MARGIN_SETTLES_B * pf_off.settle_samples)
     chunks = _chunks(n, max(int(opts.chunk_s * fs_hz), 4 * margin), margin)
     mid = next(i for i, c in enumerate(chunks) if c.core.start <= n // 2 < c.core.stop)
     duration_s = n * dt_s
@@ -700,8 +717,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     ctx.models = {a: kalman.jerk_model(dt_s, 10.0 ** q[a]) for a in AXES}
     collected: list[ChunkResult] = []
     out = sink if sink is not None else collected.append
-    long_margin = _settling_rows(ctx)
-    chunks_b = [_widened(ctx, c, long_margin) for c in chunks]
+    chunks_b, long_margin = _pass_b_chunks(ctx, chunks, margin_b)
     fig4, delays, counts = _pass_b(ctx, chunks_b, mid, workers, out)
     log.debug("pass A %.2f s, fits %.2f s, pass B %.2f s (%d workers)", tac - tic,
               toc - tac, time.perf_counter() - toc, workers)
@@ -751,8 +767,10 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                    "group_delay_ms": pf_causal.group_delay_s * 1e3},
         "hub_force": schemas.HUB_FORCE_TOPIC if hub is not None
         else "ICD default (0, 0, 9.80665)",
-        "chunk_s": opts.chunk_s, "margin_s": margin * dt_s,
-        "margin_s_next_to_lost_sensors": max(margin, long_margin) * dt_s,
+        "chunk_s": opts.chunk_s, "margin_s": margin * dt_s, "margin_s_pass_b": margin_b * dt_s,
+        # null: no chunk edge had a lost sensor
+        "margin_s_next_to_lost_sensors": None if long_margin is None
+        else max(margin_b, long_margin) * dt_s,
     }
     return Reduction(n, int(t_ns[0]), int(t_ns[-1]), ctx.errs, sigma, counts, noise_doc,
                      faults, _input_facts(flight, t_ns, periods), fig4,
