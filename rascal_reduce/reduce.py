@@ -359,6 +359,33 @@ def _chunks(n: int, length: int, margin: int) -> list[_Chunk]:
     return out
 
 
+def _check_topic(flight: Flight, cfg: AircraftConfig, cal: Calibration, period_ns: float,
+                 topic: str, channels: tuple[str, ...]
+                 ) -> tuple[dict[tuple[str, str], faults_mod.ChannelHealth],
+                            dict[int, cal_mod.LaserAngles]]:
+    """The fault detectors on ``channels`` of a blade topic (faults.py) and, for a
+    laser topic (all three distances), the calibration applied to its whole record
+    without the faulted samples (cal. 1). Returns them, for :attr:`_Context.health` and
+    :attr:`_Context.lasers`."""
+    k = schemas.blade_of_topic(topic)
+    assert k is not None
+    td = flight.topics[topic]
+    laser = topic.endswith("/laser")
+    health = {}
+    for ch in channels:
+        kw: dict[str, Any] = ({"lo": cfg.lasers.laser_min_m, "hi": cfg.lasers.laser_max_m}
+                              if laser else {"range_abs": cfg.accel_for(k).range_m_s2})
+        health[(topic, ch)] = faults_mod.channel_health(
+            k, "laser" if laser else "accel", ch, td.t_ns, td.fields[ch], period_ns, **kw)
+    if not laser:
+        return health, {}
+    # a faulted distance invalidates the sample: the angles need all three
+    d = np.column_stack([np.where(health[(topic, f)].exclude, np.nan, td.fields[f])
+                         for f in ("d1", "d2", "d3")])
+    return health, {k: cal_mod.apply_calibration(
+        cal.blades[k], d, cfg.lasers.laser_min_m, cfg.lasers.laser_max_m)}
+
+
 # --------------------------------------------------------------------------- the context
 
 
@@ -395,33 +422,6 @@ class _Context:
     consistency: dict[int, dict[str, cons.WindowedTest]] = field(default_factory=dict)
     health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
 
-    def check_topic(self, topic: str, channels: tuple[str, ...]
-                    ) -> tuple[dict[tuple[str, str], faults_mod.ChannelHealth],
-                               dict[int, cal_mod.LaserAngles]]:
-        """The fault detectors on ``channels`` of a blade topic (faults.py) and, for a
-        laser topic (all three distances), the calibration applied to its whole record
-        without the faulted samples (cal. 1). Returns them, for :attr:`health` and
-        :attr:`lasers`."""
-        k = schemas.blade_of_topic(topic)
-        assert k is not None
-        td = self.flight.topics[topic]
-        laser = topic.endswith("/laser")
-        health = {}
-        for ch in channels:
-            kw: dict[str, Any] = ({"lo": self.cfg.lasers.laser_min_m,
-                                   "hi": self.cfg.lasers.laser_max_m} if laser
-                                  else {"range_abs": self.cfg.accel_for(k).range_m_s2})
-            health[(topic, ch)] = faults_mod.channel_health(
-                k, "laser" if laser else "accel", ch, td.t_ns, td.fields[ch],
-                self.period(topic), **kw)
-        if not laser:
-            return health, {}
-        # a faulted distance invalidates the sample: the angles need all three
-        d = np.column_stack([np.where(health[(topic, f)].exclude, np.nan, td.fields[f])
-                             for f in ("d1", "d2", "d3")])
-        return health, {k: cal_mod.apply_calibration(
-            self.cal.blades[k], d, self.cfg.lasers.laser_min_m, self.cfg.lasers.laser_max_m)}
-
     def sensors_lost(self, a: int, b: int) -> bool:
         """Whether any blade loses a laser sample, or an accelerometer channel a sample,
         between rows ``a`` and ``b`` of the time base (a fault, a gap, or no topic)."""
@@ -455,7 +455,7 @@ class _Context:
         return self.periods[topic]
 
     def laser_angles(self, k: int) -> cal_mod.LaserAngles:
-        """Blade k's calibrated laser record (from :meth:`check_topic`)."""
+        """Blade k's calibrated laser record (from :func:`_check_topic`)."""
         return self.lasers[k]
 
     def shared(self, ch: _Chunk, sub: slice = slice(None)
@@ -657,7 +657,32 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     dt_s = float(np.median(np.diff(t_ns))) * 1e-9
     fs_hz = 1.0 / dt_s
     az_gap_s = 10 * MAX_GAP_PERIODS * periods[schemas.AZIMUTH_TOPIC] * 1e-9
-    track = rotor_track(az.t_ns, az.fields["psi"], int(t_ns[0]), max_gap_s=max(0.05, az_gap_s))
+    workers = resolve_workers(opts.workers)
+    # 0. sensor faults per channel, excluded from everything that follows; the lasers'
+    # calibration (which needs its channels' faults) in the same task; and (2.) the
+    # rotor track. Tasks, the longest first: the rotor track, each laser topic whole
+    # (its three channels, then its calibration), each accelerometer channel
+    t_faults = time.perf_counter()
+    tasks: list[tuple[str, tuple[str, ...]]] = [
+        (t, ("d1", "d2", "d3")) for t in sorted(flight.topics)
+        if schemas.blade_of_topic(t) is not None and t.endswith("/laser")]
+    tasks += [(t, (c,)) for t in sorted(flight.topics) if schemas.blade_of_topic(t) is not None
+              and not t.endswith("/laser") for c in CHANNELS]
+
+    def stage0(i: int) -> Any:
+        if i == 0:
+            return rotor_track(az.t_ns, az.fields["psi"], int(t_ns[0]),
+                               max_gap_s=max(0.05, az_gap_s))
+        topic, channels = tasks[i - 1]
+        return _check_topic(flight, cfg, cal, periods[topic], topic, channels)
+
+    health: dict[tuple[str, str], faults_mod.ChannelHealth] = {}
+    lasers: dict[int, cal_mod.LaserAngles] = {}
+    results = fork_map(stage0, len(tasks) + 1, workers)
+    track: RotorTrack = next(results)
+    for h_i, l_i in results:
+        health.update(h_i)
+        lasers.update(l_i)
     rev_hz = track.omega_bar / (2 * np.pi)
 
     # 4. prefilters ------------------------------------------------------------------------
@@ -673,6 +698,9 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     hub = flight.topics.get(schemas.HUB_FORCE_TOPIC)
     ctx = _Context(flight, cfg, cal, opts, t_ns, dt_s, fs_hz, rev_hz, track, pf_off, pf_causal,
                    hub, faults, warnings_out)
+    ctx.health.update(health)
+    ctx.lasers.update(lasers)
+    ctx.periods.update(periods)  # before the workers inherit the context
     margin = max(int(opts.margin_s * fs_hz), MARGIN_SETTLES * pf_off.settle_samples)
     margin_b = max(int(opts.margin_s * fs_hz), MARGIN_SETTLES_B * pf_off.settle_samples)
     chunks = _chunks(n, max(int(opts.chunk_s * fs_hz), 4 * margin), margin)
@@ -685,21 +713,6 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     nw = min(n, int(max(2 * q_win, float(np.clip(0.1 * duration_s, 6.0, 60.0))) * fs_hz))
     a0 = (n - nw) // 2
     noise_chunk = _Chunk(slice(a0, a0 + nw), slice(a0, a0 + nw))
-    workers = resolve_workers(opts.workers)
-    ctx.periods.update(periods)  # before the workers inherit the context
-    # 0. sensor faults per channel, excluded from everything that follows; the lasers'
-    # calibration (which needs its channels' faults) in the same task
-    t_faults = time.perf_counter()
-    # tasks: each laser topic whole (its three channels, then its calibration), then each
-    # accelerometer channel, the longest first
-    tasks: list[tuple[str, tuple[str, ...]]] = [
-        (t, ("d1", "d2", "d3")) for t in sorted(flight.topics)
-        if schemas.blade_of_topic(t) is not None and t.endswith("/laser")]
-    tasks += [(t, (c,)) for t in sorted(flight.topics) if schemas.blade_of_topic(t) is not None
-              and not t.endswith("/laser") for c in CHANNELS]
-    for health, lasers in fork_map(lambda i: ctx.check_topic(*tasks[i]), len(tasks), workers):
-        ctx.health.update(health)
-        ctx.lasers.update(lasers)
     log.debug("fault detection %.2f s", time.perf_counter() - t_faults)
     for h in ctx.health.values():
         faults.extend(f.to_dict() for f in h.faults)
