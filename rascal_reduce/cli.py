@@ -20,9 +20,12 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import atexit  # noqa: E402
 import logging  # noqa: E402
+import multiprocessing  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
+import threading  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import click  # noqa: E402
@@ -476,5 +479,23 @@ if __name__ == "__main__":  # pragma: no cover
 
 
 def console_main() -> None:
-    """``rascal-reduce`` console script."""
-    sys.exit(main())
+    """``rascal-reduce`` console script.
+
+    When :func:`main` succeeds, every output is on disk: written, flushed to storage and
+    renamed into place (outputs.py), and every worker process and thread has been joined.
+    What is left of the process is the interpreter's teardown of the imported modules
+    (numpy, scipy, pyarrow): 0.2–0.3 s of a 6-s run. So the exit handlers run (logging's
+    flush among them), the standard streams are flushed, and the process ends without the
+    teardown. Any other ending (an error, an interrupt, a thread or child still alive)
+    exits the usual way, which joins what is left in the proper order.
+    """
+    code = main()
+    if code != 0 or threading.active_count() > 1 or multiprocessing.active_children():
+        sys.exit(code)
+    try:
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BaseException:  # a closed pipe, an exit handler's failure: exit the usual way
+        sys.exit(code)
+    os._exit(code)

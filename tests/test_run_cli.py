@@ -564,3 +564,21 @@ def test_unreadable_flight_is_one_line(kind: str, tmp_path: Path,
     if kind != "magic-only":  # that one is a truncated file: its warning comes first
         assert lines == err
     assert not out.exists() and _siblings(out) == ["flight.mcap"]
+
+
+@pytest.mark.parametrize(("args", "code"), [(["--version"], 0), (["run", "/no/such.mcap"], 2)])
+def test_console_script_runs_exit_handlers_and_keeps_the_exit_code(args, code):
+    """console_main ends a successful run without the interpreter's teardown; the exit
+    handlers still run (logging's flush, a caller's own), and the exit code is kept."""
+    import subprocess
+    import sys
+
+    script = ("import atexit, sys\n"
+              "atexit.register(lambda: sys.stderr.write('EXIT-HANDLER-RAN\\n'))\n"
+              "from rascal_reduce.cli import console_main\n"
+              f"sys.argv = ['rascal-reduce', *{args!r}]\n"
+              "console_main()\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == code
+    assert "EXIT-HANDLER-RAN" in proc.stderr
