@@ -340,7 +340,7 @@ print(json.dumps(out))
 """
 
 
-def scaling(tmp: Path, minutes: tuple[int, ...] = SCALING_MINUTES, repeat: int = 2) -> dict:
+def scaling(tmp: Path, minutes: tuple[int, ...] = SCALING_MINUTES, repeat: int = 3) -> dict:
     """Seconds of ``reduce_flight`` per flight-minute (best of ``repeat``; read excluded).
 
     The flights are simulated first; a child process then reads each and times

@@ -20,6 +20,7 @@ physical units.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -156,6 +157,31 @@ def _stuck_exact(x: Array, w: int, sigma: float) -> Mask:
         & np.isfinite(x)
 
 
+@lru_cache(maxsize=8)
+def _savgol(window: int, order: int) -> tuple[Array, Array, Array]:
+    """Savitzky–Golay smoothing coefficients, and the matrices that give the first and
+    last ``window // 2`` samples from a polynomial fitted to the first and last
+    ``window`` samples (``scipy.signal.savgol_filter``'s ``mode="interp"``)."""
+    half = window // 2
+    V = np.vander(np.arange(window, dtype=float), order + 1)
+    fit = np.linalg.pinv(V)  # polynomial coefficients from the window's samples
+    lo = np.vander(np.arange(half, dtype=float), order + 1) @ fit
+    hi = np.vander(np.arange(window - half, window, dtype=float), order + 1) @ fit
+    return signal.savgol_coeffs(window, order), lo, hi
+
+
+def local_cubic(x: Array, window: int = 9) -> Array:
+    """The local cubic of :func:`spikes`: ``scipy.signal.savgol_filter(x, window, 3,
+    mode="interp")``, with the coefficients and edge fits computed once per window
+    (``x`` 1-D, at least ``window`` samples)."""
+    c, lo, hi = _savgol(window, 3)
+    y = ndimage.convolve1d(x, c, mode="constant")
+    half = window // 2
+    y[:half] = lo @ x[:window]
+    y[-half:] = hi @ x[-window:]
+    return y
+
+
 def spikes(x: Array, sigma: float | None = None, breaks: NDArray[np.int64] | None = None
            ) -> Mask:
     """Isolated outliers: the residual from a local cubic (Savitzky–Golay, 9 samples),
@@ -177,7 +203,7 @@ def spikes(x: Array, sigma: float | None = None, breaks: NDArray[np.int64] | Non
     v = x[ok]
     if v.size < 9:
         return out
-    r = v - signal.savgol_filter(v, 9, 3, mode="interp")
+    r = v - local_cubic(v)
     rs = r[::4]  # the robust scale from a quarter of the residuals: plenty, and cheaper
     s = 1.4826 * float(np.median(np.abs(rs - np.median(rs))))
     if s <= 0:

@@ -135,3 +135,11 @@ def test_welch_psd_equals_scipy_welch(n, nper):
     fr, Pr = signal.welch(x, fs=1000.0, nperseg=nper, detrend="constant")
     np.testing.assert_allclose(f, fr, rtol=1e-15)
     np.testing.assert_allclose(P, Pr, rtol=1e-10, atol=0)
+
+
+@pytest.mark.parametrize("n", [9, 10, 57, 20_000])
+def test_local_cubic_equals_savgol_filter(n):
+    x = np.cumsum(np.random.default_rng(16).normal(size=n))
+    np.testing.assert_allclose(faults.local_cubic(x), signal.savgol_filter(x, 9, 3,
+                                                                           mode="interp"),
+                               rtol=0, atol=1e-10 * np.abs(x).max())
