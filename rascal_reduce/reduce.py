@@ -92,6 +92,8 @@ FIGURE_S = 6.0
 #: and pass B's
 MARGIN_SETTLES = 4
 MARGIN_SETTLES_B = 2
+#: pass A's chunks, in pass B's chunk lengths
+PASS_A_CHUNKS = 3
 
 
 @dataclass(frozen=True)
@@ -718,7 +720,10 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         faults.extend(f.to_dict() for f in h.faults)
     faults.sort(key=lambda f: (f["start_ns"], f["blade"], f["sensor"], f["channel"]))
     tic = time.perf_counter()
-    evidence = _pass_a(ctx, chunks, noise_chunk, workers)
+    # pass A holds its chunks at about 100 Hz: longer ones cost no memory, and fewer
+    # margins less time
+    chunks_a = _chunks(n, PASS_A_CHUNKS * max(int(opts.chunk_s * fs_hz), 4 * margin), margin)
+    evidence = _pass_a(ctx, chunks_a, noise_chunk, workers)
     tac = time.perf_counter()
     windows = _fit_blades(ctx, evidence, noise_chunk, q_win, workers)
     del evidence
