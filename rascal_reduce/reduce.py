@@ -15,11 +15,11 @@ stages and the documents that derive them:
 9. multi-blade coordinates        ``mbc.py``            estimation.md §7
 
 **Chunks** (estimation.md §8). The flight is processed in time chunks, each with margins
-either side: a 20-second core with two seconds each side. Pass A gathers the
-scale-factor evidence from every chunk. Pass B runs the filter forwards over each whole
-chunk from its first measurements, and the smoother backwards from the chunk's end. The
-prefilter transients, the filter's initial error and the smoother's start-up die out
-within the margins (all decay to below 1e-15 in 2 s). The chunks are therefore
+either side. Pass A gathers the scale-factor evidence from every 60-s chunk (4 prefilter
+settling lengths each side, about 3 s). Pass B runs the filter forwards over each whole
+20-s chunk (2 s each side) from its first measurements, and the smoother backwards from
+the chunk's end. The prefilter transients, the filter's initial error and the smoother's
+start-up die out within the margins. The chunks are therefore
 independent: they run in parallel processes (``workers.py``, estimation.md §8.1), the
 results match a whole-flight pass, and memory is bounded by the chunk, not by the flight.
 """
