@@ -69,23 +69,16 @@ def predicted_readings(m: BladeMotion, geo: AccelerometerConfig, e_m: float,
 
 def known_input(prior: BladeMotion, geo: AccelerometerConfig, e_m: float,
                 hub_force_S: Array, pred: dict[str, Array] | None = None) -> dict[str, Array]:
-    """``u = f_exact(x̂) − L(x̂)`` for each sensor (est. 4.0).
+    """``u = f_exact(x̂) − L(x̂)`` for each sensor (est. 4.0), as defined.
 
-    ``pred`` may pass :func:`predicted_readings` at the same prior, to avoid recomputing it.
+    :func:`derotated` subtracts it in the de-rotated axes without forming it (est. 4.1);
+    this is the definition it is tested against. ``pred`` may pass
+    :func:`predicted_readings` at the same prior, to avoid recomputing it.
     """
     if pred is None:
         pred = predicted_readings(prior, geo, e_m, hub_force_S)
-    # L(x̂) of eq. 2.11, with the θ and Ω² factors shared by the four sensors
-    ct, st = np.cos(prior.theta), np.sin(prior.theta)
-    W2 = prior.omega**2
-    Pb, Pa = W2 * prior.beta, prior.beta_ddot  # P(r) = r Pb + (r − e) Pa
-    Qz, Qa = e_m * W2 * prior.zeta, prior.zeta_ddot  # Q(r) = Qz + (r − e) Qa
-    out = {}
-    for ch, r in _radii(geo).items():
-        P = r * Pb + (r - e_m) * Pa
-        Q = Qz + (r - e_m) * Qa
-        out[ch] = pred[ch] - (ct * P + st * Q if ch[0] == "f" else ct * Q - st * P)
-    return out
+    return {ch: pred[ch] - linear_part(prior, r, e_m, "flap" if ch[0] == "f" else "lag")
+            for ch, r in _radii(geo).items()}
 
 
 @dataclass(frozen=True)
