@@ -484,7 +484,6 @@ class _Context:
         n = t.size
         psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
         counts = {"laser_samples": 0, "laser_invalid": 0, "laser_outside_envelope": 0}
-        laser_t = laser_ang = None
         win = self.laser_window(k, t)
         if win is not None:
             laser_t, laser_ang, w, per = win
@@ -502,8 +501,7 @@ class _Context:
                           "laser_outside_envelope": int((outside & inside).sum())}
         else:
             ang = np.full((n, 3), np.nan)
-        inp = {"ang": ang, "counts": counts, "psi_k": psi_k, "laser_t": laser_t,
-               "laser_ang": laser_ang, "rot": rot}
+        inp = {"ang": ang, "counts": counts, "psi_k": psi_k, "rot": rot}
         if raw:
             inp["raw"] = self.accelerometers(k, t)
         if prior:
