@@ -173,7 +173,9 @@ def _savgol(window: int, order: int) -> tuple[Array, Array, Array]:
 def local_cubic(x: Array, window: int = 9) -> Array:
     """The local cubic of :func:`spikes`: ``scipy.signal.savgol_filter(x, window, 3,
     mode="interp")``, with the coefficients and edge fits computed once per window
-    (``x`` 1-D, at least ``window`` samples)."""
+    (``x`` 1-D, at least ``window`` samples; ``window`` odd, at least 5)."""
+    if window < 5 or window % 2 == 0:
+        raise ValueError(f"local_cubic: window must be odd and at least 5, got {window}")
     c, lo, hi = _savgol(window, 3)
     y = ndimage.convolve1d(x, c, mode="constant")
     half = window // 2

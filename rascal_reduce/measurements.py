@@ -46,12 +46,18 @@ Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 CHANNELS = ("f1", "f2", "l1", "l2")
 
 
+def linear_pq(m: BladeMotion, r_m: float, e_m: float) -> tuple[Array, Array]:
+    """``(P_L, Q_L)`` at radius r (est. 4.1): ``P = rΩ²β + (r − e)β̈``,
+    ``Q = eΩ²ζ + (r − e)ζ̈``, the de-rotated linear part of eq. 2.11."""
+    W2 = m.omega**2
+    return (r_m * W2 * m.beta + (r_m - e_m) * m.beta_ddot,
+            e_m * W2 * m.zeta + (r_m - e_m) * m.zeta_ddot)
+
+
 def linear_part(m: BladeMotion, r_m: float, e_m: float, axis: str) -> Array:
     """``L(x)`` of eq. 2.11: the part of the reading linear in (β, β̈, ζ, ζ̈) at Ω, θ."""
     ct, st = np.cos(m.theta), np.sin(m.theta)
-    W2 = m.omega**2
-    P = r_m * W2 * m.beta + (r_m - e_m) * m.beta_ddot
-    Q = e_m * W2 * m.zeta + (r_m - e_m) * m.zeta_ddot
+    P, Q = linear_pq(m, r_m, e_m)
     return ct * P + st * Q if axis == "flap" else ct * Q - st * P
 
 
@@ -139,16 +145,13 @@ def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig,
                          "supported yet (docs/estimation.md §4.4)")
     pq = derotated_projections(prior, e_m, hub_force_S)
     ct, st = np.cos(prior.theta), np.sin(prior.theta)
-    W2 = prior.omega**2
-    Pb, Qz = W2 * prior.beta, e_m * W2 * prior.zeta
     out = np.empty((ct.size, 4))
     for i, (f, lg, r) in enumerate((("f1", "l1", geo.r_f1_m), ("f2", "l2", geo.r_f2_m))):
         rho = r - e_m
+        P_L, Q_L = linear_pq(prior, r, e_m)
         # P = cos θ a_F − sin θ a_L − u_P ; Q = sin θ a_F + cos θ a_L − u_Q      (est. 4.1)
-        out[:, i] = (ct * a[f] - st * a[lg]) - (pq.flap0 + rho * pq.flap1) \
-            + (r * Pb + rho * prior.beta_ddot)
-        out[:, 2 + i] = (st * a[f] + ct * a[lg]) - (pq.lag0 + rho * pq.lag1) \
-            + (Qz + rho * prior.zeta_ddot)
+        out[:, i] = (ct * a[f] - st * a[lg]) - (pq.flap0 + rho * pq.flap1) + P_L
+        out[:, 2 + i] = (st * a[f] + ct * a[lg]) - (pq.lag0 + rho * pq.lag1) + Q_L
     return out
 
 

@@ -143,3 +143,15 @@ def test_local_cubic_equals_savgol_filter(n):
     np.testing.assert_allclose(faults.local_cubic(x), signal.savgol_filter(x, 9, 3,
                                                                            mode="interp"),
                                rtol=0, atol=1e-10 * np.abs(x).max())
+
+
+def test_monomials_equal_direct_products_for_any_exponents():
+    """calibration.monomials builds each monomial from its parent one degree lower; for
+    exponent sets without parents it falls back to the product itself. Both give the
+    plain product of powers."""
+    from rascal_reduce.calibration import design_matrix, exponents
+
+    z = np.random.default_rng(17).normal(size=(500, 3))
+    for exps in (exponents(4), np.array([[0, 0, 0], [2, 1, 0], [0, 0, 3], [1, 1, 1]])):
+        want = np.column_stack([np.prod(z ** e, axis=1) for e in exps])
+        np.testing.assert_allclose(design_matrix(z, exps), want, rtol=1e-12, atol=1e-12)
