@@ -1,10 +1,21 @@
 """Time base and alignment (``docs/estimation.md`` §1).
 
-The estimator runs on one uniform time base at the accelerometer rate. Every other
-sensor is aligned at its own timestamps by linear interpolation, and **never across a
-gap**: a target time whose two bracketing source samples are further apart than
-``max_gap_ns`` (a few nominal periods) gets NaN. Invalid (NaN) source samples are
-dropped first, so that they form gaps.
+The estimator runs on one uniform time base at the accelerometer rate. Every sensor,
+the accelerometers included, is aligned at its own timestamps (``t0_ns + dt_ns``, ICD
+section 3) by local cubic interpolation, and **never across a gap**: a target time whose
+two bracketing source samples are further apart than ``max_gap_ns`` (a few nominal
+periods) gets NaN. Invalid (NaN) source samples are dropped first, so that they form
+gaps.
+
+The cubic is the Lagrange polynomial through the four samples around each target, at
+their true times (est. 1.1). It is exact for a cubic whatever the spacing, so sampling
+scatter costs nothing, and its error on a sinusoid of ω is about ``(ωh)⁴/40`` of its
+amplitude on average: 6e-5 at 1/rev and 1e-3 at 2/rev for a 100-Hz sensor, against
+``(ωh)²/8`` = 1 % and 4 % for linear interpolation. Where a target coincides with a
+sample, it returns that sample exactly.
+
+On a uniform grid, :func:`derivative` is the five-point central difference (est. 3.2),
+whose error on a sinusoid is ``(ωh)⁴/30``.
 """
 
 from __future__ import annotations
@@ -52,15 +63,33 @@ def uniform_time_base(t_ns_list: list[IntArray], t_lo_ns: int | None = None,
     return t0 + np.round(np.arange(n) * dt).astype(np.int64)
 
 
+def _cubic_weights(ts: Array, s: NDArray[np.intp], td: Array) -> Array:
+    """Lagrange weights, shape (n, 4), of the samples ``s … s+3`` at the targets ``td``
+    (est. 1.1): ``w_j = Π_{m≠j} (t − t_m)/(t_j − t_m)``."""
+    x = np.stack([ts[s + j] for j in range(4)], axis=1)  # (n, 4)
+    dt = td[:, None] - x
+    w = np.ones_like(x)
+    for j in range(4):
+        for m in range(4):
+            if m != j:
+                w[:, j] *= dt[:, m] / (x[:, j] - x[:, m])
+    return w
+
+
 def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
                   max_gap_ns: float) -> Array:
-    """Linear interpolation of ``values`` (shape (m,) or (m, c)) onto ``t_dst_ns``.
+    """Local cubic interpolation of ``values`` (shape (m,) or (m, c)) onto ``t_dst_ns``,
+    at the samples' true times (est. 1.1).
 
     A row of ``values`` with any NaN is dropped first (a multi-column sample is valid
-    only as a whole). A target whose bracketing samples are more than ``max_gap_ns``
-    apart, or which lies beyond the ends by more than half of that, is NaN. Beyond an end
-    that is an invalid row, nothing is extrapolated: a window that begins or ends inside
-    a stretch of invalid samples gives the same targets as the whole record would.
+    only as a whole). The four samples of a target never straddle a gap: next to one, or
+    to an end, the stencil shifts into the target's own run of samples, and a run of
+    fewer than four samples is interpolated linearly. A target whose bracketing samples
+    are more than ``max_gap_ns`` apart, or which lies beyond the ends by more than half of
+    that, is NaN; up to that, beyond an end, the cubic is extrapolated by at most half a
+    sample interval and then held. Beyond an end that is an invalid row, nothing is
+    extrapolated: a window that begins or ends inside a stretch of invalid samples gives
+    the same targets as the whole record would.
     """
     v = np.asarray(values, float)
     one_d = v.ndim == 1
@@ -71,18 +100,48 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
     out = np.full((t_dst_ns.size, v.shape[1]), np.nan)
     if t.size < 2:
         return out[:, 0] if one_d else out
+    if not ok.all():
+        v = v[ok]
     # float seconds relative to the first sample keep ns resolution (ns since the epoch
     # do not fit a float64 exactly)
     t0 = int(t[0])
     ts = (t - t0).astype(float)
     td = (t_dst_ns - t0).astype(float)
-    for j in range(v.shape[1]):
-        out[:, j] = np.interp(td, ts, v[ok, j] if not ok.all() else v[:, j])
-    gaps = np.flatnonzero(np.diff(ts) > max_gap_ns)
+    m = ts.size
+    gap_after = np.diff(ts) > max_gap_ns  # a gap between samples i and i + 1
+    gaps = np.flatnonzero(gap_after)
+    # the run of samples of each source sample: its first and last index
+    run = np.r_[0, np.cumsum(gap_after)]
+    starts = np.r_[0, gaps + 1]
+    stops = np.r_[gaps, m - 1]
+    i = np.clip(np.searchsorted(ts, td, side="right") - 1, 0, m - 2)  # ts[i] <= t < ts[i+1]
+    # beyond an end, at most half an interval of extrapolation, then held
+    h_lo, h_hi = ts[1] - ts[0], ts[-1] - ts[-2]
+    te = np.clip(td, ts[0] - 0.5 * h_lo, ts[-1] + 0.5 * h_hi)
+    r = run[i]
+    lo, hi = starts[r], stops[r]
+    s = np.clip(i - 1, lo, hi - 3)
+    cubic = hi - lo >= 3
+    if cubic.all():
+        w = _cubic_weights(ts, s, te)
+        for j in range(v.shape[1]):
+            col = v[:, j]
+            out[:, j] = (w[:, 0] * col[s] + w[:, 1] * col[s + 1] + w[:, 2] * col[s + 2]
+                         + w[:, 3] * col[s + 3])
+    else:
+        for j in range(v.shape[1]):
+            out[:, j] = np.interp(te, ts, v[:, j])
+        if cubic.any():
+            c = np.flatnonzero(cubic)
+            w = _cubic_weights(ts, s[c], te[c])
+            for j in range(v.shape[1]):
+                col = v[:, j]
+                out[c, j] = (w[:, 0] * col[s[c]] + w[:, 1] * col[s[c] + 1]
+                             + w[:, 2] * col[s[c] + 2] + w[:, 3] * col[s[c] + 3])
     bad = td < -max_gap_ns / 2
     if gaps.size > 32:  # many gaps: one vectorised pass over the bracketing spans
-        i = np.clip(np.searchsorted(ts, td, side="right"), 1, ts.size - 1)
-        bad |= (ts[i] - ts[i - 1]) > max_gap_ns
+        k = np.clip(np.searchsorted(ts, td, side="right"), 1, ts.size - 1)
+        bad |= (ts[k] - ts[k - 1]) > max_gap_ns
     else:
         for g in gaps:  # each is a dropout, not a sample
             bad |= (td > ts[g]) & (td < ts[g + 1])
@@ -93,3 +152,19 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
         bad |= td > ts[-1]
     out[bad] = np.nan
     return out[:, 0] if one_d else out
+
+
+def derivative(x: Array, h_s: float) -> Array:
+    """d/dt along axis 0 of samples ``h_s`` apart (est. 3.2): the five-point central
+    difference inside, ``np.gradient``'s second-order one-sided differences at the two
+    samples of each end. NaN spreads two samples."""
+    x = np.asarray(x, float)
+    n = x.shape[0]
+    if n < 5:
+        return np.gradient(x, h_s, axis=0)
+    out = np.empty_like(x)
+    # d[i] = (x[i−2] − 8x[i−1] + 8x[i+1] − x[i+2]) / 12h                       (est. 3.2)
+    out[2:-2] = (x[:-4] - 8.0 * x[1:-3] + 8.0 * x[3:-1] - x[4:]) / (12.0 * h_s)
+    g = np.gradient(np.concatenate([x[:3], x[-3:]]), h_s, axis=0)
+    out[:2], out[-2:] = g[:2], g[-2:]
+    return out

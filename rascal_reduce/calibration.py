@@ -21,7 +21,7 @@ import logging
 import math
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import combinations_with_replacement
 from pathlib import Path
 from typing import Any
@@ -44,8 +44,9 @@ ORDERS = (2, 3, 4)
 CV_FOLDS = 5
 #: minimum points per polynomial term in every training fold
 POINTS_PER_TERM = 3
-#: margin of the calibrated envelope, as a fraction of the hangar span, each side
-ENVELOPE_MARGIN_FRACTION = 0.05
+#: the held-out ring of the extrapolation test, and so the extrapolation margin beyond the
+#: hangar grid, as a fraction of each angle's hangar span at each end (cal. 2)
+EXTRAPOLATION_RING = 0.10
 
 
 class CalibrationWarning(RascalWarning):
@@ -112,10 +113,15 @@ class AngleFit:
     angle_min_rad, angle_max_rad : float
         The angle range of the hangar points.
     margin_rad : float
-        Margin of the envelope beyond that range.
+        The extrapolation margin beyond that range (cal. 2): ``EXTRAPOLATION_RING`` of the
+        span.
     n_points : int
     cv_by_order : dict of int to float
         Cross-validated RMS of every order considered (for the record).
+    extrapolation_rms_rad : float
+        RMS error of this angle on the held-out ring of the extrapolation test (cal. 2):
+        the error of a sample extrapolated up to ``margin`` beyond the hangar grid. NaN
+        when not measured (a calibration of format 1): then nothing is extrapolated.
     """
 
     order: int
@@ -130,6 +136,7 @@ class AngleFit:
     margin_rad: float
     n_points: int
     cv_by_order: Mapping[int, float] = field(default_factory=dict)
+    extrapolation_rms_rad: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -147,6 +154,17 @@ class BladeCalibration:
     def standardise(self, d_m: Array) -> Array:
         """``z = (d − mean) / scale``, shape (n, 3)."""
         return (d_m - self.mean_m) / self.scale_m
+
+    def sigma_rad(self, name: str, excess: Array) -> Array:
+        """1-σ calibration error of ``name`` at an :attr:`LaserAngles.excess` (cal. 2):
+        the cross-validated RMS inside the grid; the extrapolation test's RMS within the
+        margin; beyond it, that RMS growing as ``excess^(order + 1)``, as a polynomial's
+        extrapolation error does (inf beyond the distance envelope, NaN where invalid)."""
+        f = self.angles[name]
+        x = np.asarray(excess, float)
+        with np.errstate(invalid="ignore", over="ignore"):
+            return np.where(x <= 0, f.cv_rms_rad,
+                            f.extrapolation_rms_rad * np.maximum(x, 1.0) ** (f.order + 1))
 
 
 @dataclass(frozen=True)
@@ -328,7 +346,7 @@ def _fit_angle(z: Array, y: Array, order: int | str, folds: Sequence[Array], bla
         max_residual_rad=float(np.max(np.abs(resid))),
         cv_rms_rad=float(cv[chosen][0]), condition_number=cond,
         angle_min_rad=float(y.min()), angle_max_rad=float(y.max()),
-        margin_rad=ENVELOPE_MARGIN_FRACTION * span, n_points=int(n),
+        margin_rad=EXTRAPOLATION_RING * span, n_points=int(n),
         cv_by_order={o: float(v[0]) for o, v in cv.items()})
 
 
@@ -359,9 +377,46 @@ def fit_blade(blade: int, angles_rad: Array, d_m: Array, order: int | str = "aut
     folds = _folds(n, CV_FOLDS, seed)
     fits = {name: _fit_angle(z, angles_rad[:, i], order, folds, blade, name)
             for i, name in enumerate(ANGLES)}
+    rms = extrapolation_test(z, angles_rad, {name: f.order for name, f in fits.items()}, blade)
+    fits = {name: replace(f, extrapolation_rms_rad=rms[name]) for name, f in fits.items()}
     d_min, d_max = d_m.min(axis=0), d_m.max(axis=0)
     return BladeCalibration(blade, mean, scale, d_min, d_max,
-                            ENVELOPE_MARGIN_FRACTION * (d_max - d_min), fits)
+                            EXTRAPOLATION_RING * (d_max - d_min), fits)
+
+
+def extrapolation_test(z: Array, angles_rad: Array, orders: Mapping[str, int], blade: int,
+                       ring: float = EXTRAPOLATION_RING) -> dict[str, float]:
+    """The calibration's extrapolation error, measured (cal. 2).
+
+    For each angle in turn, the hangar points in the outer ``ring`` of its span at either
+    end are held out; every equation is fitted, at its own order, to the inner points and
+    evaluated on the held-out ring, which lies up to ``ring`` of the span beyond the
+    inner points' range. The RMS error of each equation over the three rings is the
+    error of a flight sample extrapolated up to that far beyond the whole grid. It holds
+    the hangar points' own noise, so it is conservative. NaN (and a warning) when the
+    inner points are too few for an order.
+    """
+    sq: dict[str, list[Array]] = {name: [] for name in ANGLES}
+    lo, hi = angles_rad.min(axis=0), angles_rad.max(axis=0)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    for a in range(3):
+        u = (angles_rad[:, a] - lo[a]) / span[a]
+        out = (u < ring) | (u > 1.0 - ring)
+        if not out.any():
+            continue
+        for i, name in enumerate(ANGLES):
+            exps = exponents(orders[name])
+            if (~out).sum() < POINTS_PER_TERM * len(exps):
+                import warnings
+
+                warnings.warn(f"blade {blade}: too few hangar points inside the outer ring "
+                              f"to measure the {name} equation's extrapolation error; "
+                              "nothing will be extrapolated", CalibrationWarning, stacklevel=3)
+                return dict.fromkeys(ANGLES, math.nan)
+            coef = _lstsq(design_matrix(z[~out], exps), angles_rad[~out, i])
+            sq[name].append((design_matrix(z[out], exps) @ coef - angles_rad[out, i]) ** 2)
+    return {name: float(np.sqrt(np.mean(np.concatenate(v)))) if v else math.nan
+            for name, v in sq.items()}
 
 
 def fit_calibration(hangar: HangarData, order: int | str = "auto",
@@ -394,17 +449,25 @@ def fit_calibration(hangar: HangarData, order: int | str = "auto",
 
 @dataclass(frozen=True)
 class LaserAngles:
-    """Laser-derived angles of one blade, shape (n,) each; NaN where invalid.
+    """Laser-derived angles of one blade, shape (n,) each (cal. 1–2).
 
     Attributes
     ----------
     beta, zeta, theta : ndarray
-        rad.
+        rad, inside the hangar grid only; NaN elsewhere.
     invalid : ndarray of bool
         A distance was NaN or outside ``[laser_min_m, laser_max_m]`` (lost reflection).
     outside_envelope : ndarray of bool
-        A valid sample beyond the calibrated envelope (its margin included); not
-        extrapolated: its angles are NaN.
+        A valid sample beyond the extrapolation margin (cal. 2).
+    excess : ndarray
+        How far a valid sample lies beyond the hangar grid, in margins: the largest over
+        the three angles of its distance beyond the grid's range divided by that angle's
+        ``margin_rad`` (0 inside, up to 1 within the margin); inf beyond the distance
+        envelope, NaN where invalid.
+    extrapolated : ndarray, shape (n, 3)
+        β, ζ, θ of every valid sample, the grid's or not (NaN where invalid): beyond the
+        grid, the equations extrapolated, with the error :meth:`BladeCalibration.sigma_rad`
+        gives.
     """
 
     beta: Array
@@ -412,6 +475,14 @@ class LaserAngles:
     theta: Array
     invalid: NDArray[np.bool_]
     outside_envelope: NDArray[np.bool_]
+    excess: Array
+    extrapolated: Array
+
+    @property
+    def in_margin(self) -> NDArray[np.bool_]:
+        """Beyond the grid, within the extrapolation margin."""
+        with np.errstate(invalid="ignore"):
+            return (self.excess > 0) & (self.excess <= 1)
 
 
 def evaluate(bc: BladeCalibration, d_m: Array, chunk: int = 1 << 16) -> Array:
@@ -431,7 +502,8 @@ def evaluate(bc: BladeCalibration, d_m: Array, chunk: int = 1 << 16) -> Array:
 
 def apply_calibration(bc: BladeCalibration, d_m: Array, laser_min_m: float,
                       laser_max_m: float) -> LaserAngles:
-    """Turn flight distances into angles, vectorised (cal. 1), flagging what is not valid.
+    """Turn flight distances into angles, vectorised (cal. 1), flagging what is not valid
+    and how far beyond the hangar grid a sample lies (cal. 2).
 
     Parameters
     ----------
@@ -442,14 +514,22 @@ def apply_calibration(bc: BladeCalibration, d_m: Array, laser_min_m: float,
     d = np.asarray(d_m, float)
     invalid = ~rows_all(np.isfinite(d) & (d >= laser_min_m) & (d <= laser_max_m))
     ang = evaluate(bc, np.where(invalid[:, None], bc.mean_m, d))
-    lo, hi = bc.d_min_m - bc.d_margin_m, bc.d_max_m + bc.d_margin_m
-    outside = ~invalid & ~rows_all((d >= lo) & (d <= hi))
+    excess = np.zeros(d.shape[0])
     for i, name in enumerate(ANGLES):
         f = bc.angles[name]
-        outside |= ~invalid & ((ang[:, i] < f.angle_min_rad - f.margin_rad)
-                               | (ang[:, i] > f.angle_max_rad + f.margin_rad))
-    ang[invalid | outside] = np.nan
-    return LaserAngles(ang[:, 0], ang[:, 1], ang[:, 2], invalid, outside)
+        beyond = np.maximum(f.angle_min_rad - ang[:, i], ang[:, i] - f.angle_max_rad)
+        excess = np.maximum(excess, np.where(beyond > 0, beyond / max(f.margin_rad, 1e-12),
+                                             0.0))
+    lo, hi = bc.d_min_m - bc.d_margin_m, bc.d_max_m + bc.d_margin_m
+    excess[~rows_all((d >= lo) & (d <= hi))] = np.inf
+    if not all(np.isfinite(f.extrapolation_rms_rad) for f in bc.angles.values()):
+        excess[excess > 0] = np.inf  # the extrapolation error is not known: none is made
+    excess[invalid] = np.nan
+    ang[invalid] = np.nan
+    with np.errstate(invalid="ignore"):
+        outside = excess > 1
+        grid = np.where((excess == 0)[:, None], ang, np.nan)
+    return LaserAngles(grid[:, 0], grid[:, 1], grid[:, 2], invalid, outside, excess, ang)
 
 
 # --------------------------------------------------------------------------- checking
@@ -544,6 +624,7 @@ def to_toml(cal: Calibration) -> str:
                       f"angle_min_rad = {_fmt(f.angle_min_rad)}",
                       f"angle_max_rad = {_fmt(f.angle_max_rad)}",
                       f"margin_rad = {_fmt(f.margin_rad)}",
+                      f"extrapolation_rms_rad = {_fmt(f.extrapolation_rms_rad)}",
                       f"n_points = {f.n_points}"]
             if f.cv_by_order:
                 lines.append("cv_rms_by_order_rad = { " + ", ".join(
@@ -667,6 +748,12 @@ def parse_calibration(doc: Mapping[str, Any], *, source: str = "<memory>", sha25
             margin = _num(at, "margin_rad", aw, src, finite=True)
             if margin < 0:
                 raise CalibrationError(f"{src}: '{aw}.margin_rad' = {margin} must be >= 0")
+            # absent in format-1 files: unknown, so nothing is extrapolated (cal. 2)
+            extrap = (_num(at, "extrapolation_rms_rad", aw, src)
+                      if "extrapolation_rms_rad" in at else math.nan)
+            if extrap < 0:
+                raise CalibrationError(f"{src}: '{aw}.extrapolation_rms_rad' = {extrap} must "
+                                       "be >= 0")
             angles[name] = AngleFit(
                 order=order, exponents=exps, coefficients=coef,
                 fit_rms_rad=_num(at, "fit_rms_rad", aw, src),
@@ -676,6 +763,7 @@ def parse_calibration(doc: Mapping[str, Any], *, source: str = "<memory>", sha25
                 angle_min_rad=lo, angle_max_rad=hi, margin_rad=margin,
                 n_points=_int(at, "n_points", aw, src),
                 cv_by_order=_cv_by_order(at, aw, src),
+                extrapolation_rms_rad=extrap,
             )
         scale = _vec(tab, "scale_m", 3, w, src)
         if np.any(scale <= 0):

@@ -146,7 +146,7 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
               type=click.Choice(["offline", "causal"]),
               help="offline: zero-phase prefilter, filter and smoother; causal: the paper's "
                    "causal prefilter and the forward filter only.")
-@click.option("--prefilter-order", type=click.IntRange(1, 12), default=None,
+@click.option("--prefilter-order", type=click.IntRange(1, 24), default=None,
               help="Butterworth order (default: 8 offline, 6 causal).")
 @click.option("--prefilter-cutoff-hz", type=click.FloatRange(0.5, None), default=None,
               help="Butterworth corner, Hz (default: 2.4/rev offline, 12 Hz causal).")

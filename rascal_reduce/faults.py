@@ -10,9 +10,10 @@ physical units.
   (:func:`absurd`: an accelerometer clips at its range, it cannot report more);
 * ``saturated`` (:func:`saturated`): ``|x| ≥ range``, less 1e-9 relative for rounding;
 * ``stuck`` (:func:`stuck`): the range of x over a sliding window below
-  ``STUCK_SIGMAS · σ``;
-* ``spike`` (:func:`spikes`): the residual from a local cubic above ``SPIKE_SIGMAS``
-  robust σ of that residual;
+  ``STUCK_FLOOR_FRACTION`` of the channel's own floor (its noise σ, or its quantum): the
+  reading does not change at all, whatever the blade does;
+* ``spike`` (:func:`spikes`): the residual of a sample from the cubic through its
+  neighbours, at their true times (:func:`cubic_residual`), above ``SPIKE_SIGMAS`` σ;
 * ``dropout`` (:func:`dropouts`): a sample interval above ``DROPOUT_FACTOR`` periods;
 * ``timing`` (:func:`timing`): non-increasing timestamps, in recorded order.
 """
@@ -20,20 +21,22 @@ physical units.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage, signal
+from scipy import ndimage
+
+from .noise import cubic_residual, noise_sigma
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 Mask = NDArray[np.bool_]
 
-#: a window whose range stays below this many noise σ is stuck. Noise alone spans about
-#: 5 σ over the window (so a stuck but noisy channel is caught); a healthy blade signal
-#: spans hundreds of σ
-STUCK_SIGMAS = 8.0
+#: a window whose range stays below this fraction of the channel's floor (noise σ or
+#: quantum) is stuck. White noise alone spans about 5 σ over the window, and the chance
+#: that it spans less than 0.5 σ is below 1e-60: a healthy channel is never stuck, however
+#: still the blade, and σ may be overestimated up to 10 times without a false alarm
+STUCK_FLOOR_FRACTION = 0.5
 #: sliding window of the stuck test, s
 STUCK_WINDOW_S = 0.25
 #: a residual from the local cubic beyond this many robust σ is a spike
@@ -63,20 +66,20 @@ class FaultInterval:
                 "start_ns": int(self.start_ns), "end_ns": int(self.end_ns), "kind": self.kind}
 
 
-def noise_sigma(x: Array) -> float:
-    """Robust white-noise σ of a smooth, oversampled signal, from its third differences.
-
-    For white noise of σ, ``Δ³x`` has variance ``20 σ²``; the smooth signal's share is
-    ``(ωh)³`` of its amplitude, negligible when oversampled. The median absolute deviation
-    makes it robust to spikes and steps. Stuck stretches (zero differences) are left out,
-    so that a long stuck stretch cannot lower the floor.
-    """
+def quantum(x: Array) -> float:
+    """The channel's resolution: the smallest step between successive distinct valid
+    readings (NaN with fewer than two distinct values)."""
     x = np.asarray(x, float)
-    d3 = np.diff(x[np.isfinite(x)], 3)[::3]  # every third: nearly independent, 3× cheaper
-    d3 = d3[d3 != 0.0]
-    if d3.size < 16:
-        return float("nan")
-    return float(1.4826 * np.median(np.abs(d3 - np.median(d3))) / np.sqrt(20.0))
+    d = np.abs(np.diff(x[np.isfinite(x)]))
+    d = d[d > 0]
+    return float(d.min()) if d.size else float("nan")
+
+
+def floor(sigma: float, q: float) -> float:
+    """A channel's floor, the smallest change it can show: its white-noise σ, or, for a
+    sensor whose noise is below its resolution, the RMS quantisation error ``q/√12``."""
+    vals = [v for v in (sigma, q / np.sqrt(12.0)) if np.isfinite(v) and v > 0]
+    return max(vals) if vals else 0.0
 
 
 def invalid(x: Array, lo: float | None = None, hi: float | None = None) -> Mask:
@@ -108,17 +111,21 @@ def _sliding_range(x: Array, w: int) -> Array:
     return hi - lo
 
 
-def stuck(x: Array, fs_hz: float, sigma: float, window_s: float = STUCK_WINDOW_S) -> Mask:
-    """Samples inside a window whose range stays below ``STUCK_SIGMAS · σ``.
+def stuck(x: Array, fs_hz: float, floor_: float, window_s: float = STUCK_WINDOW_S) -> Mask:
+    """Samples inside a window whose range stays below ``STUCK_FLOOR_FRACTION`` of the
+    channel's floor (:func:`floor`).
 
-    A healthy channel's window spans its noise and its signal. A stuck channel's window
-    spans nothing, or noise alone without a signal (about 5 σ for 100 samples).
+    A healthy channel's window spans at least its noise, about 5 σ, however still the
+    blade: a laser with 20 µm of noise is not stuck because the blade is still. A stuck
+    channel's window spans nothing. With a floor of 0 (a channel that never changes at
+    all), every window of identical readings is stuck.
     """
     x = np.asarray(x, float)
     w = max(int(round(window_s * fs_hz)), 5)
     out = np.zeros(x.size, dtype=bool)
-    if x.size < w or not np.isfinite(sigma) or sigma <= 0:
+    if x.size < w or not np.isfinite(floor_) or floor_ < 0:
         return out
+    bound = STUCK_FLOOR_FRACTION * floor_
     # Screening, exact: a flat window (range below the bound) holds a whole block of
     # ``L`` aligned samples with 2L − 1 ≤ w, whose range is no larger. Only the windows
     # near such a block, and near the record's ends (where a window holds fewer
@@ -129,7 +136,7 @@ def stuck(x: Array, fs_hz: float, sigma: float, window_s: float = STUCK_WINDOW_S
     with np.errstate(invalid="ignore"):
         rng = np.fmax.reduce(blk, axis=1) - np.fmin.reduce(blk, axis=1)
     # an all-invalid block has a NaN range: a candidate, as the full test would see it
-    cand = np.flatnonzero(~(rng >= STUCK_SIGMAS * sigma))
+    cand = np.flatnonzero(~(rng > bound))
     need = np.zeros(x.size + 1, dtype=np.int64)
     for a, b in ((0, 3 * w), (x.size - 3 * w, x.size)):
         need[max(a, 0)] += 1
@@ -143,90 +150,58 @@ def stuck(x: Array, fs_hz: float, sigma: float, window_s: float = STUCK_WINDOW_S
     edges = np.flatnonzero(np.diff(np.r_[False, on, False].astype(np.int8)))
     for a, b in zip(edges[::2], edges[1::2], strict=True):
         lo, hi = max(a - 2 * w, 0), min(b + 2 * w, x.size)
-        out[a:b] = _stuck_exact(x[lo:hi], w, sigma)[a - lo:b - lo]
+        out[a:b] = _stuck_exact(x[lo:hi], w, bound)[a - lo:b - lo]
     return out
 
 
-def _stuck_exact(x: Array, w: int, sigma: float) -> Mask:
-    """:func:`stuck` on the whole of ``x``, without screening."""
+def _stuck_exact(x: Array, w: int, bound: float) -> Mask:
+    """:func:`stuck` on the whole of ``x``, without screening: windows whose range is at
+    most ``bound``."""
     # only windows that are mostly valid samples can tell stuck from healthy
     finite = ndimage.uniform_filter1d(np.isfinite(x).astype(float), w, mode="nearest")
-    flat = (_sliding_range(x, w) < STUCK_SIGMAS * sigma) & (finite >= 0.8)
+    flat = (_sliding_range(x, w) <= bound) & (finite >= 0.8)
     # every sample of a flat window is stuck: spread each flat centre over its window
     return ndimage.maximum_filter1d(flat.astype(np.uint8), w, mode="nearest").astype(bool) \
         & np.isfinite(x)
 
 
-@lru_cache(maxsize=8)
-def _savgol(window: int, order: int) -> tuple[Array, Array, Array]:
-    """Savitzky–Golay smoothing coefficients, and the matrices that give the first and
-    last ``window // 2`` samples from a polynomial fitted to the first and last
-    ``window`` samples (``scipy.signal.savgol_filter``'s ``mode="interp"``)."""
-    half = window // 2
-    V = np.vander(np.arange(window, dtype=float), order + 1)
-    fit = np.linalg.pinv(V)  # polynomial coefficients from the window's samples
-    lo = np.vander(np.arange(half, dtype=float), order + 1) @ fit
-    hi = np.vander(np.arange(window - half, window, dtype=float), order + 1) @ fit
-    return signal.savgol_coeffs(window, order), lo, hi
+def spikes(x: Array, t_ns: NDArray[np.int64] | None = None,
+           breaks: NDArray[np.int64] | None = None) -> Mask:
+    """Isolated outliers: the residual of a sample from the cubic through its two
+    neighbours each side (:func:`cubic_residual`, at the true times), beyond
+    ``SPIKE_SIGMAS`` robust σ of that residual, at its local peak.
 
-
-def local_cubic(x: Array, window: int = 9) -> Array:
-    """The local cubic of :func:`spikes`: ``scipy.signal.savgol_filter(x, window, 3,
-    mode="interp")``, with the coefficients and edge fits computed once per window
-    (``x`` 1-D, at least ``window`` samples; ``window`` odd, at least 5)."""
-    if window < 5 or window % 2 == 0:
-        raise ValueError(f"local_cubic: window must be odd and at least 5, got {window}")
-    c, lo, hi = _savgol(window, 3)
-    y = ndimage.convolve1d(x, c, mode="constant")
-    half = window // 2
-    y[:half] = lo @ x[:window]
-    y[-half:] = hi @ x[-window:]
-    return y
-
-
-def spikes(x: Array, sigma: float | None = None, breaks: NDArray[np.int64] | None = None
-           ) -> Mask:
-    """Isolated outliers: the residual from a local cubic (Savitzky–Golay, 9 samples),
-    beyond ``SPIKE_SIGMAS`` robust σ of that residual.
-
-    A local cubic follows the blade's 1/rev and 2/rev motion, so the residual is the
-    noise plus any spike. A running median would leave the curvature at every peak, which
-    is many noise σ on a fast laser channel.
+    The cubic follows the blade's 1/rev and 2/rev motion, so the residual is the noise
+    plus any spike. Only samples with four valid neighbours each side within their run are
+    judged (``CubicResidual.inner``): at the start or end of a record, or next to a gap or
+    a NaN, a one-sided fit cannot tell a spike from a step across the gap or a recorder's
+    start-up transient, and such an edge sample also spreads into its neighbours'
+    residuals, up to two samples in.
 
     ``breaks`` are sample indices i with a gap in time between samples i and i+1 (a
-    dropout); the samples next to a break or to a NaN are not judged.
+    dropout).
     """
     x = np.asarray(x, float)
-    ok = np.isfinite(x)
     out = np.zeros(x.size, dtype=bool)
-    if ok.sum() < 16:
+    if np.isfinite(x).sum() < 16:
         return out
-    pos = np.flatnonzero(ok)
-    v = x[ok]
-    if v.size < 9:
+    if t_ns is None:
+        t_ns = np.arange(x.size, dtype=np.int64)
+    c = cubic_residual(t_ns, x, breaks)
+    q = c.normalised
+    ok = np.isfinite(q)
+    qs = q[ok][::4]  # the robust scale from a quarter of the residuals: plenty, and cheaper
+    if qs.size < 4:
         return out
-    r = v - local_cubic(v)
-    rs = r[::4]  # the robust scale from a quarter of the residuals: plenty, and cheaper
-    s = 1.4826 * float(np.median(np.abs(rs - np.median(rs))))
+    s = 1.4826 * float(np.median(np.abs(qs - np.median(qs))))
     if s <= 0:
         return out
-    ar = np.abs(r)
-    # the local cubic spreads a spike's residual over its neighbours: keep the peak only
-    # (the peak of the 9 samples around it, tested only where the bound is exceeded)
-    big = np.flatnonzero(ar > SPIKE_SIGMAS * s)
-    near9 = np.clip(big[:, None] + np.arange(-4, 5)[None, :], 0, ar.size - 1)
-    flag = np.zeros(ar.size, dtype=bool)
-    flag[big[ar[big] >= ar[near9].max(axis=1, initial=0.0)]] = True
-    # the median runs over the valid samples only: next to a gap it straddles the gap,
-    # and a step across the gap is not a spike
-    jumps = np.flatnonzero(np.diff(pos) > 1)
-    if breaks is not None and breaks.size:
-        jumps = np.union1d(jumps, np.searchsorted(pos, breaks))
-    if jumps.size:
-        near = np.zeros(v.size, dtype=bool)
-        near[np.clip((jumps[:, None] + np.arange(-3, 5)[None, :]).ravel(), 0, v.size - 1)] = True
-        flag &= ~near
-    out[pos] = flag
+    aq = np.where(ok, np.abs(q), 0.0)
+    # a spike's residual spreads to its neighbours (2/3 of it on a uniform grid): keep the
+    # peak only (of the 9 samples around it, tested only where the bound is exceeded)
+    big = np.flatnonzero(c.inner & (aq > SPIKE_SIGMAS * s))
+    near9 = np.clip(big[:, None] + np.arange(-4, 5)[None, :], 0, aq.size - 1)
+    out[big[aq[big] >= aq[near9].max(axis=1, initial=0.0)]] = True
     return out
 
 
@@ -298,10 +273,10 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
     sat = saturated(x, range_abs) if range_abs is not None else np.zeros(x.size, bool)
     sat &= ~inv
     clean = np.where(inv | sat, np.nan, x)
-    sigma = noise_sigma(clean)
-    stk = stuck(clean, fs, sigma) & ~inv & ~sat
+    sigma = noise_sigma(clean, t_ns)
+    stk = stuck(clean, fs, floor(sigma, quantum(clean))) & ~inv & ~sat
     breaks = np.flatnonzero(np.diff(t_ns) > DROPOUT_FACTOR * period_ns)
-    spk = spikes(np.where(stk, np.nan, clean), sigma, breaks) & ~inv & ~sat & ~stk
+    spk = spikes(np.where(stk, np.nan, clean), t_ns, breaks) & ~inv & ~sat & ~stk
     # a spike next to a saturated span is the burst's shoulder: saturated too
     if sat.any() and spk.any():
         near = ndimage.maximum_filter1d(sat.astype(np.uint8), int(fs * 0.5) + 1) > 0

@@ -146,7 +146,8 @@ def blades_from_tpp(coef: Array, psi_k: Array) -> Array:
     return np.einsum("nkp,np->nk", A, c)
 
 
-def rebuild_blade(values: Array, psi_k: Array, k: int, offset: float = 0.0) -> Array:
+def rebuild_blade(values: Array, psi_k: Array, k: int, offset: float = 0.0,
+                  weights: Array | None = None) -> Array:
     """Blade k's angle from the *other* blades' multi-blade fit (issue "Redundancy").
 
     ``·_k = ·_0 + ·_1c cos ψ_k + ·_1s sin ψ_k + offset``, with (·_0, ·_1c, ·_1s) fitted
@@ -159,9 +160,11 @@ def rebuild_blade(values: Array, psi_k: Array, k: int, offset: float = 0.0) -> A
     values, psi_k : ndarray, shape (n, N)
     k : int
         Blade number, 1-based.
+    weights : ndarray, shape (n, N), optional
+        Inverse variances of ``values`` (default: equal).
     """
     others = values.copy()
     others[:, k - 1] = np.nan
-    coef, _ = fit_coefficients(others, psi_k)
+    coef, _ = fit_coefficients(others, psi_k, weights=weights)
     c = psi_k[:, k - 1]
     return coef[:, 0] + coef[:, 1] * np.cos(c) + coef[:, 2] * np.sin(c) + offset

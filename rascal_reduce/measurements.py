@@ -2,29 +2,35 @@
 
 ``docs/estimation.md`` §4 gives the derivation. For the four accelerometers of a blade,
 the measurement equations (physics.md eqs. 2.8–2.11) are linear in the state, with
-coefficients that vary in time through Ω(t) and θ(t). Per sample we:
+coefficients that vary in time through Ω(t) and θ(t). Each sensor sits at its own
+station (ICD section 5: ``r_f1 < r_f2``, ``r_l1 < r_l2``, the flap and lag pairs anywhere
+along the feathering axis). Per sample we:
 
 1. subtract the **known input** ``u = f_exact(x̂) − L(x̂)``: everything the linear part
    ``L`` of eq. 2.11 does not hold, at a prior estimate x̂. That is gravity and hub force,
    Coriolis, the Euler term −rΩ̇, and the cubic terms of the exact kinematics
    (physics.md eqs. 2.1–2.7). What remains is ``L(x)``, exact to second order in x − x̂;
 
-2. de-rotate each flap/lag pair at one radius by θ (eq. 2.10 inverted). This is
-   orthogonal, so white sensor noise stays white::
+2. fit each axis's pair along the span. A rigid blade's specific force is affine in the
+   station ρ = r − e (physics.md eq. 2.14), so two sensors on an axis give that axis's
+   reading at every station, ``a(ρ) = a⁰ + ρ a¹`` (est. 4.1);
 
-       P(r) = cos θ · y_F(r) − sin θ · y_L(r) = rΩ²β + (r − e)β̈                 (est. 4.1)
-       Q(r) = sin θ · y_F(r) + cos θ · y_L(r) = eΩ²ζ + (r − e)ζ̈
+3. de-rotate the two axes by θ (eq. 2.10 inverted), coefficient by coefficient::
 
-3. prefilter P and Q (anti-spillover). Their rigid content lies below 2/rev, so the
-   prefilter's passband leaves the model intact;
+       P(ρ) = cos θ · y_F(ρ) − sin θ · y_L(ρ) = eΩ²β + ρ (Ω²β + β̈)              (est. 4.1)
+       Q(ρ) = sin θ · y_F(ρ) + cos θ · y_L(ρ) = eΩ²ζ + ρ ζ̈
 
-4. solve the two radii for the flap and lag states (observability, physics.md eq. 2.13)::
+4. prefilter ``(P⁰, P¹, Q⁰, Q¹)`` (anti-spillover). Their rigid content lies below
+   2/rev, so the prefilter's passband leaves the model intact;
 
-       β̈ = (r₁ X_F − P₁)/e,   β = (X_F − β̈)/Ω²,   X_F = (P₂ − P₁)/(r₂ − r₁)     (est. 4.2)
-       ζ̈ = X_L,   ζ = ((Q₁ − r₁X_L)/e + ζ̈)/Ω²,   X_L = (Q₂ − Q₁)/(r₂ − r₁)
+5. solve for the flap and lag states (observability, physics.md eq. 2.13)::
 
-The pseudo-measurements ``(β, β̈)`` and ``(ζ, ζ̈)`` then enter the time-invariant
-filter of :mod:`.kalman` with constant H, and with noise ``T R Tᵀ`` from the sensor noise.
+       β = P⁰/(eΩ²),   β̈ = P¹ − P⁰/e,   ζ = Q⁰/(eΩ²),   ζ̈ = Q¹                (est. 4.2)
+
+Sensors co-located in pairs (``r_f = r_l``) are the special case where steps 2 and 3 are
+a rotation of each pair; there is one code path. The pseudo-measurements ``(β, β̈)`` and
+``(ζ, ζ̈)`` then enter the time-invariant filter of :mod:`.kalman` with constant H, and
+with noise ``T G Σ Gᵀ Tᵀ`` from the sensor noise Σ (est. 4.3).
 """
 
 from __future__ import annotations
@@ -107,30 +113,33 @@ class PseudoMeasurements:
     R_lag: Array
 
 
-def _pair_transform(r1: float, r2: float, e: float, omega2: float, kind: str) -> Array:
-    """Matrix T with ``(α, α̈) = T (P₁, P₂)`` at one Ω² (est. 4.2)."""
-    d = r2 - r1
-    if kind == "flap":
-        # X = (P2 − P1)/d ; b̈ = (r1 X − P1)/e ; b = (X − b̈)/Ω²
-        X = np.array([-1.0, 1.0]) / d
-        bdd = (r1 * X - np.array([1.0, 0.0])) / e
-        b = (X - bdd) / omega2
-        return np.vstack([b, bdd])
-    X = np.array([-1.0, 1.0]) / d
-    zdd = X
-    z = ((np.array([1.0, 0.0]) - r1 * X) / e + zdd) / omega2
-    return np.vstack([z, zdd])
+def station_fit(r1_m: float, r2_m: float, e_m: float) -> Array:
+    """Matrix M with ``(a⁰, a¹) = M (a(ρ₁), a(ρ₂))``: the affine fit along the span of one
+    axis's two sensors at radii r₁ ≠ r₂ (physics.md eq. 2.14, est. 4.1). ``a⁰`` is the
+    reading the axis would have at the hinge (ρ = 0), ``a¹`` its change per metre."""
+    rho1, rho2 = r1_m - e_m, r2_m - e_m
+    d = rho2 - rho1
+    if not abs(d) > 1e-9:
+        raise InputError(f"two accelerometers on one axis at the same radius ({r1_m} m): "
+                         "their difference, which makes the angular acceleration and the "
+                         "angle separable, is zero (physics.md eq. 2.13)")
+    return np.array([[rho2, -rho1], [-1.0, 1.0]]) / d
+
+
+def _stations(geo: AccelerometerConfig, e_m: float) -> tuple[Array, Array]:
+    return (station_fit(geo.r_f1_m, geo.r_f2_m, e_m), station_fit(geo.r_l1_m, geo.r_l2_m, e_m))
 
 
 def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig, e_m: float,
               hub_force_S: Array) -> Array:
-    """Steps 1–2: ``(P₁, P₂, Q₁, Q₂)`` before the prefilter, shape (n, 4) (est. 4.0–4.1).
+    """Steps 1–3: ``(P⁰, P¹, Q⁰, Q¹)`` before the prefilter, shape (n, 4) (est. 4.0–4.1).
 
-    The known input is subtracted in the de-rotated axes, where it is
-    ``u_P(r) = n_P·f(x̂) − P_L(x̂)`` and ``u_Q(r) = n_Q·f(x̂) − Q_L(x̂)``, with the θ-free
-    axes of :func:`~.accel_model.derotated_projections` and
-    ``P_L = rΩ²β + (r − e)β̈``, ``Q_L = eΩ²ζ + (r − e)ζ̈`` (est. 4.1). That equals
-    rotating ``y = a − u`` of step 1 by θ, term for term, in fewer operations.
+    Each axis's pair is fitted along the span (:func:`station_fit`), then the two axes are
+    de-rotated by θ. The known input is subtracted in the de-rotated axes, where it is
+    ``u_P(ρ) = n_P·f(x̂) − P_L(x̂)`` and ``u_Q(ρ) = n_Q·f(x̂) − Q_L(x̂)``, both affine in ρ,
+    with the θ-free axes of :func:`~.accel_model.derotated_projections` and
+    ``P_L = eΩ²β + ρ(Ω²β + β̈)``, ``Q_L = eΩ²ζ + ρζ̈`` (est. 4.1). That equals fitting and
+    rotating ``y = a − u`` of step 1, term for term, in fewer operations.
 
     Parameters
     ----------
@@ -138,27 +147,34 @@ def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig,
         Corrected readings ``(reading − b)/k``, m/s²; NaN where invalid.
     prior : BladeMotion
         The prior estimate x̂, with θ, Ω, Ω̇ and ψ_k on the same time base.
+
+    Returns
+    -------
+    PQ : ndarray, shape (n, 4)
+        ``P⁰, P¹`` (m/s², m/s² per m) and ``Q⁰, Q¹``.
     """
-    if not (np.isclose(geo.r_f1_m, geo.r_l1_m) and np.isclose(geo.r_f2_m, geo.r_l2_m)):
-        raise InputError(f"flap and lag accelerometers at different radii (r_f1 {geo.r_f1_m}, "
-                         f"r_l1 {geo.r_l1_m}, r_f2 {geo.r_f2_m}, r_l2 {geo.r_l2_m} m) are not "
-                         "supported yet (docs/estimation.md §4.4)")
+    MF, ML = _stations(geo, e_m)
     pq = derotated_projections(prior, e_m, hub_force_S)
     ct, st = np.cos(prior.theta), np.sin(prior.theta)
+    W2 = prior.omega**2
+    # the de-rotated linear part at the prior, per coefficient               (est. 4.1)
+    PL = (e_m * W2 * prior.beta, W2 * prior.beta + prior.beta_ddot)
+    QL = (e_m * W2 * prior.zeta, prior.zeta_ddot)
+    known_P, known_Q = (pq.flap0, pq.flap1), (pq.lag0, pq.lag1)
     out = np.empty((ct.size, 4))
-    for i, (f, lg, r) in enumerate((("f1", "l1", geo.r_f1_m), ("f2", "l2", geo.r_f2_m))):
-        rho = r - e_m
-        P_L, Q_L = linear_pq(prior, r, e_m)
+    for i in range(2):  # i = 0: at the hinge, 1: per metre of span
+        F = MF[i, 0] * a["f1"] + MF[i, 1] * a["f2"]
+        L = ML[i, 0] * a["l1"] + ML[i, 1] * a["l2"]
         # P = cos θ a_F − sin θ a_L − u_P ; Q = sin θ a_F + cos θ a_L − u_Q      (est. 4.1)
-        out[:, i] = (ct * a[f] - st * a[lg]) - (pq.flap0 + rho * pq.flap1) + P_L
-        out[:, 2 + i] = (st * a[f] + ct * a[lg]) - (pq.lag0 + rho * pq.lag1) + Q_L
+        out[:, i] = (ct * F - st * L) - known_P[i] + PL[i]
+        out[:, 2 + i] = (st * F + ct * L) - known_Q[i] + QL[i]
     return out
 
 
 def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerConfig,
                         e_m: float, pf: Prefilter, noise_var: dict[str, float] | None = None
                         ) -> PseudoMeasurements:
-    """Steps 3–4: prefilter ``(P₁, P₂, Q₁, Q₂)`` and solve the radii (est. 4.2–4.3).
+    """Steps 4–5: prefilter ``(P⁰, P¹, Q⁰, Q¹)`` and solve for the states (est. 4.2–4.3).
 
     Parameters
     ----------
@@ -169,14 +185,13 @@ def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerCon
         covariances are not computed (NaN).
     """
     PQ = prefilter_apply(pf, PQ_raw)
-    r1, r2, e = geo.r_f1_m, geo.r_f2_m, e_m
+    e = e_m
     W2 = prior.omega**2
-    XF = (PQ[:, 1] - PQ[:, 0]) / (r2 - r1)
-    bdd = (r1 * XF - PQ[:, 0]) / e  # (est. 4.2)
-    b = (XF - bdd) / W2
-    XL = (PQ[:, 3] - PQ[:, 2]) / (r2 - r1)
-    zdd = XL
-    z = ((PQ[:, 2] - r1 * XL) / e + zdd) / W2
+    # β = P⁰/(eΩ²), β̈ = P¹ − P⁰/e ; ζ = Q⁰/(eΩ²), ζ̈ = Q¹                   (est. 4.2)
+    b = PQ[:, 0] / (e * W2)
+    bdd = PQ[:, 1] - PQ[:, 0] / e
+    z = PQ[:, 2] / (e * W2)
+    zdd = PQ[:, 3]
     if noise_var is None:
         R_flap = R_lag = np.full((2, 2), np.nan)
     else:
@@ -186,18 +201,33 @@ def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerCon
                               R_flap, R_lag)
 
 
+def reading_transform(geo: AccelerometerConfig, e_m: float, theta_rad: float, omega2: float
+                      ) -> Array:
+    """The 4 × 4 matrix from the corrected readings ``(f1, f2, l1, l2)`` (less their known
+    input) to the pseudo-measurements ``(β, β̈, ζ, ζ̈)`` at one θ and one Ω²: the span
+    fits, the de-rotation and the solve of est. 4.1–4.2 composed."""
+    MF, ML = _stations(geo, e_m)
+    c, s = np.cos(theta_rad), np.sin(theta_rad)
+    # (P⁰, P¹, Q⁰, Q¹) from the readings                                    (est. 4.1)
+    G = np.block([[c * MF, -s * ML], [s * MF, c * ML]])
+    # (β, β̈, ζ, ζ̈) from (P⁰, P¹, Q⁰, Q¹)                                    (est. 4.2)
+    T = np.zeros((4, 4))
+    T[0, 0] = 1.0 / (e_m * omega2)
+    T[1, 0], T[1, 1] = -1.0 / e_m, 1.0
+    T[2, 2] = 1.0 / (e_m * omega2)
+    T[3, 3] = 1.0
+    return T @ G
+
+
 def pseudo_noise(geo: AccelerometerConfig, e_m: float, theta_rad: float, omega2: float,
                  noise_var: dict[str, float]) -> tuple[Array, Array]:
     """Noise covariances of ``(β, β̈)`` and ``(ζ, ζ̈)`` from the sensors' (est. 4.3).
 
-    The de-rotation mixes each radius's flap and lag noise:
-    ``var P = cos²θ σ²_F + sin²θ σ²_L`` and ``var Q = sin²θ σ²_F + cos²θ σ²_L``; then
-    ``R = T diag(var₁, var₂) Tᵀ`` with T of (est. 4.2), at one θ and one Ω².
+    ``R = A diag(σ²_f1, σ²_f2, σ²_l1, σ²_l2) Aᵀ`` with A of :func:`reading_transform`,
+    at one θ and one Ω²; the flap and lag blocks are returned (the filter's blocks are
+    decoupled, so their cross-covariance, which is zero when every σ is equal, is
+    dropped).
     """
-    c2, s2 = np.cos(theta_rad) ** 2, np.sin(theta_rad) ** 2
-    nv = noise_var
-    vP = np.array([c2 * nv["f1"] + s2 * nv["l1"], c2 * nv["f2"] + s2 * nv["l2"]])
-    vQ = np.array([s2 * nv["f1"] + c2 * nv["l1"], s2 * nv["f2"] + c2 * nv["l2"]])
-    TF = _pair_transform(geo.r_f1_m, geo.r_f2_m, e_m, omega2, "flap")
-    TL = _pair_transform(geo.r_f1_m, geo.r_f2_m, e_m, omega2, "lag")
-    return TF @ np.diag(vP) @ TF.T, TL @ np.diag(vQ) @ TL.T
+    A = reading_transform(geo, e_m, theta_rad, omega2)
+    C = A @ np.diag([noise_var[c] for c in CHANNELS]) @ A.T
+    return C[:2, :2], C[2:, 2:]

@@ -1,9 +1,16 @@
 """Noise levels from the data (``docs/estimation.md`` §6).
 
-* **Measurement noise.** Use the white-noise floor of a signal's power spectral density,
-  in a band above the rotor harmonics and the elastic modes, and below any anti-alias
-  roll-off. For one-sided PSD level ``S`` (unit²/Hz) at sample rate ``fs``, the
-  per-sample variance of white noise is ``σ² = S · fs / 2``.                    (est. 6.1)
+* **Measurement noise.** The white-noise floor of each signal (est. 6.1):
+
+  - of an accelerometer, from its power spectral density above the rotor harmonics and
+    the elastic modes and below any anti-alias roll-off: the quietest octave's median
+    level (:func:`white_noise_variance`). Vibration (higher modes, hub vibration) fills
+    some octaves and lines stand in others; white noise is in all of them. For a
+    one-sided PSD level ``S`` (unit²/Hz) at sample rate ``fs``, the per-sample variance
+    of white noise is ``σ² = S · fs / 2``;
+  - of a laser angle, from each sample's residual from the cubic through its neighbours
+    at their true times (:func:`noise_sigma`): the recorder's timing scatter, which a
+    spectrum of the samples as if uniform would count as noise, costs it nothing.
 * **Process noise** (the jerk spectral density q of each axis). Maximise the innovation
   log-likelihood of the steady-state filter over log q (est. 6.2). This is a bounded
   scalar search. Each evaluation is one vectorised filter pass over a window of the
@@ -13,6 +20,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,14 +28,17 @@ from numpy.typing import NDArray
 from scipy import optimize, signal
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
+Mask = NDArray[np.bool_]
 
 
 def white_noise_variance(x: Array, fs_hz: float, f_lo_hz: float, f_hi_hz: float) -> float:
     """σ² of the white floor of ``x`` between ``f_lo_hz`` and ``f_hi_hz`` (est. 6.1).
 
     NaNs are dropped. The longest finite run is used, so that no gap enters the
-    spectrum. The mean of the Welch PSD over the band is used; Welch averages many
-    segments, so it is a stable estimate.
+    spectrum. The band is cut into octaves; in each, the median of the Welch PSD is
+    robust to lines, and the quietest octave's median is the floor (a broadband hump of
+    vibration raises some octaves, never all). The median of a Welch estimate with K
+    segments is ``(1 − 2/(9·2K))³`` of its mean, which is corrected.
     """
     x = np.asarray(x, float)
     ok = np.isfinite(x)
@@ -40,11 +51,19 @@ def white_noise_variance(x: Array, fs_hz: float, f_lo_hz: float, f_hi_hz: float)
     seg = x[starts[i]:stops[i]][: 1 << 17]  # 2^17 samples give a stable floor
     nper = int(min(4096, 2 ** np.floor(np.log2(max(seg.size // 8, 256)))))
     f, P = welch_psd(seg, fs_hz, nper)
-    band = (f >= f_lo_hz) & (f <= min(f_hi_hz, 0.5 * fs_hz))
-    if band.sum() < 3:
+    hi = min(f_hi_hz, 0.5 * fs_hz)
+    levels = []
+    lo = f_lo_hz
+    while lo < hi:
+        band = (f >= lo) & (f < min(2 * lo, hi))
+        if band.sum() >= 3:
+            levels.append(float(np.median(P[band])))
+        lo *= 2
+    if not levels:
         return float("nan")
+    k = max(1, (seg.size - nper) // (nper // 2) + 1)  # Welch segments
     # σ² = S fs / 2                                                           (est. 6.1)
-    return float(np.mean(P[band]) * fs_hz / 2.0)
+    return float(min(levels) / (1 - 2 / (18 * k)) ** 3 * fs_hz / 2.0)
 
 
 def welch_psd(x: Array, fs_hz: float, nperseg: int) -> tuple[Array, Array]:
@@ -67,3 +86,122 @@ def maximise_likelihood(loglik: Callable[[float], float], lo_log10: float, hi_lo
     res = optimize.minimize_scalar(lambda v: -loglik(v), bounds=(lo_log10, hi_log10),
                                    method="bounded", options={"xatol": xatol})
     return float(res.x), int(res.nfev)
+
+
+#: neighbour offsets of :func:`cubic_residual`'s stencils, by the number of valid
+#: neighbours on the left (``min(left, 2)``, right ≥ 2) and, mirrored, on the right
+_STENCILS = {"both": (-2, -1, 1, 2), "left1": (-1, 1, 2, 3), "left0": (1, 2, 3, 4),
+             "right1": (-3, -2, -1, 1), "right0": (-4, -3, -2, -1)}
+
+
+@dataclass(frozen=True)
+class CubicResidual:
+    """Each sample's residual from the cubic through four neighbours at their true times.
+
+    Attributes
+    ----------
+    r : ndarray, shape (n,)
+        ``x_i − Σ w_j x_j`` with the Lagrange weights ``w_j`` of the neighbours at ``t_i``;
+        NaN where not computed (invalid samples, runs of fewer than 5).
+    gain : ndarray, shape (n,)
+        ``sqrt(1 + Σ w_j²)``: white noise of σ gives ``r`` a standard deviation of
+        ``gain · σ`` (1.39 for two neighbours each side on a uniform grid).
+    two_sided : ndarray of bool, shape (n,)
+        Whether the stencil has two neighbours each side (not at an end or a gap).
+    inner : ndarray of bool, shape (n,)
+        Whether the sample and every neighbour of its stencil are two-sided: at least
+        four valid samples each side within its run.
+    """
+
+    r: Array
+    gain: Array
+    two_sided: Mask
+    inner: Mask
+
+    @property
+    def normalised(self) -> Array:
+        """``r / gain``: white noise of σ gives σ."""
+        return self.r / self.gain
+
+
+def cubic_residual(t_ns: NDArray[np.int64], x: Array,
+                   breaks: NDArray[np.int64] | None = None) -> CubicResidual:
+    """The residual of each sample from the cubic through its neighbours (faults.md).
+
+    The neighbours are two each side, within the sample's run of valid samples (a NaN or a
+    break, between samples i and i + 1, ends a run); at a run's ends the stencil takes the
+    nearest four on one side. The weights are those of the Lagrange cubic at the samples'
+    true times, so the residual of a locally cubic signal is zero whatever the sampling
+    scatter: timing jitter does not pass for noise. A smooth signal's share on a uniform
+    grid is ``h⁴ x⁗/6``, i.e. ``(ωh)⁴/6`` of a sinusoid's amplitude: 1e-6 at 1/rev for a
+    500-Hz laser.
+    """
+    x = np.asarray(x, float)
+    n = x.size
+    r = np.full(n, np.nan)
+    gain = np.full(n, np.nan)
+    two = np.zeros(n, dtype=bool)
+    inner = np.zeros(n, dtype=bool)
+    ok = np.isfinite(x)
+    pos = np.flatnonzero(ok)
+    if pos.size < 5:
+        return CubicResidual(r, gain, two, inner)
+    v = x[pos]
+    ts = (t_ns[pos] - int(t_ns[pos[0]])).astype(float)
+    m = pos.size
+    # a NaN between two valid samples, or a time that does not increase (a timing fault)
+    cut = (np.diff(pos) > 1) | (np.diff(t_ns[pos]) <= 0)
+    if breaks is not None and breaks.size:
+        cut |= np.isin(pos[:-1], breaks)
+    run = np.r_[0, np.cumsum(cut)]
+    starts = np.r_[0, np.flatnonzero(cut) + 1]
+    stops = np.r_[np.flatnonzero(cut), m - 1]
+    idx = np.arange(m)
+    left = idx - starts[run]
+    right = stops[run] - idx
+    long_run = left + right >= 4
+    offs = np.empty((m, 4), dtype=np.int64)
+    offs[:] = _STENCILS["both"]
+    for name, sel in (("left1", left == 1), ("left0", left == 0), ("right1", right == 1),
+                      ("right0", right == 0)):
+        offs[sel] = _STENCILS[name]
+    nb = np.clip(idx[:, None] + offs, 0, m - 1)
+    tn = ts[nb]  # (m, 4) neighbour times
+    dt = ts[:, None] - tn
+    w = np.ones((m, 4))
+    for j in range(4):
+        for k in range(4):
+            if k != j:
+                w[:, j] *= dt[:, k] / (tn[:, j] - tn[:, k])
+    res = v - (w * v[nb]).sum(axis=1)
+    # a held reading's residual is zero, not the weights' rounding (noise_sigma leaves
+    # exact zeros out)
+    held = (v[nb] == v[:, None]).all(axis=1)
+    res[held] = 0.0
+    g = np.sqrt(1.0 + (w * w).sum(axis=1))
+    res[~long_run] = np.nan
+    r[pos], gain[pos] = res, g
+    two[pos] = long_run & (left >= 2) & (right >= 2)
+    inner[pos] = (left >= 4) & (right >= 4)
+    return CubicResidual(r, gain, two, inner)
+
+
+def noise_sigma(x: Array, t_ns: NDArray[np.int64] | None = None) -> float:
+    """Robust white-noise σ of a smooth, oversampled signal, from :func:`cubic_residual`
+    at the samples' true times (uniform times when ``t_ns`` is not given).
+
+    The median absolute deviation makes it robust to spikes and steps. Exact zeros (a
+    stuck stretch: the cubic through a constant is that constant) are left out, so that a
+    long stuck stretch cannot lower the floor.
+    """
+    x = np.asarray(x, float)
+    if t_ns is None:
+        t_ns = np.arange(x.size, dtype=np.int64)
+    c = cubic_residual(t_ns, x)
+    q = c.normalised[c.two_sided][::3]  # every third: nearly independent, 3× cheaper
+    q = q[np.isfinite(q) & (q != 0.0)]
+    if q.size < 16:
+        return float("nan")
+    return float(1.4826 * np.median(np.abs(q - np.median(q))))
+
+

@@ -27,6 +27,7 @@ from .outputs import atomic_output_dir
 from .reduce import (
     HEALTH_NAMES,
     OUT_COLUMNS,
+    SOURCES,
     ChunkResult,
     ReduceOptions,
     Reduction,
@@ -87,13 +88,18 @@ def tpp_columns(chunk: ChunkResult) -> dict[str, Any]:
 
 def health_columns(chunk: ChunkResult) -> dict[str, Any]:
     """``health.parquet`` columns of one chunk: ``t_ns`` and, per blade k, ``laser_k`` and
-    ``accel_k``, each "ok", "degraded" or "failed" (dictionary-encoded)."""
+    ``accel_k``, each "ok", "degraded" or "failed", and ``theta_source_k``, where θ came
+    from (``reduce.SOURCES``), all dictionary-encoded."""
     names = _strings(HEALTH_NAMES)
+    sources = _strings(SOURCES)
     cols: dict[str, Any] = {"t_ns": chunk.t_ns.astype(np.int64)}
     for k, b in sorted(chunk.blades.items()):
         for system in ("laser", "accel"):
             cols[f"{system}_{k}"] = pa.DictionaryArray.from_arrays(
                 _arrow(b[f"{system}_status"].astype(np.int8)), names)
+        if "theta_source" in b:
+            cols[f"theta_source_{k}"] = pa.DictionaryArray.from_arrays(
+                _arrow(b["theta_source"].astype(np.int8)), sources)
     return cols
 
 

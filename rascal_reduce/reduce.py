@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from . import calibration as cal_mod
 from . import consistency as cons
 from . import faults as faults_mod
-from . import kalman, mbc, noise
+from . import kalman, laser_motion, mbc, noise
 from . import prefilter as pf_mod
 from .accel_errors import AccelErrorEstimate, fit_scale_and_bias
 from .accel_model import G_M_S2, BladeMotion
@@ -64,16 +64,26 @@ from .workers import fork_map, resolve_workers
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 log = logging.getLogger(__name__)
 
-#: zero-phase smoothing of the laser angles before differentiation: far above the rigid
-#: content (≤ 2/rev), it removes only noise
-LASER_SMOOTH_HZ = 30.0
 #: the offline prefilter's default corner, per rev, and order
-OFFLINE_CUTOFF_PER_REV, OFFLINE_ORDER = 2.4, 8
-#: measurement rows of a block: (pseudo α, pseudo α̈, laser α)
-H_BLOCK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+OFFLINE_CUTOFF_PER_REV, OFFLINE_ORDER = 2.5, 16
+#: measurement rows of a block: (pseudo α, pseudo α̈, laser α inside the hangar grid,
+#: laser α extrapolated within the margin, with its larger R; est. 5.1, cal. 2)
+H_BLOCK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+#: the masks of H_BLOCK's rows: every sensor, the accelerometers alone, the lasers alone,
+#: the accelerometers with extrapolated lasers
+ROWS_ALL, ROWS_ACCEL, ROWS_LASER, ROWS_EXTRAP = ((True, True, True, False),
+                                                 (True, True, False, False),
+                                                 (False, False, True, False),
+                                                 (True, True, False, True))
+#: the time over which an extrapolated laser angle's error is one error, not many (its
+#: correlation time), in rotor revolutions: it follows the blade's position in the
+#: calibration's space, which changes at 1/rev (cal. 2, est. 5.1)
+EXTRAP_CORRELATION_REVS = 0.5
 #: log10 bounds of the jerk spectral density search, (rad/s³)²/Hz
 Q_LOG10_BOUNDS = (0.0, 9.0)
 AXES = ("flap", "lag")
+#: per blade, what the laser samples were (outputs.md ``lasers``)
+LASER_COUNTS = ("laser_samples", "laser_invalid", "laser_extrapolated", "laser_outside_envelope")
 #: health codes of ``health.parquet`` (outputs.md)
 HEALTH_OK, HEALTH_DEGRADED, HEALTH_FAILED = 0, 1, 2
 HEALTH_NAMES = ("ok", "degraded", "failed")
@@ -90,10 +100,13 @@ FIGURE_S = 6.0
 #: a chunk's margin, in prefilter settling times (the samples for its impulse response
 #: to decay to 1e-4; est. 8): pass A's (its evidence sets every sample's scale factor),
 #: and pass B's
-MARGIN_SETTLES = 4
+MARGIN_SETTLES = 2
 MARGIN_SETTLES_B = 2
 #: pass A's chunks, in pass B's chunk lengths
 PASS_A_CHUNKS = 3
+#: order of pass A's anti-alias filter before decimating the readings (Butterworth, zero
+#: phase, at 0.4 of the decimated rate)
+AA_ORDER = 8
 
 
 @dataclass(frozen=True)
@@ -214,30 +227,6 @@ class Reduction:
 # --------------------------------------------------------------------------- helpers
 
 
-def _smooth(x: Array, fs_hz: float, corner_hz: float) -> Array:
-    """Zero-phase 4th-order low-pass of the laser angles, NaN-aware (prefilter.apply)."""
-    return pf_mod.apply(pf_mod.design("offline", fs_hz, 4, min(corner_hz, 0.4 * fs_hz)), x)
-
-
-def _motion(ang: Array, dt_s: float, rot: RotorState, psi_k: Array, fs_hz: float
-            ) -> BladeMotion:
-    """Laser-derived motion: smoothed β, ζ, θ and their time derivatives."""
-    s = _smooth(ang, fs_hz, LASER_SMOOTH_HZ)
-    d1 = np.gradient(s, dt_s, axis=0)
-    d2 = np.gradient(d1, dt_s, axis=0)
-    return BladeMotion(s[:, 0], d1[:, 0], d2[:, 0], s[:, 1], d1[:, 1], d2[:, 1], s[:, 2],
-                       rot.omega_rad_s, rot.omega_dot_rad_s2, psi_k)
-
-
-def _smoothing_gain(fs_hz: float) -> float:
-    """Variance ratio of white noise through the laser smoothing (:func:`_smooth`): the
-    sum of the squares of its zero-phase impulse response."""
-    n = int(2 * fs_hz)
-    imp = np.zeros(n)
-    imp[n // 2] = 1.0
-    return float(np.sum(_smooth(imp, fs_hz, LASER_SMOOTH_HZ) ** 2))
-
-
 def _initial_state(z: Array, dt_s: float) -> Array:
     """x_{−1} from the first valid measurements: α from the laser (else pseudo), α̈ from the
     pseudo-measurement, α̇ from a line through the first 20 ms of α."""
@@ -315,7 +304,10 @@ def _settling_rows(ctx: _Context) -> int:
     for k in ctx.R:
         for axis in AXES:
             F, Q = ctx.models[axis]
-            for mask in ((True, True, True), (True, True, False), (False, False, True)):
+            for mask in (ROWS_ALL, ROWS_ACCEL, ROWS_LASER, ROWS_EXTRAP):
+                sel = np.array(mask)
+                if not np.isfinite(ctx.R[k][axis][np.ix_(sel, sel)]).all():
+                    continue  # rows that never occur (no extrapolation error known)
                 ss = kalman.gains(F, Q, H_BLOCK, ctx.R[k][axis], mask)
                 rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(ss.A)))))
     if not 0.0 < rho < 1.0:
@@ -483,13 +475,22 @@ class _Context:
         when it needs them, :meth:`accelerometers` and :meth:`with_prior`)."""
         n = t.size
         psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
-        counts = {"laser_samples": 0, "laser_invalid": 0, "laser_outside_envelope": 0}
+        counts = dict.fromkeys(LASER_COUNTS, 0)
         win = self.laser_window(k, t)
         if win is not None:
             laser_t, laser_ang, w, per = win
             la_all = self.laser_angles(k)
-            invalid, outside = la_all.invalid[w], la_all.outside_envelope[w]
-            ang = interp_gapped(laser_t, laser_ang, t, MAX_GAP_PERIODS * per)
+            gap = MAX_GAP_PERIODS * per
+            ang = interp_gapped(laser_t, laser_ang, t, gap)
+            # beyond the grid (cal. 2): within the margin (the grid's samples included, so
+            # that a time between a sample inside and one beyond has a value), and every
+            # valid sample with how far beyond it lies
+            ext = la_all.extrapolated[w]
+            in_margin = la_all.in_margin[w]
+            with np.errstate(invalid="ignore"):
+                usable = la_all.excess[w] <= 1
+            ang_margin = interp_gapped(laser_t, np.where(usable[:, None], ext, np.nan), t, gap)
+            ang_any = interp_gapped(laser_t, np.column_stack([ext, la_all.excess[w]]), t, gap)
             if count:  # each laser sample is counted by the chunk whose core holds it
                 t0 = self.t_ns[ch.core.start]
                 t1 = self.t_ns[ch.core.stop - 1] if ch.core.stop < self.t_ns.size else np.inf
@@ -497,11 +498,18 @@ class _Context:
                 inside = ((laser_t >= t0) | first) & ((laser_t < t1) if np.isfinite(t1)
                                                       else True)
                 counts = {"laser_samples": int(inside.sum()),
-                          "laser_invalid": int((invalid & inside).sum()),
-                          "laser_outside_envelope": int((outside & inside).sum())}
+                          "laser_invalid": int((la_all.invalid[w] & inside).sum()),
+                          "laser_extrapolated": int((in_margin & inside).sum()),
+                          "laser_outside_envelope": int((la_all.outside_envelope[w]
+                                                         & inside).sum())}
         else:
-            ang = np.full((n, 3), np.nan)
-        inp = {"ang": ang, "counts": counts, "psi_k": psi_k, "rot": rot}
+            ang = ang_margin = np.full((n, 3), np.nan)
+            ang_any = np.full((n, 4), np.nan)
+        # a sample inside the grid is not also an extrapolated one
+        ang_margin[rows_finite(ang)] = np.nan
+        inp = {"ang": ang, "ang_margin": ang_margin, "ang_any": ang_any[:, :3],
+               "excess": np.maximum(ang_any[:, 3], 0.0), "counts": counts, "psi_k": psi_k,
+               "rot": rot}
         if raw:
             inp["raw"] = self.accelerometers(k, t)
         if prior:
@@ -523,33 +531,24 @@ class _Context:
 
     def with_prior(self, inp: dict[str, Any], ang_prior: Array) -> None:
         """The laser-derived motion x̂ (smoothed angles and their rates) from ``ang_prior``."""
-        inp["prior"] = _motion(ang_prior, self.dt_s, inp["rot"], inp["psi_k"], self.fs_hz)
+        inp["prior"] = laser_motion.motion_on_grid(ang_prior, self.dt_s, inp["rot"],
+                                                   inp["psi_k"])
 
-    def sparse_inputs(self, k: int, t: NDArray[np.int64], rot: RotorState) -> dict[str, Any]:
-        """Laser-derived motion and raw accelerometers of blade k at sparse times ``t``.
+    def sparse_motion(self, k: int, t: NDArray[np.int64], rot: RotorState) -> BladeMotion:
+        """Laser-derived motion of blade k at sparse times ``t`` (pass A).
 
-        The motion is smoothed and differentiated on the laser's own sample grid, then
-        interpolated. The readings are interpolated directly. This is cheaper than
-        :meth:`blade_inputs` when ``t`` is much sparser than the accelerometer rate
-        (pass A).
+        The motion is computed on a uniform grid at the laser's own rate, from the
+        samples at their true times (:func:`.laser_motion.motion_at`), then interpolated:
+        cheaper than :meth:`blade_inputs` when ``t`` is much sparser than the
+        accelerometer rate.
         """
-        n = t.size
         psi_k = blade_azimuth(rot.psi_rad, k, self.cfg.n_blades)
-        mot = np.full((n, 7), np.nan)
         win = self.laser_window(k, t)
-        if win is not None:
+        if win is None:
+            tl, ang, per = np.empty(0, np.int64), np.empty((0, 3)), 1.0
+        else:
             tl, ang, _, per = win
-            if tl.size > 16:
-                sm = _smooth(ang, 1e9 / per, LASER_SMOOTH_HZ)
-                ts = (tl - tl[0]) * 1e-9
-                d1 = np.gradient(sm, ts, axis=0)
-                d2 = np.gradient(d1, ts, axis=0)
-                cols = np.column_stack([sm[:, 0], d1[:, 0], d2[:, 0], sm[:, 1], d1[:, 1],
-                                        d2[:, 1], sm[:, 2]])
-                mot = interp_gapped(tl, cols, t, MAX_GAP_PERIODS * per)
-        prior = BladeMotion(mot[:, 0], mot[:, 1], mot[:, 2], mot[:, 3], mot[:, 4], mot[:, 5],
-                            mot[:, 6], rot.omega_rad_s, rot.omega_dot_rad_s2, psi_k)
-        return {"prior": prior, "raw": self.accelerometers(k, t)}
+        return laser_motion.motion_at(tl, ang, per, MAX_GAP_PERIODS * per, t, rot, psi_k)
 
     def accelerometers(self, k: int, t: NDArray[np.int64]) -> dict[str, Array]:
         """Blade k's raw readings at times ``t`` (§1); a saturated reading is NaN."""
@@ -572,7 +571,8 @@ class _Context:
 
     def blocks(self, k: int, inp: dict[str, Any], h: Array, pf: pf_mod.Prefilter
                ) -> dict[str, Array]:
-        """Measurements ``[pseudo α, pseudo α̈, laser α]`` of both axes (est. 4, eq. 2.11)."""
+        """Measurements ``[pseudo α, pseudo α̈, laser α, extrapolated laser α]`` of both axes
+        (est. 4, eq. 2.11; cal. 2)."""
         geo = self.cfg.accel_for(k)
         e = self.cfg.rotor.hinge_offset_m
         corrected = {c: (inp["raw"][c] - self.errs[k][c].bias_m_s2 if np.isfinite(
@@ -580,11 +580,11 @@ class _Context:
             for c in CHANNELS}
         PQ = derotated(corrected, inp["prior"], geo, e, h)
         pm = pseudo_measurements(PQ, inp["prior"], geo, e, pf)
-        ang = inp["ang"]
+        ang, ext = inp["ang"], inp["ang_margin"]
         if pf.mode == "causal":  # keep the sensors time-aligned: the lasers pass it too
-            ang = pf_mod.apply(pf, ang[:, :2])
-        return {"flap": np.column_stack([pm.z_flap, ang[:, 0]]),
-                "lag": np.column_stack([pm.z_lag, ang[:, 1]])}
+            ang, ext = pf_mod.apply(pf, ang[:, :2]), pf_mod.apply(pf, ext[:, :2])
+        return {"flap": np.column_stack([pm.z_flap, ang[:, 0], ext[:, 0]]),
+                "lag": np.column_stack([pm.z_lag, ang[:, 1], ext[:, 1]])}
 
 
 def _k(e: AccelErrorEstimate) -> float:
@@ -639,6 +639,9 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         for topic, sensor in ((schemas.laser_topic(k), "laser"), (schemas.accel_topic(k), "accel")):
             if topic not in flight.topics:
                 msg = f"blade {k}: topic {topic} is missing; its {sensor} measurements are absent"
+                if sensor == "laser" and N >= 4:
+                    msg += ("; its angles are rebuilt from the other blades' multi-blade fit, "
+                            "with an assumed track offset of 0 (estimation.md §4.5)")
                 log.warning(msg)
                 warnings_out.append(msg)
                 faults.append({"blade": k, "sensor": sensor, "channel": "*",
@@ -744,7 +747,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
             F, Q = ctx.models[axis]
             # with every measurement, and with the accelerometers alone (lasers lost): the
             # degradation of a blade whose lasers fail (estimation.md §4.5)
-            for suffix, mask in (("", (True, True, True)), ("_accel_only", (True, True, False))):
+            for suffix, mask in (("", ROWS_ALL), ("_accel_only", ROWS_ACCEL)):
                 ss = kalman.gains(F, Q, H_BLOCK, ctx.R[k][axis], mask)
                 s = np.sqrt(np.diag(ss.P_smooth))
                 sig.update({f"{name}_rad{suffix}": float(s[0]),
@@ -754,15 +757,22 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         # scatter of the other blades' multi-blade fit about this blade (estimation.md §4.5)
         v = ctx.laser_var.get(k, {}).get("theta", np.nan)
         if schemas.laser_topic(k) in flight.topics and np.isfinite(v):
-            sig["theta_rad"] = float(np.sqrt(v * _smoothing_gain(
+            sig["theta_rad"] = float(np.sqrt(v * laser_motion.smoothing_gain(
                 1e9 / ctx.period(schemas.laser_topic(k)))))
         if (k, 2) in ctx.rebuild_sigma:
             sig["theta_rad_rebuilt"] = ctx.rebuild_sigma[(k, 2)]
         sigma[k] = sig
     for k, c in counts.items():
+        if c["laser_extrapolated"]:
+            msg = (f"blade {k}: {c['laser_extrapolated']} laser samples beyond the hangar grid "
+                   "were extrapolated within the calibration's margin (flagged degraded, their "
+                   "error the extrapolation test's; calibration.md §5)")
+            log.warning(msg)
+            warnings_out.append(msg)
         if c["laser_outside_envelope"]:
-            msg = (f"blade {k}: {c['laser_outside_envelope']} laser samples outside the "
-                   "calibrated envelope were not extrapolated (set invalid)")
+            msg = (f"blade {k}: {c['laser_outside_envelope']} laser samples beyond the "
+                   "calibration's extrapolation margin: flap and lag from the accelerometers "
+                   "there, feathering from the best other source (estimation.md §4.5)")
             log.warning(msg)
             warnings_out.append(msg)
     noise_doc = {
@@ -829,38 +839,48 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
     N = ctx.cfg.n_blades
     e = ctx.cfg.rotor.hinge_offset_m
     # The comparison runs at about 100 Hz: every D-th sample of the readings and of the
-    # laser-derived motion. Above 50 Hz the readings hold only noise, which aliases
-    # harmlessly, and both sides get the same prefilter, designed for the lower rate.
+    # laser-derived motion. The readings hold vibration well above 50 Hz (higher modes,
+    # hub vibration), so they are first low-passed at full rate (zero phase, flat to 1e-7
+    # in the prefilter's band) and only then decimated; the laser-derived motion is
+    # smoothed at 30 Hz and is sampled directly. Both sides then get the same prefilter,
+    # designed for the lower rate (est. 3.1).
     D = max(1, int(ctx.fs_hz // 100))
     pf_a = pf_mod.design("offline", ctx.fs_hz / D, ctx.pf_off.order, ctx.pf_off.cutoff_hz)
+    aa = pf_mod.design("offline", ctx.fs_hz, AA_ORDER, 0.4 * ctx.fs_hz / D) if D > 1 else None
 
     def evidence(ch: _Chunk) -> tuple[NDArray[np.int64],
                                       dict[int, dict[str, tuple[Array, Array]]]]:
         sub = slice((-ch.ext.start) % D, None, D)  # rows on the global grid of every D-th
         t, rot, h = ctx.shared(ch, sub)
+        t_full = ctx.t_ns[ch.ext]
         rows = np.arange(ch.ext.start, ch.ext.stop)[sub]
         keep = (rows >= ch.core.start) & (rows < ch.core.stop)
         out = {}
         for k in range(1, N + 1):
-            inp = ctx.sparse_inputs(k, t, rot)
-            pred = predicted_readings(inp["prior"], ctx.cfg.accel_for(k), e, h)
-            out[k] = {c: (pf_mod.apply(pf_a, inp["raw"][c])[keep],
+            prior = ctx.sparse_motion(k, t, rot)
+            raw = ctx.accelerometers(k, t_full)
+            if aa is not None:
+                raw = {c: pf_mod.apply(aa, v)[sub] for c, v in raw.items()}
+            pred = predicted_readings(prior, ctx.cfg.accel_for(k), e, h)
+            out[k] = {c: (pf_mod.apply(pf_a, raw[c])[keep],
                           pf_mod.apply(pf_a, pred[c])[keep]) for c in CHANNELS}
         return t[keep], out
 
     def levels(k: int) -> tuple[dict[str, Any], dict[str, float], dict[str, float]]:
         t_n, rot_n, _ = ctx.shared(noise_chunk)
         inp = ctx.blade_inputs(k, noise_chunk, t_n, rot_n, count=False)
+        # below 0.3 fs: scattered samples aligned onto the time base lose some of their
+        # white noise to the interpolation near the Nyquist rate (est. 1.1, 6.1)
         raw_var = {c: noise.white_noise_variance(inp["raw"][c], ctx.fs_hz, 7 * ctx.rev_hz,
-                                                 0.35 * ctx.fs_hz) for c in CHANNELS}
-        # the lasers' floors from their own record at their own rate: its longest valid
-        # stretch, so that lasers lost over the noise window still get theirs
+                                                 0.3 * ctx.fs_hz) for c in CHANNELS}
+        # the lasers' floors from their own record at their own times, the whole of it
+        # (at most 2^17 samples), so that lasers lost over the noise window still get
+        # theirs
         lv = {}
         if k in ctx.lasers:
-            las_fs = 1e9 / ctx.period(schemas.laser_topic(k))
+            lt = ctx.flight.topics[schemas.laser_topic(k)].t_ns
             for name in ("beta", "zeta", "theta"):
-                lv[name] = noise.white_noise_variance(getattr(ctx.lasers[k], name), las_fs,
-                                                      6 * ctx.rev_hz, 0.45 * las_fs)
+                lv[name] = noise.noise_sigma(getattr(ctx.lasers[k], name), lt) ** 2
         return inp, raw_var, lv
 
     def task(i: int) -> Any:
@@ -965,11 +985,22 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
         pseudo = dict(zip(AXES, pseudo_noise(ctx.cfg.accel_for(k), e, th, w2, nv),
                           strict=True))
         R = {}
+        bc = ctx.cal.blades[k]
+        # an extrapolated angle's error is one error over its correlation time: as that
+        # many independent samples, each has that many times its variance (cal. 2)
+        n_corr = EXTRAP_CORRELATION_REVS * ctx.fs_hz / ctx.rev_hz
         for axis, name in (("flap", "beta"), ("lag", "zeta")):
-            Rb = np.zeros((3, 3))
+            Rb = np.zeros((4, 4))
             Rb[:2, :2] = pseudo[axis]
             lv = ctx.laser_var.get(k, {}).get(name, np.nan)
+            # a laser slower than the time base enters it at every row, interpolated: its
+            # information per second is its own rate's, so each row carries the variance
+            # times the ratio of the rates (est. 6.1)
+            lv *= max(1.0, ctx.fs_hz * ctx.period(schemas.laser_topic(k)) * 1e-9) \
+                if schemas.laser_topic(k) in ctx.flight.topics else 1.0
             Rb[2, 2] = lv if np.isfinite(lv) and lv > 0 else (1e-4) ** 2
+            ext = bc.angles[name].extrapolation_rms_rad
+            Rb[3, 3] = Rb[2, 2] + (ext**2 * n_corr if np.isfinite(ext) else np.inf)
             R[axis] = Rb
         return errs, nv, R, {a: z[a][win] for a in AXES}, found, tests
 
@@ -1015,8 +1046,10 @@ def _exclude_inconsistent(ctx: _Context, found: list[faults_mod.FaultInterval]) 
             lt = schemas.laser_topic(f.blade)
             la = ctx.lasers[f.blade]
             m = cons.in_intervals(ctx.flight.topics[lt].t_ns, [(f.start_ns, f.end_ns)])
-            ctx.lasers[f.blade] = replace(la, **{a: np.where(m, np.nan, getattr(la, a))
-                                                 for a in ("beta", "zeta", "theta")})
+            ctx.lasers[f.blade] = replace(
+                la, **{a: np.where(m, np.nan, getattr(la, a)) for a in ("beta", "zeta", "theta")},
+                excess=np.where(m, np.nan, la.excess),
+                extrapolated=np.where(m[:, None], np.nan, la.extrapolated))
         else:
             at = schemas.accel_topic(f.blade)
             h = ctx.health[(at, f.channel)]
@@ -1063,17 +1096,23 @@ def _fit_process_noise(ctx: _Context, blocks: dict[str, list[tuple[Array, Array]
 def _track_offsets(ctx: _Context, max_rows: int = 4_000
                    ) -> tuple[dict[tuple[int, int], float], dict[tuple[int, int], float]]:
     """Each blade's track offset from the other blades' multi-blade fit (estimation.md
-    §4.5): the mean of (its angle − the fit) where every blade's lasers are valid, over
-    the whole flight, on at most ``max_rows`` evenly spaced rows of the time base (the
-    mean of 4000 has an error of about 2e-6 rad, against a scatter of 1e-4); and
+    §4.5): the mean of (its angle − the fit) where it and at least three others are inside
+    the grid, over the whole flight, on at most ``max_rows`` evenly spaced rows of the time
+    base (the mean of 4000 has an error of about 2e-6 rad, against a scatter of 1e-4); and
     the standard deviation about it, the 1-σ of a rebuilt angle. One number each per
     blade and angle (β, ζ, θ), the same whatever the chunking; only for the blades whose
-    lasers are lost somewhere, and none with fewer than 4 blades."""
+    lasers are lost somewhere, and none with fewer than 4 blades.
+
+    A blade without a laser topic has no offset of its own: 0, with a 1-σ that adds the
+    spread of the other blades' offsets to their scatter (and a warning says so)."""
     N = ctx.cfg.n_blades
-    if N < 4 or any(k not in ctx.lasers for k in range(1, N + 1)):
+    if N < 4:
         return {}, {}
+    have = [k for k in range(1, N + 1) if k in ctx.lasers]
 
     def lost_somewhere(k: int) -> bool:
+        if k not in ctx.lasers:
+            return True
         lt = ctx.flight.topics[schemas.laser_topic(k)].t_ns
         gap = MAX_GAP_PERIODS * ctx.period(schemas.laser_topic(k))
         # beyond its ends by more than half a gap, the alignment gives no angle
@@ -1081,26 +1120,40 @@ def _track_offsets(ctx: _Context, max_rows: int = 4_000
                     or lt[-1] < ctx.t_ns[-1] - gap / 2 or (np.diff(lt) > gap).any())
 
     needs = [k for k in range(1, N + 1) if lost_somewhere(k)]
-    if not needs:
+    if not needs or len(have) < 3:
         return {}, {}
     t = ctx.t_ns[::max(1, ctx.t_ns.size // max_rows)]
     psi = ctx.track.at(t).psi_rad
     psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
     cols = []
     for k in range(1, N + 1):
-        laser_t, laser_ang, _, per = ctx.laser_window(k, t)  # type: ignore[misc]
-        cols.append(interp_gapped(laser_t, laser_ang, t, MAX_GAP_PERIODS * per))
+        win = ctx.laser_window(k, t)
+        cols.append(np.full((t.size, 3), np.nan) if win is None else
+                    interp_gapped(win[0], win[1], t, MAX_GAP_PERIODS * win[3]))
     ang = np.stack(cols, axis=1)  # (n, N, 3)
-    all_ok = rows_finite(ang)
-    if all_ok.sum() <= 100:
-        return {}, {}
     offsets, sigma = {}, {}
-    for k in needs:
+    # the blades with lasers, each against the others' fit
+    for k in have:
         for i in range(3):
-            d = ang[all_ok, k - 1, i] - mbc.rebuild_blade(ang[all_ok, :, i], psi_k[all_ok], k)
-            offsets[(k, i)] = float(np.mean(d))
-            sigma[(k, i)] = float(np.std(d))
-    return offsets, sigma
+            d = ang[:, k - 1, i] - mbc.rebuild_blade(ang[:, :, i], psi_k, k)
+            d = d[np.isfinite(d)]
+            if d.size > 100:
+                offsets[(k, i)] = float(np.mean(d))
+                sigma[(k, i)] = float(np.std(d))
+    for k in needs:
+        if k in ctx.lasers:
+            continue
+        for i in range(3):
+            measured = [j for j in have if (j, i) in offsets]
+            offsets[(k, i)] = 0.0
+            if len(measured) >= 2:
+                spread = float(np.std([offsets[(j, i)] for j in measured]))
+                scatter = float(np.sqrt(np.mean([sigma[(j, i)] ** 2 for j in measured])))
+                sigma[(k, i)] = float(np.hypot(scatter, spread))
+            else:  # not measurable (three blades with lasers fit no fourth): unknown
+                sigma[(k, i)] = np.inf
+    return ({key: v for key, v in offsets.items() if key[0] in needs},
+            {key: v for key, v in sigma.items() if key[0] in needs})
 
 
 def _figure_rows(m: int, dt_s: float) -> slice:
@@ -1117,36 +1170,93 @@ def _rows_of(inp: dict[str, Any], rows: slice) -> dict[str, Any]:
     return {"raw": {c: v[rows] for c, v in inp["raw"].items()},
             "prior": replace(prior, **{f.name: getattr(prior, f.name)[rows]
                                        for f in fields(prior)}),
-            "ang": inp["ang"][rows]}
+            "ang": inp["ang"][rows], "ang_margin": inp["ang_margin"][rows]}
+
+
+#: where a blade's prior angles (and its output θ) come from, per sample (est. 4.5)
+SOURCES = ("laser", "extrapolated", "rebuilt", "extrapolated_far", "none")
+SRC_LASER, SRC_EXTRAP, SRC_REBUILT, SRC_FAR, SRC_NONE = range(len(SOURCES))
 
 
 def _lost_angle_rebuilder(ctx: _Context, inputs: dict[int, dict[str, Any]]
-                          ) -> Callable[[int], Array]:
-    """Each blade's prior angles (β, ζ, θ), rebuilding lost laser angles from the others.
+                          ) -> Callable[[int], tuple[Array, Array]]:
+    """Each blade's prior angles (β, ζ, θ), with lost laser angles from the best other
+    source (estimation.md §4.5).
 
-    Where a blade's lasers are lost, its θ (needed to de-rotate its accelerometers) and
-    its prior β, ζ come from the other blades' multi-blade fit, plus the blade's own track
-    offset from that fit (:func:`_track_offsets`, estimation.md §4.5). The rebuilt
-    angles feed only the prior and the de-rotation: the blade's laser measurement rows
-    stay missing, so its flap and lag come from its accelerometers alone. Returns a
-    function of the blade number, so that one blade's rebuilt angles exist at a time.
+    Inside the hangar grid the blade's own laser angles are used. Elsewhere, per sample
+    and angle, the candidate with the smallest 1-σ error:
+
+    * the laser angles extrapolated within the calibration's margin (cal. 2), with the
+      extrapolation test's error;
+    * the other blades' multi-blade fit, where at least three of them are inside the
+      grid, plus the blade's own track offset from that fit (:func:`_track_offsets`), with
+      the scatter about it;
+    * beyond the margin, the extrapolated calibration, with its growing error
+      (:meth:`.BladeCalibration.sigma_rad`).
+
+    The angles feed the prior and the de-rotation, and θ is the output's. The laser
+    measurement rows stay as :meth:`_Context.blocks` makes them, so beyond the margin a
+    blade's flap and lag come from its accelerometers alone. Returns a function of the
+    blade number, giving its angles (n, 3) and θ's source per sample (``SOURCES`` codes),
+    so that one blade's rebuilt angles exist at a time.
     """
     N = ctx.cfg.n_blades
-    lost = ~np.column_stack([rows_finite(inputs[k]["ang"]) for k in range(1, N + 1)])  # (n, N)
-    if N < 4 or not lost.any():
-        return lambda k: inputs[k]["ang"]
-    ang = np.stack([inputs[k]["ang"] for k in range(1, N + 1)], axis=1)  # (n, N, 3)
+    names = ("beta", "zeta", "theta")
+    grid = np.column_stack([rows_finite(inputs[k]["ang"]) for k in range(1, N + 1)])  # (n, N)
+    # each blade's own best angles, for the others' fit: inside the grid, else within the
+    # margin; and their variances
+    own = np.stack([np.where(np.isfinite(inputs[k]["ang"]), inputs[k]["ang"],
+                             inputs[k]["ang_margin"]) for k in range(1, N + 1)], axis=1)
+    var = np.full(own.shape, np.nan)
+    for j, k in enumerate(range(1, N + 1)):
+        bc = ctx.cal.blades.get(k)
+        if bc is None:
+            continue
+        for i, name in enumerate(names):
+            sig = bc.sigma_rad(name, np.where(grid[:, j], 0.0, inputs[k]["excess"]))
+            var[:, j, i] = np.where(np.isfinite(own[:, j, i]), sig * sig, np.nan)
     psi_k = np.column_stack([inputs[k]["psi_k"] for k in range(1, N + 1)])
 
-    def prior_angles(k: int) -> Array:
-        a_prior = inputs[k]["ang"]
-        rows = lost[:, k - 1]
-        if rows.any():
-            a_prior = a_prior.copy()
-            for i in range(3):
-                a_prior[rows, i] = mbc.rebuild_blade(ang[rows, :, i], psi_k[rows], k,
-                                                     ctx.offsets.get((k, i), 0.0))
-        return a_prior
+    def prior_angles(k: int) -> tuple[Array, Array]:
+        inp = inputs[k]
+        n = inp["ang"].shape[0]
+        source = np.where(grid[:, k - 1], SRC_LASER, SRC_NONE).astype(np.int8)
+        rows = ~grid[:, k - 1]
+        if not rows.any():
+            return inp["ang"], source
+        a_prior = inp["ang"].copy()
+        bc = ctx.cal.blades.get(k)
+        r = np.flatnonzero(rows)
+        for i, name in enumerate(names):
+            best = np.full(n, np.inf)
+            val = np.full(n, np.nan)
+            src = np.full(n, SRC_NONE, np.int8)
+            cands = []
+            if bc is not None:
+                sig = bc.sigma_rad(name, inp["excess"])
+                margin = np.isfinite(inp["ang_margin"][:, i])
+                far = ~margin & np.isfinite(inp["ang_any"][:, i])
+                cands += [(margin, inp["ang_margin"][:, i], sig, SRC_EXTRAP),
+                          (far, inp["ang_any"][:, i], sig, SRC_FAR)]
+            if N >= 4 and (k, i) in ctx.rebuild_sigma:
+                reb = np.full(n, np.nan)
+                v = var[r, :, i]
+                reb[r] = mbc.rebuild_blade(own[r, :, i], psi_k[r], k, ctx.offsets[(k, i)],
+                                           weights=1.0 / v)
+                # the scatter about the fit, and the worst error among the others used
+                others = np.delete(v, k - 1, axis=1)
+                worst = np.full(n, np.nan)
+                worst[r] = np.nanmax(np.where(np.isfinite(others), others, -np.inf), axis=1)
+                sig_r = np.sqrt(ctx.rebuild_sigma[(k, i)] ** 2 + np.maximum(worst, 0.0))
+                cands.append((np.isfinite(reb), reb, sig_r, SRC_REBUILT))
+            for ok, v_, sig_, code in cands:
+                # the smallest σ wins; a source of unknown σ only where there is no other
+                better = rows & ok & np.isfinite(v_) & ((sig_ < best) | (src == SRC_NONE))
+                best[better], val[better], src[better] = sig_[better], v_[better], code
+            a_prior[rows, i] = val[rows]
+            if i == 2:
+                source[rows] = src[rows]
+        return a_prior, source
 
     return prior_angles
 
@@ -1174,14 +1284,13 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, workers: int,
     """
     N = ctx.cfg.n_blades
     opts = ctx.opts
-    counts = {k: {"laser_samples": 0, "laser_invalid": 0, "laser_outside_envelope": 0}
-              for k in range(1, N + 1)}
+    counts = {k: dict.fromkeys(LASER_COUNTS, 0) for k in range(1, N + 1)}
     fig4: Figure4 | None = None
     delays = np.full(N, np.nan)
     calibrated = {k: all(np.isfinite(ctx.errs[k][c].scale_factor) for c in CHANNELS)
                   for k in range(1, N + 1)}
     ctx.health_s = {k: {s: dict.fromkeys(HEALTH_NAMES, 0.0) for s in ("laser", "accel")}
-                    for k in range(1, N + 1)}
+                    | {"theta_source": dict.fromkeys(SOURCES, 0.0)} for k in range(1, N + 1)}
     for res in fork_map(lambda ci: _chunk_b(ctx, chunks[ci], ci == mid, calibrated),
                         len(chunks), workers):
         r = res.result
@@ -1190,7 +1299,7 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, workers: int,
             for key in counts[k]:
                 counts[k][key] += res.counts[k][key]
             for system, secs in res.health_s[k].items():
-                for i, name in enumerate(HEALTH_NAMES):
+                for i, name in enumerate(SOURCES if system == "theta_source" else HEALTH_NAMES):
                     ctx.health_s[k][system][name] += float(secs[i])
         if res.figure is not None:
             for k, (laser_beta, causal_beta, smooth_beta) in res.figure.items():
@@ -1204,6 +1313,18 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, workers: int,
                                    ctx.track.omega_bar)
         sink(r)
     return fig4, delays, counts
+
+
+def _blank_record_ends(z: dict[str, Array], ch: _Chunk, n: int, pf: pf_mod.Prefilter) -> None:
+    """The pseudo-measurements within the prefilter's settling length of the flight's first
+    and last rows are missing, as next to a gap (est. 3): the zero-phase filter's output
+    there leans on its padding, not on data. (The causal filter has only the start.)"""
+    m = pf.settle_samples
+    for zz in z.values():
+        if ch.ext.start == 0:
+            zz[:m, :2] = np.nan
+        if ch.ext.stop == n and pf.mode == "offline":
+            zz[zz.shape[0] - m:, :2] = np.nan
 
 
 def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool]
@@ -1241,9 +1362,12 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
     for k in range(1, N + 1):
         inp = inputs[k]
         inp["raw"] = ctx.accelerometers(k, t)
-        ctx.with_prior(inp, prior_angles(k))
+        a_prior, theta_source = prior_angles(k)
+        ctx.with_prior(inp, a_prior)
         out: dict[str, Array] = {}
-        z = ctx.blocks(k, inp, h, ctx.pf_causal if causal_mode else ctx.pf_off)
+        pf = ctx.pf_causal if causal_mode else ctx.pf_off
+        z = ctx.blocks(k, inp, h, pf)
+        _blank_record_ends(z, ch, ctx.t_ns.size, pf)
         for axis, name in (("flap", "beta"), ("lag", "zeta")):
             x = run(k, axis, z[axis], smooth=not causal_mode)
             # contiguous copies of the core: the chunk's state arrays are freed at once
@@ -1260,14 +1384,20 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
         out["theta"] = (pf_mod.apply(ctx.pf_causal, theta) if causal_mode else theta)[lo:lo + m]
         laser_beta = inp["ang"][lo:lo + m, 0]
         laser_ok[k] = np.isfinite(laser_beta)
-        # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample
+        # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample; the
+        # lasers are degraded where extrapolated within the margin (cal. 2)
         las_ok = rows_finite(inp["ang"][lo:lo + m])
-        out["laser_status"] = np.where(las_ok, HEALTH_OK, HEALTH_FAILED).astype(np.int8)
+        las_ext = rows_finite(inp["ang_margin"][lo:lo + m])
+        out["laser_status"] = np.where(las_ok, HEALTH_OK, np.where(
+            las_ext, HEALTH_DEGRADED, HEALTH_FAILED)).astype(np.int8)
+        out["theta_source"] = np.ascontiguousarray(theta_source[lo:lo + m])
         n_acc = sum(np.isfinite(inp["raw"][c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
         out["accel_status"] = np.where(n_acc == len(CHANNELS), HEALTH_OK, np.where(
             n_acc == 0, HEALTH_FAILED, HEALTH_DEGRADED)).astype(np.int8)
         health_s[k] = {system: np.bincount(out[f"{system}_status"], minlength=len(
             HEALTH_NAMES)) * ctx.dt_s for system in ("laser", "accel")}
+        health_s[k]["theta_source"] = np.bincount(out["theta_source"], minlength=len(
+            SOURCES)) * ctx.dt_s
         if figure is not None:
             # the causal filter on the middle of this chunk, for figure 4 and the delay:
             # from the chunk's margin before it, which the filter needs to settle

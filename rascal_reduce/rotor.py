@@ -1,9 +1,10 @@
 """Rotor azimuth, speed and acceleration from the shaft encoder (``docs/estimation.md`` §2).
 
 The encoder gives ψ of blade 1, wrapped to [0, 2π) and quantised. We unwrap it and remove
-a straight line at the mean rotor speed, leaving a small, smooth residual δ(t). A
-zero-phase low-pass smooths δ, and its derivatives, taken at the encoder's own sample
-times, give Ω and Ω̇::
+a straight line at the mean rotor speed, leaving a small, smooth residual δ(t). δ is
+resampled, at the encoder's true sample times, onto a uniform grid at the encoder's
+median rate (est. 1.1); a zero-phase low-pass smooths it there, and its five-point
+derivatives (est. 3.2) give Ω and Ω̇::
 
     ψ(t) = ψ₀ + Ω̄ t + δ(t),     Ω = Ω̄ + δ̇,     Ω̇ = δ̈                      (est. 2.1)
 
@@ -19,8 +20,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
+from . import prefilter
+from .align import derivative, interp_gapped
 from .errors import InputError
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
@@ -52,9 +54,11 @@ class RotorTrack:
     Attributes
     ----------
     t_ref_ns : int
-        Origin of ``ts``.
+        Origin of ``ts`` and ``tg``.
     ts : ndarray, shape (m,)
-        Encoder sample times, s from ``t_ref_ns``.
+        Encoder sample times, s from ``t_ref_ns`` (for the gap test).
+    tg : ndarray, shape (g,)
+        The uniform grid of ``delta`` and its derivatives, s from ``t_ref_ns``.
     omega_bar : float
         Mean rotor speed, rad/s.
     delta, delta_dot, delta_ddot : ndarray, shape (m,)
@@ -64,6 +68,7 @@ class RotorTrack:
 
     t_ref_ns: int
     ts: Array
+    tg: Array
     omega_bar: float
     delta: Array
     delta_dot: Array
@@ -73,10 +78,10 @@ class RotorTrack:
     def at(self, t_ns: NDArray[np.int64]) -> RotorState:
         """ψ, Ω, Ω̇ at ``t_ns`` by linear interpolation; NaN across encoder gaps."""
         tq = (t_ns - self.t_ref_ns) * 1e-9
-        ts = self.ts
-        out = RotorState(self.omega_bar * tq + np.interp(tq, ts, self.delta),
-                         self.omega_bar + np.interp(tq, ts, self.delta_dot),
-                         np.interp(tq, ts, self.delta_ddot))
+        ts, tg = self.ts, self.tg
+        out = RotorState(self.omega_bar * tq + np.interp(tq, tg, self.delta),
+                         self.omega_bar + np.interp(tq, tg, self.delta_dot),
+                         np.interp(tq, tg, self.delta_ddot))
         g = self.max_gap_s
         bad = (tq < ts[0] - g) | (tq > ts[-1] + g)
         i = np.clip(np.searchsorted(ts, tq, side="right"), 1, ts.size - 1)
@@ -118,14 +123,23 @@ def rotor_track(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ref_ns: int,
         raise InputError(f"/rotor/azimuth: the azimuth does not increase (mean rotor speed "
                          f"{omega_bar:.3g} rad/s); ICD section 1 requires Omega > 0")
     delta = psi_u - omega_bar * ts
-    fs = 1.0 / float(np.median(np.diff(ts)))
-    sos = signal.butter(4, min(OMEGA_CORNER_HZ, 0.4 * fs), fs=fs, output="sos")
-    sos2 = signal.butter(4, min(OMEGA_CORNER_HZ / 2, 0.2 * fs), fs=fs, output="sos")
-    pad = min(3 * int(fs / OMEGA_CORNER_HZ), delta.size - 1)
-    d_s = signal.sosfiltfilt(sos, delta, padlen=pad)
-    d_1 = np.gradient(d_s, ts)
-    d_2 = np.gradient(signal.sosfiltfilt(sos2, d_1, padlen=pad), ts)
-    return RotorTrack(t_ref_ns, ts, omega_bar, d_s, d_1, d_2, max_gap_s)
+    h = float(np.median(np.diff(ts)))
+    fs = 1.0 / h
+    # onto a uniform grid at the encoder's own times (est. 1.1), never across a gap
+    tg = ts[0] + np.arange(int((ts[-1] - ts[0]) / h) + 1) * h
+    tg_ns = t_ref_ns + np.round(tg * 1e9).astype(np.int64)
+    d_g = interp_gapped(t_e, delta, tg_ns, max(max_gap_s * 1e9, 3 * h * 1e9))
+    pf1 = prefilter.design("offline", fs, 4, min(OMEGA_CORNER_HZ, 0.4 * fs))
+    pf2 = prefilter.design("offline", fs, 4, min(OMEGA_CORNER_HZ / 2, 0.2 * fs))
+    # encoder gaps are bridged for the filters' sake; :meth:`RotorTrack.at` never reads
+    # across them
+    bad = ~np.isfinite(d_g)
+    if bad.any():
+        d_g[bad] = np.interp(tg[bad], tg[~bad], d_g[~bad])
+    d_s = prefilter.filtfilt(pf1, d_g)
+    d_1 = derivative(d_s, h)
+    d_2 = derivative(prefilter.filtfilt(pf2, d_1), h)
+    return RotorTrack(t_ref_ns, ts, tg, omega_bar, d_s, d_1, d_2, max_gap_s)
 
 
 def rotor_state(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ns: NDArray[np.int64],

@@ -26,6 +26,8 @@ from rascal_reduce.reduce import H_BLOCK, ReduceOptions, delay_ms, reduce_flight
 from rascal_reduce.rotor import rotor_state
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
+#: the block's rows without the extrapolated-laser one: pseudo α, pseudo α̈, laser α
+H3 = H_BLOCK[:3]
 CFG = load_config(shipped_config_path())
 CAL = load_calibration(shipped_calibration_path())
 DEG = 180 / np.pi
@@ -69,7 +71,7 @@ def test_steady_state_matches_scalar_closed_form():
 def test_covariance_invariants(q):
     F, Q = kalman.jerk_model(1e-3, q)
     R = np.diag([2e-7, 1e-2, 4e-9])
-    ss = kalman.steady_state(F, Q, H_BLOCK, R)
+    ss = kalman.steady_state(F, Q, H3, R)
     for P in (ss.P_pred, ss.P_filt, ss.P_smooth):
         np.testing.assert_allclose(P, P.T, rtol=0, atol=1e-12 * np.abs(P).max())
         assert np.linalg.eigvalsh(P).min() > -1e-12 * np.abs(P).max()
@@ -109,11 +111,11 @@ def test_production_engine_equals_filterpy_on_varying_omega_and_theta(maneuver):
     R[2, 2] = 7e-5**2
     F, Q = kalman.jerk_model(1e-3, 480.0)
     x0 = np.array([z[0, 2], 0.0, z[0, 1]])
-    ours = kalman.rts_smooth(F, Q, H_BLOCK, R, kalman.run_filter(F, Q, H_BLOCK, R, z, x0))
+    ours = kalman.rts_smooth(F, Q, H3, R, kalman.run_filter(F, Q, H3, R, z, x0))
     kf = KalmanFilter(dim_x=3, dim_z=3)
-    kf.F, kf.Q, kf.H, kf.R = F, Q, H_BLOCK, R
+    kf.F, kf.Q, kf.H, kf.R = F, Q, H3, R
     kf.x = x0.copy()  # 1-D x: filterpy 2.0's batch_filter breaks on a column vector
-    kf.P = kalman.steady_state(F, Q, H_BLOCK, R).P_filt.copy()
+    kf.P = kalman.steady_state(F, Q, H3, R).P_filt.copy()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         mu, cov, _, _ = kf.batch_filter(z)
@@ -141,10 +143,10 @@ def test_gain_schedules_across_a_gap():
     beta, z, R = _one_per_rev_block(2, 4000, dt)
     z[1500:2500, 2] = np.nan
     F, Q = kalman.jerk_model(dt, 480.0)
-    fr = kalman.run_filter(F, Q, H_BLOCK, R, z, np.array([0.09, 0.0, -21.87]))
+    fr = kalman.run_filter(F, Q, H3, R, z, np.array([0.09, 0.0, -21.87]))
     assert [s[2] for s in fr.segments] == [(True, True, True), (True, True, False),
                                            (True, True, True)]
-    sm = kalman.rts_smooth(F, Q, H_BLOCK, R, fr)
+    sm = kalman.rts_smooth(F, Q, H3, R, fr)
     err = np.abs(sm.x[100:, 0] - beta[100:])
     assert err[1400:1600].max() < 5 * err[:1400].std() + 2e-4
     assert np.sqrt(np.mean(err[1500:2500] ** 2)) < 3e-4  # accelerometers alone carry it
@@ -303,8 +305,8 @@ def test_a_long_blind_stretch_is_a_break_not_a_bridge():
     def init(zz):
         return np.array([zz[0, 2], 0.0, zz[0, 1]])
 
-    fr = kalman.run_filter(F, Q, H_BLOCK, R, z, init(z), max_blind=20, reinit=init)
-    sm = kalman.rts_smooth(F, Q, H_BLOCK, R, fr)
+    fr = kalman.run_filter(F, Q, H3, R, z, init(z), max_blind=20, reinit=init)
+    sm = kalman.rts_smooth(F, Q, H3, R, fr)
     assert np.isnan(sm.x[2000:4000]).all()
     err = np.abs(sm.x[:, 0] - beta)
     assert np.nanmax(err[200:2000]) < 5e-4 and np.nanmax(err[4200:]) < 5e-4

@@ -25,8 +25,9 @@ def test_row_tests_equal_numpy_reductions(shape):
 
 
 def _signal(rng: np.random.Generator) -> tuple[np.ndarray, float]:
-    """A blade-like channel (noise σ = 1 on a sinusoid) with stuck, frozen-noisy and
-    invalid stretches at random places, some at the record's ends."""
+    """A blade-like channel (noise σ = 1 on a sinusoid) with stuck stretches (held, or
+    toggling below the floor), live-noise stretches and invalid stretches at random places,
+    some at the record's ends."""
     n = int(rng.integers(20, 6000))
     fs = float(rng.choice([200.0, 500.0, 1000.0]))
     t = np.arange(n) / fs
@@ -34,7 +35,7 @@ def _signal(rng: np.random.Generator) -> tuple[np.ndarray, float]:
     for _ in range(int(rng.integers(0, 4))):
         a = int(rng.choice([0, n - 1, int(rng.integers(0, n))]))
         b = min(n, a + int(rng.integers(1, 800)))
-        x[a:b] = x[a] + rng.normal(size=b - a) * rng.choice([0.0, 0.3, 1.0])
+        x[a:b] = x[a] + rng.normal(size=b - a) * rng.choice([0.0, 0.0, 0.02, 1.0])
     for _ in range(int(rng.integers(0, 3))):
         a = int(rng.integers(0, n))
         x[a:min(n, a + int(rng.integers(1, 300)))] = np.nan
@@ -49,30 +50,79 @@ def test_screened_stuck_test_equals_the_sliding_test():
     for _ in range(400):
         x, fs = _signal(rng)
         w = max(int(round(faults.STUCK_WINDOW_S * fs)), 5)
-        want = faults._stuck_exact(x, w, 1.0) if x.size >= w else np.zeros(x.size, bool)
+        want = (faults._stuck_exact(x, w, faults.STUCK_FLOOR_FRACTION * 1.0) if x.size >= w
+                else np.zeros(x.size, bool))
         got = faults.stuck(x, fs, 1.0)
         np.testing.assert_array_equal(got, want)
         found += int(want.any())
     assert found > 100  # the cases do exercise stuck stretches
 
 
+def _slow_cubic_residual(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The definition of noise.cubic_residual, one sample at a time: the cubic through
+    the four chosen neighbours by np.polyfit, its value at the sample, and the noise gain
+    from the interpolation weights (the cubic of each unit vector)."""
+    n = x.size
+    r, g = np.full(n, np.nan), np.full(n, np.nan)
+    for i in range(n):
+        left, right = min(i, 2), min(n - 1 - i, 2)
+        if left == 2 and right == 2:
+            nb = [i - 2, i - 1, i + 1, i + 2]
+        elif left < 2:
+            nb = [i - 1, i + 1, i + 2, i + 3] if left == 1 else [i + 1, i + 2, i + 3, i + 4]
+        else:
+            nb = [i - 3, i - 2, i - 1, i + 1] if right == 1 else [i - 4, i - 3, i - 2, i - 1]
+        tt = (t[nb] - t[i]) * 1e-6
+        r[i] = x[i] - np.polyval(np.polyfit(tt, x[nb], 3), 0.0)
+        w = [np.polyval(np.polyfit(tt, np.eye(4)[j], 3), 0.0) for j in range(4)]
+        g[i] = np.sqrt(1.0 + np.sum(np.square(w)))
+    return r, g
+
+
+def test_cubic_residual_equals_its_definition_at_scattered_times():
+    """noise.cubic_residual's vectorised Lagrange weights against np.polyfit per sample, on
+    times with ±15 % scatter; a cubic's residual is zero whatever the spacing."""
+    from rascal_reduce import noise
+
+    rng = np.random.default_rng(21)
+    n = 300
+    t = (np.arange(n) * 2e6 + rng.uniform(-3e5, 3e5, n)).astype(np.int64)
+    x = np.sin(t * 27e-9) + rng.normal(0, 1e-3, n)
+    c = noise.cubic_residual(t, x)
+    r, g = _slow_cubic_residual(t, x)
+    np.testing.assert_allclose(c.r, r, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(c.gain, g, rtol=1e-9)
+    s = (t - t[0]) * 1e-9
+    cub = noise.cubic_residual(t, 0.3 + s - 2 * s**2 + 0.7 * s**3)
+    assert np.nanmax(np.abs(cub.r)) < 1e-9
+    # on a uniform grid: the residual of white noise has σ·√(1 + 2/36 + 32/36)
+    assert c.gain[c.two_sided][0] == pytest.approx(np.sqrt(70 / 36), rel=0.05)
+
+
 def test_spike_peaks_equal_the_maximum_filter_definition():
     """Only samples beyond the bound are compared with their 9 neighbours; the flags are
-    those of the whole-record maximum filter."""
+    those of the whole-record maximum filter over the normalised cubic residual, at the
+    samples four or more from either end."""
+    from rascal_reduce import noise
+
     rng = np.random.default_rng(12)
     for _ in range(200):
         n = int(rng.integers(20, 3000))
+        t = np.arange(n, dtype=np.int64) * 1000 + rng.integers(-150, 150, n)
         x = np.cumsum(rng.normal(size=n)) * 0.01 + rng.normal(size=n)
         k = rng.integers(0, n, int(rng.integers(0, 6)))
         x[k] += rng.choice([-1, 1], k.size) * rng.uniform(5, 60, k.size)
-        got = faults.spikes(x)
+        got = faults.spikes(x, t)
         # the definition, written out
-        r = x - signal.savgol_filter(x, 9, 3, mode="interp")
-        rs = r[::4]
-        s = 1.4826 * np.median(np.abs(rs - np.median(rs)))
-        ar = np.abs(r)
-        want = (ar > faults.SPIKE_SIGMAS * s) & (ar >= ndimage.maximum_filter1d(ar, 9,
-                                                                              mode="nearest"))
+        c = noise.cubic_residual(t, x)
+        q = c.r / c.gain
+        qs = q[np.isfinite(q)][::4]
+        s = 1.4826 * np.median(np.abs(qs - np.median(qs)))
+        aq = np.where(np.isfinite(q), np.abs(q), 0.0)
+        inner = np.zeros(n, bool)
+        inner[4:n - 4] = True
+        want = inner & (aq > faults.SPIKE_SIGMAS * s) & (
+            aq >= ndimage.maximum_filter1d(aq, 9, mode="nearest"))
         np.testing.assert_array_equal(got, want)
 
 
@@ -98,15 +148,23 @@ def test_lazy_filter_products_equal_their_definitions():
             kalman.gains(F, Q, H, R, mask).P_smooth, (b - a, 3, 3)))
 
 
-def test_derotation_in_theta_free_axes_equals_rotating_the_residual():
+@pytest.mark.parametrize("radii", [(0.75, 1.05, 0.75, 1.05), (0.70, 1.00, 0.72, 1.02),
+                                   (0.60, 0.95, 1.10, 1.40)])
+def test_derotation_in_theta_free_axes_equals_rotating_the_residual(radii):
     """measurements.derotated subtracts the known input in the de-rotated axes; the
-    definition (est. 4.0–4.1) rotates y = a − u by θ, with u = f_exact(x̂) − L(x̂)."""
+    definition (est. 4.0–4.1) fits y = a − u, u = f_exact(x̂) − L(x̂), along the span per
+    axis (two sensors at their own radii), then rotates the fits by θ. Co-located and
+    separate flap and lag stations alike."""
+    from dataclasses import replace
+
     from rascal_reduce.accel_model import BladeMotion
     from rascal_reduce.config import load_config, shipped_config_path
     from rascal_reduce.measurements import CHANNELS, derotated, known_input
 
     cfg = load_config(shipped_config_path())
-    geo, e = cfg.accel_for(1), cfg.rotor.hinge_offset_m
+    e = cfg.rotor.hinge_offset_m
+    geo = replace(cfg.accel_for(1), **dict(zip(("r_f1_m", "r_f2_m", "r_l1_m", "r_l2_m"),
+                                               radii, strict=True)))
     rng = np.random.default_rng(14)
     n = 5000
     t = np.arange(n) * 1e-3
@@ -120,10 +178,15 @@ def test_derotation_in_theta_free_axes_equals_rotating_the_residual():
     a = {c: rng.normal(0, 50, n) for c in CHANNELS}
     u = known_input(m, geo, e, h)
     y = {c: a[c] - u[c] for c in CHANNELS}
+    rf1, rf2, rl1, rl2 = (r - e for r in radii)
+    # each axis's line through its two sensors, at the hinge (0) and per metre (1)
+    F1 = (y["f2"] - y["f1"]) / (rf2 - rf1)
+    L1 = (y["l2"] - y["l1"]) / (rl2 - rl1)
+    F0, L0 = y["f1"] - rf1 * F1, y["l1"] - rl1 * L1
     ct, st = np.cos(m.theta), np.sin(m.theta)
-    want = np.column_stack([ct * y["f1"] - st * y["l1"], ct * y["f2"] - st * y["l2"],
-                            st * y["f1"] + ct * y["l1"], st * y["f2"] + ct * y["l2"]])
-    np.testing.assert_allclose(derotated(a, m, geo, e, h), want, rtol=0, atol=1e-10)
+    want = np.column_stack([ct * F0 - st * L0, ct * F1 - st * L1,
+                            st * F0 + ct * L0, st * F1 + ct * L1])
+    np.testing.assert_allclose(derotated(a, m, geo, e, h), want, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("n, nper", [(5000, 512), (131072, 4096), (4100, 4096), (3001, 256)])
@@ -136,13 +199,6 @@ def test_welch_psd_equals_scipy_welch(n, nper):
     np.testing.assert_allclose(f, fr, rtol=1e-15)
     np.testing.assert_allclose(P, Pr, rtol=1e-10, atol=0)
 
-
-@pytest.mark.parametrize("n", [9, 10, 57, 20_000])
-def test_local_cubic_equals_savgol_filter(n):
-    x = np.cumsum(np.random.default_rng(16).normal(size=n))
-    np.testing.assert_allclose(faults.local_cubic(x), signal.savgol_filter(x, 9, 3,
-                                                                           mode="interp"),
-                               rtol=0, atol=1e-10 * np.abs(x).max())
 
 
 def test_monomials_equal_direct_products_for_any_exponents():

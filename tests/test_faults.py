@@ -69,11 +69,12 @@ def test_saturated_burst():
     assert h.exclude[3000:3100].all()
 
 
-def test_stuck_exactly_and_stuck_with_noise():
+def test_stuck_held_or_below_the_floor_is_stuck():
+    """A held reading, and one that toggles by less than the channel's floor (an ADC's
+    last bit), are stuck; each interval covers its stretch."""
     t, x, sigma = _channel(7)
     x[2000:7000] = x[2000]  # held reading
-    rng = np.random.default_rng(8)
-    x[8000:9000] = 0.121 + rng.normal(0, sigma, 1000)  # frozen signal, live noise
+    x[8000:9000] = 0.121 + 0.1 * sigma * (np.arange(1000) % 2)  # toggles by 0.1 σ
     h = _health(t, x, lo=0.03, hi=0.25)
     got = [f for f in h.faults if f.kind == "stuck"]
     assert len(got) == 2
@@ -82,6 +83,48 @@ def test_stuck_exactly_and_stuck_with_noise():
         assert covered >= 0.9
         assert f.start_ns >= t[a] - 0.3e9 and f.end_ns <= t[b] + 0.3e9
     assert {f.kind for f in h.faults} == {"stuck"}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_still_blade_with_live_noise_is_not_stuck(seed):
+    """A blade that barely moves (1 µm at 1/rev against 20 µm of noise, a quiet hover's
+    lag laser) is not stuck: the reading still changes by its own noise (issue 13)."""
+    rng = np.random.default_rng(seed)
+    n = int(60 * FS)
+    t = (np.arange(n) * PERIOD_NS).astype(np.int64) + 1_700_000_000_000_000_000
+    x = 0.12 + 1e-6 * np.cos(27 * np.arange(n) / FS) + rng.normal(0, 20e-6, n)
+    h = _health(t, x, lo=0.03, hi=0.25)
+    assert h.faults == [] and not h.exclude.any()
+
+
+def test_quantised_channel_floor_is_its_quantum():
+    """A sensor quantised coarser than its noise: its floor is q/√12, so a still but
+    live reading (it hops between levels) is not stuck, and a held one is."""
+    rng = np.random.default_rng(31)
+    n = int(30 * FS)
+    t = (np.arange(n) * PERIOD_NS).astype(np.int64)
+    q = 5e-5
+    x = np.round((0.12 + rng.normal(0, 0.6 * q, n)) / q) * q
+    assert faults.floor(faults.noise_sigma(x, t), faults.quantum(x)) >= q / np.sqrt(12)
+    assert faults.quantum(x) == pytest.approx(q, rel=1e-6)
+    h = _health(t, x, lo=0.03, hi=0.25)
+    assert not [f for f in h.faults if f.kind == "stuck"]
+    x[5000:6000] = x[5000]
+    h = _health(t, x, lo=0.03, hi=0.25)
+    (f,) = [f for f in h.faults if f.kind == "stuck"]
+    assert t[5000] - 0.3e9 <= f.start_ns and f.end_ns <= t[5999] + 0.3e9
+
+
+def test_noise_sigma_ignores_timing_scatter():
+    """±15 % of a period of scatter on a fast blade signal: the σ from the cubic residual
+    at the true times is the noise's; treating the samples as uniform is not."""
+    rng = np.random.default_rng(32)
+    n = int(20 * FS)
+    t = ((np.arange(n) + rng.uniform(-0.15, 0.15, n)) * PERIOD_NS).astype(np.int64)
+    s = t * 1e-9
+    x = 0.12 + 0.006 * np.cos(27 * s) + rng.normal(0, 1e-5, n)
+    assert faults.noise_sigma(x, t) == pytest.approx(1e-5, rel=0.05)
+    assert faults.noise_sigma(x) > 1.8e-5  # the scatter (0.16 mm/s × 0.17 ms RMS) as noise
 
 
 def test_spikes_are_found_and_steps_at_gaps_are_not():
