@@ -108,3 +108,40 @@ def fit_scale_and_bias(y: Array, f: Array, usable: NDArray[np.bool_],
     var_f = float(np.var(ff))
     se = s / np.sqrt(max(n_eff, 1.0) * var_f) if var_f > 0 else float("nan")
     return AccelErrorEstimate(float(coef[0]), float(coef[1]), s, int(idx.size), float(se))
+
+
+#: the band of plausible sensitivity ratios |k| (faults.md): the seed paper's 30 % error,
+#: and the ±30 % spread of the checklist, lie well inside; a ratio beyond a factor of two
+#: is not a calibration error but a wrong sensor, range setting or amplifier
+PLAUSIBLE_ABS_SCALE = (0.5, 2.0)
+
+
+@dataclass(frozen=True)
+class Correction:
+    """How one accelerometer's readings are corrected before filtering (est. 3.1).
+
+    Attributes
+    ----------
+    scale_factor, bias_m_s2 : float
+        The applied ``(reading − b)/k``; NaN for an excluded channel.
+    status : {"fitted", "reversed", "implausible", "not_fitted"}
+        ``reversed``: a plausible |k| with a negative sign, a sensor wired or mounted
+        backwards, corrected by its own negative k. ``implausible``: |k| outside
+        ``PLAUSIBLE_ABS_SCALE``, so the channel is excluded. ``not_fitted``: no laser
+        evidence to fit it, so ``k = 1, b = 0`` is assumed.
+    """
+
+    scale_factor: float
+    bias_m_s2: float
+    status: str
+
+
+def correction(e: AccelErrorEstimate) -> Correction:
+    """The correction of an estimate (the rules of :class:`Correction`)."""
+    k, b = e.scale_factor, e.bias_m_s2
+    if not (np.isfinite(k) and np.isfinite(b)):
+        return Correction(1.0, 0.0, "not_fitted")
+    lo, hi = PLAUSIBLE_ABS_SCALE
+    if not lo <= abs(k) <= hi:
+        return Correction(float("nan"), float("nan"), "implausible")
+    return Correction(k, b, "reversed" if k < 0 else "fitted")

@@ -36,12 +36,18 @@ MAX_GAP_PERIODS = 3.0
 
 
 def nominal_period_ns(t_ns: IntArray) -> float:
-    """Median sample interval, ns (robust to dropouts and jitter)."""
+    """A sensor's sample period, ns: the mean of the intervals within half a median
+    interval of the median. Dropouts (long intervals) and duplicates are left out, and
+    the mean of scattered intervals telescopes to the clock's true period, where their
+    median would carry the scatter's sampling noise (4e-4 of a period for 25 000 samples
+    at ±6 % scatter)."""
     d = np.diff(t_ns)
     d = d[d > 0]
     if d.size == 0:
         raise InputError("a sensor has fewer than two distinct sample times")
-    return float(np.median(d))
+    med = float(np.median(d))
+    near = d[(d > 0.5 * med) & (d < 1.5 * med)]
+    return float(np.mean(near)) if near.size else med
 
 
 def uniform_time_base(t_ns_list: list[IntArray], t_lo_ns: int | None = None,

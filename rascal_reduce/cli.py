@@ -26,12 +26,14 @@ import multiprocessing  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
 import threading  # noqa: E402
+import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import click  # noqa: E402
 
 from . import __version__  # noqa: E402
-from .errors import InputError, RascalError  # noqa: E402
+from .errors import InputError, RascalError, RascalWarning  # noqa: E402
 
 log = logging.getLogger("rascal_reduce")
 
@@ -58,6 +60,18 @@ def _setup_logging(verbose: int, quiet: int) -> None:
     pyw = logging.getLogger("py.warnings")
     pyw.handlers[:] = [handler]
     pyw.propagate = False
+    warnings.showwarning = _show_warning
+    # the library's warnings describe the data: each is shown, every time
+    warnings.filterwarnings("always", category=RascalWarning)
+
+
+def _show_warning(message: Warning | str, category: type[Warning], filename: str,
+                  lineno: int, file: Any = None, line: str | None = None) -> None:
+    """One line per warning: the library's own (RascalWarning) by their message alone,
+    anything else with its class."""
+    text = str(message) if issubclass(category, RascalWarning) else \
+        f"{category.__name__}: {message}"
+    log.warning("%s", text)
 
 
 def _existing_file(ctx: click.Context, param: click.Parameter, value: str | None):
@@ -107,24 +121,47 @@ def inspect(flight: Path, as_json: bool) -> None:
               help="Flight length, s.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Random seed.")
 @click.option("--scenario", default="nominal", show_default=True,
-              type=click.Choice(["nominal", "maneuver", "faults"]))
+              type=click.Choice(["nominal", "maneuver", "faults", "hover", "pullup"]))
 @click.option("--encoding", default="json", show_default=True,
               type=click.Choice(["json", "protobuf"]))
 @click.option("--rate-hz", type=float, default=None,
               help="Set every sensor's rate (default: accel 1000, laser 500, azimuth 1000, "
                    "hub 200 Hz).")
+@click.option("--rate", "rates_opt", multiple=True, metavar="SENSOR=HZ",
+              help="One sensor group's rate, after --rate-hz: accel, laser, azimuth or hub "
+                   "(repeatable), e.g. --rate laser=263.")
+@click.option("--timing-scatter", type=click.FloatRange(0.0, 0.45), default=None,
+              help="Every sample's time scatters uniformly by ± this many periods "
+                   "(default 0.06, as a real recorder's; 0 for an ideal clock).")
 @click.option("--config", "config_path", callback=_existing_file, default=None,
               help="Aircraft TOML (default: the shipped calibrations/rascal-uh60.toml).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
 def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encoding: str,
-             rate_hz: float | None, config_path: Path | None, overwrite: bool) -> None:
+             rate_hz: float | None, rates_opt: tuple[str, ...], timing_scatter: float | None,
+             config_path: Path | None, overwrite: bool) -> None:
     """Simulate a flight: flight.mcap, hangar.csv, aircraft.toml, truth.parquet, truth.json."""
     from .config import load_config, shipped_config_path
     from .sim.simulate import SensorRates, SimulationOptions, simulate_flight, write_simulation
 
+    from dataclasses import replace
+
     cfg = load_config(config_path or shipped_config_path())
     rates = SensorRates() if rate_hz is None else SensorRates.all_at(rate_hz)
+    for item in rates_opt:
+        name, _, value = item.partition("=")
+        key = f"{name.strip()}_hz"
+        try:
+            hz = float(value)
+        except ValueError:
+            hz = float("nan")
+        if key not in rates.__dict__ or not hz > 0:
+            raise click.BadParameter(f"{item!r}: expected SENSOR=HZ with SENSOR one of accel, "
+                                     "laser, azimuth, hub and HZ a positive number",
+                                     param_hint="'--rate'")
+        rates = replace(rates, **{key: hz})
     opt = SimulationOptions(duration_s=duration_s, seed=seed, scenario=scenario, rates=rates)
+    if timing_scatter is not None:
+        opt = replace(opt, timing_scatter=timing_scatter)
     from .outputs import check_output_dir
 
     check_output_dir(out_dir, overwrite)  # fail before the work, not after

@@ -55,3 +55,19 @@ class RascalWarning(UserWarning):
 
 class TruncatedFlightWarning(RascalWarning):
     """The flight log ends early or has damaged chunks; it was read up to the break."""
+
+
+class AssumptionWarning(RascalWarning):
+    """Something was assumed in place of data: the ICD's static hub force, a hub force
+    bridged across a gap, a noise level or a track offset that could not be measured.
+    Each is listed in ``summary.json`` ``warnings`` (``docs/faults.md``)."""
+
+
+class SensorFaultWarning(RascalWarning):
+    """A sensor's data changed how it is used: a reversed accelerometer corrected, an
+    implausible scale factor's channel excluded, a scale factor that could not be fitted."""
+
+
+class ExtrapolationWarning(RascalWarning):
+    """Laser samples beyond the hangar grid: extrapolated within the calibration's margin,
+    or beyond it replaced by another source (``docs/calibration.md`` §5)."""

@@ -19,6 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import __version__
+from .accel_errors import correction
 from .calibration import Calibration
 from .config import AircraftConfig
 from .flightlog.reader import Flight
@@ -147,7 +148,8 @@ def summary(r: Reduction, cfg: AircraftConfig, cal: Calibration, options: dict[s
                 "bias_m_s2": _f(chans[c].bias_m_s2),
                 "scale_factor_se": _f(chans[c].slope_se),
                 "residual_rms_m_s2": _f(chans[c].residual_rms_m_s2),
-                "n_used": int(chans[c].n_used)}
+                "n_used": int(chans[c].n_used),
+                "status": correction(chans[c]).status}
             for c in CHANNELS}
     return {
         "accelerometers": accel,

@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
@@ -41,13 +42,25 @@ from . import consistency as cons
 from . import faults as faults_mod
 from . import kalman, laser_motion, mbc, noise
 from . import prefilter as pf_mod
-from .accel_errors import AccelErrorEstimate, fit_scale_and_bias
+from .accel_errors import (
+    PLAUSIBLE_ABS_SCALE,
+    AccelErrorEstimate,
+    correction,
+    fit_scale_and_bias,
+)
 from .accel_model import G_M_S2, BladeMotion
 from .align import MAX_GAP_PERIODS, interp_gapped, nominal_period_ns, uniform_time_base
 from .arrays import rows_finite
 from .calibration import Calibration
 from .config import AircraftConfig
-from .errors import CalibrationError, InputError
+from .errors import (
+    AssumptionWarning,
+    CalibrationError,
+    ExtrapolationWarning,
+    InputError,
+    RascalWarning,
+    SensorFaultWarning,
+)
 from .flightlog import schemas
 from .flightlog.reader import Flight, TopicData
 from .frames import blade_azimuth
@@ -102,6 +115,11 @@ FIGURE_S = 6.0
 #: and pass B's
 MARGIN_SETTLES = 2
 MARGIN_SETTLES_B = 2
+#: what is assumed, with a warning, where a noise level or θ cannot be measured
+#: (est. 6.1): the simulator's accelerometer noise, a laser angle's 1e-4 rad, 0.2 rad
+ASSUMED_ACCEL_VAR_M2_S4 = 0.05**2
+ASSUMED_LASER_VAR_RAD2 = (1e-4) ** 2
+ASSUMED_THETA_RAD = 0.2
 #: pass A's chunks, in pass B's chunk lengths
 PASS_A_CHUNKS = 3
 #: order of pass A's anti-alias filter before decimating the readings (Butterworth, zero
@@ -265,6 +283,69 @@ def delay_ms(ref: Array, est: Array, dt_s: float, max_lag_s: float = 0.12) -> fl
     return float((lags[i] + frac) * dt_s * 1e3)
 
 
+def hub_force_at(hub: TopicData | None, t: NDArray[np.int64], period_ns: float) -> Array:
+    """The hub specific force in S axes at times ``t``, shape (n, 3) (faults.md, hub force).
+
+    Aligned like every sensor (est. 1.1). Across a gap longer than the alignment bridges,
+    it is assumed to change linearly between the samples either side, and held beyond
+    the record's ends: those spans are :func:`hub_gaps`, reported as faults. Without the
+    topic, or without any valid sample, the ICD's stationary vertical shaft
+    ``(0, 0, 9.80665)`` m/s².
+    """
+    if hub is None:
+        return np.tile([0.0, 0.0, G_M_S2], (t.size, 1))
+    gap = MAX_GAP_PERIODS * period_ns
+    w = _window(hub, int(t[0]), int(t[-1]), 2 * gap)
+    src = np.column_stack([hub.fields[f][w] for f in ("fx", "fy", "fz")])
+    h = interp_gapped(hub.t_ns[w], src, t, gap)
+    bad = ~rows_finite(h)
+    if bad.any():
+        ok = rows_finite(src)
+        if not ok.any():  # nothing near: the nearest valid samples of the whole record
+            ok_all = rows_finite(np.column_stack([hub.fields[f] for f in ("fx", "fy", "fz")]))
+            if not ok_all.any():
+                h[bad] = (0.0, 0.0, G_M_S2)
+                return h
+            tv = hub.t_ns[ok_all]
+            vals = np.column_stack([hub.fields[f][ok_all] for f in ("fx", "fy", "fz")])
+        else:
+            tv, vals = hub.t_ns[w][ok], src[ok]
+        tq = (t[bad] - tv[0]).astype(float)
+        tvs = (tv - tv[0]).astype(float)
+        for j in range(3):
+            h[bad, j] = np.interp(tq, tvs, vals[:, j])
+    return h
+
+
+def hub_gaps(hub: TopicData, t_lo_ns: int, t_hi_ns: int, period_ns: float
+             ) -> list[tuple[int, int]]:
+    """Spans of the time base ``[t_lo_ns, t_hi_ns]`` that :func:`hub_force_at` bridges by
+    assumption: between valid samples more than the alignment's gap apart, and beyond
+    the first and last valid samples by more than half of it."""
+    gap = MAX_GAP_PERIODS * period_ns
+    ok = rows_finite(np.column_stack([hub.fields[f] for f in ("fx", "fy", "fz")]))
+    tv = hub.t_ns[ok]
+    if tv.size == 0:
+        return [(t_lo_ns, t_hi_ns)]
+    spans = []
+    if tv[0] - t_lo_ns > gap / 2:
+        spans.append((t_lo_ns, int(tv[0])))
+    d = np.diff(tv)
+    for i in np.flatnonzero(d > gap):
+        spans.append((int(tv[i]), int(tv[i + 1])))
+    if t_hi_ns - tv[-1] > gap / 2:
+        spans.append((int(tv[-1]), t_hi_ns))
+    return [(max(a, t_lo_ns), min(b, t_hi_ns)) for a, b in spans if b > t_lo_ns and a < t_hi_ns]
+
+
+def _warn(out: list[str], cls: type[RascalWarning], msg: str) -> None:
+    """Issue ``msg`` as a ``cls`` warning and record it, with its class, for
+    ``summary.json`` ``warnings`` (faults.md, "No silent fallbacks"). The parent process
+    only: a worker returns what it found."""
+    out.append(f"{cls.__name__}: {msg}")
+    warnings.warn(msg, cls, stacklevel=3)
+
+
 def blades_in_flight(flight: Flight) -> list[int]:
     """Blade numbers that have an accel or laser topic in the flight."""
     ks = {schemas.blade_of_topic(t) for t in flight.topics}
@@ -415,6 +496,8 @@ class _Context:
         default_factory=dict)
     consistency: dict[int, dict[str, cons.WindowedTest]] = field(default_factory=dict)
     health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
+    #: spans without a hub specific force, bridged by assumption (faults.md)
+    hub_gaps: list[tuple[int, int]] = field(default_factory=list)
 
     def sensors_lost(self, a: int, b: int) -> bool:
         """Whether any blade loses a laser sample, or an accelerometer channel a sample,
@@ -458,15 +541,8 @@ class _Context:
         (every row, or the rows ``sub`` of them)."""
         t = self.t_ns[ch.ext][sub]
         rot = self.track.at(t)
-        if self.hub is not None:
-            gap = MAX_GAP_PERIODS * self.period(schemas.HUB_FORCE_TOPIC)
-            w = _window(self.hub, int(t[0]), int(t[-1]), 2 * gap)
-            h = interp_gapped(self.hub.t_ns[w], np.column_stack(
-                [self.hub.fields[f][w] for f in ("fx", "fy", "fz")]), t, gap)
-            h[~rows_finite(h)] = (0.0, 0.0, G_M_S2)
-        else:
-            h = np.tile([0.0, 0.0, G_M_S2], (t.size, 1))
-        return t, rot, h
+        return t, rot, hub_force_at(self.hub, t, self.period(schemas.HUB_FORCE_TOPIC)
+                                    if self.hub is not None else 0.0)
 
     def blade_inputs(self, k: int, ch: _Chunk, t: NDArray[np.int64], rot: RotorState,
                      count: bool, prior: bool = True, raw: bool = True) -> dict[str, Any]:
@@ -575,9 +651,10 @@ class _Context:
         (est. 4, eq. 2.11; cal. 2)."""
         geo = self.cfg.accel_for(k)
         e = self.cfg.rotor.hinge_offset_m
-        corrected = {c: (inp["raw"][c] - self.errs[k][c].bias_m_s2 if np.isfinite(
-            self.errs[k][c].bias_m_s2) else inp["raw"][c]) / _k(self.errs[k][c])
-            for c in CHANNELS}
+        corr = {c: correction(self.errs[k][c]) for c in CHANNELS}
+        # (reading − b)/k, est. 3.1; NaN for an excluded channel
+        corrected = {c: (inp["raw"][c] - corr[c].bias_m_s2) / corr[c].scale_factor
+                     for c in CHANNELS}
         PQ = derotated(corrected, inp["prior"], geo, e, h)
         pm = pseudo_measurements(PQ, inp["prior"], geo, e, pf)
         ang, ext = inp["ang"], inp["ang_margin"]
@@ -585,10 +662,6 @@ class _Context:
             ang, ext = pf_mod.apply(pf, ang[:, :2]), pf_mod.apply(pf, ext[:, :2])
         return {"flap": np.column_stack([pm.z_flap, ang[:, 0], ext[:, 0]]),
                 "lag": np.column_stack([pm.z_lag, ang[:, 1], ext[:, 1]])}
-
-
-def _k(e: AccelErrorEstimate) -> float:
-    return e.scale_factor if np.isfinite(e.scale_factor) and e.scale_factor > 0.2 else 1.0
 
 
 # --------------------------------------------------------------------------- pipeline
@@ -642,8 +715,8 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                 if sensor == "laser" and N >= 4:
                     msg += ("; its angles are rebuilt from the other blades' multi-blade fit, "
                             "with an assumed track offset of 0 (estimation.md §4.5)")
-                log.warning(msg)
-                warnings_out.append(msg)
+                _warn(warnings_out, AssumptionWarning if sensor == "laser" else SensorFaultWarning,
+                      msg)
                 faults.append({"blade": k, "sensor": sensor, "channel": "*",
                                "start_ns": 0, "end_ns": 0, "kind": "missing_topic"})
 
@@ -701,6 +774,23 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     hub = flight.topics.get(schemas.HUB_FORCE_TOPIC)
     ctx = _Context(flight, cfg, cal, opts, t_ns, dt_s, fs_hz, rev_hz, track, pf_off, pf_causal,
                    hub, faults, warnings_out)
+    if hub is None:
+        _warn(warnings_out, AssumptionWarning,
+              f"{flight.path}: no {schemas.HUB_FORCE_TOPIC} topic: a stationary, vertical shaft "
+              "(hub specific force (0, 0, 9.80665) m/s², ICD section 2) is assumed throughout")
+    else:
+        ctx.hub_gaps = hub_gaps(hub, int(t_ns[0]), int(t_ns[-1]), periods[schemas.HUB_FORCE_TOPIC])
+        for a, b in ctx.hub_gaps:
+            for k in range(1, N + 1):
+                faults.append({"blade": k, "sensor": "accel", "channel": "hub_force",
+                               "start_ns": a, "end_ns": b, "kind": "dropout"})
+        if ctx.hub_gaps:
+            lost_s = sum(b - a for a, b in ctx.hub_gaps) * 1e-9
+            _warn(warnings_out, AssumptionWarning,
+                  f"{schemas.HUB_FORCE_TOPIC}: {len(ctx.hub_gaps)} gap(s), {lost_s:.3g} s in all, "
+                  "longer than the alignment bridges: the hub specific force is assumed to "
+                  "change linearly across each (held beyond the record's ends); every blade's "
+                  "accelerometers are degraded there (faults.md)")
     ctx.health.update(health)
     ctx.lasers.update(lasers)
     ctx.periods.update(periods)  # before the workers inherit the context
@@ -728,9 +818,15 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     tac = time.perf_counter()
     windows = _fit_blades(ctx, evidence, noise_chunk, q_win, workers)
     del evidence
+    _check_corrections(ctx)
     # after the consistency test: the lasers it excludes are lost too
     ctx.offsets, ctx.rebuild_sigma = _track_offsets(ctx)
     q, q_evals = _fit_process_noise(ctx, windows)
+    for ax in AXES:
+        if q_evals[ax] == 0:
+            _warn(warnings_out, AssumptionWarning,
+                  f"no {ax} measurements in the likelihood window: the {ax} process noise "
+                  f"could not be fitted, 10^{q[ax]:g} (rad/s³)²/Hz assumed")
     del windows
     toc = time.perf_counter()
     ctx.models = {a: kalman.jerk_model(dt_s, 10.0 ** q[a]) for a in AXES}
@@ -767,14 +863,12 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
             msg = (f"blade {k}: {c['laser_extrapolated']} laser samples beyond the hangar grid "
                    "were extrapolated within the calibration's margin (flagged degraded, their "
                    "error the extrapolation test's; calibration.md §5)")
-            log.warning(msg)
-            warnings_out.append(msg)
+            _warn(warnings_out, ExtrapolationWarning, msg)
         if c["laser_outside_envelope"]:
             msg = (f"blade {k}: {c['laser_outside_envelope']} laser samples beyond the "
                    "calibration's extrapolation margin: flap and lag from the accelerometers "
                    "there, feathering from the best other source (estimation.md §4.5)")
-            log.warning(msg)
-            warnings_out.append(msg)
+            _warn(warnings_out, ExtrapolationWarning, msg)
     noise_doc = {
         "method": "measurement noise: white floor of each signal's PSD above the rotor "
                   "harmonics (estimation.md §6.1); process noise: jerk spectral density by "
@@ -853,6 +947,7 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
         sub = slice((-ch.ext.start) % D, None, D)  # rows on the global grid of every D-th
         t, rot, h = ctx.shared(ch, sub)
         t_full = ctx.t_ns[ch.ext]
+        hub_assumed = cons.in_intervals(t, ctx.hub_gaps)
         rows = np.arange(ch.ext.start, ch.ext.stop)[sub]
         keep = (rows >= ch.core.start) & (rows < ch.core.stop)
         out = {}
@@ -862,6 +957,8 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
             if aa is not None:
                 raw = {c: pf_mod.apply(aa, v)[sub] for c, v in raw.items()}
             pred = predicted_readings(prior, ctx.cfg.accel_for(k), e, h)
+            if hub_assumed.any():  # no evidence where the hub force is assumed (faults.md)
+                pred = {c: np.where(hub_assumed, np.nan, v) for c, v in pred.items()}
             out[k] = {c: (pf_mod.apply(pf_a, raw[c])[keep],
                           pf_mod.apply(pf_a, pred[c])[keep]) for c in CHANNELS}
         return t[keep], out
@@ -948,7 +1045,7 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
 
     def one(i: int) -> tuple[dict[str, AccelErrorEstimate], dict[str, float],
                              dict[str, Array], dict[str, Array], list[faults_mod.FaultInterval],
-                             dict[str, cons.WindowedTest]]:
+                             dict[str, cons.WindowedTest], list[str]]:
         k = i + 1
         errs, nv = {}, {}
 
@@ -972,15 +1069,24 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
                 spans = laser + [(f.start_ns, f.end_ns) for f in found if f.channel == c]
                 if spans and c in tests:
                     errs[c] = fit(c, cons.in_intervals(ev.t_ns, spans))
+        assumed: list[str] = []  # what the parent reports as assumed (_check_corrections)
         for c in CHANNELS:
             v = ev.raw_var.get(k, {}).get(c, np.nan)
-            # the corrected reading (y − b)/k has the raw noise divided by k²
-            nv[c] = v / _k(errs[c]) ** 2 if np.isfinite(v) else 0.05**2
+            if not (np.isfinite(v) and v > 0):
+                v = ASSUMED_ACCEL_VAR_M2_S4
+                assumed.append(c)
+            # the corrected reading (y − b)/k has the raw noise divided by k² (an excluded
+            # channel's is never used)
+            kk = correction(errs[c]).scale_factor
+            nv[c] = v / kk**2 if np.isfinite(kk) else v
         ctx.errs[k], ctx.noise_var[k] = errs, nv  # this process's copy: blocks() reads them
         inp = ev.noise_inputs[k]
         z = ctx.blocks(k, inp, h, ctx.pf_off)
-        th = float(np.nanmedian(inp["prior"].theta)) if np.isfinite(
-            inp["prior"].theta).any() else 0.2
+        if np.isfinite(inp["prior"].theta).any():
+            th = float(np.nanmedian(inp["prior"].theta))
+        else:
+            th = ASSUMED_THETA_RAD
+            assumed.append("theta")
         w2 = float(np.nanmedian(rot.omega_rad_s)) ** 2
         pseudo = dict(zip(AXES, pseudo_noise(ctx.cfg.accel_for(k), e, th, w2, nv),
                           strict=True))
@@ -998,17 +1104,30 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
             # times the ratio of the rates (est. 6.1)
             lv *= max(1.0, ctx.fs_hz * ctx.period(schemas.laser_topic(k)) * 1e-9) \
                 if schemas.laser_topic(k) in ctx.flight.topics else 1.0
-            Rb[2, 2] = lv if np.isfinite(lv) and lv > 0 else (1e-4) ** 2
+            if not (np.isfinite(lv) and lv > 0):
+                lv = ASSUMED_LASER_VAR_RAD2
+                assumed.append(name)
+            Rb[2, 2] = lv
             ext = bc.angles[name].extrapolation_rms_rad
             Rb[3, 3] = Rb[2, 2] + (ext**2 * n_corr if np.isfinite(ext) else np.inf)
             R[axis] = Rb
-        return errs, nv, R, {a: z[a][win] for a in AXES}, found, tests
+        return errs, nv, R, {a: z[a][win] for a in AXES}, found, tests, assumed
 
     windows: dict[str, list[tuple[Array, Array]]] = {a: [] for a in AXES}
     inconsistent: list[faults_mod.FaultInterval] = []
-    for k, (errs, nv, R, zw, found, tests) in zip(range(1, N + 1), fork_map(one, N, workers),
-                                                  strict=True):
+    for k, (errs, nv, R, zw, found, tests, assumed) in zip(
+            range(1, N + 1), fork_map(one, N, workers), strict=True):
         ctx.errs[k], ctx.noise_var[k], ctx.R[k] = errs, nv, R
+        what = {"theta": f"its median feathering angle ({ASSUMED_THETA_RAD} rad)",
+                "beta": f"its laser flap noise (({ASSUMED_LASER_VAR_RAD2 ** 0.5:g} rad)²)",
+                "zeta": f"its laser lag noise (({ASSUMED_LASER_VAR_RAD2 ** 0.5:g} rad)²)"}
+        for a in assumed:
+            if schemas.laser_topic(k) not in ctx.flight.topics and a in ("beta", "zeta"):
+                continue  # no laser: its rows never occur
+            _warn(ctx.warnings, AssumptionWarning,
+                  f"blade {k}: {what[a]} could not be measured and is assumed" if a in what
+                  else f"blade {k}: accelerometer {a}'s noise floor could not be measured: "
+                       f"({ASSUMED_ACCEL_VAR_M2_S4 ** 0.5:g} m/s²)² assumed")
         ctx.consistency[k] = tests
         ctx.evidence[k] = {}
         for c in CHANNELS:
@@ -1025,6 +1144,45 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
     return windows
 
 
+def _check_corrections(ctx: _Context) -> None:
+    """Every accelerometer's correction (accel_errors.correction): a reversed sensor is a
+    fault corrected by its negative k, an implausible one a fault excluded from pass B, one
+    without evidence an assumption; each with a warning. And the noise floors that could
+    not be measured."""
+    t0, t1 = int(ctx.t_ns[0]), int(ctx.t_ns[-1])
+    for k in sorted(ctx.errs):
+        at = schemas.accel_topic(k)
+        if at not in ctx.flight.topics:
+            continue
+        for c in CHANNELS:
+            e = ctx.errs[k][c]
+            corr = correction(e)
+            if corr.status == "reversed":
+                ctx.faults.append({"blade": k, "sensor": "accel", "channel": c,
+                                   "start_ns": t0, "end_ns": t1, "kind": "reversed"})
+                _warn(ctx.warnings, SensorFaultWarning,
+                      f"blade {k}: accelerometer {c} reads reversed (scale factor "
+                      f"{e.scale_factor:.3f}): wired or mounted backwards; corrected by its "
+                      "own negative scale factor")
+            elif corr.status == "implausible":
+                ctx.faults.append({"blade": k, "sensor": "accel", "channel": c,
+                                   "start_ns": t0, "end_ns": t1,
+                                   "kind": "implausible_scale_factor"})
+                h = ctx.health[(at, c)]
+                ctx.health[(at, c)] = replace(h, exclude=np.ones_like(h.exclude))
+                lo, hi = PLAUSIBLE_ABS_SCALE
+                _warn(ctx.warnings, SensorFaultWarning,
+                      f"blade {k}: accelerometer {c} has a scale factor of {e.scale_factor:.3g}, "
+                      f"outside the plausible {lo:g} ≤ |k| ≤ {hi:g} (a wrong sensor, range or "
+                      "amplifier, not a calibration error): the channel is excluded")
+            elif corr.status == "not_fitted":
+                _warn(ctx.warnings, AssumptionWarning,
+                      f"blade {k}: accelerometer {c}'s scale factor could not be fitted (no "
+                      "laser evidence): its readings are used uncorrected, k = 1 and b = 0 "
+                      "assumed")
+    ctx.faults.sort(key=lambda f: (f["start_ns"], f["blade"], f["sensor"], f["channel"]))
+
+
 def _exclude_inconsistent(ctx: _Context, found: list[faults_mod.FaultInterval]) -> None:
     """Exclude what the consistency test found from pass B, and report it: a laser
     interval loses the blade's laser angles (θ is rebuilt from the other blades), an
@@ -1039,9 +1197,10 @@ def _exclude_inconsistent(ctx: _Context, found: list[faults_mod.FaultInterval]) 
 
         ctx.faults[:] = [g for g in ctx.faults if not onset(g)]
         ctx.faults.append(f.to_dict())
-        log.warning("blade %d: %s %s inconsistent with the other system from %d to %d ns; "
-                    "excluded", f.blade, f.sensor, "lasers" if f.channel == "*" else f.channel,
-                    f.start_ns, f.end_ns)
+        _warn(ctx.warnings, SensorFaultWarning,
+              f"blade {f.blade}: {f.sensor} {'lasers' if f.channel == '*' else f.channel} "
+              f"inconsistent with the other system from {f.start_ns} to {f.end_ns} ns; "
+              "excluded")
         if f.sensor == "laser":
             lt = schemas.laser_topic(f.blade)
             la = ctx.lasers[f.blade]
@@ -1392,8 +1551,10 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
             las_ext, HEALTH_DEGRADED, HEALTH_FAILED)).astype(np.int8)
         out["theta_source"] = np.ascontiguousarray(theta_source[lo:lo + m])
         n_acc = sum(np.isfinite(inp["raw"][c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
-        out["accel_status"] = np.where(n_acc == len(CHANNELS), HEALTH_OK, np.where(
-            n_acc == 0, HEALTH_FAILED, HEALTH_DEGRADED)).astype(np.int8)
+        hub_assumed = cons.in_intervals(t[lo:lo + m], ctx.hub_gaps)
+        out["accel_status"] = np.where((n_acc == len(CHANNELS)) & ~hub_assumed, HEALTH_OK,
+                                       np.where(n_acc == 0, HEALTH_FAILED,
+                                                HEALTH_DEGRADED)).astype(np.int8)
         health_s[k] = {system: np.bincount(out[f"{system}_status"], minlength=len(
             HEALTH_NAMES)) * ctx.dt_s for system in ("laser", "accel")}
         health_s[k]["theta_source"] = np.bincount(out["theta_source"], minlength=len(

@@ -191,7 +191,7 @@ def test_outputs_follow_icd_section_6(flight: Sim, full: Path) -> None:
     # no sensor is invalid in this flight, so nothing is NaN
     assert np.isfinite(blades.drop(columns="t_ns").to_numpy()).all()
 
-    # ---- accuracy against truth; blade 2 carries the 30 %-high accelerometers
+    # ---- accuracy against truth; one blade carries the 30 %-high accelerometers
     for k in range(1, N_BLADES + 1):
         for c in ("beta", "zeta", "theta"):
             err = blades[f"{c}_{k}"].to_numpy() - _truth_at(flight.truth, t_ns, f"{c}_{k}")
@@ -229,7 +229,8 @@ def test_outputs_follow_icd_section_6(flight: Sim, full: Path) -> None:
                                                         rel=0.01), (k, c)
             assert got["bias_m_s2"] == pytest.approx(truth_acc[k][c]["bias_m_s2"],
                                                      abs=0.05), (k, c)
-    assert max(truth_acc["2"][c]["scale_factor"] for c in CHANNELS) == pytest.approx(1.30)
+    assert max(truth_acc[k][c]["scale_factor"] for k in truth_acc for c in CHANNELS) \
+        == pytest.approx(1.30)
     assert doc["faults"] == flight.truth_json["faults"] == []
     assert doc["software_version"] == importlib.metadata.version("rascal-reduce")
     assert doc["mode"] == "offline"
@@ -424,8 +425,9 @@ def test_missing_blade_laser_is_not_silently_wrong(flight: Sim,
     t_ns = b["t_ns"].to_numpy()
     # ICD section 6: NaN where a value cannot be estimated; a value that is given is right.
     # Blade 3 runs on its accelerometers alone, uncorrected (no laser to find k and b):
-    # degraded, but bounded.
-    for c, tol in zip(BLADE_COLS[:2], (5 * ANGLE_TOL_DEG, 10 * ANGLE_TOL_DEG), strict=True):
+    # degraded, but bounded. Its flap sensors read 1.6 and 2.1 % high (seed 7): about 2 %
+    # of β, and the checklist's 0.2° per 1 % of the two sensors' difference; measured 0.072°
+    for c, tol in zip(BLADE_COLS[:2], (0.1, 10 * ANGLE_TOL_DEG), strict=True):
         v = b[f"{c}_3"].to_numpy()
         ok = np.isfinite(v)
         if ok.any():

@@ -96,7 +96,7 @@ def test_faults_scenario_injects_every_kind(faulty):
     sat = next(f for f in faulty.faults if f.kind == "saturated")
     t, a = faulty.series[f"/blade/{sat.blade}/accel"]
     assert np.max(np.abs(a[sat.channel])) == CFG.accel_for(sat.blade).range_m_s2
-    drop = next(f for f in faulty.faults if f.kind == "dropout")
+    drop = next(f for f in faulty.faults if f.kind == "dropout" and f.channel != "hub_force")
     t, _ = faulty.series[f"/blade/{drop.blade}/accel"]
     assert np.max(np.diff(t)) / 1e9 == pytest.approx(2.0, abs=0.01)
 

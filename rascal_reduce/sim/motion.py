@@ -5,7 +5,7 @@ Blade k's flap, lag and feathering are multi-blade sums (eq. 4.1)::
     beta_k  = beta_0 + Δβ_k + Σ_n (beta_nc cos nψ_k + beta_ns sin nψ_k)
     zeta_k  = zeta_0 + Δζ_k + Σ_n (zeta_nc cos nψ_k + zeta_ns sin nψ_k)
               + A(t) cos(ν ψ + 2π(k-1)/N + φ)                (lag regressive mode, ν ≈ 0.27)
-    theta_k = theta_0 + Δθ_k + theta_1c cos ψ_k + theta_1s sin ψ_k
+    theta_k = theta_0 + Δθ_k + theta_1c cos ψ_k + theta_1s sin ψ_k + θ_flex,k(t)
 
 with smooth coefficients (:mod:`.signals`), ``ψ = ψ0 + ∫Ω dt`` and exact first and second
 derivatives by the product and chain rules (eq. 4.3). Nothing here is linearised.
@@ -22,12 +22,14 @@ from numpy.typing import NDArray
 from ..accel_model import G_M_S2, BladeMotion
 from ..frames import blade_azimuth
 from .scenarios import LAG_MODE_PER_REV, Profile
-from .signals import SmoothSignal, harmonic
+from .signals import SmoothSignal, band_limited_noise, harmonic
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
-_FLAP = ("beta_1c", "beta_1s", "beta_2c", "beta_2s")
+_FLAP = ("beta_1c", "beta_1s", "beta_2c", "beta_2s", "beta_3c", "beta_3s")
 _LAG = ("zeta_1c", "zeta_1s", "zeta_2c", "zeta_2s")
+#: RMS of each blade's own feathering (pitch-link flexibility), rad
+FLEX_THETA_RAD = 4e-4
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,10 @@ class MotionModel:
     n_blades : int
     offsets : ndarray, shape (N, 3)
         Per-blade track offsets ``(Δβ, Δζ, Δθ)``, rad.
+    flex : list of SmoothSignal
+        Per-blade feathering of its own (pitch-link and blade torsional flexibility),
+        band-limited below 3 Hz, 4e-4 rad RMS: what the swashplate does not command, so the
+        other blades' multi-blade fit cannot rebuild it (eq. 4.1).
     lag_mode_phase : float
         ``φ`` of the lag regressive mode, rad.
     """
@@ -61,6 +67,7 @@ class MotionModel:
     n_blades: int
     offsets: Array
     lag_mode_phase: float
+    flex: tuple[SmoothSignal, ...] = ()
 
     @classmethod
     def from_profile(cls, profile: Profile, n_blades: int, rng: np.random.Generator,
@@ -72,7 +79,10 @@ class MotionModel:
         anti = signals["omega"].spline.antiderivative()
         psi_spline = _Shifted(anti, psi0 - float(anti(0.0)))
         offsets = rng.normal(0.0, 1.0, size=(n_blades, 3)) * np.array([0.002, 0.0008, 0.0015])
-        return cls(signals, psi_spline, n_blades, offsets, float(rng.uniform(0, 2 * np.pi)))
+        phase = float(rng.uniform(0, 2 * np.pi))
+        flex = tuple(SmoothSignal.from_knots(t, band_limited_noise(
+            t, rng, sigma=FLEX_THETA_RAD, corner_hz=3.0)) for _ in range(n_blades))
+        return cls(signals, psi_spline, n_blades, offsets, phase, flex)
 
     def rotor(self, t_s: Array) -> RotorTruth:
         """Azimuth (unwrapped), Ω and Ω̇ at ``t_s``."""
@@ -117,6 +127,8 @@ class MotionModel:
         zeta, zeta_dot, zeta_ddot = zeta + hv, zeta_dot + h1, zeta_ddot + h2
         theta = (c["theta_0"][0] + d_theta + c["theta_1c"][0] * np.cos(psi_k)
                  + c["theta_1s"][0] * np.sin(psi_k))
+        if self.flex:
+            theta = theta + self.flex[k - 1].spline(t_s)
         return BladeMotion(beta, beta_dot, beta_ddot, zeta, zeta_dot, zeta_ddot, theta,
                            W, Wd, psi_k)
 

@@ -20,7 +20,11 @@ from .signals import band_limited_noise, pulse, smoothstep
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
-SCENARIOS = ("nominal", "maneuver", "faults")
+SCENARIOS = ("nominal", "maneuver", "faults", "hover", "pullup")
+
+#: the top of the hangar fixture's feathering range in the ``pullup`` scenario, rad: a
+#: hangar run that does not cover the whole flight (docs/simulator.md)
+PULLUP_HANGAR_THETA_MAX_RAD = 0.35
 
 #: knot spacing of the smooth schedules, s
 KNOT_DT_S = 0.02
@@ -68,6 +72,10 @@ def make_profile(scenario: str, duration_s: float, rng: np.random.Generator,
     * ``nominal`` and ``faults``: hover, then a transition to forward flight (μ → 0.3).
     * ``maneuver``: forward flight at μ = 0.25 with a pull-up (load factor 1.8, collective
       up, rotor droop 2 %) at 30 % of the flight and a lateral-cyclic doublet at 65 %.
+    * ``hover``: a quiet hover throughout: light turbulence, a still lag.
+    * ``pullup``: violent: forward flight at μ = 0.25, then at 40 % a hard pull-up (load
+      factor 2.2, collective up 0.12 rad, rotor droop 3 %) whose feathering leaves the
+      hangar grid (``PULLUP_HANGAR_THETA_MAX_RAD``), and a sharp lateral doublet at 70 %.
     """
     if scenario not in SCENARIOS:
         raise InputError(f"unknown scenario {scenario!r} (expected one of {', '.join(SCENARIOS)})")
@@ -78,7 +86,9 @@ def make_profile(scenario: str, duration_s: float, rng: np.random.Generator,
     t = (np.arange(m) - 20) * KNOT_DT_S  # 0.4 s of margin each side for smooth ends
     events: dict[str, float] = {}
     zero = np.zeros_like(t)
-    if scenario == "maneuver":
+    quiet = scenario == "hover"
+    if scenario in ("maneuver", "pullup"):
+        violent = scenario == "pullup"
         mu = zero + 0.25
         nz = zero + 1.0
         d_theta0 = zero.copy()
@@ -86,18 +96,27 @@ def make_profile(scenario: str, duration_s: float, rng: np.random.Generator,
         d_theta1c = zero.copy()
         droop = zero.copy()
         lag_mode = zero.copy()
-        t_p = 0.30 * D
-        t_d = 0.65 * D
+        t_p = (0.40 if violent else 0.30) * D
+        t_d = (0.70 if violent else 0.65) * D
         events = {"pull_up": t_p, "doublet": t_d}
-        nz += 0.8 * pulse(t, t_p, 1.0, 2.0)
-        d_theta0 += 0.045 * pulse(t, t_p - 0.2, 0.8, 2.2)
+        nz += (1.2 if violent else 0.8) * pulse(t, t_p, 1.0, 2.0)
+        d_theta0 += (0.12 if violent else 0.045) * pulse(t, t_p - 0.2, 0.8, 2.2)
         d_theta1s += 0.03 * pulse(t, t_p - 0.3, 0.8, 1.5)
-        droop += 0.02 * pulse(t, t_p + 0.5, 1.2, 1.5)
-        d_theta1c += 0.03 * (pulse(t, t_d, 0.4, 0.6) - pulse(t, t_d + 1.4, 0.4, 0.6))
+        droop += (0.03 if violent else 0.02) * pulse(t, t_p + 0.5, 1.2, 1.5)
+        d_theta1c += (0.045 if violent else 0.03) * (
+            pulse(t, t_d, 0.25 if violent else 0.4, 0.6)
+            - pulse(t, t_d + 1.4, 0.25 if violent else 0.4, 0.6))
         lag_mode += 0.0035 * _decaying_burst(t, t_p + 0.3, 0.6, LAG_MODE_DECAY_S)
         lag_mode += 0.0025 * _decaying_burst(t, t_d + 0.2, 0.4, LAG_MODE_DECAY_S)
         bank = 0.12 * (pulse(t, t_d + 0.3, 0.6, 0.6) - pulse(t, t_d + 1.7, 0.6, 0.6))
         pitch_up = 0.08 * pulse(t, t_p, 1.2, 2.0)
+    elif quiet:
+        mu = zero.copy()
+        nz = zero + 1.0
+        d_theta0 = d_theta1s = d_theta1c = droop = zero
+        lag_mode = zero.copy()
+        bank = zero
+        pitch_up = zero
     else:
         t_tr = 0.2 * D
         events = {"transition": t_tr}
@@ -108,7 +127,7 @@ def make_profile(scenario: str, duration_s: float, rng: np.random.Generator,
         bank = zero
         pitch_up = zero
     x = mu / 0.3
-    gust = 0.3 + x  # turbulence grows with speed
+    gust = (0.12 if quiet else 0.3) + x  # turbulence grows with speed
     turb = {name: band_limited_noise(t, rng, sigma=s, corner_hz=1.5)
             for name, s in (("beta_0", 0.0012), ("beta_1c", 0.0015), ("beta_1s", 0.0015),
                             ("zeta_0", 0.0004), ("theta_0", 0.0008), ("theta_1c", 0.0006),
@@ -127,9 +146,13 @@ def make_profile(scenario: str, duration_s: float, rng: np.random.Generator,
         "beta_1s": 0.002 - 0.05 * mu + 0.5 * d_theta1c + gust * turb["beta_1s"],
         "beta_2c": 0.010 * mu,
         "beta_2s": -0.006 * mu,
+        # a little rigid 3/rev flapping, above the prefilter: the estimator cannot follow it
+        # (about 1.5 % of β̈, as 3Ω² makes a small angle large there)
+        "beta_3c": 0.000005 + 0.0001 * mu,
+        "beta_3s": -0.000004 + 0.00008 * mu,
         "zeta_0": 0.018 + 0.010 * x + 0.004 * (nz - 1.0) + gust * turb["zeta_0"],
-        "zeta_1c": 0.012 * mu,
-        "zeta_1s": -0.008 * mu,
+        "zeta_1c": 0.0003 + 0.012 * mu,
+        "zeta_1s": -0.0002 - 0.008 * mu,
         "zeta_2c": 0.002 * mu,
         "zeta_2s": 0.001 * mu,
         "lag_mode": lag_mode + gust * turb["lag_mode"],
@@ -138,6 +161,6 @@ def make_profile(scenario: str, duration_s: float, rng: np.random.Generator,
         "tilt": 0.035 - 0.10 * mu + pitch_up,
         "bank": bank,
         "fx_extra": -0.4 * (smoothstep(t, 0.2 * D, 0.15 * D) - smoothstep(t, 0.35 * D, 0.15 * D))
-        * (scenario != "maneuver"),
+        * (scenario in ("nominal", "faults")),
     }
     return Profile(scenario, D, t, coeffs, events)

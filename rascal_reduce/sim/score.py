@@ -184,7 +184,10 @@ def score(blades: pd.DataFrame, tpp: pd.DataFrame, summary: dict[str, Any],
         same = [(int(g["start_ns"]), int(g["end_ns"])) for g in reported
                 if int(g["blade"]) == int(f["blade"]) and g["sensor"] == f["sensor"]]
         a, b = int(f["start_ns"]), int(f["end_ns"])
-        covered = _overlap_ns(a, b, same) / max(b - a, 1)
+        if b > a:
+            covered = _overlap_ns(a, b, same) / (b - a)
+        else:  # one sample: found if a report holds it
+            covered = float(any(s <= a <= e for s, e in same))
         coverage.append({**f, "coverage": covered})
     false_ns = 0
     for g in reported:

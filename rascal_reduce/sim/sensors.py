@@ -5,6 +5,7 @@ Accelerometer chain (physics.md section 4.3, ``docs/simulator.md``)::
     exact specific force (accel_model, eqs. 2.1-2.7)
       -> scale factor and bias          reading = k·f + b            (ICD section 2)
       -> + elastic-mode and higher-harmonic content (2.8/rev flap, 4.6/rev lag, 3-5/rev)
+      -> + broadband vibration, 20–130 Hz
       -> + noise (and fault bursts) through the anti-alias filter, sampled
       -> clip at ±range_m_s2
 
@@ -37,6 +38,10 @@ HUB_NOISE_M_S2 = 0.02
 ENCODER_COUNTS = 2**14
 #: anti-alias filter: order, cutoff as a fraction of the sample rate, oversampling factor
 AA_ORDER, AA_CUTOFF_FRACTION, AA_OVERSAMPLE = 6, 0.4, 4
+#: broadband vibration of the blade root (higher modes, hub and gearbox), m/s² RMS at the
+#: outboard sensor in cruise, and its band, Hz: far above the rigid content, it fills the
+#: spectrum where a white noise floor would be measured
+VIBRATION_M_S2, VIBRATION_BAND_HZ = 0.35, (20.0, 130.0)
 
 
 @dataclass(frozen=True)
@@ -112,6 +117,17 @@ def anti_aliased_noise(n: int, sigma: float, rng: np.random.Generator,
     if burst is not None:
         raw = raw + burst
     return signal.sosfiltfilt(sos, raw)[::AA_OVERSAMPLE]
+
+
+def vibration(n: int, fs_hz: float, rms_m_s2: float, rng: np.random.Generator) -> Array:
+    """Broadband vibration in ``VIBRATION_BAND_HZ``, cut at the recorder's anti-alias corner
+    (0.4·fs), RMS ``rms_m_s2``, shape (n,); zero where the band lies above the corner."""
+    lo, hi = VIBRATION_BAND_HZ[0], min(VIBRATION_BAND_HZ[1], AA_CUTOFF_FRACTION * fs_hz)
+    if hi <= 1.2 * lo or rms_m_s2 <= 0:
+        return np.zeros(n)
+    sos = signal.butter(2, (lo, hi), btype="bandpass", fs=fs_hz, output="sos")
+    w = signal.sosfiltfilt(sos, rng.standard_normal(n + 2000))[1000:-1000]
+    return rms_m_s2 * w / max(float(np.std(w)), 1e-300)
 
 
 def quantise_azimuth(psi_rad: Array) -> Array:

@@ -27,17 +27,19 @@ from ..outputs import atomic_output_dir
 from . import hangar as hangar_rig
 from . import lasers as laser_model
 from .motion import MotionModel
-from .scenarios import make_profile
+from .scenarios import PULLUP_HANGAR_THETA_MAX_RAD, make_profile
 from .sensors import (
     AA_OVERSAMPLE,
     ACCEL_CHANNELS,
     ACCEL_NOISE_M_S2,
     HUB_NOISE_M_S2,
+    VIBRATION_M_S2,
     AccelError,
     ElasticContent,
     anti_aliased_noise,
     draw_accel_errors,
     quantise_azimuth,
+    vibration,
 )
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
@@ -49,6 +51,9 @@ DEFAULT_T_START_NS = 1_772_445_600_000_000_000
 LASER_NOISE_M = 10e-6
 #: timestamp jitter (1 sigma), ns
 JITTER_NS = 1_000
+#: the recorder's sampling scatter: each sample's true time lies within ± this fraction of
+#: a period of its nominal time, uniformly (ICD section 3: per-sample dt_ns)
+TIMING_SCATTER = 0.06
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,9 @@ class SimulationOptions:
     rates: SensorRates = field(default_factory=SensorRates)
     t_start_ns: int = DEFAULT_T_START_NS
     laser_geometry_seed: int = 0  # the aircraft's own mounting: fixed, not per flight
+    #: every topic's sampling scatter, in periods (0 to 0.45): on by default, as on a real
+    #: recorder
+    timing_scatter: float = TIMING_SCATTER
 
 
 @dataclass(frozen=True)
@@ -128,11 +136,15 @@ class SimulatedFlight:
 
 
 def sample_times_ns(t_start_ns: int, duration_s: float, fs_hz: float, offset_ns: int,
-                    rng: np.random.Generator) -> NDArray[np.int64]:
-    """Sample clock: nominal period, a fixed offset and 1 µs of jitter, strictly increasing."""
+                    rng: np.random.Generator, scatter: float = 0.0) -> NDArray[np.int64]:
+    """Sample clock: nominal period, a fixed offset, ± ``scatter`` periods of uniform
+    sampling scatter and 1 µs of jitter, strictly increasing."""
     n = int(np.floor(duration_s * fs_hz))
-    nominal = np.round(np.arange(n) * (1e9 / fs_hz)).astype(np.int64) + offset_ns
+    period = 1e9 / fs_hz
+    nominal = np.round(np.arange(n) * period).astype(np.int64) + offset_ns
     jitter = np.clip(np.round(rng.normal(0.0, JITTER_NS, n)), -3 * JITTER_NS, 3 * JITTER_NS)
+    if scatter > 0:
+        jitter += np.round(rng.uniform(-scatter, scatter, n) * period)
     return t_start_ns + nominal + jitter.astype(np.int64)
 
 
@@ -154,6 +166,8 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
     for name, hz in opt.rates.__dict__.items():
         if not 20.0 <= hz <= 20000.0:
             raise InputError(f"rate {name} = {hz} Hz is outside 20..20000 Hz")
+    if not 0.0 <= opt.timing_scatter <= 0.45:
+        raise InputError(f"timing scatter {opt.timing_scatter} is outside 0..0.45 periods")
     rng = np.random.default_rng(opt.seed)
     N = cfg.n_blades
     e = cfg.rotor.hinge_offset_m
@@ -167,10 +181,11 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
     T0, D, R = opt.t_start_ns, opt.duration_s, opt.rates
 
     # ---- clocks
-    t_acc = sample_times_ns(T0, D, R.accel_hz, 0, rng)
-    t_las = sample_times_ns(T0, D, R.laser_hz, 250_000, rng)
-    t_azi = sample_times_ns(T0, D, R.azimuth_hz, 100_000, rng)
-    t_hub = sample_times_ns(T0, D, R.hub_hz, 400_000, rng)
+    sc = opt.timing_scatter
+    t_acc = sample_times_ns(T0, D, R.accel_hz, 0, rng, sc)
+    t_las = sample_times_ns(T0, D, R.laser_hz, 250_000, rng, sc)
+    t_azi = sample_times_ns(T0, D, R.azimuth_hz, 100_000, rng, sc)
+    t_hub = sample_times_ns(T0, D, R.hub_hz, 400_000, rng, sc)
     ts_acc, ts_las = _seconds(t_acc, T0), _seconds(t_las, T0)
 
     # ---- truth at the accelerometer clock
@@ -183,6 +198,10 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
     series: dict[str, tuple[NDArray[np.int64], dict[str, Array]]] = {}
     faults: list[Fault] = []
     fault_plan = _fault_plan(opt, N)
+    if fault_plan.reversed_accel is not None:  # wired backwards: reading = −|k|·f + b
+        kr, cr = fault_plan.reversed_accel
+        e_r = errors[kr][cr]
+        errors[kr][cr] = AccelError(-e_r.scale_factor, e_r.bias_m_s2)
     for k in range(1, N + 1):
         m = model.blade(ts_acc, k, rot, coeffs)
         for name in ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot",
@@ -205,9 +224,22 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
         model.rotor(_seconds(t_azi, T0)).psi)})
     ts_hub = _seconds(t_hub, T0)
     hub = model.hub_force(ts_hub) + rng.normal(0.0, HUB_NOISE_M_S2, (t_hub.size, 3))
+    if fault_plan.hub_gap is not None:  # the INS feed drops out: no samples
+        start_s, length_s = fault_plan.hub_gap
+        gap = (ts_hub >= start_s) & (ts_hub < start_s + length_s)
+        idx = np.flatnonzero(gap)
+        a, b = int(t_hub[idx[0] - 1]), int(t_hub[idx[-1] + 1])
+        for k in range(1, N + 1):  # every blade's accelerometer model loses its hub term
+            faults.append(Fault(k, "accel", "hub_force", a, b, "dropout"))
+        t_hub, hub = t_hub[~gap], hub[~gap]
     series[schemas.HUB_FORCE_TOPIC] = (t_hub, {"fx": hub[:, 0], "fy": hub[:, 1],
                                                "fz": hub[:, 2]})
-    hangar = hangar_rig.hangar_points(geoms, rng=np.random.default_rng([opt.seed, 7]))
+    envelope = laser_model.HANGAR_ENVELOPE
+    if opt.scenario == "pullup":  # a hangar run short of the flight's feathering
+        envelope = envelope._replace(theta_rad=(envelope.theta_rad[0],
+                                                PULLUP_HANGAR_THETA_MAX_RAD))
+    hangar = hangar_rig.hangar_points(geoms, rng=np.random.default_rng([opt.seed, 7]),
+                                      envelope=envelope)
     flight_id = f"SIM-{opt.scenario}-{opt.seed}"
     metadata = {
         "flight_id": flight_id,
@@ -235,6 +267,10 @@ class _FaultPlan:
     laser_shift: tuple[int, str, float, float, float] | None = None
     #: a loosened accelerometer: blade, channel, start, length, gain factor
     accel_gain: tuple[int, str, float, float, float] | None = None
+    #: an accelerometer wired backwards for the whole flight: blade, channel
+    reversed_accel: tuple[int, str] | None = None
+    #: the INS hub-force feed drops out: start, length
+    hub_gap: tuple[float, float] | None = None
 
 
 def _fault_plan(opt: SimulationOptions, n_blades: int) -> _FaultPlan:
@@ -253,6 +289,8 @@ def _fault_plan(opt: SimulationOptions, n_blades: int) -> _FaultPlan:
         sporadic_laser_rate_hz=0.05,
         laser_shift=(blade(1), "d1", 0.10 * D, 4.0, 1.0e-3),
         accel_gain=(blade(2), "f2", 0.84 * D, 3.0, 0.8),
+        reversed_accel=(blade(3), "f1"),
+        hub_gap=(0.28 * D, 2.0),
     )
 
 
@@ -266,17 +304,21 @@ def _accelerometers(cfg: AircraftConfig, k: int, m: BladeMotion, e: float, hub_t
     radii = {"f1": geo.r_f1_m, "f2": geo.r_f2_m, "l1": geo.r_l1_m, "l2": geo.r_l2_m}
     r_ref = max(geo.r_f2_m, geo.r_l2_m) - e
     n = t_ns.size
+    fs_hz = 1e9 / float(np.median(np.diff(t_ns)))
     for j, ch in enumerate(ACCEL_CHANNELS):
         r = radii[ch]
         axis = "flap" if ch.startswith("f") else "lag"
         f = specific_force_exact(m, r, e, hub_true, axis)
         f = f + elastic(psi, k, cfg.n_blades, j, level, (r - e) / r_ref)
+        f = f + vibration(n, fs_hz, VIBRATION_M_S2 * (r - e) / r_ref, rng) * level / 1.3
         burst = None
         if plan.saturation is not None and plan.saturation[:2] == (k, ch):
             _, _, start_s, length_s = plan.saturation
             burst = _impact_burst(n, t_ns, start_s, length_s, 900.0)
         err = errs[ch]
         gain = np.ones(n)
+        if plan.reversed_accel == (k, ch):  # its true scale factor is negative (truth.json)
+            faults.append(Fault(k, "accel", ch, int(t_ns[0]), int(t_ns[-1]), "reversed"))
         if plan.accel_gain is not None and plan.accel_gain[:2] == (k, ch):
             _, _, start_s, length_s, factor = plan.accel_gain
             ts = (t_ns - t_ns[0]) * 1e-9
@@ -378,7 +420,8 @@ def write_simulation(out_dir: str | Path, sim: SimulatedFlight, cfg: AircraftCon
     with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
         with FlightWriter(tmp / "flight.mcap", encoding=encoding,
                           metadata=sim.metadata) as w:
-            t0 = sim.options.t_start_ns
+            # the first sample: scatter may put it just before the nominal start
+            t0 = min(int(t[0]) for t, _ in sim.series.values())
             step = int(segment_s * 1e9)
             t_end = max(int(t[-1]) for t, _ in sim.series.values()) + 1
             for a in range(t0, t_end, step):
