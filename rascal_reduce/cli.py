@@ -140,10 +140,10 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
              rate_hz: float | None, rates_opt: tuple[str, ...], timing_scatter: float | None,
              config_path: Path | None, overwrite: bool) -> None:
     """Simulate a flight: flight.mcap, hangar.csv, aircraft.toml, truth.parquet, truth.json."""
+    from dataclasses import replace
+
     from .config import load_config, shipped_config_path
     from .sim.simulate import SensorRates, SimulationOptions, simulate_flight, write_simulation
-
-    from dataclasses import replace
 
     cfg = load_config(config_path or shipped_config_path())
     rates = SensorRates() if rate_hz is None else SensorRates.all_at(rate_hz)
