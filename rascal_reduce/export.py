@@ -322,6 +322,25 @@ def lowpass_nan_aware(x: Array, pf: Any) -> Array:
     return y
 
 
+def _uniform_rows(t_ns: NDArray[np.int64], columns: Mapping[str, Array]
+                  ) -> tuple[NDArray[np.int64], dict[str, Array]]:
+    """Rows at scattered times onto a uniform grid at their own rate, at their true times
+    (:func:`resample`, step 1): floats by ``align.interp_gapped`` (never across a gap),
+    integers by the nearest row."""
+    from .align import MAX_GAP_PERIODS, interp_gapped, nominal_period_ns
+
+    per = nominal_period_ns(t_ns)
+    grid = t_ns[0] + np.rint(np.arange(int((t_ns[-1] - t_ns[0]) / per) + 1) * per
+                             ).astype(np.int64)
+    near = np.clip(np.searchsorted(t_ns, grid), 1, t_ns.size - 1)
+    near -= (grid - t_ns[near - 1]) < (t_ns[near] - grid)
+    out: dict[str, Array] = {}
+    for name, x in columns.items():
+        out[name] = x[near] if x.dtype.kind in "iu" else interp_gapped(
+            t_ns, np.asarray(x, np.float64), grid, MAX_GAP_PERIODS * per)
+    return grid, out
+
+
 def resample_grid(lo_ns: int, hi_ns: int, t0_ns: int, rate_hz: float) -> NDArray[np.int64]:
     """The uniform grid ``t0_ns + round(k · 1e9 / rate_hz)``, k integer, within
     ``[lo_ns, hi_ns]``: the same instants whatever the window."""
@@ -340,7 +359,11 @@ def resample(t_ns: NDArray[np.int64], columns: Mapping[str, Array], rate_hz: flo
 
     The rule (``docs/export.md``):
 
-    1. the source rate ``fs`` is ``1e9 / median(diff(t_ns))`` over the window's rows;
+    1. the source rate ``fs`` is ``1e9 / median(diff(t_ns))`` over the window's rows.
+       Rows that are not uniform in time (a reduction on a scattered accelerometer clock,
+       estimation.md §1.2) are first put, at their true times, on a uniform grid at their
+       own rate by local cubic interpolation (``align.interp_gapped``): a filter must not
+       take scattered samples for uniform ones;
     2. each float column is low-passed at ``fc = AA_FRACTION · rate_hz`` by an order-
        ``AA_ORDER`` Butterworth (second-order sections, ``fs`` in Hz), forwards and
        backwards (zero phase), each finite stretch on its own
@@ -396,13 +419,16 @@ def resample(t_ns: NDArray[np.int64], columns: Mapping[str, Array], rate_hz: flo
     margin = 1 + (pf.settle_samples if pf is not None else 0)
     span = slice(max(0, i0 - margin), min(t_ns.size, i1 + margin))
     t_src = t_ns[span]
+    src = {name: col[span] for name, col in columns.items()}
+    d = np.diff(t_src)
+    if d.size and np.max(np.abs(d - np.median(d))) > 1e-3 * np.median(d):
+        t_src, src = _uniform_rows(t_src, src)
     # the rows around each grid instant: t_src[j] <= t < t_src[j + 1]
     j = np.clip(np.searchsorted(t_src, t_grid, side="right") - 1, 0, t_src.size - 2)
     w = (t_grid - t_src[j]).astype(np.float64) / (t_src[j + 1] - t_src[j])
     on_lo, on_hi = w == 0.0, w == 1.0
     out: dict[str, Array] = {}
-    for name, col in columns.items():
-        x = col[span]
+    for name, x in src.items():
         if x.dtype.kind in "iu":
             out[name] = x[j + (w >= 0.5)]
             continue

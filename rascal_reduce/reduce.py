@@ -498,6 +498,8 @@ class _Context:
     health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
     #: spans without a hub specific force, bridged by assumption (faults.md)
     hub_gaps: list[tuple[int, int]] = field(default_factory=list)
+    #: the output rows where they are not the grid (est. 1.2)
+    t_out: NDArray[np.int64] | None = None
 
     def sensors_lost(self, a: int, b: int) -> bool:
         """Whether any blade loses a laser sample, or an accelerometer channel a sample,
@@ -608,7 +610,7 @@ class _Context:
     def with_prior(self, inp: dict[str, Any], ang_prior: Array) -> None:
         """The laser-derived motion x̂ (smoothed angles and their rates) from ``ang_prior``."""
         inp["prior"] = laser_motion.motion_on_grid(ang_prior, self.dt_s, inp["rot"],
-                                                   inp["psi_k"])
+                                                   inp["psi_k"], self.rev_hz)
 
     def sparse_motion(self, k: int, t: NDArray[np.int64], rot: RotorState) -> BladeMotion:
         """Laser-derived motion of blade k at sparse times ``t`` (pass A).
@@ -624,7 +626,8 @@ class _Context:
             tl, ang, per = np.empty(0, np.int64), np.empty((0, 3)), 1.0
         else:
             tl, ang, _, per = win
-        return laser_motion.motion_at(tl, ang, per, MAX_GAP_PERIODS * per, t, rot, psi_k)
+        return laser_motion.motion_at(tl, ang, per, MAX_GAP_PERIODS * per, t, rot, psi_k,
+                                      self.rev_hz)
 
     def accelerometers(self, k: int, t: NDArray[np.int64]) -> dict[str, Array]:
         """Blade k's raw readings at times ``t`` (§1); a saturated reading is NaN."""
@@ -727,10 +730,13 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     t_ns = uniform_time_base([flight.topics[t].t_ns for t in accel_topics],
                              int(az.t_ns[0]), int(az.t_ns[-1]),
                              [periods[t] for t in accel_topics])
-    for f in faults:
-        f["start_ns"], f["end_ns"] = int(t_ns[0]), int(t_ns[-1])
     n = t_ns.size
     dt_s = float(np.median(np.diff(t_ns))) * 1e-9
+    # the output rows: the accelerometers' own clock (est. 1.2)
+    t_out = output_time_base(flight, accel_topics, t_ns, dt_s * 1e9)
+    t_rows = t_ns if t_out is None else t_out
+    for f in faults:
+        f["start_ns"], f["end_ns"] = int(t_rows[0]), int(t_rows[-1])
     fs_hz = 1.0 / dt_s
     az_gap_s = 10 * MAX_GAP_PERIODS * periods[schemas.AZIMUTH_TOPIC] * 1e-9
     workers = resolve_workers(opts.workers)
@@ -794,6 +800,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     ctx.health.update(health)
     ctx.lasers.update(lasers)
     ctx.periods.update(periods)  # before the workers inherit the context
+    ctx.t_out = t_out
     margin = max(int(opts.margin_s * fs_hz), MARGIN_SETTLES * pf_off.settle_samples)
     margin_b = max(int(opts.margin_s * fs_hz), MARGIN_SETTLES_B * pf_off.settle_samples)
     chunks = _chunks(n, max(int(opts.chunk_s * fs_hz), 4 * margin), margin)
@@ -854,7 +861,8 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         v = ctx.laser_var.get(k, {}).get("theta", np.nan)
         if schemas.laser_topic(k) in flight.topics and np.isfinite(v):
             sig["theta_rad"] = float(np.sqrt(v * laser_motion.smoothing_gain(
-                1e9 / ctx.period(schemas.laser_topic(k)))))
+                1e9 / ctx.period(schemas.laser_topic(k)),
+                laser_motion.THETA_SMOOTH_PER_REV * ctx.rev_hz)))
         if (k, 2) in ctx.rebuild_sigma:
             sig["theta_rad_rebuilt"] = ctx.rebuild_sigma[(k, 2)]
         sigma[k] = sig
@@ -892,8 +900,9 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         "margin_s_next_to_lost_sensors": None if long_margin is None
         else max(margin_b, long_margin) * dt_s,
     }
-    return Reduction(n, int(t_ns[0]), int(t_ns[-1]), ctx.errs, sigma, counts, noise_doc,
-                     faults, _input_facts(flight, t_ns, periods), fig4,
+    return Reduction(t_rows.size, int(t_rows[0]), int(t_rows[-1]), ctx.errs, sigma, counts,
+                     noise_doc,
+                     faults, _input_facts(flight, t_rows, periods), fig4,
                      float(np.nanmedian(delays)) if np.isfinite(delays).any() else float("nan"),
                      prefilter_doc, warnings_out, collected, ctx.health_s, ctx.evidence,
                      ctx.consistency)
@@ -1072,6 +1081,13 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
         assumed: list[str] = []  # what the parent reports as assumed (_check_corrections)
         for c in CHANNELS:
             v = ev.raw_var.get(k, {}).get(c, np.nan)
+            # the in-band noise cannot exceed the in-band residual against the lasers (which
+            # holds the laser side's errors too): its white equivalent bounds the floor where
+            # vibration hides the white floor (est. 6.1)
+            r = errs[c].residual_rms_m_s2
+            v_band = r * r * ctx.fs_hz / (2.0 * ctx.pf_off.cutoff_hz)
+            if np.isfinite(v_band) and v_band > 0:
+                v = min(v, v_band) if np.isfinite(v) else v_band
             if not (np.isfinite(v) and v > 0):
                 v = ASSUMED_ACCEL_VAR_M2_S4
                 assumed.append(c)
@@ -1474,6 +1490,45 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, workers: int,
     return fig4, delays, counts
 
 
+#: grid rows beyond a chunk's core that the output rows' interpolation may read
+OUT_PAD = 4
+
+
+def _output_rows(ctx: _Context, ch: _Chunk) -> NDArray[np.int64]:
+    """The output times within a chunk's core (est. 1.2): those of ``ctx.t_out`` from the
+    core's first grid time up to the next core's (the last core: to the end)."""
+    if ctx.t_out is None:
+        return ctx.t_ns[ch.core]
+    a = int(ctx.t_ns[ch.core.start])
+    last = ch.core.stop >= ctx.t_ns.size
+    i0 = int(np.searchsorted(ctx.t_out, a, side="left")) if ch.core.start > 0 else 0
+    i1 = ctx.t_out.size if last else int(np.searchsorted(ctx.t_out, int(ctx.t_ns[ch.core.stop]),
+                                                          side="left"))
+    return ctx.t_out[i0:i1]
+
+
+def output_time_base(flight: Flight, accel_topics: list[str], t_ns: NDArray[np.int64],
+                     period_ns: float) -> NDArray[np.int64] | None:
+    """The output rows (est. 1.2): the sample times of the accelerometer topic with the
+    most samples, within the estimator's grid ``t_ns``, with the grid's own times filling
+    that clock's dropouts; ``None`` where that clock is the grid itself.
+
+    The outputs then sit on the recorder's own accelerometer clock, where its other data
+    (and a simulator's truth) sit too: nothing resamples them again.
+    """
+    ref = max(accel_topics, key=lambda tp: (flight.topics[tp].t_ns.size, -accel_topics.index(tp)))
+    tr = flight.topics[ref].t_ns
+    tr = tr[(tr >= t_ns[0]) & (tr <= t_ns[-1])]
+    if tr.size == t_ns.size and np.array_equal(tr, t_ns):
+        return None
+    tr = np.unique(tr)  # time order, duplicates once
+    gaps = np.flatnonzero(np.diff(tr) > faults_mod.DROPOUT_FACTOR * period_ns)
+    fill = [t_ns[(t_ns > tr[g]) & (t_ns < tr[g + 1])] for g in gaps]
+    ends = [t_ns[t_ns < tr[0] - period_ns / 2], t_ns[t_ns > tr[-1] + period_ns / 2]] \
+        if tr.size else [t_ns]
+    return np.unique(np.concatenate([tr, *fill, *ends])).astype(np.int64)
+
+
 def _blank_record_ends(z: dict[str, Array], ch: _Chunk, n: int, pf: pf_mod.Prefilter) -> None:
     """The pseudo-measurements within the prefilter's settling length of the flight's first
     and last rows are missing, as next to a gap (est. 3): the zero-phase filter's output
@@ -1495,6 +1550,12 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
     t, rot, h = ctx.shared(ch)
     m = ch.core.stop - ch.core.start
     lo = ch.lo
+    # the output rows of this chunk (the accelerometers' own clock, est. 1.2) and the grid
+    # rows around the core that their interpolation reads
+    t_out = _output_rows(ctx, ch)
+    same = t_out.size == m and np.array_equal(t_out, t[lo:lo + m])
+    pad = slice(max(lo - OUT_PAD, 0), min(lo + m + OUT_PAD, t.size))
+    padded: dict[tuple[int, str], Array] = {}
 
     def run(k: int, axis: str, z: Array, smooth: bool, keep: slice | None = None) -> Array:
         """Filter ``z`` from its first row; smooth if asked; the estimate over the core
@@ -1528,10 +1589,13 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
         z = ctx.blocks(k, inp, h, pf)
         _blank_record_ends(z, ch, ctx.t_ns.size, pf)
         for axis, name in (("flap", "beta"), ("lag", "zeta")):
-            x = run(k, axis, z[axis], smooth=not causal_mode)
+            xp = run(k, axis, z[axis], smooth=not causal_mode, keep=pad)
+            x = xp[lo - pad.start:lo - pad.start + m]
             # contiguous copies of the core: the chunk's state arrays are freed at once
             out[name], out[f"{name}_dot"], out[f"{name}_ddot"] = (
                 np.ascontiguousarray(x[:, j]) for j in range(3))
+            if not same:
+                padded[(k, name)] = xp
             if opts.baseline:
                 zl = z[axis].copy()
                 zl[:, :2] = np.nan
@@ -1540,7 +1604,10 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
                 out[f"laser_only_{name}_dot"] = xl[:, 1]
                 out[f"laser_only_{name}_ddot"] = xl[:, 2]
         theta = inp["prior"].theta
-        out["theta"] = (pf_mod.apply(ctx.pf_causal, theta) if causal_mode else theta)[lo:lo + m]
+        theta = pf_mod.apply(ctx.pf_causal, theta) if causal_mode else theta
+        out["theta"] = theta[lo:lo + m]
+        if not same:
+            padded[(k, "theta")] = theta[pad, None]
         laser_beta = inp["ang"][lo:lo + m, 0]
         laser_ok[k] = np.isfinite(laser_beta)
         # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample; the
@@ -1572,7 +1639,28 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
                 figure[k] = (laser_beta[fw], xc[:, 0], out["beta"][fw])
         blades[k] = out
         del inp["raw"], inp["prior"], z  # this blade's inputs are done with
-    psi = rot.psi_rad[lo:lo + m]
+    omega = rot.omega_rad_s[lo:lo + m]
+    if not same:  # onto the output rows (est. 1.2)
+        t_pad = t[pad]
+        for k in range(1, N + 1):
+            b = blades[k]
+            for name in ("beta", "zeta", "theta"):
+                cols = (name,) if name == "theta" else (name, f"{name}_dot", f"{name}_ddot")
+                vals = interp_gapped(t_pad, padded[(k, name)], t_out, MAX_GAP_PERIODS * ctx.dt_s
+                                     * 1e9) if padded[(k, name)].size else None
+                for j, col in enumerate(cols):
+                    b[col] = np.full(t_out.size, np.nan) if vals is None else \
+                        np.ascontiguousarray(vals[:, j])
+            near = np.clip(np.searchsorted(t[lo:lo + m], t_out, side="left"), 0, m - 1)
+            for col in ("laser_status", "accel_status", "theta_source"):
+                b[col] = b[col][near]
+            laser_ok[k] = laser_ok[k][near]
+            for col in [c for c in b if c.startswith("laser_only_")]:
+                b[col] = np.interp(t_out.astype(float), t[lo:lo + m].astype(float), b[col])
+        rot_out = ctx.track.at(t_out)
+        psi, omega = rot_out.psi_rad, rot_out.omega_rad_s
+    else:
+        psi = rot.psi_rad[lo:lo + m]
     psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
 
     def stack(col: str) -> Array:
@@ -1585,7 +1673,6 @@ def _chunk_b(ctx: _Context, ch: _Chunk, is_mid: bool, calibrated: dict[int, bool
         np.isfinite(blades[k]["beta"]) & (calibrated[k] | laser_ok[k])
         for k in range(1, N + 1)])
     tpp = mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
-                              stack("zeta_dot"), psi_k, rot.omega_rad_s[lo:lo + m], used=used)
-    return _ChunkOut(ChunkResult(ch.core.start, t[lo:lo + m], psi, rot.omega_rad_s[lo:lo + m],
-                                 blades, tpp),
+                              stack("zeta_dot"), psi_k, omega, used=used)
+    return _ChunkOut(ChunkResult(ch.core.start, t_out, psi, omega, blades, tpp),
                      {k: inputs[k]["counts"] for k in range(1, N + 1)}, health_s, figure)

@@ -159,7 +159,9 @@ def _restore_logging() -> Any:
 def reduced(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real reduced folder: a 20-s ``maneuver`` flight, seed 1, through ``run``."""
     cfg = load_config(shipped_config_path())
-    sim = simulate_flight(cfg, SimulationOptions(duration_s=20.0, seed=1, scenario="maneuver"))
+    # an ideal clock: the exact oracles below filter the rows as they are
+    sim = simulate_flight(cfg, SimulationOptions(duration_s=20.0, seed=1, scenario="maneuver",
+                                                 timing_scatter=0.0))
     folder = write_simulation(tmp_path_factory.mktemp("exp-sim") / "sim", sim, cfg)
     out = tmp_path_factory.mktemp("exp-run") / "flight20"
     _stdio(lambda: run_flight(folder / "flight.mcap", out,
@@ -445,8 +447,17 @@ def test_mcap_python_reader(reduced: Path, tables) -> None:
     sos = signal.butter(8, AA_FRACTION * 100.0, fs=fs_hz, output="sos")
     inner = (grid > t_ns[0] + 500_000_000) & (grid < t_ns[-1] - 500_000_000)
 
+    # the rows sit on the accelerometers' clock (its 1-µs jitter): resample's step 1 first
+    # puts them on a uniform grid at their own rate, with align.interp_gapped
+    from rascal_reduce.align import interp_gapped, nominal_period_ns
+
+    per = nominal_period_ns(t_ns)
+    tu = t_ns[0] + np.rint(np.arange(int((t_ns[-1] - t_ns[0]) / per) + 1) * per).astype(np.int64)
+    tuf = (tu - t_ns[0]).astype(np.float64)
+
     def oracle(x: np.ndarray) -> np.ndarray:
-        return np.interp(tg, tt, signal.sosfiltfilt(sos, x)) * DEG
+        xu = interp_gapped(t_ns, x, tu, 3 * per)
+        return np.interp(tg, tuf, signal.sosfiltfilt(sos, xu)) * DEG
 
     for k in range(1, 5):
         m = msgs[f"/plot/blade/{k}"]
@@ -696,3 +707,27 @@ def test_cli_overwrite_replaces(reduced: Path, tmp_path: Path,
                  "--end", "2", "--overwrite"]) == 0
     assert pq.read_metadata(out).num_rows > n1
     assert sorted(os.listdir(out.parent)) == ["x.parquet"]
+
+
+def test_resample_of_scattered_rows_uses_their_true_times():
+    """Rows on a scattered clock (±15 % of a period, as an output on the accelerometers'
+    own clock can be): the resampled values are the signal's at the grid instants. The
+    oracle is the closed form: a 1/rev and 2/rev signal, far below the 40-Hz corner,
+    passes the anti-alias filter unchanged."""
+    from rascal_reduce.export import resample
+
+    rng = np.random.default_rng(41)
+    n = 20_000
+    t = (1_700_000_000_000_000_000 + (np.arange(n) + rng.uniform(-0.15, 0.15, n)) * 1e6
+         ).astype(np.int64)
+
+    def f(t_ns: np.ndarray) -> np.ndarray:
+        s = (t_ns - t[0]) * 1e-9
+        return 0.06 + 0.03 * np.cos(27 * s) + 0.004 * np.sin(54 * s + 0.3)
+
+    rows = resample(t, {"beta": f(t)}, 100.0, int(t[0]), int(t[0]), int(t[-1]))
+    inner = slice(100, -100)
+    err = rows.columns["beta"][inner] - f(rows.t_ns)[inner]
+    # the last step's linear interpolation between 1-ms rows: (Ωh)²/8 of the 1/rev's
+    # 0.03 rad is 2.7e-6 rad; scattered rows taken as uniform would give 5e-5
+    assert np.max(np.abs(err)) < 3e-6
