@@ -136,9 +136,12 @@ def _validate_accel(a: AccelerometerConfig, e_m: float, radius_m: float, where: 
                 )
         r1, r2 = getattr(a, pair[0]), getattr(a, pair[1])
         if not r1 < r2:
+            why = ("two sensors at one station cannot tell the angle from its acceleration: "
+                   "the rigid-blade solve needs their difference, physics.md §2.4"
+                   if r1 == r2 else "ICD section 5 orders the pair inboard first")
             raise ConfigError(
                 f"{path}: '{where}.{pair[0]}' = {r1} m must be less than "
-                f"'{where}.{pair[1]}' = {r2} m"
+                f"'{where}.{pair[1]}' = {r2} m ({why})"
             )
     if not a.range_m_s2 > 0:
         raise ConfigError(f"{path}: '{where}.range_m_s2' = {a.range_m_s2} must be > 0")

@@ -1,0 +1,161 @@
+"""Acceptance: the independent flights of ``../shared/acceptance/`` (issue 13).
+
+An independent generator wrote them from the ICD alone; they share no code with the
+project. Each case is reduced as a user would: ``calibrate fit`` on its ``hangar.csv``,
+then ``run`` with its ``aircraft.toml``, from the CLI. The oracle is the case's own truth
+(``truth.parquet``, ``truth.json``), scored by the README's rules (``sim/score.py``):
+the truth interpolated linearly onto the reduction's rows, the first and last 2 s and each
+blade's fault windows ±1 s left out, angles in degrees RMS, β̈ and ζ̈ in % of the truth's
+RMS.
+
+Bounds: the issue's targets, or, where the measurement is well inside a target, about
+1.25 times what was measured (``MEASURED``), so that a regression shows. Where a target is
+not met, the bound is the measurement's and ``OPEN`` says why; ``docs/accuracy.md`` has
+the analysis.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from contextlib import redirect_stderr
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rascal_reduce.cli import main
+from rascal_reduce.sim.score import Score, score_folder
+
+ACCEPTANCE = Path(__file__).resolve().parents[2] / "shared" / "acceptance"
+CASES = ("a1-maneuver", "a2-rascal263-protobuf", "a3-hover")
+
+#: the issue's targets: deg for angles, rad/s for rates, % for accelerations
+TARGETS = {"beta": 0.005, "zeta": 0.005, "theta": 0.005, "beta_dot": 0.003,
+           "zeta_dot": 0.002, "beta_ddot": 2.0, "zeta_ddot": 8.0}
+#: the worst blade measured per case and state, and its bound (about 1.25×, or the target)
+MEASURED = {
+    "a1-maneuver": {"beta": 0.0031, "zeta": 0.0028, "theta": 0.0027, "beta_dot": 0.0019,
+                    "zeta_dot": 0.0014, "beta_ddot": 0.82, "zeta_ddot": 2.97},
+    "a2-rascal263-protobuf": {"beta": 0.0041, "zeta": 0.0032, "theta": 0.0034,
+                              "beta_dot": 0.0032, "zeta_dot": 0.0014, "beta_ddot": 0.72,
+                              "zeta_ddot": 7.17},
+    "a3-hover": {"beta": 0.0032, "zeta": 0.0030, "theta": 0.0031, "beta_dot": 0.0018,
+                 "zeta_dot": 0.0009, "beta_ddot": 3.18, "zeta_ddot": 22.8},
+}
+#: targets not met, and why (docs/accuracy.md, "Acceptance flights")
+OPEN = {
+    ("a2-rascal263-protobuf", "beta_dot"):
+        "laser noise at 263 Hz reaches β̇ above the prefilter's band (2.5–8/rev) through "
+        "the smoother; against a truth band-limited to 2.5/rev it is the same 0.0031",
+    ("a3-hover", "beta_ddot"):
+        "3.0 % of blade 4's β̈ lies between 2.5 and 3.5/rev, above the rigid-blade band "
+        "(ICD section 2), where the accelerometers are blind and the lasers' SNR is below 1",
+    ("a3-hover", "zeta_ddot"):
+        "the hover's ζ̈ is 0.25 rad/s²: the truth holds white ζ̈ of 0.05 rad/s² above the "
+        "band (21 % of blade 1's RMS), and the lag pair's in-band noise is 0.034 rad/s²",
+}
+#: accelerometer errors: worst |k̂/k − 1| and |b̂ − b| measured per case
+SCALE_MEASURED = {"a1-maneuver": (0.00053, 0.033), "a2-rascal263-protobuf": (0.00113, 0.055),
+                  "a3-hover": (0.00176, 0.078)}
+#: the tip-path plane on healthy stretches, worst coefficient, deg
+TPP_MEASURED = {"a1-maneuver": 0.0022, "a2-rascal263-protobuf": 0.0026, "a3-hover": 0.0024}
+
+
+def _bound(measured: float, target: float) -> float:
+    return max(min(1.25 * measured, target), measured * 1.05)
+
+
+@pytest.fixture(scope="module", params=CASES)
+def case(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+         ) -> tuple[str, Path, Path, Score]:
+    """One case reduced from the CLI into a temporary folder, and its score."""
+    name = request.param
+    src = ACCEPTANCE / name
+    if not (src / "flight.mcap").is_file():
+        pytest.skip(f"{src} is not here (the acceptance flights live in ../shared/)")
+    out = tmp_path_factory.mktemp(name)
+    err = io.StringIO()
+    with redirect_stderr(err):
+        assert main(["-q", "calibrate", "fit", str(src / "hangar.csv"), "--out",
+                     str(out / "cal.toml")]) == 0, err.getvalue()
+        assert main(["-q", "run", str(src / "flight.mcap"), "--config",
+                     str(src / "aircraft.toml"), "--calibration", str(out / "cal.toml"),
+                     "--out", str(out / "reduced"), "--no-plots"]) == 0, err.getvalue()
+    return name, src, out / "reduced", score_folder(out / "reduced", src, 4)
+
+
+def test_blade_states(case: tuple[str, Path, Path, Score]) -> None:
+    """Every blade, outside its fault windows: angles, rates and accelerations."""
+    name, _, _, s = case
+    for state, target in TARGETS.items():
+        worst = max(s.blades[k][state] for k in s.blades)
+        measured = MEASURED[name][state]
+        if (name, state) in OPEN:
+            assert measured > target  # still open: the bound is the measurement's
+            bound = measured * 1.05
+        else:
+            assert measured <= target, (name, state)
+            bound = _bound(measured, target)
+        assert worst <= bound, (name, state, worst, bound)
+
+
+def test_accelerometer_errors(case: tuple[str, Path, Path, Score]) -> None:
+    """Every scale factor within ±0.5 % and every bias within ±0.1 m/s² (the issue's
+    targets), and near what was measured; the 30 %-high and 25 %-low sensors included."""
+    name, src, reduced, s = case
+    sf = max(abs(v) for d in s.scale_factor_error.values() for v in d.values())
+    bias = max(abs(v) for d in s.bias_error_m_s2.values() for v in d.values())
+    sf_m, bias_m = SCALE_MEASURED[name]
+    assert sf_m <= 0.005 and bias_m <= 0.1
+    assert sf <= _bound(sf_m, 0.005), (name, sf)
+    assert bias <= _bound(bias_m, 0.1), (name, bias)
+    truth = json.loads((src / "truth.json").read_text())["accelerometers"]
+    doc = json.loads((reduced / "summary.json").read_text())["accelerometers"]
+    far = [(k, c) for k, ch in truth.items() for c, v in ch.items()
+           if abs(v["scale_factor"] - 1) > 0.2]
+    assert far  # each case has its mis-scaled blade
+    for k, c in far:
+        assert doc[k][c]["status"] == "fitted"
+
+
+def test_faults(case: tuple[str, Path, Path, Score]) -> None:
+    """Every injected fault found over at least 90 % of its window; nothing flagged on the
+    hover, and at most 0.5 s of false flags elsewhere; while blade 3's lasers are stuck
+    (a1), its flap from its accelerometers alone within 0.03°."""
+    name, _, reduced, s = case
+    for c in s.coverage:
+        assert c["coverage"] >= 0.9, c
+    doc = json.loads((reduced / "summary.json").read_text())
+    if name == "a3-hover":
+        assert doc["faults"] == [] and s.false_alarm_s == 0.0
+    else:
+        assert s.false_alarm_s <= 0.5
+    if name == "a1-maneuver":
+        assert {(c["blade"], c["kind"]) for c in s.coverage} == {(1, "lost"), (3, "stuck"),
+                                                                 (4, "dropout")}
+        assert s.during_fault_deg[(3, "beta")] < 0.03  # measured 0.017°
+        # through the pull-up, θ beyond the hangar grid (0.385 against 0.35 rad): β and θ
+        # of the blades with lasers within 0.01° (measured 0.0029 and 0.0028° RMS)
+        b = pd.read_parquet(reduced / "blades.parquet")
+        truth = pd.read_parquet(ACCEPTANCE / name / "truth.parquet")
+        t = b["t_ns"].to_numpy()
+        ts = (t - t[0]) * 1e-9
+        rows = (ts > 20) & (ts < 26)
+        for k in (1, 2, 4):
+            for st in ("beta", "theta"):
+                tru = np.interp(t[rows], truth["t_ns"].to_numpy(),
+                                truth[f"{st}_{k}"].to_numpy(float))
+                err = np.degrees(np.sqrt(np.nanmean((b[f"{st}_{k}"].to_numpy()[rows] - tru)
+                                                    ** 2)))
+                assert err < 0.0035, (k, st, err)
+        assert any("ExtrapolationWarning" in w for w in doc["warnings"])
+
+
+def test_tip_path_plane(case: tuple[str, Path, Path, Score]) -> None:
+    """Within 0.005° on healthy stretches (the issue's target), and near what was measured."""
+    name, _, _, s = case
+    worst = max(s.tpp_deg.values())
+    assert TPP_MEASURED[name] <= 0.005
+    assert worst <= _bound(TPP_MEASURED[name], 0.005), (name, s.tpp_deg)

@@ -1,0 +1,142 @@
+"""Accelerometers at their own stations (ICD section 5; physics.md eq. 2.14, est. 4.1–4.3).
+
+Oracles: the exact kinematics (a rigid blade's specific force at any four stations, from
+accel_model) solved back to the truth it came from; the noise covariance by Monte Carlo;
+the simulator's truth for a flight with separate flap and lag stations and a per-blade
+override; and the configuration's refusal of the one layout that is not observable.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from contextlib import redirect_stderr
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rascal_reduce.accel_model import BladeMotion, specific_force_exact
+from rascal_reduce.cli import main
+from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.errors import ConfigError, InputError
+from rascal_reduce.measurements import CHANNELS, derotated, pseudo_noise, reading_transform
+from rascal_reduce.resources import calibrations_dir
+from rascal_reduce.sim.score import score_folder
+from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
+
+CFG = load_config(shipped_config_path())
+E = CFG.rotor.hinge_offset_m
+SEPARATE = calibrations_dir() / "rascal-uh60-separate-stations.toml"
+LAYOUTS = [(0.75, 1.05, 0.75, 1.05), (0.70, 1.00, 0.72, 1.02), (0.60, 0.95, 1.10, 1.40),
+           (1.20, 1.50, 0.50, 0.62)]
+
+
+def _geo(radii):
+    return replace(CFG.accel_for(1), **dict(zip(("r_f1_m", "r_f2_m", "r_l1_m", "r_l2_m"),
+                                                radii, strict=True)))
+
+
+def _motion(seed: int, n: int = 4000) -> tuple[BladeMotion, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 1e-3
+    W = 27.0 + 0.4 * np.sin(0.9 * t)
+    m = BladeMotion(beta=0.06 + 0.03 * np.cos(W * t), beta_dot=-0.8 * np.sin(W * t),
+                    beta_ddot=-21.0 * np.cos(W * t), zeta=0.02 + 0.01 * np.sin(W * t),
+                    zeta_dot=0.27 * np.cos(W * t), zeta_ddot=-7.3 * np.sin(W * t),
+                    theta=0.2 + 0.1 * np.sin(W * t + 0.4), omega=W,
+                    omega_dot=0.36 * np.cos(0.9 * t), psi_k=W * t)
+    h = np.column_stack([rng.normal(0, 0.5, n), rng.normal(0, 0.5, n), 9.8 + rng.normal(0, 1, n)])
+    return m, h
+
+
+@pytest.mark.parametrize("radii", LAYOUTS)
+def test_the_solve_returns_the_motion_that_made_the_readings(radii):
+    """Exact readings at four stations, and the prior equal to the truth: the span fits,
+    the de-rotation and the solve give back (β, β̈, ζ, ζ̈) to rounding, whatever the
+    stations (est. 4.1–4.2). A prior off by 1e-3 rad leaves only a second-order error."""
+    geo = _geo(radii)
+    m, h = _motion(1)
+    r = {"f1": geo.r_f1_m, "f2": geo.r_f2_m, "l1": geo.r_l1_m, "l2": geo.r_l2_m}
+    a = {c: specific_force_exact(m, r[c], E, h, "flap" if c[0] == "f" else "lag")
+         for c in CHANNELS}
+    PQ = derotated(a, m, geo, E, h)
+    W2 = m.omega**2
+    # β = P⁰/(eΩ²), β̈ = P¹ − P⁰/e, ζ = Q⁰/(eΩ²), ζ̈ = Q¹                        (est. 4.2)
+    got = np.column_stack([PQ[:, 0] / (E * W2), PQ[:, 1] - PQ[:, 0] / E,
+                           PQ[:, 2] / (E * W2), PQ[:, 3]])
+    want = np.column_stack([m.beta, m.beta_ddot, m.zeta, m.zeta_ddot])
+    for j, tol in enumerate((1e-12, 1e-9, 1e-12, 1e-9)):  # rad, rad/s²
+        np.testing.assert_allclose(got[:, j], want[:, j], rtol=0, atol=tol)
+    # the prior's (β, ζ) enter only the known input's products (Coriolis 2Ωρβ̇, the hub
+    # force's −h_x): 1e-3 rad off costs 1e-5 rad, a hundredth (est. 4.0)
+    off = replace(m, beta=m.beta + 1e-3, zeta=m.zeta - 1e-3)
+    PQ = derotated(a, off, geo, E, h)
+    assert np.max(np.abs(PQ[:, 0] / (E * W2) - m.beta)) < 1.5e-5
+    # θ is the de-rotation's own: 1e-3 rad off turns the lag plane's reading at the hinge,
+    # Q⁰ (eΩ²ζ, the hub's and Euler's terms), into P⁰, first order: −δθ·Q⁰/(eΩ²)
+    from rascal_reduce.accel_model import derotated_projections
+
+    PQ = derotated(a, replace(m, theta=m.theta + 1e-3), geo, E, h)
+    err = PQ[:, 0] / (E * W2) - m.beta
+    q0 = derotated_projections(m, E, h).lag0
+    np.testing.assert_allclose(err, -1e-3 * q0 / (E * W2), rtol=0.01, atol=2e-7)
+
+
+@pytest.mark.parametrize("radii", LAYOUTS)
+def test_pseudo_noise_is_the_transform_of_the_sensor_noise(radii):
+    """R of est. 4.3 against Monte Carlo: white noise of four different σ through the
+    readings-to-states transform (span fits, de-rotation by θ, solve)."""
+    geo = _geo(radii)
+    nv = {"f1": 0.002, "f2": 0.003, "l1": 0.0025, "l2": 0.004}
+    theta, w2 = 0.25, 27.0**2
+    R_flap, R_lag = pseudo_noise(geo, E, theta, w2, nv)
+    rng = np.random.default_rng(7)
+    v = rng.normal(size=(200_000, 4)) * np.sqrt([nv[c] for c in CHANNELS])
+    s = v @ reading_transform(geo, E, theta, w2).T
+    C = np.cov(s.T)
+    np.testing.assert_allclose(R_flap, C[:2, :2], rtol=0.02)
+    np.testing.assert_allclose(R_lag, C[2:, 2:], rtol=0.02)
+
+
+def test_two_sensors_at_one_station_are_refused_with_the_reason():
+    text = SEPARATE.read_text().replace("r_l2_m = 1.12", "r_l2_m = 0.82")
+    import tomllib
+
+    from rascal_reduce.config import parse_config
+    with pytest.raises(ConfigError, match="cannot tell the angle from its acceleration"):
+        parse_config(tomllib.loads(text), source="x.toml")
+    from rascal_reduce.measurements import station_fit
+
+    with pytest.raises(InputError, match="same radius"):
+        station_fit(0.8, 0.8, E)
+
+
+def test_separate_stations_flight_is_reduced_to_the_truth(tmp_path: Path):
+    """The shipped second configuration: flap pair at 0.70/1.00 m, lag pair at 0.82/1.12 m,
+    blade 3's outboard lag sensor at 1.08 m. Simulated with timing scatter, reduced from
+    the CLI, scored by the acceptance rules (sim/score.py). Measured: β ≤ 0.0016°, ζ ≤
+    0.0014°, β̈ ≤ 0.91 %, ζ̈ ≤ 1.7 %, scale factors within 0.05 %."""
+    cfg = load_config(SEPARATE)
+    assert cfg.accel_for(3).r_l2_m == 1.08 and cfg.accel_for(2).r_l2_m == 1.12
+    sim = simulate_flight(cfg, SimulationOptions(duration_s=30.0, seed=6, scenario="maneuver"))
+    d = write_simulation(tmp_path / "sim", sim, cfg)
+    err = io.StringIO()
+    with redirect_stderr(err):
+        assert main(["-q", "calibrate", "fit", str(d / "hangar.csv"), "--out",
+                     str(tmp_path / "cal.toml")]) == 0
+        assert main(["-q", "run", str(d / "flight.mcap"), "--config", str(d / "aircraft.toml"),
+                     "--calibration", str(tmp_path / "cal.toml"), "--out",
+                     str(tmp_path / "out"), "--no-plots"]) == 0, err.getvalue()
+    s = score_folder(tmp_path / "out", d, 4)
+    for k, res in s.blades.items():
+        assert res["beta"] < 0.0025 and res["zeta"] < 0.0025 and res["theta"] < 0.0025, k
+        assert res["beta_ddot"] < 1.2 and res["zeta_ddot"] < 2.2, k
+    for k, chans in s.scale_factor_error.items():
+        for c, e in chans.items():
+            assert abs(e) < 0.001, (k, c)
+    doc = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert doc["faults"] == []
+    assert pd.read_parquet(tmp_path / "out" / "blades.parquet")["t_ns"].is_monotonic_increasing
