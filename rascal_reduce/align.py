@@ -69,17 +69,24 @@ def uniform_time_base(t_ns_list: list[IntArray], t_lo_ns: int | None = None,
     return t0 + np.round(np.arange(n) * dt).astype(np.int64)
 
 
-def _cubic_weights(ts: Array, s: NDArray[np.intp], td: Array) -> Array:
-    """Lagrange weights, shape (n, 4), of the samples ``s … s+3`` at the targets ``td``
-    (est. 1.1): ``w_j = Π_{m≠j} (t − t_m)/(t_j − t_m)``."""
-    x = np.stack([ts[s + j] for j in range(4)], axis=1)  # (n, 4)
-    dt = td[:, None] - x
-    w = np.ones_like(x)
-    for j in range(4):
-        for m in range(4):
-            if m != j:
-                w[:, j] *= dt[:, m] / (x[:, j] - x[:, m])
-    return w
+def lagrange_weights(tc: Array, t0: Array, t1: Array, t2: Array, t3: Array
+                     ) -> tuple[Array, Array, Array, Array]:
+    """Lagrange weights of the nodes ``t0 … t3`` at ``tc`` (est. 1.1): ``w_j = Π_{k≠j}
+    (tc − t_k)/(t_j − t_k)``, each shape (n,)."""
+    d0, d1, d2, d3 = tc - t0, tc - t1, tc - t2, tc - t3
+    a01, a02, a03, a12, a13, a23 = t0 - t1, t0 - t2, t0 - t3, t1 - t2, t1 - t3, t2 - t3
+    return (d1 * d2 * d3 / (a01 * a02 * a03), -(d0 * d2 * d3) / (a01 * a12 * a13),
+            d0 * d1 * d3 / (a02 * a12 * a23), -(d0 * d1 * d2) / (a03 * a13 * a23))
+
+
+def _cubic(ts: Array, v: Array, s: NDArray[np.intp], te: Array) -> Array:
+    """The cubic through samples ``s … s+3`` of every column of ``v`` at ``te``."""
+    w = lagrange_weights(te, ts[s], ts[s + 1], ts[s + 2], ts[s + 3])
+    out = np.empty((te.size, v.shape[1]))
+    for j in range(v.shape[1]):
+        col = v[:, j]
+        out[:, j] = w[0] * col[s] + w[1] * col[s + 1] + w[2] * col[s + 2] + w[3] * col[s + 3]
+    return out
 
 
 def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
@@ -129,21 +136,13 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
     s = np.clip(i - 1, lo, hi - 3)
     cubic = hi - lo >= 3
     if cubic.all():
-        w = _cubic_weights(ts, s, te)
-        for j in range(v.shape[1]):
-            col = v[:, j]
-            out[:, j] = (w[:, 0] * col[s] + w[:, 1] * col[s + 1] + w[:, 2] * col[s + 2]
-                         + w[:, 3] * col[s + 3])
+        out = _cubic(ts, v, s, te)
     else:
         for j in range(v.shape[1]):
             out[:, j] = np.interp(te, ts, v[:, j])
         if cubic.any():
             c = np.flatnonzero(cubic)
-            w = _cubic_weights(ts, s[c], te[c])
-            for j in range(v.shape[1]):
-                col = v[:, j]
-                out[c, j] = (w[:, 0] * col[s[c]] + w[:, 1] * col[s[c] + 1]
-                             + w[:, 2] * col[s[c] + 2] + w[:, 3] * col[s[c] + 3])
+            out[c] = _cubic(ts, v, s[c], te[c])
     bad = td < -max_gap_ns / 2
     if gaps.size > 32:  # many gaps: one vectorised pass over the bracketing spans
         k = np.clip(np.searchsorted(ts, td, side="right"), 1, ts.size - 1)

@@ -27,7 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from .noise import cubic_residual, noise_sigma
+from .noise import CubicResidual, cubic_residual, residual_sigma
+from .noise import noise_sigma as noise_sigma  # the floor, for the detectors' callers
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 Mask = NDArray[np.bool_]
@@ -166,7 +167,8 @@ def _stuck_exact(x: Array, w: int, bound: float) -> Mask:
 
 
 def spikes(x: Array, t_ns: NDArray[np.int64] | None = None,
-           breaks: NDArray[np.int64] | None = None) -> Mask:
+           breaks: NDArray[np.int64] | None = None,
+           residual: CubicResidual | None = None) -> Mask:
     """Isolated outliers: the residual of a sample from the cubic through its two
     neighbours each side (:func:`cubic_residual`, at the true times), beyond
     ``SPIKE_SIGMAS`` robust σ of that residual, at its local peak.
@@ -179,7 +181,7 @@ def spikes(x: Array, t_ns: NDArray[np.int64] | None = None,
     residuals, up to two samples in.
 
     ``breaks`` are sample indices i with a gap in time between samples i and i+1 (a
-    dropout).
+    dropout). ``residual`` may pass :func:`~.noise.cubic_residual` of the same samples.
     """
     x = np.asarray(x, float)
     out = np.zeros(x.size, dtype=bool)
@@ -187,7 +189,7 @@ def spikes(x: Array, t_ns: NDArray[np.int64] | None = None,
         return out
     if t_ns is None:
         t_ns = np.arange(x.size, dtype=np.int64)
-    c = cubic_residual(t_ns, x, breaks)
+    c = cubic_residual(t_ns, x, breaks) if residual is None else residual
     q = c.normalised
     ok = np.isfinite(q)
     qs = q[ok][::4]  # the robust scale from a quarter of the residuals: plenty, and cheaper
@@ -273,10 +275,12 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
     sat = saturated(x, range_abs) if range_abs is not None else np.zeros(x.size, bool)
     sat &= ~inv
     clean = np.where(inv | sat, np.nan, x)
-    sigma = noise_sigma(clean, t_ns)
-    stk = stuck(clean, fs, floor(sigma, quantum(clean))) & ~inv & ~sat
     breaks = np.flatnonzero(np.diff(t_ns) > DROPOUT_FACTOR * period_ns)
-    spk = spikes(np.where(stk, np.nan, clean), t_ns, breaks) & ~inv & ~sat & ~stk
+    c = cubic_residual(t_ns, clean, breaks)  # once, for the floor and the spikes
+    sigma = residual_sigma(c)
+    stk = stuck(clean, fs, floor(sigma, quantum(clean))) & ~inv & ~sat
+    unstuck = np.where(stk, np.nan, clean)
+    spk = spikes(unstuck, t_ns, breaks, c if not stk.any() else None) & ~inv & ~sat & ~stk
     # a spike next to a saturated span is the burst's shoulder: saturated too
     if sat.any() and spk.any():
         near = ndimage.maximum_filter1d(sat.astype(np.uint8), int(fs * 0.5) + 1) > 0

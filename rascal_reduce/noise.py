@@ -27,6 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize, signal
 
+from .align import lagrange_weights
+
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 Mask = NDArray[np.bool_]
 
@@ -124,6 +126,15 @@ class CubicResidual:
         return self.r / self.gain
 
 
+def _apply(vc: Array, w: tuple[Array, ...], nb: tuple[Array, ...]) -> tuple[Array, Array]:
+    """Residual ``vc − Σ w_j v_j`` (zero where every neighbour holds ``vc``: a held
+    reading, not the weights' rounding) and gain ``sqrt(1 + Σ w_j²)``."""
+    res = vc - (w[0] * nb[0] + w[1] * nb[1] + w[2] * nb[2] + w[3] * nb[3])
+    held = (nb[0] == vc) & (nb[1] == vc) & (nb[2] == vc) & (nb[3] == vc)
+    res[held] = 0.0
+    return res, np.sqrt(1.0 + w[0] ** 2 + w[1] ** 2 + w[2] ** 2 + w[3] ** 2)
+
+
 def cubic_residual(t_ns: NDArray[np.int64], x: Array,
                    breaks: NDArray[np.int64] | None = None) -> CubicResidual:
     """The residual of each sample from the cubic through its neighbours (faults.md).
@@ -160,25 +171,26 @@ def cubic_residual(t_ns: NDArray[np.int64], x: Array,
     left = idx - starts[run]
     right = stops[run] - idx
     long_run = left + right >= 4
-    offs = np.empty((m, 4), dtype=np.int64)
-    offs[:] = _STENCILS["both"]
-    for name, sel in (("left1", left == 1), ("left0", left == 0), ("right1", right == 1),
-                      ("right0", right == 0)):
-        offs[sel] = _STENCILS[name]
-    nb = np.clip(idx[:, None] + offs, 0, m - 1)
-    tn = ts[nb]  # (m, 4) neighbour times
-    dt = ts[:, None] - tn
-    w = np.ones((m, 4))
-    for j in range(4):
-        for k in range(4):
-            if k != j:
-                w[:, j] *= dt[:, k] / (tn[:, j] - tn[:, k])
-    res = v - (w * v[nb]).sum(axis=1)
-    # a held reading's residual is zero, not the weights' rounding (noise_sigma leaves
-    # exact zeros out)
-    held = (v[nb] == v[:, None]).all(axis=1)
-    res[held] = 0.0
-    g = np.sqrt(1.0 + (w * w).sum(axis=1))
+    res = np.full(m, np.nan)
+    g = np.full(m, np.nan)
+    # most samples: two neighbours each side, read as slices
+    if m >= 5:  # (a stencil across a cut, duplicate times, is redone below)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = lagrange_weights(ts[2:-2], ts[:-4], ts[1:-3], ts[3:-1], ts[4:])
+            nbv = (v[:-4], v[1:-3], v[3:-1], v[4:])
+            res[2:-2], g[2:-2] = _apply(v[2:-2], w, nbv)
+    # the rest (a run's ends, next to a NaN or a break): their own stencils, gathered
+    edge = np.flatnonzero(long_run & ((left < 2) | (right < 2)))
+    if edge.size:
+        offs = np.empty((edge.size, 4), dtype=np.int64)
+        offs[:] = _STENCILS["both"]
+        le, ri = left[edge], right[edge]
+        for name, sel in (("left1", le == 1), ("left0", le == 0), ("right1", ri == 1),
+                          ("right0", ri == 0)):
+            offs[sel] = _STENCILS[name]
+        nb = np.clip(edge[:, None] + offs, 0, m - 1)
+        w = lagrange_weights(ts[edge], *(ts[nb[:, j]] for j in range(4)))
+        res[edge], g[edge] = _apply(v[edge], w, tuple(v[nb[:, j]] for j in range(4)))
     res[~long_run] = np.nan
     r[pos], gain[pos] = res, g
     two[pos] = long_run & (left >= 2) & (right >= 2)
@@ -197,7 +209,11 @@ def noise_sigma(x: Array, t_ns: NDArray[np.int64] | None = None) -> float:
     x = np.asarray(x, float)
     if t_ns is None:
         t_ns = np.arange(x.size, dtype=np.int64)
-    c = cubic_residual(t_ns, x)
+    return residual_sigma(cubic_residual(t_ns, x))
+
+
+def residual_sigma(c: CubicResidual) -> float:
+    """:func:`noise_sigma` of a :func:`cubic_residual` already made."""
     q = c.normalised[c.two_sided][::3]  # every third: nearly independent, 3× cheaper
     q = q[np.isfinite(q) & (q != 0.0)]
     if q.size < 16:

@@ -123,8 +123,9 @@ ASSUMED_THETA_RAD = 0.2
 #: pass A's chunks, in pass B's chunk lengths
 PASS_A_CHUNKS = 3
 #: order of pass A's anti-alias filter before decimating the readings (Butterworth, zero
-#: phase, at 0.4 of the decimated rate)
-AA_ORDER = 8
+#: phase, at 0.4 of the decimated rate): flat to 2e-5 at 2.5/rev, and 6e-4 of the power
+#: that folds onto the band
+AA_ORDER = 4
 
 
 @dataclass(frozen=True)
@@ -1492,6 +1493,9 @@ def _pass_b(ctx: _Context, chunks: list[_Chunk], mid: int, workers: int,
 
 #: grid rows beyond a chunk's core that the output rows' interpolation may read
 OUT_PAD = 4
+#: an accelerometer clock within this fraction of a period of the grid is the grid: its
+#: jitter (1 µs at 1 kHz) moves a 1/rev angle by 1e-6 rad (est. 1.2)
+OUT_CLOCK_TOLERANCE = 0.01
 
 
 def _output_rows(ctx: _Context, ch: _Chunk) -> NDArray[np.int64]:
@@ -1519,14 +1523,21 @@ def output_time_base(flight: Flight, accel_topics: list[str], t_ns: NDArray[np.i
     ref = max(accel_topics, key=lambda tp: (flight.topics[tp].t_ns.size, -accel_topics.index(tp)))
     tr = flight.topics[ref].t_ns
     tr = tr[(tr >= t_ns[0]) & (tr <= t_ns[-1])]
-    if tr.size == t_ns.size and np.array_equal(tr, t_ns):
-        return None
-    tr = np.unique(tr)  # time order, duplicates once
+    if tr.size == t_ns.size and np.all(np.abs(tr - t_ns) <= OUT_CLOCK_TOLERANCE * period_ns):
+        return None  # the grid is the clock, to its jitter
+    tr = _sorted_unique(tr)  # time order, duplicates once
     gaps = np.flatnonzero(np.diff(tr) > faults_mod.DROPOUT_FACTOR * period_ns)
     fill = [t_ns[(t_ns > tr[g]) & (t_ns < tr[g + 1])] for g in gaps]
     ends = [t_ns[t_ns < tr[0] - period_ns / 2], t_ns[t_ns > tr[-1] + period_ns / 2]] \
         if tr.size else [t_ns]
-    return np.unique(np.concatenate([tr, *fill, *ends])).astype(np.int64)
+    return _sorted_unique(np.concatenate([tr, *fill, *ends]).astype(np.int64))
+
+
+def _sorted_unique(t: NDArray[np.int64]) -> NDArray[np.int64]:
+    """``np.unique`` of nearly sorted times, by a sort and a difference (numpy's hashed
+    unique of int64 is several times slower)."""
+    t = np.sort(t)
+    return t[np.r_[True, np.diff(t) > 0]] if t.size else t
 
 
 def _blank_record_ends(z: dict[str, Array], ch: _Chunk, n: int, pf: pf_mod.Prefilter) -> None:
