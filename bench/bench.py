@@ -7,7 +7,8 @@ absolute figures for context. Sections grow with the issues:
 * decode: JSON and protobuf reading speed against a bare decoder, and peak memory;
 * calibration: held-out accuracy of orders 2, 3 and auto in the flight envelope;
 * reduce: run speed against a bare decode, peak memory, filter cost against filterpy,
-  scaling with flight length, and the accuracy table of docs/accuracy.md.
+  scaling with flight length, and the accuracy table of docs/accuracy.md;
+* acceptance: the independent flights of ../shared/acceptance/ against their truth.
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ def main() -> None:
         # each section: its module's run(), then its lines, prefixed with its name
         for name, kwargs in (("decode", {"minutes": args.minutes}), ("faults", {}),
                              ("calibration", {}), ("reduce", {"minutes": args.minutes}),
-                             ("batch", {})):
+                             ("batch", {}), ("acceptance", {})):
             mod = importlib.import_module(f"bench_{name}")
             results[name] = mod.run(**kwargs)
             for line in mod.format_lines(results[name]):

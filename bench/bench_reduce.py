@@ -470,7 +470,9 @@ def run(minutes: float = 10) -> dict:
         tmp = Path(tmp_s)
         res.update(speed_and_memory(tmp, minutes))
         res["accuracy"], R = accuracy(tmp)
-        res["filterpy"] = filterpy_ratio(R)
+        # the block's three rows with the laser inside the grid (the extrapolated row's R
+        # is the fourth)
+        res["filterpy"] = filterpy_ratio(np.asarray(R)[:3, :3])
         res["scaling"] = scaling(tmp)
     res["wall_s"] = round(time.perf_counter() - t, 1)
     return res

@@ -6,7 +6,7 @@ differentiating the smoothed laser angles, and the full exact model (physics.md 
 2.1–2.7) turns that motion into the specific force ``f_L`` that each sensor should read.
 Then, per sensor:
 
-    prefilter(reading) = k · prefilter(f_L) + b                              (est. 3.1)
+    prefilter(reading) = k · prefilter(f_L) + b                              (est. 3.3)
 
 This is fitted by iteratively reweighted least squares with Huber weights. The residual
 scale comes from the median absolute deviation, so outliers and faulted spans barely
@@ -59,7 +59,7 @@ class AccelErrorEstimate:
 
 def fit_scale_and_bias(y: Array, f: Array, usable: NDArray[np.bool_],
                        decimate: int = DECIMATE) -> AccelErrorEstimate:
-    """Robust fit of ``y = k f + b`` (est. 3.1) over the usable samples.
+    """Robust fit of ``y = k f + b`` (est. 3.3) over the usable samples.
 
     Parameters
     ----------
@@ -118,7 +118,7 @@ PLAUSIBLE_ABS_SCALE = (0.5, 2.0)
 
 @dataclass(frozen=True)
 class Correction:
-    """How one accelerometer's readings are corrected before filtering (est. 3.1).
+    """How one accelerometer's readings are corrected before filtering (est. 3.3).
 
     Attributes
     ----------

@@ -2,7 +2,7 @@
 sensor (estimation.md §10).
 
 Pass A predicts every accelerometer's specific force from the laser-derived motion
-(est. 3.1). With the sensor's scale factor k and bias b, the residual
+(est. 3.3). With the sensor's scale factor k and bias b, the residual
 
     r = y − (k f + b)
 

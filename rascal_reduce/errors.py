@@ -70,4 +70,4 @@ class SensorFaultWarning(RascalWarning):
 
 class ExtrapolationWarning(RascalWarning):
     """Laser samples beyond the hangar grid: extrapolated within the calibration's margin,
-    or beyond it replaced by another source (``docs/calibration.md`` §5)."""
+    or beyond it replaced by another source (``docs/calibration.md``, cal. 2)."""

@@ -1,12 +1,12 @@
 """Laser-derived blade motion: smoothed β, ζ, θ and their first two time derivatives.
 
-``docs/estimation.md`` §3.1. The calibrated laser angles are the scale-factor fit's
-reference (est. 3.1) and the estimator's prior (est. 4.0). Their rates come from
-differentiating them, which must not be fooled by the recorder's timing:
+``docs/estimation.md`` §3 (est. 3.1–3.2). The calibrated laser angles are the
+scale-factor fit's reference (est. 3.3) and the estimator's prior (est. 4.0). Their rates
+come from differentiating them, which must not be fooled by the recorder's timing:
 
 1. the angles are resampled, at their true sample times, onto a uniform *motion grid*
-   (:func:`~.align.interp_gapped`, est. 1.1), whose period is the laser's median
-   interval but at most ``MOTION_PERIOD_MAX_S``;
+   (:func:`~.align.interp_gapped`, est. 1.1), whose period is the laser's own but at
+   most ``MOTION_PERIOD_MAX_S``;
 2. they are smoothed with a zero-phase low-pass at ``SMOOTH_HZ``, far above the rigid
    content (≤ 2/rev) and below the grid's Nyquist rate; θ, which is not differentiated and
    is an output of its own, at ``THETA_SMOOTH_PER_REV`` (a swashplate commands it at

@@ -656,7 +656,7 @@ class _Context:
         geo = self.cfg.accel_for(k)
         e = self.cfg.rotor.hinge_offset_m
         corr = {c: correction(self.errs[k][c]) for c in CHANNELS}
-        # (reading − b)/k, est. 3.1; NaN for an excluded channel
+        # (reading − b)/k, est. 3.3; NaN for an excluded channel
         corrected = {c: (inp["raw"][c] - corr[c].bias_m_s2) / corr[c].scale_factor
                      for c in CHANNELS}
         PQ = derotated(corrected, inp["prior"], geo, e, h)
@@ -871,7 +871,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         if c["laser_extrapolated"]:
             msg = (f"blade {k}: {c['laser_extrapolated']} laser samples beyond the hangar grid "
                    "were extrapolated within the calibration's margin (flagged degraded, their "
-                   "error the extrapolation test's; calibration.md §5)")
+                   "error the extrapolation test's; calibration.md, cal. 2)")
             _warn(warnings_out, ExtrapolationWarning, msg)
         if c["laser_outside_envelope"]:
             msg = (f"blade {k}: {c['laser_outside_envelope']} laser samples beyond the "
@@ -934,7 +934,7 @@ def _input_facts(flight: Flight, t_ns: NDArray[np.int64], periods: dict[str, flo
 
 def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: int
             ) -> _Evidence:
-    """Scale factors and biases (est. 3.1) from every chunk; noise levels (est. 6.1) from
+    """Scale factors and biases (est. 3.3) from every chunk; noise levels (est. 6.1) from
     the inputs of a window at the middle of the flight, the same whatever the chunking.
 
     Tasks: one per chunk (its scale-factor evidence) and one per blade (its inputs on the
@@ -947,7 +947,7 @@ def _pass_a(ctx: _Context, chunks: list[_Chunk], noise_chunk: _Chunk, workers: i
     # hub vibration), so they are first low-passed at full rate (zero phase, flat to 1e-7
     # in the prefilter's band) and only then decimated; the laser-derived motion is
     # smoothed at 30 Hz and is sampled directly. Both sides then get the same prefilter,
-    # designed for the lower rate (est. 3.1).
+    # designed for the lower rate (est. 3.3).
     D = max(1, int(ctx.fs_hz // 100))
     pf_a = pf_mod.design("offline", ctx.fs_hz / D, ctx.pf_off.order, ctx.pf_off.cutoff_hz)
     aa = pf_mod.design("offline", ctx.fs_hz, AA_ORDER, 0.4 * ctx.fs_hz / D) if D > 1 else None
