@@ -5,7 +5,7 @@
   while one blade's lasers are stuck, the truth's own 3-blade least-squares leakage over
   that span, and the stuck blade's flap.
 - ``nominal`` scenario (10 min): false alarms, as seconds of reported fault per flight
-  hour.
+  hour; ``hover`` (10 min, quiet): the faults reported, of which there should be none.
 """
 
 from __future__ import annotations
@@ -83,6 +83,9 @@ def run() -> dict:
         alarm_s = sum((f["end_ns"] - f["start_ns"]) * 1e-9 + 1e-3 for f in r.faults)
         out["nominal_false_alarms"] = len(r.faults)
         out["nominal_false_alarm_s_per_hour"] = alarm_s * 3600.0 / 600.0
+        # a 10-minute quiet hover (issue 13): a still blade is not a stuck sensor
+        sim, r = _reduce(tmp, "hover", 600.0, 6)
+        out["hover_faults"] = len(r.faults)
     return out
 
 
@@ -106,6 +109,8 @@ def format_lines(res: dict) -> list[str]:
         f"false alarms on a 10-min nominal flight: {res['nominal_false_alarms']}, "
         f"{res['nominal_false_alarm_s_per_hour']:.2f} s per flight-hour (target <= 1, "
         f"{ok(res['nominal_false_alarm_s_per_hour'] <= 1.0)})",
+        f"faults on a 10-min quiet hover: {res['hover_faults']} (target 0, "
+        f"{ok(res['hover_faults'] == 0)})",
     ]
 
 

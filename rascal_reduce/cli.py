@@ -184,9 +184,9 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
               help="offline: zero-phase prefilter, filter and smoother; causal: the paper's "
                    "causal prefilter and the forward filter only.")
 @click.option("--prefilter-order", type=click.IntRange(1, 24), default=None,
-              help="Butterworth order (default: 8 offline, 6 causal).")
+              help="Butterworth order (default: 16 offline, 6 causal).")
 @click.option("--prefilter-cutoff-hz", type=click.FloatRange(0.5, None), default=None,
-              help="Butterworth corner, Hz (default: 2.4/rev offline, 12 Hz causal).")
+              help="Butterworth corner, Hz (default: 2.5/rev offline, 12 Hz causal).")
 @click.option("--blade", "figure_blade", type=click.IntRange(1, None), default=1,
               show_default=True, help="Blade of the figure-4 comparison plot.")
 @click.option("--no-plots", is_flag=True, help="Do not draw plots.")

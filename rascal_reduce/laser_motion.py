@@ -106,7 +106,7 @@ def motion_at(t_src_ns: NDArray[np.int64], ang: Array, period_ns: float, max_gap
     t_src_ns, ang : ndarray, shapes (m,) and (m, 3)
         The laser samples' true times and their angles (NaN where invalid).
     period_ns : float
-        The laser's median sample interval.
+        The laser's sample period (align.nominal_period_ns).
     max_gap_ns : float
         Never interpolated across (:func:`~.align.interp_gapped`).
     t_ns, rot, psi_k

@@ -50,8 +50,11 @@ class Prefilter:
         """Low-frequency group delay: 0 offline; the causal filter's delay at DC."""
         if self.mode == "offline":
             return 0.0
-        w, gd = signal.group_delay(signal.sos2tf(self.sos), w=[1e-4 * np.pi])
-        return float(gd[0]) / self.fs_hz
+        # the sum of the sections' delays: a cascade's high-order (b, a) loses the digits
+        # (style.md §12) and makes scipy warn at high sample rates
+        gd = sum(float(signal.group_delay((sec[:3], sec[3:]), w=[1e-4 * np.pi])[1][0])
+                 for sec in self.sos)
+        return gd / self.fs_hz
 
     @cached_property
     def zi(self) -> Array:

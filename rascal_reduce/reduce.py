@@ -857,7 +857,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                 sig.update({f"{name}_rad{suffix}": float(s[0]),
                             f"{name}_dot_rad_s{suffix}": float(s[1]),
                             f"{name}_ddot_rad_s2{suffix}": float(s[2])})
-        # θ: the lasers' own, through the 30-Hz smoothing; where the lasers are lost, the
+        # θ: the lasers' own, through its 3.5/rev smoothing; where the lasers are lost, the
         # scatter of the other blades' multi-blade fit about this blade (estimation.md §4.5)
         v = ctx.laser_var.get(k, {}).get("theta", np.nan)
         if schemas.laser_topic(k) in flight.topics and np.isfinite(v):
