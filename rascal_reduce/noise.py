@@ -135,6 +135,11 @@ def _apply(vc: Array, w: tuple[Array, ...], nb: tuple[Array, ...]) -> tuple[Arra
     return res, np.sqrt(1.0 + w[0] ** 2 + w[1] ** 2 + w[2] ** 2 + w[3] ** 2)
 
 
+#: samples per block of :func:`cubic_residual` (its temporaries stay small), and the
+#: context each block reads beyond its ends: the decisions need at most 4 samples each side
+RESIDUAL_BLOCK, _CONTEXT = 1 << 16, 4
+
+
 def cubic_residual(t_ns: NDArray[np.int64], x: Array,
                    breaks: NDArray[np.int64] | None = None) -> CubicResidual:
     """The residual of each sample from the cubic through its neighbours (faults.md).
@@ -146,7 +151,29 @@ def cubic_residual(t_ns: NDArray[np.int64], x: Array,
     scatter: timing jitter does not pass for noise. A smooth signal's share on a uniform
     grid is ``h⁴ x⁗/6``, i.e. ``(ωh)⁴/6`` of a sinusoid's amplitude: 1e-6 at 1/rev for a
     500-Hz laser.
+
+    It works in blocks of ``RESIDUAL_BLOCK`` samples, each with ``_CONTEXT`` samples of
+    context either side: every decision looks at most four samples away, so the result
+    is the whole record's, and the temporaries are a block's.
     """
+    x = np.asarray(x, float)
+    if x.size > RESIDUAL_BLOCK + 2 * _CONTEXT:
+        parts = []
+        br = np.asarray(breaks if breaks is not None else [], np.int64)
+        for a in range(0, x.size, RESIDUAL_BLOCK):
+            b = min(a + RESIDUAL_BLOCK, x.size)
+            a0, b0 = max(a - _CONTEXT, 0), min(b + _CONTEXT, x.size)
+            sub = br[(br >= a0) & (br < b0)] - a0
+            c = _cubic_residual_block(t_ns[a0:b0], x[a0:b0], sub)
+            sl = slice(a - a0, b - a0)
+            parts.append((c.r[sl], c.gain[sl], c.two_sided[sl], c.inner[sl]))
+        return CubicResidual(*(np.concatenate([p[i] for p in parts]) for i in range(4)))
+    return _cubic_residual_block(t_ns, x, breaks)
+
+
+def _cubic_residual_block(t_ns: NDArray[np.int64], x: Array,
+                          breaks: NDArray[np.int64] | None = None) -> CubicResidual:
+    """:func:`cubic_residual` on one block (the whole of ``x``)."""
     x = np.asarray(x, float)
     n = x.size
     r = np.full(n, np.nan)

@@ -566,10 +566,16 @@ class _Context:
             # valid sample with how far beyond it lies
             ext = la_all.extrapolated[w]
             in_margin = la_all.in_margin[w]
-            with np.errstate(invalid="ignore"):
-                usable = la_all.excess[w] <= 1
-            ang_margin = interp_gapped(laser_t, np.where(usable[:, None], ext, np.nan), t, gap)
-            ang_any = interp_gapped(laser_t, np.column_stack([ext, la_all.excess[w]]), t, gap)
+            excess = la_all.excess[w]
+            if not (excess > 0).any():  # all inside the grid (or invalid): nothing beyond
+                ang_margin = np.full((n, 3), np.nan)
+                ang_any = np.column_stack([ang, np.where(rows_finite(ang), 0.0, np.nan)])
+            else:
+                with np.errstate(invalid="ignore"):
+                    usable = excess <= 1
+                ang_margin = interp_gapped(laser_t, np.where(usable[:, None], ext, np.nan), t,
+                                           gap)
+                ang_any = interp_gapped(laser_t, np.column_stack([ext, excess]), t, gap)
             if count:  # each laser sample is counted by the chunk whose core holds it
                 t0 = self.t_ns[ch.core.start]
                 t1 = self.t_ns[ch.core.stop - 1] if ch.core.stop < self.t_ns.size else np.inf

@@ -211,3 +211,24 @@ def test_monomials_equal_direct_products_for_any_exponents():
     for exps in (exponents(4), np.array([[0, 0, 0], [2, 1, 0], [0, 0, 3], [1, 1, 1]])):
         want = np.column_stack([np.prod(z ** e, axis=1) for e in exps])
         np.testing.assert_allclose(design_matrix(z, exps), want, rtol=1e-12, atol=1e-12)
+
+
+def test_cubic_residual_in_blocks_equals_the_whole_record(monkeypatch):
+    """noise.cubic_residual works in blocks with four samples of context: the same
+    residuals, gains and masks as one pass, with NaNs and breaks at and near block edges."""
+    from rascal_reduce import noise
+
+    rng = np.random.default_rng(23)
+    n = 150_000
+    t = (np.arange(n) * 1e6 + rng.uniform(-1.5e5, 1.5e5, n)).astype(np.int64)
+    x = np.sin(t * 27e-9) + rng.normal(0, 1e-3, n)
+    x[rng.integers(0, n, 300)] = np.nan
+    x[[65535, 65537, 131070]] = np.nan
+    breaks = np.array([1000, 65534, 65536, 131071, 140000])
+    blocks = noise.cubic_residual(t, x, breaks)
+    monkeypatch.setattr(noise, "RESIDUAL_BLOCK", 10**9)
+    whole = noise.cubic_residual(t, x, breaks)
+    for f in ("r", "gain"):
+        np.testing.assert_array_equal(getattr(blocks, f), getattr(whole, f))
+    for f in ("two_sided", "inner"):
+        np.testing.assert_array_equal(getattr(blocks, f), getattr(whole, f))
