@@ -15,7 +15,7 @@ import io
 import json
 import tempfile
 import time
-from contextlib import redirect_stderr
+from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +72,7 @@ def run() -> dict:
             out.mkdir()
             t0 = time.perf_counter()
             err = io.StringIO()
-            with redirect_stderr(err):
+            with redirect_stderr(err), redirect_stdout(io.StringIO()):
                 rc = cli_main(["-q", "calibrate", "fit", str(src / "hangar.csv"), "--out",
                                str(out / "cal.toml")]) or cli_main(
                     ["-q", "run", str(src / "flight.mcap"), "--config",

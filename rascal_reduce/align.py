@@ -109,6 +109,14 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
     if one_d:
         v = v[:, None]
     ok = rows_finite(v)
+    # targets on a run of valid samples themselves (a uniform recorder on the grid): the
+    # samples, as the cubic would give them
+    if t_dst_ns.size and t_src_ns.size >= t_dst_ns.size:
+        i0 = int(np.searchsorted(t_src_ns, t_dst_ns[0]))
+        i1 = i0 + t_dst_ns.size
+        if i1 <= t_src_ns.size and t_src_ns[i1 - 1] == t_dst_ns[-1] and ok[i0:i1].all() \
+                and np.array_equal(t_src_ns[i0:i1], t_dst_ns):
+            return v[i0:i1, 0].copy() if one_d else v[i0:i1].copy()
     t = t_src_ns[ok]
     out = np.full((t_dst_ns.size, v.shape[1]), np.nan)
     if t.size < 2:
