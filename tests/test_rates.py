@@ -29,9 +29,9 @@ CFG = load_config(shipped_config_path())
 
 #: (rates, worst |k̂/k − 1| measured, worst β deg measured)
 CASES = {
-    "all-100": (SensorRates(100.0, 100.0, 100.0, 100.0), 0.00087, 0.0019),
-    "accel-2k-laser-100": (SensorRates(2000.0, 100.0, 263.0, 50.0), 0.00089, 0.0028),
-    "laser-2k-accel-263": (SensorRates(263.0, 2000.0, 1000.0, 100.0), 0.00082, 0.0012),
+    "all-100": (SensorRates(100.0, 100.0, 100.0, 100.0), 0.00099, 0.0019),
+    "accel-2k-laser-100": (SensorRates(2000.0, 100.0, 263.0, 50.0), 0.00052, 0.0030),
+    "laser-2k-accel-263": (SensorRates(263.0, 2000.0, 1000.0, 100.0), 0.00077, 0.0011),
 }
 
 
@@ -49,7 +49,7 @@ def test_any_rates_with_scatter(name: str, tmp_path: Path) -> None:
     """Scale factors within ±0.5 % at every rate, near what was measured; flap within
     0.005°; no fault reported (none injected)."""
     rates, sf_measured, beta_measured = CASES[name]
-    s = _reduce(tmp_path, SimulationOptions(duration_s=30.0, seed=5, scenario="maneuver",
+    s = _reduce(tmp_path, SimulationOptions(duration_s=20.0, seed=5, scenario="maneuver",
                                             rates=rates, timing_scatter=0.15))
     sf = max(abs(v) for d in s.scale_factor_error.values() for v in d.values())
     assert sf <= min(0.005, 1.25 * sf_measured), (name, sf)

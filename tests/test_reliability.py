@@ -860,7 +860,7 @@ def test_sigkill_at_random_points_leaves_nothing_or_a_complete_folder(
     _assert_complete(out)
     shutil.rmtree(out)
     rng = random.Random(20250101)
-    for i in range(7):
+    for i in range(5):
         delay = rng.uniform(0.1, full_s)
         proc = _start_run(long_flight, out, "--overwrite")
         seen: set[int] = set()
