@@ -300,21 +300,17 @@ def hub_force_at(hub: TopicData | None, t: NDArray[np.int64], period_ns: float) 
     src = np.column_stack([hub.fields[f][w] for f in ("fx", "fy", "fz")])
     h = interp_gapped(hub.t_ns[w], src, t, gap)
     bad = ~rows_finite(h)
-    if bad.any():
-        ok = rows_finite(src)
-        if not ok.any():  # nothing near: the nearest valid samples of the whole record
-            ok_all = rows_finite(np.column_stack([hub.fields[f] for f in ("fx", "fy", "fz")]))
-            if not ok_all.any():
-                h[bad] = (0.0, 0.0, G_M_S2)
-                return h
-            tv = hub.t_ns[ok_all]
-            vals = np.column_stack([hub.fields[f][ok_all] for f in ("fx", "fy", "fz")])
-        else:
-            tv, vals = hub.t_ns[w][ok], src[ok]
+    if bad.any():  # across a gap: the valid samples either side, of the whole record
+        allv = np.column_stack([hub.fields[f] for f in ("fx", "fy", "fz")])
+        ok_all = rows_finite(allv)
+        if not ok_all.any():
+            h[bad] = (0.0, 0.0, G_M_S2)
+            return h
+        tv = hub.t_ns[ok_all]
         tq = (t[bad] - tv[0]).astype(float)
         tvs = (tv - tv[0]).astype(float)
         for j in range(3):
-            h[bad, j] = np.interp(tq, tvs, vals[:, j])
+            h[bad, j] = np.interp(tq, tvs, allv[ok_all, j])
     return h
 
 

@@ -271,3 +271,31 @@ def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
         for c in ("f1", "f2", "l1", "l2"):
             assert r.accel_errors[b][c].scale_factor == pytest.approx(
                 true_sf[str(b)][c]["scale_factor"], rel=0.005), (b, c)
+
+
+def test_hub_force_gap_policy_and_chunk_invariance():
+    """A hub-force gap longer than the alignment bridges (faults.md): linear between the
+    samples either side, held beyond the record's ends, reported as spans; and a chunk's
+    window gives what the whole record gives (the fill reads the whole record)."""
+    from types import SimpleNamespace
+
+    from rascal_reduce.reduce import hub_force_at, hub_gaps
+
+    per = 5e6  # 200 Hz
+    t = (np.arange(2000) * per).astype(np.int64) + 1_000_000_000
+    keep = (t < 3_000_000_000) | (t > 5_000_000_000)  # 2 s without samples
+    fz = 9.81 + 0.5 * (t - t[0]) * 1e-9 / 10.0  # a slow ramp: linear is exact across it
+    hub = SimpleNamespace(t_ns=t[keep], fields={"fx": np.zeros(keep.sum()),
+                                                "fy": np.zeros(keep.sum()), "fz": fz[keep]})
+    grid = (np.arange(0, 11_000) * 1e6).astype(np.int64) + 500_000_000
+    whole = hub_force_at(hub, grid, per)
+    np.testing.assert_allclose(whole[:, 2][(grid > t[0]) & (grid < t[keep][-1])],
+                               (9.81 + 0.5 * (grid - t[0]) * 1e-9 / 10.0)[
+                                   (grid > t[0]) & (grid < t[keep][-1])], atol=1e-9)
+    assert whole[0, 2] == fz[0] and whole[-1, 2] == fz[keep][-1]  # held beyond the ends
+    part = hub_force_at(hub, grid[3000:4000], per)  # a window inside the gap
+    np.testing.assert_array_equal(part, whole[3000:4000])
+    spans = hub_gaps(hub, int(grid[0]), int(grid[-1]), per)
+    assert spans[0] == (int(grid[0]), int(t[0]))  # before the first sample
+    assert (int(t[keep][t[keep] < 3e9][-1]), int(t[keep][t[keep] > 5e9][0])) in spans
+    assert spans[-1][1] == int(grid[-1])  # after the last
