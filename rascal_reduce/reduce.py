@@ -92,6 +92,8 @@ ROWS_ALL, ROWS_ACCEL, ROWS_LASER, ROWS_EXTRAP = ((True, True, True, False),
 #: correlation time), in rotor revolutions: it follows the blade's position in the
 #: calibration's space, which changes at 1/rev (cal. 2, est. 5.1)
 EXTRAP_CORRELATION_REVS = 0.5
+#: the shortest likelihood window of the process-noise fit, s (est. 6.2)
+Q_WINDOW_MIN_S = 10.0
 #: log10 bounds of the jerk spectral density search, (rad/s³)²/Hz
 Q_LOG10_BOUNDS = (0.0, 9.0)
 AXES = ("flap", "lag")
@@ -135,7 +137,7 @@ class ReduceOptions:
     mode: str = "offline"
     prefilter_order: int | None = None
     prefilter_cutoff_hz: float | None = None
-    q_window_s: float | None = None  # default: 5 % of the flight, 3 to 30 s
+    q_window_s: float | None = None  # default: 10 % of the flight, 10 to 30 s
     figure_blade: int = 1
     chunk_s: float = 20.0
     margin_s: float = 2.0
@@ -809,11 +811,15 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     chunks = _chunks(n, max(int(opts.chunk_s * fs_hz), 4 * margin), margin)
     mid = next(i for i, c in enumerate(chunks) if c.core.start <= n // 2 < c.core.stop)
     duration_s = n * dt_s
-    q_win = opts.q_window_s or float(np.clip(0.05 * duration_s, 3.0, 30.0))
+    # at least 10 s: on shorter windows the likelihood's q scatters (a 20-s flight's 3 s
+    # gave twice the flap q of its 10 s, and 0.0032 rad/s of β̇ against 0.0026)
+    q_win = opts.q_window_s or float(np.clip(0.1 * duration_s, Q_WINDOW_MIN_S, 30.0))
     # the noise window: 10 % of the flight, 6 to 60 s, so its cost grows with the flight.
-    # It needs no margins: the likelihood window sits in its middle, at least q_win/2
-    # (1.5 s, two prefilter settling times) from either end
-    nw = min(n, int(max(2 * q_win, float(np.clip(0.1 * duration_s, 6.0, 60.0))) * fs_hz))
+    # It needs no margins: the likelihood window sits in its middle, at least two
+    # prefilter settling lengths from either end
+    edge_s = 2 * pf_off.settle_samples / fs_hz
+    nw = min(n, int(max(q_win + 2 * edge_s, float(np.clip(0.1 * duration_s, 6.0, 60.0)))
+                    * fs_hz))
     a0 = (n - nw) // 2
     noise_chunk = _Chunk(slice(a0, a0 + nw), slice(a0, a0 + nw))
     log.debug("fault detection %.2f s", time.perf_counter() - t_faults)

@@ -37,18 +37,15 @@ TARGETS = {"beta": 0.005, "zeta": 0.005, "theta": 0.005, "beta_dot": 0.003,
 #: the worst blade measured per case and state, and its bound (about 1.25×, or the target)
 MEASURED = {
     "a1-maneuver": {"beta": 0.0031, "zeta": 0.0028, "theta": 0.0027, "beta_dot": 0.0019,
-                    "zeta_dot": 0.0014, "beta_ddot": 0.82, "zeta_ddot": 2.97},
-    "a2-rascal263-protobuf": {"beta": 0.0041, "zeta": 0.0032, "theta": 0.0034,
-                              "beta_dot": 0.0032, "zeta_dot": 0.0014, "beta_ddot": 0.72,
-                              "zeta_ddot": 7.17},
+                    "zeta_dot": 0.0014, "beta_ddot": 0.89, "zeta_ddot": 2.97},
+    "a2-rascal263-protobuf": {"beta": 0.0038, "zeta": 0.0032, "theta": 0.0034,
+                              "beta_dot": 0.0026, "zeta_dot": 0.0013, "beta_ddot": 0.71,
+                              "zeta_ddot": 7.15},
     "a3-hover": {"beta": 0.0032, "zeta": 0.0030, "theta": 0.0031, "beta_dot": 0.0018,
-                 "zeta_dot": 0.0009, "beta_ddot": 3.18, "zeta_ddot": 22.8},
+                 "zeta_dot": 0.0009, "beta_ddot": 3.19, "zeta_ddot": 22.7},
 }
 #: targets not met, and why (docs/accuracy.md, "Acceptance flights")
 OPEN = {
-    ("a2-rascal263-protobuf", "beta_dot"):
-        "laser noise at 263 Hz reaches β̇ above the prefilter's band (2.5–8/rev) through "
-        "the smoother; against a truth band-limited to 2.5/rev it is the same 0.0031",
     ("a3-hover", "beta_ddot"):
         "3.0 % of blade 4's β̈ lies between 2.5 and 3.5/rev, above the rigid-blade band "
         "(ICD section 2), where the accelerometers are blind and the lasers' SNR is below 1",
