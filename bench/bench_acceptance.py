@@ -2,9 +2,10 @@
 
 Each case is reduced from the CLI as a user would (``calibrate fit`` on its hangar CSV,
 ``run`` with its aircraft TOML) and scored against its truth by the README's rules
-(``rascal_reduce.sim.score``). Alongside the README's score, β̇, β̈ and ζ̈ are also
-scored against the truth band-limited to 2.5/rev (a zero-phase order-16 Butterworth): the
-rigid-blade band of ICD section 2, what any estimator that respects it can reach.
+(``rascal_reduce.sim.score``). Beside each blade's β̈ and ζ̈ are their floors
+(``rascal_reduce.sim.floors``): the best linear estimate with the accelerometers in the
+rigid-blade band, the same with them at every frequency, and the share of the truth's
+acceleration that its own rate does not hold.
 ``docs/accuracy.md`` quotes these lines; ``.venv/bin/python bench/bench_acceptance.py``
 prints them alone.
 """
@@ -20,9 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import signal
 
+from rascal_reduce.calibration import load_calibration
 from rascal_reduce.cli import main as cli_main
+from rascal_reduce.config import load_config
+from rascal_reduce.flightlog.reader import read_flight
+from rascal_reduce.reduce import OFFLINE_CUTOFF_PER_REV
+from rascal_reduce.sim.floors import floors
 from rascal_reduce.sim.score import ACCELERATIONS, ANGLES, score_folder
 
 ACCEPTANCE = Path(__file__).resolve().parents[2] / "shared" / "acceptance"
@@ -31,35 +36,18 @@ TARGETS = {"beta": 0.005, "zeta": 0.005, "theta": 0.005, "beta_dot": 0.003,
            "zeta_dot": 0.002, "beta_ddot": 2.0, "zeta_ddot": 8.0}
 
 
-def _band_limited(reduced: Path, src: Path) -> dict[str, float]:
-    """Worst blade of β̇ (rad/s), β̈ and ζ̈ (% of the raw truth's RMS) against the truth
-    low-passed at 2.5/rev, the first and last 2 s out (fault windows kept: no case but a1
-    has any, and there they are the lasers')."""
-    b = pd.read_parquet(reduced / "blades.parquet")
-    tr = pd.read_parquet(src / "truth.parquet")
-    t, tt = b["t_ns"].to_numpy(), tr["t_ns"].to_numpy()
-    fs = 1e9 / float(np.median(np.diff(tt)))
-    rev_hz = float(np.mean(tr["omega"])) / (2 * np.pi)
-    sos = signal.butter(16, 2.5 * rev_hz, fs=fs, output="sos")
-    faults = json.loads((src / "truth.json").read_text())["faults"]
-    out = {}
-    for st in ("beta_dot", "beta_ddot", "zeta_ddot"):
-        worst = 0.0
-        for k in range(1, 5):
-            raw = tr[f"{st}_{k}"].to_numpy(float)
-            lo = np.interp(t - tt[0], tt - tt[0], signal.sosfiltfilt(sos, raw))
-            tru = np.interp(t - tt[0], tt - tt[0], raw)
-            keep = (t > t[0] + 2e9) & (t < t[-1] - 2e9)
-            for f in faults:
-                if f["blade"] == k:
-                    keep &= ~((t >= f["start_ns"] - 1e9) & (t <= f["end_ns"] + 1e9))
-            e = b[f"{st}_{k}"].to_numpy()[keep] - lo[keep]
-            rms = float(np.sqrt(np.nanmean(e**2)))
-            if st in ACCELERATIONS:
-                rms = 100 * rms / float(np.sqrt(np.mean(tru[keep] ** 2)))
-            worst = max(worst, rms)
-        out[st] = worst
-    return out
+def _floors(reduced: Path, src: Path) -> dict[str, dict[str, list[float]]]:
+    """Per acceleration, per blade: the truth's inconsistency, the rigid-band floor and the
+    all-bands floor (sim/floors.py), in % of the truth's RMS."""
+    truth = pd.read_parquet(src / "truth.parquet")
+    rev_hz = float(np.mean(truth["omega"])) / (2 * np.pi)
+    fl = floors(read_flight(src / "flight.mcap"), load_config(src / "aircraft.toml"),
+                load_calibration(reduced.parent / "cal.toml"), truth,
+                json.loads((src / "truth.json").read_text()), OFFLINE_CUTOFF_PER_REV * rev_hz)
+    return {st: {"inconsistency": [fl.inconsistency[k][st] for k in sorted(fl.rigid_band)],
+                 "rigid_band": [fl.rigid_band[k][st] for k in sorted(fl.rigid_band)],
+                 "all_bands": [fl.all_bands[k][st] for k in sorted(fl.rigid_band)]}
+            for st in ACCELERATIONS}
 
 
 def run() -> dict:
@@ -84,7 +72,9 @@ def run() -> dict:
             res[name] = {
                 "seconds": time.perf_counter() - t0,
                 "worst": {st: max(s.blades[k][st] for k in s.blades) for st in TARGETS},
-                "band_limited": _band_limited(out / "reduced", src),
+                "per_blade": {st: [s.blades[k][st] for k in sorted(s.blades)]
+                              for st in ACCELERATIONS},
+                "floors": _floors(out / "reduced", src),
                 "scale_factor_pct": 100 * max(abs(v) for c in s.scale_factor_error.values()
                                               for v in c.values()),
                 "bias_m_s2": max(abs(v) for c in s.bias_error_m_s2.values()
@@ -109,10 +99,13 @@ def format_lines(res: dict) -> list[str]:
             ok = "met" if v <= TARGETS[st] else "NOT met"
             cells.append(f"{st} {v:.4g} {unit} ({ok})")
         lines.append(f"{name}: worst blade " + ", ".join(cells))
-        bl = r["band_limited"]
-        lines.append(f"{name}: against the truth band-limited to 2.5/rev: beta_dot "
-                     f"{bl['beta_dot']:.4f} rad/s, beta_ddot {bl['beta_ddot']:.2f} %, "
-                     f"zeta_ddot {bl['zeta_ddot']:.2f} %")
+        for st, fl in r["floors"].items():
+            got = " ".join(f"{v:.2f}" for v in r["per_blade"][st])
+            lines.append(
+                f"{name}: {st} per blade {got} %; floors: rigid band "
+                + " ".join(f"{v:.2f}" for v in fl["rigid_band"]) + ", all bands "
+                + " ".join(f"{v:.2f}" for v in fl["all_bands"]) + ", of which the truth's "
+                "own inconsistency " + " ".join(f"{v:.2f}" for v in fl["inconsistency"]))
         cov = min(r["coverage"]) if r["coverage"] else float("nan")
         lines.append(f"{name}: scale factors {r['scale_factor_pct']:.3f} % (target 0.5), biases "
                      f"{r['bias_m_s2']:.3f} m/s2 (target 0.1), tpp {r['tpp_deg']:.4f} deg "

@@ -231,3 +231,30 @@ def pseudo_noise(geo: AccelerometerConfig, e_m: float, theta_rad: float, omega2:
     A = reading_transform(geo, e_m, theta_rad, omega2)
     C = A @ np.diag([noise_var[c] for c in CHANNELS]) @ A.T
     return C[:2, :2], C[2:, 2:]
+
+
+def hub_noise(e_m: float, omega2: float, hub_var: tuple[float, float, float]
+              ) -> tuple[Array, Array]:
+    """Noise covariances of ``(β, β̈)`` and ``(ζ, ζ̈)`` from the hub specific force's own
+    noise (est. 4.3a).
+
+    The known input holds the measured hub force, which enters every reading of an axis
+    alike: the de-rotated intercepts take ``δP⁰ = n_P·δh_R ≈ δh_z`` and
+    ``δQ⁰ = n_Q·δh_R ≈ −δh_y,R`` (physics.md eq. 2.10, first order in β and ζ), the slopes
+    ``P¹``, ``Q¹`` nothing. Over the azimuth ``δh_y,R = −sin ψ δh_x + cos ψ δh_y`` has the
+    variance ``(σ²_x + σ²_y)/2``. Through est. 4.2: ``β = P⁰/(eΩ²)`` and ``β̈ = P¹ − P⁰/e``
+    take ``σ²_z`` with the gains ``1/(eΩ²)`` and ``−1/e``, and ``ζ = Q⁰/(eΩ²)`` takes
+    ``(σ²_x + σ²_y)/2``; ``ζ̈ = Q¹`` none.
+
+    Parameters
+    ----------
+    hub_var : (float, float, float)
+        White-noise variances of the hub force's ``fx``, ``fy``, ``fz`` per row of the time
+        base, (m/s²)²: a slower topic's already multiplied by the ratio of the rates.
+    """
+    vx, vy, vz = hub_var
+    g = np.array([1.0 / (e_m * omega2), -1.0 / e_m])
+    flap = vz * np.outer(g, g)
+    lag = np.zeros((2, 2))
+    lag[0, 0] = 0.5 * (vx + vy) / (e_m * omega2) ** 2
+    return flap, lag

@@ -67,6 +67,7 @@ from .frames import blade_azimuth
 from .measurements import (
     CHANNELS,
     derotated,
+    hub_noise,
     predicted_readings,
     pseudo_measurements,
     pseudo_noise,
@@ -316,6 +317,25 @@ def hub_force_at(hub: TopicData | None, t: NDArray[np.int64], period_ns: float) 
     return h
 
 
+def _hub_noise_var(ctx: _Context, hub: TopicData, period_ns: float
+                   ) -> tuple[float, float, float]:
+    """The hub force's white-noise variance per axis (est. 4.3a, 6.1), from its own record
+    at its own times, per row of the time base: a slower topic's is multiplied by the
+    ratio of the rates (its information per second is its own rate's). One that cannot be
+    measured is assumed zero, with a warning."""
+    ratio = max(1.0, ctx.fs_hz * period_ns * 1e-9)
+    out = []
+    for f in ("fx", "fy", "fz"):
+        v = noise.noise_sigma(hub.fields[f], hub.t_ns) ** 2
+        if not np.isfinite(v):
+            _warn(ctx.warnings, AssumptionWarning,
+                  f"{schemas.HUB_FORCE_TOPIC}: the noise floor of {f} could not be measured: "
+                  "it is assumed noiseless in the accelerometers' measurement noise")
+            v = 0.0
+        out.append(v * ratio)
+    return out[0], out[1], out[2]
+
+
 def hub_gaps(hub: TopicData, t_lo_ns: int, t_hi_ns: int, period_ns: float
              ) -> list[tuple[int, int]]:
     """Spans of the time base ``[t_lo_ns, t_hi_ns]`` that :func:`hub_force_at` bridges by
@@ -497,6 +517,8 @@ class _Context:
     health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
     #: spans without a hub specific force, bridged by assumption (faults.md)
     hub_gaps: list[tuple[int, int]] = field(default_factory=list)
+    #: the hub force's white-noise variances per row of the time base (est. 4.3a)
+    hub_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: the output rows where they are not the grid (est. 1.2)
     t_out: NDArray[np.int64] | None = None
 
@@ -802,6 +824,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                   "longer than the alignment bridges: the hub specific force is assumed to "
                   "change linearly across each (held beyond the record's ends); every blade's "
                   "accelerometers are degraded there (faults.md)")
+        ctx.hub_var = _hub_noise_var(ctx, hub, periods[schemas.HUB_FORCE_TOPIC])
     ctx.health.update(health)
     ctx.lasers.update(lasers)
     ctx.periods.update(periods)  # before the workers inherit the context
@@ -1115,6 +1138,8 @@ def _fit_blades(ctx: _Context, ev: _Evidence, noise_chunk: _Chunk, window_s: flo
         w2 = float(np.nanmedian(rot.omega_rad_s)) ** 2
         pseudo = dict(zip(AXES, pseudo_noise(ctx.cfg.accel_for(k), e, th, w2, nv),
                           strict=True))
+        for axis, Rh in zip(AXES, hub_noise(e, w2, ctx.hub_var), strict=True):
+            pseudo[axis] = pseudo[axis] + Rh
         R = {}
         bc = ctx.cal.blades[k]
         # an extrapolated angle's error is one error over its correlation time: as that

@@ -16,16 +16,19 @@ the analysis.
 
 from __future__ import annotations
 
-import io
 import json
-from contextlib import redirect_stderr
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from rascal_reduce.cli import main
+from rascal_reduce.calibration import load_calibration
+from rascal_reduce.config import load_config
+from rascal_reduce.flightlog.reader import read_flight
+from rascal_reduce.reduce import OFFLINE_CUTOFF_PER_REV
+from rascal_reduce.sim.floors import Floors, floors
 from rascal_reduce.sim.score import Score, score_folder
 
 ACCEPTANCE = Path(__file__).resolve().parents[2] / "shared" / "acceptance"
@@ -36,28 +39,35 @@ TARGETS = {"beta": 0.005, "zeta": 0.005, "theta": 0.005, "beta_dot": 0.003,
            "zeta_dot": 0.002, "beta_ddot": 2.0, "zeta_ddot": 8.0}
 #: the worst blade measured per case and state, and its bound (about 1.25×, or the target)
 MEASURED = {
-    "a1-maneuver": {"beta": 0.0031, "zeta": 0.0028, "theta": 0.0027, "beta_dot": 0.0019,
-                    "zeta_dot": 0.0014, "beta_ddot": 0.89, "zeta_ddot": 2.97},
-    "a2-rascal263-protobuf": {"beta": 0.0038, "zeta": 0.0032, "theta": 0.0034,
-                              "beta_dot": 0.0026, "zeta_dot": 0.0013, "beta_ddot": 0.71,
-                              "zeta_ddot": 7.15},
-    "a3-hover": {"beta": 0.0032, "zeta": 0.0030, "theta": 0.0031, "beta_dot": 0.0018,
-                 "zeta_dot": 0.0009, "beta_ddot": 3.19, "zeta_ddot": 22.7},
+    "a1-maneuver": {"beta": 0.0029, "zeta": 0.0021, "theta": 0.0027, "beta_dot": 0.0019,
+                    "zeta_dot": 0.0011, "beta_ddot": 0.89, "zeta_ddot": 2.67},
+    "a2-rascal263-protobuf": {"beta": 0.0039, "zeta": 0.0032, "theta": 0.0034,
+                              "beta_dot": 0.0026, "zeta_dot": 0.0014, "beta_ddot": 0.70,
+                              "zeta_ddot": 7.20},
+    "a3-hover": {"beta": 0.0029, "zeta": 0.0021, "theta": 0.0031, "beta_dot": 0.0016,
+                 "zeta_dot": 0.0007, "beta_ddot": 3.01, "zeta_ddot": 20.9},
 }
-#: targets not met, and why (docs/accuracy.md, "Acceptance flights")
+#: targets not met, why, and the floor (sim/floors.py) that shows no estimator of the
+#: class named reaches them: "rigid_band", the best linear estimate with the
+#: accelerometers in the rigid-blade band (lasers everywhere); "all_bands", with them at
+#: every frequency (an estimator that models the elastic modes). docs/accuracy.md, "Floors"
 OPEN = {
-    ("a3-hover", "beta_ddot"):
-        "3.0 % of blade 4's β̈ lies between 2.5 and 3.5/rev, above the rigid-blade band "
-        "(ICD section 2), where the accelerometers are blind and the lasers' SNR is below 1",
-    ("a3-hover", "zeta_ddot"):
-        "the hover's ζ̈ is 0.25 rad/s²: the truth holds white ζ̈ of 0.05 rad/s² above the "
-        "band (21 % of blade 1's RMS), and the lag pair's in-band noise is 0.034 rad/s²",
+    ("a3-hover", "beta_ddot"): (
+        "rigid_band", "2.7 % of blade 4's β̈ RMS lies between 2.5 and 3/rev, under the flap "
+        "pair's elastic mode at 2.78/rev (20–80× their noise there); the lasers' SNR there "
+        "is about 1"),
+    ("a3-hover", "zeta_ddot"): (
+        "all_bands", "the truth's ζ̈ differs from the derivative of its own ζ̇ by 17.7 % of "
+        "blade 1's RMS (white content above 3/rev that no sensor reads)"),
 }
 #: accelerometer errors: worst |k̂/k − 1| and |b̂ − b| measured per case
-SCALE_MEASURED = {"a1-maneuver": (0.00053, 0.033), "a2-rascal263-protobuf": (0.00113, 0.055),
-                  "a3-hover": (0.00176, 0.078)}
+SCALE_MEASURED = {"a1-maneuver": (0.00053, 0.033), "a2-rascal263-protobuf": (0.00113, 0.059),
+                  "a3-hover": (0.00176, 0.076)}
 #: the tip-path plane on healthy stretches, worst coefficient, deg
-TPP_MEASURED = {"a1-maneuver": 0.0022, "a2-rascal263-protobuf": 0.0026, "a3-hover": 0.0024}
+TPP_MEASURED = {"a1-maneuver": 0.0016, "a2-rascal263-protobuf": 0.0023, "a3-hover": 0.0018}
+#: the accelerations against the same blade's rigid-band floor, the worst ratio measured
+#: per case (a1's manoeuvre is least like the stationary spectra the floor assumes)
+FLOOR_RATIO_MEASURED = {"a1-maneuver": 2.51, "a2-rascal263-protobuf": 2.08, "a3-hover": 1.32}
 
 
 def _bound(measured: float, target: float) -> float:
@@ -65,37 +75,62 @@ def _bound(measured: float, target: float) -> float:
 
 
 @pytest.fixture(scope="module", params=CASES)
-def case(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-         ) -> tuple[str, Path, Path, Score]:
+def case(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory,
+         cli_reduce: Callable[[Path, Path, Path], Path]) -> tuple[str, Path, Path, Score]:
     """One case reduced from the CLI into a temporary folder, and its score."""
     name = request.param
     src = ACCEPTANCE / name
     if not (src / "flight.mcap").is_file():
         pytest.skip(f"{src} is not here (the acceptance flights live in ../shared/)")
-    out = tmp_path_factory.mktemp(name)
-    err = io.StringIO()
-    with redirect_stderr(err):
-        assert main(["-q", "calibrate", "fit", str(src / "hangar.csv"), "--out",
-                     str(out / "cal.toml")]) == 0, err.getvalue()
-        assert main(["-q", "run", str(src / "flight.mcap"), "--config",
-                     str(src / "aircraft.toml"), "--calibration", str(out / "cal.toml"),
-                     "--out", str(out / "reduced"), "--no-plots"]) == 0, err.getvalue()
-    return name, src, out / "reduced", score_folder(out / "reduced", src, 4)
+    reduced = cli_reduce(src, src / "aircraft.toml", tmp_path_factory.mktemp(name))
+    return name, src, reduced, score_folder(reduced, src, 4)
 
 
-def test_blade_states(case: tuple[str, Path, Path, Score]) -> None:
-    """Every blade, outside its fault windows: angles, rates and accelerations."""
+@pytest.fixture(scope="module")
+def floors_of(case: tuple[str, Path, Path, Score]) -> Floors:
+    """The case's floors (sim/floors.py), from its truth and its own sensors, with the
+    calibration fitted to its hangar data; the rigid band is the offline prefilter's."""
+    name, src, reduced, _ = case
+    cfg = load_config(src / "aircraft.toml")
+    truth = pd.read_parquet(src / "truth.parquet")
+    rev_hz = float(np.mean(truth["omega"])) / (2 * np.pi)
+    return floors(read_flight(src / "flight.mcap"), cfg,
+                  load_calibration(reduced.parent / "cal.toml"), truth,
+                  json.loads((src / "truth.json").read_text()),
+                  OFFLINE_CUTOFF_PER_REV * rev_hz)
+
+
+def test_blade_states(case: tuple[str, Path, Path, Score], floors_of: Floors) -> None:
+    """Every blade, outside its fault windows: angles, rates and accelerations. A target
+    not met is open only where the case's floor shows that no estimator of its class
+    meets it."""
     name, _, _, s = case
     for state, target in TARGETS.items():
         worst = max(s.blades[k][state] for k in s.blades)
         measured = MEASURED[name][state]
         if (name, state) in OPEN:
             assert measured > target  # still open: the bound is the measurement's
+            kind, _why = OPEN[(name, state)]
+            floor = getattr(floors_of, kind)
+            assert max(floor[k][state] for k in floor) > target, (name, state, floor)
             bound = measured * 1.05
         else:
             assert measured <= target, (name, state)
             bound = _bound(measured, target)
         assert worst <= bound, (name, state, worst, bound)
+
+
+def test_accelerations_near_their_floors(case: tuple[str, Path, Path, Score],
+                                         floors_of: Floors) -> None:
+    """β̈ and ζ̈ of every blade against its floors: never below the floor of an estimator
+    that models the elastic modes (less 5 % for the floors' spectral estimates), and
+    within 1.1 × the case's measured worst ratio to its rigid-band floor."""
+    name, _, _, s = case
+    for state in ("beta_ddot", "zeta_ddot"):
+        for k in s.blades:
+            assert s.blades[k][state] >= 0.95 * floors_of.all_bands[k][state], (name, k, state)
+            ratio = s.blades[k][state] / floors_of.rigid_band[k][state]
+            assert ratio <= 1.1 * FLOOR_RATIO_MEASURED[name], (name, state, k, ratio)
 
 
 def test_accelerometer_errors(case: tuple[str, Path, Path, Score]) -> None:

@@ -186,8 +186,17 @@ def test_robust_scale_fit_ignores_outliers():
 # --------------------------------------------------------------------------- end to end
 
 
+#: worst blade measured on this flight (docs/accuracy.md has the 120-s figures): deg for
+#: the angles, rad/s for the rates, % of the truth's RMS for the accelerations; the bounds
+#: are 1.25 times these
+MEASURED = {"beta": 0.00130, "zeta": 0.00101, "theta": 0.00109, "beta_dot": 0.00163,
+            "zeta_dot": 0.00068, "beta_ddot": 0.95, "zeta_ddot": 1.72}
+
+
 def test_accuracy_against_truth(maneuver, reduced):
-    """docs/accuracy.md targets, on the manoeuvre (edges of 1 s excluded)."""
+    """On the manoeuvre (edges of 1 s excluded), every blade within 1.25 times the worst
+    blade measured (well inside docs/accuracy.md's targets); scale factors within 0.1 %
+    (measured 0.061 %)."""
     sim, _ = maneuver
     truth = sim.truth
     T = reduced.column("t_ns")
@@ -199,18 +208,15 @@ def test_accuracy_against_truth(maneuver, reduced):
         return np.sqrt(np.mean((est[sl] - tru[sl]) ** 2)), np.sqrt(np.mean(tru[sl] ** 2))
 
     for k in range(1, 5):
-        for name in ("beta", "zeta", "theta"):
-            assert err(f"{name}_{k}")[0] * DEG <= 0.01, (k, name)
-        for name in ("beta_dot", "zeta_dot"):
-            assert err(f"{name}_{k}")[0] <= 0.005, (k, name)
-        e, rms = err(f"beta_ddot_{k}")
-        assert e <= 0.03 * rms
-        e, rms = err(f"zeta_ddot_{k}")
-        assert e <= 0.10 * rms
+        for name, bound in MEASURED.items():
+            e, rms = err(f"{name}_{k}")
+            got = e * DEG if name in ("beta", "zeta", "theta") else (
+                100 * e / rms if name.endswith("ddot") else e)
+            assert got <= 1.25 * bound, (k, name, got)
         true_sf = sim.truth_summary()["accelerometers"][str(k)]
         for c in ("f1", "f2", "l1", "l2"):
             assert reduced.accel_errors[k][c].scale_factor == pytest.approx(
-                true_sf[c]["scale_factor"], rel=0.01), (k, c)
+                true_sf[c]["scale_factor"], rel=0.001), (k, c)
     # the 30 % sensor is found
     worst = max(reduced.accel_errors[k][c].scale_factor for k in range(1, 5)
                 for c in ("f1", "f2", "l1", "l2"))

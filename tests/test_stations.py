@@ -8,9 +8,7 @@ override; and the configuration's refusal of the one layout that is not observab
 
 from __future__ import annotations
 
-import io
 import json
-from contextlib import redirect_stderr
 from dataclasses import replace
 from pathlib import Path
 
@@ -19,10 +17,15 @@ import pandas as pd
 import pytest
 
 from rascal_reduce.accel_model import BladeMotion, specific_force_exact
-from rascal_reduce.cli import main
 from rascal_reduce.config import load_config, shipped_config_path
 from rascal_reduce.errors import ConfigError, InputError
-from rascal_reduce.measurements import CHANNELS, derotated, pseudo_noise, reading_transform
+from rascal_reduce.measurements import (
+    CHANNELS,
+    derotated,
+    hub_noise,
+    pseudo_noise,
+    reading_transform,
+)
 from rascal_reduce.resources import calibrations_dir
 from rascal_reduce.sim.score import score_folder
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
@@ -101,6 +104,34 @@ def test_pseudo_noise_is_the_transform_of_the_sensor_noise(radii):
     np.testing.assert_allclose(R_lag, C[2:, 2:], rtol=0.02)
 
 
+@pytest.mark.parametrize("radii", LAYOUTS[1:3])
+def test_hub_force_noise_enters_the_intercepts_only(radii):
+    """R's hub-force term (est. 4.3a) against Monte Carlo through the real path: exact
+    readings, and the known input made with a noisy hub force (σ 0.05, 0.06, 0.08 m/s²
+    on x, y, z). The intercepts take the noise, the slopes none: β̈ = P¹ − P⁰/e takes
+    σ_z/e, ζ̈ = Q¹ nothing."""
+    geo = _geo(radii)
+    m, h = _motion(3)
+    m = replace(m, omega=np.full_like(m.beta, 27.0), omega_dot=np.zeros_like(m.beta))
+    r = {"f1": geo.r_f1_m, "f2": geo.r_f2_m, "l1": geo.r_l1_m, "l2": geo.r_l2_m}
+    a = {c: specific_force_exact(m, r[c], E, h, "flap" if c[0] == "f" else "lag")
+         for c in CHANNELS}
+    sig = np.array([0.05, 0.06, 0.08])
+    w2 = 27.0**2
+    rng = np.random.default_rng(11)
+    errs = []
+    for _ in range(40):
+        PQ = derotated(a, m, geo, E, h + rng.normal(size=h.shape) * sig)
+        errs.append(np.column_stack([PQ[:, 0] / (E * w2) - m.beta,
+                                     PQ[:, 1] - PQ[:, 0] / E - m.beta_ddot,
+                                     PQ[:, 2] / (E * w2) - m.zeta, PQ[:, 3] - m.zeta_ddot]))
+    C = np.cov(np.concatenate(errs).T)
+    R_flap, R_lag = hub_noise(E, w2, tuple(sig**2))
+    np.testing.assert_allclose(C[:2, :2], R_flap, rtol=0.03)
+    assert abs(C[2, 2] / R_lag[0, 0] - 1) < 0.03
+    assert C[3, 3] < 1e-20 and R_lag[1, 1] == 0.0  # the slope sees no hub force
+
+
 def test_two_sensors_at_one_station_are_refused_with_the_reason():
     text = SEPARATE.read_text().replace("r_l2_m = 1.12", "r_l2_m = 0.82")
     import tomllib
@@ -114,29 +145,24 @@ def test_two_sensors_at_one_station_are_refused_with_the_reason():
         station_fit(0.8, 0.8, E)
 
 
-def test_separate_stations_flight_is_reduced_to_the_truth(tmp_path: Path):
+def test_separate_stations_flight_is_reduced_to_the_truth(tmp_path: Path, cli_reduce):
     """The shipped second configuration: flap pair at 0.70/1.00 m, lag pair at 0.82/1.12 m,
     blade 3's outboard lag sensor at 1.08 m. Simulated with timing scatter, reduced from
-    the CLI, scored by the acceptance rules (sim/score.py). Measured: β ≤ 0.0016°, ζ ≤
-    0.0014°, β̈ ≤ 0.91 %, ζ̈ ≤ 1.7 %, scale factors within 0.05 %."""
+    the CLI, scored by the acceptance rules (sim/score.py). Measured (worst blade): β
+    0.0015°, ζ 0.0014°, θ 0.0015°, β̈ 0.87 %, ζ̈ 1.41 %, scale factors within 0.05 %; the
+    bounds are about 1.25 times these."""
     cfg = load_config(SEPARATE)
     assert cfg.accel_for(3).r_l2_m == 1.08 and cfg.accel_for(2).r_l2_m == 1.12
     sim = simulate_flight(cfg, SimulationOptions(duration_s=30.0, seed=6, scenario="maneuver"))
     d = write_simulation(tmp_path / "sim", sim, cfg)
-    err = io.StringIO()
-    with redirect_stderr(err):
-        assert main(["-q", "calibrate", "fit", str(d / "hangar.csv"), "--out",
-                     str(tmp_path / "cal.toml")]) == 0
-        assert main(["-q", "run", str(d / "flight.mcap"), "--config", str(d / "aircraft.toml"),
-                     "--calibration", str(tmp_path / "cal.toml"), "--out",
-                     str(tmp_path / "out"), "--no-plots"]) == 0, err.getvalue()
-    s = score_folder(tmp_path / "out", d, 4)
+    out = cli_reduce(d, d / "aircraft.toml", tmp_path)
+    s = score_folder(out, d, 4)
     for k, res in s.blades.items():
-        assert res["beta"] < 0.0025 and res["zeta"] < 0.0025 and res["theta"] < 0.0025, k
-        assert res["beta_ddot"] < 1.2 and res["zeta_ddot"] < 2.2, k
+        assert res["beta"] < 0.0019 and res["zeta"] < 0.0017 and res["theta"] < 0.0019, k
+        assert res["beta_ddot"] < 1.1 and res["zeta_ddot"] < 1.8, k
     for k, chans in s.scale_factor_error.items():
         for c, e in chans.items():
-            assert abs(e) < 0.001, (k, c)
-    doc = json.loads((tmp_path / "out" / "summary.json").read_text())
+            assert abs(e) < 0.00065, (k, c)
+    doc = json.loads((out / "summary.json").read_text())
     assert doc["faults"] == []
-    assert pd.read_parquet(tmp_path / "out" / "blades.parquet")["t_ns"].is_monotonic_increasing
+    assert pd.read_parquet(out / "blades.parquet")["t_ns"].is_monotonic_increasing
