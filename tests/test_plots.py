@@ -178,6 +178,25 @@ def test_figure4_with_its_delay_zoom(tmp_path: Path) -> None:
     assert p.is_file()
 
 
+def test_figure4_on_a_short_stretch_between_lost_lasers(tmp_path: Path) -> None:
+    """Lasers lost for most of the figure's rows, then found again for less than a
+    revolution at the end (a simulated faults flight, seed 3): the plot shows the longest
+    stretch the three share and does not fail on a window shorter than its search."""
+    t = _time(2.0)
+    t_ns = (1_772_445_600_000_000_000 + t * 1e9).astype(np.int64)
+    laser = np.radians(3 + 2 * np.cos(OMEGA * t))
+    laser[:40] = np.nan
+    laser[60: t.size - 30] = np.nan
+    causal = np.radians(3 + 2 * np.cos(OMEGA * (t - 0.05)))
+    fig4 = Figure4(1, t_ns, laser, causal, laser.copy(), float("nan"), OMEGA)
+    _png(plot_figure4(fig4, tmp_path / "f4s.png"), (9, 7.5))
+    ok = np.zeros(t.size, bool)
+    ok[[3, 4, 10, 11, 12]] = True
+    from rascal_reduce.plots.figure4 import _longest_run
+    assert _longest_run(ok).tolist() == [10, 11, 12]
+    assert _longest_run(np.zeros(5, bool)).size == 0
+
+
 def test_blade_histories_shade_the_faults(tmp_path: Path) -> None:
     rng = np.random.default_rng(5)
     t = _time(30.0, fs=400.0)

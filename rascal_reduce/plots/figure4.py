@@ -33,7 +33,7 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     t = (fig4.t_ns - t_ref) * 1e-9
     xlabel = TIME_LABEL if t0_ns is not None else f"time after {_clock(t_ref)} UTC (s)"
     ok = np.isfinite(fig4.causal) & np.isfinite(fig4.laser) & np.isfinite(fig4.smooth)
-    idx = np.flatnonzero(ok)
+    idx = _longest_run(ok)
     fig, axes = new_figure(2, 1, figsize=(9, 7.5), gridspec_kw={"height_ratios": [3, 2]})
     ax: Any = axes[0]  # type: ignore[index]
     az: Any = axes[1]  # type: ignore[index]
@@ -66,9 +66,12 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     d = float(fig4.delay_ms)
     d_s = d * 1e-3 if np.isfinite(d) else 0.0
     a0 = sl.start + int(0.5 * (span - rev_s / dt)) if span > rev_s / dt else sl.start
+    a0 = min(a0, max(sl.stop - int(rev_s / dt), sl.start))
     a1 = min(sl.stop, a0 + int(rev_s / dt))
-    slope = np.abs(np.gradient(np.where(ok, fig4.laser, np.nan)[a0:a1]))
-    k = a0 + int(np.nanargmax(slope)) if np.isfinite(slope).any() else (a0 + a1) // 2
+    seg = np.where(ok, fig4.laser, np.nan)[a0:a1]
+    # a short valid stretch (lasers lost around it) has no revolution to search: its middle
+    slope = np.abs(np.gradient(seg)) if seg.size >= 3 else np.full(seg.size, np.nan)
+    k = a0 + int(np.nanargmax(slope)) if np.isfinite(slope).any() else int(mid)
     half = max(0.3 * rev_s, 1.5 * d_s)
     centre = t[k] + 0.5 * d_s
     zs = slice(max(0, int(np.searchsorted(t, centre - half))),
@@ -100,3 +103,14 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     az.legend(loc="best")
     fig.tight_layout()
     return save(fig, path)
+
+
+def _longest_run(ok: np.ndarray) -> np.ndarray:
+    """The indices of the longest unbroken stretch of ``ok`` (a fault or a lost laser breaks
+    it: the plot shows one stretch the three histories share, not a span across a gap)."""
+    if not ok.any():
+        return np.zeros(0, dtype=np.intp)
+    edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
+    starts, stops = edges[0::2], edges[1::2]
+    j = int(np.argmax(stops - starts))
+    return np.arange(starts[j], stops[j])
