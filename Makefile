@@ -4,8 +4,10 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 DEMO    ?= demo-out
+JS      := tests/js
+JS_STAMP := $(JS)/node_modules/.installed
 
-.PHONY: install test demo lint bench clean calibrations fuzz
+.PHONY: install test test-fast test-deps demo lint bench clean calibrations fuzz
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -15,8 +17,47 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-test: $(STAMP)
-	$(BIN)/pytest -q
+# every test, the long end-to-end ones (@pytest.mark.slow) included, on one process per
+# CPU (pytest-xdist): 3.4 min on 2 cores, against 6.3 min on one process
+test: $(STAMP) test-deps
+	$(BIN)/pytest -q -n auto
+
+# the quick subset (under a minute): every module, without the slow end-to-end tests
+test-fast: $(STAMP) test-deps
+	$(BIN)/pytest -q -n auto -m "not slow"
+
+# What the tests need beyond the venv; each part is left alone when present:
+# * Debian's chromium, for tests/test_report.py's headless render (apt-get, as root;
+#   without root or apt-get its check is skipped);
+# * the npm packages of the independent MCAP reader tests/js/read_mcap.mjs, for
+#   tests/test_export.py (into tests/js/node_modules; Node.js and npm from apt if absent).
+test-deps: $(JS_STAMP)
+	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; \
+	then :; \
+	elif [ "$$(id -u)" != 0 ] || ! command -v apt-get >/dev/null 2>&1; then \
+		echo "test-deps: chromium is missing and cannot be installed here (needs root and apt-get); tests/test_report.py will skip its chromium check"; \
+	else \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y chromium \
+		|| { apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; } \
+		|| echo "test-deps: apt-get could not install chromium; tests/test_report.py will skip its chromium check"; \
+	fi
+
+# re-run when package.json changes; no stamp (so tried again next time) when it fails
+$(JS_STAMP): $(JS)/package.json
+	@if ! command -v npm >/dev/null 2>&1 || ! command -v node >/dev/null 2>&1; then \
+		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+			DEBIAN_FRONTEND=noninteractive apt-get install -y nodejs npm \
+			|| { apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y nodejs npm; } \
+			|| true; \
+		fi; \
+	fi; \
+	if ! command -v npm >/dev/null 2>&1 || ! command -v node >/dev/null 2>&1; then \
+		echo "test-deps: Node.js/npm are missing and cannot be installed here (needs root and apt-get); tests/test_export.py will skip its @mcap/core cross-check"; \
+	elif (cd $(JS) && npm install --no-audit --no-fund --no-package-lock --loglevel=error); then \
+		touch $@; \
+	else \
+		echo "test-deps: npm install in $(JS) failed; tests/test_export.py will skip its @mcap/core cross-check"; \
+	fi
 
 demo: $(STAMP)
 	$(BIN)/rascal-reduce simulate --out $(DEMO)/sim --duration 60 --scenario maneuver --seed 1 --overwrite

@@ -36,7 +36,7 @@ def _child_peak_rss_mb(code: str) -> tuple[float, str]:
 def bench_simulate(minutes: float, out: Path) -> dict:
     code = f"""
 import time, json
-from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 cfg = load_config(shipped_config_path())
 t0 = time.perf_counter()

@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rascal_reduce.calibration import load_calibration
 from rascal_reduce.cli import main as cli_main
-from rascal_reduce.config import load_config
+from rascal_reduce.estimation.reduce import OFFLINE_CUTOFF_PER_REV
 from rascal_reduce.flightlog.reader import read_flight
-from rascal_reduce.reduce import OFFLINE_CUTOFF_PER_REV
+from rascal_reduce.physics.calibration import load_calibration
+from rascal_reduce.physics.config import load_config
 from rascal_reduce.sim.floors import floors
 from rascal_reduce.sim.score import ACCELERATIONS, ANGLES, score_folder
 

@@ -27,7 +27,7 @@ TARGETS = {"speedup": 1.7, "rerun_fraction": 0.05}
 
 _SIMULATE = r"""
 import sys
-from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 cfg = load_config(shipped_config_path())
 for seed in range(1, int(sys.argv[2]) + 1):

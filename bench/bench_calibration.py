@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rascal_reduce.calibration import ANGLES, HangarData, apply_calibration, fit_calibration
+from rascal_reduce.physics.calibration import ANGLES, HangarData, apply_calibration, fit_calibration
 from rascal_reduce.sim import lasers
 from rascal_reduce.sim.hangar import hangar_points
 

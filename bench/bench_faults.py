@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from rascal_reduce.calibration import load_calibration, shipped_calibration_path
-from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
 from rascal_reduce.flightlog.reader import read_flight
-from rascal_reduce.mbc import fit_coefficients
-from rascal_reduce.reduce import ReduceOptions, reduce_flight
+from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+from rascal_reduce.physics.config import load_config, shipped_config_path
+from rascal_reduce.physics.mbc import fit_coefficients
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
 DEG = 180 / np.pi

@@ -76,7 +76,7 @@ def _py(code: str, *args: str) -> subprocess.CompletedProcess:
 
 _SIMULATE = r"""
 import sys
-from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 out, duration_s, seed, scenario = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 cfg = load_config(shipped_config_path())
@@ -124,7 +124,8 @@ console_main()
 """
 
 _IMPORTS_HWM = r"""
-import rascal_reduce.cli, rascal_reduce.reduce, rascal_reduce.products, rascal_reduce.pipeline
+import rascal_reduce.cli, rascal_reduce.estimation.reduce
+import rascal_reduce.products.folder, rascal_reduce.products.pipeline
 import numpy, scipy.signal, pyarrow
 print(""" + _status_kib_code("VmHWM") + r""")
 """
@@ -241,7 +242,7 @@ def filterpy_ratio(R: np.ndarray, n_ours: int = 200_000, n_filterpy: int = 20_00
     """Per-step cost of our filter + smoother against filterpy's, on one 3-state block."""
     from filterpy.kalman import KalmanFilter, rts_smoother
 
-    from rascal_reduce.kalman import jerk_model, rts_smooth, run_filter, steady_state
+    from rascal_reduce.estimation.kalman import jerk_model, rts_smooth, run_filter, steady_state
 
     dt_s, omega_rad_s = 1e-3, 27.0
     F, Q = jerk_model(dt_s, 480.0)
@@ -312,13 +313,13 @@ class _Stages(logging.Handler):
     def emit(self, record):
         if "pass A" in record.getMessage():
             stages.append(record.getMessage())
-_log = logging.getLogger("rascal_reduce.reduce")
+_log = logging.getLogger("rascal_reduce.estimation.reduce")
 _log.setLevel(logging.DEBUG)
 _log.addHandler(_Stages())
-from rascal_reduce.calibration import load_calibration, shipped_calibration_path
-from rascal_reduce.config import load_config
+from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+from rascal_reduce.physics.config import load_config
 from rascal_reduce.flightlog.reader import read_flight
-from rascal_reduce.reduce import ReduceOptions, reduce_flight
+from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
 repeat, workers = int(sys.argv[1]), int(sys.argv[2])
 cal = load_calibration(shipped_calibration_path())
 out = {}
@@ -384,10 +385,11 @@ def accuracy_one(folder: Path) -> tuple[dict, np.ndarray]:
     """The accuracy figures of one simulated flight; also blade 1's flap R (for 3)."""
     import pyarrow.parquet as pq
 
-    from rascal_reduce.calibration import load_calibration, shipped_calibration_path
-    from rascal_reduce.config import load_config
+    from rascal_reduce.estimation.align import delay_ms
+    from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
     from rascal_reduce.flightlog.reader import read_flight
-    from rascal_reduce.reduce import ReduceOptions, delay_ms, reduce_flight
+    from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+    from rascal_reduce.physics.config import load_config
 
     cfg = load_config(folder / "aircraft.toml")
     cal = load_calibration(shipped_calibration_path())
@@ -443,9 +445,9 @@ def accuracy_one(folder: Path) -> tuple[dict, np.ndarray]:
         "offline_delay_worst_abs_ms": max(abs(v) for v in off_delay.values()),
         "causal_delay_ms_vs_lasers": cau.causal_delay_ms,
         "causal_delay_ms_vs_truth": cau_delay_truth,
-        "process_jerk_psd": off.noise["process_jerk_psd"],
+        "process_jerk_psd": off.noise.process_jerk_psd,
     })
-    return res, np.asarray(off.noise["R"]["1"]["flap"], dtype=float)
+    return res, np.asarray(off.noise.R[1]["flap"], dtype=float)
 
 
 def accuracy(tmp: Path) -> tuple[dict, np.ndarray]:

@@ -1,5 +1,5 @@
 """``python -m rascal_reduce``."""
 
-from .cli import console_main
+from rascal_reduce.cli import console_main
 
 console_main()

@@ -3,9 +3,9 @@
 Errors become exit codes at exactly one boundary, :func:`main`:
 
 * 0 success (warnings allowed);
-* 1 a runtime failure (:class:`~rascal_reduce.errors.ReductionError`, an unexpected
+* 1 a runtime failure (:class:`~rascal_reduce.core.errors.ReductionError`, an unexpected
   exception), or a batch in which some flights failed;
-* 2 bad input or usage (:class:`~rascal_reduce.errors.InputError`, click usage errors).
+* 2 bad input or usage (:class:`~rascal_reduce.core.errors.InputError`, click usage errors).
 
 Every failure is one line on stderr naming the file, field or key. ``-v -v`` shows the
 traceback of an unexpected error.
@@ -32,8 +32,8 @@ from typing import Any  # noqa: E402
 
 import click  # noqa: E402
 
-from . import __version__  # noqa: E402
-from .errors import InputError, RascalError, RascalWarning  # noqa: E402
+from rascal_reduce import __version__  # noqa: E402
+from rascal_reduce.core.errors import InputError, RascalError, RascalWarning  # noqa: E402
 
 log = logging.getLogger("rascal_reduce")
 
@@ -104,8 +104,8 @@ def inspect(flight: Path, as_json: bool) -> None:
     """Summarise a flight log: topics, rates, spans, gaps, invalid samples, metadata."""
     import orjson
 
-    from .flightlog.reader import read_flight
-    from .inspect import inspect_flight
+    from rascal_reduce.flightlog.reader import read_flight
+    from rascal_reduce.products.inspect import inspect_flight
 
     result = inspect_flight(read_flight(flight))
     if as_json:
@@ -142,8 +142,13 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
     """Simulate a flight: flight.mcap, hangar.csv, aircraft.toml, truth.parquet, truth.json."""
     from dataclasses import replace
 
-    from .config import load_config, shipped_config_path
-    from .sim.simulate import SensorRates, SimulationOptions, simulate_flight, write_simulation
+    from rascal_reduce.physics.config import load_config, shipped_config_path
+    from rascal_reduce.sim.simulate import (
+        SensorRates,
+        SimulationOptions,
+        simulate_flight,
+        write_simulation,
+    )
 
     cfg = load_config(config_path or shipped_config_path())
     rates = SensorRates() if rate_hz is None else SensorRates.all_at(rate_hz)
@@ -162,7 +167,7 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
     opt = SimulationOptions(duration_s=duration_s, seed=seed, scenario=scenario, rates=rates)
     if timing_scatter is not None:
         opt = replace(opt, timing_scatter=timing_scatter)
-    from .outputs import check_output_dir
+    from rascal_reduce.core.files import check_output_dir
 
     check_output_dir(out_dir, overwrite)  # fail before the work, not after
     sim = simulate_flight(cfg, opt)
@@ -197,7 +202,7 @@ def run(flight: Path, config_path: Path | None, cal_path: Path | None, out_dir: 
         mode: str, prefilter_order: int | None, prefilter_cutoff_hz: float | None,
         figure_blade: int, no_plots: bool, overwrite: bool, workers: int) -> None:
     """Reduce a flight: blade states, the tip-path plane, a summary and the figure-4 plot."""
-    from .pipeline import run_flight
+    from rascal_reduce.products.pipeline import run_flight
 
     out = out_dir or Path("reduced") / flight.stem
     result = run_flight(flight, out, config_path=config_path, calibration_path=cal_path,
@@ -225,7 +230,7 @@ def _existing_dir(ctx: click.Context, param: click.Parameter, value: Path | None
 @click.option("--overwrite", is_flag=True, help="Replace an existing DIR/report/.")
 def report(reduced: Path, open_browser: bool, overwrite: bool) -> None:
     """Build REDUCED/report/index.html: the summary table and every plot (docs/report.md)."""
-    from .report import build_report
+    from rascal_reduce.products.report import build_report
 
     index = build_report(reduced, overwrite=overwrite)
     click.echo(f"report: {index}")
@@ -254,7 +259,7 @@ def report(reduced: Path, open_browser: bool, overwrite: bool) -> None:
 def export(reduced: Path, fmt: str, start_s: float | None, end_s: float | None,
            rate_hz: float | None, out_path: Path | None, overwrite: bool) -> None:
     """Export the reduced time histories to CSV, MATLAB, MCAP or Parquet (docs/export.md)."""
-    from .export import export_reduction
+    from rascal_reduce.products.export import export_reduction
 
     path = export_reduction(reduced, fmt, start_s=start_s, end_s=end_s, rate_hz=rate_hz,
                             out=out_path, overwrite=overwrite)
@@ -283,9 +288,9 @@ def batch(campaign: Path, out_dir: Path, config_path: Path | None, cal_path: Pat
           workers: int, scheduler: str | None, no_plots: bool, force: bool, mode: str | None,
           timeout_s: float | None) -> None:
     """Reduce a campaign: a folder of .mcap flights or a campaign.toml (docs/campaign.md)."""
-    from .campaign.batch import BatchOptions, batch_lock, run_batch
-    from .campaign.manifest import load_campaign
-    from .campaign.table import write_campaign
+    from rascal_reduce.campaign.batch import BatchOptions, batch_lock, run_batch
+    from rascal_reduce.campaign.manifest import load_campaign
+    from rascal_reduce.campaign.table import write_campaign
 
     if workers and scheduler:
         raise InputError("--workers and --scheduler exclude each other")
@@ -310,7 +315,7 @@ def batch(campaign: Path, out_dir: Path, config_path: Path | None, cal_path: Pat
     click.echo(f"campaign: {progress.summary()}; table {out_dir / 'campaign.parquet'}, "
                f"page {out_dir / 'campaign.html'}")
     if failed:
-        from .errors import ReductionError
+        from rascal_reduce.core.errors import ReductionError
 
         raise ReductionError(f"{failed} of {len(rows)} flights failed; see "
                              f"{out_dir / 'campaign.csv'}")
@@ -389,9 +394,9 @@ def _parse_blades(ctx: click.Context, param: click.Parameter, value: str | None)
 def calibrate_fit(hangar: Path, out_path: Path, order: str, blades: list[int] | None,
                   overwrite: bool) -> None:
     """Fit the calibration equations to hangar data (ICD section 4)."""
-    from .calibration import fit_calibration, read_hangar_csv, to_toml
-    from .errors import OutputExistsError
-    from .outputs import atomic_write_bytes
+    from rascal_reduce.core.errors import OutputExistsError
+    from rascal_reduce.core.files import atomic_write_bytes
+    from rascal_reduce.physics.calibration import fit_calibration, read_hangar_csv, to_toml
 
     if out_path.exists() and not overwrite:
         raise OutputExistsError(f"{out_path}: exists (use --overwrite to replace it)")
@@ -415,7 +420,11 @@ def calibrate_check(calibration: Path, hangar: Path, as_json: bool) -> None:
     """Residuals of a calibration against another hangar run (a pre- or post-flight check)."""
     import orjson
 
-    from .calibration import check_calibration, load_calibration, read_hangar_csv
+    from rascal_reduce.physics.calibration import (
+        check_calibration,
+        load_calibration,
+        read_hangar_csv,
+    )
 
     res = check_calibration(load_calibration(calibration), read_hangar_csv(hangar))
     if as_json:
@@ -445,15 +454,15 @@ def calibrate_check(calibration: Path, hangar: Path, as_json: bool) -> None:
               help="Folder for the PNGs.")
 def calibrate_plot(calibration: Path, hangar: Path, out_dir: Path) -> None:
     """Draw each blade's calibration surfaces (the paper's figure 3) with residual histograms."""
-    from .calibration import ANGLES, load_calibration, read_hangar_csv
-    from .plots.calibration import plot_surface
+    from rascal_reduce.physics.calibration import ANGLES, load_calibration, read_hangar_csv
+    from rascal_reduce.plots.calibration import plot_surface
 
     cal = load_calibration(calibration)
     h = read_hangar_csv(hangar)
     written = []
     for b in h.blades:
         if b not in cal.blades:
-            from .errors import CalibrationError
+            from rascal_reduce.core.errors import CalibrationError
 
             raise CalibrationError(f"{calibration}: calibration has no blade {b}, which "
                                    f"{hangar} has")
@@ -519,7 +528,7 @@ def console_main() -> None:
     """``rascal-reduce`` console script.
 
     When :func:`main` succeeds, every output is on disk: written, flushed to storage and
-    renamed into place (outputs.py), and every worker process and thread has been joined.
+    renamed into place (core/files.py), and every worker process and thread has been joined.
     What is left of the process is the interpreter's teardown of the imported modules
     (numpy, scipy, pyarrow): 0.2–0.3 s of a 6-s run. So the exit handlers run (logging's
     flush among them), the standard streams are flushed, and the process ends without the

@@ -13,14 +13,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rascal_reduce.accel_model import (
+from rascal_reduce.physics.accel_model import (
     G_M_S2,
     BladeMotion,
     small_angle_terms,
     specific_force_exact,
     specific_force_small_angle,
 )
-from rascal_reduce.frames import blade_rotation, rot_z
+from rascal_reduce.physics.frames import blade_rotation, rot_z
 
 E_M, R_M, OMEGA = 0.381, 0.9, 27.0
 RHO = R_M - E_M

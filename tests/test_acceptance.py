@@ -24,10 +24,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rascal_reduce.calibration import load_calibration
-from rascal_reduce.config import load_config
+from rascal_reduce.estimation.reduce import OFFLINE_CUTOFF_PER_REV
 from rascal_reduce.flightlog.reader import read_flight
-from rascal_reduce.reduce import OFFLINE_CUTOFF_PER_REV
+from rascal_reduce.physics.calibration import load_calibration
+from rascal_reduce.physics.config import load_config
 from rascal_reduce.sim.floors import Floors, floors
 from rascal_reduce.sim.score import Score, score_folder
 
@@ -74,7 +74,9 @@ def _bound(measured: float, target: float) -> float:
     return max(min(1.25 * measured, target), measured * 1.05)
 
 
-@pytest.fixture(scope="module", params=CASES)
+@pytest.fixture(scope="module", params=[  # one case in the quick subset (make test-fast)
+    c if c == "a2-rascal263-protobuf" else pytest.param(c, marks=pytest.mark.slow)
+    for c in CASES])
 def case(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory,
          cli_reduce: Callable[[Path, Path, Path], Path]) -> tuple[str, Path, Path, Score]:
     """One case reduced from the CLI into a temporary folder, and its score."""

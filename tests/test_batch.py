@@ -25,8 +25,8 @@ import pytest
 from rascal_reduce.campaign.batch import FINGERPRINT_NAME, BatchOptions, batch_lock, plan
 from rascal_reduce.campaign.manifest import load_campaign, resolve
 from rascal_reduce.cli import main
-from rascal_reduce.config import load_config, shipped_config_path
-from rascal_reduce.errors import ConfigError, InputError
+from rascal_reduce.core.errors import ConfigError, InputError
+from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
 CFG = load_config(shipped_config_path())
@@ -57,6 +57,7 @@ def _table(out: Path) -> pd.DataFrame:
     return pd.read_parquet(out / "campaign.parquet").set_index("id")
 
 
+@pytest.mark.slow
 def test_local_cluster_campaign_statuses_and_rerun(flights, tmp_path, capsys):
     out = tmp_path / "out"
     args = ["batch", str(flights["campaign"]), "--out", str(out), "--config",
@@ -97,6 +98,7 @@ def test_local_cluster_campaign_statuses_and_rerun(flights, tmp_path, capsys):
     assert time.perf_counter() - t0 < 15
 
 
+@pytest.mark.slow
 def test_force_and_a_changed_calibration_redo(flights, tmp_path):
     camp = tmp_path / "c"
     camp.mkdir()
@@ -110,7 +112,7 @@ def test_force_and_a_changed_calibration_redo(flights, tmp_path):
     assert main([*base, "--force"]) == 0 and _table(out).loc["F001", "status"] == "ok"
     # a recalibration: same equations file content changed (a comment) -> new hash -> redo
     cal = tmp_path / "cal.toml"
-    from rascal_reduce.calibration import shipped_calibration_path
+    from rascal_reduce.physics.calibration import shipped_calibration_path
 
     cal.write_text(shipped_calibration_path().read_text() + "\n# recalibrated\n")
     assert main([*base, "--calibration", str(cal)]) == 0
@@ -121,6 +123,7 @@ def test_force_and_a_changed_calibration_redo(flights, tmp_path):
     assert second["calibration_sha256"] != first["calibration_sha256"]
 
 
+@pytest.mark.slow
 def test_scheduler_on_loopback(flights, tmp_path):
     from dask.distributed import LocalCluster
 
@@ -138,6 +141,7 @@ def test_scheduler_on_loopback(flights, tmp_path):
                  "tcp://127.0.0.1:9", "--no-plots"]) == 2  # nobody there: a clear error
 
 
+@pytest.mark.slow
 def test_timeout_fails_only_that_flight(flights, tmp_path):
     camp = tmp_path / "c"
     camp.mkdir()
@@ -150,6 +154,7 @@ def test_timeout_fails_only_that_flight(flights, tmp_path):
     assert not (out / "F001").exists()
 
 
+@pytest.mark.slow
 def test_the_lock_keeps_a_second_batch_out(flights, tmp_path, capsys):
     out = tmp_path / "out"
     with batch_lock(out):
@@ -159,6 +164,7 @@ def test_the_lock_keeps_a_second_batch_out(flights, tmp_path, capsys):
     assert not (out / "campaign.parquet").exists()
 
 
+@pytest.mark.slow
 def test_killed_midway_then_rerun(flights, tmp_path):
     camp = tmp_path / "c"
     camp.mkdir()
@@ -197,6 +203,7 @@ def _manifest(tmp_path: Path, text: str) -> Path:
     return p
 
 
+@pytest.mark.slow
 def test_manifest_date_ranged_calibrations(flights, tmp_path):
     for name in ("a.toml", "b.toml", "c.toml"):
         (tmp_path / name).write_text("# a calibration stand-in\n")

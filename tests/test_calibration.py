@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rascal_reduce.calibration import (
+from rascal_reduce.core.errors import CalibrationError
+from rascal_reduce.physics.calibration import (
     ANGLES,
     HangarData,
     apply_calibration,
@@ -23,7 +24,6 @@ from rascal_reduce.calibration import (
     require_blades,
     to_toml,
 )
-from rascal_reduce.errors import CalibrationError
 from rascal_reduce.sim import lasers
 from rascal_reduce.sim.hangar import hangar_points, write_hangar_csv
 
@@ -216,6 +216,7 @@ def test_plots_render(tmp_path, rig):
     assert img.shape[0] > 400 and img[..., :3].std() > 0.05  # not a blank canvas
 
 
+@pytest.mark.slow
 def test_cli_fit_check_plot_and_errors(tmp_path, rig, capsys):
     from rascal_reduce.cli import main
 
@@ -255,7 +256,7 @@ def test_cli_fit_check_plot_and_errors(tmp_path, rig, capsys):
 
 
 def test_shipped_calibration_is_the_default_hangar_fit():
-    from rascal_reduce.calibration import shipped_calibration_path
+    from rascal_reduce.physics.calibration import shipped_calibration_path
 
     shipped = load_calibration(shipped_calibration_path())
     geoms = {k: lasers.rascal_laser_geometry(k) for k in (1, 2, 3, 4)}

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from rascal_reduce.config import load_config, parse_config, shipped_config_path, to_toml
-from rascal_reduce.errors import ConfigError
+from rascal_reduce.core.errors import ConfigError
+from rascal_reduce.physics.config import load_config, parse_config, shipped_config_path, to_toml
 
 BASE = """
 [rotor]

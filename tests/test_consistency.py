@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from rascal_reduce import consistency as cons
+from rascal_reduce.estimation import consistency as cons
 
 FS = 100.0
 CHANNELS = ("f1", "f2", "l1", "l2")

@@ -14,16 +14,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rascal_reduce import kalman
-from rascal_reduce.accel_errors import fit_scale_and_bias
-from rascal_reduce.accel_model import BladeMotion
-from rascal_reduce.calibration import load_calibration, shipped_calibration_path
-from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.estimation import kalman
+from rascal_reduce.estimation.accel_errors import fit_scale_and_bias
+from rascal_reduce.estimation.align import delay_ms
+from rascal_reduce.estimation.measurements import derotated, pseudo_measurements
+from rascal_reduce.estimation.prefilter import design
+from rascal_reduce.estimation.reduce import H_BLOCK, ReduceOptions, reduce_flight
+from rascal_reduce.estimation.rotor import rotor_state
 from rascal_reduce.flightlog.reader import read_flight
-from rascal_reduce.measurements import derotated, pseudo_measurements
-from rascal_reduce.prefilter import design
-from rascal_reduce.reduce import H_BLOCK, ReduceOptions, delay_ms, reduce_flight
-from rascal_reduce.rotor import rotor_state
+from rascal_reduce.physics.accel_model import BladeMotion
+from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
 #: the block's rows without the extrapolated-laser one: pseudo α, pseudo α̈, laser α
@@ -83,6 +84,7 @@ def test_covariance_invariants(q):
                                atol=1e-12 * np.abs(ss.P_pred).max())
 
 
+@pytest.mark.slow
 def test_production_engine_equals_filterpy_on_varying_omega_and_theta(maneuver):
     """The LTI engine against filterpy's KalmanFilter + rts_smoother, same model.
 
@@ -161,6 +163,7 @@ def test_paper_prefilter_delay_is_about_fifty_ms():
     assert design("offline", 1000.0, 8, 10.3).group_delay_s == 0.0
 
 
+@pytest.mark.slow
 def test_rotor_state_against_truth(maneuver):
     sim, flight = maneuver
     az = flight.topics["/rotor/azimuth"]
@@ -193,6 +196,7 @@ MEASURED = {"beta": 0.00130, "zeta": 0.00101, "theta": 0.00109, "beta_dot": 0.00
             "zeta_dot": 0.00068, "beta_ddot": 0.95, "zeta_ddot": 1.72}
 
 
+@pytest.mark.slow
 def test_accuracy_against_truth(maneuver, reduced):
     """On the manoeuvre (edges of 1 s excluded), every blade within 1.25 times the worst
     blade measured (well inside docs/accuracy.md's targets); scale factors within 0.1 %
@@ -228,6 +232,7 @@ def test_accuracy_against_truth(maneuver, reduced):
     assert 45.0 <= reduced.causal_delay_ms <= 60.0
 
 
+@pytest.mark.slow
 def test_chunking_does_not_change_the_result(maneuver, reduced):
     """Chunks of 15 s and one chunk of the whole flight: the margins make them agree."""
     whole = reduce_flight(maneuver[1], CFG, CAL, ReduceOptions(chunk_s=1000.0))
@@ -240,20 +245,22 @@ def test_chunking_does_not_change_the_result(maneuver, reduced):
             whole.accel_errors[1][c].scale_factor, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_worker_processes_do_not_change_the_result(maneuver, reduced):
-    """Stages run in forked processes (workers.py) or inline: bit-identical results."""
+    """Stages run in forked processes (core/processes.py) or inline: bit-identical results."""
     inline = reduce_flight(maneuver[1], CFG, CAL, ReduceOptions(chunk_s=15.0, workers=1))
     two = reduce_flight(maneuver[1], CFG, CAL, ReduceOptions(chunk_s=15.0, workers=2))
     for col in ("beta_1", "zeta_4", "theta_2", "beta_ddot_3", "beta_0", "t_ns"):
         np.testing.assert_array_equal(two.column(col), inline.column(col))
     assert two.faults == inline.faults
     assert two.figure4.delay_ms == inline.figure4.delay_ms
-    assert two.noise == inline.noise
+    from rascal_reduce.products.summary import noise_doc
+    assert noise_doc(two) == noise_doc(inline)
     assert (two.accel_errors[2]["f1"].scale_factor == inline.accel_errors[2]["f1"].scale_factor)
 
 
 def test_alignment_never_extrapolates_into_invalid_samples():
-    from rascal_reduce.align import interp_gapped
+    from rascal_reduce.estimation.align import interp_gapped
     t_src = np.arange(0, 100, 10, dtype=np.int64)  # 10 ns period
     v = np.where((t_src >= 30) & (t_src <= 50), np.nan, t_src * 2.0)
     t_dst = np.arange(0, 91, 1, dtype=np.int64)
@@ -272,7 +279,7 @@ def test_alignment_never_extrapolates_into_invalid_samples():
 def test_filtfilt_is_scipys_sosfiltfilt():
     from scipy import signal
 
-    from rascal_reduce.prefilter import filtfilt
+    from rascal_reduce.estimation.prefilter import filtfilt
     rng = np.random.default_rng(5)
     for fs, order, fc in ((1000.0, 8, 10.8), (500.0, 4, 30.0), (100.0, 6, 12.0)):
         pf = design("offline", fs, order, fc)
@@ -281,8 +288,9 @@ def test_filtfilt_is_scipys_sosfiltfilt():
             np.testing.assert_array_equal(filtfilt(pf, x), signal.sosfiltfilt(pf.sos, x, axis=0))
 
 
+@pytest.mark.slow
 def test_tpp_is_the_multiblade_transform_of_the_blades(reduced):
-    from rascal_reduce.mbc import blades_from_tpp
+    from rascal_reduce.physics.mbc import blades_from_tpp
 
     psi = reduced.column("psi_rad")
     psi_k = np.column_stack([psi + (k - 1) * np.pi / 2 for k in range(1, 5)])
@@ -293,12 +301,16 @@ def test_tpp_is_the_multiblade_transform_of_the_blades(reduced):
     assert set(np.unique(reduced.column("blades_used"))) == {15}
 
 
-def test_summary_facts(reduced):
-    assert reduced.input_facts["duration_s"] == pytest.approx(40.0, abs=0.01)
-    assert reduced.input_facts["rates_hz"]["/blade/1/laser"] == pytest.approx(500.0, rel=1e-3)
-    q = reduced.noise["process_jerk_psd"]
+@pytest.mark.slow
+def test_summary_facts(reduced, maneuver):
+    from rascal_reduce.products.summary import input_facts, noise_doc
+
+    facts = input_facts(reduced, maneuver[1])
+    assert facts["duration_s"] == pytest.approx(40.0, abs=0.01)
+    assert facts["rates_hz"]["/blade/1/laser"] == pytest.approx(500.0, rel=1e-3)
+    q = reduced.noise.process_jerk_psd
     assert q["flap"] > q["lag"] > 0
-    json.dumps(reduced.noise)  # JSON-able
+    json.dumps(noise_doc(reduced))  # JSON-able
 
 
 def test_a_long_blind_stretch_is_a_break_not_a_bridge():

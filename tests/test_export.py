@@ -38,16 +38,16 @@ from mcap.reader import make_reader
 from scipy import signal
 
 from rascal_reduce.cli import main
-from rascal_reduce.config import load_config, shipped_config_path
-from rascal_reduce.errors import InputError, OutputExistsError
-from rascal_reduce.export import (
+from rascal_reduce.core.errors import InputError, OutputExistsError
+from rascal_reduce.physics.config import load_config, shipped_config_path
+from rascal_reduce.products.export import (
     AA_FRACTION,
     MATLAB_NAME_MAX,
     MCAP_BLOCK_NS,
     export_reduction,
     matlab_names,
 )
-from rascal_reduce.pipeline import run_flight
+from rascal_reduce.products.pipeline import run_flight
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
 JS_DIR = Path(__file__).parent / "js"
@@ -178,24 +178,16 @@ def tables(reduced: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:
 
 @pytest.fixture(scope="session")
 def node_read_mcap() -> Callable[[Path], dict[str, Any]]:
-    """``tests/js/read_mcap.mjs`` with ``@mcap/core`` installed under ``tests/js``."""
-    node, npm = shutil.which("node"), shutil.which("npm")
-    if node is None or npm is None:
-        pytest.skip("the @mcap/core cross-check needs Node.js and npm on PATH")
+    """``tests/js/read_mcap.mjs`` with ``@mcap/core`` from ``tests/js/node_modules``
+    (installed by ``make test-deps``; the tests never install anything)."""
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("the @mcap/core cross-check needs Node.js on PATH: run `make test-deps`")
     needed = [JS_DIR / "node_modules" / p / "package.json"
               for p in ("@mcap/core", "@foxglove/wasm-zstd")]
     if not all(p.is_file() for p in needed):
-        try:
-            r = subprocess.run([npm, "install", "--no-audit", "--no-fund", "--no-package-lock",
-                                "--loglevel=error"], cwd=JS_DIR, capture_output=True,
-                               text=True, timeout=180)
-        except subprocess.TimeoutExpired:
-            pytest.skip("npm install @mcap/core timed out (no network?)")
-        if r.returncode != 0 or not all(p.is_file() for p in needed):
-            lines = [ln for ln in r.stderr.splitlines()
-                     if ln.strip() and "complete log" not in ln]
-            why = lines[0] if lines else f"exit {r.returncode}"
-            pytest.skip(f"npm install @mcap/core failed (no network?): {why}")
+        pytest.skip("the @mcap/core cross-check needs tests/js/node_modules: "
+                    "run `make test-deps`")
 
     def read(path: Path) -> dict[str, Any]:
         r = subprocess.run([node, str(JS_DIR / "read_mcap.mjs"), str(path), "3"],
@@ -209,6 +201,7 @@ def node_read_mcap() -> Callable[[Path], dict[str, Any]]:
 # --------------------------------------------------------------------------- parquet
 
 
+@pytest.mark.slow
 def test_parquet_is_the_joined_tables(reduced: Path, tables) -> None:
     blades, tpp, summary = tables
     path = export_reduction(reduced, "parquet", start_s=None, end_s=None, rate_hz=None,
@@ -236,6 +229,7 @@ def test_parquet_is_the_joined_tables(reduced: Path, tables) -> None:
 # --------------------------------------------------------------------------- csv
 
 
+@pytest.mark.slow
 def test_csv_within_float32_rounding(reduced: Path, tables, tmp_path: Path) -> None:
     blades, tpp, _ = tables
     path = export_reduction(reduced, "csv", start_s=None, end_s=None, rate_hz=None,
@@ -285,6 +279,7 @@ def test_csv_writes_nan_as_NaN(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------- MATLAB
 
 
+@pytest.mark.slow
 def test_mat_columns_and_meta(reduced: Path, tables) -> None:
     blades, tpp, summary = tables
     path = export_reduction(reduced, "mat", start_s=None, end_s=None, rate_hz=None, out=None,
@@ -399,6 +394,7 @@ def test_mat_renames_long_and_clashing_columns(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------- MCAP
 
 
+@pytest.mark.slow
 def test_mcap_python_reader(reduced: Path, tables) -> None:
     blades, tpp, summary = tables
     path = export_reduction(reduced, "mcap", start_s=None, end_s=None, rate_hz=None, out=None,
@@ -449,7 +445,7 @@ def test_mcap_python_reader(reduced: Path, tables) -> None:
 
     # the rows sit on the accelerometers' clock (its 1-µs jitter): resample's step 1 first
     # puts them on a uniform grid at their own rate, with align.interp_gapped
-    from rascal_reduce.align import interp_gapped, nominal_period_ns
+    from rascal_reduce.estimation.align import interp_gapped, nominal_period_ns
 
     per = nominal_period_ns(t_ns)
     tu = t_ns[0] + np.rint(np.arange(int((t_ns[-1] - t_ns[0]) / per) + 1) * per).astype(np.int64)
@@ -487,6 +483,7 @@ def test_mcap_python_reader(reduced: Path, tables) -> None:
     assert json.loads(metadata["rascal.export"]["rate_hz"]) == 100.0
 
 
+@pytest.mark.slow
 def test_mcap_read_by_mcap_core(reduced: Path, tables, node_read_mcap, tmp_path: Path
                                 ) -> None:
     """The TypeScript reference reader agrees with what Python wrote (and with Parquet)."""
@@ -538,6 +535,7 @@ def test_mcap_read_by_mcap_core(reduced: Path, tables, node_read_mcap, tmp_path:
 # --------------------------------------------------------------------------- window
 
 
+@pytest.mark.slow
 def test_window_cuts_rows_in_seconds_from_the_reduction_start(reduced: Path, tables,
                                                               tmp_path: Path) -> None:
     blades, tpp, _ = tables
@@ -647,6 +645,7 @@ def test_rate_above_the_source_is_plain_interpolation(sines, tmp_path: Path) -> 
 # --------------------------------------------------------------------------- errors, CLI
 
 
+@pytest.mark.slow
 def test_library_logs_and_never_prints(reduced: Path, tmp_path: Path,
                                        capsys: pytest.CaptureFixture[str]) -> None:
     export_reduction(reduced, "parquet", start_s=1.0, end_s=2.0, rate_hz=10.0,
@@ -660,6 +659,7 @@ def test_library_logs_and_never_prints(reduced: Path, tmp_path: Path,
                          overwrite=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["missing", "not_reduced", "bad_window", "empty_window",
                                   "exists", "bad_rate", "no_grid_instant"])
 def test_cli_exit_2_with_one_line(case: str, reduced: Path, tmp_path: Path,
@@ -696,6 +696,7 @@ def test_cli_exit_2_with_one_line(case: str, reduced: Path, tmp_path: Path,
     assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
 
 
+@pytest.mark.slow
 def test_cli_overwrite_replaces(reduced: Path, tmp_path: Path,
                                 capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "o" / "x.parquet"
@@ -714,7 +715,7 @@ def test_resample_of_scattered_rows_uses_their_true_times():
     own clock can be): the resampled values are the signal's at the grid instants. The
     oracle is the closed form: a 1/rev and 2/rev signal, far below the 40-Hz corner,
     passes the anti-alias filter unchanged."""
-    from rascal_reduce.export import resample
+    from rascal_reduce.products.export import resample
 
     rng = np.random.default_rng(41)
     n = 20_000

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy import ndimage, signal
 
-from rascal_reduce import faults, kalman
-from rascal_reduce.arrays import rows_all, rows_any, rows_finite
+from rascal_reduce.core.arrays import rows_all, rows_any, rows_finite
+from rascal_reduce.estimation import faults, kalman
 
 
 @pytest.mark.parametrize("shape", [(0, 3), (7, 1), (1000, 3), (500, 4, 3), (50, 0)])
@@ -82,7 +82,7 @@ def _slow_cubic_residual(t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.n
 def test_cubic_residual_equals_its_definition_at_scattered_times():
     """noise.cubic_residual's vectorised Lagrange weights against np.polyfit per sample, on
     times with ±15 % scatter; a cubic's residual is zero whatever the spacing."""
-    from rascal_reduce import noise
+    from rascal_reduce.estimation import noise
 
     rng = np.random.default_rng(21)
     n = 300
@@ -103,7 +103,7 @@ def test_spike_peaks_equal_the_maximum_filter_definition():
     """Only samples beyond the bound are compared with their 9 neighbours; the flags are
     those of the whole-record maximum filter over the normalised cubic residual, at the
     samples four or more from either end."""
-    from rascal_reduce import noise
+    from rascal_reduce.estimation import noise
 
     rng = np.random.default_rng(12)
     for _ in range(200):
@@ -157,9 +157,9 @@ def test_derotation_in_theta_free_axes_equals_rotating_the_residual(radii):
     separate flap and lag stations alike."""
     from dataclasses import replace
 
-    from rascal_reduce.accel_model import BladeMotion
-    from rascal_reduce.config import load_config, shipped_config_path
-    from rascal_reduce.measurements import CHANNELS, derotated, known_input
+    from rascal_reduce.estimation.measurements import CHANNELS, derotated, known_input
+    from rascal_reduce.physics.accel_model import BladeMotion
+    from rascal_reduce.physics.config import load_config, shipped_config_path
 
     cfg = load_config(shipped_config_path())
     e = cfg.rotor.hinge_offset_m
@@ -191,7 +191,7 @@ def test_derotation_in_theta_free_axes_equals_rotating_the_residual(radii):
 
 @pytest.mark.parametrize("n, nper", [(5000, 512), (131072, 4096), (4100, 4096), (3001, 256)])
 def test_welch_psd_equals_scipy_welch(n, nper):
-    from rascal_reduce.noise import welch_psd
+    from rascal_reduce.estimation.noise import welch_psd
 
     x = np.random.default_rng(15).normal(size=n) + np.sin(np.arange(n) * 0.01) * 5.0
     f, P = welch_psd(x, 1000.0, nper)
@@ -201,11 +201,118 @@ def test_welch_psd_equals_scipy_welch(n, nper):
 
 
 
+
+def test_welch_segment_rule_is_both_old_rules():
+    """noise.segment_length with the floor's and the report's parameters is the two
+    formulas it replaced, for every record length."""
+    from rascal_reduce.estimation import noise
+    from rascal_reduce.plots.spectra import segment_length as plot_segment
+
+    for n in list(range(256, 40000, 97)) + [1 << 17, 200_000]:
+        want = int(min(4096, 2 ** np.floor(np.log2(max(n // 8, 256)))))
+        assert noise.segment_length(n, **noise.FLOOR_SEGMENT) == want
+        for fs, om in ((1000.0, 27.0), (263.0, 27.0), (100.0, 40.0)):
+            L = int(2 ** np.ceil(np.log2(max(16 * 2 * np.pi / om * fs, 16.0))))
+            while L > 64 and 2 * L > n:
+                L //= 2
+            assert plot_segment(n, fs, om) == L
+    for n in (4096, 4097, 6143, 6144, 131072):
+        assert noise.welch_segments(n, 4096) == max(1, (n - 4096) // 2048 + 1)
+
+
+def test_gapped_welch_is_welch_over_the_nan_free_stretches():
+    """No NaN: scipy's welch. With NaN: the segment-weighted mean of welch over each
+    finite stretch long enough for a segment, shorter ones and NaN left out."""
+    from rascal_reduce.estimation import noise
+
+    rng = np.random.default_rng(31)
+    x = rng.normal(size=20000) + np.sin(np.arange(20000) * 0.03)
+    f, P, n = noise.welch_psd_gapped(x, 1000.0, 1024)
+    fr, Pr = signal.welch(x, 1000.0, nperseg=1024, detrend="constant")
+    np.testing.assert_array_equal(f, fr)
+    np.testing.assert_allclose(P, Pr, rtol=1e-12)
+    assert n == (20000 - 1024) // 512 + 1
+    y = x.copy()
+    y[[5000, 5001, 12000]] = np.nan
+    y[15000:15500] = np.nan
+    y[19500:] = np.nan
+    runs = [(0, 5000), (5002, 12000), (12001, 15000), (15500, 19500)]
+    ks = [(b - a - 1024) // 512 + 1 for a, b in runs]
+    want = sum(k * signal.welch(y[a:b], 1000.0, nperseg=1024)[1]
+               for k, (a, b) in zip(ks, runs, strict=True)) / sum(ks)
+    _, Pg, ng = noise.welch_psd_gapped(y, 1000.0, 1024)
+    assert ng == sum(ks)
+    np.testing.assert_allclose(Pg, want, rtol=1e-12)
+    short = np.where(np.arange(5000) % 1000 == 0, np.nan, 1.0)  # no stretch of 1024
+    _, Ps, ns = noise.welch_psd_gapped(short, 1000.0, 1024)
+    assert ns == 0 and np.isnan(Ps).all()
+
+
+@pytest.mark.parametrize("mode", ["offline", "causal"])
+def test_prefilter_gap_spread_equals_its_convolution_definition(mode):
+    """prefilter._spread (a sliding maximum) marks exactly the samples the old boxcar
+    convolution did: n after a bad sample (causal, ``lfilter``), n either side (offline),
+    per column, nothing beyond the ends."""
+    from rascal_reduce.estimation import prefilter
+
+    rng = np.random.default_rng(37)
+    for n in (0, 1, 2, 7, 50, 701):
+        for shape in ((3000,), (3000, 4)):
+            bad = rng.random(shape) < 0.002
+            bad[:3] = True
+            bad[-2:] = True
+            b = bad.astype(float)
+            if mode == "causal":
+                want = signal.lfilter(np.ones(n + 1), [1.0], b, axis=0) > 0
+            else:
+                want = np.apply_along_axis(
+                    lambda v, n=n: np.convolve(v, np.ones(2 * n + 1), "same"), 0, b) > 0
+            np.testing.assert_array_equal(prefilter._spread(bad, n, mode), want)
+
+
+def _delay_by_lags(ref, est, dt_s, max_lag_s=0.12):
+    """The delay as defined (est. §9): the correlation lag by lag, then the parabola."""
+    ok = np.isfinite(ref) & np.isfinite(est)
+    a = np.where(ok, ref - ref[ok].mean(), 0.0)
+    b = np.where(ok, est - est[ok].mean(), 0.0)
+    L, n = int(max_lag_s / dt_s), a.size
+    lags = np.arange(-L, L + 1)
+    c = np.array([np.dot(a[max(0, -k):n - max(0, k)], b[max(0, k):n - max(0, -k)])
+                  for k in lags])
+    i = int(np.argmax(c))
+    den = c[i - 1] - 2 * c[i] + c[i + 1]
+    return (lags[i] + 0.5 * (c[i - 1] - c[i + 1]) / den) * dt_s * 1e3
+
+
+@pytest.mark.parametrize("delay_s, dt_s", [(0.0513, 1e-3), (-0.0207, 1e-3), (0.0, 2e-3),
+                                           (0.1113, 1e-3)])
+def test_delay_ms_is_the_lagged_correlation_peak(delay_s, dt_s):
+    """align.delay_ms (scipy.signal.correlate by FFT) equals the lag-by-lag correlation
+    with parabolic refinement, finds a known delay to within a sample (the overlap's
+    taper leans the broad 1/rev peak by a fraction of one), and is NaN with fewer than
+    1000 valid pairs."""
+    from rascal_reduce.estimation.align import delay_ms
+
+    rng = np.random.default_rng(41)
+    t = np.arange(int(8.0 / dt_s)) * dt_s
+
+    def blade(tt):
+        return 0.05 * np.sin(27.0 * tt) + 0.01 * np.sin(54.0 * tt + 1.0)
+
+    ref = blade(t) + rng.normal(0, 1e-4, t.size)
+    est = blade(t - delay_s) + rng.normal(0, 1e-4, t.size) + 0.003
+    est[rng.integers(0, t.size, 40)] = np.nan
+    ref[t.size // 3:t.size // 3 + 300] = np.nan
+    d = delay_ms(ref, est, dt_s)
+    assert d == pytest.approx(_delay_by_lags(ref, est, dt_s), abs=1e-9)
+    assert abs(d - delay_s * 1e3) < dt_s * 1e3
+    assert np.isnan(delay_ms(ref[:999], est[:999], dt_s))
+
 def test_monomials_equal_direct_products_for_any_exponents():
     """calibration.monomials builds each monomial from its parent one degree lower; for
     exponent sets without parents it falls back to the product itself. Both give the
     plain product of powers."""
-    from rascal_reduce.calibration import design_matrix, exponents
+    from rascal_reduce.physics.calibration import design_matrix, exponents
 
     z = np.random.default_rng(17).normal(size=(500, 3))
     for exps in (exponents(4), np.array([[0, 0, 0], [2, 1, 0], [0, 0, 3], [1, 1, 1]])):
@@ -216,7 +323,7 @@ def test_monomials_equal_direct_products_for_any_exponents():
 def test_cubic_residual_in_blocks_equals_the_whole_record(monkeypatch):
     """noise.cubic_residual works in blocks with four samples of context: the same
     residuals, gains and masks as one pass, with NaNs and breaks at and near block edges."""
-    from rascal_reduce import noise
+    from rascal_reduce.estimation import noise
 
     rng = np.random.default_rng(23)
     n = 150_000

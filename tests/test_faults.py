@@ -1,4 +1,4 @@
-"""Per-channel fault detectors (rascal_reduce/faults.py), one focused test per kind.
+"""Per-channel fault detectors (rascal_reduce/estimation/faults.py), one focused test per kind.
 
 Each test builds a hand-made channel: a smooth blade-like signal (1/rev and 2/rev at
 27 rad/s) plus white noise. It checks that the injected fault is found, and that the
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rascal_reduce import faults
+from rascal_reduce.estimation import faults
 
 FS = 500.0
 PERIOD_NS = 1e9 / FS
@@ -173,15 +173,16 @@ def test_intervals_merge_close_runs():
 # --------------------------------------------------------------------------- end to end
 
 
+@pytest.mark.slow
 def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
     """The simulator's `faults` flight: every injected fault is reported with >= 90 % of its
     interval covered. The blade whose lasers stick keeps a flap estimate from its two flap
     accelerometers, de-rotated by a θ rebuilt from the other blades, within 0.05° RMS of
     the truth. The other blades stay accurate, and the tip-path plane keeps all four."""
-    from rascal_reduce.calibration import load_calibration, shipped_calibration_path
-    from rascal_reduce.config import load_config, shipped_config_path
+    from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
     from rascal_reduce.flightlog.reader import read_flight
-    from rascal_reduce.reduce import ReduceOptions, reduce_flight
+    from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+    from rascal_reduce.physics.config import load_config, shipped_config_path
     from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
     cfg = load_config(shipped_config_path())
@@ -223,7 +224,7 @@ def test_faults_scenario_reduction_finds_and_excludes_every_fault(tmp_path):
         assert np.sqrt(np.mean((est[ok] - tru[ok]) ** 2)) * 180 / np.pi < 0.01, b
     # health: the stuck lasers failed, the dropped-out accelerometers failed, the saturated
     # one degraded its blade's accelerometer system (three channels left)
-    from rascal_reduce.reduce import HEALTH_DEGRADED, HEALTH_FAILED, HEALTH_OK
+    from rascal_reduce.estimation.reduce import HEALTH_DEGRADED, HEALTH_FAILED, HEALTH_OK
 
     assert (r.column(f"laser_status_{k}")[during] == HEALTH_FAILED).all()
     assert r.health_s[k]["laser"]["failed"] == pytest.approx(10.0, abs=0.05)  # the 10 s stuck
@@ -279,7 +280,7 @@ def test_hub_force_gap_policy_and_chunk_invariance():
     window gives what the whole record gives (the fill reads the whole record)."""
     from types import SimpleNamespace
 
-    from rascal_reduce.reduce import hub_force_at, hub_gaps
+    from rascal_reduce.estimation.reduce import hub_force_at, hub_gaps
 
     per = 5e6  # 200 Hz
     t = (np.arange(2000) * per).astype(np.int64) + 1_000_000_000

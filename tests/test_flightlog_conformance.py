@@ -23,7 +23,7 @@ from test_flightlog_helpers import (
     write_plain_mcap,
 )
 
-from rascal_reduce.errors import FlightLogError
+from rascal_reduce.core.errors import FlightLogError
 from rascal_reduce.flightlog import read_flight
 from rascal_reduce.flightlog.schemas import AZIMUTH_TOPIC, HUB_FORCE_TOPIC, accel_topic, laser_topic
 

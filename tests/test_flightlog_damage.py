@@ -27,7 +27,7 @@ from test_flightlog_helpers import (
     write_plain_mcap,
 )
 
-from rascal_reduce.errors import FlightLogError
+from rascal_reduce.core.errors import FlightLogError
 from rascal_reduce.flightlog import FlightWriter, read_flight
 from rascal_reduce.flightlog.mcapscan import MAGIC
 from rascal_reduce.flightlog.schemas import AZIMUTH_TOPIC

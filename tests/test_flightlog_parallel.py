@@ -27,10 +27,10 @@ from test_flightlog_helpers import (
     write_plain_mcap,
 )
 
-from rascal_reduce.errors import FlightLogError
+from rascal_reduce.core.errors import FlightLogError
+from rascal_reduce.core.processes import can_fork
 from rascal_reduce.flightlog import FlightWriter, read_flight, reader, start_read
 from rascal_reduce.flightlog.schemas import AZIMUTH_TOPIC, laser_topic
-from rascal_reduce.workers import can_fork
 
 SEED = 40
 

@@ -17,7 +17,7 @@ from test_flightlog_helpers import (
     make_series,
 )
 
-from rascal_reduce.errors import FlightLogError
+from rascal_reduce.core.errors import FlightLogError
 from rascal_reduce.flightlog import FlightWriter, read_flight
 from rascal_reduce.flightlog.schemas import AZIMUTH_TOPIC, accel_topic, schema_for_topic
 

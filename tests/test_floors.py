@@ -14,9 +14,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rascal_reduce.calibration import load_calibration
-from rascal_reduce.config import load_config, shipped_config_path
 from rascal_reduce.flightlog.reader import read_flight
+from rascal_reduce.physics.calibration import load_calibration
+from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.floors import consistent_truth, floors
 from rascal_reduce.sim.score import score_folder
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
@@ -61,6 +61,7 @@ def simulated(tmp_path_factory, cli_reduce):
     return score_folder(reduced, d, 4), fl
 
 
+@pytest.mark.slow
 def test_floors_on_a_self_consistent_truth(simulated):
     """The simulator's truth: no inconsistency (0.021 % of β̈ measured); the accelerometers
     at every frequency never raise the floor; nothing the reduction gives beats the best

@@ -9,7 +9,7 @@ from test_flightlog_helpers import T0_NS, cut_blocks, write_bytes, write_plain_m
 
 from rascal_reduce.flightlog import read_flight
 from rascal_reduce.flightlog.schemas import AZIMUTH_TOPIC, HUB_FORCE_TOPIC, laser_topic
-from rascal_reduce.inspect import inspect_flight
+from rascal_reduce.products.inspect import inspect_flight
 
 
 def _series():

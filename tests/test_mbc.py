@@ -1,11 +1,16 @@
-"""Multi-blade coordinates (rascal_reduce/mbc.py, docs/estimation.md §7)."""
+"""Multi-blade coordinates (rascal_reduce/physics/mbc.py, docs/estimation.md §7)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from rascal_reduce.mbc import blades_from_tpp, fit_coefficients, rebuild_blade, tpp_from_blades
+from rascal_reduce.physics.mbc import (
+    blades_from_tpp,
+    fit_coefficients,
+    rebuild_blade,
+    tpp_from_blades,
+)
 
 
 def _psi_k(psi):

@@ -16,18 +16,17 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rascal_reduce.calibration import HangarData, fit_calibration
+from rascal_reduce.physics.calibration import HangarData, fit_calibration
 from rascal_reduce.plots import style
 from rascal_reduce.plots.calibration import plot_blade_surfaces, plot_surface
 from rascal_reduce.plots.consistency import ChiSquareStats, chi2_band, plot_consistency
 from rascal_reduce.plots.evidence import Evidence, ScaleFit, plot_scale_evidence
-from rascal_reduce.plots.figure4 import plot_figure4
+from rascal_reduce.plots.figure4 import Figure4, plot_figure4
 from rascal_reduce.plots.health import HEALTH_COLORS, plot_health, status_runs
 from rascal_reduce.plots.histories import plot_blade_histories
 from rascal_reduce.plots.spectra import plot_spectra, plot_spectrogram, psd, segment_length
 from rascal_reduce.plots.style import FAULT_COLORS, FaultSpan, envelope, merge_spans
 from rascal_reduce.plots.tpp import plot_tpp
-from rascal_reduce.reduce import Figure4
 
 OMEGA = 27.0
 FS = 1000.0
@@ -125,6 +124,18 @@ def test_psd_skips_segments_with_nan() -> None:
     assert n == 0 and np.isnan(p).all()
 
 
+
+def test_psd_is_the_noise_floors_welch() -> None:
+    """The report's spectra and the noise floors are one estimator (noise.welch_psd,
+    scipy's welch with the periodic Hann window): the same PSD of the same record."""
+    from rascal_reduce.estimation.noise import welch_psd
+
+    x = np.random.default_rng(3).normal(size=10000)
+    f, p, _ = psd(x, FS, 1024)
+    fw, pw = welch_psd(x, FS, 1024)
+    np.testing.assert_array_equal(f, fw)
+    np.testing.assert_allclose(p, pw, rtol=1e-12)
+
 def test_chi2_band_matches_the_closed_form_for_two_degrees_of_freedom() -> None:
     # χ²₂ has the quantile −2 ln(1 − p); the band is centre · quantile / ν
     s = ChiSquareStats(centre=0.9, nu_eff=2.0, threshold=9.0)
@@ -197,6 +208,7 @@ def test_figure4_on_a_short_stretch_between_lost_lasers(tmp_path: Path) -> None:
     assert _longest_run(np.zeros(5, bool)).size == 0
 
 
+@pytest.mark.slow
 def test_blade_histories_shade_the_faults(tmp_path: Path) -> None:
     rng = np.random.default_rng(5)
     t = _time(30.0, fs=400.0)
@@ -221,6 +233,7 @@ def test_blade_histories_shade_the_faults(tmp_path: Path) -> None:
     _png(plot_blade_histories(t, one, faults, tmp_path / "h1.png"), (14, 2.7), min_colours=10)
 
 
+@pytest.mark.slow
 def test_tpp_histories_and_trace(tmp_path: Path) -> None:
     rng = np.random.default_rng(6)
     t = _time(30.0)
@@ -236,6 +249,7 @@ def test_tpp_histories_and_trace(tmp_path: Path) -> None:
     _png(plot_tpp(t, lag, tmp_path / "lag.png", axis="zeta"), (13, 7.5))
 
 
+@pytest.mark.slow
 def test_spectra_and_spectrogram(tmp_path: Path) -> None:
     rng = np.random.default_rng(7)
     t = _time(40.0)
@@ -247,6 +261,7 @@ def test_spectra_and_spectrogram(tmp_path: Path) -> None:
     assert plot_spectra(FS, short, OMEGA, tmp_path / "s0.png").is_file()
 
 
+@pytest.mark.slow
 def test_scale_evidence(tmp_path: Path) -> None:
     rng = np.random.default_rng(8)
     ev, fits = {}, {}
@@ -309,6 +324,7 @@ def test_consistency_plot(tmp_path: Path) -> None:
     _png(plot_consistency(starts, q, summ, tmp_path / "c.png", faults=faults), (14, 5.6))
 
 
+@pytest.mark.slow
 def test_calibration_surfaces(tmp_path: Path) -> None:
     # a synthetic hangar run: distances a smooth invertible function of the set angles
     rng = np.random.default_rng(10)

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from rascal_reduce.calibration import fit_calibration, read_hangar_csv
-from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.estimation.reduce import ReduceOptions
 from rascal_reduce.flightlog.reader import read_flight
-from rascal_reduce.products import reduce_to_folder
-from rascal_reduce.reduce import ReduceOptions
+from rascal_reduce.physics.calibration import fit_calibration, read_hangar_csv
+from rascal_reduce.physics.config import load_config, shipped_config_path
+from rascal_reduce.products.folder import reduce_to_folder
 from rascal_reduce.sim.score import score_folder
 from rascal_reduce.sim.simulate import (
     SensorRates,
@@ -44,7 +44,8 @@ def _reduce(tmp: Path, opt: SimulationOptions):
     return score_folder(tmp / "out", d, CFG.n_blades)
 
 
-@pytest.mark.parametrize("name", sorted(CASES))
+@pytest.mark.parametrize("name", [n if n == "all-100" else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in sorted(CASES)])
 def test_any_rates_with_scatter(name: str, tmp_path: Path) -> None:
     """Scale factors within ±0.5 % at every rate, near what was measured; flap within
     0.005°; no fault reported (none injected)."""
@@ -58,6 +59,7 @@ def test_any_rates_with_scatter(name: str, tmp_path: Path) -> None:
     assert s.false_alarm_s == 0.0
 
 
+@pytest.mark.slow
 def test_quiet_hover_flags_nothing(tmp_path: Path) -> None:
     """A minute of quiet hover (the lag still to 3e-4 rad at 1/rev) with the default
     scatter: not one fault, and the states within what was measured (β 0.0008°, ζ and θ

@@ -47,17 +47,17 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from rascal_reduce import faults
-from rascal_reduce.calibration import (
+from rascal_reduce.cli import main
+from rascal_reduce.core.errors import CalibrationError, ConfigError, RascalError
+from rascal_reduce.core.files import atomic_output_dir
+from rascal_reduce.estimation import faults
+from rascal_reduce.flightlog import Flight, FlightWriter, read_flight
+from rascal_reduce.flightlog import reader as reader_mod
+from rascal_reduce.physics.calibration import (
     parse_calibration,
     shipped_calibration_path,
 )
-from rascal_reduce.cli import main
-from rascal_reduce.config import load_config, parse_config, shipped_config_path
-from rascal_reduce.errors import CalibrationError, ConfigError, RascalError
-from rascal_reduce.flightlog import Flight, FlightWriter, read_flight
-from rascal_reduce.flightlog import reader as reader_mod
-from rascal_reduce.outputs import atomic_output_dir
+from rascal_reduce.physics.config import load_config, parse_config, shipped_config_path
 from rascal_reduce.sim.simulate import SimulatedFlight, SimulationOptions, simulate_flight
 
 CFG = load_config(shipped_config_path())
@@ -374,6 +374,7 @@ def test_out_of_order_duplicate_and_overlapping_blocks_follow_the_rule(tmp_path:
     assert fl.problems == () and fl.topics["/rotor/azimuth"].n_overlap_samples == 0
 
 
+@pytest.mark.slow
 def test_duplicated_and_reordered_blocks_reduce_as_the_clean_flight(
         base: Path, clean: Path, tmp_path: Path) -> None:
     """A recorder that re-sends blocks and writes some late: reported per topic with
@@ -421,6 +422,7 @@ def test_absurd_accelerometer_values_are_invalid_and_clipping_is_saturated() -> 
     assert faults.absurd(np.array([1000.1, np.inf, np.nan]), 500.0).all()
 
 
+@pytest.mark.slow
 def test_absurd_values_are_counted_and_excluded_end_to_end(
         sim: SimulatedFlight, clean: Path, tmp_path: Path) -> None:
     series = {t: (tt, {f: v.copy() for f, v in fields.items()})
@@ -523,6 +525,7 @@ def _docs() -> dict[str, dict]:
     return {"config": cfg, "calibration": tomllib.loads(shipped_calibration_path().read_text())}
 
 
+@pytest.mark.slow
 @settings(max_examples=_examples(300), deadline=None)
 @given(which=st.sampled_from(["config", "calibration"]), data=st.data())
 def test_mutated_configuration_and_calibration_raise_only_their_errors(which: str,
@@ -570,7 +573,7 @@ def test_overwrite_replaces_the_folder_in_one_step(tmp_path: Path,
     assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
     assert _siblings(out) == ["out"]
     # the commit fails: the old folder survives whole, nothing else is left
-    from rascal_reduce import outputs
+    from rascal_reduce.core import files as outputs
 
     def refuse(a: Path, b: Path) -> bool:
         raise OSError(errno.EIO, "I/O error", str(b))
@@ -610,7 +613,8 @@ def test_unwritable_out_or_full_disk_exits_1_and_leaves_nothing(
         capsys: pytest.CaptureFixture[str]) -> None:
     """Tests run as root here, so the write path is made to fail (ENOSPC, EACCES, EROFS)
     where it would on a full disk or a read-only folder."""
-    from rascal_reduce import outputs, products
+    from rascal_reduce.core import files as outputs
+    from rascal_reduce.products import tables as products
 
     out = tmp_path / "deep" / "red" / "out"
     if where == "parquet":  # the disk fills up after the first row groups
@@ -660,7 +664,7 @@ def test_unwritable_out_or_full_disk_exits_1_and_leaves_nothing(
 
 def test_unwritable_calibration_output_exits_1(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                capsys: pytest.CaptureFixture[str]) -> None:
-    from rascal_reduce import outputs
+    from rascal_reduce.core import files as outputs
     from rascal_reduce.sim.hangar import write_hangar_csv
 
     write_hangar_csv(simulate_flight(CFG, SimulationOptions(duration_s=5.0, seed=1)).hangar,
@@ -684,6 +688,7 @@ def test_unwritable_calibration_output_exits_1(tmp_path: Path, monkeypatch: pyte
 # ======================================================================= row: memory
 
 
+@pytest.mark.slow
 def test_memory_is_the_decoded_flight_plus_a_bounded_working_set(
         tmp_path: Path) -> None:
     """What a long flight costs (docs/reliability.md, "Long flights"): the read holds the
@@ -692,8 +697,8 @@ def test_memory_is_the_decoded_flight_plus_a_bounded_working_set(
     than the decoded arrays (measured: 0.87 times their growth from 40 to 80 s). Keeping
     the output tables in memory instead of writing them chunk by chunk would add 1.6
     times more. Measured with tracemalloc, which sees numpy's buffers."""
-    from rascal_reduce.calibration import load_calibration
-    from rascal_reduce.reduce import ReduceOptions, reduce_flight
+    from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
+    from rascal_reduce.physics.calibration import load_calibration
 
     cal = load_calibration(shipped_calibration_path())
     res = {}
@@ -782,6 +787,7 @@ def _start_run(flight: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
                             start_new_session=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("sig", "phase"), [("SIGINT", "read"), ("SIGINT", "reduce"),
                                             ("SIGTERM", "read"), ("SIGTERM", "reduce")])
 def test_interrupt_exits_promptly_leaving_nothing(sig: str, phase: str, long_flight: Path,
@@ -845,6 +851,7 @@ def _assert_complete(out: Path) -> None:
     assert n and n >= (doc["input"]["end_ns"] - doc["input"]["start_ns"]) * 1e-9 * 999
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_points_leaves_nothing_or_a_complete_folder(
         long_flight: Path, tmp_path: Path) -> None:
     """SIGKILL to the process at seeded random moments of its run (with ``--overwrite``,
@@ -1074,6 +1081,7 @@ def fuzz_dir() -> Iterator[Path]:
     shutil.rmtree(d, ignore_errors=True)
 
 
+@pytest.mark.slow
 @settings(max_examples=_examples(250), deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(seed=st.sampled_from(sorted(SEEDS)),

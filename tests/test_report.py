@@ -1,13 +1,14 @@
-"""``rascal-reduce report``: :func:`rascal_reduce.report.build_report` end to end.
+"""``rascal-reduce report``: :func:`rascal_reduce.products.report.build_report` end to end.
 
 A real reduced folder is made once: the simulator's 40-s ``faults`` flight (seed 3)
 through ``run``. Its report is built once and checked against the simulator's truth
 (``truth.json``: the blade whose accelerometers read 30 % high, and ``truth.parquet``:
 the rotor speed), against ``summary.json`` (faults, scale factors, delay) and against
-the PNGs themselves. A small hand-made folder covers the errors, ``--overwrite`` and the
-captions of what cannot be drawn. The page is rendered with headless Chromium (installed
-with apt-get when missing, else the test is skipped with the reason): the screenshot must
-not be blank, and every image must have loaded at its PNG's own width.
+the PNGs themselves. A small hand-made folder covers the errors, ``--overwrite``, the
+captions of what cannot be drawn and the rotor speed read from ``tpp.parquet``. The page
+is rendered with headless Chromium from ``PATH`` (``make test-deps`` installs it; without
+it the test is skipped with that reason): the screenshot must not be blank, and every
+image must have loaded at its PNG's own width. The tests on the real run are ``slow``.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import contextlib
 import html
 import io
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -28,17 +28,18 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from markupsafe import escape
 from PIL import Image
 
 from rascal_reduce.cli import main
-from rascal_reduce.config import load_config, shipped_config_path
-from rascal_reduce.errors import InputError, OutputExistsError
-from rascal_reduce.pipeline import run_flight
-from rascal_reduce.report import build_report, rotor_speed_from_mbc
+from rascal_reduce.core.errors import InputError, OutputExistsError
+from rascal_reduce.physics.config import load_config, shipped_config_path
+from rascal_reduce.physics.sensors import ACCEL_CHANNELS as CHANNELS
+from rascal_reduce.products.pipeline import run_flight
+from rascal_reduce.products.report import build_report
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
 N_BLADES = 4
-CHANNELS = ("f1", "f2", "l1", "l2")
 T0_NS = 1_772_445_600_000_000_000
 #: the plots of a complete run (docs/report.md), in page order
 EXPECTED_IMAGES = ["figure4.png", "histories.png", "tpp_flap.png", "tpp_lag.png",
@@ -154,6 +155,7 @@ def _minimal_folder(d: Path, *, truncated: bool = True) -> Path:
 # --------------------------------------------------------------------------- the real run
 
 
+@pytest.mark.slow
 def test_page_has_every_plot_and_its_images_exist(flight: tuple[Path, Path], report: Path
                                                   ) -> None:
     out = flight[1]
@@ -177,6 +179,7 @@ def test_page_has_every_plot_and_its_images_exist(flight: tuple[Path, Path], rep
     assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
 
 
+@pytest.mark.slow
 def test_summary_table_against_the_truth(flight: tuple[Path, Path], report: Path) -> None:
     sim, out = flight
     summary = json.loads((out / "summary.json").read_text())
@@ -184,8 +187,8 @@ def test_summary_table_against_the_truth(flight: tuple[Path, Path], report: Path
     text = report.read_text(encoding="utf-8")
     page = _parse(report)
     meta = summary["input"]["metadata"]
-    assert html.escape(meta["flight_id"]) in text
-    assert html.escape(summary["input"]["file"]) in text
+    assert escape(meta["flight_id"]) in text
+    assert escape(summary["input"]["file"]) in text
     for what in ("configuration", "calibration"):
         assert summary["provenance"][what]["sha256"] in text
     # the highlighted scale factors are exactly the truly far ones (the 30 % blade)
@@ -205,44 +208,79 @@ def test_summary_table_against_the_truth(flight: tuple[Path, Path], report: Path
     assert "intact" in text
 
 
-def test_rotor_speed_is_recovered_from_the_outputs(flight: tuple[Path, Path]) -> None:
-    """No output has an Ω column; the report recovers it from blades and tpp. Oracle: the
-    simulator's true rotor speed over the same rows."""
-    sim, out = flight
-    blades = pd.read_parquet(out / "blades.parquet")
-    tpp = pd.read_parquet(out / "tpp.parquet")
-    t = blades["t_ns"].to_numpy()
-    b = {k: {a: blades[f"{a}_{k}"].to_numpy() for a in ("beta", "zeta")}
-         for k in range(1, N_BLADES + 1)}
-    om = rotor_speed_from_mbc(t, b, {c: tpp[c].to_numpy() for c in tpp.columns}, N_BLADES)
-    truth = pd.read_parquet(sim / "truth.parquet", columns=["t_ns", "omega"])
-    inside = (truth["t_ns"] >= t[0]) & (truth["t_ns"] <= t[-1])
-    assert om == pytest.approx(float(truth["omega"][inside].mean()), rel=2e-5)
+@pytest.mark.slow
+def test_rotor_speed_is_the_written_column(flight: tuple[Path, Path], report: Path) -> None:
+    """The Ω on the page (summary table and spectra caption) is the mean of the
+    ``omega_rad_s`` that ``run`` wrote into tpp.parquet. Oracle: that column, read back."""
+    out = flight[1]
+    om = pd.read_parquet(out / "tpp.parquet", columns=["omega_rad_s"])["omega_rad_s"]
+    want = f"{om[np.isfinite(om)].mean():.3f} rad/s (mean of omega_rad_s in tpp.parquet)"
+    text = html.unescape(report.read_text(encoding="utf-8"))
+    assert f"<th>rotor speed</th><td>{want}</td>" in text
+    assert f"Ω = {want}" in text
 
 
-def test_rotor_speed_synthetic_exact() -> None:
-    """Four blades from known multi-blade coordinates and ψ = Ω t + ψ0: exact Ω, also with
-    one blade left out (a three-blade least-squares row)."""
-    rng = np.random.default_rng(12)
-    n = 5000
-    t_ns = (T0_NS + np.arange(n) * 1_000_000).astype(np.int64)
-    t = np.arange(n) * 1e-3
-    omega = 26.8
-    psi = omega * t + 0.4
-    tpp = {f"beta_{s}": np.radians(v + 0.1 * rng.normal(size=n).cumsum() / 100)
-           for s, v in (("0", 3.0), ("1c", 1.5), ("1s", -0.7), ("d", 0.1))}
-    blades = {k: {"beta": tpp["beta_0"] + tpp["beta_1c"] * np.cos(psi + (k - 1) * np.pi / 2)
-                  + tpp["beta_1s"] * np.sin(psi + (k - 1) * np.pi / 2)
-                  + tpp["beta_d"] * (-1.0) ** (k - 1)} for k in range(1, 5)}
-    assert rotor_speed_from_mbc(t_ns, blades, tpp, 4) == pytest.approx(omega, rel=1e-9)
-    used = np.full(n, 0b1011)  # blades 1, 2 and 4; β_d is then NaN in tpp
-    tpp3 = dict(tpp, beta_d=np.full(n, np.nan), blades_used=used)
-    b3 = {k: {"beta": blades[k]["beta"] - tpp["beta_d"] * (-1.0) ** (k - 1)}
-          for k in range(1, 5)}
-    assert rotor_speed_from_mbc(t_ns, b3, tpp3, 4) == pytest.approx(omega, rel=1e-9)
-    few = {k: {"beta": v["beta"][:10]} for k, v in blades.items()}
-    assert np.isnan(rotor_speed_from_mbc(t_ns[:10], few, {c: v[:10] for c, v in tpp.items()},
-                                         4))  # too few rows to say
+def _write_tpp(d: Path, omega: np.ndarray | None, *, rotor: bool = True) -> None:
+    """A tpp.parquet for :func:`_minimal_folder`'s blades (ψ = 27 rad/s · t), with the
+    given ``omega_rad_s`` column, or (``rotor=False``) without the rotor columns, as
+    ``run`` wrote it before they were added."""
+    t_ns = pq.read_table(d / "blades.parquet", columns=["t_ns"]).column("t_ns").to_numpy()
+    t = (t_ns - t_ns[0]) * 1e-9
+    psi = 27.0 * t
+    cols: dict[str, np.ndarray] = {"t_ns": t_ns}
+    for axis, (a0, a1) in (("beta", (3.0, 2.0)), ("zeta", (1.0, 0.3))):
+        cols[f"{axis}_0"] = np.full(t.size, np.radians(a0))
+        cols[f"{axis}_1c"] = np.full(t.size, np.radians(a1 if axis == "beta" else 0.0))
+        cols[f"{axis}_1s"] = np.full(t.size, np.radians(0.0 if axis == "beta" else a1))
+        cols[f"{axis}_d"] = np.zeros(t.size)
+    cols["blades_used"] = np.full(t.size, (1 << N_BLADES) - 1, dtype=np.int64)
+    if rotor:
+        cols["psi_rad"] = np.mod(psi, 2 * np.pi)
+        cols["omega_rad_s"] = np.asarray(omega, dtype=np.float64)
+    pq.write_table(pa.table(cols), d / "tpp.parquet")
+
+
+@pytest.mark.slow
+def test_rotor_speed_comes_from_tpp_not_from_the_angles(tmp_path: Path) -> None:
+    """The blades turn at 27 rad/s, but tpp.parquet says Ω ≈ 25.43: the page shows the
+    written Ω (a re-fit from the angles would give 27.000). An all-NaN column is "unknown",
+    and then the spectra are not drawn."""
+    d = _minimal_folder(tmp_path / "r")
+    n = pq.read_metadata(d / "blades.parquet").num_rows
+    omega = 25.4321 + 0.01 * np.sin(np.linspace(0, 20, n))
+    omega[100:200] = np.nan  # rows without a rotor state do not count
+    _write_tpp(d, omega)
+    text = html.unescape(_quiet(lambda: build_report(d)).read_text(encoding="utf-8"))
+    om = pd.read_parquet(d / "tpp.parquet", columns=["omega_rad_s"])["omega_rad_s"]
+    want = f"{om.mean(skipna=True):.3f} rad/s (mean of omega_rad_s in tpp.parquet)"
+    assert want.startswith("25.43")
+    assert f"<th>rotor speed</th><td>{want}</td>" in text and f"Ω = {want}" in text
+    assert "27.000" not in text
+    d2 = _minimal_folder(tmp_path / "r2")
+    _write_tpp(d2, np.full(n, np.nan))
+    text = _quiet(lambda: build_report(d2)).read_text(encoding="utf-8")
+    assert "rotor speed unknown (tpp.parquet&#39;s omega_rad_s is all NaN)" in text
+    assert "so no per-rev axis" in text and "spectra.png" not in text
+
+
+def test_tpp_without_rotor_columns_says_rerun(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """A folder written before ``run`` wrote psi_rad and omega_rad_s: an InputError that
+    names the file and the columns and says to re-run, before any report is written."""
+    d = _minimal_folder(tmp_path / "r")
+    _write_tpp(d, None, rotor=False)
+    with pytest.raises(InputError) as exc:
+        build_report(d)
+    msg = str(exc.value)
+    assert str(d / "tpp.parquet") in msg and "psi_rad, omega_rad_s" in msg
+    assert "re-run `rascal-reduce run`" in msg
+    assert not (d / "report").exists()
+    assert sorted(p.name for p in d.iterdir()) == ["blades.parquet", "summary.json",
+                                                   "tpp.parquet"]
+    # the CLI: exit 2 with that one line
+    assert main(["report", str(d)]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "tpp.parquet" in err[0] and "rascal-reduce run" in err[0]
 
 
 # --------------------------------------------------------------------------- errors, atomicity
@@ -265,6 +303,7 @@ def test_missing_inputs_are_named(tmp_path: Path) -> None:
     assert sorted(p.name for p in d3.iterdir()) == ["blades.parquet", "summary.json"]
 
 
+@pytest.mark.slow
 def test_existing_report_refused_then_overwritten(tmp_path: Path,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     d = _minimal_folder(tmp_path / "r")
@@ -289,22 +328,25 @@ def test_minimal_folder_says_what_it_cannot_draw(tmp_path: Path) -> None:
     index = _quiet(lambda: build_report(d))
     text = index.read_text(encoding="utf-8")
     page = _parse(index)
-    # drawn from blades.parquet alone; Ω falls back to nothing (no tpp, configuration gone)
+    # drawn from blades.parquet alone; no tpp.parquet, so Ω is unknown and no spectra
     assert page.imgs == ["histories.png"]
     for what in ("the run had --no-plots", "no tpp.parquet", "rotor speed unknown",
                  "no evidence.parquet", "no health.parquet", "no consistency.parquet",
                  "gone-cal.toml cannot be read"):
         assert what in text, what
-    # metadata is escaped, never markup
-    assert "T&lt;1&gt;&amp;&quot;x&quot;" in text and "T<1>" not in text
+    # metadata is escaped (the template's autoescape), never markup
+    assert str(escape('T<1>&"x"')) == "T&lt;1&gt;&amp;&#34;x&#34;"
+    assert "<title>Flight report T&lt;1&gt;&amp;&#34;x&#34;</title>" in text
+    assert text.count("T&lt;1&gt;&amp;&#34;x&#34;") == 3 and "T<1>" not in text
     assert "truncated" in text and "5.000 s from the first row" in text
     assert page.far_cells == 4  # blade 2's four channels at 1.3
 
 
+@pytest.mark.slow
 def test_hangar_csv_not_found_is_a_caption(tmp_path: Path) -> None:
     """A readable calibration with no hangar CSV beside it, nor beside the flight: the
     calibration section says so instead of failing."""
-    from rascal_reduce.calibration import shipped_calibration_path
+    from rascal_reduce.physics.calibration import shipped_calibration_path
 
     d = _minimal_folder(tmp_path / "r")
     cal = tmp_path / "cal" / "lasers.toml"
@@ -338,28 +380,11 @@ window.addEventListener("load", function () {
 
 @pytest.fixture(scope="session")
 def chromium() -> str:
-    """Debian's headless Chromium, installed with apt-get when missing (as root, with a
-    timeout); skipped with the reason when it cannot be had."""
+    """Headless Chromium from ``PATH``; the test is skipped when it is not installed
+    (``make test-deps`` installs it). Nothing is installed here."""
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe:
-        return exe
-    if shutil.which("apt-get") is None or os.geteuid() != 0:
-        pytest.skip("chromium is not installed and cannot be installed here (needs root and "
-                    "apt-get): the browser render of the report is not checked")
-    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-    why = ""
-    for cmd in (["apt-get", "install", "-y", "chromium"], ["apt-get", "update"],
-                ["apt-get", "install", "-y", "chromium"]):
-        try:
-            r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
-        except (subprocess.TimeoutExpired, OSError) as exc:
-            pytest.skip(f"chromium unavailable: {' '.join(cmd)} did not finish ({exc})")
-        if cmd[1] == "install" and r.returncode == 0:
-            break
-        why = (r.stderr.strip().splitlines() or ["?"])[-1]
-    exe = shutil.which("chromium")
     if not exe:
-        pytest.skip(f"chromium unavailable: apt-get install -y chromium failed ({why})")
+        pytest.skip("chromium not installed: run `make test-deps`")
     return exe
 
 
@@ -382,6 +407,7 @@ def _load_check(exe: str, folder: Path, profile: Path) -> dict:
     return json.loads(html.unescape(m.group(1)))
 
 
+@pytest.mark.slow
 def test_renders_in_chromium(chromium: str, flight: tuple[Path, Path], report: Path,
                              tmp_path: Path) -> None:
     folder = report.parent

@@ -32,11 +32,11 @@ import pyarrow.parquet as pq
 import pytest
 from mcap.reader import make_reader
 
-from rascal_reduce.calibration import shipped_calibration_path
 from rascal_reduce.cli import main
-from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.estimation.align import delay_ms
 from rascal_reduce.flightlog.writer import FlightWriter
-from rascal_reduce.reduce import delay_ms
+from rascal_reduce.physics.calibration import shipped_calibration_path
+from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.simulate import (
     SimulatedFlight,
     SimulationOptions,
@@ -85,6 +85,11 @@ def _write_flight(path: Path, sim: SimulatedFlight, series: dict) -> Path:
     with FlightWriter(path, metadata=sim.metadata) as w:
         w.write_segment(series)
     return path
+
+
+#: measured on this flight: ψ 8.0e-5 rad and Ω 0.0032 rad/s RMS (the track's, estimation.md §2)
+PSI_TOL_RAD = 1.0e-4
+OMEGA_TOL_RAD_S = 0.004
 
 
 def _truth_at(truth: pd.DataFrame, t_ns: np.ndarray, col: str) -> np.ndarray:
@@ -174,6 +179,7 @@ def no_laser3(flight: Sim, tmp_path_factory: pytest.TempPathFactory
 # --------------------------------------------------------------------------- 1. ICD section 6
 
 
+@pytest.mark.slow
 def test_outputs_follow_icd_section_6(flight: Sim, full: Path) -> None:
     # ---- blades.parquet: exact column order and types
     schema = pq.read_schema(full / "blades.parquet")
@@ -200,12 +206,21 @@ def test_outputs_follow_icd_section_6(flight: Sim, full: Path) -> None:
     # ---- tpp.parquet: ICD columns first, then the rates and blades_used
     tschema = pq.read_schema(full / "tpp.parquet")
     assert tschema.names[:9] == ["t_ns", *TPP_ANGLES]
-    assert set(tschema.names[9:]) == {f"{c}_dot" for c in TPP_ANGLES} | {"blades_used"}
+    assert set(tschema.names[9:]) == {f"{c}_dot" for c in TPP_ANGLES} | {
+        "blades_used", "psi_rad", "omega_rad_s"}
     assert str(tschema.field("t_ns").type) == "int64"
     assert all(str(tschema.field(c).type) == "double" for c in TPP_ANGLES)
     tpp = pd.read_parquet(full / "tpp.parquet")
     np.testing.assert_array_equal(tpp["t_ns"].to_numpy(), t_ns)
     assert (tpp["blades_used"] == 0b1111).all()
+    # the rotor state the coefficients were fitted with (docs/outputs.md): ψ wrapped as the
+    # encoder gives it, and Ω, against the truth
+    psi = tpp["psi_rad"].to_numpy()
+    assert ((psi >= 0.0) & (psi < 2 * np.pi)).all()
+    psi_err = np.angle(np.exp(1j * (psi - _truth_at(flight.truth, t_ns, "psi"))))
+    omega_err = tpp["omega_rad_s"].to_numpy() - _truth_at(flight.truth, t_ns, "omega")
+    assert np.sqrt(np.mean(psi_err**2)) < PSI_TOL_RAD
+    assert np.sqrt(np.mean(omega_err**2)) < OMEGA_TOL_RAD_S
     mean_beta = np.mean([_truth_at(flight.truth, t_ns, f"beta_{k}")
                          for k in range(1, N_BLADES + 1)], axis=0)
     assert _rms_deg(tpp["beta_0"].to_numpy() - mean_beta) < ANGLE_TOL_DEG
@@ -266,6 +281,7 @@ def test_outputs_follow_icd_section_6(flight: Sim, full: Path) -> None:
 # --------------------------------------------------------------------------- 2. plots
 
 
+@pytest.mark.slow
 def test_figure4_is_a_real_png(full: Path) -> None:
     png = full / "plots" / "figure4.png"
     data = png.read_bytes()
@@ -286,6 +302,7 @@ def test_figure4_is_a_real_png(full: Path) -> None:
     assert "plots/figure4.png" in doc["outputs"]
 
 
+@pytest.mark.slow
 def test_output_files_have_ordinary_permissions(full: Path) -> None:
     """Every output file gets the mode of a plain ``open(..., "w")``: 0666 less the umask
     (the output folder itself is made so by ``atomic_output_dir``)."""
@@ -301,6 +318,7 @@ def test_output_files_have_ordinary_permissions(full: Path) -> None:
 # --------------------------------------------------------------------------- 3. default --out
 
 
+@pytest.mark.slow
 def test_default_out_is_reduced_stem_in_cwd(flight: Sim, tmp_path: Path,
                                             monkeypatch: pytest.MonkeyPatch,
                                             capsys: pytest.CaptureFixture[str]) -> None:
@@ -332,6 +350,7 @@ def test_default_out_is_reduced_stem_in_cwd(flight: Sim, tmp_path: Path,
 # --------------------------------------------------------------------------- 4. --overwrite
 
 
+@pytest.mark.slow
 def test_existing_out_needs_overwrite(flight: Sim, full: Path, tmp_path: Path,
                                       capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
@@ -358,6 +377,7 @@ def test_existing_out_needs_overwrite(flight: Sim, full: Path, tmp_path: Path,
 # --------------------------------------------------------------------------- 5. no azimuth
 
 
+@pytest.mark.slow
 def test_missing_azimuth_is_an_input_error(flight: Sim, tmp_path: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     series = {t: v for t, v in flight.sim.series.items() if t != "/rotor/azimuth"}
@@ -371,6 +391,7 @@ def test_missing_azimuth_is_an_input_error(flight: Sim, tmp_path: Path,
     assert not (tmp_path / "red").exists() or list((tmp_path / "red").iterdir()) == []
 
 
+@pytest.mark.slow
 def test_figure_blade_outside_the_rotor_is_an_input_error(flight: Sim, tmp_path: Path,
                                                          capsys: pytest.CaptureFixture[str]
                                                          ) -> None:
@@ -384,6 +405,7 @@ def test_figure_blade_outside_the_rotor_is_an_input_error(flight: Sim, tmp_path:
 # --------------------------------------------------------------------------- 6. no blade laser
 
 
+@pytest.mark.slow
 def test_missing_blade_laser_is_a_fault_not_a_failure(flight: Sim, full: Path,
                                                       no_laser3: tuple[int, str, Path]) -> None:
     rc, err, out = no_laser3
@@ -416,6 +438,7 @@ def test_missing_blade_laser_is_a_fault_not_a_failure(flight: Sim, full: Path,
         assert doc["accelerometers"]["3"][c]["scale_factor"] is None
 
 
+@pytest.mark.slow
 def test_missing_blade_laser_is_not_silently_wrong(flight: Sim,
                                                    no_laser3: tuple[int, str, Path]) -> None:
     rc, err, out = no_laser3
@@ -453,6 +476,7 @@ def test_missing_blade_laser_is_not_silently_wrong(flight: Sim,
 # --------------------------------------------------------------------------- 7–8. blades
 
 
+@pytest.mark.slow
 def test_more_blades_than_configuration(flight: Sim, tmp_path: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     cfg = tmp_path / "aircraft-small.toml"
@@ -470,6 +494,7 @@ def test_more_blades_than_configuration(flight: Sim, tmp_path: Path,
     assert not out.exists() and _siblings(out) == ["aircraft-small.toml"]
 
 
+@pytest.mark.slow
 def test_calibration_lacking_a_blade(flight: Sim, tmp_path: Path,
                                      capsys: pytest.CaptureFixture[str]) -> None:
     cal = tmp_path / "cal12.toml"
@@ -488,6 +513,7 @@ def test_calibration_lacking_a_blade(flight: Sim, tmp_path: Path,
 # --------------------------------------------------------------------------- 9. truncated
 
 
+@pytest.mark.slow
 def test_truncated_recording_is_reduced_to_the_break(flight: Sim, tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     raw = flight.flight.read_bytes()
@@ -530,6 +556,7 @@ def test_truncated_recording_is_reduced_to_the_break(flight: Sim, tmp_path: Path
 # --------------------------------------------------------------------------- 10. causal
 
 
+@pytest.mark.slow
 def test_causal_mode_lags_truth_by_the_prefilter_delay(flight: Sim, tmp_path: Path) -> None:
     out = tmp_path / "out"
     assert _run(flight.flight, "--config", flight.config, "--calibration", flight.calibration,

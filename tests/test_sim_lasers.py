@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rascal_reduce.errors import CalibrationError, InputError
+from rascal_reduce.core.errors import CalibrationError, InputError
 from rascal_reduce.sim import hangar as H
 from rascal_reduce.sim import lasers as L
 

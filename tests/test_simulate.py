@@ -16,9 +16,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from rascal_reduce.accel_model import BladeMotion, specific_force_small_angle
 from rascal_reduce.cli import main
-from rascal_reduce.config import load_config, shipped_config_path
+from rascal_reduce.physics.accel_model import BladeMotion, specific_force_small_angle
+from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
 CFG = load_config(shipped_config_path())
@@ -82,6 +82,7 @@ def test_truth_and_sensor_sanity(nominal):
     assert nominal.faults == []
 
 
+@pytest.mark.slow
 def test_faults_scenario_injects_every_kind(faulty):
     kinds = {(f.sensor, f.kind) for f in faulty.faults}
     assert {("laser", "stuck"), ("laser", "invalid"), ("accel", "dropout"),
@@ -102,7 +103,7 @@ def test_faults_scenario_injects_every_kind(faulty):
 
 
 def test_faults_scenario_needs_thirty_seconds():
-    from rascal_reduce.errors import InputError
+    from rascal_reduce.core.errors import InputError
 
     with pytest.raises(InputError, match="at least 30 s"):
         simulate_flight(CFG, SimulationOptions(duration_s=10.0, scenario="faults"))

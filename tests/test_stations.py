@@ -16,17 +16,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rascal_reduce.accel_model import BladeMotion, specific_force_exact
-from rascal_reduce.config import load_config, shipped_config_path
-from rascal_reduce.errors import ConfigError, InputError
-from rascal_reduce.measurements import (
+from rascal_reduce.core.errors import ConfigError, InputError
+from rascal_reduce.core.resources import calibrations_dir
+from rascal_reduce.estimation.measurements import (
     CHANNELS,
     derotated,
     hub_noise,
     pseudo_noise,
     reading_transform,
 )
-from rascal_reduce.resources import calibrations_dir
+from rascal_reduce.physics.accel_model import BladeMotion, specific_force_exact
+from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.score import score_folder
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
@@ -80,7 +80,7 @@ def test_the_solve_returns_the_motion_that_made_the_readings(radii):
     assert np.max(np.abs(PQ[:, 0] / (E * W2) - m.beta)) < 1.5e-5
     # θ is the de-rotation's own: 1e-3 rad off turns the lag plane's reading at the hinge,
     # Q⁰ (eΩ²ζ, the hub's and Euler's terms), into P⁰, first order: −δθ·Q⁰/(eΩ²)
-    from rascal_reduce.accel_model import derotated_projections
+    from rascal_reduce.physics.accel_model import derotated_projections
 
     PQ = derotated(a, replace(m, theta=m.theta + 1e-3), geo, E, h)
     err = PQ[:, 0] / (E * W2) - m.beta
@@ -136,15 +136,16 @@ def test_two_sensors_at_one_station_are_refused_with_the_reason():
     text = SEPARATE.read_text().replace("r_l2_m = 1.12", "r_l2_m = 0.82")
     import tomllib
 
-    from rascal_reduce.config import parse_config
+    from rascal_reduce.physics.config import parse_config
     with pytest.raises(ConfigError, match="cannot tell the angle from its acceleration"):
         parse_config(tomllib.loads(text), source="x.toml")
-    from rascal_reduce.measurements import station_fit
+    from rascal_reduce.estimation.measurements import station_fit
 
     with pytest.raises(InputError, match="same radius"):
         station_fit(0.8, 0.8, E)
 
 
+@pytest.mark.slow
 def test_separate_stations_flight_is_reduced_to_the_truth(tmp_path: Path, cli_reduce):
     """The shipped second configuration: flap pair at 0.70/1.00 m, lag pair at 0.82/1.12 m,
     blade 3's outboard lag sensor at 1.08 m. Simulated with timing scatter, reduced from

@@ -38,11 +38,11 @@ from typing import Any
 
 import orjson
 
-from .. import __version__
-from ..errors import BatchLockedError, InputError
-from ..outputs import atomic_write_bytes
-from .manifest import Campaign, FlightSpec, resolve
-from .table import row_from_outputs
+from rascal_reduce import __version__
+from rascal_reduce.campaign.manifest import Campaign, FlightSpec, resolve
+from rascal_reduce.campaign.table import row_from_outputs
+from rascal_reduce.core.errors import BatchLockedError, InputError
+from rascal_reduce.core.files import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -92,8 +92,8 @@ def fingerprint(flight: Path, config: Path | None, calibration: Path | None,
                 opts: BatchOptions, previous: dict[str, Any] | None = None) -> dict[str, Any]:
     """What a flight's outputs were made from. ``previous`` (the recorded fingerprint)
     lends its input hash while the file's size and mtime are unchanged."""
-    from ..calibration import shipped_calibration_path
-    from ..config import shipped_config_path
+    from rascal_reduce.physics.calibration import shipped_calibration_path
+    from rascal_reduce.physics.config import shipped_config_path
 
     st = flight.stat()
     stat = [st.st_size, st.st_mtime_ns]
@@ -284,7 +284,7 @@ def run_batch(campaign: Campaign, out: Path, opts: BatchOptions, *, workers: int
         return
     from dask.distributed import as_completed
 
-    from ..workers import resolve_workers
+    from rascal_reduce.core.processes import resolve_workers
 
     n = min(resolve_workers(workers), len(jobs))
     with dask_client(n, scheduler) as client:

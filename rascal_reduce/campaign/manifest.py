@@ -29,9 +29,12 @@ import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from ..errors import ConfigError, InputError
+from pydantic import AfterValidator, BaseModel, Field, model_validator
+
+from rascal_reduce.core.errors import ConfigError, InputError
+from rascal_reduce.core.validation import STRICT, validate
 
 #: a flight id is also a folder name under OUT: letters, digits, ``._-``, 1–64 long
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -90,53 +93,85 @@ def load_campaign(path: str | Path) -> Campaign:
     return _from_manifest(p, doc)
 
 
+def _no_nul(v: str) -> str:
+    if "\0" in v:  # TOML can write one ("\u0000"); no file system can
+        raise ValueError(f"is not a path, got {v!r}")
+    return v
+
+
+_Path = Annotated[str, AfterValidator(_no_nul)]
+
+
+class _Defaults(BaseModel):
+    model_config = STRICT
+    config: _Path | None = None
+    calibration: _Path | None = None
+    mode: Literal["offline", "causal"] = "offline"
+
+
+class _Set(BaseModel):
+    model_config = STRICT
+    start: dt.date = Field(alias="from")
+    config: _Path | None = None
+    calibration: _Path | None = None
+
+    @model_validator(mode="after")
+    def _sets_something(self) -> _Set:
+        if self.config is None and self.calibration is None:
+            raise ValueError("sets neither config nor calibration")
+        return self
+
+
+class _Flight(BaseModel):
+    model_config = STRICT
+    path: _Path
+    id: str | None = None
+    tags: list[str] = Field(default_factory=list)
+    date: dt.date | None = None
+    config: _Path | None = None
+    calibration: _Path | None = None
+
+
+class _Manifest(BaseModel):
+    """``campaign.toml`` (the module docstring): every key checked, dates TOML dates. The
+    paths are checked as files once read, relative to the manifest."""
+
+    model_config = STRICT
+    defaults: _Defaults = _Defaults()
+    calibration_set: list[_Set] = Field(default_factory=list)
+    flight: list[_Flight] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _some_flight(self) -> _Manifest:
+        if not self.flight:
+            raise ValueError("no [[flight]] entry")
+        return self
+
+
 def _from_manifest(p: Path, doc: dict[str, Any]) -> Campaign:
+    m = validate(_Manifest, doc, p, ConfigError, quote=False)
     base = p.parent
-    _keys(doc, {"defaults", "calibration_set", "flight"}, p, "")
-    d = _table(doc.get("defaults", {}), p, "defaults")
-    _keys(d, {"config", "calibration", "mode"}, p, "defaults.")
-    mode = d.get("mode", "offline")
-    if mode not in MODES:
-        raise ConfigError(f"{p}: defaults.mode must be offline or causal, got {mode!r}")
-    sets = []
-    for i, s in enumerate(_list(doc.get("calibration_set", []), p, "calibration_set")):
-        where = f"calibration_set[{i}]"
-        s = _table(s, p, where)
-        _keys(s, {"from", "config", "calibration"}, p, where + ".")
-        start = s.get("from")
-        if not isinstance(start, dt.date) or isinstance(start, dt.datetime):
-            raise ConfigError(f"{p}: {where}.from must be a TOML date like 2026-03-02")
-        if "config" not in s and "calibration" not in s:
-            raise ConfigError(f"{p}: {where} sets neither config nor calibration")
-        sets.append((start, _path(s, "config", base, p, where),
-                     _path(s, "calibration", base, p, where)))
-    sets.sort(key=lambda x: x[0])
+
+    def path(v: str | None, where: str) -> Path | None:
+        out = None if v is None else (base / v).resolve()
+        if out is not None and not out.is_file():
+            raise ConfigError(f"{p}: {where}: {out} does not exist")
+        return out
+
+    sets = sorted(((s.start, path(s.config, f"calibration_set[{i}].config"),
+                    path(s.calibration, f"calibration_set[{i}].calibration"))
+                   for i, s in enumerate(m.calibration_set)), key=lambda x: x[0])
     flights = []
-    rows = _list(doc.get("flight", []), p, "flight")
-    if not rows:
-        raise ConfigError(f"{p}: no [[flight]] entry")
-    for i, f in enumerate(rows):
+    for i, f in enumerate(m.flight):
         where = f"flight[{i}]"
-        f = _table(f, p, where)
-        _keys(f, {"path", "id", "tags", "date", "config", "calibration"}, p, where + ".")
-        if not isinstance(f.get("path"), str):
-            raise ConfigError(f"{p}: {where}.path is missing (a string, the flight file)")
-        fp = (base / f["path"]).resolve()
-        fid = f.get("id", fp.stem)
-        if not isinstance(fid, str):
-            raise ConfigError(f"{p}: {where}.id must be a string")
-        tags = f.get("tags", [])
-        if not (isinstance(tags, list) and all(isinstance(t, str) for t in tags)):
-            raise ConfigError(f"{p}: {where}.tags must be a list of strings")
-        date = f.get("date")
-        if date is not None and (not isinstance(date, dt.date) or isinstance(date, dt.datetime)):
-            raise ConfigError(f"{p}: {where}.date must be a TOML date like 2026-03-05")
-        flights.append(FlightSpec(_check_id(fid, p, where + ".id"), fp, tuple(tags), date,
-                                  _path(f, "config", base, p, where),
-                                  _path(f, "calibration", base, p, where)))
+        fp = (base / f.path).resolve()
+        fid = _check_id(fp.stem if f.id is None else f.id, p, where + ".id")
+        flights.append(FlightSpec(fid, fp, tuple(f.tags), f.date, path(f.config, where + ".config"),
+                                  path(f.calibration, where + ".calibration")))
     _unique(flights, p)
-    return Campaign(p, tuple(flights), mode, _path(d, "config", base, p, "defaults"),
-                    _path(d, "calibration", base, p, "defaults"), tuple(sets))
+    return Campaign(p, tuple(flights), m.defaults.mode,
+                    path(m.defaults.config, "defaults.config"),
+                    path(m.defaults.calibration, "defaults.calibration"), tuple(sets))
 
 
 def resolve(c: Campaign, f: FlightSpec, flight_date: dt.date | None,
@@ -172,34 +207,3 @@ def _unique(flights: tuple[FlightSpec, ...] | list[FlightSpec], p: Path) -> None
             raise ConfigError(f"{p}: flight id {f.id!r} is used twice ({seen[f.id]} and "
                               f"{f.path}); ids must be unique")
         seen[f.id] = f.path
-
-
-def _keys(d: dict[str, Any], allowed: set[str], p: Path, prefix: str) -> None:
-    for k in d:
-        if k not in allowed:
-            raise ConfigError(f"{p}: unknown key {prefix}{k} (allowed: "
-                              f"{', '.join(sorted(allowed))})")
-
-
-def _table(v: Any, p: Path, where: str) -> dict[str, Any]:
-    if not isinstance(v, dict):
-        raise ConfigError(f"{p}: {where} must be a table")
-    return v
-
-
-def _list(v: Any, p: Path, where: str) -> list[Any]:
-    if not isinstance(v, list):
-        raise ConfigError(f"{p}: {where} must be an array of tables ([[{where}]])")
-    return v
-
-
-def _path(d: dict[str, Any], key: str, base: Path, p: Path, where: str) -> Path | None:
-    v = d.get(key)
-    if v is None:
-        return None
-    if not isinstance(v, str):
-        raise ConfigError(f"{p}: {where}.{key} must be a string (a path)")
-    out = (base / v).resolve()
-    if not out.is_file():
-        raise ConfigError(f"{p}: {where}.{key}: {out} does not exist")
-    return out

@@ -12,12 +12,12 @@ from typing import Any
 import numpy as np
 import orjson
 
-from ..outputs import atomic_write_bytes
+from rascal_reduce.core.files import atomic_write_bytes
+from rascal_reduce.physics.sensors import ACCEL_CHANNELS as CHANNELS
 
 log = logging.getLogger(__name__)
 
 DEG = 180.0 / np.pi
-CHANNELS = ("f1", "f2", "l1", "l2")
 #: the first columns, in this order; the per-blade ones follow
 FIRST = ("id", "file", "tags", "status", "error", "duration_s", "accel_rate_hz",
          "laser_rate_hz", "truncated", "n_faults", "causal_delay_ms", "fingerprint", "wall_s",
@@ -90,7 +90,7 @@ def write_campaign(out: Path, rows: list[dict[str, Any]]) -> list[Path]:
 
 def _write_html(out: Path, df: Any) -> Path:
     """The table and the trend plots, as one static page with its PNGs beside it."""
-    from ..outputs import atomic_output_dir
+    from rascal_reduce.core.files import atomic_output_dir
 
     plots_dir = out / "campaign-plots"
     with atomic_output_dir(plots_dir, overwrite=True) as tmp:

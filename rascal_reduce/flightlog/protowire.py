@@ -35,7 +35,7 @@ from google.protobuf import descriptor_pb2
 from google.protobuf.message import DecodeError
 from numpy.lib.stride_tricks import as_strided
 
-from rascal_reduce.errors import FlightLogError
+from rascal_reduce.core.errors import FlightLogError
 from rascal_reduce.flightlog.schemas import BlockSchema
 
 _FDP = descriptor_pb2.FieldDescriptorProto

@@ -39,7 +39,14 @@ from typing import NamedTuple
 import numpy as np
 import orjson
 
-from rascal_reduce.errors import FlightLogError
+from rascal_reduce.core.errors import FlightLogError
+from rascal_reduce.core.processes import (
+    InterruptGuard,
+    can_fork,
+    fork_map,
+    forking,
+    resolve_workers,
+)
 from rascal_reduce.flightlog import mcapscan, protowire
 from rascal_reduce.flightlog.mcapscan import (
     MAGIC,
@@ -55,8 +62,6 @@ from rascal_reduce.flightlog.mcapscan import (
     TruncatedRecord,
 )
 from rascal_reduce.flightlog.schemas import FLIGHT_METADATA_NAME, BlockSchema, schema_for_topic
-from rascal_reduce.outputs import InterruptGuard, forking
-from rascal_reduce.workers import can_fork, fork_map, resolve_workers
 
 logger = logging.getLogger(__name__)
 
@@ -249,7 +254,7 @@ def start_read(
 
     Until the read is collected (:meth:`FlightRead.result` or
     :meth:`FlightRead.cancel`; or use the handle as a context manager) it holds the
-    process's one running :func:`~rascal_reduce.workers.fork_map` stage.
+    process's one running :func:`~rascal_reduce.core.processes.fork_map` stage.
 
     Parameters
     ----------
@@ -501,6 +506,44 @@ class _TopicParts:
         for col, v in zip(self.v_cols, values, strict=True):
             col.put(v)
 
+    def _drop_overlaps(self, t_ns: np.ndarray, s_t0: np.ndarray, s_src: np.ndarray,
+                       s_counts: np.ndarray, dup: np.ndarray, drop: np.ndarray,
+                       order: np.ndarray | None, report: Callable[[str], None]) -> int:
+        """The samples of each block (in ``t0_ns`` order) that do not come after the
+        samples before them: counted into ``drop`` (leading samples per block, in place)
+        and reported once. Returns how many."""
+        n_overlap = 0
+        nonempty = (s_counts > 0) & ~dup
+        if bool(nonempty.any()):
+            first = t_ns[np.where(nonempty, s_src, 0)]
+            last = t_ns[np.where(nonempty, s_src + s_counts - 1, 0)]
+            last = np.where(nonempty, last, np.iinfo(np.int64).min)
+            prev = np.empty_like(last)
+            prev[0] = np.iinfo(np.int64).min
+            np.maximum.accumulate(last[:-1], out=prev[1:])
+            hit = np.flatnonzero(nonempty & (first <= prev))
+            blocks_hit = 0
+            first_hit = None
+            for j in hit.tolist():
+                a = int(s_src[j])
+                k = int(np.searchsorted(t_ns[a : a + int(s_counts[j])], prev[j], side="right"))
+                if k:
+                    drop[j] = k
+                    n_overlap += k
+                    blocks_hit += 1
+                    if first_hit is None:
+                        first_hit = j
+            if first_hit is not None:
+                j = first_hit
+                report(
+                    f"topic {self.topic}: {n_overlap} samples in {blocks_hit} blocks do not "
+                    f"come after the samples before them (overlapping blocks); dropped, the "
+                    f"earlier block kept (first: block {self._file_index(order, j)} in file "
+                    f"order, t0_ns={int(s_t0[j])}, sample t_ns="
+                    f"{int(t_ns[int(s_src[j])])} <= {int(prev[j])})"
+                )
+        return n_overlap
+
     def finish(self, report: Callable[[str], None]) -> TopicData:
         """The topic's arrays (the columns are handed over), blocks in ``t0_ns`` order.
 
@@ -548,36 +591,7 @@ class _TopicParts:
                 f"t0_ns={int(s_t0[j])})"
             )
             drop[dup] = s_counts[dup]
-        n_overlap = 0
-        nonempty = (s_counts > 0) & ~dup
-        if bool(nonempty.any()):
-            first = t_ns[np.where(nonempty, s_src, 0)]
-            last = t_ns[np.where(nonempty, s_src + s_counts - 1, 0)]
-            last = np.where(nonempty, last, np.iinfo(np.int64).min)
-            prev = np.empty_like(last)
-            prev[0] = np.iinfo(np.int64).min
-            np.maximum.accumulate(last[:-1], out=prev[1:])
-            hit = np.flatnonzero(nonempty & (first <= prev))
-            blocks_hit = 0
-            first_hit = None
-            for j in hit.tolist():
-                a = int(s_src[j])
-                k = int(np.searchsorted(t_ns[a : a + int(s_counts[j])], prev[j], side="right"))
-                if k:
-                    drop[j] = k
-                    n_overlap += k
-                    blocks_hit += 1
-                    if first_hit is None:
-                        first_hit = j
-            if first_hit is not None:
-                j = first_hit
-                report(
-                    f"topic {self.topic}: {n_overlap} samples in {blocks_hit} blocks do not "
-                    f"come after the samples before them (overlapping blocks); dropped, the "
-                    f"earlier block kept (first: block {self._file_index(order, j)} in file "
-                    f"order, t0_ns={int(s_t0[j])}, sample t_ns="
-                    f"{int(t_ns[int(s_src[j])])} <= {int(prev[j])})"
-                )
+        n_overlap = self._drop_overlaps(t_ns, s_t0, s_src, s_counts, dup, drop, order, report)
         sample_idx = None
         if order is not None or n_dup or n_overlap:
             keep_counts = s_counts - drop
@@ -1608,7 +1622,7 @@ class FlightRead:
     manager it is cancelled on exit unless collected.
 
     From :func:`start_read` until it is collected, a SIGINT or SIGTERM cannot get lost
-    (:class:`~rascal_reduce.outputs.InterruptGuard`): the caller's work meanwhile (the
+    (:class:`~rascal_reduce.core.files.InterruptGuard`): the caller's work meanwhile (the
     reduction's imports, in ``rascal-reduce run``) may swallow a ``KeyboardInterrupt``
     (one raised inside a C extension's import becomes an ``ImportError``, and libraries
     catch those), so :meth:`result` raises it again, and an exception that leaves the

@@ -9,6 +9,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from rascal_reduce.physics.sensors import ACCEL_CHANNELS
+
 #: Metadata record name for flight metadata (ICD section 3).
 FLIGHT_METADATA_NAME = "rascal.flight"
 
@@ -35,7 +37,7 @@ class BlockSchema:
 
 
 AZIMUTH = BlockSchema("rascal.AzimuthBlock", ("psi",))
-ACCEL = BlockSchema("rascal.AccelBlock", ("f1", "f2", "l1", "l2"))
+ACCEL = BlockSchema("rascal.AccelBlock", ACCEL_CHANNELS)
 LASER = BlockSchema("rascal.LaserBlock", ("d1", "d2", "d3"))
 HUB_FORCE = BlockSchema("rascal.HubForceBlock", ("fx", "fy", "fz"))
 

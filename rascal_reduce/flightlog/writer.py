@@ -4,14 +4,14 @@
 fixed time grid, so the blocks of all topics line up), encodes them as JSON or protobuf
 and writes all topics' blocks interleaved in ``t0_ns`` order with the plain
 ``mcap.writer.Writer``. The file appears atomically: everything goes to a temporary file
-in the same folder, moved into place by :meth:`FlightWriter.close`; on an exception the
-temporary file is removed and nothing appears.
+in the same folder (:class:`~rascal_reduce.core.files.AtomicFile`), moved into place by
+:meth:`FlightWriter.close`; on an exception the temporary file is removed and nothing
+appears.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
@@ -21,7 +21,8 @@ import numpy as np
 import orjson
 from mcap.writer import CompressionType, Writer
 
-from rascal_reduce.errors import FlightLogError
+from rascal_reduce.core.errors import FlightLogError
+from rascal_reduce.core.files import AtomicFile, OutputWriteError
 from rascal_reduce.flightlog import protowire
 from rascal_reduce.flightlog.schemas import FLIGHT_METADATA_NAME, BlockSchema, schema_for_topic
 
@@ -120,13 +121,11 @@ class FlightWriter:
         self._schema_ids: dict[str, int] = {}
         self._last_t: dict[str, int] = {}
         self._closed = False
-        parent = self.path.parent
         try:
-            fd, tmp = tempfile.mkstemp(dir=parent, prefix=f".{self.path.name}.", suffix=".tmp")
-        except OSError as exc:
-            raise FlightLogError(f"{self.path}: cannot create ({exc.strerror or exc})") from None
-        self._tmp = Path(tmp)
-        self._file: IO[bytes] = os.fdopen(fd, "wb")
+            self._out = AtomicFile(self.path, overwrite=True)
+        except OutputWriteError as exc:
+            raise FlightLogError(str(exc)) from None
+        self._file: IO[bytes] = self._out.file
         try:
             self._mcap = Writer(
                 self._file,
@@ -265,11 +264,10 @@ class FlightWriter:
             return
         try:
             self._mcap.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
-            os.chmod(self._tmp, 0o644)
-            os.replace(self._tmp, self.path)
+            self._out.commit()  # flush, fsync, rename into place (or drop the file)
+        except OutputWriteError as exc:
+            self.abort()
+            raise FlightLogError(str(exc)) from None
         except OSError as exc:
             self.abort()
             raise FlightLogError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
@@ -281,11 +279,4 @@ class FlightWriter:
     def abort(self) -> None:
         """Drop the file being written: close and remove the temporary file."""
         self._closed = True
-        try:
-            self._file.close()
-        except OSError:
-            pass
-        try:
-            self._tmp.unlink()
-        except FileNotFoundError:
-            pass
+        self._out.abort()

@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..calibration import ANGLES, BladeCalibration, evaluate
-from .style import COLORS, RC, save
+from rascal_reduce.physics.calibration import ANGLES, BladeCalibration, evaluate
+from rascal_reduce.plots.style import COLORS, RC, save
 
 DEG = 180.0 / np.pi
 _LABEL = {"beta": "flap β", "zeta": "lag ζ", "theta": "feathering θ"}

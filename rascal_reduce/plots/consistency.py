@@ -13,9 +13,18 @@ import numpy as np
 from matplotlib.ticker import LogLocator, NullLocator
 from scipy import stats
 
-from .style import COLORS, FAULT_COLORS, TIME_LABEL, Array, FaultSpan, axes_grid, no_data, save
+from rascal_reduce.physics.sensors import ACCEL_CHANNELS as CHANNELS
+from rascal_reduce.plots.style import (
+    COLORS,
+    FAULT_COLORS,
+    TIME_LABEL,
+    Array,
+    FaultSpan,
+    axes_grid,
+    no_data,
+    save,
+)
 
-CHANNELS = ("f1", "f2", "l1", "l2")
 #: the two-sided probability of the χ² band drawn around the centre
 BAND = 0.99
 

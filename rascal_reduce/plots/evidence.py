@@ -10,9 +10,9 @@ from pathlib import Path
 import matplotlib.lines as mlines
 import numpy as np
 
-from .style import COLORS, Array, FaultSpan, axes_grid, in_spans, no_data, save
+from rascal_reduce.physics.sensors import ACCEL_CHANNELS as CHANNELS
+from rascal_reduce.plots.style import COLORS, Array, FaultSpan, axes_grid, in_spans, no_data, save
 
-CHANNELS = ("f1", "f2", "l1", "l2")
 #: a scale factor further than this from 1 is highlighted (the paper found a 30 % error)
 FAR_FROM_ONE = 0.05
 

@@ -3,16 +3,31 @@
 from __future__ import annotations
 
 import datetime as _dt
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from ..reduce import Figure4
-from .style import COLORS, TIME_LABEL, new_figure, save
+from rascal_reduce.plots.style import COLORS, TIME_LABEL, new_figure, save
 
 DEG = 180.0 / np.pi
 
+
+@dataclass(frozen=True)
+class Figure4:
+    """The plot's record (the products layer fills it from the reduction): the seed paper's
+    figure 4 for one blade, its laser flap, causal filter and smoother (rad) at ``t_ns``,
+    the causal delay (ms) and the mean rotor speed (rad/s)."""
+
+    blade: int
+    t_ns: NDArray[np.int64]
+    laser: NDArray[np.float64]
+    causal: NDArray[np.float64]
+    smooth: NDArray[np.float64]
+    delay_ms: float
+    omega_rad_s: float = 27.0
 
 def _clock(t_ns: int) -> str:
     return _dt.datetime.fromtimestamp(t_ns * 1e-9, _dt.UTC).strftime("%H:%M:%S.%f")[:-3]

@@ -9,7 +9,7 @@ from pathlib import Path
 import matplotlib.patches as mpatches
 import numpy as np
 
-from .style import HEALTH_COLORS, TIME_LABEL, Array, axes_grid, no_data, save
+from rascal_reduce.plots.style import HEALTH_COLORS, TIME_LABEL, Array, axes_grid, no_data, save
 
 STATUSES = ("ok", "degraded", "failed")
 

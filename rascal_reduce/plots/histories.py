@@ -8,7 +8,7 @@ from pathlib import Path
 import matplotlib.patches as mpatches
 import numpy as np
 
-from .style import (
+from rascal_reduce.plots.style import (
     DEG,
     FAULT_COLORS,
     TIME_LABEL,

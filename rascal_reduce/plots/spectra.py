@@ -8,53 +8,36 @@ from typing import Any
 
 import numpy as np
 from matplotlib.colors import LogNorm
+from scipy import signal
 
-from .style import DEG, TIME_LABEL, Array, axes_grid, blade_color, no_data, save
+from rascal_reduce.estimation.noise import WELCH_DETREND, WELCH_WINDOW, welch_psd_gapped
+from rascal_reduce.estimation.noise import segment_length as noise_segment_length
+from rascal_reduce.plots.style import DEG, TIME_LABEL, Array, axes_grid, blade_color, no_data, save
 
 _LABEL = {"beta": "flap β", "zeta": "lag ζ"}
 
 
 def psd(x: Array, fs_hz: float, nperseg: int) -> tuple[Array, Array, int]:
-    """One-sided Welch PSD of ``x`` (unit²/Hz): Hann window, 50 % overlap, each segment's
-    mean removed. Segments that contain a NaN are skipped, so that a gap or a fault never
-    leaks into the spectrum.
+    """One-sided Welch PSD of ``x`` (unit²/Hz), in the noise floors' convention
+    (:func:`~rascal_reduce.estimation.noise.welch_psd_gapped`: periodic Hann window,
+    50 % overlap, each segment's mean removed). No segment holds a NaN, so that a gap or
+    a fault never leaks into the spectrum: each finite stretch is Welch-averaged on its
+    own and the stretches are pooled by segment count.
 
     Returns
     -------
     f_hz, pxx, n_segments
-        ``pxx`` is all-NaN when no segment is free of NaN.
+        ``pxx`` is all-NaN when no stretch holds a segment.
     """
-    L = int(nperseg)
-    step = max(1, L // 2)
-    w = np.hanning(L)
-    scale = 1.0 / (fs_hz * np.sum(w**2))
-    f: Array = np.fft.rfftfreq(L, 1.0 / fs_hz).astype(np.float64)
-    acc = np.zeros(f.size)
-    n = 0
-    fin = np.isfinite(x)
-    bad = np.concatenate([[0], np.cumsum(~fin)])
-    for a in range(0, x.size - L + 1, step):
-        if bad[a + L] - bad[a]:
-            continue
-        seg = x[a:a + L]
-        spec = np.fft.rfft((seg - seg.mean()) * w)
-        acc += np.abs(spec) ** 2
-        n += 1
-    if n == 0:
-        return f, np.full(f.size, np.nan), 0
-    pxx: Array = acc * scale / n
-    pxx[1:-1 if L % 2 == 0 else None] *= 2.0
-    return f, pxx, n
+    return welch_psd_gapped(np.asarray(x, float), fs_hz, int(nperseg))
 
 
 def segment_length(n: int, fs_hz: float, omega_rad_s: float, revs: float = 16.0) -> int:
     """A power-of-two Welch segment of at least ``revs`` revolutions (resolution better than
-    1/``revs`` per rev), shortened to fit at least two segments in ``n`` samples."""
+    1/``revs`` per rev), shortened to fit at least two segments in ``n`` samples
+    (:func:`~rascal_reduce.estimation.noise.segment_length`)."""
     want = revs * 2 * np.pi / omega_rad_s * fs_hz
-    L = int(2 ** np.ceil(np.log2(max(want, 16.0))))
-    while L > 64 and 2 * L > n:
-        L //= 2
-    return L
+    return noise_segment_length(n, max(want, 16.0), min_segments=2, shortest=64)
 
 
 def plot_spectra(fs_hz: float, blades: Mapping[int, Mapping[str, Array]],
@@ -108,8 +91,8 @@ def plot_spectrogram(t_s: Array, x: Array, fs_hz: float, omega_rad_s: float,
                      path: str | Path, *, title: str = "flap β", window_revs: float = 8.0,
                      max_harmonic: float = 8.0) -> Path:
     """Spectrogram of one signal (rad): time against harmonic number, colour the PSD in
-    deg²/Hz (log). Windows of ``window_revs`` revolutions with 75 % overlap; a window
-    with a NaN is left blank."""
+    deg²/Hz (log). Windows of ``window_revs`` revolutions with 75 % overlap, each in the
+    Welch convention of :func:`psd`; a window with a NaN is left blank."""
     rev_hz = omega_rad_s / (2 * np.pi)
     L = int(round(window_revs / rev_hz * fs_hz))
     fig, axes = axes_grid(1, 1, figsize=(11, 4.2))
@@ -121,21 +104,13 @@ def plot_spectrogram(t_s: Array, x: Array, fs_hz: float, omega_rad_s: float,
         ax.set_ylabel("harmonic number (per rev)")
         return save(fig, path)
     step = max(1, L // 4)
-    starts = np.arange(0, y.size - L + 1, step)
-    w = np.hanning(L)
-    scale = 1.0 / (fs_hz * np.sum(w**2))
-    f = np.fft.rfftfreq(L, 1.0 / fs_hz)
+    # each window in the Welch convention of the spectra (a window with a NaN is NaN)
+    f, _, Sxx = signal.spectrogram(y, fs_hz, window=WELCH_WINDOW, nperseg=L,
+                                   noverlap=L - step, detrend=WELCH_DETREND,
+                                   scaling="density", mode="psd")
     keep = f / rev_hz <= max_harmonic
-    S = np.full((starts.size, int(keep.sum())), np.nan)
-    fin = np.isfinite(y)
-    bad = np.concatenate([[0], np.cumsum(~fin)])
-    for i, a in enumerate(starts):
-        if bad[a + L] - bad[a]:
-            continue
-        seg = y[a:a + L]
-        p = np.abs(np.fft.rfft((seg - seg.mean()) * w)) ** 2 * scale
-        p[1:-1 if L % 2 == 0 else None] *= 2.0
-        S[i] = p[keep]
+    S = Sxx[keep].T
+    starts = step * np.arange(S.shape[0])
     tc = t_s[starts + L // 2]
     pos = S[np.isfinite(S) & (S > 0)]
     if pos.size == 0:

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from ..outputs import atomic_write_bytes  # noqa: E402
+from rascal_reduce.core.files import atomic_write_bytes  # noqa: E402
 
 DPI = 150
 RC: Any = {

@@ -9,7 +9,16 @@ from typing import Any
 import numpy as np
 from matplotlib.collections import LineCollection
 
-from .style import DEG, TIME_LABEL, Array, axes_grid, draw_history, no_data, save, shade_spans
+from rascal_reduce.plots.style import (
+    DEG,
+    TIME_LABEL,
+    Array,
+    axes_grid,
+    draw_history,
+    no_data,
+    save,
+    shade_spans,
+)
 
 _NAMES = {"beta": ("β", "flap"), "zeta": ("ζ", "lag")}
 _PARTS = {"beta": (("0", "coning"), ("1c", "longitudinal flap"), ("1s", "lateral flap")),

@@ -47,12 +47,13 @@ import pandas as pd
 from numpy.typing import NDArray
 from scipy import signal
 
-from ..accel_model import BladeMotion, specific_force_exact
-from ..align import derivative
-from ..calibration import Calibration, apply_calibration
-from ..config import AircraftConfig
-from ..flightlog import schemas
-from ..flightlog.reader import Flight
+from rascal_reduce.estimation.align import derivative
+from rascal_reduce.flightlog import schemas
+from rascal_reduce.flightlog.reader import Flight
+from rascal_reduce.physics.accel_model import BladeMotion, specific_force_exact
+from rascal_reduce.physics.calibration import Calibration, apply_calibration
+from rascal_reduce.physics.config import AircraftConfig
+from rascal_reduce.physics.sensors import FLAP_CHANNELS, LAG_CHANNELS
 
 Array = NDArray[Any]
 
@@ -199,7 +200,7 @@ def floors(flight: Flight, cfg: AircraftConfig, cal: Calibration, truth: pd.Data
         laser_psd = _laser_error_psd(flight, cfg, cal, truth, k, int(t[run][0]),
                                      int(t[run][-1]), f)
         inc[k], rigid[k], every[k] = {}, {}, {}
-        for axis, chans, name in (("flap", ("f1", "f2"), "beta"), ("lag", ("l1", "l2"), "zeta")):
+        for axis, chans, name in (("flap", FLAP_CHANNELS, "beta"), ("lag", LAG_CHANNELS, "zeta")):
             res, rho = [], []
             for c in chans:
                 r = getattr(geo, f"r_{c}_m")

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -25,9 +24,16 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from ..errors import CalibrationError, InputError
-from .lasers import HANGAR_ENVELOPE, LASER_MAX_M, LASER_MIN_M, AngleEnvelope, LaserGeometry
-from .lasers import laser_distances as _laser_distances
+from rascal_reduce.core.errors import CalibrationError, InputError
+from rascal_reduce.core.files import atomic_file
+from rascal_reduce.sim.lasers import (
+    HANGAR_ENVELOPE,
+    LASER_MAX_M,
+    LASER_MIN_M,
+    AngleEnvelope,
+    LaserGeometry,
+)
+from rascal_reduce.sim.lasers import laser_distances as _laser_distances
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
@@ -104,7 +110,7 @@ def hangar_points(geoms: Mapping[int, LaserGeometry], *, rng: np.random.Generato
         1-sigma laser noise, m, >= 0.
     laser_window_m : (float, float)
         Valid reading window; a reading outside it means the geometry does not suit the
-        envelope and is a :class:`~rascal_reduce.errors.CalibrationError`.
+        envelope and is a :class:`~rascal_reduce.core.errors.CalibrationError`.
 
     Returns
     -------
@@ -145,8 +151,8 @@ def write_hangar_csv(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
     """Write a hangar run as the ICD section 4 CSV, atomically.
 
     The file is written to a temporary file in the same directory and renamed over
-    ``path`` (``os.replace``), so a reader never sees a partial file. Angles and
-    distances are written with 9 decimals (1e-9 rad, 1 nm).
+    ``path`` (:func:`~rascal_reduce.core.files.atomic_file`), so a reader never sees a
+    partial file. Angles and distances are written with 9 decimals (1e-9 rad, 1 nm).
 
     Parameters
     ----------
@@ -159,6 +165,13 @@ def write_hangar_csv(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
     -------
     pathlib.Path
         ``path``.
+
+    Raises
+    ------
+    CalibrationError
+        ``df`` lacks a column, or has a non-integer blade number.
+    OutputWriteError
+        The file cannot be written; nothing is left behind.
     """
     missing = [c for c in HANGAR_COLUMNS if c not in df.columns]
     if missing:
@@ -169,18 +182,6 @@ def write_hangar_csv(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
         raise CalibrationError("hangar column 'blade' has non-integer values; expected 1..N")
     out["blade"] = blade.astype(np.int64)
     dest = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0600; a data file is world-readable
-        with os.fdopen(fd, "w", newline="") as f:
-            out.to_csv(f, index=False, float_format=_FLOAT_FORMAT, lineterminator="\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, dest)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_file(dest, overwrite=True, mode="w", encoding="utf-8", newline="") as f:
+        out.to_csv(f, index=False, float_format=_FLOAT_FORMAT, lineterminator="\n")
     return dest

@@ -27,8 +27,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import CalibrationError, InputError, RascalWarning
-from ..frames import blade_rotation
+from rascal_reduce.core.errors import CalibrationError, InputError, RascalWarning
+from rascal_reduce.physics.frames import blade_rotation
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 

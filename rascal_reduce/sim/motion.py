@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..accel_model import G_M_S2, BladeMotion
-from ..frames import blade_azimuth
-from .scenarios import LAG_MODE_PER_REV, Profile
-from .signals import SmoothSignal, band_limited_noise, harmonic
+from rascal_reduce.physics.accel_model import G_M_S2, BladeMotion
+from rascal_reduce.physics.frames import blade_azimuth
+from rascal_reduce.sim.scenarios import LAG_MODE_PER_REV, Profile
+from rascal_reduce.sim.signals import SmoothSignal, band_limited_noise, harmonic
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 

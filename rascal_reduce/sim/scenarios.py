@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import InputError
-from .signals import band_limited_noise, pulse, smoothstep
+from rascal_reduce.core.errors import InputError
+from rascal_reduce.sim.signals import band_limited_noise, pulse, smoothstep
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
@@ -76,6 +76,9 @@ def make_profile(scenario: str, duration_s: float, rng: np.random.Generator,
     * ``pullup``: violent: forward flight at μ = 0.25, then at 40 % a hard pull-up (load
       factor 2.2, collective up 0.12 rad, rotor droop 3 %) whose feathering leaves the
       hangar grid (``PULLUP_HANGAR_THETA_MAX_RAD``), and a sharp lateral doublet at 70 %.
+
+    About 90 lines, on purpose: one branch per scenario, each a short table of schedule
+    breakpoints; split apart, a scenario's numbers would no longer read together.
     """
     if scenario not in SCENARIOS:
         raise InputError(f"unknown scenario {scenario!r} (expected one of {', '.join(SCENARIOS)})")

@@ -28,7 +28,7 @@ import orjson
 import pandas as pd
 from numpy.typing import NDArray
 
-from .. import mbc
+from rascal_reduce.physics import mbc
 
 Array = NDArray[Any]
 
@@ -108,6 +108,9 @@ def score(blades: pd.DataFrame, tpp: pd.DataFrame, summary: dict[str, Any],
           truth: pd.DataFrame, truth_summary: dict[str, Any], n_blades: int,
           edge_s: float = 2.0, fault_pad_s: float = 1.0) -> Score:
     """Score one reduction (the module's rules).
+
+    About 85 lines, on purpose: the acceptance README's rules one after the other, so
+    that each can be checked against the README line by line.
 
     Parameters
     ----------

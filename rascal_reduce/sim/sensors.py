@@ -25,11 +25,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from ..frames import blade_azimuth
+from rascal_reduce.physics.frames import blade_azimuth
+from rascal_reduce.physics.sensors import ACCEL_CHANNELS
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
-ACCEL_CHANNELS = ("f1", "f2", "l1", "l2")
 #: white-noise RMS after the anti-alias filter, m/s²
 ACCEL_NOISE_M_S2 = 0.05
 #: INS hub specific-force noise RMS, m/s²

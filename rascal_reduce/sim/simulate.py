@@ -17,18 +17,18 @@ import orjson
 import pandas as pd
 from numpy.typing import NDArray
 
-from .. import __version__
-from ..accel_model import BladeMotion, specific_force_exact
-from ..config import AircraftConfig, to_toml
-from ..errors import InputError
-from ..faults import FaultInterval as Fault
-from ..flightlog import schemas
-from ..outputs import atomic_output_dir
-from . import hangar as hangar_rig
-from . import lasers as laser_model
-from .motion import MotionModel
-from .scenarios import PULLUP_HANGAR_THETA_MAX_RAD, make_profile
-from .sensors import (
+from rascal_reduce import __version__
+from rascal_reduce.core.errors import InputError
+from rascal_reduce.core.files import atomic_output_dir
+from rascal_reduce.estimation.faults import FaultInterval as Fault
+from rascal_reduce.flightlog import schemas
+from rascal_reduce.physics.accel_model import BladeMotion, specific_force_exact
+from rascal_reduce.physics.config import AircraftConfig, to_toml
+from rascal_reduce.sim import hangar as hangar_rig
+from rascal_reduce.sim import lasers as laser_model
+from rascal_reduce.sim.motion import MotionModel
+from rascal_reduce.sim.scenarios import PULLUP_HANGAR_THETA_MAX_RAD, make_profile
+from rascal_reduce.sim.sensors import (
     AA_OVERSAMPLE,
     ACCEL_CHANNELS,
     ACCEL_NOISE_M_S2,
@@ -154,6 +154,9 @@ def _seconds(t_ns: NDArray[np.int64], t_start_ns: int) -> Array:
 
 def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFlight:
     """Simulate one flight with full nonlinear kinematics (physics.md sections 2 and 4).
+
+    About 90 lines, on purpose: the simulation's steps in the order physics.md derives
+    them (motion, lasers, accelerometers, hub, encoder, faults, timing), each a call.
 
     Raises
     ------
@@ -415,7 +418,7 @@ def write_simulation(out_dir: str | Path, sim: SimulatedFlight, cfg: AircraftCon
     Path
         The output folder.
     """
-    from ..flightlog.writer import FlightWriter
+    from rascal_reduce.flightlog.writer import FlightWriter
 
     with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
         with FlightWriter(tmp / "flight.mcap", encoding=encoding,

@@ -19,17 +19,14 @@ The stages are pure functions over arrays, with the I/O at the two ends:
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import logging
 import math
-import os
 import re
 import string
-import tempfile
 import time
 from collections import Counter
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from operator import itemgetter
 from pathlib import Path
@@ -39,8 +36,9 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
-from . import __version__
-from .errors import InputError, OutputExistsError
+from rascal_reduce import __version__
+from rascal_reduce.core.errors import InputError, OutputExistsError
+from rascal_reduce.core.files import atomic_file
 
 log = logging.getLogger(__name__)
 
@@ -138,6 +136,19 @@ class Rows:
     cutoff_hz: float | None = None
 
 
+#: angles stored wrapped to [0, 2π) (tpp.parquet's azimuth): resampled unwrapped, then
+#: wrapped again, so that neither the low-pass nor the interpolation crosses a wrap
+WRAPPED = frozenset({"psi_rad"})
+
+
+def _unwrapped(x: Array) -> Array:
+    """``x`` unwrapped along its finite samples (NaN stays NaN)."""
+    y = np.array(x, dtype=np.float64)
+    ok = np.isfinite(y)
+    y[ok] = np.unwrap(y[ok])
+    return y
+
+
 def column_unit(name: str) -> str:
     """The unit of a reduced column (``docs/outputs.md``), from its name; ``""`` if unknown."""
     if name == "t_ns":
@@ -148,6 +159,10 @@ def column_unit(name: str) -> str:
         return "ISO 8601, UTC"
     if name == "blades_used":
         return "bitmask: bit k-1 set when blade k entered the fit"
+    if name == "psi_rad":
+        return "rad"
+    if name == "omega_rad_s":
+        return "rad/s"
     if not name.startswith(("beta", "zeta", "theta")):
         return ""
     if "_ddot" in name:
@@ -293,14 +308,14 @@ def lowpass_nan_aware(x: Array, pf: Any) -> Array:
     Parameters
     ----------
     x : ndarray, shape (n,)
-    pf : rascal_reduce.prefilter.Prefilter
+    pf : rascal_reduce.estimation.prefilter.Prefilter
         An ``offline`` design.
 
     Returns
     -------
     ndarray, shape (n,)
     """
-    from .prefilter import filtfilt
+    from rascal_reduce.estimation.prefilter import filtfilt
 
     n_min = _min_stretch(pf.sos)
     finite = np.isfinite(x)
@@ -327,7 +342,7 @@ def _uniform_rows(t_ns: NDArray[np.int64], columns: Mapping[str, Array]
     """Rows at scattered times onto a uniform grid at their own rate, at their true times
     (:func:`resample`, step 1): floats by ``align.interp_gapped`` (never across a gap),
     integers by the nearest row."""
-    from .align import MAX_GAP_PERIODS, interp_gapped, nominal_period_ns
+    from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped, nominal_period_ns
 
     per = nominal_period_ns(t_ns)
     grid = t_ns[0] + np.rint(np.arange(int((t_ns[-1] - t_ns[0]) / per) + 1) * per
@@ -399,7 +414,7 @@ def resample(t_ns: NDArray[np.int64], columns: Mapping[str, Array], rate_hz: flo
         A rate that is not positive, a window of fewer than two rows, or no grid instant
         inside the window.
     """
-    from .prefilter import design
+    from rascal_reduce.estimation.prefilter import design
 
     if not (math.isfinite(rate_hz) and rate_hz > 0):
         raise InputError(f"--rate {rate_hz}: expected a positive number of Hz")
@@ -419,7 +434,8 @@ def resample(t_ns: NDArray[np.int64], columns: Mapping[str, Array], rate_hz: flo
     margin = 1 + (pf.settle_samples if pf is not None else 0)
     span = slice(max(0, i0 - margin), min(t_ns.size, i1 + margin))
     t_src = t_ns[span]
-    src = {name: col[span] for name, col in columns.items()}
+    src = {name: _unwrapped(col[span]) if name in WRAPPED else col[span]
+           for name, col in columns.items()}
     d = np.diff(t_src)
     if d.size and np.max(np.abs(d - np.median(d))) > 1e-3 * np.median(d):
         t_src, src = _uniform_rows(t_src, src)
@@ -439,7 +455,7 @@ def resample(t_ns: NDArray[np.int64], columns: Mapping[str, Array], rate_hz: flo
         y = x0 + w * (x1 - x0)
         y[on_lo] = x0[on_lo]
         y[on_hi] = x1[on_hi]
-        out[name] = y
+        out[name] = np.mod(y, 2.0 * np.pi) if name in WRAPPED else y
     return Rows(t_grid, out, rate_hz, fc_hz if pf is not None else None)
 
 
@@ -576,26 +592,6 @@ def _matlab_list(items: list[Any], path: str, renamed: list[dict[str, str]]) -> 
 
 
 # --------------------------------------------------------------------------- writers
-
-
-@contextlib.contextmanager
-def _atomic(path: Path) -> Iterator[IO[bytes]]:
-    """A binary file that appears at ``path`` in one rename when the block succeeds."""
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=path.parent)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot create ({exc.strerror or exc})") from None
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; an output file is ordinary
-        with os.fdopen(fd, "wb") as f:
-            yield f
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 def _time_s(t_ns: NDArray[np.int64], t0_ns: int) -> Array:
@@ -938,7 +934,7 @@ def export_reduction(reduced_dir: Path, fmt: str, *, start_s: float | None = Non
     except OSError as exc:
         raise InputError(f"{path.parent}: cannot create the output folder "
                          f"({exc.strerror or exc})") from None
-    with _atomic(path) as f:
+    with atomic_file(path, overwrite=overwrite) as f:  # core/files.py: temp, then rename
         if fmt == "csv":
             _write_csv(f, written, red.t0_ns)
         elif fmt == "parquet":

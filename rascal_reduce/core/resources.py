@@ -11,8 +11,8 @@ from pathlib import Path
 
 def calibrations_dir() -> Path:
     """The folder holding the shipped aircraft configuration and laser calibration."""
-    here = Path(__file__).resolve().parent
-    for candidate in (here.parent / "calibrations", here / "_calibrations"):
+    package = Path(__file__).resolve().parent.parent
+    for candidate in (package.parent / "calibrations", package / "_calibrations"):
         if candidate.is_dir():
             return candidate
     raise FileNotFoundError("the shipped calibrations/ folder is missing from this install")

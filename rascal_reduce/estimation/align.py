@@ -15,18 +15,21 @@ amplitude on average: 6e-5 at 1/rev and 1e-3 at 2/rev for a 100-Hz sensor, again
 sample, it returns that sample exactly.
 
 On a uniform grid, :func:`derivative` is the five-point central difference (est. 3.2),
-whose error on a sinusoid is ``(ωh)⁴/30``.
+whose error on a sinusoid is ``(ωh)⁴/30``. :func:`delay_ms` is the delay of one signal
+behind another on a common time base (§9).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import signal
 
-from .arrays import rows_finite
-from .errors import InputError
+from rascal_reduce.core.arrays import rows_finite
+from rascal_reduce.core.errors import InputError
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 IntArray = NDArray[np.int64]
@@ -181,3 +184,40 @@ def derivative(x: Array, h_s: float) -> Array:
     g = np.gradient(np.concatenate([x[:3], x[-3:]]), h_s, axis=0)
     out[:2], out[-2:] = g[:2], g[-2:]
     return out
+
+
+def delay_ms(ref: Array, est: Array, dt_s: float, max_lag_s: float = 0.12) -> float:
+    """Delay of ``est`` behind ``ref`` from the cross-correlation peak, with a parabolic
+    sub-sample refinement (estimation.md §9). Positive: ``est`` lags.
+
+    Both are taken less their mean over the samples valid in both, and zero elsewhere;
+    the correlation ``c(k) = Σ_i ref_i est_{i+k}`` (``scipy.signal.correlate`` by FFT,
+    ``correlation_lags``) is searched over ``|k| ≤ max_lag_s / dt_s``, and the parabola
+    through its peak and the two lags either side places the peak between samples. NaN
+    with fewer than 1000 samples valid in both.
+    """
+    ref, est = np.asarray(ref, float), np.asarray(est, float)
+    ok = np.isfinite(ref) & np.isfinite(est)
+    if ok.sum() < 1000:
+        return float("nan")
+    a = np.where(ok, ref - np.mean(ref[ok]), 0.0)
+    b = np.where(ok, est - np.mean(est[ok]), 0.0)
+    L = int(max_lag_s / dt_s)
+    c_all = signal.correlate(b, a, mode="full", method="fft")
+    lags_all = signal.correlation_lags(b.size, a.size, mode="full")
+    near = np.abs(lags_all) <= L
+    c, lags = c_all[near], lags_all[near]
+    i = int(np.argmax(c))
+    frac = 0.0
+    if 0 < i < c.size - 1:
+        den = c[i - 1] - 2 * c[i] + c[i + 1]
+        frac = 0.5 * (c[i - 1] - c[i + 1]) / den if den != 0 else 0.0
+    return float((lags[i] + frac) * dt_s * 1e3)
+
+
+def topic_window(td: Any, t_lo: int, t_hi: int, pad_ns: float) -> slice:
+    """Rows of a topic (anything with a sorted ``t_ns``) within ``[t_lo − pad, t_hi + pad]``."""
+    # integer keys: a float key would make searchsorted convert the whole column
+    keys = np.array([t_lo - math.floor(pad_ns), t_hi + math.ceil(pad_ns)], np.int64)
+    i0, i1 = np.searchsorted(td.t_ns, keys, side="left")
+    return slice(int(i0), int(i1) + 1)

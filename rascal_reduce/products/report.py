@@ -3,21 +3,23 @@
 :func:`build_report` reads the files ``run`` wrote into ``DIR`` (docs/outputs.md), draws
 every plot with the pure functions of :mod:`rascal_reduce.plots`, and writes
 ``DIR/report/index.html`` with its PNGs beside it, atomically. The page has no network
-resources and no script: inline CSS, relative image paths.
+resources and no script: inline CSS, relative image paths. It is laid out by the jinja2
+template ``templates/report.html.j2`` (autoescaped); this module computes plain data.
 
 Only ``blades.parquet`` and ``summary.json`` are required. A plot whose input is missing
 (an older run without ``evidence.parquet``, a ``--no-plots`` run without figure 4, a
-calibration whose hangar data cannot be found) is replaced by a caption that says so.
+calibration whose hangar data cannot be found) is replaced by a caption that says so. The
+rotor speed is tpp.parquet's ``omega_rad_s``; a tpp.parquet without the rotor columns is
+an :class:`InputError` (re-run ``run``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import functools
-import html
 import json
 import logging
-import math
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -25,101 +27,23 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import jinja2
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import InputError, RascalError
-from .outputs import atomic_output_dir, check_output_dir
-from .workers import fork_map, resolve_workers
+from rascal_reduce.core.errors import InputError, RascalError
+from rascal_reduce.core.files import atomic_output_dir, check_output_dir
+from rascal_reduce.core.processes import fork_map, resolve_workers
+from rascal_reduce.physics.sensors import ACCEL_CHANNELS
 
 log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 REQUIRED = ("blades.parquet", "summary.json")
-CHANNELS = ("f1", "f2", "l1", "l2")
+#: the rotor state ``run`` writes into tpp.parquet (docs/outputs.md), read rather than re-fitted
+ROTOR_COLUMNS = ("psi_rad", "omega_rad_s")
 #: a scale factor further than this from 1 is highlighted (the paper found a 30 % error)
 FAR_FROM_ONE = 0.05
-#: accepted rotor speeds, as a multiple of the configuration's nominal one
-OMEGA_PLAUSIBLE = (0.5, 1.5)
-
-
-# --------------------------------------------------------------------------- numerics
-
-
-def rotor_speed_from_mbc(t_ns: NDArray[np.int64], blades: Mapping[int, Mapping[str, Array]],
-                         tpp: Mapping[str, Array], n_blades: int) -> float:
-    """The mean rotor speed Ω (rad/s), recovered from the outputs alone.
-
-    Neither ``blades.parquet`` nor ``tpp.parquet`` has an Ω column, but together they hold
-    the azimuth: the multi-blade equation (docs/outputs.md) gives, for each usable blade,
-    ``r_k = β_k − β_0 − β_d (−1)^(k−1) = Re[w e^{i(k−1)2π/N}]`` with
-    ``w = (β_1c − iβ_1s) e^{iψ}``. A per-row least-squares solve for ``w`` over the blades
-    in ``blades_used`` then gives ``e^{iψ}``, flap and lag combined with weights
-    ``|β_1|²`` and ``|ζ_1|²``. For a four-blade fit this is exact. Ω is the mean of dψ/dt
-    over consecutive valid rows, after dropping rows more than 20 % from the median rate
-    (three-blade rows, whose fit is not exact).
-
-    Returns NaN when fewer than 100 row pairs are usable.
-    """
-    N = int(n_blades)
-    m = t_ns.size
-    used = tpp.get("blades_used")
-    bits = (np.asarray(used).astype(np.int64) if used is not None
-            else np.full(m, (1 << N) - 1, dtype=np.int64))
-    z = np.zeros(m, dtype=complex)
-    for axis in ("beta", "zeta"):
-        need = [f"{axis}_0", f"{axis}_1c", f"{axis}_1s"]
-        if not all(n in tpp for n in need):
-            continue
-        a0 = np.asarray(tpp[f"{axis}_0"], dtype=float)
-        ad = np.asarray(tpp.get(f"{axis}_d", np.zeros(m)), dtype=float)
-        ad = np.where(np.isfinite(ad), ad, 0.0)
-        c = np.asarray(tpp[f"{axis}_1c"], dtype=float) - 1j * np.asarray(tpp[f"{axis}_1s"],
-                                                                        dtype=float)
-        A00 = np.zeros(m)
-        A01 = np.zeros(m)
-        A11 = np.zeros(m)
-        b0 = np.zeros(m)
-        b1 = np.zeros(m)
-        for k in range(1, N + 1):
-            y = blades.get(k, {}).get(axis)
-            if y is None:
-                continue
-            r = np.asarray(y, dtype=float) - a0 - ad * (-1.0) ** (k - 1)
-            ok = ((bits >> (k - 1)) & 1).astype(bool) & np.isfinite(r)
-            d = (k - 1) * 2 * np.pi / N
-            cs, sn = math.cos(d), -math.sin(d)  # r = wr·cos δ + wi·(−sin δ)
-            r0 = np.where(ok, r, 0.0)
-            w8 = ok.astype(float)
-            A00 += w8 * cs * cs
-            A01 += w8 * cs * sn
-            A11 += w8 * sn * sn
-            b0 += r0 * cs
-            b1 += r0 * sn
-        det = A00 * A11 - A01 * A01
-        good = (det > 1e-6) & np.isfinite(c)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            wr = (A11 * b0 - A01 * b1) / det
-            wi = (A00 * b1 - A01 * b0) / det
-        contrib = (wr + 1j * wi) * np.conj(c)
-        z += np.where(good & np.isfinite(contrib), contrib, 0.0)
-    mag = np.abs(z)
-    if not (mag > 0).any():
-        return float("nan")
-    valid = mag > 1e-6 * float(np.median(mag[mag > 0]))
-    psi = np.angle(z)
-    pair = valid[1:] & valid[:-1]
-    dt = np.diff(t_ns).astype(np.float64) * 1e-9
-    dpsi = np.angle(np.exp(1j * np.diff(psi)))
-    pair &= dt > 0
-    if pair.sum() < 100:
-        return float("nan")
-    inst = dpsi[pair] / dt[pair]
-    med = float(np.median(inst))
-    keep = np.abs(inst - med) <= 0.2 * abs(med)
-    if keep.sum() < 100 or med <= 0:
-        return float("nan")
-    return float(np.sum(dpsi[pair][keep]) / np.sum(dt[pair][keep]))
 
 
 # --------------------------------------------------------------------------- reading DIR
@@ -135,6 +59,8 @@ class _Inputs:
     blades: dict[int, dict[str, Array]]
     n_blades: int
     tpp: dict[str, Array] | None
+    #: tpp.parquet's ``psi_rad`` and ``omega_rad_s`` (None without tpp.parquet)
+    rotor: dict[str, Array] | None
     health: dict[str, NDArray[np.int64]] | None
     evidence: Any | None  # pandas.DataFrame
     consistency: dict[str, Array] | None
@@ -163,7 +89,7 @@ def _status_codes(col: Any) -> NDArray[np.int64]:
     import pyarrow as pa
     import pyarrow.compute as pc
 
-    from .plots.health import STATUSES
+    from rascal_reduce.plots.health import STATUSES
 
     arr = col.combine_chunks() if hasattr(col, "combine_chunks") else col
     if not pa.types.is_dictionary(arr.type):
@@ -199,10 +125,18 @@ def _load(folder: Path) -> _Inputs:
                   for a in ("beta", "zeta", "theta") if f"{a}_{k}" in tb.column_names}
               for k in ks}
     n_blades = len(summary.get("accelerometers", {})) or len(ks)
-    tpp = None
+    tpp = rotor = None
     if (folder / "tpp.parquet").is_file():
         tt = _read_table(folder / "tpp.parquet")
-        tpp = {n: tt.column(n).to_numpy() for n in tt.column_names if n != "t_ns"}
+        lacking = [c for c in ROTOR_COLUMNS if c not in tt.column_names]
+        if lacking:
+            raise InputError(
+                f"{folder / 'tpp.parquet'}: no column {', '.join(lacking)} (the rotor state "
+                "ψ and Ω, docs/outputs.md): the folder was written by an older rascal-reduce; "
+                "re-run `rascal-reduce run` on its flight, then the report")
+        tpp = {n: tt.column(n).to_numpy() for n in tt.column_names
+               if n != "t_ns" and n not in ROTOR_COLUMNS}
+        rotor = {n: tt.column(n).to_numpy().astype(np.float64) for n in ROTOR_COLUMNS}
     health = None
     if (folder / "health.parquet").is_file():
         th = _read_table(folder / "health.parquet")
@@ -214,8 +148,8 @@ def _load(folder: Path) -> _Inputs:
     if (folder / "consistency.parquet").is_file():
         tc = _read_table(folder / "consistency.parquet")
         consistency = {n: tc.column(n).to_numpy() for n in tc.column_names}
-    return _Inputs(folder, summary, t_ns, blades, max(n_blades, len(ks)), tpp, health,
-                   evidence, consistency)
+    return _Inputs(folder, summary, t_ns, blades, max(n_blades, len(ks)), tpp, rotor,
+                   health, evidence, consistency)
 
 
 def _num(x: Any) -> float:
@@ -227,7 +161,7 @@ def _num(x: Any) -> float:
 
 
 def _faults(inp: _Inputs) -> list[Any]:
-    from .plots.style import FaultSpan
+    from rascal_reduce.plots.style import FaultSpan
 
     out = []
     for f in inp.summary.get("faults", []) or []:
@@ -255,25 +189,15 @@ class Section:
 
 
 def _rotor_speed(inp: _Inputs) -> tuple[float, str]:
-    """Ω and where it came from (for the captions)."""
-    nominal = float("nan")
-    cfg_path = (inp.summary.get("provenance", {}).get("configuration", {}) or {}).get("path")
-    if cfg_path:
-        try:
-            from .config import load_config
-
-            nominal = load_config(cfg_path).rotor.nominal_speed_rad_s
-        except (RascalError, OSError) as exc:
-            log.info("report: configuration %s not readable for the nominal rotor speed: %s",
-                     cfg_path, exc)
-    if inp.tpp is not None:
-        om = rotor_speed_from_mbc(inp.t_ns, inp.blades, inp.tpp, inp.n_blades)
-        lo, hi = OMEGA_PLAUSIBLE
-        if np.isfinite(om) and (not np.isfinite(nominal) or lo * nominal <= om <= hi * nominal):
-            return om, "mean Ω recovered from the blade angles and the tip-path plane"
-    if np.isfinite(nominal):
-        return nominal, f"nominal Ω of the configuration {cfg_path}"
-    return float("nan"), "rotor speed unknown"
+    """The mean rotor speed Ω (rad/s) over the flight and where it came from (for the
+    captions): the mean of tpp.parquet's ``omega_rad_s``, the Ω the reduction used."""
+    if inp.rotor is None:
+        return float("nan"), "rotor speed unknown"
+    om = inp.rotor["omega_rad_s"]
+    ok = np.isfinite(om)
+    if not ok.any():
+        return float("nan"), "rotor speed unknown (tpp.parquet's omega_rad_s is all NaN)"
+    return float(np.mean(om[ok])), "mean of omega_rad_s in tpp.parquet"
 
 
 def _copy_figure4(inp: _Inputs, out: Path) -> Section:
@@ -295,7 +219,7 @@ def _copy_figure4(inp: _Inputs, out: Path) -> Section:
 
 
 def _histories(inp: _Inputs, faults: list[Any], out: Path) -> Section:
-    from .plots.histories import plot_blade_histories
+    from rascal_reduce.plots.histories import plot_blade_histories
 
     plot_blade_histories(inp.seconds(inp.t_ns), inp.blades, faults, out / "histories.png")
     n = len(faults)
@@ -306,7 +230,7 @@ def _histories(inp: _Inputs, faults: list[Any], out: Path) -> Section:
 
 
 def _tpp(inp: _Inputs, out: Path, omega: float) -> list[Section]:
-    from .plots.tpp import plot_tpp
+    from rascal_reduce.plots.tpp import plot_tpp
 
     if inp.tpp is None:
         return [Section("tpp", "Tip-path plane", None, "Not available: no tpp.parquet in "
@@ -329,7 +253,7 @@ def _tpp(inp: _Inputs, out: Path, omega: float) -> list[Section]:
 
 
 def _spectra(inp: _Inputs, out: Path, omega: float, how: str) -> list[Section]:
-    from .plots.spectra import plot_spectra, plot_spectrogram
+    from rascal_reduce.plots.spectra import plot_spectra, plot_spectrogram
 
     if not np.isfinite(omega) or inp.t_ns.size < 2:
         return [Section("spectra", "Spectra", None, f"Not drawn: {how}, so no per-rev axis.")]
@@ -356,7 +280,7 @@ def _spectra(inp: _Inputs, out: Path, omega: float, how: str) -> list[Section]:
 
 
 def _evidence(inp: _Inputs, faults: list[Any], out: Path) -> Section:
-    from .plots.evidence import Evidence, ScaleFit, plot_scale_evidence
+    from rascal_reduce.plots.evidence import Evidence, ScaleFit, plot_scale_evidence
 
     title = "Scale-factor evidence"
     acc = inp.summary.get("accelerometers", {}) or {}
@@ -387,7 +311,7 @@ def _evidence(inp: _Inputs, faults: list[Any], out: Path) -> Section:
 
 
 def _health(inp: _Inputs, out: Path) -> Section:
-    from .plots.health import plot_health
+    from rascal_reduce.plots.health import plot_health
 
     if inp.health is None:
         return Section("health", "Sensor health", None,
@@ -407,7 +331,7 @@ def _health(inp: _Inputs, out: Path) -> Section:
 
 
 def _consistency(inp: _Inputs, faults: list[Any], out: Path) -> Section:
-    from .plots.consistency import ChiSquareStats, plot_consistency
+    from rascal_reduce.plots.consistency import ChiSquareStats, plot_consistency
 
     title = "Innovation statistics"
     if inp.consistency is None or "start_ns" not in inp.consistency:
@@ -460,7 +384,7 @@ class _CalPlan:
 
 def _calibration_plan(inp: _Inputs) -> _CalPlan | Section:
     """Find the calibration of the run and hangar points for it, or say why not."""
-    from .calibration import load_calibration, read_hangar_csv
+    from rascal_reduce.physics.calibration import load_calibration, read_hangar_csv
 
     title = "Calibration surfaces (figure 3)"
     prov = (inp.summary.get("provenance", {}) or {}).get("calibration", {}) or {}
@@ -508,7 +432,7 @@ def _calibration_plan(inp: _Inputs) -> _CalPlan | Section:
 
 
 def _calibration_blade(plan: _CalPlan, b: int, out: Path) -> Section:
-    from .plots.calibration import plot_blade_surfaces
+    from rascal_reduce.plots.calibration import plot_blade_surfaces
 
     ang, d = plan.hangar.select(b)
     name = f"calibration_blade{b}.png"
@@ -520,59 +444,18 @@ def _calibration_blade(plan: _CalPlan, b: int, out: Path) -> Section:
 
 # --------------------------------------------------------------------------- the page
 
-_CSS = """
-body { font-family: -apple-system, "Segoe UI", Roboto, "DejaVu Sans", Arial, sans-serif;
-       margin: 0 auto; max-width: 1400px; padding: 16px 24px; color: #1a1a1a;
-       background: #ffffff; font-size: 14px; line-height: 1.4; }
-h1 { font-size: 24px; margin: 4px 0 2px; }
-h2 { font-size: 18px; margin: 28px 0 8px; border-bottom: 2px solid #dde3ea;
-     padding-bottom: 3px; }
-h3 { font-size: 15px; margin: 14px 0 6px; }
-.sub { color: #555; margin: 0 0 12px; }
-.grid { display: grid; grid-template-columns: repeat(auto-fit, minmax(420px, 1fr));
-        gap: 8px 28px; align-items: start; }
-table { border-collapse: collapse; margin: 4px 0 10px; }
-th, td { border: 1px solid #d0d7de; padding: 3px 8px; text-align: left;
-         vertical-align: top; }
-th { background: #f1f4f8; font-weight: 600; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
-td.far { background: #ffd6d6; color: #8b0000; font-weight: 700; }
-td.na { color: #888; }
-code, .hash { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 12px;
-              word-break: break-all; }
-.scroll { max-height: 360px; overflow: auto; display: inline-block; }
-.ok { color: #1b7f2a; font-weight: 600; }
-.warn { color: #b35900; font-weight: 600; }
-.bad { color: #b00000; font-weight: 700; }
-figure { margin: 18px 0 26px; }
-figure img { max-width: 100%; height: auto; border: 1px solid #e3e7ec; display: block; }
-figcaption { margin-top: 5px; color: #333; }
-figcaption b { color: #000; }
-.missing { padding: 18px; background: #fff6e0; border: 1px dashed #d9a400; }
-nav a { margin-right: 12px; }
-.pairs { display: grid; grid-template-columns: repeat(auto-fit, minmax(560px, 1fr));
-         gap: 0 24px; }
-"""
+# --------------------------------------------------------------------------- the page
+# The page is laid out by templates/report.html.j2 (with _summary.html.j2 and report.css):
+# the functions below only compute plain data, already formatted; the template escapes it.
 
 
-def _e(x: Any) -> str:
-    return html.escape(str(x), quote=True)
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]], raw: bool = False) -> str:
-    """An HTML table; cells are escaped unless ``raw`` (then they are ``<td>`` markup)."""
-    h = "".join(f"<th>{_e(c)}</th>" for c in header)
-    body = []
-    for r in rows:
-        cells = "".join(c if raw else f"<td>{_e(c)}</td>" for c in r)
-        body.append(f"<tr>{cells}</tr>")
-    return f"<table><thead><tr>{h}</tr></thead><tbody>{''.join(body)}</tbody></table>"
-
-
-def _kv(rows: Sequence[tuple[str, str]]) -> str:
-    """A two-column key/value table; values are already HTML."""
-    body = "".join(f"<tr><th>{_e(k)}</th><td>{v}</td></tr>" for k, v in rows)
-    return f"<table><tbody>{body}</tbody></table>"
+@functools.cache
+def _environment() -> jinja2.Environment:
+    return jinja2.Environment(
+        loader=jinja2.PackageLoader("rascal_reduce.products", "templates"),
+        autoescape=jinja2.select_autoescape(("html", "html.j2"), default=True),
+        undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True,
+        keep_trailing_newline=True)
 
 
 def _utc(t_ns: Any) -> str:
@@ -583,167 +466,116 @@ def _utc(t_ns: Any) -> str:
         return "–"
 
 
-def _summary_html(inp: _Inputs, faults: list[Any], omega: float, how: str) -> str:
+def _by_blade(d: Mapping[str, Any]) -> list[str]:
+    return sorted(d, key=lambda x: int(x))
+
+
+def _flight_data(inp: _Inputs, omega: float, how: str) -> dict[str, Any]:
+    """The "Flight" block: ``metadata`` (key, value) pairs, then the fixed rows."""
     s = inp.summary
     inp_ = s.get("input", {}) or {}
-    meta = inp_.get("metadata", {}) or {}
-    parts = []
-    # ---- flight
-    rows = [(str(k), _e(v)) for k, v in meta.items()]
-    rows += [("flight file", f"<code>{_e(inp_.get('file', '–'))}</code> "
-              f"({_num(inp_.get('file_bytes')) / 1e6:.1f} MB)"),
-             ("reduced folder", f"<code>{_e(inp.folder)}</code>"),
-             ("mode", _e(s.get("mode", "–"))),
-             ("software", _e(f"rascal-reduce {s.get('software_version', '?')}")),
-             ("start", _e(_utc(inp_.get("start_ns")))),
-             ("duration", _e(f"{_num(inp_.get('duration_s')):.3f} s")),
-             ("blades", _e(f"{inp.n_blades}")),
-             ("rotor speed", _e(f"{omega:.3f} rad/s ({how})" if np.isfinite(omega) else how))]
     d = _num(s.get("causal_delay_ms"))
-    rows.append(("causal delay", _e(f"{d:.1f} ms" if np.isfinite(d) else "not computable")
-                 + " <span class='sub'>(median over blades of the causal filter's flap "
-                   "delay behind the laser)</span>"))
-    if inp_.get("truncated"):
-        ru = inp_.get("recovered_until_ns")
-        trunc = ("<span class='bad'>truncated</span>: recovered until "
-                 + (_e(f"{float(inp.seconds(int(ru))):.3f} s from the first row "
-                       f"({_utc(ru)})") if ru is not None else "–"))
-    else:
-        trunc = "<span class='ok'>intact</span> (not truncated)"
-    lost = inp_.get("lost_spans_ns") or []
-    if lost:
-        trunc += _e(f"; {len(lost)} damaged span(s) skipped: " + ", ".join(
-            f"{float(inp.seconds(a)):.2f}–{float(inp.seconds(b)):.2f} s" for a, b in lost))
-    rows.append(("flight log", trunc))
-    parts.append("<div class='grid'><div><h3>Flight</h3>" + _kv(rows) + "</div>")
-    # ---- rates and provenance
-    rates = inp_.get("rates_hz", {}) or {}
-    rate_rows = [[t, f"{_num(hz):.2f}"] for t, hz in sorted(rates.items())]
-    rate_html = _table(["topic", "rate (Hz)"], [[f"<td><code>{_e(t)}</code></td>",
-                                                f"<td class='num'>{_e(h)}</td>"]
-                                               for t, h in rate_rows], raw=True)
-    prov = s.get("provenance", {}) or {}
-    prow = []
-    for what in ("configuration", "calibration"):
-        p = prov.get(what, {}) or {}
-        extra = ""
-        if what == "calibration":
-            extra = (f"<br>fitted to hangar data sha256 <span class='hash'>"
-                     f"{_e(p.get('hangar_sha256', '–'))}</span>, created "
-                     f"{_e(p.get('created_utc', '–'))}")
-        prow.append((what, f"<code>{_e(p.get('path', '–'))}</code><br>sha256 "
-                           f"<span class='hash'>{_e(p.get('sha256', '–'))}</span>{extra}"))
-    parts.append("<div><h3>Rates</h3>" + rate_html + "<h3>Provenance</h3>" + _kv(prow)
-                 + "</div></div>")
-    # ---- scale factors
-    acc = s.get("accelerometers", {}) or {}
-    srows = []
+    ru = inp_.get("recovered_until_ns")
+    return {
+        "metadata": [(str(k), str(v)) for k, v in (inp_.get("metadata", {}) or {}).items()],
+        "file": str(inp_.get("file", "–")),
+        "file_mb": f"{_num(inp_.get('file_bytes')) / 1e6:.1f}",
+        "folder": str(inp.folder),
+        "mode": str(s.get("mode", "–")),
+        "software": f"rascal-reduce {s.get('software_version', '?')}",
+        "start": _utc(inp_.get("start_ns")),
+        "duration": f"{_num(inp_.get('duration_s')):.3f} s",
+        "blades": f"{inp.n_blades}",
+        "rotor_speed": f"{omega:.3f} rad/s ({how})" if np.isfinite(omega) else how,
+        "causal_delay": f"{d:.1f} ms" if np.isfinite(d) else "not computable",
+        "truncated": bool(inp_.get("truncated")),
+        "recovered_until": (f"{float(inp.seconds(int(ru))):.3f} s from the first row "
+                            f"({_utc(ru)})" if ru is not None else "–"),
+        "lost_spans": [f"{float(inp.seconds(a)):.2f}–{float(inp.seconds(b)):.2f} s"
+                       for a, b in inp_.get("lost_spans_ns") or []],
+    }
+
+
+def _scale_rows(acc: Mapping[str, Any]) -> tuple[list[dict[str, Any]], int]:
+    """The scale-factor table: per blade, one cell per channel (``None``: not estimated),
+    and how many are further than :data:`FAR_FROM_ONE` from 1."""
+    rows = []
     n_far = 0
-    for k in sorted(acc, key=lambda x: int(x)):
-        cells = [f"<td>blade {_e(k)}</td>"]
-        for c in CHANNELS:
+    for k in _by_blade(acc):
+        cells: list[dict[str, Any] | None] = []
+        for c in ACCEL_CHANNELS:
             v = (acc[k] or {}).get(c) or {}
             kk, se, b = (_num(v.get("scale_factor")), _num(v.get("scale_factor_se")),
                          _num(v.get("bias_m_s2")))
             if not np.isfinite(kk):
-                cells.append("<td class='na'>not estimated</td>")
+                cells.append(None)
                 continue
-            far = abs(kk - 1.0) > FAR_FROM_ONE
+            far = bool(abs(kk - 1.0) > FAR_FROM_ONE)
             n_far += far
-            txt = f"{kk:.4f}" + (f" ± {se:.4f}" if np.isfinite(se) else "")
-            txt += f" <br><small>b = {b:+.3f} m/s²</small>" if np.isfinite(b) else ""
-            cells.append(f"<td class='num{' far' if far else ''}'>{txt}"
-                         + (f"<br><small>{(kk - 1) * 100:+.1f} %</small>" if far else "")
-                         + "</td>")
-        srows.append(cells)
-    sf = _table(["", *CHANNELS], srows, raw=True) if srows else "<p>none</p>"
-    verdict = (f"<p class='bad'>{n_far} scale factor{'s' if n_far != 1 else ''} more than "
-               "5 % from 1 (highlighted): the reduction corrected "
-               f"{'them' if n_far != 1 else 'it'}; check the sensor.</p>" if n_far else
-               "<p class='ok'>All scale factors within 5 % of 1.</p>")
-    parts.append("<div class='grid'><div><h3>Accelerometer scale factors k (reading = k · "
-                 "specific force + b)</h3>" + sf + verdict + "</div>")
-    # ---- health seconds
+            cells.append({"value": f"{kk:.4f}" + (f" ± {se:.4f}" if np.isfinite(se) else ""),
+                          "bias": f"{b:+.3f}" if np.isfinite(b) else None,
+                          "far": far,
+                          "error_pct": f"{(kk - 1) * 100:+.1f}" if far else None})
+        rows.append({"blade": str(k), "cells": cells})
+    return rows, n_far
+
+
+def _summary_data(inp: _Inputs, faults: list[Any], omega: float, how: str) -> dict[str, Any]:
+    """The context of ``_summary.html.j2`` (docs/report.md, "The summary table")."""
+    s = inp.summary
+    inp_ = s.get("input", {}) or {}
+    prov = s.get("provenance", {}) or {}
+    provenance = []
+    for what in ("configuration", "calibration"):
+        p = prov.get(what, {}) or {}
+        cal = what == "calibration"
+        provenance.append({"what": what, "path": str(p.get("path", "–")),
+                           "sha256": str(p.get("sha256", "–")),
+                           "hangar_sha256": str(p.get("hangar_sha256", "–")) if cal else None,
+                           "created": str(p.get("created_utc", "–")) if cal else None})
+    scale_rows, n_far = _scale_rows(s.get("accelerometers", {}) or {})
     hs = s.get("health_s", {}) or {}
-    hrows = []
-    for k in sorted(hs, key=lambda x: int(x)):
+    health_rows = []
+    for k in _by_blade(hs):
         for sys_ in ("laser", "accel"):
             v = (hs[k] or {}).get(sys_, {}) or {}
-            cells = [f"<td>blade {_e(k)} {_e(sys_)}</td>"]
-            for st in ("ok", "degraded", "failed"):
-                x = _num(v.get(st))
-                cls = "num" + (" far" if st == "failed" and x > 0 else "")
-                cells.append(f"<td class='{cls}'>{x:.2f}</td>")
-            hrows.append(cells)
-    parts.append("<div><h3>Time per health status (s)</h3>"
-                 + (_table(["system", "ok", "degraded", "failed"], hrows, raw=True)
-                    if hrows else "<p>none</p>") + "</div></div>")
-    # ---- faults
-    frows = [[str(f.blade), f.sensor, f.channel, f.kind, f"{f.start_s:.3f}", f"{f.end_s:.3f}",
-              f"{f.end_s - f.start_s:.3f}"]
-             for f in sorted(faults, key=lambda f: (f.start_s, f.blade, f.sensor, f.channel))]
-    if frows:
-        ftab = _table(["blade", "sensor", "channel", "kind", "start (s)", "end (s)",
-                       "length (s)"],
-                      [[f"<td>{_e(c)}</td>" if i < 4 else f"<td class='num'>{_e(c)}</td>"
-                        for i, c in enumerate(r)] for r in frows], raw=True)
-        fhtml = (f"<p>{len(frows)} fault record{'s' if len(frows) != 1 else ''} in time "
-                 "order; times in s from the first row, inclusive.</p>"
-                 f"<div class='scroll'>{ftab}</div>")
-    else:
-        fhtml = "<p class='ok'>No faults found.</p>"
-    parts.append("<h3>Faults</h3>" + fhtml)
-    # ---- warnings and problems
-    notes = [*(s.get("warnings") or []), *(inp_.get("problems") or [])]
-    if notes:
-        parts.append("<h3>Warnings</h3><ul>" + "".join(f"<li>{_e(n)}</li>" for n in notes)
-                     + "</ul>")
-    return "\n".join(parts)
+            health_rows.append({"system": f"blade {k} {sys_}", "cells": [
+                {"value": f"{_num(v.get(st)):.2f}",
+                 "failed": st == "failed" and bool(_num(v.get(st)) > 0)}
+                for st in ("ok", "degraded", "failed")]})
+    return {
+        "flight": _flight_data(inp, omega, how),
+        "rates": [(str(t), f"{_num(hz):.2f}")
+                  for t, hz in sorted((inp_.get("rates_hz", {}) or {}).items())],
+        "provenance": provenance,
+        "channels": list(ACCEL_CHANNELS),
+        "scale_rows": scale_rows,
+        "n_far": n_far,
+        "health_rows": health_rows,
+        "faults": [[str(f.blade), f.sensor, f.channel, f.kind, f"{f.start_s:.3f}",
+                    f"{f.end_s:.3f}", f"{f.end_s - f.start_s:.3f}"]
+                   for f in sorted(faults, key=lambda f: (f.start_s, f.blade, f.sensor,
+                                                          f.channel))],
+        "notes": [str(n) for n in (*(s.get("warnings") or []), *(inp_.get("problems") or []))],
+    }
 
 
-def _page(inp: _Inputs, summary_html: str, sections: Sequence[Section]) -> str:
-    meta = (inp.summary.get("input", {}) or {}).get("metadata", {}) or {}
-    fid = meta.get("flight_id") or Path(str(inp.summary.get("input", {}).get("file", "")
-                                            )).stem or inp.folder.name
-    nav = "".join(f"<a href='#{_e(s.key)}'>{_e(s.title)}</a>" for s in sections)
-    figs = []
-    in_pair = False
-    for s in sections:
-        if s.image:
-            body = (f"<a href='{_e(s.image)}'><img src='{_e(s.image)}' alt='{_e(s.title)}'>"
-                    "</a>")
-        else:
-            body = f"<div class='missing'>{_e(s.title)}: not drawn.</div>"
-        pair = s.key.startswith("calibration_")  # the per-blade surfaces, two a row
-        if pair and not in_pair:
-            figs.append("<div class='pairs'>")
-        elif in_pair and not pair:
-            figs.append("</div>")
-        in_pair = pair
-        figs.append(f"<figure id='{_e(s.key)}'><h2>{_e(s.title)}</h2>{body}"
-                    f"<figcaption>{_e(s.caption)}</figcaption></figure>")
-    if in_pair:
-        figs.append("</div>")
-    made = _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat()
-    return f"""<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<meta name="viewport" content="width=device-width, initial-scale=1">
-<title>Flight report {_e(fid)}</title>
-<style>{_CSS}</style>
-</head>
-<body>
-<h1>Flight report: {_e(fid)}</h1>
-<p class="sub">{_e(meta.get('aircraft', ''))} · reduced outputs in <code>{_e(inp.folder)}</code>
- · report made {_e(made)} by rascal-reduce (docs/report.md)</p>
-<nav>{nav}</nav>
-<h2 id="summary">Summary</h2>
-{summary_html}
-{''.join(figs)}
-</body>
-</html>
-"""
+def _page(inp: _Inputs, summary: Mapping[str, Any], sections: Sequence[Section]) -> str:
+    """``index.html``: :data:`summary` (from :func:`_summary_data`) and the plots."""
+    inp_ = inp.summary.get("input", {}) or {}
+    meta = inp_.get("metadata", {}) or {}
+    fid = meta.get("flight_id") or Path(str(inp_.get("file", ""))).stem or inp.folder.name
+    secs = [dataclasses.asdict(s) for s in sections]
+    groups: list[dict[str, Any]] = []
+    for s in secs:
+        pair = s["key"].startswith("calibration_")  # the per-blade surfaces, two a row
+        if not groups or groups[-1]["pair"] != pair:
+            groups.append({"pair": pair, "sections": []})
+        groups[-1]["sections"].append(s)
+    return _environment().get_template("report.html.j2").render(
+        flight_id=str(fid), aircraft=str(meta.get("aircraft", "")), folder=str(inp.folder),
+        made=_dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat(),
+        sections=secs, figure_groups=groups, summary=summary)
 
 
 def build_report(reduced_dir: Path, *, overwrite: bool = False) -> Path:
@@ -810,7 +642,7 @@ def build_report(reduced_dir: Path, *, overwrite: bool = False) -> Path:
             done[i] = got
             log.info("report: %s in %.2f s", ", ".join(s.key for s in got), secs)
         sections = [s for i in sorted(done, key=lambda i: tasks[i][0]) for s in done[i]]
-        page = _page(inp, _summary_html(inp, faults, omega, how), sections)
+        page = _page(inp, _summary_data(inp, faults, omega, how), sections)
         (tmp / "index.html").write_text(page, encoding="utf-8")
     log.info("report: %s written in %.2f s", final / "index.html", time.perf_counter() - t_start)
     return final / "index.html"

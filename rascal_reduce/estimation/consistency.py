@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import special
 
-from .faults import FaultInterval
+from rascal_reduce.estimation.faults import FaultInterval
 
 Array = NDArray[Any]
 

@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import prefilter as pf_mod
-from .accel_model import BladeMotion
-from .align import derivative, interp_gapped
-from .rotor import RotorState
+from rascal_reduce.estimation import prefilter as pf_mod
+from rascal_reduce.estimation.align import derivative, interp_gapped
+from rascal_reduce.estimation.rotor import RotorState
+from rascal_reduce.physics.accel_model import BladeMotion
 
 Array = NDArray[Any]
 

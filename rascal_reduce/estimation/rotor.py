@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import prefilter
-from .align import derivative, interp_gapped
-from .errors import InputError
+from rascal_reduce.core.errors import InputError
+from rascal_reduce.estimation import prefilter
+from rascal_reduce.estimation.align import derivative, interp_gapped
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 

@@ -19,19 +19,29 @@ import datetime as _dt
 import hashlib
 import logging
 import math
-import tomllib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from itertools import combinations_with_replacement
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    FiniteFloat,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
-from . import __version__
-from .arrays import rows_all
-from .errors import CalibrationError, RascalWarning
+from rascal_reduce import __version__
+from rascal_reduce.core.arrays import rows_all
+from rascal_reduce.core.errors import CalibrationError, RascalWarning
+from rascal_reduce.core.validation import number_key, read_toml, validate
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 log = logging.getLogger(__name__)
@@ -632,69 +642,117 @@ def to_toml(cal: Calibration) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _vec(tab: Mapping[str, Any], key: str, n: int | None, where: str, src: str) -> Array:
-    if key not in tab:
-        raise CalibrationError(f"{src}: missing key '{where}.{key}'")
-    v = tab[key]
-    if not isinstance(v, list | tuple | np.ndarray) or not all(
-            isinstance(x, int | float | np.number) and not isinstance(x, bool) for x in v):
-        raise CalibrationError(f"{src}: '{where}.{key}' must be an array of numbers")
-    a = np.asarray(v, dtype=float)
-    if a.ndim != 1 or (n is not None and a.size != n):
-        raise CalibrationError(f"{src}: '{where}.{key}' has the wrong shape "
-                               f"{a.shape}; expected ({n if n is not None else 'n'},)")
-    if not np.all(np.isfinite(a)):
-        raise CalibrationError(f"{src}: '{where}.{key}' holds NaN or infinite values")
-    return a
+def _vector(n: int | None) -> Callable[[list[float], ValidationInfo], list[float]]:
+    """A check of an array of ``n`` finite numbers (``None``: one per term of ``order``)."""
+
+    def check(v: list[float], info: ValidationInfo) -> list[float]:
+        order = info.data.get("order")
+        want = n if n is not None else len(exponents(order)) if order is not None else len(v)
+        if len(v) != want:
+            raise ValueError(f"has the wrong shape ({len(v)},); expected ({want},)")
+        if not all(map(math.isfinite, v)):
+            raise ValueError("holds NaN or infinite values")
+        return v
+
+    return check
 
 
-def _num(tab: Mapping[str, Any], key: str, where: str, src: str, *,
-         finite: bool = False) -> float:
-    if key not in tab:
-        raise CalibrationError(f"{src}: missing key '{where}.{key}'")
-    v = tab[key]
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise CalibrationError(f"{src}: '{where}.{key}' must be a number, got {v!r}")
-    if finite and not math.isfinite(v):
-        raise CalibrationError(f"{src}: '{where}.{key}' must be finite, got {v!r}")
-    return float(v)
+#: strict, and a key this version does not know is an error naming it (a misspelt key
+#: would otherwise be silently ignored: "no silent fallbacks"); NaN only where a field
+#: allows it (the fit statistics)
+_CAL = ConfigDict(strict=True, extra="forbid", frozen=True)
+_Vec3 = Annotated[list[float], AfterValidator(_vector(3))]
+_BladeKey = Annotated[str, AfterValidator(number_key("a blade number"))]
+_OrderKey = Annotated[str, AfterValidator(number_key("a polynomial order", 0))]
 
 
-def _int(tab: Mapping[str, Any], key: str, where: str, src: str, lo: int = 0) -> int:
-    if key not in tab:
-        raise CalibrationError(f"{src}: missing key '{where}.{key}'")
-    v = tab[key]
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise CalibrationError(f"{src}: '{where}.{key}' must be an integer, got {v!r}")
-    if v < lo:
-        raise CalibrationError(f"{src}: '{where}.{key}' = {v} must be >= {lo}")
-    return v
+class _Angle(BaseModel):
+    model_config = _CAL
+    order: Annotated[int, Field(ge=ORDERS[0], le=ORDERS[-1])]
+    exponents: Any = None  # optional; whatever array it is must equal exponents(order)
+    coefficients: Annotated[list[float], AfterValidator(_vector(None))]
+    angle_min_rad: FiniteFloat
+    angle_max_rad: FiniteFloat
+    margin_rad: Annotated[FiniteFloat, Field(ge=0)]
+    # absent in format-1 files: unknown (NaN), so nothing is extrapolated (cal. 2)
+    extrapolation_rms_rad: float = math.nan
+    fit_rms_rad: float
+    max_residual_rad: float
+    cv_rms_rad: float
+    condition_number: float
+    n_points: Annotated[int, Field(ge=0)]
+    cv_rms_by_order_rad: dict[_OrderKey, float] = Field(default_factory=dict)
+
+    @field_validator("exponents")
+    @classmethod
+    def _match(cls, exps: Any, info: ValidationInfo) -> Any:
+        if exps is not None and "order" in info.data:
+            try:
+                same = np.array_equal(np.asarray(exps, dtype=float),
+                                      exponents(info.data["order"]))
+            except (TypeError, ValueError, OverflowError):
+                same = False
+            if not same:
+                raise ValueError(f"do not match order {info.data['order']}")
+        return exps
+
+    @field_validator("angle_max_rad")
+    @classmethod
+    def _ordered(cls, hi: float, info: ValidationInfo) -> float:
+        lo = info.data.get("angle_min_rad", hi)
+        if hi < lo:
+            raise ValueError(f"= {hi} must not be less than angle_min_rad = {lo}")
+        return hi
+
+    @field_validator("extrapolation_rms_rad")
+    @classmethod
+    def _not_negative(cls, v: float) -> float:
+        if v < 0:  # NaN is allowed: not measured
+            raise ValueError(f"= {v} must be >= 0")
+        return v
 
 
-def _show(key: object) -> str:
-    """A key as it goes into a one-line message (control characters escaped)."""
-    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(key))
+class _Blade(BaseModel):
+    model_config = _CAL
+    beta: _Angle
+    zeta: _Angle
+    theta: _Angle
+    mean_m: _Vec3
+    scale_m: Annotated[list[Annotated[float, Field(gt=0)]], AfterValidator(_vector(3))]
+    d_min_m: _Vec3
+    d_max_m: _Vec3
+    d_margin_m: Annotated[list[Annotated[float, Field(ge=0)]], AfterValidator(_vector(3))]
+
+    @field_validator("d_max_m")
+    @classmethod
+    def _ordered(cls, hi: list[float], info: ValidationInfo) -> list[float]:
+        if any(a > b for a, b in zip(info.data.get("d_min_m", hi), hi, strict=True)):
+            raise ValueError("must not be less than d_min_m")
+        return hi
 
 
-def _is_number(name: object) -> bool:
-    return isinstance(name, str) and name.isascii() and name.isdigit()
+class _CalibrationToml(BaseModel):
+    """``CAL.toml`` (``docs/calibration.md``): the format first, then every key."""
 
+    model_config = _CAL
+    format: float
+    provenance: dict[str, object] = Field(default_factory=dict)
+    blade: dict[_BladeKey, _Blade] = Field(default_factory=dict)
 
-def _table(doc: Any, where: str, src: str) -> Mapping[str, Any]:
-    if not isinstance(doc, Mapping):
-        raise CalibrationError(f"{src}: [{where}] must be a table, got {type(doc).__name__}")
-    return doc
+    @model_validator(mode="before")
+    @classmethod
+    def _known_format(cls, doc: Any) -> Any:
+        fmt = doc.get("format") if isinstance(doc, Mapping) else None
+        if isinstance(fmt, bool) or fmt != FORMAT_VERSION:
+            raise ValueError(f"unknown calibration format {fmt!r} "
+                             f"(this version reads format = {FORMAT_VERSION})")
+        return doc
 
-
-def _cv_by_order(at: Mapping[str, Any], where: str, src: str) -> dict[int, float]:
-    tab = _table(at.get("cv_rms_by_order_rad", {}), f"{where}.cv_rms_by_order_rad", src)
-    out: dict[int, float] = {}
-    for o in tab:
-        if not _is_number(o):
-            raise CalibrationError(f"{src}: unknown key '{where}.cv_rms_by_order_rad.{_show(o)}' "
-                                   "(expected a polynomial order)")
-        out[int(o)] = _num(tab, o, f"{where}.cv_rms_by_order_rad", src)
-    return out
+    @model_validator(mode="after")
+    def _some_blade(self) -> _CalibrationToml:
+        if not self.blade:
+            raise ValueError("no [blade.N] tables")
+        return self
 
 
 def parse_calibration(doc: Mapping[str, Any], *, source: str = "<memory>", sha256: str = ""
@@ -707,78 +765,20 @@ def parse_calibration(doc: Mapping[str, Any], *, source: str = "<memory>", sha25
         Naming the key: unknown format, a missing blade or key, a wrong type or shape,
         NaN or infinite values where the calibration equations need numbers.
     """
-    src = source
-    fmt = doc.get("format")
-    if isinstance(fmt, bool) or fmt != FORMAT_VERSION:
-        raise CalibrationError(f"{src}: unknown calibration format {fmt!r} "
-                               f"(this version reads format = {FORMAT_VERSION})")
-    blades_tab = doc.get("blade")
-    if not isinstance(blades_tab, Mapping) or not blades_tab:
-        raise CalibrationError(f"{src}: no [blade.N] tables")
-    blades: dict[int, BladeCalibration] = {}
-    for key, tab in blades_tab.items():
-        if not (_is_number(key) and int(key) >= 1):
-            raise CalibrationError(f"{src}: unknown key 'blade.{_show(key)}' (expected a blade "
-                                   "number)")
-        w = f"blade.{key}"
-        tab = _table(tab, w, src)
-        angles = {}
-        for name in ANGLES:
-            if name not in tab:
-                raise CalibrationError(f"{src}: missing table [{w}.{name}]")
-            aw = f"{w}.{name}"
-            at = _table(tab[name], aw, src)
-            order = _int(at, "order", aw, src)
-            if order not in ORDERS:
-                raise CalibrationError(f"{src}: '{aw}.order' = {order}, expected 2, 3 or 4")
-            exps = exponents(order)
-            if "exponents" in at:
-                try:
-                    same = np.array_equal(np.asarray(at["exponents"], dtype=float), exps)
-                except (TypeError, ValueError):
-                    same = False
-                if not same:
-                    raise CalibrationError(f"{src}: '{aw}.exponents' do not match order {order}")
-            coef = _vec(at, "coefficients", exps.shape[0], aw, src)
-            lo = _num(at, "angle_min_rad", aw, src, finite=True)
-            hi = _num(at, "angle_max_rad", aw, src, finite=True)
-            if not lo <= hi:
-                raise CalibrationError(f"{src}: '{aw}.angle_min_rad' = {lo} must not exceed "
-                                       f"'{aw}.angle_max_rad' = {hi}")
-            margin = _num(at, "margin_rad", aw, src, finite=True)
-            if margin < 0:
-                raise CalibrationError(f"{src}: '{aw}.margin_rad' = {margin} must be >= 0")
-            # absent in format-1 files: unknown, so nothing is extrapolated (cal. 2)
-            extrap = (_num(at, "extrapolation_rms_rad", aw, src)
-                      if "extrapolation_rms_rad" in at else math.nan)
-            if extrap < 0:
-                raise CalibrationError(f"{src}: '{aw}.extrapolation_rms_rad' = {extrap} must "
-                                       "be >= 0")
-            angles[name] = AngleFit(
-                order=order, exponents=exps, coefficients=coef,
-                fit_rms_rad=_num(at, "fit_rms_rad", aw, src),
-                max_residual_rad=_num(at, "max_residual_rad", aw, src),
-                cv_rms_rad=_num(at, "cv_rms_rad", aw, src),
-                condition_number=_num(at, "condition_number", aw, src),
-                angle_min_rad=lo, angle_max_rad=hi, margin_rad=margin,
-                n_points=_int(at, "n_points", aw, src),
-                cv_by_order=_cv_by_order(at, aw, src),
-                extrapolation_rms_rad=extrap,
-            )
-        scale = _vec(tab, "scale_m", 3, w, src)
-        if np.any(scale <= 0):
-            raise CalibrationError(f"{src}: '{w}.scale_m' must be positive")
-        d_min, d_max = _vec(tab, "d_min_m", 3, w, src), _vec(tab, "d_max_m", 3, w, src)
-        if np.any(d_min > d_max):
-            raise CalibrationError(f"{src}: '{w}.d_min_m' must not exceed '{w}.d_max_m'")
-        d_margin = _vec(tab, "d_margin_m", 3, w, src)
-        if np.any(d_margin < 0):
-            raise CalibrationError(f"{src}: '{w}.d_margin_m' must be >= 0")
-        blades[int(key)] = BladeCalibration(
-            int(key), _vec(tab, "mean_m", 3, w, src), scale, d_min, d_max, d_margin, angles)
-    prov_tab = _table(doc.get("provenance", {}), "provenance", src)
-    prov = {str(k): str(v) for k, v in prov_tab.items()}
-    return Calibration(blades, prov, source=source, sha256=sha256)
+    m = validate(_CalibrationToml, doc, source, CalibrationError)
+
+    def fit(a: _Angle) -> AngleFit:
+        return AngleFit(
+            **a.model_dump(exclude={"exponents", "coefficients", "cv_rms_by_order_rad"}),
+            exponents=exponents(a.order), coefficients=np.asarray(a.coefficients),
+            cv_by_order={int(o): v for o, v in a.cv_rms_by_order_rad.items()})
+
+    A = np.asarray
+    blades = {int(k): BladeCalibration(
+        int(k), A(b.mean_m), A(b.scale_m), A(b.d_min_m), A(b.d_max_m), A(b.d_margin_m),
+        {name: fit(getattr(b, name)) for name in ANGLES}) for k, b in m.blade.items()}
+    return Calibration(blades, {k: str(v) for k, v in m.provenance.items()},
+                       source=source, sha256=sha256)
 
 
 def load_calibration(path: str | Path) -> Calibration:
@@ -789,22 +789,12 @@ def load_calibration(path: str | Path) -> Calibration:
     CalibrationError
         Missing or unreadable file, not TOML, unknown format, wrong shapes, NaN values.
     """
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except IsADirectoryError:
-        raise CalibrationError(f"{p}: is a directory, expected a calibration TOML file") from None
-    except OSError as exc:
-        raise CalibrationError(f"{p}: cannot read calibration ({exc.strerror})") from None
-    try:
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise CalibrationError(f"{p}: not valid TOML ({exc})") from None
-    return parse_calibration(doc, source=str(p), sha256=hashlib.sha256(raw).hexdigest())
+    doc, sha = read_toml(path, CalibrationError, "a calibration TOML file", "calibration")
+    return parse_calibration(doc, source=str(Path(path)), sha256=sha)
 
 
 def shipped_calibration_path() -> Path:
     """``calibrations/rascal-uh60-lasers.toml``, the default calibration of ``run``."""
-    from .resources import calibrations_dir
+    from rascal_reduce.core.resources import calibrations_dir
 
     return calibrations_dir() / "rascal-uh60-lasers.toml"

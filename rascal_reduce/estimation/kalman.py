@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, signal
 
-from .arrays import rows_any
+from rascal_reduce.core.arrays import rows_any
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 

@@ -27,8 +27,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from .noise import CubicResidual, cubic_residual, residual_sigma
-from .noise import noise_sigma as noise_sigma  # the floor, for the detectors' callers
+from rascal_reduce.estimation.noise import CubicResidual, cubic_residual, residual_sigma
+from rascal_reduce.estimation.noise import (
+    noise_sigma as noise_sigma,  # the floor, for the detectors' callers
+)
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 Mask = NDArray[np.bool_]

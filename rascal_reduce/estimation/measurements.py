@@ -39,17 +39,19 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from .accel_model import BladeMotion, axis_projections, derotated_projections
-from .config import AccelerometerConfig
-from .errors import InputError
-from .prefilter import Prefilter
-from .prefilter import apply as prefilter_apply
+from rascal_reduce.core.errors import InputError
+from rascal_reduce.estimation.prefilter import Prefilter
+from rascal_reduce.estimation.prefilter import apply as prefilter_apply
+from rascal_reduce.physics.accel_model import BladeMotion, axis_projections, derotated_projections
+from rascal_reduce.physics.config import AccelerometerConfig
+from rascal_reduce.physics.sensors import ACCEL_CHANNELS
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
-CHANNELS = ("f1", "f2", "l1", "l2")
+#: the accelerometer channels, in ICD order (physics/sensors.py holds the one list)
+CHANNELS = ACCEL_CHANNELS
 
 
 def linear_pq(m: BladeMotion, r_m: float, e_m: float) -> tuple[Array, Array]:
@@ -187,11 +189,7 @@ def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerCon
     PQ = prefilter_apply(pf, PQ_raw)
     e = e_m
     W2 = prior.omega**2
-    # β = P⁰/(eΩ²), β̈ = P¹ − P⁰/e ; ζ = Q⁰/(eΩ²), ζ̈ = Q¹                   (est. 4.2)
-    b = PQ[:, 0] / (e * W2)
-    bdd = PQ[:, 1] - PQ[:, 0] / e
-    z = PQ[:, 2] / (e * W2)
-    zdd = PQ[:, 3]
+    b, bdd, z, zdd = states_from_pq(PQ, e, W2).T
     if noise_var is None:
         R_flap = R_lag = np.full((2, 2), np.nan)
     else:
@@ -199,6 +197,19 @@ def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerCon
                                      float(np.nanmedian(W2)), noise_var)
     return PseudoMeasurements(np.column_stack([b, bdd]), np.column_stack([z, zdd]),
                               R_flap, R_lag)
+
+
+def states_from_pq(PQ: Array, e_m: float, omega2: ArrayLike) -> Array:
+    """``(β, β̈, ζ, ζ̈)`` per row from ``(P⁰, P¹, Q⁰, Q¹)`` (n, 4), at Ω² per row or one:
+
+        β = P⁰/(eΩ²),   β̈ = P¹ − P⁰/e,   ζ = Q⁰/(eΩ²),   ζ̈ = Q¹                (est. 4.2)
+
+    The one place est. 4.2 is written: :func:`pseudo_measurements` applies it to the
+    data, :func:`reading_transform` to the basis vectors (the noise's linear map)."""
+    PQ = np.atleast_2d(PQ)
+    W2 = np.asarray(omega2, float)
+    return np.column_stack([PQ[:, 0] / (e_m * W2), PQ[:, 1] - PQ[:, 0] / e_m,
+                            PQ[:, 2] / (e_m * W2), PQ[:, 3]])
 
 
 def reading_transform(geo: AccelerometerConfig, e_m: float, theta_rad: float, omega2: float
@@ -210,12 +221,8 @@ def reading_transform(geo: AccelerometerConfig, e_m: float, theta_rad: float, om
     c, s = np.cos(theta_rad), np.sin(theta_rad)
     # (P⁰, P¹, Q⁰, Q¹) from the readings                                    (est. 4.1)
     G = np.block([[c * MF, -s * ML], [s * MF, c * ML]])
-    # (β, β̈, ζ, ζ̈) from (P⁰, P¹, Q⁰, Q¹)                                    (est. 4.2)
-    T = np.zeros((4, 4))
-    T[0, 0] = 1.0 / (e_m * omega2)
-    T[1, 0], T[1, 1] = -1.0 / e_m, 1.0
-    T[2, 2] = 1.0 / (e_m * omega2)
-    T[3, 3] = 1.0
+    # (β, β̈, ζ, ζ̈) from (P⁰, P¹, Q⁰, Q¹): est. 4.2 applied to each basis vector
+    T = states_from_pq(np.eye(4), e_m, omega2).T
     return T @ G
 
 

@@ -15,11 +15,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .calibration import load_calibration, require_blades, shipped_calibration_path
-from .config import load_config, shipped_config_path
-from .errors import InputError
-from .flightlog.reader import start_read
-from .outputs import check_output_dir
+from rascal_reduce.core.files import check_output_dir
+from rascal_reduce.estimation.setup import check_configuration
+from rascal_reduce.flightlog.reader import start_read
+from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+from rascal_reduce.physics.config import load_config, shipped_config_path
 
 log = logging.getLogger(__name__)
 
@@ -50,16 +50,13 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
     check_output_dir(out, overwrite)
     cfg = load_config(config_path or shipped_config_path())
     cal = load_calibration(calibration_path or shipped_calibration_path())
-    require_blades(cal, cfg.n_blades)
-    if not 1 <= figure_blade <= cfg.n_blades:
-        raise InputError(f"--blade {figure_blade} is not a blade of this rotor "
-                         f"(1..{cfg.n_blades}, from {cfg.source})")
+    check_configuration(cfg, cal, figure_blade, mode)
     t0 = time.perf_counter()
     with start_read(flight_path, workers=workers) as reading:  # cancelled if the imports fail
         t_started = time.perf_counter()
         # the reduction's heavy imports, while the workers decode
-        from .products import reduce_to_folder
-        from .reduce import ReduceOptions
+        from rascal_reduce.estimation.reduce import ReduceOptions
+        from rascal_reduce.products.folder import reduce_to_folder
 
         t_imported = time.perf_counter()
         flight = reading.result()
@@ -76,9 +73,9 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
     opts = ReduceOptions(mode=mode, prefilter_order=prefilter_order,
                          prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade,
                          workers=workers)
+    truncated = flight.truncated
     _, r, files = reduce_to_folder(out, flight, cfg, cal, opts, overwrite=overwrite, plots=plots)
     log.info("reduced and wrote %s in %.2f s", out, time.perf_counter() - t1)
     del flight
-    return RunResult(out, float(r.input_facts["duration_s"]), cfg.n_blades,
-                     bool(r.input_facts["truncated"]),
+    return RunResult(out, r.duration_s, cfg.n_blades, bool(truncated),
                      tuple(f for f in files if f.startswith("plots/")))

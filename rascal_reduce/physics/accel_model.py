@@ -147,12 +147,8 @@ def _kinematics(m: BladeMotion, e_m: float, hub_force_S: ArrayLike) -> _Kinemati
     gx = accx - 2.0 * W * vy - Wd * uy - W2 * ux
     gy = accy + 2.0 * W * vx + Wd * ux - W2 * uy
     # ρ-independent part: the hinge's own centripetal and Euler acceleration, plus the hub
-    h = np.asarray(hub_force_S, float)
-    cp, sp = np.cos(m.psi_k), np.sin(m.psi_k)
-    # h_R = Rz(psi_k)^T h_S                                                  (eq. 2.5)
-    hx = cp * h[..., 0] + sp * h[..., 1]
-    hy = -sp * h[..., 0] + cp * h[..., 1]
-    f0 = (hx - W2 * e_m, hy + Wd * e_m, np.broadcast_to(h[..., 2], np.shape(cp)))
+    hR = hub_force_rotating(hub_force_S, m.psi_k)  # eq. 2.5
+    f0 = (hR[..., 0] - W2 * e_m, hR[..., 1] + Wd * e_m, hR[..., 2])
     return _Kinematics(cb, sb, cz, sz, f0, (gx, gy, accz))
 
 

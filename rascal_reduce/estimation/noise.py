@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize, signal
 
-from .align import lagrange_weights
+from rascal_reduce.estimation.align import lagrange_weights
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 Mask = NDArray[np.bool_]
@@ -37,21 +37,21 @@ def white_noise_variance(x: Array, fs_hz: float, f_lo_hz: float, f_hi_hz: float)
     """σ² of the white floor of ``x`` between ``f_lo_hz`` and ``f_hi_hz`` (est. 6.1).
 
     NaNs are dropped. The longest finite run is used, so that no gap enters the
-    spectrum. The band is cut into octaves; in each, the median of the Welch PSD is
-    robust to lines, and the quietest octave's median is the floor (a broadband hump of
-    vibration raises some octaves, never all). The median of a Welch estimate with K
-    segments is ``(1 − 2/(9·2K))³`` of its mean, which is corrected.
+    spectrum. The band is cut into octaves; in each, the median of the Welch PSD
+    (:func:`welch_psd`, segments of :data:`FLOOR_SEGMENT`) is robust to lines, and the
+    quietest octave's median is the floor (a broadband hump of vibration raises some
+    octaves, never all). The median of a Welch estimate with K segments is
+    ``(1 − 2/(9·2K))³`` of its mean, which is corrected.
     """
     x = np.asarray(x, float)
     ok = np.isfinite(x)
     if ok.sum() < 256:
         return float("nan")
-    # longest finite run
-    edges = np.diff(np.r_[0, ok.astype(np.int8), 0])
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    i = int(np.argmax(stops - starts))
-    seg = x[starts[i]:stops[i]][: 1 << 17]  # 2^17 samples give a stable floor
-    nper = int(min(4096, 2 ** np.floor(np.log2(max(seg.size // 8, 256)))))
+    a, b = max(finite_runs(ok), key=lambda r: r[1] - r[0])  # the longest finite run
+    seg = x[a:b][: 1 << 17]  # 2^17 samples give a stable floor
+    nper = segment_length(seg.size, **FLOOR_SEGMENT)
+    if seg.size < nper:
+        return float("nan")
     f, P = welch_psd(seg, fs_hz, nper)
     hi = min(f_hi_hz, 0.5 * fs_hz)
     levels = []
@@ -63,23 +63,89 @@ def white_noise_variance(x: Array, fs_hz: float, f_lo_hz: float, f_hi_hz: float)
         lo *= 2
     if not levels:
         return float("nan")
-    k = max(1, (seg.size - nper) // (nper // 2) + 1)  # Welch segments
+    k = welch_segments(seg.size, nper)
     # σ² = S fs / 2                                                           (est. 6.1)
     return float(min(levels) / (1 - 2 / (18 * k)) ** 3 * fs_hz / 2.0)
 
 
+# --------------------------------------------------------------------------- Welch
+#: The project's one Welch convention, for the noise floors (est. 6.1) and the report's
+#: spectra (``plots/spectra.py``) alike: scipy's periodic ("DFT-even") Hann window,
+#: half-overlapping segments, each less its mean, a one-sided density (unit²/Hz), the
+#: mean over segments. White noise of σ at rate fs reads ``2σ²/fs`` whatever the segment.
+WELCH_WINDOW = "hann"
+WELCH_OVERLAP = 0.5
+WELCH_DETREND = "constant"
+#: the segment of the noise floor (:func:`segment_length`): 4096 samples, fewer for a
+#: record shorter than 8 of them, never below 256
+FLOOR_SEGMENT: dict[str, Any] = {"want": 4096, "min_segments": 8, "shortest": 256}
+
+
+def welch_options(nperseg: int) -> dict[str, Any]:
+    """The keyword arguments of ``scipy.signal.welch`` for the project's convention."""
+    return {"window": WELCH_WINDOW, "nperseg": int(nperseg),
+            "noverlap": int(nperseg * WELCH_OVERLAP), "detrend": WELCH_DETREND,
+            "scaling": "density", "return_onesided": True, "average": "mean"}
+
+
+def segment_length(n: int, want: float, *, min_segments: int, shortest: int) -> int:
+    """A Welch segment length, the one rule of the project's spectra: the power of two at
+    or above ``want`` samples, halved while ``min_segments`` such segments end to end
+    would not fit in ``n`` samples, but not below ``shortest``."""
+    L = int(2 ** np.ceil(np.log2(max(float(want), 1.0))))
+    while L > shortest and min_segments * L > n:
+        L //= 2
+    return L
+
+
+def welch_segments(n: int, nperseg: int) -> int:
+    """The number of segments :func:`welch_psd` averages over ``n`` samples."""
+    step = nperseg - int(nperseg * WELCH_OVERLAP)
+    return (n - nperseg) // step + 1 if n >= nperseg else 0
+
+
 def welch_psd(x: Array, fs_hz: float, nperseg: int) -> tuple[Array, Array]:
-    """One-sided PSD by Welch's method, as ``scipy.signal.welch(x, fs, nperseg=nperseg,
-    detrend="constant")``: periodic Hann window, half-overlapping segments, each less
-    its mean, density scaling, mean over segments. All segments in one FFT call.
+    """One-sided PSD (unit²/Hz) of a finite record: ``scipy.signal.welch`` with the
+    project's convention (:func:`welch_options`).
+
+    The library, not a copy: per call the old hand-written Welch was 2–4.8× faster (scipy
+    adds about 2 ms of fixed cost; ``bench/bench_copies.py``), but over a whole reduction
+    that is about 25 ms of 4–7 s, under 1 %, so the copy is not kept."""
+    f, P = signal.welch(x, fs_hz, **welch_options(nperseg))
+    return f, P
+
+
+def finite_runs(ok: Mask) -> list[tuple[int, int]]:
+    """The runs of True in ``ok`` as ``(start, stop)`` index pairs."""
+    edges = np.diff(np.r_[0, ok.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
+                    strict=True))
+
+
+def welch_psd_gapped(x: Array, fs_hz: float, nperseg: int) -> tuple[Array, Array, int]:
+    """:func:`welch_psd` of a record with gaps (NaN): no segment holds a NaN.
+
+    Each finite run of at least ``nperseg`` samples is a record of its own, its segments
+    laid from its start; the result is the mean over all their segments (each run's
+    Welch mean weighted by its segment count). Without a NaN, it is :func:`welch_psd`.
+
+    Returns
+    -------
+    f_hz, pxx, n_segments
+        ``pxx`` is all-NaN when no run holds a segment.
     """
-    step = nperseg // 2
-    segs = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step]
-    win = signal.get_window("hann", nperseg)
-    X = np.fft.rfft((segs - segs.mean(axis=1, keepdims=True)) * win, axis=1)
-    P = (X.real**2 + X.imag**2).mean(axis=0) / (fs_hz * float(np.sum(win**2)))
-    P[1:-1 if nperseg % 2 == 0 else None] *= 2.0  # one-sided: DC and Nyquist once
-    return np.fft.rfftfreq(nperseg, 1.0 / fs_hz), P
+    x = np.asarray(x, float)
+    f: Array = np.fft.rfftfreq(int(nperseg), 1.0 / fs_hz)
+    acc = np.zeros(f.size)
+    n = 0
+    for a, b in finite_runs(np.isfinite(x)):
+        k = welch_segments(b - a, nperseg)
+        if k:
+            acc += k * welch_psd(x[a:b], fs_hz, nperseg)[1]
+            n += k
+    if n == 0:
+        return f, np.full(f.size, np.nan), 0
+    return f, acc / n, n
 
 
 def maximise_likelihood(loglik: Callable[[float], float], lo_log10: float, hi_log10: float,

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
+from scipy import ndimage, signal
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
@@ -57,11 +57,6 @@ class Prefilter:
         return gd / self.fs_hz
 
     @cached_property
-    def zi(self) -> Array:
-        """Steady-state initial conditions per unit step, shape (n_sections, 2)."""
-        return signal.sosfilt_zi(self.sos)
-
-    @cached_property
     def settle_samples(self) -> int:
         """Samples after which the impulse response has decayed to 1e-4 of its peak."""
         imp = signal.sosfilt(self.sos, np.r_[1.0, np.zeros(int(20 * self.fs_hz / self.cutoff_hz))])
@@ -72,7 +67,7 @@ class Prefilter:
 @lru_cache(maxsize=64)
 def design(mode: str, fs_hz: float, order: int, cutoff_hz: float) -> Prefilter:
     """Design the Butterworth prefilter (SOS, ``fs`` in Hz); the same design is returned
-    for the same arguments, with its ``zi`` and ``settle_samples`` computed once."""
+    for the same arguments, with its ``settle_samples`` computed once."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if not 0 < cutoff_hz < 0.5 * fs_hz:
@@ -98,20 +93,11 @@ def apply(pf: Prefilter, x: Array) -> Array:
 
 
 def filtfilt(pf: Prefilter, x: Array) -> Array:
-    """Zero-phase filtering along axis 0, as ``scipy.signal.sosfiltfilt(sos, x, axis=0)``
-    (odd extension of ``3 (2 n_sections + 1)`` samples, steady-state initial conditions
-    both ways), with the initial conditions designed once per filter, not per call."""
-    sos = pf.sos
-    n_sec = sos.shape[0]
-    ntaps = 2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
-    edge = 3 * ntaps
-    if x.shape[0] <= edge:
-        raise ValueError(f"filtfilt: {x.shape[0]} samples, the padding needs more than {edge}")
-    ext = np.concatenate([2 * x[:1] - x[edge:0:-1], x, 2 * x[-1:] - x[-2:-edge - 2:-1]])
-    zi = pf.zi.reshape((n_sec, 2) + (1,) * (x.ndim - 1))
-    y, _ = signal.sosfilt(sos, ext, axis=0, zi=zi * ext[:1])
-    y, _ = signal.sosfilt(sos, y[::-1], axis=0, zi=zi * y[-1:])
-    return y[::-1][edge:-edge]
+    """Zero-phase filtering along axis 0: ``scipy.signal.sosfiltfilt(pf.sos, x, axis=0)``,
+    with its default edge handling (odd extension of ``3 (2 n_sections + 1)`` samples,
+    steady-state initial conditions both ways)."""
+    y: Array = signal.sosfiltfilt(pf.sos, x, axis=0, padtype="odd")
+    return y
 
 
 def _bridge(x: Array, bad: NDArray[np.bool_]) -> Array:
@@ -128,12 +114,9 @@ def _bridge(x: Array, bad: NDArray[np.bool_]) -> Array:
 
 
 def _spread(bad: NDArray[np.bool_], n: int, mode: str) -> NDArray[np.bool_]:
-    """Mark the samples a gap contaminates: after it (causal), or both sides (offline)."""
-    k = np.ones(n + 1)
-    b = bad.astype(float)
-    if mode == "causal":
-        spread = signal.lfilter(k, [1.0], b, axis=0) > 0
-    else:
-        spread = np.apply_along_axis(lambda v: np.convolve(v, np.ones(2 * n + 1), "same"), 0,
-                                     b) > 0
-    return spread
+    """Mark the samples a gap contaminates: the ``n`` after it (causal), or the ``n``
+    either side (offline); a sliding maximum along axis 0, nothing beyond the ends."""
+    if mode == "causal":  # the window [i − n, i]
+        return ndimage.maximum_filter1d(bad, n + 1, axis=0, mode="constant", cval=False,
+                                        origin=n // 2)
+    return ndimage.maximum_filter1d(bad, 2 * n + 1, axis=0, mode="constant", cval=False)

@@ -1,0 +1,354 @@
+"""Per blade: the accelerometers' scale factors and biases (est. 3.1), the two systems
+tested against each other and what they find excluded, then refitted (est. 10), the noise
+of the corrected readings, and the measurement noise R (est. 4.3, 4.3a, 6.1).
+
+This is the pipeline's first loop (docs/architecture.md): the consistency test needs the
+first fit's residuals, and the second fit leaves out what it found. What it found then
+leaves the flight's inputs too (:func:`exclude_inconsistent`): a laser interval loses the
+blade's laser angles, an accelerometer interval that channel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from functools import partial
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rascal_reduce.core.errors import AssumptionWarning, SensorFaultWarning
+from rascal_reduce.core.processes import fork_map
+from rascal_reduce.estimation import consistency as cons
+from rascal_reduce.estimation import faults as faults_mod
+from rascal_reduce.estimation import prefilter as pf_mod
+from rascal_reduce.estimation.accel_errors import (
+    PLAUSIBLE_ABS_SCALE,
+    AccelErrorEstimate,
+    correction,
+    fit_scale_and_bias,
+)
+from rascal_reduce.estimation.evidence import Evidence
+from rascal_reduce.estimation.inputs import AXES, FlightInputs
+from rascal_reduce.estimation.measurements import CHANNELS, hub_noise, pseudo_noise
+from rascal_reduce.estimation.notes import Note
+from rascal_reduce.estimation.rotor import RotorState
+from rascal_reduce.estimation.setup import Chunk
+from rascal_reduce.flightlog import schemas
+
+Array = NDArray[Any]
+#: the time over which an extrapolated laser angle's error is one error, not many (its
+#: correlation time), in rotor revolutions: it follows the blade's position in the
+#: calibration's space, which changes at 1/rev (cal. 2, est. 5.1)
+EXTRAP_CORRELATION_REVS = 0.5
+#: rows of scale-factor evidence kept per sensor for the report (evenly spaced)
+EVIDENCE_SAMPLES = 4000
+#: what is assumed, with a warning, where a noise level or θ cannot be measured
+#: (est. 6.1): the simulator's accelerometer noise, a laser angle's 1e-4 rad, 0.2 rad
+ASSUMED_ACCEL_VAR_M2_S4 = 0.05**2
+ASSUMED_LASER_VAR_RAD2 = (1e-4) ** 2
+ASSUMED_THETA_RAD = 0.2
+Window = tuple[Array, Array]  # a blade's measurements over the likelihood window, and R
+
+
+@dataclass(frozen=True)
+class BladeFits:
+    """Every blade's fits.
+
+    Attributes
+    ----------
+    errs : dict of blade to dict of channel to AccelErrorEstimate
+    noise_var : dict of blade to dict of channel to float
+        White-noise variance of each corrected reading, (m/s²)².
+    R : dict of blade to dict of axis to ndarray (4, 4)
+        Measurement noise of H_BLOCK's rows.
+    windows : dict of axis to list of Window
+        Measurements over the likelihood window, for the process-noise fit (est. 6.2).
+    consistency : dict of blade to dict of channel to WindowedTest
+    evidence : dict of blade to dict of channel to (t_ns, y, f)
+        At most ``EVIDENCE_SAMPLES`` rows of the evidence, for the report.
+    found : list of FaultInterval
+        The consistency test's intervals (excluded from the second fit).
+    """
+
+    errs: dict[int, dict[str, AccelErrorEstimate]]
+    noise_var: dict[int, dict[str, float]]
+    R: dict[int, dict[str, Array]]
+    windows: dict[str, list[Window]]
+    consistency: dict[int, dict[str, cons.WindowedTest]]
+    evidence: dict[int, dict[str, tuple[NDArray[np.int64], Array, Array]]]
+    found: list[faults_mod.FaultInterval]
+
+
+@dataclass(frozen=True)
+class FitJob:
+    """What each blade's fit task needs (plain data for a worker)."""
+
+    inputs: FlightInputs
+    ev: Evidence
+    pf_off: pf_mod.Prefilter
+    rot: RotorState  # over the noise chunk
+    h: Array  # the hub force over the noise chunk
+    win: slice  # the likelihood window within the noise chunk
+    starts: NDArray[np.int64]  # the consistency windows' starts
+    per_window: float  # evidence rows per consistency window
+
+
+def fit_blades(inputs: FlightInputs, ev: Evidence, noise_chunk: Chunk, window_s: float,
+               pf_off: pf_mod.Prefilter, workers: int) -> tuple[BladeFits, list[Note]]:
+    """Per blade, in parallel: its fits (the module) and its measurements over the
+    likelihood window (the middle ``window_s`` of the noise chunk)."""
+    N = inputs.cfg.n_blades
+    ch = noise_chunk
+    _, rot, h = inputs.shared(ch)
+    w = min(ch.core.stop - ch.core.start, int(window_s * inputs.fs_hz))
+    a0 = ch.lo + (ch.core.stop - ch.core.start - w) // 2
+    # the consistency windows stay clear of the flight's ends, where the evidence carries
+    # the prefilter's edge transient
+    edge_ns = int(2 * pf_off.settle_samples * inputs.dt_s * 1e9)
+    starts = cons.window_starts(int(inputs.t_ns[0]) + edge_ns, int(inputs.t_ns[-1]) - edge_ns)
+    per_window = cons.WINDOW_S / float(np.median(np.diff(ev.t_ns)) * 1e-9) if \
+        ev.t_ns.size > 1 else 1.0
+    job = FitJob(inputs, ev, pf_off, rot, h, slice(a0, a0 + w), starts, per_window)
+    fits = BladeFits({}, {}, {}, {a: [] for a in AXES}, {}, {}, [])
+    notes: list[Note] = []
+    for k, (errs, nv, R, zw, found, tests, assumed) in zip(
+            range(1, N + 1), fork_map(partial(fit_blade, job), N, workers), strict=True):
+        fits.errs[k], fits.noise_var[k], fits.R[k] = errs, nv, R
+        notes += _assumed_notes(inputs, k, assumed)
+        fits.consistency[k] = tests
+        fits.evidence[k] = _evidence_sample(ev, k)
+        fits.found.extend(found)
+        for a in AXES:
+            if np.isfinite(zw[a]).any():
+                fits.windows[a].append((zw[a], R[a]))
+    return fits, notes
+
+
+def _assumed_notes(inputs: FlightInputs, k: int, assumed: list[str]) -> list[Note]:
+    what = {"theta": f"its median feathering angle ({ASSUMED_THETA_RAD} rad)",
+            "beta": f"its laser flap noise (({ASSUMED_LASER_VAR_RAD2 ** 0.5:g} rad)²)",
+            "zeta": f"its laser lag noise (({ASSUMED_LASER_VAR_RAD2 ** 0.5:g} rad)²)"}
+    out = []
+    for a in assumed:
+        if not inputs.has(schemas.laser_topic(k)) and a in ("beta", "zeta"):
+            continue  # no laser: its rows never occur
+        out.append(Note(AssumptionWarning,
+                        f"blade {k}: {what[a]} could not be measured and is assumed" if a in what
+                        else f"blade {k}: accelerometer {a}'s noise floor could not be "
+                             f"measured: ({ASSUMED_ACCEL_VAR_M2_S4 ** 0.5:g} m/s²)² assumed"))
+    return out
+
+
+def _evidence_sample(ev: Evidence, k: int) -> dict[str, tuple[NDArray[np.int64], Array, Array]]:
+    out = {}
+    for c in CHANNELS:
+        y, f = ev.y[k][c], ev.f[k][c]
+        rows = np.flatnonzero(np.isfinite(y) & np.isfinite(f))
+        rows = rows[np.linspace(0, rows.size - 1, min(rows.size, EVIDENCE_SAMPLES)
+                                ).astype(int)] if rows.size else rows
+        out[c] = (ev.t_ns[rows], y[rows], f[rows])
+    return out
+
+
+def fit_blade(job: FitJob, i: int) -> tuple[dict[str, AccelErrorEstimate], dict[str, float],
+                                            dict[str, Array], dict[str, Array],
+                                            list[faults_mod.FaultInterval],
+                                            dict[str, cons.WindowedTest], list[str]]:
+    """Blade ``i + 1``'s fits: errors, noise, R, its likelihood window, what the
+    consistency test found and the test, and what was assumed."""
+    k = i + 1
+    inputs, ev = job.inputs, job.ev
+    errs, found, tests = scale_factors(job, k)
+    assumed: list[str] = []  # what the parent reports as assumed
+    nv = reading_noise(job, k, errs, assumed)
+    inp = ev.noise_inputs[k]
+    z = inputs.blocks(k, inp, job.h, job.pf_off, errs)
+    assert inp.prior is not None
+    if np.isfinite(inp.prior.theta).any():
+        th = float(np.nanmedian(inp.prior.theta))
+    else:
+        th = ASSUMED_THETA_RAD
+        assumed.append("theta")
+    w2 = float(np.nanmedian(job.rot.omega_rad_s)) ** 2
+    R = measurement_noise(inputs, k, th, w2, nv, ev.laser_var.get(k, {}), assumed)
+    return errs, nv, R, {a: z[a][job.win] for a in AXES}, found, tests, assumed
+
+
+def scale_factors(job: FitJob, k: int) -> tuple[dict[str, AccelErrorEstimate],
+                                                list[faults_mod.FaultInterval],
+                                                dict[str, cons.WindowedTest]]:
+    """The scale factors and biases of blade k (est. 3.1); the two systems against each
+    other, sensor by sensor (est. 10); and what that finds left out of a second fit."""
+    ev = job.ev
+
+    def fit(c: str, drop: NDArray[np.bool_] | None = None) -> AccelErrorEstimate:
+        y, f = ev.y[k][c], ev.f[k][c]
+        use = np.isfinite(y) & np.isfinite(f)
+        return fit_scale_and_bias(y, f, use if drop is None else use & ~drop, decimate=1)
+
+    errs = {c: fit(c) for c in CHANNELS}
+    tests = {c: cons.windowed_test(
+        ev.t_ns, ev.y[k][c] - (errs[c].scale_factor * ev.f[k][c] + errs[c].bias_m_s2),
+        errs[c].residual_rms_m_s2, job.starts, job.per_window) for c in CHANNELS
+        if np.isfinite(errs[c].scale_factor)}
+    found = cons.attribute(k, tests)
+    if found:
+        laser = [(f.start_ns, f.end_ns) for f in found if f.sensor == "laser"]
+        for c in CHANNELS:
+            spans = laser + [(f.start_ns, f.end_ns) for f in found if f.channel == c]
+            if spans and c in tests:
+                errs[c] = fit(c, cons.in_intervals(ev.t_ns, spans))
+    return errs, found, tests
+
+
+def reading_noise(job: FitJob, k: int, errs: dict[str, AccelErrorEstimate],
+                  assumed: list[str]) -> dict[str, float]:
+    """The white-noise variance of each corrected reading of blade k (est. 6.1)."""
+    nv = {}
+    for c in CHANNELS:
+        v = job.ev.raw_var.get(k, {}).get(c, np.nan)
+        # the in-band noise cannot exceed the in-band residual against the lasers (which
+        # holds the laser side's errors too): its white equivalent bounds the floor where
+        # vibration hides the white floor (est. 6.1)
+        r = errs[c].residual_rms_m_s2
+        v_band = r * r * job.inputs.fs_hz / (2.0 * job.pf_off.cutoff_hz)
+        if np.isfinite(v_band) and v_band > 0:
+            v = min(v, v_band) if np.isfinite(v) else v_band
+        if not (np.isfinite(v) and v > 0):
+            v = ASSUMED_ACCEL_VAR_M2_S4
+            assumed.append(c)
+        # the corrected reading (y − b)/k has the raw noise divided by k² (an excluded
+        # channel's is never used)
+        kk = correction(errs[c]).scale_factor
+        nv[c] = v / kk**2 if np.isfinite(kk) else v
+    return nv
+
+
+def measurement_noise(inputs: FlightInputs, k: int, theta_rad: float, omega2: float,
+                      noise_var: dict[str, float], laser_var: dict[str, float],
+                      assumed: list[str]) -> dict[str, Array]:
+    """R of H_BLOCK's rows per axis (est. 4.3, 4.3a, 6.1; cal. 2), at the noise window's
+    median θ and Ω²."""
+    e = inputs.cfg.rotor.hinge_offset_m
+    pseudo = dict(zip(AXES, pseudo_noise(inputs.cfg.accel_for(k), e, theta_rad, omega2,
+                                         noise_var), strict=True))
+    for axis, Rh in zip(AXES, hub_noise(e, omega2, inputs.hub.var), strict=True):
+        pseudo[axis] = pseudo[axis] + Rh
+    R = {}
+    bc = inputs.cal.blades[k]
+    lt = schemas.laser_topic(k)
+    # an extrapolated angle's error is one error over its correlation time: as that
+    # many independent samples, each has that many times its variance (cal. 2)
+    n_corr = EXTRAP_CORRELATION_REVS * inputs.fs_hz / inputs.rev_hz
+    for axis, name in (("flap", "beta"), ("lag", "zeta")):
+        Rb = np.zeros((4, 4))
+        Rb[:2, :2] = pseudo[axis]
+        lv = laser_var.get(name, np.nan)
+        # a laser slower than the time base enters it at every row, interpolated: its
+        # information per second is its own rate's, so each row carries the variance
+        # times the ratio of the rates (est. 6.1)
+        lv *= max(1.0, inputs.fs_hz * inputs.period(lt) * 1e-9) if inputs.has(lt) else 1.0
+        if not (np.isfinite(lv) and lv > 0):
+            lv = ASSUMED_LASER_VAR_RAD2
+            assumed.append(name)
+        Rb[2, 2] = lv
+        ext = bc.angles[name].extrapolation_rms_rad
+        Rb[3, 3] = Rb[2, 2] + (ext**2 * n_corr if np.isfinite(ext) else np.inf)
+        R[axis] = Rb
+    return R
+
+
+# --------------------------------------------------------------------------- the loop's end
+
+
+def exclude_inconsistent(inputs: FlightInputs, found: list[faults_mod.FaultInterval],
+                         faults: list[dict[str, Any]]
+                         ) -> tuple[FlightInputs, list[dict[str, Any]], list[Note]]:
+    """What the consistency test found, excluded from pass B and reported: a laser
+    interval loses the blade's laser angles (θ is rebuilt from the other blades), an
+    accelerometer interval that channel. A spike of the same sensor inside the interval
+    is its onset or its end (a step looks like a spike to the per-channel detector):
+    it is reported as part of the inconsistency, not on its own.
+
+    Returns the new inputs, the new fault records (sorted) and the notes."""
+    faults = list(faults)
+    health, lasers = dict(inputs.health), dict(inputs.lasers)
+    notes = []
+    for f in found:
+        def onset(g: dict[str, Any], f: faults_mod.FaultInterval = f) -> bool:
+            return (g["kind"] == "spike" and g["blade"] == f.blade and g["sensor"] == f.sensor
+                    and f.channel in ("*", g["channel"])
+                    and f.start_ns <= g["start_ns"] and g["end_ns"] <= f.end_ns)
+
+        faults = [g for g in faults if not onset(g)]
+        faults.append(f.to_dict())
+        notes.append(Note(SensorFaultWarning,
+                          f"blade {f.blade}: {f.sensor} "
+                          f"{'lasers' if f.channel == '*' else f.channel} inconsistent with the "
+                          f"other system from {f.start_ns} to {f.end_ns} ns; excluded"))
+        if f.sensor == "laser":
+            la = lasers[f.blade]
+            m = cons.in_intervals(inputs.flight.topics[schemas.laser_topic(f.blade)].t_ns,
+                                  [(f.start_ns, f.end_ns)])
+            lasers[f.blade] = replace(
+                la, **{a: np.where(m, np.nan, getattr(la, a)) for a in ("beta", "zeta", "theta")},
+                excess=np.where(m, np.nan, la.excess),
+                extrapolated=np.where(m[:, None], np.nan, la.extrapolated))
+        else:
+            at = schemas.accel_topic(f.blade)
+            h = health[(at, f.channel)]
+            m = cons.in_intervals(inputs.flight.topics[at].t_ns, [(f.start_ns, f.end_ns)])
+            health[(at, f.channel)] = replace(h, exclude=h.exclude | m)
+    faults.sort(key=fault_order)
+    return inputs.excluding(health, lasers), faults, notes
+
+
+def check_corrections(inputs: FlightInputs, errs: dict[int, dict[str, AccelErrorEstimate]],
+                      faults: list[dict[str, Any]]
+                      ) -> tuple[FlightInputs, list[dict[str, Any]], list[Note]]:
+    """Every accelerometer's correction (accel_errors.correction): a reversed sensor is a
+    fault corrected by its negative k, an implausible one a fault excluded from pass B,
+    one without evidence an assumption; each with a note."""
+    t0, t1 = int(inputs.t_ns[0]), int(inputs.t_ns[-1])
+    faults = list(faults)
+    health = dict(inputs.health)
+    notes = []
+    for k in sorted(errs):
+        at = schemas.accel_topic(k)
+        if not inputs.has(at):
+            continue
+        for c in CHANNELS:
+            e = errs[k][c]
+            corr = correction(e)
+            if corr.status == "reversed":
+                faults.append({"blade": k, "sensor": "accel", "channel": c,
+                               "start_ns": t0, "end_ns": t1, "kind": "reversed"})
+                notes.append(Note(SensorFaultWarning,
+                                  f"blade {k}: accelerometer {c} reads reversed (scale factor "
+                                  f"{e.scale_factor:.3f}): wired or mounted backwards; "
+                                  "corrected by its own negative scale factor"))
+            elif corr.status == "implausible":
+                faults.append({"blade": k, "sensor": "accel", "channel": c,
+                               "start_ns": t0, "end_ns": t1,
+                               "kind": "implausible_scale_factor"})
+                h = health[(at, c)]
+                health[(at, c)] = replace(h, exclude=np.ones_like(h.exclude))
+                lo, hi = PLAUSIBLE_ABS_SCALE
+                notes.append(Note(SensorFaultWarning,
+                                  f"blade {k}: accelerometer {c} has a scale factor of "
+                                  f"{e.scale_factor:.3g}, outside the plausible {lo:g} ≤ |k| ≤ "
+                                  f"{hi:g} (a wrong sensor, range or amplifier, not a "
+                                  "calibration error): the channel is excluded"))
+            elif corr.status == "not_fitted":
+                notes.append(Note(AssumptionWarning,
+                                  f"blade {k}: accelerometer {c}'s scale factor could not be "
+                                  "fitted (no laser evidence): its readings are used "
+                                  "uncorrected, k = 1 and b = 0 assumed"))
+    faults.sort(key=fault_order)
+    return inputs.excluding(health), faults, notes
+
+
+def fault_order(f: dict[str, Any]) -> tuple[Any, ...]:
+    """The order of ``summary.json`` ``faults``: start, blade, sensor, channel."""
+    return (f["start_ns"], f["blade"], f["sensor"], f["channel"])

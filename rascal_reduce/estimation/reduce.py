@@ -1,0 +1,400 @@
+"""The reduction: a decoded flight in, blade states and the tip-path plane out.
+
+:func:`reduce_flight` runs the stages in their real order (docs/architecture.md draws
+it, loops included). Each stage is a module with pure functions over frozen data; this
+one only calls them and issues what they noted. Results arrive chunk by chunk at a
+*sink*, which may collect them (the default) or write them out (``products/folder.py``).
+
+==  ==============================================  =====================  ===========
+ 1  checks, time base, chunk plan                  ``setup``, ``timebase``  est. §1, §8
+ 0  sensor faults, laser calibration; 2 rotor       ``screening``          faults.md, §2
+ 3  hub specific force                              ``hub``                est. 4.3a
+ 4  prefilters                                      ``prefilter``          est. §3
+ 5  pass A: scale-factor evidence, noise floors     ``evidence``           est. 3.3, 6.1
+ 6  fits, consistency → exclusion → refit (loop 1)  ``fits``               est. 3.1, 10
+ 7  track offsets for lost angles (loop 2)          ``rebuild``            est. 4.5
+ 8  process noise by running the filter (loop 3)    ``filtering``          est. 6.2
+ 9  pass B: filter, smoother, rebuilt θ, TPP        ``chunks``             est. §5, §7
+==  ==============================================  =====================  ===========
+
+**Chunks** (estimation.md §8). Pass A gathers the evidence from 60-s chunks, pass B runs
+the filter forwards over each 20-s chunk from its first margin row, and the smoother
+backwards from its end. The transients die out within the margins, so the chunks are
+independent: they run in worker processes (``core/processes.py``), the results match a
+whole-flight pass, and memory is bounded by the chunk, not by the flight.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rascal_reduce.core.errors import AssumptionWarning, ExtrapolationWarning
+from rascal_reduce.core.processes import resolve_workers
+from rascal_reduce.estimation import consistency as cons
+from rascal_reduce.estimation import kalman, laser_motion
+from rascal_reduce.estimation import prefilter as pf_mod
+from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
+from rascal_reduce.estimation.align import delay_ms
+from rascal_reduce.estimation.chunks import (
+    HEALTH_DEGRADED,
+    HEALTH_FAILED,
+    HEALTH_NAMES,
+    HEALTH_OK,
+    OUT_COLUMNS,
+    ChunkOut,
+    ChunkResult,
+    PassB,
+    pass_b,
+    pass_b_chunks,
+)
+from rascal_reduce.estimation.evidence import pass_a
+from rascal_reduce.estimation.filtering import (
+    AXES,
+    H_BLOCK,
+    fit_process_noise,
+    steady_state_sigma,
+)
+from rascal_reduce.estimation.fits import (
+    BladeFits,
+    check_corrections,
+    exclude_inconsistent,
+    fault_order,
+    fit_blades,
+)
+from rascal_reduce.estimation.hub import hub_force_at, hub_gaps, hub_stage
+from rascal_reduce.estimation.inputs import LASER_COUNTS, FlightInputs
+from rascal_reduce.estimation.measurements import CHANNELS
+from rascal_reduce.estimation.notes import Note, issue
+from rascal_reduce.estimation.rebuild import SOURCES, TrackOffsets, track_offsets
+from rascal_reduce.estimation.screening import screen
+from rascal_reduce.estimation.setup import check_configuration, check_flight, chunk_plan
+from rascal_reduce.estimation.timebase import time_base
+from rascal_reduce.flightlog import schemas
+from rascal_reduce.flightlog.reader import Flight
+from rascal_reduce.physics.calibration import Calibration
+from rascal_reduce.physics.config import AircraftConfig
+
+Array = NDArray[Any]  # float64 arrays; dtype left to numpy
+log = logging.getLogger(__name__)
+
+#: the offline prefilter's default corner, per rev, and order
+OFFLINE_CUTOFF_PER_REV, OFFLINE_ORDER = 2.5, 16
+
+__all__ = ["HEALTH_DEGRADED", "HEALTH_FAILED", "HEALTH_NAMES", "HEALTH_OK", "H_BLOCK",
+           "LASER_COUNTS", "OFFLINE_CUTOFF_PER_REV", "OUT_COLUMNS", "SOURCES", "ChunkResult",
+           "Figure4Traces", "NoiseFit", "ReduceOptions", "Reduction", "hub_force_at",
+           "hub_gaps", "reduce_flight"]
+
+
+@dataclass(frozen=True)
+class ReduceOptions:
+    """Options of a reduction (``rascal-reduce run``)."""
+
+    mode: str = "offline"
+    prefilter_order: int | None = None
+    prefilter_cutoff_hz: float | None = None
+    q_window_s: float | None = None  # default: 10 % of the flight, 10 to 30 s
+    figure_blade: int = 1
+    chunk_s: float = 20.0
+    margin_s: float = 2.0
+    baseline: bool = False  # also run the laser-only smoother (for accuracy tables)
+    workers: int = 0  # processes for the chunks (core/processes.py); 0 = one per CPU
+
+
+@dataclass(frozen=True)
+class Figure4Traces:
+    """Data of the seed paper's figure 4 for one blade: laser flap, causal filter, smoother,
+    the causal delay and the mean rotor speed."""
+
+    blade: int
+    t_ns: NDArray[np.int64]
+    laser: Array
+    causal: Array
+    smooth: Array
+    delay_ms: float
+    omega_rad_s: float
+
+
+@dataclass(frozen=True)
+class NoiseFit:
+    """The noise levels the filter used (estimation.md §6).
+
+    Attributes
+    ----------
+    process_jerk_psd : dict of axis to float
+        q, (rad/s³)²/Hz, by maximum innovation likelihood over ``q_window_s``.
+    likelihood_evaluations : dict of axis to int
+        0: no window had measurements, q assumed.
+    accel_var, laser_var : dict of blade to dict
+        White-noise variances of the corrected readings, (m/s²)², and of the laser
+        angles, rad².
+    R : dict of blade to dict of axis to ndarray (4, 4)
+    """
+
+    process_jerk_psd: dict[str, float]
+    likelihood_evaluations: dict[str, int]
+    q_window_s: float
+    accel_var: dict[int, dict[str, float]]
+    laser_var: dict[int, dict[str, float]]
+    R: dict[int, dict[str, Array]]
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """The result of :func:`reduce_flight`, apart from the chunked time histories.
+
+    Attributes
+    ----------
+    n_samples, t_start_ns, t_end_ns : int
+        The output rows.
+    accel_errors : dict of blade to dict of channel to AccelErrorEstimate
+    sigma : dict of blade to dict of str to float
+        Steady-state smoothed 1-σ with every measurement present (rad, rad/s, rad/s²).
+    laser_counts : dict of blade to dict of str to int
+    noise : NoiseFit
+    faults : list of dict
+        ICD section-6 fault records.
+    figure4 : Figure4Traces or None
+    causal_delay_ms : float
+        Median over blades of the causal filter's delay against the lasers.
+    prefilters : (Prefilter, Prefilter)
+        The offline and the causal prefilter.
+    margins_s : dict of str to float or None
+        Pass A's and pass B's chunk margins, and the one next to lost sensors (``None``
+        when no chunk edge had a lost sensor).
+    periods_ns : dict of topic to float
+        Each topic's nominal sample period.
+    chunks : list of ChunkResult
+        Present when the default (collecting) sink was used.
+    """
+
+    n_samples: int
+    t_start_ns: int
+    t_end_ns: int
+    accel_errors: dict[int, dict[str, AccelErrorEstimate]]
+    sigma: dict[int, dict[str, float]]
+    laser_counts: dict[int, dict[str, int]]
+    noise: NoiseFit
+    faults: list[dict[str, Any]]
+    figure4: Figure4Traces | None
+    causal_delay_ms: float
+    options: ReduceOptions
+    prefilters: tuple[pf_mod.Prefilter, pf_mod.Prefilter]
+    margins_s: dict[str, float | None]
+    periods_ns: dict[str, float]
+    hub_force: bool
+    warnings: list[str] = field(default_factory=list)
+    chunks: list[ChunkResult] = field(default_factory=list)
+    health_s: dict[int, dict[str, dict[str, float]]] = field(default_factory=dict)
+    #: per blade and channel, a sample of the scale-factor evidence: (t_ns, prefiltered
+    #: reading, laser-predicted specific force)
+    evidence: dict[int, dict[str, tuple[NDArray[np.int64], Array, Array]]] = field(
+        default_factory=dict)
+    #: per blade and channel, the windowed chi-square test of the two systems (est. 10)
+    consistency: dict[int, dict[str, cons.WindowedTest]] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.t_end_ns - self.t_start_ns) * 1e-9
+
+    def column(self, name: str) -> Array:
+        """A whole-flight column from the collected chunks: ``t_ns``, ``psi_rad``,
+        ``omega_rad_s``, ``beta_2`` (blade columns as ``{name}_{k}``) or a tpp column."""
+        parts = []
+        for c in self.chunks:
+            if name in ("t_ns", "psi_rad", "omega_rad_s"):
+                parts.append(getattr(c, name))
+            elif name in c.tpp:
+                parts.append(c.tpp[name])
+            else:
+                base, k = name.rsplit("_", 1)
+                parts.append(c.blades[int(k)][base])
+        return np.concatenate(parts) if parts else np.empty(0)
+
+
+def prefilters(opts: ReduceOptions, fs_hz: float, rev_hz: float
+               ) -> tuple[pf_mod.Prefilter, pf_mod.Prefilter]:
+    """The offline and the causal prefilter (est. §3): the options' order and corner
+    apply to the mode's own; the other keeps its default."""
+    def pick(mode: str, value: Any, default: Any) -> Any:
+        return value if (value and opts.mode == mode) else default
+
+    pf_off = pf_mod.design("offline", fs_hz, pick("offline", opts.prefilter_order, OFFLINE_ORDER),
+                           pick("offline", opts.prefilter_cutoff_hz,
+                                OFFLINE_CUTOFF_PER_REV * rev_hz))
+    pf_causal = pf_mod.design("causal", fs_hz,
+                              pick("causal", opts.prefilter_order, pf_mod.PAPER_ORDER),
+                              pick("causal", opts.prefilter_cutoff_hz, pf_mod.PAPER_CUTOFF_HZ))
+    return pf_off, pf_causal
+
+
+def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
+                  opts: ReduceOptions = ReduceOptions(),
+                  sink: Callable[[ChunkResult], None] | None = None) -> Reduction:
+    """Reduce one flight: the stages of the module, in order.
+
+    Parameters
+    ----------
+    sink : callable, optional
+        Receives each :class:`ChunkResult` in time order. By default the chunks are
+        collected into ``Reduction.chunks``.
+
+    Raises
+    ------
+    InputError
+        ``/rotor/azimuth`` missing; more blades in the flight than in the configuration;
+        no accelerometer topic at all; a bad option.
+    CalibrationError
+        The calibration lacks one of the configuration's blades.
+    """
+    warned: list[str] = []
+    # 1. checks, time base, chunk plan
+    check_configuration(cfg, cal, opts.figure_blade, opts.mode)
+    accel_topics, faults, notes = check_flight(flight, cfg)
+    issue(notes, warned)
+    tb = time_base(flight, accel_topics)
+    for f in faults:  # the missing topics span the flight
+        f["start_ns"], f["end_ns"] = int(tb.rows[0]), int(tb.rows[-1])
+    workers = resolve_workers(opts.workers)
+    # 0, 2. sensor faults and laser calibration, the rotor track
+    tic = time.perf_counter()
+    sc = screen(flight, cfg, cal, tb.periods, int(tb.t_ns[0]), workers)
+    rev_hz = sc.track.omega_bar / (2 * np.pi)
+    # 4. prefilters; 3. the hub force
+    pf_off, pf_causal = prefilters(opts, tb.fs_hz, rev_hz)
+    hub, hub_faults, notes = hub_stage(flight, tb.t_ns, tb.fs_hz, tb.periods, cfg.n_blades)
+    issue(notes, warned)
+    inputs = FlightInputs(flight, cfg, cal, tb, sc.track, hub, sc.health, sc.lasers)
+    plan = chunk_plan(tb.t_ns.size, tb.fs_hz, pf_off.settle_samples, opts.chunk_s,
+                      opts.margin_s, opts.q_window_s)
+    faults += hub_faults
+    faults += [f.to_dict() for h in sc.health.values() for f in h.faults]
+    faults.sort(key=fault_order)
+    log.debug("fault detection %.2f s", time.perf_counter() - tic)
+    # 5. pass A; 6. the fits, and loop 1: consistency → exclusion → refit
+    tic = time.perf_counter()
+    ev = pass_a(inputs, plan.pass_a, plan.noise, pf_off, workers)
+    tac = time.perf_counter()
+    fits, notes = fit_blades(inputs, ev, plan.noise, plan.q_window_s, pf_off, workers)
+    issue(notes, warned)
+    laser_var = ev.laser_var
+    del ev
+    inputs, faults, notes = exclude_inconsistent(inputs, fits.found, faults)
+    issue(notes, warned)
+    inputs, faults, notes = check_corrections(inputs, fits.errs, faults)
+    issue(notes, warned)
+    # 7. loop 2's constants: the track offsets, after the exclusions (those lasers are
+    # lost too)
+    offsets = track_offsets(inputs)
+    # 8. loop 3: the process noise, by running the filter over the likelihood windows
+    q, q_evals = fit_process_noise(fits.windows, tb.dt_s)
+    for ax in AXES:
+        if q_evals[ax] == 0:
+            issue([Note(AssumptionWarning,
+                        f"no {ax} measurements in the likelihood window: the {ax} process "
+                        f"noise could not be fitted, 10^{q[ax]:g} (rad/s³)²/Hz assumed")], warned)
+    toc = time.perf_counter()
+    models = {a: kalman.jerk_model(tb.dt_s, 10.0 ** q[a]) for a in AXES}
+    # 9. pass B
+    collected: list[ChunkResult] = []
+    chunks_b, long_margin = pass_b_chunks(inputs, plan.pass_b, plan.margin_b, fits.R, models)
+    job = PassB(inputs, fits.errs, fits.R, models, offsets,
+                pf_causal if opts.mode == "causal" else pf_off, pf_causal,
+                {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
+                 for k in fits.errs}, opts.baseline)
+    fig4, delays, counts, health_s = _collect(pass_b(job, chunks_b, plan.mid, workers), opts,
+                                              cfg.n_blades, tb.dt_s, sc.track.omega_bar,
+                                              sink if sink is not None else collected.append)
+    log.debug("pass A %.2f s, fits %.2f s, pass B %.2f s (%d workers)", tac - tic,
+              toc - tac, time.perf_counter() - toc, workers)
+    sigma = _sigma(inputs, fits, models, laser_var, offsets)
+    issue(_envelope_notes(counts), warned)
+    dt = tb.dt_s
+    return Reduction(
+        tb.rows.size, int(tb.rows[0]), int(tb.rows[-1]), fits.errs, sigma, counts,
+        NoiseFit({a: 10.0 ** q[a] for a in q}, q_evals, plan.q_window_s, fits.noise_var,
+                 laser_var, fits.R),
+        faults, fig4, float(np.nanmedian(delays)) if np.isfinite(delays).any() else float("nan"),
+        opts, (pf_off, pf_causal),
+        {"margin_s": plan.margin * dt, "margin_s_pass_b": plan.margin_b * dt,
+         "margin_s_next_to_lost_sensors": None if long_margin is None
+         else max(plan.margin_b, long_margin) * dt},
+        tb.periods, hub.topic is not None, warned, collected, health_s, fits.evidence,
+        fits.consistency)
+
+
+def _collect(results: Any, opts: ReduceOptions, N: int, dt_s: float, omega_bar: float,
+             sink: Callable[[ChunkResult], None]
+             ) -> tuple[Figure4Traces | None, Array, dict[int, dict[str, int]],
+                        dict[int, dict[str, dict[str, float]]]]:
+    """Pass B's chunk results, in time order, into the sink; their laser counts and
+    health seconds summed; the figure-4 traces and each blade's causal delay."""
+    counts = {k: dict.fromkeys(LASER_COUNTS, 0) for k in range(1, N + 1)}
+    health_s = {k: {s: dict.fromkeys(HEALTH_NAMES, 0.0) for s in ("laser", "accel")}
+                | {"theta_source": dict.fromkeys(SOURCES, 0.0)} for k in range(1, N + 1)}
+    fig4: Figure4Traces | None = None
+    delays = np.full(N, np.nan)
+    for res in results:
+        assert isinstance(res, ChunkOut)
+        for k in range(1, N + 1):
+            for key in counts[k]:
+                counts[k][key] += res.counts[k][key]
+            for system, secs in res.health_s[k].items():
+                for i, name in enumerate(SOURCES if system == "theta_source" else HEALTH_NAMES):
+                    health_s[k][system][name] += float(secs[i])
+        if res.figure is not None:
+            for k, (laser_beta, causal_beta, smooth_beta) in res.figure.blades.items():
+                d = delay_ms(laser_beta, causal_beta, dt_s)
+                delays[k - 1] = d
+                if k == opts.figure_blade or (fig4 is None and k == N):
+                    fig4 = Figure4Traces(k, res.figure.t_ns, laser_beta, causal_beta,
+                                         smooth_beta if smooth_beta is not None
+                                         else np.full(laser_beta.size, np.nan), d, omega_bar)
+        sink(res.result)
+    return fig4, delays, counts, health_s
+
+
+def _sigma(inputs: FlightInputs, fits: BladeFits, models: dict[str, tuple[Array, Array]],
+           laser_var: dict[int, dict[str, float]], offsets: TrackOffsets
+           ) -> dict[int, dict[str, float]]:
+    """Every blade's steady-state 1-σ (:func:`.filtering.steady_state_sigma`), and θ's: the
+    lasers' own, through its 3.5/rev smoothing; where the lasers are lost, the scatter of
+    the other blades' multi-blade fit about this blade (estimation.md §4.5)."""
+    sigma = {}
+    for k in range(1, inputs.cfg.n_blades + 1):
+        sig = steady_state_sigma(fits.R[k], models)
+        v = laser_var.get(k, {}).get("theta", np.nan)
+        lt = schemas.laser_topic(k)
+        if inputs.has(lt) and np.isfinite(v):
+            sig["theta_rad"] = float(np.sqrt(v * laser_motion.smoothing_gain(
+                1e9 / inputs.period(lt), laser_motion.THETA_SMOOTH_PER_REV * inputs.rev_hz)))
+        if (k, 2) in offsets.sigma:
+            sig["theta_rad_rebuilt"] = offsets.sigma[(k, 2)]
+        sigma[k] = sig
+    return sigma
+
+
+def _envelope_notes(counts: dict[int, dict[str, int]]) -> list[Note]:
+    """What the lasers beyond the hangar grid cost (calibration.md, cal. 2)."""
+    notes = []
+    for k, c in counts.items():
+        if c["laser_extrapolated"]:
+            notes.append(Note(ExtrapolationWarning,
+                              f"blade {k}: {c['laser_extrapolated']} laser samples beyond the "
+                              "hangar grid were extrapolated within the calibration's margin "
+                              "(flagged degraded, their error the extrapolation test's; "
+                              "calibration.md, cal. 2)"))
+        if c["laser_outside_envelope"]:
+            notes.append(Note(ExtrapolationWarning,
+                              f"blade {k}: {c['laser_outside_envelope']} laser samples beyond "
+                              "the calibration's extrapolation margin: flap and lag from the "
+                              "accelerometers there, feathering from the best other source "
+                              "(estimation.md §4.5)"))
+    return notes

@@ -1,0 +1,94 @@
+"""Stage 0 and stage 2: every sensor channel screened for faults, the lasers calibrated
+without their faulted samples, and the rotor track (faults.md; calibration.md, cal. 1;
+estimation.md §2).
+
+The tasks are independent and run in worker processes, the longest first: the rotor
+track, each laser topic whole (its three distances, then its calibration), each
+accelerometer channel. Each worker gets the task's plain data through :func:`_task`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from rascal_reduce.core.processes import fork_map
+from rascal_reduce.estimation import faults as faults_mod
+from rascal_reduce.estimation.align import MAX_GAP_PERIODS
+from rascal_reduce.estimation.measurements import CHANNELS
+from rascal_reduce.estimation.rotor import RotorTrack, rotor_track
+from rascal_reduce.flightlog import schemas
+from rascal_reduce.flightlog.reader import Flight
+from rascal_reduce.physics import calibration as cal_mod
+from rascal_reduce.physics.calibration import Calibration
+from rascal_reduce.physics.config import AircraftConfig
+
+LASER_DISTANCES = ("d1", "d2", "d3")
+Health = dict[tuple[str, str], faults_mod.ChannelHealth]
+
+
+@dataclass(frozen=True)
+class Screening:
+    """Stage 0's findings: the rotor track, each channel's health (keyed by topic and
+    channel) and each blade's calibrated laser angles."""
+
+    track: RotorTrack
+    health: Health
+    lasers: dict[int, cal_mod.LaserAngles]
+
+
+def screen(flight: Flight, cfg: AircraftConfig, cal: Calibration, periods: dict[str, float],
+           t0_ns: int, workers: int) -> Screening:
+    """Stage 0 and the rotor track, in parallel."""
+    tasks: list[tuple[str, tuple[str, ...]]] = [
+        (t, LASER_DISTANCES) for t in sorted(flight.topics)
+        if schemas.blade_of_topic(t) is not None and t.endswith("/laser")]
+    tasks += [(t, (c,)) for t in sorted(flight.topics) if schemas.blade_of_topic(t) is not None
+              and not t.endswith("/laser") for c in CHANNELS]
+    results = fork_map(partial(_task, flight, cfg, cal, periods, t0_ns, tasks),
+                       len(tasks) + 1, workers)
+    track: RotorTrack = next(results)
+    health: Health = {}
+    lasers: dict[int, cal_mod.LaserAngles] = {}
+    for h_i, l_i in results:
+        health.update(h_i)
+        lasers.update(l_i)
+    return Screening(track, health, lasers)
+
+
+def _task(flight: Flight, cfg: AircraftConfig, cal: Calibration, periods: dict[str, float],
+          t0_ns: int, tasks: list[tuple[str, tuple[str, ...]]], i: int) -> Any:
+    if i == 0:
+        az = flight.topics[schemas.AZIMUTH_TOPIC]
+        az_gap_s = 10 * MAX_GAP_PERIODS * periods[schemas.AZIMUTH_TOPIC] * 1e-9
+        return rotor_track(az.t_ns, az.fields["psi"], t0_ns, max_gap_s=max(0.05, az_gap_s))
+    topic, channels = tasks[i - 1]
+    return check_topic(flight, cfg, cal, periods[topic], topic, channels)
+
+
+def check_topic(flight: Flight, cfg: AircraftConfig, cal: Calibration, period_ns: float,
+                topic: str, channels: tuple[str, ...]
+                ) -> tuple[Health, dict[int, cal_mod.LaserAngles]]:
+    """The fault detectors on ``channels`` of a blade topic (faults.py) and, for a
+    laser topic (all three distances), the calibration applied to its whole record
+    without the faulted samples (cal. 1)."""
+    k = schemas.blade_of_topic(topic)
+    assert k is not None
+    td = flight.topics[topic]
+    laser = topic.endswith("/laser")
+    health = {}
+    for ch in channels:
+        kw: dict[str, Any] = ({"lo": cfg.lasers.laser_min_m, "hi": cfg.lasers.laser_max_m}
+                              if laser else {"range_abs": cfg.accel_for(k).range_m_s2})
+        health[(topic, ch)] = faults_mod.channel_health(
+            k, "laser" if laser else "accel", ch, td.t_ns, td.fields[ch], period_ns, **kw)
+    if not laser:
+        return health, {}
+    # a faulted distance invalidates the sample: the angles need all three
+    d = np.column_stack([np.where(health[(topic, f)].exclude, np.nan, td.fields[f])
+                         for f in LASER_DISTANCES])
+    return health, {k: cal_mod.apply_calibration(
+        cal.blades[k], d, cfg.lasers.laser_min_m, cfg.lasers.laser_max_m)}

@@ -1,0 +1,77 @@
+"""The output folder of ICD section 6 (``docs/outputs.md``): :func:`reduce_to_folder`
+is the I/O edge. It reduces a flight straight into a temporary folder, its tables chunk by
+chunk (``tables.py``), then the summary (``summary.py``) and figure 4, and the folder
+replaces ``--out`` in one rename.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict
+from pathlib import Path
+
+import orjson
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rascal_reduce.core.files import atomic_output_dir
+from rascal_reduce.estimation.reduce import ReduceOptions, Reduction, reduce_flight
+from rascal_reduce.flightlog.reader import Flight
+from rascal_reduce.physics.calibration import Calibration
+from rascal_reduce.physics.config import AircraftConfig
+from rascal_reduce.products.summary import summary
+from rascal_reduce.products.tables import (
+    PARQUET,
+    ParquetSink,
+    arrow,
+    consistency_columns,
+    evidence_columns,
+)
+
+log = logging.getLogger(__name__)
+
+
+def reduce_to_folder(out_dir: str | Path, flight: Flight, cfg: AircraftConfig,
+                     cal: Calibration, opts: ReduceOptions, *, overwrite: bool = False,
+                     plots: bool = True) -> tuple[Path, Reduction, list[str]]:
+    """Reduce ``flight`` straight into ``out_dir``, atomically (ICD section 6).
+
+    Returns
+    -------
+    out_dir, reduction, files
+        ``files`` lists what was written, relative to ``out_dir``.
+
+    Raises
+    ------
+    OutputExistsError
+        ``out_dir`` exists, is not empty, and ``overwrite`` is false.
+    """
+    options = {"mode": opts.mode, "prefilter_order": opts.prefilter_order,
+               "prefilter_cutoff_hz": opts.prefilter_cutoff_hz,
+               "figure_blade": opts.figure_blade, "plots": plots}
+    with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
+        sink = ParquetSink(tmp)
+        try:
+            r = reduce_flight(flight, cfg, cal, opts, sink=sink)
+        finally:
+            sink.close()
+        files = ["blades.parquet", "tpp.parquet", "health.parquet"]
+        for name, cols in (("evidence.parquet", evidence_columns(r)),
+                           ("consistency.parquet", consistency_columns(r))):
+            if cols:
+                pq.write_table(pa.Table.from_arrays([arrow(v) for v in cols.values()],
+                                                    names=list(cols)), tmp / name, **PARQUET)
+                files.append(name)
+        files.append("summary.json")
+        if plots and r.figure4 is not None:
+            from rascal_reduce.plots.figure4 import Figure4, plot_figure4
+
+            plot_figure4(Figure4(**asdict(r.figure4)), tmp / "plots" / "figure4.png",
+                         t0_ns=r.t_start_ns)
+            files.append("plots/figure4.png")
+        doc = summary(r, flight, cfg, cal, options)
+        doc["outputs"] = files
+        (tmp / "summary.json").write_bytes(orjson.dumps(
+            doc, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
+    log.info("reduction written to %s", out_dir)
+    return Path(out_dir), r, files
