@@ -8,6 +8,7 @@ another: they run in worker processes, each given the plain data of :class:`Pass
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
@@ -131,8 +132,8 @@ def pass_b_chunks(inputs: FlightInputs, chunks: list[Chunk], margin: int,
     return out, long_margin
 
 
-def pass_b(job: PassB, chunks: list[Chunk], mid: int, workers: int):  # type: ignore[no-untyped-def]
-    """The chunks' results in time order (a generator of :class:`ChunkOut`)."""
+def pass_b(job: PassB, chunks: list[Chunk], mid: int, workers: int) -> Iterator[ChunkOut]:
+    """The chunks' results, in time order, as the workers finish them."""
     return fork_map(partial(chunk_b, job, chunks, mid), len(chunks), workers)
 
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -330,8 +330,8 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         fits.consistency)
 
 
-def _collect(results: Any, opts: ReduceOptions, N: int, dt_s: float, omega_bar: float,
-             sink: Callable[[ChunkResult], None]
+def _collect(results: Iterator[ChunkOut], opts: ReduceOptions, N: int, dt_s: float,
+             omega_bar: float, sink: Callable[[ChunkResult], None]
              ) -> tuple[Figure4Traces | None, Array, dict[int, dict[str, int]],
                         dict[int, dict[str, dict[str, float]]]]:
     """Pass B's chunk results, in time order, into the sink; their laser counts and
@@ -342,7 +342,6 @@ def _collect(results: Any, opts: ReduceOptions, N: int, dt_s: float, omega_bar: 
     fig4: Figure4Traces | None = None
     delays = np.full(N, np.nan)
     for res in results:
-        assert isinstance(res, ChunkOut)
         for k in range(1, N + 1):
             for key in counts[k]:
                 counts[k][key] += res.counts[k][key]
