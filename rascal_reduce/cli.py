@@ -34,6 +34,7 @@ import click  # noqa: E402
 
 from rascal_reduce import __version__  # noqa: E402
 from rascal_reduce.core.errors import InputError, RascalError, RascalWarning  # noqa: E402
+from rascal_reduce.estimation import MODES  # noqa: E402
 
 log = logging.getLogger("rascal_reduce")
 
@@ -185,7 +186,7 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
               help="Output folder (default: reduced/<flight stem>/).")
 @click.option("--mode", default="offline", show_default=True,
-              type=click.Choice(["offline", "causal"]),
+              type=click.Choice(list(MODES)),
               help="offline: zero-phase prefilter, filter and smoother; causal: the paper's "
                    "causal prefilter and the forward filter only.")
 @click.option("--prefilter-order", type=click.IntRange(1, 24), default=None,
@@ -280,7 +281,7 @@ def export(reduced: Path, fmt: str, start_s: float | None, end_s: float | None,
               help="An existing Dask scheduler, tcp://HOST:PORT, instead of local workers.")
 @click.option("--no-plots", is_flag=True, help="Do not draw each flight's plots.")
 @click.option("--force", is_flag=True, help="Reduce again the flights that are up to date.")
-@click.option("--mode", default=None, type=click.Choice(["offline", "causal"]),
+@click.option("--mode", default=None, type=click.Choice(list(MODES)),
               help="Reduction mode (default: the manifest's, else offline).")
 @click.option("--timeout", "timeout_s", type=click.FloatRange(min=1.0), default=None,
               help="Give up on a flight after this many seconds.")

@@ -38,7 +38,6 @@ from rascal_reduce.core.validation import STRICT, validate
 
 #: a flight id is also a folder name under OUT: letters, digits, ``._-``, 1–64 long
 ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-MODES = ("offline", "causal")
 
 
 @dataclass(frozen=True)

@@ -171,6 +171,13 @@ def _remove_stale(final: Path) -> None:
                     p.unlink()
 
 
+def _ordinary(bits: int) -> int:
+    """``bits`` less the process's umask: the mode a plain ``open`` or ``mkdir`` gives."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return bits & ~umask
+
+
 def _make_parents(folder: Path, made: list[Path]) -> None:
     """``mkdir -p folder``, noting in ``made`` the folders it created, deepest first."""
     missing: list[Path] = []
@@ -210,9 +217,7 @@ def atomic_output_dir(path: str | Path, *, overwrite: bool = False) -> Iterator[
             _remove_stale(final)
             tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-{os.getpid()}-",
                                         dir=final.parent))
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700; an output folder is ordinary
+            os.chmod(tmp, _ordinary(0o777))  # mkdtemp makes 0700; an output folder is ordinary
             yield tmp
             guard.check()
             _fsync_tree(tmp)
@@ -315,9 +320,7 @@ class AtomicFile:
                                    ) from None
         self.tmp = Path(tmp)
         try:
-            umask = os.umask(0)
-            os.umask(umask)
-            os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; an output file is ordinary
+            os.fchmod(fd, _ordinary(0o666))  # mkstemp makes 0600; an output file is ordinary
             if mode == "wb":
                 self.file: IO[Any] = os.fdopen(fd, "wb")
             else:
@@ -362,6 +365,7 @@ class AtomicFile:
             elif not _renameat2(self.tmp, self.path, _RENAME_NOREPLACE):
                 self._refuse_existing()  # no atomic no-replace rename here: check, rename
                 os.replace(self.tmp, self.path)
+            _fsync_dir(self.path.parent)  # the rename itself reaches the disk, as a folder's
         except FileExistsError:
             self.abort()
             raise OutputExistsError(f"{self.path}: exists (use --overwrite to replace it)"

@@ -137,18 +137,26 @@ def validate(model: type[M], doc: object, source: object, error: type[InputError
         raise error(message(exc, source, model, quote=quote)) from None
 
 
-def read_toml(path: str | Path, error: type[InputError], file_kind: str, reading: str
-              ) -> tuple[dict[str, Any], str]:
-    """A TOML file's document and the SHA-256 of its bytes, or ``error`` naming the file:
-    ``file_kind`` says what a directory there should have been ("an aircraft TOML file"),
-    ``reading`` what could not be read ("aircraft configuration")."""
+def read_input(path: str | Path, error: type[InputError], file_kind: str, reading: str
+               ) -> bytes:
+    """An input file's bytes, or ``error`` naming the file: ``file_kind`` says what a
+    directory there should have been ("an aircraft TOML file"), ``reading`` what could
+    not be read ("aircraft configuration")."""
     p = Path(path)
     try:
-        raw = p.read_bytes()
+        return p.read_bytes()
     except IsADirectoryError:
         raise error(f"{p}: is a directory, expected {file_kind}") from None
     except OSError as exc:
         raise error(f"{p}: cannot read {reading} ({exc.strerror})") from None
+
+
+def read_toml(path: str | Path, error: type[InputError], file_kind: str, reading: str
+              ) -> tuple[dict[str, Any], str]:
+    """A TOML file's document and the SHA-256 of its bytes, or ``error`` naming the file
+    (:func:`read_input`; not TOML)."""
+    p = Path(path)
+    raw = read_input(p, error, file_kind, reading)
     try:
         doc = tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:

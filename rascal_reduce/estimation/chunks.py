@@ -192,7 +192,7 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     inputs = job.inputs
     causal = job.pf.mode == "causal"
     lo, m = ch.lo, ch.core.stop - ch.core.start
-    pad = slice(max(lo - OUT_PAD, 0), min(lo + m + OUT_PAD, t.size))
+    pad = padded_core(lo, m, t.size)
     z = inputs.blocks(k, inp, h, job.pf, job.errs[k])
     blank_record_ends(z, ch, inputs.t_ns.size, job.pf)
     out: dict[str, Array] = {}
@@ -256,8 +256,7 @@ def to_output_rows(b: dict[str, Array], padded: dict[str, Array], t: NDArray[np.
     """A blade's columns moved from the grid onto the output rows (est. 1.2), in place:
     the states interpolated, the codes from the nearest grid row. Returns ``laser_ok`` on
     the output rows."""
-    pad = slice(max(lo - OUT_PAD, 0), min(lo + m + OUT_PAD, t.size))
-    t_pad = t[pad]
+    t_pad = t[padded_core(lo, m, t.size)]
     for name in ("beta", "zeta", "theta"):
         cols = (name,) if name == "theta" else (name, f"{name}_dot", f"{name}_ddot")
         vals = interp_gapped(t_pad, padded[name], t_out, MAX_GAP_PERIODS * dt_s * 1e9) \
@@ -288,6 +287,12 @@ def tip_path_plane(blades: dict[int, dict[str, Array]], psi: Array, omega: Array
                             for k in range(1, N + 1)])
     return mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
                                stack("zeta_dot"), psi_k, omega, used=used)
+
+
+def padded_core(lo: int, m: int, n: int) -> slice:
+    """A chunk's core rows (``m`` from ``lo``) with ``OUT_PAD`` rows each side, within its
+    ``n`` extended rows: what the output rows' interpolation reads."""
+    return slice(max(lo - OUT_PAD, 0), min(lo + m + OUT_PAD, n))
 
 
 def figure_rows(m: int, dt_s: float) -> slice:

@@ -15,9 +15,9 @@ from numpy.typing import NDArray
 
 from rascal_reduce.estimation import kalman, noise
 from rascal_reduce.estimation.fits import Window
+from rascal_reduce.estimation.inputs import AXES
 
 Array = NDArray[Any]
-AXES = ("flap", "lag")
 #: measurement rows of a block: (pseudo α, pseudo α̈, laser α inside the hangar grid,
 #: laser α extrapolated within the margin, with its larger R; est. 5.1, cal. 2)
 H_BLOCK = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])

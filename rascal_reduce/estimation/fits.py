@@ -110,19 +110,18 @@ def fit_blades(inputs: FlightInputs, ev: Evidence, noise_chunk: Chunk, window_s:
     per_window = cons.WINDOW_S / float(np.median(np.diff(ev.t_ns)) * 1e-9) if \
         ev.t_ns.size > 1 else 1.0
     job = FitJob(inputs, ev, pf_off, rot, h, slice(a0, a0 + w), starts, per_window)
-    fits = BladeFits({}, {}, {}, {a: [] for a in AXES}, {}, {}, [])
-    notes: list[Note] = []
-    for k, (errs, nv, R, zw, found, tests, assumed) in zip(
-            range(1, N + 1), fork_map(partial(fit_blade, job), N, workers), strict=True):
-        fits.errs[k], fits.noise_var[k], fits.R[k] = errs, nv, R
-        notes += _assumed_notes(inputs, k, assumed)
-        fits.consistency[k] = tests
-        fits.evidence[k] = _evidence_sample(ev, k)
-        fits.found.extend(found)
-        for a in AXES:
-            if np.isfinite(zw[a]).any():
-                fits.windows[a].append((zw[a], R[a]))
-    return fits, notes
+    results = dict(zip(range(1, N + 1), fork_map(partial(fit_blade, job), N, workers),
+                       strict=True))
+    notes = [n for k, r in results.items() for n in _assumed_notes(inputs, k, r.assumed)]
+    windows: dict[str, list[Window]] = {
+        a: [(r.window[a], r.R[a]) for r in results.values() if np.isfinite(r.window[a]).any()]
+        for a in AXES}
+    return BladeFits({k: r.errs for k, r in results.items()},
+                     {k: r.noise_var for k, r in results.items()},
+                     {k: r.R for k, r in results.items()}, windows,
+                     {k: r.tests for k, r in results.items()},
+                     {k: _evidence_sample(ev, k) for k in results},
+                     [f for r in results.values() for f in r.found]), notes
 
 
 def _assumed_notes(inputs: FlightInputs, k: int, assumed: list[str]) -> list[Note]:
@@ -151,12 +150,23 @@ def _evidence_sample(ev: Evidence, k: int) -> dict[str, tuple[NDArray[np.int64],
     return out
 
 
-def fit_blade(job: FitJob, i: int) -> tuple[dict[str, AccelErrorEstimate], dict[str, float],
-                                            dict[str, Array], dict[str, Array],
-                                            list[faults_mod.FaultInterval],
-                                            dict[str, cons.WindowedTest], list[str]]:
-    """Blade ``i + 1``'s fits: errors, noise, R, its likelihood window, what the
-    consistency test found and the test, and what was assumed."""
+@dataclass(frozen=True)
+class BladeFit:
+    """One blade's fits (a worker's result): its accelerometer errors, their noise, R, its
+    measurements over the likelihood window per axis, what the consistency test found,
+    the test, and what was assumed."""
+
+    errs: dict[str, AccelErrorEstimate]
+    noise_var: dict[str, float]
+    R: dict[str, Array]
+    window: dict[str, Array]
+    found: list[faults_mod.FaultInterval]
+    tests: dict[str, cons.WindowedTest]
+    assumed: list[str]
+
+
+def fit_blade(job: FitJob, i: int) -> BladeFit:
+    """Blade ``i + 1``'s :class:`BladeFit`."""
     k = i + 1
     inputs, ev = job.inputs, job.ev
     errs, found, tests = scale_factors(job, k)
@@ -172,7 +182,7 @@ def fit_blade(job: FitJob, i: int) -> tuple[dict[str, AccelErrorEstimate], dict[
         assumed.append("theta")
     w2 = float(np.nanmedian(job.rot.omega_rad_s)) ** 2
     R = measurement_noise(inputs, k, th, w2, nv, ev.laser_var.get(k, {}), assumed)
-    return errs, nv, R, {a: z[a][job.win] for a in AXES}, found, tests, assumed
+    return BladeFit(errs, nv, R, {a: z[a][job.win] for a in AXES}, found, tests, assumed)
 
 
 def scale_factors(job: FitJob, k: int) -> tuple[dict[str, AccelErrorEstimate],

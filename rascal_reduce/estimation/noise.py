@@ -109,8 +109,9 @@ def welch_psd(x: Array, fs_hz: float, nperseg: int) -> tuple[Array, Array]:
     project's convention (:func:`welch_options`).
 
     The library, not a copy: per call the old hand-written Welch was 2–4.8× faster (scipy
-    adds about 2 ms of fixed cost; ``bench/bench_copies.py``), but over a whole reduction
-    that is about 25 ms of 4–7 s, under 1 %, so the copy is not kept."""
+    adds about 2 ms of fixed cost; ``bench/bench_copies.py``), but a reduction makes 16
+    calls, 45 ms of 2.5 s on acceptance flight a1 (measured, one worker), so a copy would
+    save at most about 1.4 % and is not kept."""
     f, P = signal.welch(x, fs_hz, **welch_options(nperseg))
     return f, P
 

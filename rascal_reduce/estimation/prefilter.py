@@ -20,9 +20,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage, signal
 
+from rascal_reduce.estimation import MODES
+
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
-MODES = ("offline", "causal")
 #: the paper's causal prefilter
 PAPER_ORDER, PAPER_CUTOFF_HZ = 6, 12.0
 

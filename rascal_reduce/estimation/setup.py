@@ -13,15 +13,12 @@ from typing import Any
 import numpy as np
 
 from rascal_reduce.core.errors import AssumptionWarning, InputError, SensorFaultWarning
+from rascal_reduce.estimation import MODES
 from rascal_reduce.estimation.notes import Note
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight
 from rascal_reduce.physics.calibration import Calibration, require_blades
 from rascal_reduce.physics.config import AircraftConfig
-
-#: the reduction's modes: the zero-phase prefilter and the smoother, or the paper's causal
-#: prefilter and the forward filter (prefilter.MODES)
-MODES = ("offline", "causal")
 
 
 def check_configuration(cfg: AircraftConfig, cal: Calibration, figure_blade: int,

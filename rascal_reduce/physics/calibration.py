@@ -41,7 +41,7 @@ from pydantic import (
 from rascal_reduce import __version__
 from rascal_reduce.core.arrays import rows_all
 from rascal_reduce.core.errors import CalibrationError, RascalWarning
-from rascal_reduce.core.validation import number_key, read_toml, validate
+from rascal_reduce.core.validation import number_key, read_input, read_toml, validate
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 log = logging.getLogger(__name__)
@@ -220,12 +220,7 @@ def read_hangar_csv(path: str | Path) -> HangarData:
         are counted as lines of the file, the header being line 1).
     """
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except IsADirectoryError:
-        raise CalibrationError(f"{p}: is a directory, expected a hangar CSV file") from None
-    except OSError as exc:
-        raise CalibrationError(f"{p}: cannot read hangar data ({exc.strerror})") from None
+    raw = read_input(p, CalibrationError, "a hangar CSV file", "hangar data")
     import io
 
     import pandas as pd  # only here: the reduction itself never needs pandas

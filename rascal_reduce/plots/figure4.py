@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rascal_reduce.estimation.noise import finite_runs
 from rascal_reduce.plots.style import COLORS, TIME_LABEL, new_figure, save
 
 DEG = 180.0 / np.pi
@@ -123,9 +124,8 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
 def _longest_run(ok: np.ndarray) -> np.ndarray:
     """The indices of the longest unbroken stretch of ``ok`` (a fault or a lost laser breaks
     it: the plot shows one stretch the three histories share, not a span across a gap)."""
-    if not ok.any():
+    runs = finite_runs(ok)
+    if not runs:
         return np.zeros(0, dtype=np.intp)
-    edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
-    starts, stops = edges[0::2], edges[1::2]
-    j = int(np.argmax(stops - starts))
-    return np.arange(starts[j], stops[j])
+    a, b = max(runs, key=lambda r: r[1] - r[0])
+    return np.arange(a, b)
