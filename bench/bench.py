@@ -8,6 +8,8 @@ absolute figures for context. Sections grow with the issues:
 * calibration: held-out accuracy of orders 2, 3 and auto in the flight envelope;
 * reduce: run speed against a bare decode, peak memory, filter cost against filterpy,
   scaling with flight length, and the accuracy table of docs/accuracy.md;
+* streaming: peak memory of 5-minute, 30-minute and 2-hour flights, and the reduction's
+  own cost in flight seconds per CPU second, from 1 minute to 2 hours;
 * acceptance: the independent flights of ../shared/acceptance/ against their truth.
 """
 
@@ -73,7 +75,7 @@ def main() -> None:
         # each section: its module's run(), then its lines, prefixed with its name
         for name, kwargs in (("decode", {"minutes": args.minutes}), ("faults", {}),
                              ("calibration", {}), ("reduce", {"minutes": args.minutes}),
-                             ("batch", {}), ("acceptance", {})):
+                             ("streaming", {}), ("batch", {}), ("acceptance", {})):
             mod = importlib.import_module(f"bench_{name}")
             results[name] = mod.run(**kwargs)
             for line in mod.format_lines(results[name]):

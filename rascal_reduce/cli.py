@@ -206,10 +206,15 @@ def run(flight: Path, config_path: Path | None, cal_path: Path | None, out_dir: 
     from rascal_reduce.products.pipeline import run_flight
 
     out = out_dir or Path("reduced") / flight.stem
-    result = run_flight(flight, out, config_path=config_path, calibration_path=cal_path,
-                        mode=mode, prefilter_order=prefilter_order,
-                        prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade,
-                        plots=not no_plots, overwrite=overwrite, workers=workers)
+    progress = RunProgress()
+    try:
+        result = run_flight(flight, out, config_path=config_path, calibration_path=cal_path,
+                            mode=mode, prefilter_order=prefilter_order,
+                            prefilter_cutoff_hz=prefilter_cutoff_hz,
+                            figure_blade=figure_blade, plots=not no_plots,
+                            overwrite=overwrite, workers=workers, progress=progress)
+    finally:
+        progress.close()
     click.echo(f"reduced {flight} ({result.duration_s:.1f} s, {result.n_blades} blades, "
                f"{mode}) into {out}/")
     if result.plots:
@@ -320,6 +325,46 @@ def batch(campaign: Path, out_dir: Path, config_path: Path | None, cal_path: Pat
 
         raise ReductionError(f"{failed} of {len(rows)} flights failed; see "
                              f"{out_dir / 'campaign.csv'}")
+
+
+class RunProgress:
+    """``run``'s progress bar (click's), by flight time, with the rate in flight seconds
+    per second and the time remaining; on a terminal and for a flight longer than
+    ``MIN_S`` only (otherwise nothing: the log lines stay as they are). Called as
+    ``reduce_flight``'s ``progress(stage, flight_s, duration_s)``."""
+
+    MIN_S = 60.0
+
+    def __init__(self, file: Any = None) -> None:
+        import time
+
+        self.file = file if file is not None else sys.stderr
+        self.bar: Any = None
+        self.pos = 0
+        self.t0 = time.monotonic()
+
+    def __call__(self, stage: str, flight_s: float, duration_s: float) -> None:
+        if duration_s <= self.MIN_S or not self.file.isatty():
+            return
+        if self.bar is None:
+            self.bar = click.progressbar(length=max(1, int(round(duration_s))),
+                                         label="reducing", file=self.file, show_eta=True,
+                                         show_pos=True, item_show_func=self._item, width=24)
+            self.bar.__enter__()
+        step = max(0, int(flight_s) - self.pos)
+        self.pos += step
+        self.bar.update(step, stage)
+
+    def _item(self, stage: str | None) -> str:
+        import time
+
+        rate = self.pos / max(time.monotonic() - self.t0, 1e-3)
+        return f"{stage or ''}, {rate:.0f} flight-s/s" if stage else ""
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None
 
 
 class _Progress:

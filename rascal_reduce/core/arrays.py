@@ -9,6 +9,7 @@ column. The results are identical.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -56,3 +57,38 @@ def rows_finite(x: NDArray[Any]) -> Mask:
     for j in range(1, x.shape[1]):
         out &= np.isfinite(x[:, j])
     return out
+
+
+def windowed_median(part: Callable[[int, int], NDArray[Any]], n: int, window: int,
+                    bins: int = 4096) -> float:
+    """``np.median`` of a long array made window by window (``part(a, b)``: the values of
+    samples ``a … b − 1``, a window's), exactly, holding one window at a time: the
+    minimum and maximum, then a histogram, locate the middle values' bins; their values
+    alone are sorted. NaN without values."""
+    spans = [(a, min(a + window, n)) for a in range(0, n, window)]
+    lo, hi, count = np.inf, -np.inf, 0
+    for a, b in spans:
+        v = part(a, b)
+        if v.size:
+            lo, hi, count = min(lo, float(v.min())), max(hi, float(v.max())), count + v.size
+    if not count:
+        return float("nan")
+    if lo == hi:
+        return lo
+    edges = np.linspace(lo, hi, bins + 1)
+    hist = np.zeros(bins, np.int64)
+    for a, b in spans:
+        hist += np.bincount(np.clip(np.searchsorted(edges, part(a, b), side="right") - 1,
+                                    0, bins - 1), minlength=bins)
+    ks = ((count - 1) // 2, count // 2)  # the middle order statistics (one, if n is odd)
+    cum = np.cumsum(hist)
+    sel = sorted({int(np.searchsorted(cum, k, side="right")) for k in ks})
+    vals = []
+    for a, b in spans:
+        v = part(a, b)
+        which = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, bins - 1)
+        vals.append(v[np.isin(which, sel)])
+    inside = np.sort(np.concatenate(vals))
+    before = int(cum[sel[0] - 1]) if sel[0] > 0 else 0
+    a_k, b_k = inside[ks[0] - before], inside[ks[1] - before]
+    return float(a_k) if ks[0] == ks[1] else float(np.mean([a_k, b_k]))

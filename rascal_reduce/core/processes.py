@@ -13,6 +13,9 @@ The rules that keep this simple:
 - Results come back in task order, while later tasks still run, with at most
   ``window`` tasks in flight, so that a slow consumer bounds the memory held in results.
 - Workers ignore SIGINT: the parent alone handles Ctrl-C, and shuts the stage down.
+- After every task, in a worker or inline, the resident pages of the spilled full-rate
+  arrays are given back (:func:`~rascal_reduce.core.spill.release_mapped`): a stage's
+  memory is one task's, not the flight's.
 - Where ``fork`` is unavailable (not Linux), or with one worker or one task, the tasks
   run inline, in order, in the caller: the results are the same.
 
@@ -39,6 +42,7 @@ from types import FrameType
 from typing import Any, TypeVar
 
 from rascal_reduce.core.errors import ReductionError
+from rascal_reduce.core.spill import release_mapped
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -53,7 +57,10 @@ def _init_worker() -> None:
 
 def _call(i: int) -> Any:
     assert _TASK is not None
-    return _TASK(i)
+    try:
+        return _TASK(i)
+    finally:
+        release_mapped()  # the task's pages of the spilled arrays (core/spill.py)
 
 
 def _load_trim() -> Callable[[int], int] | None:
@@ -112,7 +119,11 @@ def fork_map(fn: Callable[[int], T], n_tasks: int, workers: int,
     workers = min(workers, n_tasks)
     if workers <= 1 or not can_fork():
         for i in range(n_tasks):
-            yield fn(i)
+            try:
+                out = fn(i)
+            finally:
+                release_mapped()
+            yield out
         return
     if _TASK is not None:
         raise RuntimeError("fork_map: stages run one at a time")

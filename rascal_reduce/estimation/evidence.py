@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rascal_reduce.core.processes import fork_map
+from rascal_reduce.core.spill import Appender, Spill
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import noise
 from rascal_reduce.estimation import prefilter as pf_mod
@@ -66,21 +67,22 @@ class PassA:
 
 
 def pass_a(inputs: FlightInputs, chunks: list[Chunk], noise_chunk: Chunk,
-           pf_off: pf_mod.Prefilter, workers: int) -> Evidence:
+           pf_off: pf_mod.Prefilter, workers: int, spill: Spill | None = None) -> Evidence:
     """Scale-factor evidence (est. 3.3) from every chunk; noise levels (est. 6.1) from the
-    inputs of a window at the middle of the flight, the same whatever the chunking."""
+    inputs of a window at the middle of the flight, the same whatever the chunking. The
+    evidence (about 100 Hz, the whole flight) goes to ``spill`` when given."""
     N = inputs.cfg.n_blades
     D = max(1, int(inputs.fs_hz // 100))
     pf_a = pf_mod.design("offline", inputs.fs_hz / D, pf_off.order, pf_off.cutoff_hz)
     aa = pf_mod.design("offline", inputs.fs_hz, AA_ORDER, 0.4 * inputs.fs_hz / D) \
         if D > 1 else None
     job = PassA(inputs, chunks, noise_chunk, D, pf_a, aa)
-    ys: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
-    fs: dict[int, dict[str, list[Array]]] = {k: {c: [] for c in CHANNELS} for k in range(1, N + 1)}
+    ys = {k: {c: Appender(spill) for c in CHANNELS} for k in range(1, N + 1)}
+    fs = {k: {c: Appender(spill) for c in CHANNELS} for k in range(1, N + 1)}
     raw_var: dict[int, dict[str, float]] = {}
     laser_var: dict[int, dict[str, float]] = {}
     noise_inputs: dict[int, BladeInputs] = {}
-    times: list[NDArray[np.int64]] = []
+    times = Appender(spill)
     for i, res in enumerate(fork_map(partial(_task, job), len(chunks) + N, workers)):
         if i < len(chunks):
             times.append(res[0])
@@ -91,9 +93,9 @@ def pass_a(inputs: FlightInputs, chunks: list[Chunk], noise_chunk: Chunk,
         else:
             k = i - len(chunks) + 1
             noise_inputs[k], raw_var[k], laser_var[k] = res
-    return Evidence(np.concatenate(times),
-                    {k: {c: np.concatenate(ys[k][c]) for c in CHANNELS} for k in ys},
-                    {k: {c: np.concatenate(fs[k][c]) for c in CHANNELS} for k in fs},
+    return Evidence(times.done(np.int64),
+                    {k: {c: ys[k][c].done() for c in CHANNELS} for k in ys},
+                    {k: {c: fs[k][c].done() for c in CHANNELS} for k in fs},
                     raw_var, laser_var, noise_inputs)
 
 

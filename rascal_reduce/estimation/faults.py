@@ -20,6 +20,7 @@ physical units.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,7 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from rascal_reduce.estimation.noise import CubicResidual, cubic_residual, residual_sigma
+from rascal_reduce.core.spill import Appender, Spill
+from rascal_reduce.estimation.noise import CubicResidual, cubic_residual
 from rascal_reduce.estimation.noise import (
     noise_sigma as noise_sigma,  # the floor, for the detectors' callers
 )
@@ -259,33 +261,83 @@ class ChannelHealth:
     sigma: float
 
 
+#: samples per window of :func:`channel_health`: its float temporaries are a window's
+HEALTH_WINDOW = 1 << 16
+
+
 def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64], x: Array,
                    period_ns: float, *, lo: float | None = None, hi: float | None = None,
-                   range_abs: float | None = None) -> ChannelHealth:
+                   range_abs: float | None = None, spill: Spill | None = None
+                   ) -> ChannelHealth:
     """Run every detector on one channel and collect its fault intervals.
 
     A sample carries at most one kind. The precedence is invalid, then saturated, then
     stuck, then spike: a saturated burst is not also a string of spikes. With
     ``range_abs``, a reading beyond twice the range (:func:`absurd`) is invalid; one at
     the range (up to twice it) is saturated.
+
+    It works window by window (``HEALTH_WINDOW`` samples, each read with the context its
+    decisions look at: the stuck test's two windows, the saturated burst's shoulder, the
+    spike's neighbours), so that a long record's float temporaries are a window's; the
+    masks (booleans) are whole. The channel-wide numbers (the noise floor and the spike
+    scale: medians over the whole record, and the quantum) are gathered in a first pass,
+    and the one per-sample float the later passes need again (the residual) is kept in
+    ``spill`` when given. The result is the whole record's, bit for bit: every decision
+    looks no farther than the context (faults.md; tests/test_streaming.py).
     """
     fs = 1e9 / period_ns
     merge = max(MERGE_GAP_S * 1e9, 3 * period_ns)
-    inv = invalid(x, lo, hi)
-    if range_abs is not None:
-        inv |= absurd(x, range_abs)
-    sat = saturated(x, range_abs) if range_abs is not None else np.zeros(x.size, bool)
-    sat &= ~inv
-    clean = np.where(inv | sat, np.nan, x)
+    n = x.size
+    w = max(int(round(STUCK_WINDOW_S * fs)), 5)
+    shoulder = int(fs * 0.5) + 1
+    ctx = 4 * w + shoulder + 16
     breaks = np.flatnonzero(np.diff(t_ns) > DROPOUT_FACTOR * period_ns)
-    c = cubic_residual(t_ns, clean, breaks)  # once, for the floor and the spikes
-    sigma = residual_sigma(c)
-    stk = stuck(clean, fs, floor(sigma, quantum(clean))) & ~inv & ~sat
-    unstuck = np.where(stk, np.nan, clean)
-    spk = spikes(unstuck, t_ns, breaks, c if not stk.any() else None) & ~inv & ~sat & ~stk
+    inv, sat = np.zeros(n, bool), np.zeros(n, bool)
+    for a, b, _, _ in _windows(n, 0):
+        xa = np.asarray(x[a:b], float)
+        inv[a:b] = invalid(xa, lo, hi)
+        if range_abs is not None:
+            inv[a:b] |= absurd(xa, range_abs)
+            sat[a:b] = saturated(xa, range_abs) & ~inv[a:b]
+
+    def clean(a0: int, b0: int, also: Mask | None = None) -> Array:
+        bad = inv[a0:b0] | sat[a0:b0] if also is None else inv[a0:b0] | sat[a0:b0] | also[a0:b0]
+        return np.where(bad, np.nan, np.asarray(x[a0:b0], float))
+
+    def residual(a: int, b: int, a0: int, b0: int, also: Mask | None = None
+                 ) -> tuple[Array, Mask, Mask]:
+        sub = breaks[(breaks >= a0) & (breaks < b0)] - a0
+        c = cubic_residual(t_ns[a0:b0], clean(a0, b0, also), sub)
+        return c.normalised[a - a0:b - a0], c.two_sided[a - a0:b - a0], c.inner[a - a0:b - a0]
+
+    # pass 1: the residuals, the floor's sample of them (every third two-sided one of the
+    # record), the quantum; the residuals kept for the spikes
+    q_keep = Appender(spill)
+    floor_parts, steps = [], []
+    inner = np.zeros(n, bool)
+    n_two, last = 0, np.empty(0)
+    for a, b, a0, b0 in _windows(n, 8):
+        q, two, inner[a:b] = residual(a, b, a0, b0)
+        qt = q[two]
+        floor_parts.append(qt[(-n_two) % 3::3])
+        n_two += qt.size
+        v = clean(a, b)
+        v = np.r_[last, v[np.isfinite(v)]]
+        d = np.abs(np.diff(v))
+        steps.append(d[d > 0].min(initial=np.inf))
+        last = v[-1:] if v.size else last
+        q_keep.append(q)
+    sigma = _robust_sigma(np.concatenate(floor_parts) if floor_parts else np.empty(0))
+    q_min = float(min(steps, default=np.inf))
+    stk = np.zeros(n, bool)
+    for a, b, a0, b0 in _windows(n, ctx):
+        stk[a:b] = stuck(clean(a0, b0), fs, floor(sigma, q_min if np.isfinite(q_min)
+                                                   else float("nan")))[a - a0:b - a0]
+    stk &= ~inv & ~sat
+    spk = _spikes_windowed(n, residual, q_keep.done(), inner, stk, inv, sat, spill)
     # a spike next to a saturated span is the burst's shoulder: saturated too
     if sat.any() and spk.any():
-        near = ndimage.maximum_filter1d(sat.astype(np.uint8), int(fs * 0.5) + 1) > 0
+        near = ndimage.maximum_filter1d(sat.astype(np.uint8), shoulder) > 0
         sat |= spk & near
         spk &= ~near
     faults: list[FaultInterval] = []
@@ -299,3 +351,56 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
         faults.append(FaultInterval(blade, sensor, channel, a, b, "timing"))
     faults.sort(key=lambda f: (f.start_ns, f.kind))
     return ChannelHealth(inv | sat | stk | spk | tm, faults, sigma)
+
+
+def _windows(n: int, ctx: int) -> list[tuple[int, int, int, int]]:
+    """``(a, b, a0, b0)``: each window's core ``[a, b)`` and, ``ctx`` samples wider, what it
+    reads ``[a0, b0)``."""
+    return [(a, min(a + HEALTH_WINDOW, n), max(a - ctx, 0), min(a + HEALTH_WINDOW + ctx, n))
+            for a in range(0, n, HEALTH_WINDOW)] or [(0, 0, 0, 0)]
+
+
+def _robust_sigma(q: Array) -> float:
+    """``noise.residual_sigma`` of its sample of normalised residuals."""
+    q = q[np.isfinite(q) & (q != 0.0)]
+    if q.size < 16:
+        return float("nan")
+    return float(1.4826 * np.median(np.abs(q - np.median(q))))
+
+
+def _spikes_windowed(n: int, residual: Callable[..., tuple[Array, Mask, Mask]], q_all: Array,
+                     inner: Mask, stk: Mask, inv: Mask, sat: Mask, spill: Spill | None
+                     ) -> Mask:
+    """:func:`spikes` of the unstuck readings, window by window: the residuals of pass 1
+    (those of the unstuck readings if any sample is stuck), the robust scale from every
+    fourth finite residual of the record, then each window's local peaks."""
+    out = np.zeros(n, bool)
+    if stk.any():  # the residuals of the unstuck readings: recomputed
+        inner = np.zeros(n, bool)
+        keep = Appender(spill)
+        for a, b, a0, b0 in _windows(n, 8):
+            q, _, inner[a:b] = residual(a, b, a0, b0, stk)
+            keep.append(q)
+        q_all = keep.done()
+    n_ok, n_fin, sample = 0, 0, []
+    for a, b, _, _ in _windows(n, 0):
+        q = np.asarray(q_all[a:b])
+        ok = np.isfinite(q)
+        n_fin += int((~(inv[a:b] | sat[a:b] | stk[a:b])).sum())
+        qo = q[ok]
+        sample.append(qo[(-n_ok) % 4::4])
+        n_ok += qo.size
+    qs = np.concatenate(sample) if sample else np.empty(0)
+    if n_fin < 16 or qs.size < 4:
+        return out
+    s = 1.4826 * float(np.median(np.abs(qs - np.median(qs))))
+    if s <= 0:
+        return out
+    for a, b, a0, b0 in _windows(n, 4):
+        q = np.asarray(q_all[a0:b0])
+        aq = np.where(np.isfinite(q), np.abs(q), 0.0)
+        big = np.flatnonzero(inner[a0:b0] & (aq > SPIKE_SIGMAS * s))
+        big = big[(big >= a - a0) & (big < b - a0)]
+        near9 = np.clip(big[:, None] + np.arange(-4, 5)[None, :], 0, aq.size - 1)
+        out[a0 + big[aq[big] >= aq[near9].max(axis=1, initial=0.0)]] = True
+    return out & ~inv & ~sat & ~stk

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from rascal_reduce.core.errors import AssumptionWarning, SensorFaultWarning
 from rascal_reduce.core.processes import fork_map
+from rascal_reduce.core.spill import Appender, Spill, release_mapped
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import faults as faults_mod
 from rascal_reduce.estimation import prefilter as pf_mod
@@ -273,7 +274,7 @@ def measurement_noise(inputs: FlightInputs, k: int, theta_rad: float, omega2: fl
 
 
 def exclude_inconsistent(inputs: FlightInputs, found: list[faults_mod.FaultInterval],
-                         faults: list[dict[str, Any]]
+                         faults: list[dict[str, Any]], spill: Spill | None = None
                          ) -> tuple[FlightInputs, list[dict[str, Any]], list[Note]]:
     """What the consistency test found, excluded from pass B and reported: a laser
     interval loses the blade's laser angles (θ is rebuilt from the other blades), an
@@ -281,10 +282,13 @@ def exclude_inconsistent(inputs: FlightInputs, found: list[faults_mod.FaultInter
     is its onset or its end (a step looks like a spike to the per-channel detector):
     it is reported as part of the inconsistency, not on its own.
 
-    Returns the new inputs, the new fault records (sorted) and the notes."""
+    Returns the new inputs, the new fault records (sorted) and the notes. The laser
+    angles without the intervals are written window by window, to ``spill`` when given:
+    one copy per blade, whatever the number of intervals."""
     faults = list(faults)
     health, lasers = dict(inputs.health), dict(inputs.lasers)
     notes = []
+    spans: dict[tuple[str, str], list[tuple[int, int]]] = {}
     for f in found:
         def onset(g: dict[str, Any], f: faults_mod.FaultInterval = f) -> bool:
             return (g["kind"] == "spike" and g["blade"] == f.blade and g["sensor"] == f.sensor
@@ -297,21 +301,50 @@ def exclude_inconsistent(inputs: FlightInputs, found: list[faults_mod.FaultInter
                           f"blade {f.blade}: {f.sensor} "
                           f"{'lasers' if f.channel == '*' else f.channel} inconsistent with the "
                           f"other system from {f.start_ns} to {f.end_ns} ns; excluded"))
-        if f.sensor == "laser":
-            la = lasers[f.blade]
-            m = cons.in_intervals(inputs.flight.topics[schemas.laser_topic(f.blade)].t_ns,
-                                  [(f.start_ns, f.end_ns)])
-            lasers[f.blade] = replace(
-                la, **{a: np.where(m, np.nan, getattr(la, a)) for a in ("beta", "zeta", "theta")},
-                excess=np.where(m, np.nan, la.excess),
-                extrapolated=np.where(m[:, None], np.nan, la.extrapolated))
+        key = (schemas.laser_topic(f.blade), "*") if f.sensor == "laser" else \
+            (schemas.accel_topic(f.blade), f.channel)
+        spans.setdefault(key, []).append((f.start_ns, f.end_ns))
+    for (topic, channel), sp in spans.items():
+        k = schemas.blade_of_topic(topic)
+        assert k is not None
+        rows = _rows_in(inputs.flight.topics[topic].t_ns, sp)
+        if channel == "*":
+            lasers[k] = replace(lasers[k], **{a: _blanked(getattr(lasers[k], a), rows, spill)
+                                              for a in _LASER_ARRAYS})
         else:
-            at = schemas.accel_topic(f.blade)
-            h = health[(at, f.channel)]
-            m = cons.in_intervals(inputs.flight.topics[at].t_ns, [(f.start_ns, f.end_ns)])
-            health[(at, f.channel)] = replace(h, exclude=h.exclude | m)
+            h = health[(topic, channel)]
+            m = h.exclude.copy()
+            for i0, i1 in rows:
+                m[i0:i1] = True
+            health[(topic, channel)] = replace(h, exclude=m)
     faults.sort(key=fault_order)
     return inputs.excluding(health, lasers), faults, notes
+
+
+#: the laser angles' float arrays (LaserAngles), blanked where excluded
+_LASER_ARRAYS = ("beta", "zeta", "theta", "excess", "extrapolated")
+
+
+def _rows_in(t_ns: NDArray[np.int64], spans: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """The rows of each span (inclusive, as ``consistency.in_intervals``)."""
+    return [(int(np.searchsorted(t_ns, a, side="left")),
+             int(np.searchsorted(t_ns, b, side="right"))) for a, b in spans]
+
+
+def _blanked(a: Array, rows: list[tuple[int, int]], spill: Spill | None,
+             window: int = 1 << 16) -> Array:
+    """``a`` (along axis 0) with NaN in ``rows``, copied window by window (into ``spill``
+    when given)."""
+    out = Appender(spill)
+    for w0 in range(0, max(a.shape[0], 1), window):
+        w1 = min(w0 + window, a.shape[0])
+        part = np.array(a[w0:w1])
+        for i0, i1 in rows:
+            if i0 < w1 and i1 > w0:
+                part[max(i0, w0) - w0:min(i1, w1) - w0] = np.nan
+        out.append(part)
+        release_mapped()  # the window's pages, read and written
+    return out.done()
 
 
 def check_corrections(inputs: FlightInputs, errs: dict[int, dict[str, AccelErrorEstimate]],

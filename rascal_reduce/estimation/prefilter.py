@@ -58,6 +58,13 @@ class Prefilter:
         return gd / self.fs_hz
 
     @cached_property
+    def zi(self) -> Array:
+        """``scipy.signal.sosfilt_zi(sos)``: the steady state of a unit step, shape
+        (n_sections, 2)."""
+        zi: Array = signal.sosfilt_zi(self.sos)
+        return zi
+
+    @cached_property
     def settle_samples(self) -> int:
         """Samples after which the impulse response has decayed to 1e-4 of its peak."""
         imp = signal.sosfilt(self.sos, np.r_[1.0, np.zeros(int(20 * self.fs_hz / self.cutoff_hz))])
@@ -96,9 +103,27 @@ def apply(pf: Prefilter, x: Array) -> Array:
 def filtfilt(pf: Prefilter, x: Array) -> Array:
     """Zero-phase filtering along axis 0: ``scipy.signal.sosfiltfilt(pf.sos, x, axis=0)``,
     with its default edge handling (odd extension of ``3 (2 n_sections + 1)`` samples,
-    steady-state initial conditions both ways)."""
-    y: Array = signal.sosfiltfilt(pf.sos, x, axis=0, padtype="odd")
-    return y
+    steady-state initial conditions both ways), bit for bit.
+
+    Its steps are scipy's, with ``sosfilt_zi`` computed once per design
+    (:attr:`Prefilter.zi`) instead of once per call: that was 0.9 s of a 10-minute
+    flight's 15 CPU-seconds (``make bench``'s profile, docs/accuracy.md), for about 900
+    calls of a few thousand samples each.
+    """
+    x = np.asarray(x, float)
+    n_sections = pf.sos.shape[0]
+    ntaps = 2 * n_sections + 1 - min(int((pf.sos[:, 2] == 0).sum()),
+                                     int((pf.sos[:, 5] == 0).sum()))
+    edge = 3 * ntaps
+    if x.shape[0] <= edge:
+        raise ValueError(f"The length of the input vector x must be greater than padlen, "
+                         f"which is {edge}.")
+    ext = np.concatenate((2 * x[:1] - x[edge:0:-1], x, 2 * x[-1:] - x[-2:-(edge + 2):-1]))
+    zi = pf.zi.reshape((n_sections, 2) + (1,) * (x.ndim - 1))
+    y, _ = signal.sosfilt(pf.sos, ext, axis=0, zi=zi * ext[:1])
+    y, _ = signal.sosfilt(pf.sos, y[::-1], axis=0, zi=zi * y[-1:])
+    out: Array = y[::-1][edge:-edge]
+    return out
 
 
 def _bridge(x: Array, bad: NDArray[np.bool_]) -> Array:

@@ -29,7 +29,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from rascal_reduce.core.errors import AssumptionWarning, ExtrapolationWarning
 from rascal_reduce.core.processes import resolve_workers
+from rascal_reduce.core.spill import Spill, release_mapped
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import kalman, laser_motion
 from rascal_reduce.estimation import prefilter as pf_mod
@@ -75,7 +76,7 @@ from rascal_reduce.estimation.notes import Note, issue
 from rascal_reduce.estimation.rebuild import SOURCES, TrackOffsets, track_offsets
 from rascal_reduce.estimation.screening import screen
 from rascal_reduce.estimation.setup import check_configuration, check_flight, chunk_plan
-from rascal_reduce.estimation.timebase import time_base
+from rascal_reduce.estimation.timebase import TimeBase, time_base
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight
 from rascal_reduce.physics.calibration import Calibration
@@ -89,7 +90,7 @@ OFFLINE_CUTOFF_PER_REV, OFFLINE_ORDER = 2.5, 16
 
 __all__ = ["HEALTH_DEGRADED", "HEALTH_FAILED", "HEALTH_NAMES", "HEALTH_OK", "H_BLOCK",
            "LASER_COUNTS", "OFFLINE_CUTOFF_PER_REV", "OUT_COLUMNS", "SOURCES", "ChunkResult",
-           "Figure4Traces", "NoiseFit", "ReduceOptions", "Reduction", "hub_force_at",
+           "Figure4Traces", "NoiseFit", "Progress", "ReduceOptions", "Reduction", "hub_force_at",
            "hub_gaps", "reduce_flight"]
 
 
@@ -237,7 +238,8 @@ def prefilters(opts: ReduceOptions, fs_hz: float, rev_hz: float
 
 def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                   opts: ReduceOptions = ReduceOptions(),
-                  sink: Callable[[ChunkResult], None] | None = None) -> Reduction:
+                  sink: Callable[[ChunkResult], None] | None = None,
+                  spill: Spill | None = None, progress: Progress | None = None) -> Reduction:
     """Reduce one flight: the stages of the module, in order.
 
     Parameters
@@ -245,6 +247,13 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     sink : callable, optional
         Receives each :class:`ChunkResult` in time order. By default the chunks are
         collected into ``Reduction.chunks``.
+    spill : Spill, optional
+        Where the whole-flight arrays the stages derive (the calibrated laser angles, the
+        fault masks) are kept, memory-mapped (core/spill.py); default: in RAM. The
+        results do not depend on it.
+    progress : callable, optional
+        ``progress(stage, flight_s, duration_s)``: how far the reduction has got, in
+        flight seconds of the stage weights of :data:`STAGE_WEIGHTS` (the CLI's bar).
 
     Raises
     ------
@@ -259,13 +268,15 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     check_configuration(cfg, cal, opts.figure_blade, opts.mode)
     accel_topics, faults, notes = check_flight(flight, cfg)
     issue(notes, warned)
-    tb = time_base(flight, accel_topics)
+    tb = _spilled(time_base(flight, accel_topics), spill)
     for f in faults:  # the missing topics span the flight
         f["start_ns"], f["end_ns"] = int(tb.rows[0]), int(tb.rows[-1])
     workers = resolve_workers(opts.workers)
+    report = _reporter(progress, int(tb.rows[0]), int(tb.rows[-1]))
+    report("screening", 0.0)
     # 0, 2. sensor faults and laser calibration, the rotor track
     tic = time.perf_counter()
-    sc = screen(flight, cfg, cal, tb.periods, int(tb.t_ns[0]), workers)
+    sc = screen(flight, cfg, cal, tb.periods, int(tb.t_ns[0]), workers, spill)
     rev_hz = sc.track.omega_bar / (2 * np.pi)
     # 4. prefilters; 3. the hub force
     pf_off, pf_causal = prefilters(opts, tb.fs_hz, rev_hz)
@@ -278,15 +289,17 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     faults += [f.to_dict() for h in sc.health.values() for f in h.faults]
     faults.sort(key=fault_order)
     log.debug("fault detection %.2f s", time.perf_counter() - tic)
+    report("screening", 1.0)
     # 5. pass A; 6. the fits, and loop 1: consistency → exclusion → refit
     tic = time.perf_counter()
-    ev = pass_a(inputs, plan.pass_a, plan.noise, pf_off, workers)
+    ev = pass_a(inputs, plan.pass_a, plan.noise, pf_off, workers, spill)
     tac = time.perf_counter()
+    report("pass A", 1.0)
     fits, notes = fit_blades(inputs, ev, plan.noise, plan.q_window_s, pf_off, workers)
     issue(notes, warned)
     laser_var = ev.laser_var
     del ev
-    inputs, faults, notes = exclude_inconsistent(inputs, fits.found, faults)
+    inputs, faults, notes = exclude_inconsistent(inputs, fits.found, faults, spill)
     issue(notes, warned)
     inputs, faults, notes = check_corrections(inputs, fits.errs, faults)
     issue(notes, warned)
@@ -295,28 +308,26 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     offsets = track_offsets(inputs)
     # 8. loop 3: the process noise, by running the filter over the likelihood windows
     q, q_evals = fit_process_noise(fits.windows, tb.dt_s)
-    for ax in AXES:
-        if q_evals[ax] == 0:
-            issue([Note(AssumptionWarning,
-                        f"no {ax} measurements in the likelihood window: the {ax} process "
-                        f"noise could not be fitted, 10^{q[ax]:g} (rad/s³)²/Hz assumed")], warned)
+    issue([Note(AssumptionWarning, f"no {ax} measurements in the likelihood window: the "
+                f"{ax} process noise could not be fitted, 10^{q[ax]:g} (rad/s³)²/Hz assumed")
+           for ax in AXES if q_evals[ax] == 0], warned)
     toc = time.perf_counter()
     models = {a: kalman.jerk_model(tb.dt_s, 10.0 ** q[a]) for a in AXES}
     # 9. pass B
     collected: list[ChunkResult] = []
     chunks_b, long_margin = pass_b_chunks(inputs, plan.pass_b, plan.margin_b, fits.R, models)
+    report("fits", 1.0)  # (the chunk edges' sensor checks read every topic's times)
     job = PassB(inputs, fits.errs, fits.R, models, offsets,
                 pf_causal if opts.mode == "causal" else pf_off, pf_causal,
                 {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
                  for k in fits.errs}, opts.baseline)
-    fig4, delays, counts, health_s = _collect(pass_b(job, chunks_b, plan.mid, workers), opts,
-                                              cfg.n_blades, tb.dt_s, sc.track.omega_bar,
-                                              sink if sink is not None else collected.append)
+    fig4, delays, counts, health_s = _collect(
+        pass_b(job, chunks_b, plan.mid, workers), opts, cfg.n_blades, tb.dt_s,
+        sc.track.omega_bar, sink if sink is not None else collected.append, report)
     log.debug("pass A %.2f s, fits %.2f s, pass B %.2f s (%d workers)", tac - tic,
               toc - tac, time.perf_counter() - toc, workers)
-    sigma = _sigma(inputs, fits, models, laser_var, offsets)
+    sigma, dt = _sigma(inputs, fits, models, laser_var, offsets), tb.dt_s
     issue(_envelope_notes(counts), warned)
-    dt = tb.dt_s
     return Reduction(
         tb.rows.size, int(tb.rows[0]), int(tb.rows[-1]), fits.errs, sigma, counts,
         NoiseFit({a: 10.0 ** q[a] for a in q}, q_evals, plan.q_window_s, fits.noise_var,
@@ -331,7 +342,8 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
 
 
 def _collect(results: Iterator[ChunkOut], opts: ReduceOptions, N: int, dt_s: float,
-             omega_bar: float, sink: Callable[[ChunkResult], None]
+             omega_bar: float, sink: Callable[[ChunkResult], None],
+             report: Callable[[str, float], None]
              ) -> tuple[Figure4Traces | None, Array, dict[int, dict[str, int]],
                         dict[int, dict[str, dict[str, float]]]]:
     """Pass B's chunk results, in time order, into the sink; their laser counts and
@@ -357,7 +369,47 @@ def _collect(results: Iterator[ChunkOut], opts: ReduceOptions, N: int, dt_s: flo
                                          smooth_beta if smooth_beta is not None
                                          else np.full(laser_beta.size, np.nan), d, omega_bar)
         sink(res.result)
+        report("pass B", res.result.t_ns[-1] if res.result.t_ns.size else 0.0)
     return fig4, delays, counts, health_s
+
+
+#: the stages' shares of a reduction's time (``make bench``'s 10-minute flight, 2 workers):
+#: the progress bar's position, in flight seconds
+STAGE_WEIGHTS = {"screening": 0.25, "pass A": 0.15, "fits": 0.1, "pass B": 0.5}
+
+#: ``progress(stage, flight_s, duration_s)``
+Progress = Callable[[str, float, float], None]
+
+
+def _reporter(progress: Progress | None, t_start_ns: int, t_end_ns: int
+              ) -> Callable[[str, float], None]:
+    """``report(stage, x)``, at the end of every stage and chunk: the resident pages of
+    the spilled arrays the stage read are given back (core/spill.py), and ``progress``
+    gets how far the reduction is, as flight seconds of the stages weighted by
+    :data:`STAGE_WEIGHTS` (``x``: the fraction of the stage done, or in pass B the time
+    its chunks have reached, ns)."""
+    if progress is None:
+        return lambda stage, x: release_mapped()
+    duration_s = (t_end_ns - t_start_ns) * 1e-9
+    stages = list(STAGE_WEIGHTS)
+
+    def report(stage: str, x: float) -> None:
+        release_mapped()
+        if stage == "pass B" and x > 1.0:  # a time, ns
+            x = (float(x) - t_start_ns) / max(t_end_ns - t_start_ns, 1)
+        done = sum(STAGE_WEIGHTS[s] for s in stages[:stages.index(stage)])
+        frac = done + STAGE_WEIGHTS[stage] * min(1.0, max(0.0, x))
+        progress(stage, duration_s * frac, duration_s)
+
+    return report
+
+
+def _spilled(tb: TimeBase, spill: Spill | None) -> TimeBase:
+    """The grid and the output rows (full rate) mapped from ``spill`` when given."""
+    if spill is None:
+        return tb
+    return replace(tb, t_ns=spill.put(tb.t_ns),
+                   t_out=None if tb.t_out is None else spill.put(tb.t_out))
 
 
 def _sigma(inputs: FlightInputs, fits: BladeFits, models: dict[str, tuple[Array, Array]],

@@ -21,7 +21,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rascal_reduce.core.arrays import windowed_median
 from rascal_reduce.core.errors import InputError
+from rascal_reduce.core.spill import Appender, Spill
 from rascal_reduce.estimation import prefilter
 from rascal_reduce.estimation.align import derivative, interp_gapped
 
@@ -78,13 +80,22 @@ class RotorTrack:
     def at(self, t_ns: NDArray[np.int64]) -> RotorState:
         """ψ, Ω, Ω̇ at ``t_ns`` by linear interpolation; NaN across encoder gaps."""
         tq = (t_ns - self.t_ref_ns) * 1e-9
-        ts, tg = self.ts, self.tg
-        out = RotorState(self.omega_bar * tq + np.interp(tq, tg, self.delta),
-                         self.omega_bar + np.interp(tq, tg, self.delta_dot),
-                         np.interp(tq, tg, self.delta_ddot))
+        ts = self.ts
+        # the grid points around ``tq`` only: ``np.interp`` reads the whole of its
+        # ``xp`` and ``fp`` (the spilled record's every page), and the neighbours of
+        # each query are the same in the slice
+        lo, hi = np.searchsorted(self.tg, [tq.min(), tq.max()]) if tq.size else (0, 0)
+        near = slice(max(int(lo) - 1, 0), min(int(hi) + 1, self.tg.size))
+        tg = self.tg[near]
+        out = RotorState(self.omega_bar * tq + np.interp(tq, tg, self.delta[near]),
+                         self.omega_bar + np.interp(tq, tg, self.delta_dot[near]),
+                         np.interp(tq, tg, self.delta_ddot[near]))
         g = self.max_gap_s
         bad = (tq < ts[0] - g) | (tq > ts[-1] + g)
-        i = np.clip(np.searchsorted(ts, tq, side="right"), 1, ts.size - 1)
+        # (searched within the samples around tq: the same indices, fewer pages read)
+        a, b = np.searchsorted(ts, [tq.min(), tq.max()], side="right") if tq.size else (0, 0)
+        a, b = max(int(a) - 1, 0), min(int(b) + 1, ts.size)
+        i = np.clip(np.searchsorted(ts[a:b], tq, side="right") + a, 1, ts.size - 1)
         bad |= (ts[i] - ts[i - 1]) > g
         if bad.any():
             for arr in (out.psi_rad, out.omega_rad_s, out.omega_dot_rad_s2):
@@ -92,9 +103,23 @@ class RotorTrack:
         return out
 
 
+#: grid samples per window of :func:`rotor_track`, and the margin each side of a window,
+#: s: the order-4 zero-phase smoothers' responses (corners 8 and 4 Hz, slowest pole time
+#: constant 0.1 s) decay by e^-90 over it, so that a window's core is the whole
+#: record's to rounding
+TRACK_WINDOW, TRACK_MARGIN_S = 1 << 16, 10.0
+
+
 def rotor_track(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ref_ns: int,
-                max_gap_s: float = 0.05) -> RotorTrack:
+                max_gap_s: float = 0.05, spill: Spill | None = None) -> RotorTrack:
     """Smooth the encoder record (est. 2.1).
+
+    Window by window (``TRACK_WINDOW``), so that a long record's temporaries are a
+    window's: the unwrapping carries its count of turns from window to window, the mean
+    speed is a least-squares slope from sums, the grid step the exact median of the
+    sample intervals (:func:`~rascal_reduce.core.arrays.windowed_median`), and each
+    window of the grid is smoothed with ``TRACK_MARGIN_S`` of the record each side. The
+    smoothed record is kept in ``spill`` when given.
 
     Parameters
     ----------
@@ -111,35 +136,90 @@ def rotor_track(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ref_ns: int,
     InputError
         If the encoder does not turn (Ω ≤ 0) or has too few samples.
     """
-    ok = np.isfinite(psi_enc_rad)
-    t_e, psi = t_enc_ns[ok], psi_enc_rad[ok]
-    if t_e.size < 16:
-        raise InputError(f"/rotor/azimuth: only {t_e.size} valid samples; the rotor "
+    t_e, ts, psi_u = _unwrapped(t_enc_ns, psi_enc_rad, t_ref_ns, spill)
+    m = ts.size
+    if m < 16:
+        raise InputError(f"/rotor/azimuth: only {m} valid samples; the rotor "
                          "azimuth cannot be reconstructed")
-    ts = (t_e - t_ref_ns) * 1e-9
-    psi_u = np.unwrap(psi)
-    omega_bar = float(np.polyfit(ts, psi_u, 1)[0])
+    omega_bar = _slope(ts, psi_u)
     if not omega_bar > 0:
         raise InputError(f"/rotor/azimuth: the azimuth does not increase (mean rotor speed "
                          f"{omega_bar:.3g} rad/s); ICD section 1 requires Omega > 0")
-    delta = psi_u - omega_bar * ts
-    h = float(np.median(np.diff(ts)))
+    h = windowed_median(lambda a, b: np.diff(ts[max(a - 1, 0):b]), m, TRACK_WINDOW)
     fs = 1.0 / h
-    # onto a uniform grid at the encoder's own times (est. 1.1), never across a gap
-    tg = ts[0] + np.arange(int((ts[-1] - ts[0]) / h) + 1) * h
-    tg_ns = t_ref_ns + np.round(tg * 1e9).astype(np.int64)
-    d_g = interp_gapped(t_e, delta, tg_ns, max(max_gap_s * 1e9, 3 * h * 1e9))
     pf1 = prefilter.design("offline", fs, 4, min(OMEGA_CORNER_HZ, 0.4 * fs))
     pf2 = prefilter.design("offline", fs, 4, min(OMEGA_CORNER_HZ / 2, 0.2 * fs))
-    # encoder gaps are bridged for the filters' sake; :meth:`RotorTrack.at` never reads
-    # across them
-    bad = ~np.isfinite(d_g)
-    if bad.any():
-        d_g[bad] = np.interp(tg[bad], tg[~bad], d_g[~bad])
-    d_s = prefilter.filtfilt(pf1, d_g)
-    d_1 = derivative(d_s, h)
-    d_2 = derivative(prefilter.filtfilt(pf2, d_1), h)
-    return RotorTrack(t_ref_ns, ts, tg, omega_bar, d_s, d_1, d_2, max_gap_s)
+    ts0 = float(ts[0])
+    g = int((float(ts[-1]) - ts0) / h) + 1
+    margin = int(np.ceil(TRACK_MARGIN_S * fs))
+    gap_ns = max(max_gap_s * 1e9, 3 * h * 1e9)
+    out = {name: Appender(spill) for name in ("tg", "delta", "d1", "d2")}
+    for g0 in range(0, g, TRACK_WINDOW):
+        g1 = min(g0 + TRACK_WINDOW, g)
+        e0, e1 = max(g0 - margin, 0), min(g1 + margin, g)
+        # the grid at the encoder's own times (est. 1.1), never across a gap
+        tg = ts0 + np.arange(e0, e1) * h
+        tg_ns = t_ref_ns + np.round(tg * 1e9).astype(np.int64)
+        i0, i1 = np.searchsorted(t_e, tg_ns[[0, -1]])
+        i0, i1 = max(int(i0) - 8, 0), min(int(i1) + 8, m)
+        delta = psi_u[i0:i1] - omega_bar * ts[i0:i1]
+        d_g = interp_gapped(np.asarray(t_e[i0:i1]), delta, tg_ns, gap_ns)
+        # encoder gaps are bridged for the filters' sake; :meth:`RotorTrack.at` never
+        # reads across them
+        bad = ~np.isfinite(d_g)
+        if bad.any() and not bad.all():
+            d_g[bad] = np.interp(tg[bad], tg[~bad], d_g[~bad])
+        d_s = prefilter.filtfilt(pf1, d_g)
+        d_1 = derivative(d_s, h)
+        d_2 = derivative(prefilter.filtfilt(pf2, d_1), h)
+        core = slice(g0 - e0, g1 - e0)
+        for name, v in (("tg", tg), ("delta", d_s), ("d1", d_1), ("d2", d_2)):
+            out[name].append(np.ascontiguousarray(v[core]))
+    return RotorTrack(t_ref_ns, ts, out["tg"].done(), omega_bar, out["delta"].done(),
+                      out["d1"].done(), out["d2"].done(), max_gap_s)
+
+
+def _unwrapped(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ref_ns: int,
+               spill: Spill | None) -> tuple[NDArray[np.int64], Array, Array]:
+    """The valid encoder samples: their times (ns, and s from ``t_ref_ns``) and
+    ``np.unwrap`` of their readings, window by window (the same numbers: the running sum
+    of the turns carries over)."""
+    keep = {name: Appender(spill) for name in ("t", "ts", "psi")}
+    last, carry = None, 0.0
+    for a in range(0, t_enc_ns.size, TRACK_WINDOW):
+        p = np.asarray(psi_enc_rad[a:a + TRACK_WINDOW], float)
+        ok = np.isfinite(p)
+        p, t = p[ok], np.asarray(t_enc_ns[a:a + TRACK_WINDOW])[ok]
+        if not p.size:
+            continue
+        dd = np.diff(p if last is None else np.r_[last, p])
+        ddmod = np.mod(dd + np.pi, 2 * np.pi) - np.pi  # np.unwrap's, step by step
+        np.copyto(ddmod, np.pi, where=(ddmod == -np.pi) & (dd > 0))
+        ph = ddmod - dd
+        np.copyto(ph, 0, where=np.abs(dd) < np.pi)
+        cum = np.cumsum(np.r_[carry if last is not None else 0.0, ph])
+        up = p + (cum[1:] if last is not None else cum)
+        last, carry = p[-1:], float(cum[-1])
+        keep["t"].append(t)
+        keep["ts"].append((t - t_ref_ns) * 1e-9)
+        keep["psi"].append(up)
+    empty = (np.empty(0, np.int64), np.empty(0), np.empty(0))
+    if last is None:
+        return empty
+    return keep["t"].done(), keep["ts"].done(), keep["psi"].done()
+
+
+def _slope(x: Array, y: Array) -> float:
+    """The least-squares slope of ``y`` on ``x``, from centred sums over windows."""
+    n = x.size
+    xm = sum(float(np.sum(x[a:a + TRACK_WINDOW])) for a in range(0, n, TRACK_WINDOW)) / n
+    ym = sum(float(np.sum(y[a:a + TRACK_WINDOW])) for a in range(0, n, TRACK_WINDOW)) / n
+    sxy = sxx = 0.0
+    for a in range(0, n, TRACK_WINDOW):
+        dx = x[a:a + TRACK_WINDOW] - xm
+        sxy += float(np.dot(dx, y[a:a + TRACK_WINDOW] - ym))
+        sxx += float(np.dot(dx, dx))
+    return sxy / sxx
 
 
 def rotor_state(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ns: NDArray[np.int64],

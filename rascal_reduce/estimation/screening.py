@@ -9,13 +9,14 @@ accelerometer channel. Each worker gets the task's plain data through :func:`_ta
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import partial
 from typing import Any
 
 import numpy as np
 
 from rascal_reduce.core.processes import fork_map
+from rascal_reduce.core.spill import Appender, Spill, stow, unstow
 from rascal_reduce.estimation import faults as faults_mod
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS
 from rascal_reduce.estimation.measurements import CHANNELS
@@ -41,40 +42,47 @@ class Screening:
 
 
 def screen(flight: Flight, cfg: AircraftConfig, cal: Calibration, periods: dict[str, float],
-           t0_ns: int, workers: int) -> Screening:
-    """Stage 0 and the rotor track, in parallel."""
+           t0_ns: int, workers: int, spill: Spill | None = None) -> Screening:
+    """Stage 0 and the rotor track, in parallel. With a ``spill``, the fault masks and the
+    calibrated laser angles (whole-flight arrays) are written to it by the workers and
+    come back memory-mapped (core/spill.py)."""
     tasks: list[tuple[str, tuple[str, ...]]] = [
         (t, LASER_DISTANCES) for t in sorted(flight.topics)
         if schemas.blade_of_topic(t) is not None and t.endswith("/laser")]
     tasks += [(t, (c,)) for t in sorted(flight.topics) if schemas.blade_of_topic(t) is not None
               and not t.endswith("/laser") for c in CHANNELS]
-    results = fork_map(partial(_task, flight, cfg, cal, periods, t0_ns, tasks),
+    results = fork_map(partial(_task, flight, cfg, cal, periods, t0_ns, tasks, spill),
                        len(tasks) + 1, workers)
-    track: RotorTrack = next(results)
+    track: RotorTrack = unstow(next(results))
     health: Health = {}
     lasers: dict[int, cal_mod.LaserAngles] = {}
     for h_i, l_i in results:
-        health.update(h_i)
-        lasers.update(l_i)
+        health.update({key: unstow(h) for key, h in h_i.items()})
+        lasers.update({k: unstow(la) for k, la in l_i.items()})
     return Screening(track, health, lasers)
 
 
 def _task(flight: Flight, cfg: AircraftConfig, cal: Calibration, periods: dict[str, float],
-          t0_ns: int, tasks: list[tuple[str, tuple[str, ...]]], i: int) -> Any:
+          t0_ns: int, tasks: list[tuple[str, tuple[str, ...]]], spill: Spill | None,
+          i: int) -> Any:
     if i == 0:
         az = flight.topics[schemas.AZIMUTH_TOPIC]
         az_gap_s = 10 * MAX_GAP_PERIODS * periods[schemas.AZIMUTH_TOPIC] * 1e-9
-        return rotor_track(az.t_ns, az.fields["psi"], t0_ns, max_gap_s=max(0.05, az_gap_s))
+        return stow(spill, rotor_track(az.t_ns, az.fields["psi"], t0_ns,
+                                       max_gap_s=max(0.05, az_gap_s), spill=spill))
     topic, channels = tasks[i - 1]
-    return check_topic(flight, cfg, cal, periods[topic], topic, channels)
+    health, lasers = check_topic(flight, cfg, cal, periods[topic], topic, channels, spill)
+    return ({key: stow(spill, h) for key, h in health.items()},
+            {k: stow(spill, la) for k, la in lasers.items()})
 
 
 def check_topic(flight: Flight, cfg: AircraftConfig, cal: Calibration, period_ns: float,
-                topic: str, channels: tuple[str, ...]
+                topic: str, channels: tuple[str, ...], spill: Spill | None = None
                 ) -> tuple[Health, dict[int, cal_mod.LaserAngles]]:
     """The fault detectors on ``channels`` of a blade topic (faults.py) and, for a
     laser topic (all three distances), the calibration applied to its whole record
-    without the faulted samples (cal. 1)."""
+    without the faulted samples (cal. 1), window by window (it is sample by sample), into
+    ``spill`` when given."""
     k = schemas.blade_of_topic(topic)
     assert k is not None
     td = flight.topics[topic]
@@ -84,11 +92,19 @@ def check_topic(flight: Flight, cfg: AircraftConfig, cal: Calibration, period_ns
         kw: dict[str, Any] = ({"lo": cfg.lasers.laser_min_m, "hi": cfg.lasers.laser_max_m}
                               if laser else {"range_abs": cfg.accel_for(k).range_m_s2})
         health[(topic, ch)] = faults_mod.channel_health(
-            k, "laser" if laser else "accel", ch, td.t_ns, td.fields[ch], period_ns, **kw)
+            k, "laser" if laser else "accel", ch, td.t_ns, td.fields[ch], period_ns,
+            spill=spill, **kw)
     if not laser:
         return health, {}
-    # a faulted distance invalidates the sample: the angles need all three
-    d = np.column_stack([np.where(health[(topic, f)].exclude, np.nan, td.fields[f])
-                         for f in LASER_DISTANCES])
-    return health, {k: cal_mod.apply_calibration(
-        cal.blades[k], d, cfg.lasers.laser_min_m, cfg.lasers.laser_max_m)}
+    names = [f.name for f in fields(cal_mod.LaserAngles)]
+    parts = {name: Appender(spill) for name in names}
+    for a in range(0, max(td.n_samples, 1), faults_mod.HEALTH_WINDOW):
+        b = min(a + faults_mod.HEALTH_WINDOW, td.n_samples)
+        # a faulted distance invalidates the sample: the angles need all three
+        d = np.column_stack([np.where(health[(topic, f)].exclude[a:b], np.nan,
+                                      td.fields[f][a:b]) for f in LASER_DISTANCES])
+        la = cal_mod.apply_calibration(cal.blades[k], d, cfg.lasers.laser_min_m,
+                                       cfg.lasers.laser_max_m)
+        for name in names:
+            parts[name].append(getattr(la, name))
+    return health, {k: cal_mod.LaserAngles(*(parts[name].done() for name in names))}

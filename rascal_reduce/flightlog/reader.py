@@ -47,6 +47,7 @@ from rascal_reduce.core.processes import (
     forking,
     resolve_workers,
 )
+from rascal_reduce.core.spill import Spill, Stowed, open_mapped, release_mapped
 from rascal_reduce.flightlog import mcapscan, protowire
 from rascal_reduce.flightlog.mcapscan import (
     MAGIC,
@@ -86,6 +87,8 @@ _JSON_WORKER_WINDOW_BYTES = 4 * 2**20
 
 #: cap on the shared memory one task's arrays travel back in (a bigger result is pickled)
 _MAX_SLOT_BYTES = 256 * 2**20
+#: a spilled column's staging buffer (_SpillColumn)
+_STAGE_BYTES = 256 * 2**10
 _ALIGN = 64
 
 _INT64_MAX = np.iinfo(np.int64).max
@@ -203,6 +206,7 @@ def read_flight(
     *,
     max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
     workers: int = 0,
+    spill: Spill | None = None,
 ) -> Flight:
     """Read a flight log.
 
@@ -218,6 +222,10 @@ def read_flight(
     workers : int, optional
         Processes that decode chunks (:func:`start_read`); 0 (default) is one per CPU,
         1 reads serially in this process. The result does not depend on it.
+    spill : Spill, optional
+        Write the topics' arrays to files in this spill folder as they are decoded, and
+        return them memory-mapped read-only (core/spill.py): the flight is never in RAM
+        whole. Default: in RAM. The values do not depend on it.
 
     Returns
     -------
@@ -233,7 +241,8 @@ def read_flight(
     ReductionError
         A worker process died (killed, or out of memory).
     """
-    return start_read(path, max_chunk_bytes=max_chunk_bytes, workers=workers).result()
+    return start_read(path, max_chunk_bytes=max_chunk_bytes, workers=workers,
+                      spill=spill).result()
 
 
 def start_read(
@@ -241,6 +250,7 @@ def start_read(
     *,
     max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
     workers: int = 0,
+    spill: Spill | None = None,
 ) -> FlightRead:
     """Start reading a flight log; :meth:`FlightRead.result` returns the :class:`Flight`.
 
@@ -258,7 +268,7 @@ def start_read(
 
     Parameters
     ----------
-    path, max_chunk_bytes, workers
+    path, max_chunk_bytes, workers, spill
         As for :func:`read_flight`.
 
     Returns
@@ -276,16 +286,16 @@ def start_read(
     p = Path(path)
     n_workers = resolve_workers(workers)
     if n_workers > 1 and can_fork():
-        plan, why = _plan(p, max_chunk_bytes, n_workers)
+        plan, why = _plan(p, max_chunk_bytes, n_workers, spill)
         if plan is not None:
             return FlightRead._parallel(plan, n_workers)
         logger.debug("%s: read serially (%s)", p, why)
-    return FlightRead._done(_read_serial(p, max_chunk_bytes))
+    return FlightRead._done(_read_serial(p, max_chunk_bytes, spill))
 
 
-def _read_serial(p: Path, max_chunk_bytes: int) -> Flight:
+def _read_serial(p: Path, max_chunk_bytes: int, spill: Spill | None = None) -> Flight:
     """The serial reader, the reference: one front-to-back pass in this process."""
-    scan = _FlightScan(p, max_chunk_bytes)
+    scan = _FlightScan(p, max_chunk_bytes, spill)
     f, size = _open(p)
     try:
         scan.scan(f, size)
@@ -394,15 +404,82 @@ class _Column:
         return a
 
 
-class _TopicParts:
-    """Decoded batches of one topic, appended to growing columns."""
+class _SpillColumn:
+    """A :class:`_Column` written to a spill file as it grows (core/spill.py): at most
+    ``_STAGE_BYTES`` of it in RAM; :meth:`take` maps the file back read-only."""
 
-    def __init__(self, topic: str, schema: BlockSchema) -> None:
+    __slots__ = ("spill", "path", "buf", "bn", "n")
+
+    def __init__(self, spill: Spill, dtype: type) -> None:
+        self.spill = spill
+        self.path = spill.new_path("column")  # made at the first write (no handle held)
+        self.buf: np.ndarray = np.empty(_STAGE_BYTES // np.dtype(dtype).itemsize, dtype=dtype)
+        self.bn = 0  # elements staged in buf
+        self.n = 0
+
+    def reserve(self, cap: int) -> None:
+        """Nothing to reserve: the file grows."""
+
+    def _write(self, v: np.ndarray) -> None:
+        with open(self.path, "ab") as f:
+            f.write(v.data.cast("B"))
+
+    def _flush(self) -> None:
+        if self.bn:
+            self._write(self.buf[: self.bn])
+            self.bn = 0
+
+    def extend(self, v: np.ndarray) -> np.ndarray:
+        """Append ``v``; returns the (writeable) staged copy of the appended part."""
+        if self.bn + v.size > self.buf.size:
+            self._flush()
+            if v.size > self.buf.size:
+                self.buf = np.empty(v.size, dtype=self.buf.dtype)
+        out = self.buf[self.bn : self.bn + v.size]
+        out[...] = v
+        self.bn += v.size
+        self.n += v.size
+        return out
+
+    def put(self, v: np.ndarray) -> None:
+        """Append ``v`` (same dtype)."""
+        assert v.dtype == self.buf.dtype
+        if self.bn + v.size <= self.buf.size:
+            if v.size:
+                self.buf[self.bn : self.bn + v.size].data.cast("B")[:] = v.data.cast("B")
+            self.bn += v.size
+        else:
+            self._flush()
+            self._write(np.ascontiguousarray(v))
+        self.n += v.size
+
+    @property
+    def a(self) -> np.ndarray:
+        """What is written so far, mapped read-only."""
+        self._flush()
+        return open_mapped(Stowed(str(self.path), self.buf.dtype.str, (self.n,)))
+
+    def take(self) -> np.ndarray:
+        """The column, mapped read-only; its file is complete."""
+        out = self.a
+        self.buf = self.buf[:0]
+        return out
+
+
+class _TopicParts:
+    """Decoded batches of one topic, appended to growing columns (spilled to files with a
+    spill: core/spill.py)."""
+
+    def __init__(self, topic: str, schema: BlockSchema, spill: Spill | None = None) -> None:
         self.topic = topic
         self.schema = schema
+        self.spill = spill
         self.encodings: list[str] = []
-        self.t_col = _Column(np.int64)
-        self.v_cols = [_Column(np.float64) for _ in schema.fields]
+        self.t_col: _Column | _SpillColumn = (
+            _Column(np.int64) if spill is None else _SpillColumn(spill, np.int64))
+        self.v_cols: list[_Column | _SpillColumn] = [
+            _Column(np.float64) if spill is None else _SpillColumn(spill, np.float64)
+            for _ in schema.fields]
         self.t0_parts: list[np.ndarray] = []
         self.count_parts: list[np.ndarray] = []
         self.n_messages = 0
@@ -416,7 +493,7 @@ class _TopicParts:
         Reserved pages that are never written cost address space, not memory, so the
         projection errs high (+10 %) to make a second copy of the columns rare.
         """
-        if self.t_col.n == 0 or fraction_read <= 0:
+        if self.t_col.n == 0 or fraction_read <= 0 or self.spill is not None:
             return
         projected = int(self.t_col.n / min(fraction_read, 1.0)) + 4096
         if projected > self.t_col.a.size:
@@ -603,11 +680,11 @@ class _TopicParts:
             block_t0 = s_t0[keep_block]
             kc = keep_counts[keep_block]
             block_start = np.cumsum(kc) - kc
-            t_ns = t_ns[sample_idx]
+            t_ns = self._spilled(t_ns[sample_idx])
         fields: dict[str, np.ndarray] = {}
         for name, col in zip(self.schema.fields, self.v_cols, strict=True):
             v = col.take()
-            fields[name] = v if sample_idx is None else v[sample_idx]
+            fields[name] = v if sample_idx is None else self._spilled(v[sample_idx])
             del v
         if self.n_bad:
             report(f"topic {self.topic}: {self.n_bad} malformed blocks skipped")
@@ -628,6 +705,9 @@ class _TopicParts:
             n_duplicate_blocks=n_dup,
             n_overlap_samples=n_overlap,
         )
+
+    def _spilled(self, a: np.ndarray) -> np.ndarray:
+        return a if self.spill is None else self.spill.put(a)
 
     @staticmethod
     def _file_index(order: np.ndarray | None, j: int) -> int:
@@ -860,9 +940,12 @@ class _FlightScan:
     :meth:`flush_all` decodes every channel's messages in it in one batch per topic.
     """
 
-    def __init__(self, path: Path, max_chunk_bytes: int) -> None:
+    def __init__(self, path: Path, max_chunk_bytes: int, spill: Spill | None = None) -> None:
         self.path = path
         self.max_chunk_bytes = int(max_chunk_bytes)
+        #: where the topics' columns go (core/spill.py); None: RAM. A worker's scan
+        #: (:meth:`fresh`) keeps its group's arrays in RAM and hands them to the parent.
+        self.spill = spill
         self.schemas: dict[int, SchemaRecord] = {}
         self.channels: dict[int, ChannelRecord] = {}
         # channel id -> list of Message record offsets in the window (None: a channel on a
@@ -1021,7 +1104,7 @@ class _FlightScan:
             )
         parts = self.topics.get(topic)
         if parts is None:
-            parts = self.topics[topic] = _TopicParts(topic, schema)
+            parts = self.topics[topic] = _TopicParts(topic, schema, self.spill)
         if rec.message_encoding not in parts.encodings:
             parts.encodings.append(rec.message_encoding)
         offsets: list[int] = []
@@ -1358,8 +1441,10 @@ class _FlightScan:
             del parts
         recovered = None
         if self.truncated or self.damaged:
-            ends = [int(td.t_ns.max()) for td in topics.values() if td.t_ns.size]
+            ends = [int(td.t_ns[-1]) for td in topics.values() if td.t_ns.size]  # sorted
             recovered = max(ends) if ends else None
+        if self.spill is not None:
+            release_mapped()  # the pages the checks above read
         return Flight(
             path=self.path,
             topics=topics,
@@ -1417,8 +1502,8 @@ class _PlanScan(_FlightScan):
     handles outside chunks (messages) raises :class:`_SerialOnly` while planning.
     """
 
-    def __init__(self, path: Path, max_chunk_bytes: int) -> None:
-        super().__init__(path, max_chunk_bytes)
+    def __init__(self, path: Path, max_chunk_bytes: int, spill: Spill | None = None) -> None:
+        super().__init__(path, max_chunk_bytes, spill)
         self.held = []
         self.planning = True
         self.chunk_refs: list[_ChunkRef] = []
@@ -1464,7 +1549,8 @@ class _Plan(NamedTuple):
     slot_bytes: int
 
 
-def _plan(p: Path, max_chunk_bytes: int, n_workers: int) -> tuple[_Plan | None, str]:
+def _plan(p: Path, max_chunk_bytes: int, n_workers: int, spill: Spill | None = None
+          ) -> tuple[_Plan | None, str]:
     """Plan a parallel read of ``p``, or say why it must be read serially.
 
     Raises
@@ -1472,7 +1558,7 @@ def _plan(p: Path, max_chunk_bytes: int, n_workers: int) -> tuple[_Plan | None, 
     FlightLogError
         The file cannot be opened (as the serial reader would say).
     """
-    scan = _PlanScan(p, max_chunk_bytes)
+    scan = _PlanScan(p, max_chunk_bytes, spill)
     f, size = _open(p)
     try:
         scan.scan(f, size)
@@ -1629,9 +1715,10 @@ class FlightRead:
     ``with`` block after an interrupt comes out as ``KeyboardInterrupt``.
     """
 
-    def __init__(self, path: Path, max_chunk_bytes: int) -> None:
+    def __init__(self, path: Path, max_chunk_bytes: int, spill: Spill | None = None) -> None:
         self._path = path
         self._max_chunk_bytes = max_chunk_bytes
+        self._spill = spill
         self._flight: Flight | None = None
         self._plan: _Plan | None = None
         self._thread: threading.Thread | None = None
@@ -1651,7 +1738,7 @@ class FlightRead:
 
     @classmethod
     def _parallel(cls, plan: _Plan, n_workers: int) -> FlightRead:
-        out = cls(plan.scan.path, plan.scan.max_chunk_bytes)
+        out = cls(plan.scan.path, plan.scan.max_chunk_bytes, plan.scan.spill)
         out._plan = plan
         out.parallel = True
         results = fork_map(
@@ -1750,7 +1837,7 @@ class FlightRead:
             logger.debug("%s: read serially (%s)", self._path, self._why_serial)
             self.parallel = False
             del plan
-            return _read_serial(self._path, self._max_chunk_bytes)
+            return _read_serial(self._path, self._max_chunk_bytes, self._spill)
         scan = plan.scan
         del plan
         scan.planning = False

@@ -15,7 +15,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rascal_reduce.core.files import atomic_output_dir
-from rascal_reduce.estimation.reduce import ReduceOptions, Reduction, reduce_flight
+from rascal_reduce.core.spill import Spill
+from rascal_reduce.estimation.reduce import Progress, ReduceOptions, Reduction, reduce_flight
 from rascal_reduce.flightlog.reader import Flight
 from rascal_reduce.physics.calibration import Calibration
 from rascal_reduce.physics.config import AircraftConfig
@@ -46,32 +47,42 @@ def reduce_to_folder(out_dir: str | Path, flight: Flight, cfg: AircraftConfig,
     OutputExistsError
         ``out_dir`` exists, is not empty, and ``overwrite`` is false.
     """
+    with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
+        r, files = write_reduction(tmp, flight, cfg, cal, opts, plots=plots)
+    log.info("reduction written to %s", out_dir)
+    return Path(out_dir), r, files
+
+
+def write_reduction(tmp: Path, flight: Flight, cfg: AircraftConfig, cal: Calibration,
+                    opts: ReduceOptions, *, plots: bool = True, spill: Spill | None = None,
+                    progress: Progress | None = None) -> tuple[Reduction, list[str]]:
+    """Reduce ``flight`` into the (temporary) folder ``tmp``: the tables as the chunks
+    arrive, then the summary and figure 4. ``spill`` and ``progress``: as for
+    :func:`~rascal_reduce.estimation.reduce.reduce_flight`."""
     options = {"mode": opts.mode, "prefilter_order": opts.prefilter_order,
                "prefilter_cutoff_hz": opts.prefilter_cutoff_hz,
                "figure_blade": opts.figure_blade, "plots": plots}
-    with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
-        sink = ParquetSink(tmp)
-        try:
-            r = reduce_flight(flight, cfg, cal, opts, sink=sink)
-        finally:
-            sink.close()
-        files = ["blades.parquet", "tpp.parquet", "health.parquet"]
-        for name, cols in (("evidence.parquet", evidence_columns(r)),
-                           ("consistency.parquet", consistency_columns(r))):
-            if cols:
-                pq.write_table(pa.Table.from_arrays([arrow(v) for v in cols.values()],
-                                                    names=list(cols)), tmp / name, **PARQUET)
-                files.append(name)
-        files.append("summary.json")
-        if plots and r.figure4 is not None:
-            from rascal_reduce.plots.figure4 import Figure4, plot_figure4
+    sink = ParquetSink(tmp)
+    try:
+        r = reduce_flight(flight, cfg, cal, opts, sink=sink, spill=spill, progress=progress)
+    finally:
+        sink.close()
+    files = ["blades.parquet", "tpp.parquet", "health.parquet"]
+    for name, cols in (("evidence.parquet", evidence_columns(r)),
+                       ("consistency.parquet", consistency_columns(r))):
+        if cols:
+            pq.write_table(pa.Table.from_arrays([arrow(v) for v in cols.values()],
+                                                names=list(cols)), tmp / name, **PARQUET)
+            files.append(name)
+    files.append("summary.json")
+    if plots and r.figure4 is not None:
+        from rascal_reduce.plots.figure4 import Figure4, plot_figure4
 
-            plot_figure4(Figure4(**asdict(r.figure4)), tmp / "plots" / "figure4.png",
-                         t0_ns=r.t_start_ns)
-            files.append("plots/figure4.png")
-        doc = summary(r, flight, cfg, cal, options)
-        doc["outputs"] = files
-        (tmp / "summary.json").write_bytes(orjson.dumps(
-            doc, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
-    log.info("reduction written to %s", out_dir)
-    return Path(out_dir), r, files
+        plot_figure4(Figure4(**asdict(r.figure4)), tmp / "plots" / "figure4.png",
+                     t0_ns=r.t_start_ns)
+        files.append("plots/figure4.png")
+    doc = summary(r, flight, cfg, cal, options)
+    doc["outputs"] = files
+    (tmp / "summary.json").write_bytes(orjson.dumps(
+        doc, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
+    return r, files

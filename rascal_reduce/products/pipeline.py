@@ -11,17 +11,29 @@ this module stays light for the same reason.
 from __future__ import annotations
 
 import logging
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from rascal_reduce.core.files import check_output_dir
+from rascal_reduce.core.files import atomic_output_dir, check_output_dir
+from rascal_reduce.core.spill import Spill
 from rascal_reduce.estimation.setup import check_configuration
 from rascal_reduce.flightlog.reader import start_read
 from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
 from rascal_reduce.physics.config import load_config, shipped_config_path
 
+if TYPE_CHECKING:  # the heavy modules are imported while the flight is read
+    from rascal_reduce.estimation.reduce import Progress, Reduction
+    from rascal_reduce.flightlog.reader import Flight
+    from rascal_reduce.physics.calibration import Calibration
+    from rascal_reduce.physics.config import AircraftConfig
+
 log = logging.getLogger(__name__)
+
+#: the spill folder inside the output's temporary folder
+SPILL_FOLDER = ".spill"
 
 
 @dataclass(frozen=True)
@@ -40,23 +52,50 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
                calibration_path: str | Path | None = None, mode: str = "offline",
                prefilter_order: int | None = None, prefilter_cutoff_hz: float | None = None,
                figure_blade: int = 1, plots: bool = True, overwrite: bool = False,
-               workers: int = 0) -> RunResult:
+               workers: int = 0, progress: Progress | None = None) -> RunResult:
     """Reduce ``flight_path`` into ``out_dir`` (ICD section 6), atomically.
 
     Inputs are checked before any work: an existing non-empty ``out_dir`` without
     ``overwrite``, the configuration, the calibration and its blades.
+
+    The decoded flight and the whole-flight arrays derived from it are spilled to
+    ``SPILL_FOLDER`` inside the output's temporary folder and memory-mapped
+    (core/spill.py), so that memory does not grow with the flight; the folder is removed
+    before the output is committed. ``progress``: as for ``reduce_flight``.
     """
     out = Path(out_dir)
     check_output_dir(out, overwrite)
     cfg = load_config(config_path or shipped_config_path())
     cal = load_calibration(calibration_path or shipped_calibration_path())
     check_configuration(cfg, cal, figure_blade, mode)
+    t_start = time.perf_counter()
+    with atomic_output_dir(out, overwrite=overwrite) as tmp:
+        spill_dir = tmp / SPILL_FOLDER
+        try:
+            flight, r, files = _read_and_reduce(
+                flight_path, tmp, Spill(spill_dir), cfg, cal, workers, progress,
+                mode=mode, prefilter_order=prefilter_order,
+                prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade,
+                plots=plots)
+        finally:  # the spill files go before the folder is committed (mapped ones too)
+            shutil.rmtree(spill_dir, ignore_errors=True)
+    truncated = flight.truncated
+    del flight
+    log.info("reduced and wrote %s in %.2f s", out, time.perf_counter() - t_start)
+    return RunResult(out, r.duration_s, cfg.n_blades, bool(truncated),
+                     tuple(f for f in files if f.startswith("plots/")))
+
+
+def _read_and_reduce(flight_path: str | Path, tmp: Path, spill: Spill, cfg: AircraftConfig,
+                     cal: Calibration, workers: int, progress: Progress | None, *,
+                     plots: bool, **options: Any) -> tuple[Flight, Reduction, list[str]]:
+    """The read (the reduction's imports meanwhile), then the reduction into ``tmp``."""
     t0 = time.perf_counter()
-    with start_read(flight_path, workers=workers) as reading:  # cancelled if the imports fail
+    with start_read(flight_path, workers=workers, spill=spill) as reading:
         t_started = time.perf_counter()
-        # the reduction's heavy imports, while the workers decode
+        # the reduction's heavy imports, while the workers decode (cancelled if they fail)
         from rascal_reduce.estimation.reduce import ReduceOptions
-        from rascal_reduce.products.folder import reduce_to_folder
+        from rascal_reduce.products.folder import write_reduction
 
         t_imported = time.perf_counter()
         flight = reading.result()
@@ -70,12 +109,6 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
     if flight.truncated:
         log.warning("%s: truncated recording, reduced up to %s ns (the last good sample)",
                     flight_path, flight.recovered_until_ns)
-    opts = ReduceOptions(mode=mode, prefilter_order=prefilter_order,
-                         prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade,
-                         workers=workers)
-    truncated = flight.truncated
-    _, r, files = reduce_to_folder(out, flight, cfg, cal, opts, overwrite=overwrite, plots=plots)
-    log.info("reduced and wrote %s in %.2f s", out, time.perf_counter() - t1)
-    del flight
-    return RunResult(out, r.duration_s, cfg.n_blades, bool(truncated),
-                     tuple(f for f in files if f.startswith("plots/")))
+    r, files = write_reduction(tmp, flight, cfg, cal, ReduceOptions(workers=workers, **options),
+                               plots=plots, spill=spill, progress=progress)
+    return flight, r, files

@@ -1,0 +1,303 @@
+"""Memory that does not grow with the flight (issue 15, docs/architecture.md "Memory").
+
+The oracles: the in-RAM read and reduction, bit for bit (a spill changes where the
+arrays live, never a value); the kernel's own count of this process's resident pages
+(``/proc/self/smaps_rollup``); scipy's ``sosfiltfilt``; and what a terminal shows.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from rascal_reduce.cli import RunProgress
+from rascal_reduce.core import spill as spill_mod
+from rascal_reduce.core.processes import fork_map
+from rascal_reduce.core.spill import Spill, open_mapped, release_mapped, stow, unstow
+from rascal_reduce.estimation import prefilter as pf_mod
+from rascal_reduce.estimation.faults import ChannelHealth
+from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
+from rascal_reduce.flightlog.reader import read_flight
+from rascal_reduce.physics.calibration import fit_calibration, read_hangar_csv
+from rascal_reduce.physics.config import load_config, shipped_config_path
+from rascal_reduce.products.pipeline import SPILL_FOLDER, run_flight
+from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
+
+CFG = load_config(shipped_config_path())
+
+
+@pytest.fixture(scope="module")
+def faults_flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """30 s with every fault kind, timing scatter (seeded)."""
+    d = tmp_path_factory.mktemp("faults")
+    sim = simulate_flight(CFG, SimulationOptions(duration_s=30.0, seed=11, scenario="faults",
+                                                 timing_scatter=0.1))
+    return write_simulation(d / "sim", sim, CFG)
+
+
+def _same_flight(a, b) -> None:
+    assert list(a.topics) == list(b.topics)
+    assert a.problems == b.problems and a.truncated == b.truncated
+    for t, ta in a.topics.items():
+        tb = b.topics[t]
+        assert np.array_equal(ta.t_ns, tb.t_ns) and ta.t_ns.dtype == tb.t_ns.dtype
+        assert np.array_equal(ta.block_start, tb.block_start)
+        for f, v in ta.fields.items():
+            assert np.array_equal(v, tb.fields[f], equal_nan=True), (t, f)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_spilled_read_is_the_read(faults_flight: Path, tmp_path: Path, workers: int) -> None:
+    """Spilled columns hold exactly what the in-RAM read holds, serially and in parallel;
+    the big ones are file mappings, not RAM."""
+    ram = read_flight(faults_flight / "flight.mcap", workers=workers)
+    spilled = read_flight(faults_flight / "flight.mcap", workers=workers,
+                          spill=Spill(tmp_path / "s"))
+    _same_flight(ram, spilled)
+    accel = spilled.topics["/blade/1/accel"].fields
+    assert all(isinstance(v, np.memmap) for v in accel.values())
+    assert len(list((tmp_path / "s").iterdir())) >= 4 * 5  # every accel column, at least
+
+
+def test_spilled_truncated_read(faults_flight: Path, tmp_path: Path) -> None:
+    """A truncated file (the serial reader's file-order path) spills the same samples."""
+    data = (faults_flight / "flight.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    ram = read_flight(cut)
+    assert ram.truncated
+    _same_flight(ram, read_flight(cut, spill=Spill(tmp_path / "s")))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_spilled_reduction_is_the_reduction(faults_flight: Path, tmp_path: Path, workers: int,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """Flight, laser angles and fault masks on disk (every array of them, however small):
+    every output column bit for bit the in-RAM reduction's, with the workers and inline."""
+    monkeypatch.setattr(spill_mod, "MIN_SPILL_BYTES", 1)
+    cal = fit_calibration(read_hangar_csv(faults_flight / "hangar.csv"))
+    opts = ReduceOptions(workers=workers)
+    ram = reduce_flight(read_flight(faults_flight / "flight.mcap"), CFG, cal, opts)
+    spill = Spill(tmp_path / "s")
+    calls: list[tuple[str, float, float]] = []
+    out = reduce_flight(read_flight(faults_flight / "flight.mcap", spill=spill), CFG, cal,
+                        opts, spill=spill, progress=lambda *a: calls.append(a))
+    # the progress: every stage in order, flight seconds that never go back, to the end
+    assert [c[0] for c in calls][:4] == ["screening", "screening", "pass A", "fits"]
+    pos = [c[1] for c in calls]
+    assert pos == sorted(pos) and pos[0] == 0.0
+    assert pos[-1] == pytest.approx(out.duration_s) and calls[-1][2] == out.duration_s
+    assert any(p.name.startswith("a-") for p in (tmp_path / "s").iterdir())  # derived arrays
+    assert out.faults == ram.faults
+    for name in ("t_ns", "psi_rad", "tpp_beta_0", *(f"{c}_{k}" for c in (
+            "beta", "zeta", "theta", "beta_ddot", "zeta_ddot", "laser_status", "accel_status")
+            for k in range(1, 5))):
+        if name.startswith("tpp") and name not in ram.chunks[0].tpp:
+            continue
+        assert np.array_equal(ram.column(name), out.column(name), equal_nan=True), name
+
+
+def test_run_leaves_no_spill(faults_flight: Path, tmp_path: Path) -> None:
+    """``run`` spills inside its temporary output folder and removes it before the
+    commit: the output holds only its products."""
+    run_flight(faults_flight / "flight.mcap", tmp_path / "out",
+               config_path=faults_flight / "aircraft.toml", plots=False, workers=2)
+    names = {p.name for p in (tmp_path / "out").iterdir()}
+    assert SPILL_FOLDER not in names and "blades.parquet" in names
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+def _rss_file_kib() -> int:
+    for line in Path("/proc/self/smaps_rollup").read_text().splitlines():
+        if line.startswith("Rss:"):
+            return int(line.split()[1])
+    raise AssertionError("no Rss line")
+
+
+def test_release_mapped_gives_the_pages_back(tmp_path: Path) -> None:
+    """A spilled array that was read whole is resident; after ``release_mapped`` it is
+    not, and it still reads the same (from the page cache)."""
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=8_000_000)  # 64 MB
+    m = Spill(tmp_path).put(a)
+    del a
+    before = _rss_file_kib()
+    total = float(m.sum())  # touches every page
+    touched = _rss_file_kib()
+    release_mapped()
+    after = _rss_file_kib()
+    assert touched - before > 55_000  # about 62 500 KiB mapped in
+    assert touched - after > 55_000
+    assert float(m.sum()) == total
+
+
+def _stow_task(spill: Spill, i: int) -> ChannelHealth:
+    mask = np.zeros(3_000_000, bool)
+    mask[i::7] = True
+    return stow(spill, ChannelHealth(mask, [], float(i)))
+
+
+def test_stowed_results_cross_the_pipe(tmp_path: Path) -> None:
+    """A worker's large result comes back as a path and maps to the same values."""
+    from functools import partial
+
+    spill = Spill(tmp_path)
+    got = [unstow(h) for h in fork_map(partial(_stow_task, spill), 3, 2)]
+    for i, h in enumerate(got):
+        assert isinstance(h.exclude, np.memmap) and h.sigma == i
+        assert np.array_equal(np.flatnonzero(h.exclude), np.arange(i, 3_000_000, 7))
+    assert stow(None, got[0]) is got[0]
+    assert open_mapped(spill.stow_array(np.empty(0))).size == 0
+
+
+@pytest.mark.parametrize("order", [3, 6, 16])
+def test_filtfilt_is_scipys(order: int) -> None:
+    """The prefilter's zero-phase pass with its initial conditions computed once: bit for
+    bit ``scipy.signal.sosfiltfilt``."""
+    rng = np.random.default_rng(order)
+    pf = pf_mod.design("offline", 1000.0, order, 11.0)
+    for shape in ((4000,), (4000, 3), (3 * (2 * pf.sos.shape[0] + 1) + 1, 2)):
+        x = rng.normal(size=shape)
+        assert np.array_equal(pf_mod.filtfilt(pf, x), signal.sosfiltfilt(pf.sos, x, axis=0))
+    with pytest.raises(ValueError, match="padlen"):
+        pf_mod.filtfilt(pf, np.ones(10))
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_on_a_terminal() -> None:
+    """A 10-minute flight on a terminal: a bar by flight seconds, with its stage, rate and
+    the time remaining, to the end; nothing when not a terminal or for a short flight."""
+    tty = _Tty()
+    bar = RunProgress(tty)
+    for stage, s in (("screening", 0.0), ("screening", 150.0), ("pass A", 240.0),
+                     ("fits", 300.0), ("pass B", 450.0), ("pass B", 600.0)):
+        if stage in ("fits", "pass B") and s < 600:  # click's ETA: its rate, once a second
+            time.sleep(1.05)
+        bar(stage, s, 600.0)
+    bar.close()
+    text = tty.getvalue()
+    assert "600/600" in text and "pass B" in text and "flight-s/s" in text
+    eta = text.split("450/600")[1].split()[0]  # about 1 s left: 00:00:01
+    assert eta.startswith("00:00:0"), text
+    for file, duration in ((io.StringIO(), 600.0), (_Tty(), 59.0)):
+        quiet = RunProgress(file)
+        quiet("pass B", duration, duration)
+        quiet.close()
+        assert file.getvalue() == ""
+
+
+def _faulty_channel(rng: np.random.Generator, n: int, per_ns: float):
+    t = (np.arange(n) * per_ns + rng.normal(0, 0.1 * per_ns, n)).astype(np.int64) + 10**18
+    t[n // 2:] += int(5 * per_ns)  # a dropout
+    t[n // 3] = t[n // 3 - 1]  # a timing fault
+    x = 50 * np.sin(np.arange(n) * 2 * np.pi / 200) + rng.normal(0, 0.3, n)
+    k = rng.integers(0, n, 20)
+    x[k] += rng.normal(0, 40, 20)  # spikes
+    x[1000:1600] = x[1000]  # stuck
+    x[rng.integers(0, n, 5)] = np.nan
+    x[200:260] = 600.0  # saturated
+    return t, x
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_channel_health_is_window_invariant(seed: int, monkeypatch: pytest.MonkeyPatch,
+                                            tmp_path: Path) -> None:
+    """The fault detectors window by window (down to 7 samples, the residuals spilled or
+    not) find exactly what one window over the whole record finds: every fault kind."""
+    from rascal_reduce.estimation import faults
+
+    rng = np.random.default_rng(seed)
+    t, x = _faulty_channel(rng, 12_000 + 997 * seed, 1e6)
+    monkeypatch.setattr(faults, "HEALTH_WINDOW", 1 << 20)
+    whole = faults.channel_health(1, "accel", "f1", t, x, 1e6, range_abs=500.0)
+    assert {f.kind for f in whole.faults} == {"invalid", "saturated", "stuck", "spike",
+                                              "dropout", "timing"}
+    for w, spill in ((7, None), (613, Spill(tmp_path)), (4096, None)):
+        monkeypatch.setattr(faults, "HEALTH_WINDOW", w)
+        got = faults.channel_health(1, "accel", "f1", t, x, 1e6, range_abs=500.0,
+                                    spill=spill)
+        assert np.array_equal(got.exclude, whole.exclude) and got.faults == whole.faults
+        assert got.sigma == whole.sigma
+
+
+def test_rotor_track_is_window_invariant(faults_flight: Path, tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """The rotor track smoothed in windows of 5 s (each with its 10-s margins) is the
+    whole record's to rounding (1e-12 rad at ψ ≈ 2000 rad), and spilling changes
+    nothing."""
+    from rascal_reduce.estimation import rotor
+
+    az = read_flight(faults_flight / "flight.mcap").topics["/rotor/azimuth"]
+    t0 = int(az.t_ns[0])
+    q = np.linspace(az.t_ns[0], az.t_ns[-1], 40_001).astype(np.int64)
+    whole = rotor.rotor_track(az.t_ns, az.fields["psi"], t0).at(q)
+    spilled = rotor.rotor_track(az.t_ns, az.fields["psi"], t0, spill=Spill(tmp_path)).at(q)
+    for a, b in zip(whole.__dict__.values(), spilled.__dict__.values(), strict=True):
+        assert np.array_equal(a, b, equal_nan=True)
+    monkeypatch.setattr(rotor, "TRACK_WINDOW", 5000)
+    win = rotor.rotor_track(az.t_ns, az.fields["psi"], t0).at(q)
+    assert np.nanmax(np.abs(win.psi_rad - whole.psi_rad)) < 1e-12
+    assert np.nanmax(np.abs(win.omega_rad_s - whole.omega_rad_s)) < 1e-10
+    assert np.array_equal(np.isnan(win.psi_rad), np.isnan(whole.psi_rad))
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 1000, 20_001])
+def test_windowed_median_is_numpys(n: int) -> None:
+    """Exactly ``np.median``, odd and even counts, ties, any window."""
+    from rascal_reduce.core.arrays import windowed_median
+
+    rng = np.random.default_rng(n)
+    for x in (rng.normal(size=n), np.round(rng.normal(size=n), 1), np.full(n, 1e-3)):
+        for w in (1, 7, 4096):
+            assert windowed_median(lambda a, b, x=x: x[a:b], n, w) == np.median(x)
+
+
+@pytest.mark.slow
+def test_spilled_memory_does_not_grow_with_the_flight(tmp_path: Path) -> None:
+    """With a spill, the read holds nothing of the flight in RAM (its staging and window
+    buffers: measured 40–42 MiB), and the reduction's RAM grows by a tenth of what the
+    decoded flight grows from 80 to 160 s (measured 0.11; without a spill it is the
+    decoded growth plus 0.87 of it: test_reliability). Measured with tracemalloc, which
+    sees numpy's buffers (not the mapped files)."""
+    import tracemalloc
+
+    from rascal_reduce.flightlog.writer import FlightWriter
+    from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+
+    cal = load_calibration(shipped_calibration_path())
+    res = {}
+    for seconds in (80.0, 160.0):
+        s = simulate_flight(CFG, SimulationOptions(duration_s=seconds, seed=2,
+                                                   scenario="maneuver"))
+        path = tmp_path / f"f{seconds:.0f}.mcap"
+        with FlightWriter(path, encoding="protobuf") as w:
+            w.write_segment(s.series)
+        del s
+        spill = Spill(tmp_path / f"s{seconds:.0f}")
+        tracemalloc.start()
+        try:
+            fl = read_flight(path, workers=1, spill=spill)
+            held, read_peak = tracemalloc.get_traced_memory()
+            decoded = sum(td.t_ns.nbytes + sum(v.nbytes for v in td.fields.values())
+                          for td in fl.topics.values())
+            tracemalloc.reset_peak()
+            reduce_flight(fl, CFG, cal, ReduceOptions(workers=1), sink=lambda c: None,
+                          spill=spill)
+            work_peak = tracemalloc.get_traced_memory()[1] - held
+        finally:
+            tracemalloc.stop()
+        del fl
+        assert held < 2**20 + 0.02 * decoded, (seconds, held, decoded)
+        assert read_peak < 48 * 2**20, (seconds, read_peak)
+        res[seconds] = (decoded, work_peak)
+    (d1, w1), (d2, w2) = res[80.0], res[160.0]
+    assert w2 - w1 < 0.2 * (d2 - d1), res
