@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rascal_reduce.core.spill import release_mapped
+
 Mask = NDArray[np.bool_]
 
 
@@ -71,6 +73,7 @@ def windowed_median(part: Callable[[int, int], NDArray[Any]], n: int, window: in
         v = part(a, b)
         if v.size:
             lo, hi, count = min(lo, float(v.min())), max(hi, float(v.max())), count + v.size
+        release_mapped()  # the window's pages, when ``part`` reads a spilled record
     if not count:
         return float("nan")
     if lo == hi:
@@ -80,6 +83,7 @@ def windowed_median(part: Callable[[int, int], NDArray[Any]], n: int, window: in
     for a, b in spans:
         hist += np.bincount(np.clip(np.searchsorted(edges, part(a, b), side="right") - 1,
                                     0, bins - 1), minlength=bins)
+        release_mapped()
     ks = ((count - 1) // 2, count // 2)  # the middle order statistics (one, if n is odd)
     cum = np.cumsum(hist)
     sel = sorted({int(np.searchsorted(cum, k, side="right")) for k in ks})
@@ -88,6 +92,7 @@ def windowed_median(part: Callable[[int, int], NDArray[Any]], n: int, window: in
         v = part(a, b)
         which = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, bins - 1)
         vals.append(v[np.isin(which, sel)])
+        release_mapped()
     inside = np.sort(np.concatenate(vals))
     before = int(cum[sel[0] - 1]) if sel[0] > 0 else 0
     a_k, b_k = inside[ks[0] - before], inside[ks[1] - before]

@@ -94,6 +94,7 @@ class Appender:
         with open(self.path, "ab") as f:
             f.write(np.ascontiguousarray(a).data.cast("B"))
         self.n += a.shape[0]
+        release_mapped()  # what the window was made from (a windowed stage's reads)
 
     def done(self, dtype: type = np.float64) -> np.ndarray:
         """The whole array (read-only and mapped, with a spill); ``dtype`` if nothing was

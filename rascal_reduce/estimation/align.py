@@ -28,14 +28,17 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from rascal_reduce.core.arrays import rows_finite
+from rascal_reduce.core.arrays import rows_finite, windowed_median
 from rascal_reduce.core.errors import InputError
+from rascal_reduce.core.spill import Appender, Spill, release_mapped
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 IntArray = NDArray[np.int64]
 
 #: a gap longer than this many nominal periods is never interpolated across
 MAX_GAP_PERIODS = 3.0
+#: samples per window of the whole-record clock functions below
+PERIOD_WINDOW = 1 << 16
 
 
 def nominal_period_ns(t_ns: IntArray) -> float:
@@ -43,22 +46,37 @@ def nominal_period_ns(t_ns: IntArray) -> float:
     interval of the median. Dropouts (long intervals) and duplicates are left out, and
     the mean of scattered intervals telescopes to the clock's true period, where their
     median would carry the scatter's sampling noise (4e-4 of a period for 25 000 samples
-    at ±6 % scatter)."""
-    d = np.diff(t_ns)
-    d = d[d > 0]
-    if d.size == 0:
+    at ±6 % scatter).
+
+    Window by window (``PERIOD_WINDOW`` samples; the median exact,
+    :func:`~rascal_reduce.core.arrays.windowed_median`, and the mean of integers exact), so
+    that a long record costs a window's temporaries: the same number as at once."""
+    n = t_ns.size
+
+    def part(a: int, b: int) -> IntArray:  # the positive intervals ending at a … b − 1
+        d = np.diff(t_ns[max(a - 1, 0):b])
+        return d[d > 0]
+
+    med = windowed_median(part, n, PERIOD_WINDOW)
+    if not np.isfinite(med):
         raise InputError("a sensor has fewer than two distinct sample times")
-    med = float(np.median(d))
-    near = d[(d > 0.5 * med) & (d < 1.5 * med)]
-    return float(np.mean(near)) if near.size else med
+    total, count = 0, 0
+    for a in range(0, n, PERIOD_WINDOW):
+        d = part(a, min(a + PERIOD_WINDOW, n))
+        near = d[(d > 0.5 * med) & (d < 1.5 * med)]
+        total, count = total + int(near.sum()), count + near.size
+        release_mapped()
+    return float(total) / count if count else med
 
 
 def uniform_time_base(t_ns_list: list[IntArray], t_lo_ns: int | None = None,
                       t_hi_ns: int | None = None,
-                      periods_ns: list[float] | None = None) -> IntArray:
+                      periods_ns: list[float] | None = None,
+                      spill: Spill | None = None) -> IntArray:
     """A uniform grid at the median period of the given clocks, spanning their union
     (clipped to ``[t_lo_ns, t_hi_ns]`` when given). ``periods_ns``: the clocks'
-    :func:`nominal_period_ns`, if known already."""
+    :func:`nominal_period_ns`, if known already. Made window by window, into ``spill``
+    when given."""
     if periods_ns is None:
         periods_ns = [nominal_period_ns(t) for t in t_ns_list]
     dt = float(np.median(periods_ns))
@@ -69,7 +87,10 @@ def uniform_time_base(t_ns_list: list[IntArray], t_lo_ns: int | None = None,
     if t_hi_ns is not None:
         t1 = min(t1, t_hi_ns)
     n = int(np.floor((t1 - t0) / dt)) + 1
-    return t0 + np.round(np.arange(n) * dt).astype(np.int64)
+    out = Appender(spill)
+    for a in range(0, n, PERIOD_WINDOW):
+        out.append(t0 + np.round(np.arange(a, min(a + PERIOD_WINDOW, n)) * dt).astype(np.int64))
+    return out.done(np.int64)
 
 
 def lagrange_weights(tc: Array, t0: Array, t1: Array, t2: Array, t3: Array

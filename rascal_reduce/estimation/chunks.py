@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from rascal_reduce.core.arrays import rows_finite
 from rascal_reduce.core.processes import fork_map
+from rascal_reduce.core.spill import release_mapped
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import prefilter as pf_mod
 from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
@@ -119,6 +120,7 @@ def pass_b_chunks(inputs: FlightInputs, chunks: list[Chunk], margin: int,
         out.append(Chunk(c.core, slice(lo, hi)))
         lost.append((lo > 0 and inputs.sensors_lost(lo, c.core.start),
                      hi < n and inputs.sensors_lost(c.core.stop, hi)))
+        release_mapped()  # the edges' pages of every topic's times
     if not any(a or b for a, b in lost):
         return out, None
     long_margin = settling_rows(R, models, inputs.fs_hz)

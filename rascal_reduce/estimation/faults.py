@@ -20,7 +20,7 @@ physical units.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from rascal_reduce.core.spill import Appender, Spill
+from rascal_reduce.core.spill import Appender, Spill, release_mapped
 from rascal_reduce.estimation.noise import CubicResidual, cubic_residual
 from rascal_reduce.estimation.noise import (
     noise_sigma as noise_sigma,  # the floor, for the detectors' callers
@@ -291,7 +291,7 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
     w = max(int(round(STUCK_WINDOW_S * fs)), 5)
     shoulder = int(fs * 0.5) + 1
     ctx = 4 * w + shoulder + 16
-    breaks = np.flatnonzero(np.diff(t_ns) > DROPOUT_FACTOR * period_ns)
+    breaks, tm = _clock(t_ns, period_ns)
     inv, sat = np.zeros(n, bool), np.zeros(n, bool)
     for a, b, _, _ in _windows(n, 0):
         xa = np.asarray(x[a:b], float)
@@ -344,20 +344,39 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
     for kind, m in (("invalid", inv), ("saturated", sat), ("stuck", stk), ("spike", spk)):
         for a, b in intervals(t_ns, m, merge):
             faults.append(FaultInterval(blade, sensor, channel, a, b, kind))
-    for a, b in dropouts(t_ns, period_ns):
-        faults.append(FaultInterval(blade, sensor, channel, a, b, "dropout"))
-    tm = timing(t_ns)
+    for i in breaks.tolist():  # dropouts(t_ns, period_ns), from the same intervals
+        faults.append(FaultInterval(blade, sensor, channel, int(t_ns[i]), int(t_ns[i + 1]),
+                                    "dropout"))
     for a, b in intervals(t_ns, tm, merge):
         faults.append(FaultInterval(blade, sensor, channel, a, b, "timing"))
     faults.sort(key=lambda f: (f.start_ns, f.kind))
     return ChannelHealth(inv | sat | stk | spk | tm, faults, sigma)
 
 
-def _windows(n: int, ctx: int) -> list[tuple[int, int, int, int]]:
+def _windows(n: int, ctx: int) -> Iterator[tuple[int, int, int, int]]:
     """``(a, b, a0, b0)``: each window's core ``[a, b)`` and, ``ctx`` samples wider, what it
-    reads ``[a0, b0)``."""
-    return [(a, min(a + HEALTH_WINDOW, n), max(a - ctx, 0), min(a + HEALTH_WINDOW + ctx, n))
-            for a in range(0, n, HEALTH_WINDOW)] or [(0, 0, 0, 0)]
+    reads ``[a0, b0)``; after each, the pages of the spilled record it read are given
+    back (core/spill.py)."""
+    if n == 0:
+        yield (0, 0, 0, 0)
+        return
+    for a in range(0, n, HEALTH_WINDOW):
+        yield a, min(a + HEALTH_WINDOW, n), max(a - ctx, 0), min(a + HEALTH_WINDOW + ctx, n)
+        release_mapped()
+
+
+def _clock(t_ns: NDArray[np.int64], period_ns: float) -> tuple[NDArray[np.intp], Mask]:
+    """The dropouts (``i`` with a gap between samples i and i + 1: :func:`dropouts`) and
+    the timing mask (:func:`timing`), window by window."""
+    n = t_ns.size
+    tm = np.zeros(n, bool)
+    parts = [np.empty(0, np.intp)]
+    for a, b, _, _ in _windows(n, 0):
+        d = np.diff(t_ns[max(a - 1, 0):b])  # the intervals ending at a (or a + 1) … b − 1
+        first = a if a > 0 else 1
+        tm[first:b] = d <= 0
+        parts.append(np.flatnonzero(d > DROPOUT_FACTOR * period_ns) + (first - 1))
+    return np.concatenate(parts), tm
 
 
 def _robust_sigma(q: Array) -> float:

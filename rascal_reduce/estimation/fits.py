@@ -148,6 +148,7 @@ def _evidence_sample(ev: Evidence, k: int) -> dict[str, tuple[NDArray[np.int64],
         rows = rows[np.linspace(0, rows.size - 1, min(rows.size, EVIDENCE_SAMPLES)
                                 ).astype(int)] if rows.size else rows
         out[c] = (ev.t_ns[rows], y[rows], f[rows])
+        release_mapped()  # the channel's evidence pages (spilled)
     return out
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize, signal
 
+from rascal_reduce.core.spill import release_mapped
 from rascal_reduce.estimation.align import lagrange_weights
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
@@ -234,6 +235,7 @@ def cubic_residual(t_ns: NDArray[np.int64], x: Array,
             c = _cubic_residual_block(t_ns[a0:b0], x[a0:b0], sub)
             sl = slice(a - a0, b - a0)
             parts.append((c.r[sl], c.gain[sl], c.two_sided[sl], c.inner[sl]))
+            release_mapped()  # the block's pages of a spilled record
         return CubicResidual(*(np.concatenate([p[i] for p in parts]) for i in range(4)))
     return _cubic_residual_block(t_ns, x, breaks)
 

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rascal_reduce.core.arrays import rows_finite
+from rascal_reduce.core.spill import release_mapped
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped
 from rascal_reduce.estimation.inputs import BladeInputs, FlightInputs
 from rascal_reduce.flightlog import schemas
@@ -58,14 +59,12 @@ def track_offsets(inputs: FlightInputs, max_rows: int = 4_000) -> TrackOffsets:
     needs = [k for k in range(1, N + 1) if _lost_somewhere(inputs, k)]
     if not needs or len(have) < 3:
         return TrackOffsets({}, {})
-    t = inputs.t_ns[::max(1, inputs.t_ns.size // max_rows)]
-    psi = inputs.track.at(t).psi_rad
+    t = inputs.t_ns[::max(1, inputs.t_ns.size // max_rows)].copy()
+    psi = np.concatenate([inputs.track.at(t[a:a + _BATCH]).psi_rad
+                          for a in range(0, t.size, _BATCH)])
+    release_mapped()
     psi_k = np.column_stack([blade_azimuth(psi, k, N) for k in range(1, N + 1)])
-    cols = []
-    for k in range(1, N + 1):
-        win = inputs.laser_window(k, t)
-        cols.append(np.full((t.size, 3), np.nan) if win is None else
-                    interp_gapped(win[0], win[1], t, MAX_GAP_PERIODS * win[3]))
+    cols = [_sparse_angles(inputs, k, t) for k in range(1, N + 1)]
     ang = np.stack(cols, axis=1)  # (n, N, 3)
     offsets, sigma = {}, {}
     # the blades with lasers, each against the others' fit
@@ -92,15 +91,52 @@ def track_offsets(inputs: FlightInputs, max_rows: int = 4_000) -> TrackOffsets:
                         {key: v for key, v in sigma.items() if key[0] in needs})
 
 
-def _lost_somewhere(inputs: FlightInputs, k: int) -> bool:
+def _sparse_angles(inputs: FlightInputs, k: int, t: NDArray[np.int64]) -> Array:
+    """Blade k's laser angles aligned at the sparse times ``t`` (est. 1.1), from the
+    samples around each time only: ``_NEAR`` each side, the stencil's four and the runs
+    and gaps it looks at, so that the alignment is the whole record's without reading
+    it (the record may be hours of spilled samples)."""
+    lt_name = schemas.laser_topic(k)
+    if lt_name not in inputs.flight.topics or k not in inputs.lasers:
+        return np.full((t.size, 3), np.nan)
+    lt = inputs.flight.topics[lt_name].t_ns
+    la = inputs.lasers[k]
+    out = []
+    for a in range(0, t.size, _BATCH):  # a batch at a time, its pages given back
+        tb = t[a:a + _BATCH]
+        i = np.searchsorted(lt, tb)
+        idx = np.unique(np.clip(i[:, None] + np.arange(-_NEAR, _NEAR)[None, :], 0,
+                                lt.size - 1))
+        ang = np.column_stack([la.beta[idx], la.zeta[idx], la.theta[idx]])
+        out.append(interp_gapped(np.asarray(lt[idx]), ang, tb,
+                                 MAX_GAP_PERIODS * inputs.period(lt_name)))
+        release_mapped()
+    return np.concatenate(out) if out else np.full((0, 3), np.nan)
+
+
+#: samples each side of a sparse time that :func:`_sparse_angles` reads, and the sparse
+#: times of one batch
+_NEAR, _BATCH = 8, 256
+
+
+def _lost_somewhere(inputs: FlightInputs, k: int, window: int = 1 << 16) -> bool:
+    """Whether blade k's laser angles are missing anywhere: an invalid or excluded
+    sample, a gap, or a record that stops short of the time base (window by window)."""
     if k not in inputs.lasers:
         return True
     lt = inputs.flight.topics[schemas.laser_topic(k)].t_ns
     gap = MAX_GAP_PERIODS * inputs.period(schemas.laser_topic(k))
     t = inputs.t_ns
     # beyond its ends by more than half a gap, the alignment gives no angle
-    return bool(not np.isfinite(inputs.lasers[k].beta).all() or lt[0] > t[0] + gap / 2
-                or lt[-1] < t[-1] - gap / 2 or (np.diff(lt) > gap).any())
+    if lt[0] > t[0] + gap / 2 or lt[-1] < t[-1] - gap / 2:
+        return True
+    beta = inputs.lasers[k].beta
+    for a in range(0, lt.size, window):
+        b = min(a + window, lt.size)
+        if not np.isfinite(beta[a:b]).all() or (np.diff(lt[max(a - 1, 0):b]) > gap).any():
+            return True
+        release_mapped()
+    return False
 
 
 @dataclass(frozen=True)

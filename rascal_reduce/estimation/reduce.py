@@ -29,7 +29,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -76,7 +76,7 @@ from rascal_reduce.estimation.notes import Note, issue
 from rascal_reduce.estimation.rebuild import SOURCES, TrackOffsets, track_offsets
 from rascal_reduce.estimation.screening import screen
 from rascal_reduce.estimation.setup import check_configuration, check_flight, chunk_plan
-from rascal_reduce.estimation.timebase import TimeBase, time_base
+from rascal_reduce.estimation.timebase import time_base
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight
 from rascal_reduce.physics.calibration import Calibration
@@ -268,7 +268,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     check_configuration(cfg, cal, opts.figure_blade, opts.mode)
     accel_topics, faults, notes = check_flight(flight, cfg)
     issue(notes, warned)
-    tb = _spilled(time_base(flight, accel_topics), spill)
+    tb = time_base(flight, accel_topics, spill)
     for f in faults:  # the missing topics span the flight
         f["start_ns"], f["end_ns"] = int(tb.rows[0]), int(tb.rows[-1])
     workers = resolve_workers(opts.workers)
@@ -402,14 +402,6 @@ def _reporter(progress: Progress | None, t_start_ns: int, t_end_ns: int
         progress(stage, duration_s * frac, duration_s)
 
     return report
-
-
-def _spilled(tb: TimeBase, spill: Spill | None) -> TimeBase:
-    """The grid and the output rows (full rate) mapped from ``spill`` when given."""
-    if spill is None:
-        return tb
-    return replace(tb, t_ns=spill.put(tb.t_ns),
-                   t_out=None if tb.t_out is None else spill.put(tb.t_out))
 
 
 def _sigma(inputs: FlightInputs, fits: BladeFits, models: dict[str, tuple[Array, Array]],

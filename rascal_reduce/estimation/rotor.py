@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from rascal_reduce.core.arrays import windowed_median
 from rascal_reduce.core.errors import InputError
-from rascal_reduce.core.spill import Appender, Spill
+from rascal_reduce.core.spill import Appender, Spill, release_mapped
 from rascal_reduce.estimation import prefilter
 from rascal_reduce.estimation.align import derivative, interp_gapped
 
@@ -85,7 +85,11 @@ class RotorTrack:
         # ``xp`` and ``fp`` (the spilled record's every page), and the neighbours of
         # each query are the same in the slice
         lo, hi = np.searchsorted(self.tg, [tq.min(), tq.max()]) if tq.size else (0, 0)
-        near = slice(max(int(lo) - 1, 0), min(int(hi) + 1, self.tg.size))
+        near: slice | NDArray[np.intp] = slice(max(int(lo) - 1, 0), min(int(hi) + 1,
+                                                                          self.tg.size))
+        if tq.size and (hi - lo) > 8 * tq.size:  # sparse queries: their brackets alone
+            i = np.searchsorted(self.tg, tq)
+            near = np.unique(np.clip(np.r_[i - 1, i], 0, self.tg.size - 1))
         tg = self.tg[near]
         out = RotorState(self.omega_bar * tq + np.interp(tq, tg, self.delta[near]),
                          self.omega_bar + np.interp(tq, tg, self.delta_dot[near]),
@@ -219,6 +223,7 @@ def _slope(x: Array, y: Array) -> float:
         dx = x[a:a + TRACK_WINDOW] - xm
         sxy += float(np.dot(dx, y[a:a + TRACK_WINDOW] - ym))
         sxx += float(np.dot(dx, dx))
+        release_mapped()
     return sxy / sxx
 
 

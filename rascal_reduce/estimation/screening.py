@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from rascal_reduce.core.processes import fork_map
-from rascal_reduce.core.spill import Appender, Spill, stow, unstow
+from rascal_reduce.core.spill import Appender, Spill, release_mapped, stow, unstow
 from rascal_reduce.estimation import faults as faults_mod
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS
 from rascal_reduce.estimation.measurements import CHANNELS
@@ -107,4 +107,5 @@ def check_topic(flight: Flight, cfg: AircraftConfig, cal: Calibration, period_ns
                                        cfg.lasers.laser_max_m)
         for name in names:
             parts[name].append(getattr(la, name))
+        release_mapped()
     return health, {k: cal_mod.LaserAngles(*(parts[name].done() for name in names))}

@@ -7,13 +7,16 @@ not the grid (est. 1.2).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from rascal_reduce.core.arrays import windowed_median
+from rascal_reduce.core.spill import Appender, Spill
 from rascal_reduce.estimation import faults as faults_mod
-from rascal_reduce.estimation.align import nominal_period_ns, uniform_time_base
+from rascal_reduce.estimation.align import PERIOD_WINDOW, nominal_period_ns, uniform_time_base
 from rascal_reduce.estimation.setup import Chunk
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight
@@ -65,40 +68,69 @@ class TimeBase:
         return self.t_out[i0:i1]
 
 
-def time_base(flight: Flight, accel_topics: list[str]) -> TimeBase:
-    """The grid over the azimuth record at the accelerometers' rate, and the output rows."""
+def time_base(flight: Flight, accel_topics: list[str], spill: Spill | None = None
+              ) -> TimeBase:
+    """The grid over the azimuth record at the accelerometers' rate, and the output rows;
+    made window by window, into ``spill`` when given (the same numbers)."""
     az = flight.topics[schemas.AZIMUTH_TOPIC]
     # once: each is a median over the whole record
     periods = {topic: nominal_period_ns(td.t_ns) for topic, td in flight.topics.items()}
     t_ns = uniform_time_base([flight.topics[t].t_ns for t in accel_topics],
                              int(az.t_ns[0]), int(az.t_ns[-1]),
-                             [periods[t] for t in accel_topics])
-    dt_s = float(np.median(np.diff(t_ns))) * 1e-9
+                             [periods[t] for t in accel_topics], spill)
+    dt_s = windowed_median(lambda a, b: np.diff(t_ns[max(a - 1, 0):b]), t_ns.size,
+                           PERIOD_WINDOW) * 1e-9
     # the output rows: the accelerometers' own clock (est. 1.2)
-    t_out = output_time_base(flight, accel_topics, t_ns, dt_s * 1e9)
+    t_out = output_time_base(flight, accel_topics, t_ns, dt_s * 1e9, spill)
     return TimeBase(t_ns, dt_s, 1.0 / dt_s, t_out, periods)
 
 
 def output_time_base(flight: Flight, accel_topics: list[str], t_ns: NDArray[np.int64],
-                     period_ns: float) -> NDArray[np.int64] | None:
+                     period_ns: float, spill: Spill | None = None
+                     ) -> NDArray[np.int64] | None:
     """The output rows (est. 1.2): the sample times of the accelerometer topic with the
     most samples, within the estimator's grid ``t_ns``, with the grid's own times filling
     that clock's dropouts; ``None`` where that clock is the grid itself.
 
     The outputs then sit on the recorder's own accelerometer clock, where its other data
-    (and a simulator's truth) sit too: nothing resamples them again.
+    (and a simulator's truth) sit too: nothing resamples them again. The reader gives
+    every topic strictly increasing, so the rows are put together in order, window by
+    window (into ``spill`` when given); a clock that is not (a caller's own) is sorted,
+    duplicates once, in RAM.
     """
     ref = max(accel_topics, key=lambda tp: (flight.topics[tp].t_ns.size, -accel_topics.index(tp)))
     tr = flight.topics[ref].t_ns
-    tr = tr[(tr >= t_ns[0]) & (tr <= t_ns[-1])]
-    if tr.size == t_ns.size and np.all(np.abs(tr - t_ns) <= OUT_CLOCK_TOLERANCE * period_ns):
+    W = PERIOD_WINDOW
+    if not all(bool(np.all(np.diff(tr[max(a - 1, 0):a + W]) > 0)) for a in range(0, tr.size, W)):
+        tr = sorted_unique(tr[(tr >= t_ns[0]) & (tr <= t_ns[-1])])
+    else:
+        tr = tr[int(np.searchsorted(tr, t_ns[0], side="left")):
+                int(np.searchsorted(tr, t_ns[-1], side="right"))]
+    tol = OUT_CLOCK_TOLERANCE * period_ns
+    if tr.size == t_ns.size and all(bool(np.all(np.abs(tr[a:a + W] - t_ns[a:a + W]) <= tol))
+                                    for a in range(0, tr.size, W)):
         return None  # the grid is the clock, to its jitter
-    tr = sorted_unique(tr)  # time order, duplicates once
-    gaps = np.flatnonzero(np.diff(tr) > faults_mod.DROPOUT_FACTOR * period_ns)
-    fill = [t_ns[(t_ns > tr[g]) & (t_ns < tr[g + 1])] for g in gaps]
-    ends = [t_ns[t_ns < tr[0] - period_ns / 2], t_ns[t_ns > tr[-1] + period_ns / 2]] \
-        if tr.size else [t_ns]
-    return sorted_unique(np.concatenate([tr, *fill, *ends]).astype(np.int64))
+    if not tr.size:
+        return np.array(t_ns)
+    gaps = np.concatenate([np.flatnonzero(np.diff(tr[a:min(a + W + 1, tr.size)])
+                                          > faults_mod.DROPOUT_FACTOR * period_ns) + a
+                           for a in range(0, tr.size, W)])
+    out = Appender(spill)
+    # the grid beyond the clock's ends by more than half a period (integer keys, exact: a
+    # float key would make searchsorted convert the whole grid)
+    half = math.floor(period_ns / 2)
+    out.append(t_ns[:int(np.searchsorted(t_ns, int(tr[0]) - half, side="left"))])
+    prev = 0
+    for g in gaps.tolist():  # the clock up to each dropout, then the grid inside it
+        for a in range(prev, g + 1, W):
+            out.append(np.array(tr[a:min(a + W, g + 1)]))
+        out.append(t_ns[int(np.searchsorted(t_ns, tr[g], side="right")):
+                        int(np.searchsorted(t_ns, tr[g + 1], side="left"))])
+        prev = g + 1
+    for a in range(prev, tr.size, W):
+        out.append(np.array(tr[a:min(a + W, tr.size)]))
+    out.append(t_ns[int(np.searchsorted(t_ns, int(tr[-1]) + half + 1, side="left")):])
+    return out.done(np.int64)
 
 
 def sorted_unique(t: NDArray[np.int64]) -> NDArray[np.int64]:
