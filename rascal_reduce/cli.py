@@ -330,10 +330,14 @@ def batch(campaign: Path, out_dir: Path, config_path: Path | None, cal_path: Pat
 class RunProgress:
     """``run``'s progress bar (click's), by flight time, with the rate in flight seconds
     per second and the time remaining; on a terminal and for a flight longer than
-    ``MIN_S`` only (otherwise nothing: the log lines stay as they are). Called as
-    ``reduce_flight``'s ``progress(stage, flight_s, duration_s)``."""
+    ``MIN_S`` only (otherwise nothing: the log lines stay as they are). Called as the
+    read's and ``reduce_flight``'s ``progress(stage, flight_s, duration_s)``: the read
+    (stage ``"read"``, a parallel read only) fills the first ``READ_SHARE`` of the bar,
+    its measured share of a JSON run (2.6 of 9.2 s on the 10-minute flight), the
+    reduction the rest."""
 
     MIN_S = 60.0
+    READ_SHARE = 0.3
 
     def __init__(self, file: Any = None) -> None:
         import time
@@ -346,6 +350,9 @@ class RunProgress:
     def __call__(self, stage: str, flight_s: float, duration_s: float) -> None:
         if duration_s <= self.MIN_S or not self.file.isatty():
             return
+        share = self.READ_SHARE
+        flight_s = share * flight_s if stage == "read" else \
+            share * duration_s + (1.0 - share) * flight_s
         if self.bar is None:
             self.bar = click.progressbar(length=max(1, int(round(duration_s))),
                                          label="reducing", file=self.file, show_eta=True,

@@ -178,15 +178,19 @@ def test_progress_bar_on_a_terminal() -> None:
     the time remaining, to the end; nothing when not a terminal or for a short flight."""
     tty = _Tty()
     bar = RunProgress(tty)
-    for stage, s in (("screening", 0.0), ("screening", 150.0), ("pass A", 240.0),
-                     ("fits", 300.0), ("pass B", 450.0), ("pass B", 600.0)):
+    for stage, s in (("read", 300.0), ("read", 600.0), ("screening", 0.0),
+                     ("screening", 150.0), ("pass A", 240.0), ("fits", 300.0),
+                     ("pass B", 450.0), ("pass B", 600.0)):
         if stage in ("fits", "pass B") and s < 600:  # click's ETA: its rate, once a second
             time.sleep(1.05)
         bar(stage, s, 600.0)
     bar.close()
     text = tty.getvalue()
-    assert "600/600" in text and "pass B" in text and "flight-s/s" in text
-    eta = text.split("450/600")[1].split()[0]  # about 1 s left: 00:00:01
+    # the read fills the first 30 % of the bar, the reduction the rest
+    for pos in ("90/600  read", "180/600", "495/600", "600/600"):
+        assert pos in text, (pos, text)
+    assert "pass B" in text and "flight-s/s" in text
+    eta = text.split("495/600")[1].split()[0]  # about 1 s left: 00:00:01
     assert eta.startswith("00:00:0"), text
     for file, duration in ((io.StringIO(), 600.0), (_Tty(), 59.0)):
         quiet = RunProgress(file)
@@ -301,3 +305,31 @@ def test_spilled_memory_does_not_grow_with_the_flight(tmp_path: Path) -> None:
         res[seconds] = (decoded, work_peak)
     (d1, w1), (d2, w2) = res[80.0], res[160.0]
     assert w2 - w1 < 0.2 * (d2 - d1), res
+
+
+def test_read_progress_reaches_the_end(tmp_path: Path) -> None:
+    """A parallel read reports the flight time its chunks have reached, never going
+    back, up to the chunk headers' span; a serial read reports nothing."""
+    from rascal_reduce.flightlog.reader import start_read
+    from rascal_reduce.flightlog.writer import FlightWriter
+
+    s = simulate_flight(CFG, SimulationOptions(duration_s=60.0, seed=4, scenario="maneuver"))
+    path = tmp_path / "f.mcap"
+    t0 = min(int(t[0]) for t, _ in s.series.values())
+    with FlightWriter(path) as w:
+        for a in range(0, 61, 5):  # 5-s segments: many chunks
+            lo, hi = t0 + a * 10**9, t0 + (a + 5) * 10**9
+            w.write_segment({tp: (t[(t >= lo) & (t < hi)],
+                                  {f: v[(t >= lo) & (t < hi)] for f, v in fl.items()})
+                             for tp, (t, fl) in s.series.items()})
+    calls: list[tuple[str, float, float]] = []
+    with start_read(path, workers=2, progress=lambda *a: calls.append(a)) as r:
+        r.result()
+    assert r.parallel and len(calls) >= 2
+    pos = [c[1] for c in calls]
+    assert pos == sorted(pos) and {c[0] for c in calls} == {"read"}
+    assert pos[-1] == pytest.approx(calls[-1][2]) and 59.0 < calls[-1][2] < 61.0
+    serial: list[tuple[str, float, float]] = []
+    with start_read(path, workers=1, progress=lambda *a: serial.append(a)) as r:
+        r.result()
+    assert serial == []

@@ -251,6 +251,7 @@ def start_read(
     max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
     workers: int = 0,
     spill: Spill | None = None,
+    progress: Callable[[str, float, float], None] | None = None,
 ) -> FlightRead:
     """Start reading a flight log; :meth:`FlightRead.result` returns the :class:`Flight`.
 
@@ -270,6 +271,10 @@ def start_read(
     ----------
     path, max_chunk_bytes, workers, spill
         As for :func:`read_flight`.
+    progress : callable, optional
+        ``progress("read", flight_s, duration_s)`` after each group of chunks a parallel
+        read has appended (from its background thread): the message time its chunks have
+        reached, from their headers. A serial read reports nothing.
 
     Returns
     -------
@@ -288,7 +293,7 @@ def start_read(
     if n_workers > 1 and can_fork():
         plan, why = _plan(p, max_chunk_bytes, n_workers, spill)
         if plan is not None:
-            return FlightRead._parallel(plan, n_workers)
+            return FlightRead._parallel(plan, n_workers, progress)
         logger.debug("%s: read serially (%s)", p, why)
     return FlightRead._done(_read_serial(p, max_chunk_bytes, spill))
 
@@ -1492,6 +1497,8 @@ class _ChunkRef(NamedTuple):
     offset: int  # file offset of the Chunk record
     end: int  # file offset just past it
     size: int  # declared uncompressed size, bytes
+    t1_ns: int = 0  # its header's message_end_time (the read's progress)
+    t0_ns: int = 0  # and message_start_time
 
 
 class _PlanScan(_FlightScan):
@@ -1529,7 +1536,9 @@ class _PlanScan(_FlightScan):
         used = rs.pos - h.body_offset
         if self.chunk_size_ok(header, f"chunk at byte {h.offset}"):
             end = h.body_offset + h.length
-            self.chunk_refs.append(_ChunkRef(h.offset, end, header.uncompressed_size))
+            self.chunk_refs.append(_ChunkRef(h.offset, end, header.uncompressed_size,
+                                             int(header.message_end_time_ns),
+                                             int(header.message_start_time_ns)))
         rs.skip(h.length - used)
 
 
@@ -1715,10 +1724,12 @@ class FlightRead:
     ``with`` block after an interrupt comes out as ``KeyboardInterrupt``.
     """
 
-    def __init__(self, path: Path, max_chunk_bytes: int, spill: Spill | None = None) -> None:
+    def __init__(self, path: Path, max_chunk_bytes: int, spill: Spill | None = None,
+                 progress: Callable[[str, float, float], None] | None = None) -> None:
         self._path = path
         self._max_chunk_bytes = max_chunk_bytes
         self._spill = spill
+        self._progress = progress
         self._flight: Flight | None = None
         self._plan: _Plan | None = None
         self._thread: threading.Thread | None = None
@@ -1737,8 +1748,9 @@ class FlightRead:
         return out
 
     @classmethod
-    def _parallel(cls, plan: _Plan, n_workers: int) -> FlightRead:
-        out = cls(plan.scan.path, plan.scan.max_chunk_bytes, plan.scan.spill)
+    def _parallel(cls, plan: _Plan, n_workers: int,
+                  progress: Callable[[str, float, float], None] | None = None) -> FlightRead:
+        out = cls(plan.scan.path, plan.scan.max_chunk_bytes, plan.scan.spill, progress)
         out._plan = plan
         out.parallel = True
         results = fork_map(
@@ -1767,6 +1779,11 @@ class FlightRead:
         assert plan is not None
         total = sum(plan.group_bytes)
         done = 0
+        # the read's progress in flight seconds: the chunks' message times decoded so far
+        refs = [r for g in plan.groups for r in g]
+        t_lo = min((r.t0_ns for r in refs), default=0)
+        span_s = (max((r.t1_ns for r in refs), default=0) - t_lo) * 1e-9
+        reached = t_lo
         try:
             for i, res in enumerate(results, start=1):
                 if self._stop.is_set():
@@ -1776,6 +1793,9 @@ class FlightRead:
                     break
                 done += plan.group_bytes[i - 1]
                 _append_group(plan, i, res, done / total)
+                if self._progress is not None and i <= len(plan.groups) and span_s > 0:
+                    reached = max(reached, max(r.t1_ns for r in plan.groups[i - 1]))
+                    self._progress("read", (reached - t_lo) * 1e-9, span_s)
         except BaseException as exc:  # handed to result()
             self._error = exc
         finally:

@@ -91,7 +91,7 @@ def _read_and_reduce(flight_path: str | Path, tmp: Path, spill: Spill, cfg: Airc
                      plots: bool, **options: Any) -> tuple[Flight, Reduction, list[str]]:
     """The read (the reduction's imports meanwhile), then the reduction into ``tmp``."""
     t0 = time.perf_counter()
-    with start_read(flight_path, workers=workers, spill=spill) as reading:
+    with start_read(flight_path, workers=workers, spill=spill, progress=progress) as reading:
         t_started = time.perf_counter()
         # the reduction's heavy imports, while the workers decode (cancelled if they fail)
         from rascal_reduce.estimation.reduce import ReduceOptions
