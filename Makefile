@@ -15,18 +15,21 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-install: $(STAMP)
+# everything the package and its tests need: the venv, and test-deps below. The tests
+# themselves install nothing; they skip what is missing, saying which target provides it.
+install: $(STAMP) test-deps
 
 # every test, the long end-to-end ones (@pytest.mark.slow) included, on one process per
-# CPU (pytest-xdist): 3.4 min on 2 cores, against 6.3 min on one process
-test: $(STAMP) test-deps
+# CPU (pytest-xdist): 2–4 min on 2 cores, against 6.3 min on one process
+test: install
 	$(BIN)/pytest -q -n auto
 
 # the quick subset (under a minute): every module, without the slow end-to-end tests
-test-fast: $(STAMP) test-deps
+test-fast: install
 	$(BIN)/pytest -q -n auto -m "not slow"
 
-# What the tests need beyond the venv; each part is left alone when present:
+# What the tests need beyond the venv (part of `make install`); each part is left alone
+# when present:
 # * Debian's chromium, for tests/test_report.py's headless render (apt-get, as root;
 #   without root or apt-get its check is skipped);
 # * the npm packages of the independent MCAP reader tests/js/read_mcap.mjs, for

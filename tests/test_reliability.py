@@ -30,7 +30,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import tracemalloc
 import types
 import zlib
 from collections.abc import Callable, Iterator
@@ -690,37 +689,16 @@ def test_unwritable_calibration_output_exits_1(tmp_path: Path, monkeypatch: pyte
 
 @pytest.mark.slow
 def test_memory_is_the_decoded_flight_plus_a_bounded_working_set(
-        tmp_path: Path) -> None:
+        tmp_path: Path, traced_reduction) -> None:
     """What a long flight costs (docs/reliability.md, "Long flights"): the read holds the
     decoded arrays (plus their reserve while reading), and the reduction's memory above
     them is a bounded chunk working set plus per-sample state that grows a little slower
     than the decoded arrays (measured: 0.87 times their growth from 40 to 80 s). Keeping
     the output tables in memory instead of writing them chunk by chunk would add 1.6
     times more. Measured with tracemalloc, which sees numpy's buffers."""
-    from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
-    from rascal_reduce.physics.calibration import load_calibration
-
-    cal = load_calibration(shipped_calibration_path())
     res = {}
     for seconds in (40.0, 80.0):
-        s = simulate_flight(CFG, SimulationOptions(duration_s=seconds, seed=2,
-                                                   scenario="maneuver"))
-        path = tmp_path / f"f{seconds:.0f}.mcap"
-        with FlightWriter(path, encoding="protobuf") as w:
-            w.write_segment(s.series)
-        del s
-        tracemalloc.start()
-        try:
-            fl = read_flight(path, workers=1)
-            held, read_peak = tracemalloc.get_traced_memory()
-            decoded = sum(td.t_ns.nbytes + sum(v.nbytes for v in td.fields.values())
-                          for td in fl.topics.values())
-            tracemalloc.reset_peak()
-            reduce_flight(fl, CFG, cal, ReduceOptions(workers=1), sink=lambda c: None)
-            work_peak = tracemalloc.get_traced_memory()[1] - held
-        finally:
-            tracemalloc.stop()
-        del fl
+        decoded, _, read_peak, work_peak = traced_reduction(tmp_path, seconds, spill=False)
         assert read_peak < 2.5 * decoded + 8 * 2**20, (seconds, read_peak, decoded)
         res[seconds] = (decoded, work_peak)
     (d1, w1), (d2, w2) = res[40.0], res[80.0]

@@ -266,40 +266,15 @@ def test_windowed_median_is_numpys(n: int) -> None:
 
 
 @pytest.mark.slow
-def test_spilled_memory_does_not_grow_with_the_flight(tmp_path: Path) -> None:
+def test_spilled_memory_does_not_grow_with_the_flight(tmp_path: Path, traced_reduction) -> None:
     """With a spill, the read holds nothing of the flight in RAM (its staging and window
     buffers: measured 40–42 MiB), and the reduction's RAM grows by a tenth of what the
     decoded flight grows from 80 to 160 s (measured 0.11; without a spill it is the
     decoded growth plus 0.87 of it: test_reliability). Measured with tracemalloc, which
     sees numpy's buffers (not the mapped files)."""
-    import tracemalloc
-
-    from rascal_reduce.flightlog.writer import FlightWriter
-    from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
-
-    cal = load_calibration(shipped_calibration_path())
     res = {}
     for seconds in (80.0, 160.0):
-        s = simulate_flight(CFG, SimulationOptions(duration_s=seconds, seed=2,
-                                                   scenario="maneuver"))
-        path = tmp_path / f"f{seconds:.0f}.mcap"
-        with FlightWriter(path, encoding="protobuf") as w:
-            w.write_segment(s.series)
-        del s
-        spill = Spill(tmp_path / f"s{seconds:.0f}")
-        tracemalloc.start()
-        try:
-            fl = read_flight(path, workers=1, spill=spill)
-            held, read_peak = tracemalloc.get_traced_memory()
-            decoded = sum(td.t_ns.nbytes + sum(v.nbytes for v in td.fields.values())
-                          for td in fl.topics.values())
-            tracemalloc.reset_peak()
-            reduce_flight(fl, CFG, cal, ReduceOptions(workers=1), sink=lambda c: None,
-                          spill=spill)
-            work_peak = tracemalloc.get_traced_memory()[1] - held
-        finally:
-            tracemalloc.stop()
-        del fl
+        decoded, held, read_peak, work_peak = traced_reduction(tmp_path, seconds, spill=True)
         assert held < 2**20 + 0.02 * decoded, (seconds, held, decoded)
         assert read_peak < 48 * 2**20, (seconds, read_peak)
         res[seconds] = (decoded, work_peak)

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rascal_reduce.core.spill import release_mapped
+from rascal_reduce.core.spill import windows
 
 Mask = NDArray[np.bool_]
 
@@ -64,35 +64,31 @@ def rows_finite(x: NDArray[Any]) -> Mask:
 def windowed_median(part: Callable[[int, int], NDArray[Any]], n: int, window: int,
                     bins: int = 4096) -> float:
     """``np.median`` of a long array made window by window (``part(a, b)``: the values of
-    samples ``a … b − 1``, a window's), exactly, holding one window at a time: the
-    minimum and maximum, then a histogram, locate the middle values' bins; their values
-    alone are sorted. NaN without values."""
-    spans = [(a, min(a + window, n)) for a in range(0, n, window)]
+    samples ``a … b − 1``, a window's: :func:`~rascal_reduce.core.spill.windows`),
+    exactly, holding one window at a time: the minimum and maximum, then a histogram,
+    locate the middle values' bins; their values alone are sorted. NaN without values."""
     lo, hi, count = np.inf, -np.inf, 0
-    for a, b in spans:
+    for a, b, _, _ in windows(n, window):
         v = part(a, b)
         if v.size:
             lo, hi, count = min(lo, float(v.min())), max(hi, float(v.max())), count + v.size
-        release_mapped()  # the window's pages, when ``part`` reads a spilled record
     if not count:
         return float("nan")
     if lo == hi:
         return lo
     edges = np.linspace(lo, hi, bins + 1)
     hist = np.zeros(bins, np.int64)
-    for a, b in spans:
+    for a, b, _, _ in windows(n, window):
         hist += np.bincount(np.clip(np.searchsorted(edges, part(a, b), side="right") - 1,
                                     0, bins - 1), minlength=bins)
-        release_mapped()
     ks = ((count - 1) // 2, count // 2)  # the middle order statistics (one, if n is odd)
     cum = np.cumsum(hist)
     sel = sorted({int(np.searchsorted(cum, k, side="right")) for k in ks})
     vals = []
-    for a, b in spans:
+    for a, b, _, _ in windows(n, window):
         v = part(a, b)
         which = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, bins - 1)
         vals.append(v[np.isin(which, sel)])
-        release_mapped()
     inside = np.sort(np.concatenate(vals))
     before = int(cum[sel[0] - 1]) if sel[0] > 0 else 0
     a_k, b_k = inside[ks[0] - before], inside[ks[1] - before]

@@ -47,6 +47,10 @@ from rascal_reduce.core.spill import release_mapped
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
+#: ``progress(stage, flight_s, duration_s)``: how far a read or a reduction has got, in
+#: flight seconds (``cli.RunProgress`` draws it)
+Progress = Callable[[str, float, float], None]
+
 #: the running stage's task function, read by the forked workers
 _TASK: Callable[[int], Any] | None = None
 

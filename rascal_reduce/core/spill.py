@@ -26,6 +26,7 @@ import itertools
 import mmap
 import os
 import weakref
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -94,7 +95,6 @@ class Appender:
         with open(self.path, "ab") as f:
             f.write(np.ascontiguousarray(a).data.cast("B"))
         self.n += a.shape[0]
-        release_mapped()  # what the window was made from (a windowed stage's reads)
 
     def done(self, dtype: type = np.float64) -> np.ndarray:
         """The whole array (read-only and mapped, with a spill); ``dtype`` if nothing was
@@ -103,6 +103,20 @@ class Appender:
             return np.concatenate(self.parts) if self.parts else np.empty(0, dtype)
         assert self.dtype is not None
         return open_mapped(Stowed(str(self.path), self.dtype.str, (self.n, *self.tail)))
+
+
+def windows(n: int, size: int, ctx: int = 0) -> Iterator[tuple[int, int, int, int]]:
+    """The windows of a record of ``n`` samples, ``size`` each: ``(a, b, a0, b0)``, the
+    core ``[a, b)`` and, ``ctx`` samples wider each side, what it reads ``[a0, b0)``; one
+    empty window for an empty record (so that what is built from the windows has its
+    shape). After each window the pages it read of the spilled records are given back
+    (:func:`release_mapped`): a windowed pass over hours of samples holds one window."""
+    if n == 0:
+        yield 0, 0, 0, 0
+        return
+    for a in range(0, n, size):
+        yield a, min(a + size, n), max(a - ctx, 0), min(a + size + ctx, n)
+        release_mapped()
 
 
 def open_mapped(s: Stowed) -> np.ndarray:

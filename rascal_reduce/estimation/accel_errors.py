@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rascal_reduce.estimation.noise import mad_sigma
+
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
 #: Huber tuning constant (95 % efficiency for Gaussian residuals)
@@ -90,7 +92,7 @@ def fit_scale_and_bias(y: Array, f: Array, usable: NDArray[np.bool_],
     s = 1.0
     for _ in range(30):
         r = yy - (k * ff + b)
-        s = 1.4826 * float(np.median(np.abs(r - np.median(r)))) or 1e-12
+        s = mad_sigma(r) or 1e-12
         u = np.abs(r) / (HUBER_C * s)
         w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-12))
         k_new, b_new = wls(w)

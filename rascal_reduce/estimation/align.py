@@ -30,7 +30,7 @@ from scipy import signal
 
 from rascal_reduce.core.arrays import rows_finite, windowed_median
 from rascal_reduce.core.errors import InputError
-from rascal_reduce.core.spill import Appender, Spill, release_mapped
+from rascal_reduce.core.spill import Appender, Spill, windows
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 IntArray = NDArray[np.int64]
@@ -61,11 +61,10 @@ def nominal_period_ns(t_ns: IntArray) -> float:
     if not np.isfinite(med):
         raise InputError("a sensor has fewer than two distinct sample times")
     total, count = 0, 0
-    for a in range(0, n, PERIOD_WINDOW):
-        d = part(a, min(a + PERIOD_WINDOW, n))
+    for a, b, _, _ in windows(n, PERIOD_WINDOW):
+        d = part(a, b)
         near = d[(d > 0.5 * med) & (d < 1.5 * med)]
         total, count = total + int(near.sum()), count + near.size
-        release_mapped()
     return float(total) / count if count else med
 
 
@@ -88,8 +87,8 @@ def uniform_time_base(t_ns_list: list[IntArray], t_lo_ns: int | None = None,
         t1 = min(t1, t_hi_ns)
     n = int(np.floor((t1 - t0) / dt)) + 1
     out = Appender(spill)
-    for a in range(0, n, PERIOD_WINDOW):
-        out.append(t0 + np.round(np.arange(a, min(a + PERIOD_WINDOW, n)) * dt).astype(np.int64))
+    for a, b, _, _ in windows(n, PERIOD_WINDOW):
+        out.append(t0 + np.round(np.arange(a, b) * dt).astype(np.int64))
     return out.done(np.int64)
 
 

@@ -177,11 +177,15 @@ def _runs(starts: NDArray[np.int64], mask: NDArray[np.bool_], merge_gap_ns: floa
     return [(int(s[i]), int(s[j]) + win) for i, j in zip(first, last, strict=True)]
 
 
+def rows_in(t_ns: NDArray[np.int64], spans: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """The rows ``[i0, i1)`` of sorted times ``t_ns`` in each of ``spans`` (inclusive)."""
+    return [(int(np.searchsorted(t_ns, a, side="left")),
+             int(np.searchsorted(t_ns, b, side="right"))) for a, b in spans]
+
+
 def in_intervals(t_ns: NDArray[np.int64], spans: list[tuple[int, int]]) -> NDArray[np.bool_]:
     """Whether each time lies in one of ``spans`` (inclusive)."""
     m = np.zeros(t_ns.size, dtype=bool)
-    for a, b in spans:
-        i0 = np.searchsorted(t_ns, a, side="left")
-        i1 = np.searchsorted(t_ns, b, side="right")
+    for i0, i1 in rows_in(t_ns, spans):
         m[i0:i1] = True
     return m

@@ -28,8 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from rascal_reduce.core.spill import Appender, Spill, release_mapped
-from rascal_reduce.estimation.noise import CubicResidual, cubic_residual
+from rascal_reduce.core.spill import Appender, Spill, windows
+from rascal_reduce.estimation.noise import CubicResidual, cubic_residual, floor_sigma, mad_sigma
 from rascal_reduce.estimation.noise import (
     noise_sigma as noise_sigma,  # the floor, for the detectors' callers
 )
@@ -199,7 +199,7 @@ def spikes(x: Array, t_ns: NDArray[np.int64] | None = None,
     qs = q[ok][::4]  # the robust scale from a quarter of the residuals: plenty, and cheaper
     if qs.size < 4:
         return out
-    s = 1.4826 * float(np.median(np.abs(qs - np.median(qs))))
+    s = mad_sigma(qs)
     if s <= 0:
         return out
     aq = np.where(ok, np.abs(q), 0.0)
@@ -327,7 +327,7 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
         steps.append(d[d > 0].min(initial=np.inf))
         last = v[-1:] if v.size else last
         q_keep.append(q)
-    sigma = _robust_sigma(np.concatenate(floor_parts) if floor_parts else np.empty(0))
+    sigma = floor_sigma(np.concatenate(floor_parts) if floor_parts else np.empty(0))
     q_min = float(min(steps, default=np.inf))
     stk = np.zeros(n, bool)
     for a, b, a0, b0 in _windows(n, ctx):
@@ -354,15 +354,9 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
 
 
 def _windows(n: int, ctx: int) -> Iterator[tuple[int, int, int, int]]:
-    """``(a, b, a0, b0)``: each window's core ``[a, b)`` and, ``ctx`` samples wider, what it
-    reads ``[a0, b0)``; after each, the pages of the spilled record it read are given
-    back (core/spill.py)."""
-    if n == 0:
-        yield (0, 0, 0, 0)
-        return
-    for a in range(0, n, HEALTH_WINDOW):
-        yield a, min(a + HEALTH_WINDOW, n), max(a - ctx, 0), min(a + HEALTH_WINDOW + ctx, n)
-        release_mapped()
+    """:func:`~rascal_reduce.core.spill.windows` of ``HEALTH_WINDOW`` samples (read at
+    module level, so that a test may shrink it)."""
+    return windows(n, HEALTH_WINDOW, ctx)
 
 
 def _clock(t_ns: NDArray[np.int64], period_ns: float) -> tuple[NDArray[np.intp], Mask]:
@@ -377,14 +371,6 @@ def _clock(t_ns: NDArray[np.int64], period_ns: float) -> tuple[NDArray[np.intp],
         tm[first:b] = d <= 0
         parts.append(np.flatnonzero(d > DROPOUT_FACTOR * period_ns) + (first - 1))
     return np.concatenate(parts), tm
-
-
-def _robust_sigma(q: Array) -> float:
-    """``noise.residual_sigma`` of its sample of normalised residuals."""
-    q = q[np.isfinite(q) & (q != 0.0)]
-    if q.size < 16:
-        return float("nan")
-    return float(1.4826 * np.median(np.abs(q - np.median(q))))
 
 
 def _spikes_windowed(n: int, residual: Callable[..., tuple[Array, Mask, Mask]], q_all: Array,
@@ -412,7 +398,7 @@ def _spikes_windowed(n: int, residual: Callable[..., tuple[Array, Mask, Mask]], 
     qs = np.concatenate(sample) if sample else np.empty(0)
     if n_fin < 16 or qs.size < 4:
         return out
-    s = 1.4826 * float(np.median(np.abs(qs - np.median(qs))))
+    s = mad_sigma(qs)
     if s <= 0:
         return out
     for a, b, a0, b0 in _windows(n, 4):

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from rascal_reduce.core.errors import AssumptionWarning, SensorFaultWarning
 from rascal_reduce.core.processes import fork_map
-from rascal_reduce.core.spill import Appender, Spill, release_mapped
+from rascal_reduce.core.spill import Appender, Spill, release_mapped, windows
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import faults as faults_mod
 from rascal_reduce.estimation import prefilter as pf_mod
@@ -308,7 +308,7 @@ def exclude_inconsistent(inputs: FlightInputs, found: list[faults_mod.FaultInter
     for (topic, channel), sp in spans.items():
         k = schemas.blade_of_topic(topic)
         assert k is not None
-        rows = _rows_in(inputs.flight.topics[topic].t_ns, sp)
+        rows = cons.rows_in(inputs.flight.topics[topic].t_ns, sp)
         if channel == "*":
             lasers[k] = replace(lasers[k], **{a: _blanked(getattr(lasers[k], a), rows, spill)
                                               for a in _LASER_ARRAYS})
@@ -326,25 +326,17 @@ def exclude_inconsistent(inputs: FlightInputs, found: list[faults_mod.FaultInter
 _LASER_ARRAYS = ("beta", "zeta", "theta", "excess", "extrapolated")
 
 
-def _rows_in(t_ns: NDArray[np.int64], spans: list[tuple[int, int]]) -> list[tuple[int, int]]:
-    """The rows of each span (inclusive, as ``consistency.in_intervals``)."""
-    return [(int(np.searchsorted(t_ns, a, side="left")),
-             int(np.searchsorted(t_ns, b, side="right"))) for a, b in spans]
-
-
 def _blanked(a: Array, rows: list[tuple[int, int]], spill: Spill | None,
              window: int = 1 << 16) -> Array:
     """``a`` (along axis 0) with NaN in ``rows``, copied window by window (into ``spill``
     when given)."""
     out = Appender(spill)
-    for w0 in range(0, max(a.shape[0], 1), window):
-        w1 = min(w0 + window, a.shape[0])
+    for w0, w1, _, _ in windows(a.shape[0], window):
         part = np.array(a[w0:w1])
         for i0, i1 in rows:
             if i0 < w1 and i1 > w0:
                 part[max(i0, w0) - w0:min(i1, w1) - w0] = np.nan
         out.append(part)
-        release_mapped()  # the window's pages, read and written
     return out.done()
 
 

@@ -225,7 +225,7 @@ class FlightInputs:
         inside = ((laser_t >= t0) | first) & ((laser_t < t1) if np.isfinite(t1) else True)
         return {"laser_samples": int(inside.sum()),
                 "laser_invalid": int((la.invalid[w] & inside).sum()),
-                "laser_extrapolated": int((_in_margin(la.excess[w]) & inside).sum()),
+                "laser_extrapolated": int((la.in_margin(w) & inside).sum()),
                 "laser_outside_envelope": int((la.outside_envelope[w] & inside).sum())}
 
     def with_readings(self, k: int, inp: BladeInputs, t: NDArray[np.int64],
@@ -290,9 +290,3 @@ class FlightInputs:
             ang, ext = pf_mod.apply(pf, ang[:, :2]), pf_mod.apply(pf, ext[:, :2])
         return {"flap": np.column_stack([pm.z_flap, ang[:, 0], ext[:, 0]]),
                 "lag": np.column_stack([pm.z_lag, ang[:, 1], ext[:, 1]])}
-
-
-def _in_margin(excess: Array) -> NDArray[np.bool_]:
-    """``LaserAngles.in_margin`` of some samples (without making the whole record's)."""
-    with np.errstate(invalid="ignore"):
-        return (excess > 0) & (excess <= 1)

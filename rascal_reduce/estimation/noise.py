@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize, signal
 
-from rascal_reduce.core.spill import release_mapped
+from rascal_reduce.core.spill import windows
 from rascal_reduce.estimation.align import lagrange_weights
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
@@ -228,14 +228,11 @@ def cubic_residual(t_ns: NDArray[np.int64], x: Array,
     if x.size > RESIDUAL_BLOCK + 2 * _CONTEXT:
         parts = []
         br = np.asarray(breaks if breaks is not None else [], np.int64)
-        for a in range(0, x.size, RESIDUAL_BLOCK):
-            b = min(a + RESIDUAL_BLOCK, x.size)
-            a0, b0 = max(a - _CONTEXT, 0), min(b + _CONTEXT, x.size)
+        for a, b, a0, b0 in windows(x.size, RESIDUAL_BLOCK, _CONTEXT):
             sub = br[(br >= a0) & (br < b0)] - a0
             c = _cubic_residual_block(t_ns[a0:b0], x[a0:b0], sub)
             sl = slice(a - a0, b - a0)
             parts.append((c.r[sl], c.gain[sl], c.two_sided[sl], c.inner[sl]))
-            release_mapped()  # the block's pages of a spilled record
         return CubicResidual(*(np.concatenate([p[i] for p in parts]) for i in range(4)))
     return _cubic_residual_block(t_ns, x, breaks)
 
@@ -310,10 +307,19 @@ def noise_sigma(x: Array, t_ns: NDArray[np.int64] | None = None) -> float:
 
 def residual_sigma(c: CubicResidual) -> float:
     """:func:`noise_sigma` of a :func:`cubic_residual` already made."""
-    q = c.normalised[c.two_sided][::3]  # every third: nearly independent, 3× cheaper
+    # every third: nearly independent, 3× cheaper
+    return floor_sigma(c.normalised[c.two_sided][::3])
+
+
+def floor_sigma(q: Array) -> float:
+    """:func:`residual_sigma` of its sample ``q`` of two-sided normalised residuals: the
+    MAD σ without the non-finite ones and the exact zeros; NaN with fewer than 16."""
     q = q[np.isfinite(q) & (q != 0.0)]
-    if q.size < 16:
-        return float("nan")
-    return float(1.4826 * np.median(np.abs(q - np.median(q))))
+    return mad_sigma(q) if q.size >= 16 else float("nan")
+
+
+def mad_sigma(q: Array) -> float:
+    """The normal σ from the median absolute deviation, ``1.4826 · median|q − median q|``."""
+    return 1.4826 * float(np.median(np.abs(q - np.median(q))))
 
 

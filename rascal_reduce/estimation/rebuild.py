@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rascal_reduce.core.arrays import rows_finite
-from rascal_reduce.core.spill import release_mapped
+from rascal_reduce.core.spill import release_mapped, windows
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped
 from rascal_reduce.estimation.inputs import BladeInputs, FlightInputs
 from rascal_reduce.flightlog import schemas
@@ -131,12 +131,8 @@ def _lost_somewhere(inputs: FlightInputs, k: int, window: int = 1 << 16) -> bool
     if lt[0] > t[0] + gap / 2 or lt[-1] < t[-1] - gap / 2:
         return True
     beta = inputs.lasers[k].beta
-    for a in range(0, lt.size, window):
-        b = min(a + window, lt.size)
-        if not np.isfinite(beta[a:b]).all() or (np.diff(lt[max(a - 1, 0):b]) > gap).any():
-            return True
-        release_mapped()
-    return False
+    return any(not np.isfinite(beta[a:b]).all() or (np.diff(lt[max(a - 1, 0):b]) > gap).any()
+               for a, b, _, _ in windows(lt.size, window))
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rascal_reduce.core.errors import AssumptionWarning, ExtrapolationWarning
-from rascal_reduce.core.processes import resolve_workers
+from rascal_reduce.core.processes import Progress, resolve_workers
 from rascal_reduce.core.spill import Spill, release_mapped
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import kalman, laser_motion
@@ -269,10 +269,11 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     accel_topics, faults, notes = check_flight(flight, cfg)
     issue(notes, warned)
     tb = time_base(flight, accel_topics, spill)
+    t0_ns, t1_ns = int(tb.rows[0]), int(tb.rows[-1])
     for f in faults:  # the missing topics span the flight
-        f["start_ns"], f["end_ns"] = int(tb.rows[0]), int(tb.rows[-1])
+        f["start_ns"], f["end_ns"] = t0_ns, t1_ns
     workers = resolve_workers(opts.workers)
-    report = _reporter(progress, int(tb.rows[0]), int(tb.rows[-1]))
+    report = _reporter(progress, (t1_ns - t0_ns) * 1e-9)
     report("screening", 0.0)
     # 0, 2. sensor faults and laser calibration, the rotor track
     tic = time.perf_counter()
@@ -285,8 +286,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     inputs = FlightInputs(flight, cfg, cal, tb, sc.track, hub, sc.health, sc.lasers)
     plan = chunk_plan(tb.t_ns.size, tb.fs_hz, pf_off.settle_samples, opts.chunk_s,
                       opts.margin_s, opts.q_window_s)
-    faults += hub_faults
-    faults += [f.to_dict() for h in sc.health.values() for f in h.faults]
+    faults += hub_faults + [f.to_dict() for h in sc.health.values() for f in h.faults]
     faults.sort(key=fault_order)
     log.debug("fault detection %.2f s", time.perf_counter() - tic)
     report("screening", 1.0)
@@ -308,9 +308,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     offsets = track_offsets(inputs)
     # 8. loop 3: the process noise, by running the filter over the likelihood windows
     q, q_evals = fit_process_noise(fits.windows, tb.dt_s)
-    issue([Note(AssumptionWarning, f"no {ax} measurements in the likelihood window: the "
-                f"{ax} process noise could not be fitted, 10^{q[ax]:g} (rad/s³)²/Hz assumed")
-           for ax in AXES if q_evals[ax] == 0], warned)
+    issue(_q_notes(q, q_evals), warned)
     toc = time.perf_counter()
     models = {a: kalman.jerk_model(tb.dt_s, 10.0 ** q[a]) for a in AXES}
     # 9. pass B
@@ -323,13 +321,15 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                  for k in fits.errs}, opts.baseline)
     fig4, delays, counts, health_s = _collect(
         pass_b(job, chunks_b, plan.mid, workers), opts, cfg.n_blades, tb.dt_s,
-        sc.track.omega_bar, sink if sink is not None else collected.append, report)
+        sc.track.omega_bar, sink if sink is not None else collected.append,
+        lambda t_ns: report("pass B", (t_ns - t0_ns) / max(t1_ns - t0_ns, 1)))
     log.debug("pass A %.2f s, fits %.2f s, pass B %.2f s (%d workers)", tac - tic,
               toc - tac, time.perf_counter() - toc, workers)
-    sigma, dt = _sigma(inputs, fits, models, laser_var, offsets), tb.dt_s
+    sigma = _sigma(inputs, fits, models, laser_var, offsets)
+    dt = tb.dt_s
     issue(_envelope_notes(counts), warned)
     return Reduction(
-        tb.rows.size, int(tb.rows[0]), int(tb.rows[-1]), fits.errs, sigma, counts,
+        tb.rows.size, t0_ns, t1_ns, fits.errs, sigma, counts,
         NoiseFit({a: 10.0 ** q[a] for a in q}, q_evals, plan.q_window_s, fits.noise_var,
                  laser_var, fits.R),
         faults, fig4, float(np.nanmedian(delays)) if np.isfinite(delays).any() else float("nan"),
@@ -343,11 +343,12 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
 
 def _collect(results: Iterator[ChunkOut], opts: ReduceOptions, N: int, dt_s: float,
              omega_bar: float, sink: Callable[[ChunkResult], None],
-             report: Callable[[str, float], None]
+             reached: Callable[[int], None]
              ) -> tuple[Figure4Traces | None, Array, dict[int, dict[str, int]],
                         dict[int, dict[str, dict[str, float]]]]:
-    """Pass B's chunk results, in time order, into the sink; their laser counts and
-    health seconds summed; the figure-4 traces and each blade's causal delay."""
+    """Pass B's chunk results, in time order, into the sink (and the time each reached,
+    to ``reached``); their laser counts and health seconds summed; the figure-4 traces
+    and each blade's causal delay."""
     counts = {k: dict.fromkeys(LASER_COUNTS, 0) for k in range(1, N + 1)}
     health_s = {k: {s: dict.fromkeys(HEALTH_NAMES, 0.0) for s in ("laser", "accel")}
                 | {"theta_source": dict.fromkeys(SOURCES, 0.0)} for k in range(1, N + 1)}
@@ -369,37 +370,28 @@ def _collect(results: Iterator[ChunkOut], opts: ReduceOptions, N: int, dt_s: flo
                                          smooth_beta if smooth_beta is not None
                                          else np.full(laser_beta.size, np.nan), d, omega_bar)
         sink(res.result)
-        report("pass B", res.result.t_ns[-1] if res.result.t_ns.size else 0.0)
+        reached(int(res.result.t_ns[-1]) if res.result.t_ns.size else 0)
     return fig4, delays, counts, health_s
 
 
-#: the stages' shares of a reduction's time (``make bench``'s 10-minute flight, 2 workers):
-#: the progress bar's position, in flight seconds
-STAGE_WEIGHTS = {"screening": 0.25, "pass A": 0.15, "fits": 0.1, "pass B": 0.5}
+#: the stages' shares of a reduction's time: the progress bar's position, in flight
+#: seconds (``run -v -v`` on ``make bench``'s 10-minute flight, 2 workers: fault detection
+#: 1.16 s, pass A 1.40 s, fits 0.58 s, pass B 3.11 s)
+STAGE_WEIGHTS = {"screening": 0.19, "pass A": 0.22, "fits": 0.09, "pass B": 0.5}
 
-#: ``progress(stage, flight_s, duration_s)``
-Progress = Callable[[str, float, float], None]
-
-
-def _reporter(progress: Progress | None, t_start_ns: int, t_end_ns: int
-              ) -> Callable[[str, float], None]:
-    """``report(stage, x)``, at the end of every stage and chunk: the resident pages of
-    the spilled arrays the stage read are given back (core/spill.py), and ``progress``
+def _reporter(progress: Progress | None, duration_s: float) -> Callable[[str, float], None]:
+    """``report(stage, fraction)``, at the end of every stage and chunk: the resident pages
+    of the spilled arrays the stage read are given back (core/spill.py), and ``progress``
     gets how far the reduction is, as flight seconds of the stages weighted by
-    :data:`STAGE_WEIGHTS` (``x``: the fraction of the stage done, or in pass B the time
-    its chunks have reached, ns)."""
-    if progress is None:
-        return lambda stage, x: release_mapped()
-    duration_s = (t_end_ns - t_start_ns) * 1e-9
+    :data:`STAGE_WEIGHTS` (``fraction``: of the stage done)."""
     stages = list(STAGE_WEIGHTS)
 
-    def report(stage: str, x: float) -> None:
+    def report(stage: str, fraction: float) -> None:
         release_mapped()
-        if stage == "pass B" and x > 1.0:  # a time, ns
-            x = (float(x) - t_start_ns) / max(t_end_ns - t_start_ns, 1)
-        done = sum(STAGE_WEIGHTS[s] for s in stages[:stages.index(stage)])
-        frac = done + STAGE_WEIGHTS[stage] * min(1.0, max(0.0, x))
-        progress(stage, duration_s * frac, duration_s)
+        if progress is not None:
+            done = sum(STAGE_WEIGHTS[s] for s in stages[:stages.index(stage)])
+            frac = done + STAGE_WEIGHTS[stage] * min(1.0, max(0.0, fraction))
+            progress(stage, duration_s * frac, duration_s)
 
     return report
 
@@ -422,6 +414,13 @@ def _sigma(inputs: FlightInputs, fits: BladeFits, models: dict[str, tuple[Array,
             sig["theta_rad_rebuilt"] = offsets.sigma[(k, 2)]
         sigma[k] = sig
     return sigma
+
+
+def _q_notes(q: dict[str, float], q_evals: dict[str, int]) -> list[Note]:
+    """What the process-noise fit assumed: each axis without measurements to fit on."""
+    return [Note(AssumptionWarning, f"no {ax} measurements in the likelihood window: the "
+                 f"{ax} process noise could not be fitted, 10^{q[ax]:g} (rad/s³)²/Hz assumed")
+            for ax in AXES if q_evals[ax] == 0]
 
 
 def _envelope_notes(counts: dict[int, dict[str, int]]) -> list[Note]:

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from rascal_reduce.core.arrays import windowed_median
 from rascal_reduce.core.errors import InputError
-from rascal_reduce.core.spill import Appender, Spill, release_mapped
+from rascal_reduce.core.spill import Appender, Spill, windows
 from rascal_reduce.estimation import prefilter
 from rascal_reduce.estimation.align import derivative, interp_gapped
 
@@ -158,9 +158,7 @@ def rotor_track(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ref_ns: int,
     margin = int(np.ceil(TRACK_MARGIN_S * fs))
     gap_ns = max(max_gap_s * 1e9, 3 * h * 1e9)
     out = {name: Appender(spill) for name in ("tg", "delta", "d1", "d2")}
-    for g0 in range(0, g, TRACK_WINDOW):
-        g1 = min(g0 + TRACK_WINDOW, g)
-        e0, e1 = max(g0 - margin, 0), min(g1 + margin, g)
+    for g0, g1, e0, e1 in windows(g, TRACK_WINDOW, margin):
         # the grid at the encoder's own times (est. 1.1), never across a gap
         tg = ts0 + np.arange(e0, e1) * h
         tg_ns = t_ref_ns + np.round(tg * 1e9).astype(np.int64)
@@ -190,10 +188,10 @@ def _unwrapped(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ref_ns: int,
     of the turns carries over)."""
     keep = {name: Appender(spill) for name in ("t", "ts", "psi")}
     last, carry = None, 0.0
-    for a in range(0, t_enc_ns.size, TRACK_WINDOW):
-        p = np.asarray(psi_enc_rad[a:a + TRACK_WINDOW], float)
+    for a, b, _, _ in windows(t_enc_ns.size, TRACK_WINDOW):
+        p = np.asarray(psi_enc_rad[a:b], float)
         ok = np.isfinite(p)
-        p, t = p[ok], np.asarray(t_enc_ns[a:a + TRACK_WINDOW])[ok]
+        p, t = p[ok], np.asarray(t_enc_ns[a:b])[ok]
         if not p.size:
             continue
         dd = np.diff(p if last is None else np.r_[last, p])
@@ -207,23 +205,21 @@ def _unwrapped(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ref_ns: int,
         keep["t"].append(t)
         keep["ts"].append((t - t_ref_ns) * 1e-9)
         keep["psi"].append(up)
-    empty = (np.empty(0, np.int64), np.empty(0), np.empty(0))
     if last is None:
-        return empty
+        return np.empty(0, np.int64), np.empty(0), np.empty(0)
     return keep["t"].done(), keep["ts"].done(), keep["psi"].done()
 
 
 def _slope(x: Array, y: Array) -> float:
     """The least-squares slope of ``y`` on ``x``, from centred sums over windows."""
     n = x.size
-    xm = sum(float(np.sum(x[a:a + TRACK_WINDOW])) for a in range(0, n, TRACK_WINDOW)) / n
-    ym = sum(float(np.sum(y[a:a + TRACK_WINDOW])) for a in range(0, n, TRACK_WINDOW)) / n
+    xm = sum(float(np.sum(x[a:b])) for a, b, _, _ in windows(n, TRACK_WINDOW)) / n
+    ym = sum(float(np.sum(y[a:b])) for a, b, _, _ in windows(n, TRACK_WINDOW)) / n
     sxy = sxx = 0.0
-    for a in range(0, n, TRACK_WINDOW):
-        dx = x[a:a + TRACK_WINDOW] - xm
-        sxy += float(np.dot(dx, y[a:a + TRACK_WINDOW] - ym))
+    for a, b, _, _ in windows(n, TRACK_WINDOW):
+        dx = x[a:b] - xm
+        sxy += float(np.dot(dx, y[a:b] - ym))
         sxx += float(np.dot(dx, dx))
-        release_mapped()
     return sxy / sxx
 
 

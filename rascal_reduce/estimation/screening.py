@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from rascal_reduce.core.processes import fork_map
-from rascal_reduce.core.spill import Appender, Spill, release_mapped, stow, unstow
+from rascal_reduce.core.spill import Appender, Spill, stow, unstow, windows
 from rascal_reduce.estimation import faults as faults_mod
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS
 from rascal_reduce.estimation.measurements import CHANNELS
@@ -98,8 +98,7 @@ def check_topic(flight: Flight, cfg: AircraftConfig, cal: Calibration, period_ns
         return health, {}
     names = [f.name for f in fields(cal_mod.LaserAngles)]
     parts = {name: Appender(spill) for name in names}
-    for a in range(0, max(td.n_samples, 1), faults_mod.HEALTH_WINDOW):
-        b = min(a + faults_mod.HEALTH_WINDOW, td.n_samples)
+    for a, b, _, _ in windows(td.n_samples, faults_mod.HEALTH_WINDOW):
         # a faulted distance invalidates the sample: the angles need all three
         d = np.column_stack([np.where(health[(topic, f)].exclude[a:b], np.nan,
                                       td.fields[f][a:b]) for f in LASER_DISTANCES])
@@ -107,5 +106,4 @@ def check_topic(flight: Flight, cfg: AircraftConfig, cal: Calibration, period_ns
                                        cfg.lasers.laser_max_m)
         for name in names:
             parts[name].append(getattr(la, name))
-        release_mapped()
     return health, {k: cal_mod.LaserAngles(*(parts[name].done() for name in names))}

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rascal_reduce.core.arrays import windowed_median
-from rascal_reduce.core.spill import Appender, Spill
+from rascal_reduce.core.spill import Appender, Spill, windows
 from rascal_reduce.estimation import faults as faults_mod
 from rascal_reduce.estimation.align import PERIOD_WINDOW, nominal_period_ns, uniform_time_base
 from rascal_reduce.estimation.setup import Chunk
@@ -100,35 +100,38 @@ def output_time_base(flight: Flight, accel_topics: list[str], t_ns: NDArray[np.i
     """
     ref = max(accel_topics, key=lambda tp: (flight.topics[tp].t_ns.size, -accel_topics.index(tp)))
     tr = flight.topics[ref].t_ns
-    W = PERIOD_WINDOW
-    if not all(bool(np.all(np.diff(tr[max(a - 1, 0):a + W]) > 0)) for a in range(0, tr.size, W)):
+    if not all(bool(np.all(np.diff(tr[max(a - 1, 0):b]) > 0))
+               for a, b, _, _ in windows(tr.size, PERIOD_WINDOW)):
         tr = sorted_unique(tr[(tr >= t_ns[0]) & (tr <= t_ns[-1])])
     else:
         tr = tr[int(np.searchsorted(tr, t_ns[0], side="left")):
                 int(np.searchsorted(tr, t_ns[-1], side="right"))]
     tol = OUT_CLOCK_TOLERANCE * period_ns
-    if tr.size == t_ns.size and all(bool(np.all(np.abs(tr[a:a + W] - t_ns[a:a + W]) <= tol))
-                                    for a in range(0, tr.size, W)):
+    if tr.size == t_ns.size and all(bool(np.all(np.abs(tr[a:b] - t_ns[a:b]) <= tol))
+                                    for a, b, _, _ in windows(tr.size, PERIOD_WINDOW)):
         return None  # the grid is the clock, to its jitter
     if not tr.size:
         return np.array(t_ns)
-    gaps = np.concatenate([np.flatnonzero(np.diff(tr[a:min(a + W + 1, tr.size)])
+    gaps = np.concatenate([np.flatnonzero(np.diff(tr[a:min(b + 1, tr.size)])
                                           > faults_mod.DROPOUT_FACTOR * period_ns) + a
-                           for a in range(0, tr.size, W)])
+                           for a, b, _, _ in windows(tr.size, PERIOD_WINDOW)])
     out = Appender(spill)
+
+    def clock(lo: int, hi: int) -> None:  # the clock's samples lo … hi − 1, by windows
+        for a, b, _, _ in windows(hi - lo, PERIOD_WINDOW):
+            out.append(np.array(tr[lo + a:lo + b]))
+
     # the grid beyond the clock's ends by more than half a period (integer keys, exact: a
     # float key would make searchsorted convert the whole grid)
     half = math.floor(period_ns / 2)
     out.append(t_ns[:int(np.searchsorted(t_ns, int(tr[0]) - half, side="left"))])
     prev = 0
     for g in gaps.tolist():  # the clock up to each dropout, then the grid inside it
-        for a in range(prev, g + 1, W):
-            out.append(np.array(tr[a:min(a + W, g + 1)]))
+        clock(prev, g + 1)
         out.append(t_ns[int(np.searchsorted(t_ns, tr[g], side="right")):
                         int(np.searchsorted(t_ns, tr[g + 1], side="left"))])
         prev = g + 1
-    for a in range(prev, tr.size, W):
-        out.append(np.array(tr[a:min(a + W, tr.size)]))
+    clock(prev, tr.size)
     out.append(t_ns[int(np.searchsorted(t_ns, int(tr[-1]) + half + 1, side="left")):])
     return out.done(np.int64)
 

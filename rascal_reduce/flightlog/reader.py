@@ -42,12 +42,13 @@ import orjson
 from rascal_reduce.core.errors import FlightLogError
 from rascal_reduce.core.processes import (
     InterruptGuard,
+    Progress,
     can_fork,
     fork_map,
     forking,
     resolve_workers,
 )
-from rascal_reduce.core.spill import Spill, Stowed, open_mapped, release_mapped
+from rascal_reduce.core.spill import Appender, Spill, release_mapped
 from rascal_reduce.flightlog import mcapscan, protowire
 from rascal_reduce.flightlog.mcapscan import (
     MAGIC,
@@ -251,7 +252,7 @@ def start_read(
     max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
     workers: int = 0,
     spill: Spill | None = None,
-    progress: Callable[[str, float, float], None] | None = None,
+    progress: Progress | None = None,
 ) -> FlightRead:
     """Start reading a flight log; :meth:`FlightRead.result` returns the :class:`Flight`.
 
@@ -410,14 +411,14 @@ class _Column:
 
 
 class _SpillColumn:
-    """A :class:`_Column` written to a spill file as it grows (core/spill.py): at most
-    ``_STAGE_BYTES`` of it in RAM; :meth:`take` maps the file back read-only."""
+    """A :class:`_Column` written to a spill file as it grows (a ``core.spill.Appender``
+    behind a staging buffer: the decoded batches can be small): at most ``_STAGE_BYTES`` of
+    it in RAM; :meth:`take` maps the file back read-only."""
 
-    __slots__ = ("spill", "path", "buf", "bn", "n")
+    __slots__ = ("file", "buf", "bn", "n")
 
     def __init__(self, spill: Spill, dtype: type) -> None:
-        self.spill = spill
-        self.path = spill.new_path("column")  # made at the first write (no handle held)
+        self.file = Appender(spill)
         self.buf: np.ndarray = np.empty(_STAGE_BYTES // np.dtype(dtype).itemsize, dtype=dtype)
         self.bn = 0  # elements staged in buf
         self.n = 0
@@ -425,13 +426,9 @@ class _SpillColumn:
     def reserve(self, cap: int) -> None:
         """Nothing to reserve: the file grows."""
 
-    def _write(self, v: np.ndarray) -> None:
-        with open(self.path, "ab") as f:
-            f.write(v.data.cast("B"))
-
     def _flush(self) -> None:
         if self.bn:
-            self._write(self.buf[: self.bn])
+            self.file.append(self.buf[: self.bn])
             self.bn = 0
 
     def extend(self, v: np.ndarray) -> np.ndarray:
@@ -455,14 +452,14 @@ class _SpillColumn:
             self.bn += v.size
         else:
             self._flush()
-            self._write(np.ascontiguousarray(v))
+            self.file.append(v)
         self.n += v.size
 
     @property
     def a(self) -> np.ndarray:
         """What is written so far, mapped read-only."""
         self._flush()
-        return open_mapped(Stowed(str(self.path), self.buf.dtype.str, (self.n,)))
+        return self.file.done(self.buf.dtype.type)
 
     def take(self) -> np.ndarray:
         """The column, mapped read-only; its file is complete."""
@@ -1497,8 +1494,8 @@ class _ChunkRef(NamedTuple):
     offset: int  # file offset of the Chunk record
     end: int  # file offset just past it
     size: int  # declared uncompressed size, bytes
-    t1_ns: int = 0  # its header's message_end_time (the read's progress)
-    t0_ns: int = 0  # and message_start_time
+    t0_ns: int  # its header's message_start_time and message_end_time (the read's
+    t1_ns: int  # progress)
 
 
 class _PlanScan(_FlightScan):
@@ -1537,8 +1534,8 @@ class _PlanScan(_FlightScan):
         if self.chunk_size_ok(header, f"chunk at byte {h.offset}"):
             end = h.body_offset + h.length
             self.chunk_refs.append(_ChunkRef(h.offset, end, header.uncompressed_size,
-                                             int(header.message_end_time_ns),
-                                             int(header.message_start_time_ns)))
+                                             int(header.message_start_time_ns),
+                                             int(header.message_end_time_ns)))
         rs.skip(h.length - used)
 
 
@@ -1725,7 +1722,7 @@ class FlightRead:
     """
 
     def __init__(self, path: Path, max_chunk_bytes: int, spill: Spill | None = None,
-                 progress: Callable[[str, float, float], None] | None = None) -> None:
+                 progress: Progress | None = None) -> None:
         self._path = path
         self._max_chunk_bytes = max_chunk_bytes
         self._spill = spill
@@ -1749,7 +1746,7 @@ class FlightRead:
 
     @classmethod
     def _parallel(cls, plan: _Plan, n_workers: int,
-                  progress: Callable[[str, float, float], None] | None = None) -> FlightRead:
+                  progress: Progress | None = None) -> FlightRead:
         out = cls(plan.scan.path, plan.scan.max_chunk_bytes, plan.scan.spill, progress)
         out._plan = plan
         out.parallel = True
@@ -1793,7 +1790,7 @@ class FlightRead:
                     break
                 done += plan.group_bytes[i - 1]
                 _append_group(plan, i, res, done / total)
-                if self._progress is not None and i <= len(plan.groups) and span_s > 0:
+                if self._progress is not None and span_s > 0:
                     reached = max(reached, max(r.t1_ns for r in plan.groups[i - 1]))
                     self._progress("read", (reached - t_lo) * 1e-9, span_s)
         except BaseException as exc:  # handed to result()

@@ -483,11 +483,12 @@ class LaserAngles:
     excess: Array
     extrapolated: Array
 
-    @property
-    def in_margin(self) -> NDArray[np.bool_]:
-        """Beyond the grid, within the extrapolation margin."""
+    def in_margin(self, rows: slice = slice(None)) -> NDArray[np.bool_]:
+        """Which of the samples ``rows`` lie beyond the grid, within the extrapolation
+        margin (only those rows are read: the record may be hours, spilled)."""
+        excess = self.excess[rows]
         with np.errstate(invalid="ignore"):
-            return (self.excess > 0) & (self.excess <= 1)
+            return (excess > 0) & (excess <= 1)
 
 
 def evaluate(bc: BladeCalibration, d_m: Array, chunk: int = 1 << 16) -> Array:
