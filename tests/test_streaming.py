@@ -265,6 +265,71 @@ def test_windowed_median_is_numpys(n: int) -> None:
             assert windowed_median(lambda a, b, x=x: x[a:b], n, w) == np.median(x)
 
 
+def test_windowed_median_of_clock_intervals_is_numpys() -> None:
+    """The sample intervals of a clock: integers in ns, most of them equal, a few
+    dropouts a million times longer (the bins by arithmetic see the extremes)."""
+    from rascal_reduce.core.arrays import windowed_median
+
+    rng = np.random.default_rng(7)
+    for d in (np.full(30_001, 1_000_000, np.int64),
+              rng.integers(999_990, 1_000_010, 30_000),
+              np.r_[rng.integers(999_990, 1_000_010, 30_000), [10**12, 1, 10**15]]):
+        d = d.astype(np.int64)
+        for w in (3, 4096, 1 << 16):
+            assert windowed_median(lambda a, b, d=d: d[a:b], d.size, w) == np.median(d)
+
+
+def test_value_memo_gives_what_a_new_call_would() -> None:
+    """A hit needs equal values (not the same object); a changed key, or one evicted,
+    is computed afresh; a key changed after the call does not change the memo."""
+    from rascal_reduce.core.arrays import ValueMemo
+
+    calls = []
+    memo = ValueMemo(2)
+
+    def make(t: np.ndarray, g: float):
+        calls.append(1)
+        return float(t.sum()) * g
+
+    t = np.arange(5)
+    assert memo.get((t, 2.0), lambda: make(t, 2.0)) == 20.0
+    assert memo.get((t.copy(), 2.0), lambda: make(t, 2.0)) == 20.0 and len(calls) == 1
+    assert memo.get((t, 3.0), lambda: make(t, 3.0)) == 30.0 and len(calls) == 2
+    t2 = t.copy()
+    t2[0] = 9
+    assert memo.get((t2, 2.0), lambda: make(t2, 2.0)) == 38.0 and len(calls) == 3
+    assert memo.get((t, 2.0), lambda: make(t, 2.0)) == 20.0 and len(calls) == 4  # evicted
+    t[0] = 9  # the memo kept a copy of its key
+    assert memo.get((np.arange(5), 2.0), lambda: 0.0) == 20.0 and len(calls) == 4
+    assert memo.get((t.astype(float), 2.0), lambda: -1.0) == -1.0  # dtype is part of it
+
+
+def test_shared_stencils_give_each_call_its_own_result() -> None:
+    """interp_gapped with its stencils remembered equals it computed afresh, bit for
+    bit, for columns that share the times, that differ in their NaNs (their own valid
+    rows), and for other times; a NaN in one column never reaches another call."""
+    from rascal_reduce.estimation import align
+
+    rng = np.random.default_rng(11)
+    n = 3000
+    ts = (10**18 + np.arange(n) * 1_000_000 + rng.integers(-150_000, 150_000, n)).astype(np.int64)
+    td = (10**18 + 400_000 + np.arange(n - 5) * 1_000_000).astype(np.int64)
+    x = rng.normal(size=(n, 3))
+    x_nan = x.copy()
+    x_nan[[10, 11, 500, 2000], 1] = np.nan
+    cases = [(ts, x, td), (ts, x[:, 0], td), (ts, x_nan, td), (ts, x_nan[:, 1], td),
+             (ts, x, td[::2]), (ts[:-40], x[:-40], td), (ts, x[:, 2], ts[100:200])]
+    fresh = []
+    for t_src, v, t_dst in cases:
+        align._STENCILS._items.clear()
+        fresh.append(align.interp_gapped(t_src, v, t_dst, 3e6))
+    align._STENCILS._items.clear()
+    for _ in range(2):  # every call after the first of its times is a hit
+        for (t_src, v, t_dst), want in zip(cases, fresh, strict=True):
+            got = align.interp_gapped(t_src, v, t_dst, 3e6)
+            np.testing.assert_array_equal(got, want)
+
+
 @pytest.mark.slow
 def test_spilled_memory_does_not_grow_with_the_flight(tmp_path: Path, traced_reduction) -> None:
     """With a spill, the read holds nothing of the flight in RAM (its staging and window

@@ -76,20 +76,58 @@ def windowed_median(part: Callable[[int, int], NDArray[Any]], n: int, window: in
         return float("nan")
     if lo == hi:
         return lo
-    edges = np.linspace(lo, hi, bins + 1)
+    scale = bins / (hi - lo)
+
+    def bin_of(v: NDArray[Any]) -> NDArray[np.intp]:
+        # equal-width bins by arithmetic: monotone in v (each rounding is), which is all
+        # the two passes need to agree on; a searchsorted over the edges costs 10× more
+        return np.minimum(((v - lo) * scale).astype(np.intp), bins - 1)
+
     hist = np.zeros(bins, np.int64)
     for a, b, _, _ in windows(n, window):
-        hist += np.bincount(np.clip(np.searchsorted(edges, part(a, b), side="right") - 1,
-                                    0, bins - 1), minlength=bins)
+        hist += np.bincount(bin_of(part(a, b)), minlength=bins)
     ks = ((count - 1) // 2, count // 2)  # the middle order statistics (one, if n is odd)
     cum = np.cumsum(hist)
     sel = sorted({int(np.searchsorted(cum, k, side="right")) for k in ks})
     vals = []
     for a, b, _, _ in windows(n, window):
         v = part(a, b)
-        which = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, bins - 1)
-        vals.append(v[np.isin(which, sel)])
+        which = bin_of(v)
+        vals.append(v[(which == sel[0]) | (which == sel[-1])])
     inside = np.sort(np.concatenate(vals))
     before = int(cum[sel[0] - 1]) if sel[0] > 0 else 0
     a_k, b_k = inside[ks[0] - before], inside[ks[1] - before]
     return float(a_k) if ks[0] == ks[1] else float(np.mean([a_k, b_k]))
+
+
+class ValueMemo:
+    """The last ``size`` results of an expensive pure function of arrays, keyed by the
+    arguments' *values*: a hit returns exactly what a new call would. The keys are kept
+    as copies (a view would keep a memory-mapped record alive), and compared shape first,
+    so a miss costs little more than the call.
+
+    It is for results shared between calls that see the same times: the sensors of a
+    chunk that share a clock, the channels of one topic (estimation.md §1, faults.md).
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: list[tuple[tuple[Any, ...], Any]] = []
+
+    @staticmethod
+    def _same(a: Any, b: Any) -> bool:
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            a, b = np.asarray(a), np.asarray(b)
+            return a.shape == b.shape and a.dtype == b.dtype and bool(np.array_equal(a, b))
+        return bool(a == b)
+
+    def get(self, key: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+        """``make()``, or the result remembered for an equal ``key``."""
+        for k, value in self._items:
+            if len(k) == len(key) and all(self._same(a, b) for a, b in zip(k, key, strict=True)):
+                return value
+        value = make()
+        self._items.insert(0, (tuple(np.array(a) if isinstance(a, np.ndarray) else a
+                                     for a in key), value))
+        del self._items[self.size:]
+        return value

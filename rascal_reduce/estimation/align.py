@@ -22,13 +22,14 @@ behind another on a common time base (§9).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from rascal_reduce.core.arrays import rows_finite, windowed_median
+from rascal_reduce.core.arrays import ValueMemo, rows_finite, windowed_median
 from rascal_reduce.core.errors import InputError
 from rascal_reduce.core.spill import Appender, Spill, windows
 
@@ -102,36 +103,57 @@ def lagrange_weights(tc: Array, t0: Array, t1: Array, t2: Array, t3: Array
             d0 * d1 * d3 / (a02 * a12 * a23), -(d0 * d1 * d2) / (a03 * a13 * a23))
 
 
-def _cubic(ts: Array, v: Array, s: NDArray[np.intp], te: Array) -> Array:
-    """The cubic through samples ``s … s+3`` of every column of ``v`` at ``te``."""
-    w = lagrange_weights(te, ts[s], ts[s + 1], ts[s + 2], ts[s + 3])
-    out = np.empty((te.size, v.shape[1]))
+def _cubic(v: Array, s: NDArray[np.intp], w: tuple[Array, Array, Array, Array]) -> Array:
+    """The cubic through samples ``s … s+3`` of every column of ``v``, weights ``w``."""
+    out = np.empty((s.size, v.shape[1]))
     for j in range(v.shape[1]):
         col = v[:, j]
         out[:, j] = w[0] * col[s] + w[1] * col[s + 1] + w[2] * col[s + 2] + w[3] * col[s + 3]
     return out
 
 
-def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
-                  max_gap_ns: float) -> Array:
-    """Local cubic interpolation of ``values`` (shape (m,) or (m, c)) onto ``t_dst_ns``,
-    at the samples' true times (est. 1.1).
+@dataclass(frozen=True)
+class _Stencil:
+    """What :func:`interp_gapped` computes from the times alone (the source's, its valid
+    rows', the targets' and the gap): shared by every column and every call with the same
+    times. ``copy``: the targets are the valid samples ``copy`` themselves; otherwise
+    cubic rows ``rows`` (``None``: all) of samples ``s … s+3`` with weights ``w``, the
+    other rows linear in ``te`` over ``ts``, and ``bad`` the NaN rows."""
 
-    A row of ``values`` with any NaN is dropped first (a multi-column sample is valid
-    only as a whole). The four samples of a target never straddle a gap: next to one, or
-    to an end, the stencil shifts into the target's own run of samples, and a run of
-    fewer than four samples is interpolated linearly. A target whose bracketing samples
-    are more than ``max_gap_ns`` apart, or which lies beyond the ends by more than half of
-    that, is NaN; up to that, beyond an end, the cubic is extrapolated by at most half a
-    sample interval and then held. Beyond an end that is an invalid row, nothing is
-    extrapolated: a window that begins or ends inside a stretch of invalid samples gives
-    the same targets as the whole record would.
-    """
-    v = np.asarray(values, float)
-    one_d = v.ndim == 1
-    if one_d:
-        v = v[:, None]
-    ok = rows_finite(v)
+    copy: slice | None
+    s: NDArray[np.intp] | None = None
+    w: tuple[Array, Array, Array, Array] | None = None
+    rows: NDArray[np.intp] | None = None
+    te: Array | None = None
+    ts: Array | None = None
+    bad: NDArray[np.bool_] | None = None
+
+    def apply(self, v: Array, ok: NDArray[np.bool_], n_dst: int) -> Array:
+        """The interpolated columns of ``v`` (valid rows ``ok``), shape (n_dst, c)."""
+        if self.copy is not None:
+            return v[self.copy].copy()
+        if self.bad is None:  # fewer than two valid samples
+            return np.full((n_dst, v.shape[1]), np.nan)
+        if not ok.all():
+            v = v[ok]
+        assert self.te is not None and self.ts is not None
+        if self.rows is None:
+            assert self.s is not None and self.w is not None
+            out = _cubic(v, self.s, self.w)
+        else:
+            out = np.empty((n_dst, v.shape[1]))
+            for j in range(v.shape[1]):
+                out[:, j] = np.interp(self.te, self.ts, v[:, j])
+            if self.rows.size:
+                assert self.s is not None and self.w is not None
+                out[self.rows] = _cubic(v, self.s, self.w)
+        out[self.bad] = np.nan
+        return out
+
+
+def _stencil(t_src_ns: IntArray, ok: NDArray[np.bool_], t_dst_ns: IntArray,
+             max_gap_ns: float) -> _Stencil:
+    """:func:`interp_gapped`'s stencil (see there)."""
     # targets on a run of valid samples themselves (a uniform recorder on the grid): the
     # samples, as the cubic would give them
     if t_dst_ns.size and t_src_ns.size >= t_dst_ns.size:
@@ -139,13 +161,10 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
         i1 = i0 + t_dst_ns.size
         if i1 <= t_src_ns.size and t_src_ns[i1 - 1] == t_dst_ns[-1] and ok[i0:i1].all() \
                 and np.array_equal(t_src_ns[i0:i1], t_dst_ns):
-            return v[i0:i1, 0].copy() if one_d else v[i0:i1].copy()
+            return _Stencil(slice(i0, i1))
     t = t_src_ns[ok]
-    out = np.full((t_dst_ns.size, v.shape[1]), np.nan)
     if t.size < 2:
-        return out[:, 0] if one_d else out
-    if not ok.all():
-        v = v[ok]
+        return _Stencil(None)
     # float seconds relative to the first sample keep ns resolution (ns since the epoch
     # do not fit a float64 exactly)
     t0 = int(t[0])
@@ -166,14 +185,11 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
     lo, hi = starts[r], stops[r]
     s = np.clip(i - 1, lo, hi - 3)
     cubic = hi - lo >= 3
-    if cubic.all():
-        out = _cubic(ts, v, s, te)
-    else:
-        for j in range(v.shape[1]):
-            out[:, j] = np.interp(te, ts, v[:, j])
-        if cubic.any():
-            c = np.flatnonzero(cubic)
-            out[c] = _cubic(ts, v, s[c], te[c])
+    rows = None if cubic.all() else np.flatnonzero(cubic)
+    if rows is not None:
+        s = s[rows]
+    w = lagrange_weights(te if rows is None else te[rows], ts[s], ts[s + 1], ts[s + 2],
+                         ts[s + 3]) if s.size else None
     bad = td < -max_gap_ns / 2
     if gaps.size > 32:  # many gaps: one vectorised pass over the bracketing spans
         k = np.clip(np.searchsorted(ts, td, side="right"), 1, ts.size - 1)
@@ -186,7 +202,42 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
         bad |= td < 0.0
     if not ok[-1]:
         bad |= td > ts[-1]
-    out[bad] = np.nan
+    return _Stencil(None, s, w, rows, te, ts, bad)
+
+
+#: the stencils of the last few distinct times (every blade of a chunk, and each of a
+#: blade's quantities, is aligned at the same times when the sensors share a clock, and
+#: the stencil is most of the cost)
+_STENCILS = ValueMemo(8)
+
+
+def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
+                  max_gap_ns: float) -> Array:
+    """Local cubic interpolation of ``values`` (shape (m,) or (m, c)) onto ``t_dst_ns``,
+    at the samples' true times (est. 1.1).
+
+    A row of ``values`` with any NaN is dropped first (a multi-column sample is valid
+    only as a whole). The four samples of a target never straddle a gap: next to one, or
+    to an end, the stencil shifts into the target's own run of samples, and a run of
+    fewer than four samples is interpolated linearly. A target whose bracketing samples
+    are more than ``max_gap_ns`` apart, or which lies beyond the ends by more than half of
+    that, is NaN; up to that, beyond an end, the cubic is extrapolated by at most half a
+    sample interval and then held. Beyond an end that is an invalid row, nothing is
+    extrapolated: a window that begins or ends inside a stretch of invalid samples gives
+    the same targets as the whole record would.
+
+    The stencil (the rows and weights, which depend on the times alone) is shared by the
+    columns and remembered across calls (``_STENCILS``).
+    """
+    v = np.asarray(values, float)
+    one_d = v.ndim == 1
+    if one_d:
+        v = v[:, None]
+    ok = rows_finite(v)
+    t_src_ns, t_dst_ns, gap = np.asarray(t_src_ns), np.asarray(t_dst_ns), float(max_gap_ns)
+    st = _STENCILS.get((t_src_ns, ok, t_dst_ns, gap),
+                       lambda: _stencil(t_src_ns, ok, t_dst_ns, gap))
+    out = st.apply(v, ok, t_dst_ns.size)
     return out[:, 0] if one_d else out
 
 
