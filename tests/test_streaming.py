@@ -233,6 +233,38 @@ def test_channel_health_is_window_invariant(seed: int, monkeypatch: pytest.Monke
         assert got.sigma == whole.sigma
 
 
+@pytest.mark.parametrize("w", [613, 1 << 16])
+def test_topic_health_is_each_channels_alone(w: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A topic's channels screened together, sharing their residual stencils where their
+    valid samples agree, give each channel exactly what it gives alone: a channel with
+    faults of its own, two without any, one that is all NaN; any window."""
+    from rascal_reduce.estimation import faults, noise
+
+    rng = np.random.default_rng(5)
+    t, x1 = _faulty_channel(rng, 9_000, 1e6)
+    x2, x3 = (50 * np.cos(np.arange(t.size) * 2 * np.pi / p) + rng.normal(0, 0.3, t.size)
+              for p in (200, 300))
+    xs = {"f1": x1, "f2": x2, "l1": x3, "l2": np.full(t.size, np.nan)}
+    monkeypatch.setattr(faults, "HEALTH_WINDOW", w)
+    alone = {c: faults.channel_health(1, "accel", c, t, x, 1e6, range_abs=500.0)
+             for c, x in xs.items()}
+    calls = []
+    make = noise._residual_stencil
+    monkeypatch.setattr(noise, "_residual_stencil", lambda *a: calls.append(1) or make(*a))
+    together = faults.topic_health(1, "accel", t, xs, 1e6, range_abs=500.0)
+    assert list(together) == list(xs)
+    for c in xs:
+        assert np.array_equal(together[c].exclude, alone[c].exclude), c
+        assert together[c].faults == alone[c].faults
+        np.testing.assert_array_equal(together[c].sigma, alone[c].sigma)  # NaN for l2
+    assert {f.kind for f in together["f1"].faults} >= {"spike", "stuck", "saturated"}
+    # shared: the two clean channels (the same valid samples) one stencil per block; f1
+    # and l2 theirs, and f1's residuals again without its stuck span (five alone)
+    blocks = -(-t.size // w)
+    assert len(calls) <= 4 * blocks, (len(calls), blocks)
+    assert noise._RESIDUAL_STENCILS._memo is None
+
+
 def test_rotor_track_is_window_invariant(faults_flight: Path, tmp_path: Path,
                                          monkeypatch: pytest.MonkeyPatch) -> None:
     """The rotor track smoothed in windows of 5 s (each with its 10-s margins) is the
@@ -319,15 +351,15 @@ def test_shared_stencils_give_each_call_its_own_result() -> None:
     x_nan[[10, 11, 500, 2000], 1] = np.nan
     cases = [(ts, x, td), (ts, x[:, 0], td), (ts, x_nan, td), (ts, x_nan[:, 1], td),
              (ts, x, td[::2]), (ts[:-40], x[:-40], td), (ts, x[:, 2], ts[100:200])]
-    fresh = []
-    for t_src, v, t_dst in cases:
-        align._STENCILS._items.clear()
-        fresh.append(align.interp_gapped(t_src, v, t_dst, 3e6))
-    align._STENCILS._items.clear()
-    for _ in range(2):  # every call after the first of its times is a hit
-        for (t_src, v, t_dst), want in zip(cases, fresh, strict=True):
-            got = align.interp_gapped(t_src, v, t_dst, 3e6)
-            np.testing.assert_array_equal(got, want)
+    fresh = [align.interp_gapped(t_src, v, t_dst, 3e6) for t_src, v, t_dst in cases]
+    assert align._STENCILS._memo is None  # outside a scope nothing is kept
+    with align.shared_stencils():
+        for _ in range(2):  # every call after the first of its times is a hit
+            for (t_src, v, t_dst), want in zip(cases, fresh, strict=True):
+                got = align.interp_gapped(t_src, v, t_dst, 3e6)
+                np.testing.assert_array_equal(got, want)
+        assert align._STENCILS._memo is not None and len(align._STENCILS._memo._items) == 5
+    assert align._STENCILS._memo is None  # dropped with the scope
 
 
 @pytest.mark.slow

@@ -9,7 +9,8 @@ column. The results are identical.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -107,7 +108,8 @@ class ValueMemo:
     so a miss costs little more than the call.
 
     It is for results shared between calls that see the same times: the sensors of a
-    chunk that share a clock, the channels of one topic (estimation.md §1, faults.md).
+    chunk that share a clock, the channels of one topic (estimation.md §1, faults.md);
+    :class:`ScopedMemo` keeps one only while such calls run.
     """
 
     def __init__(self, size: int) -> None:
@@ -131,3 +133,30 @@ class ValueMemo:
                                      for a in key), value))
         del self._items[self.size:]
         return value
+
+
+class ScopedMemo:
+    """A :class:`ValueMemo` that exists only inside :meth:`scope`: outside one, every
+    :meth:`get` computes afresh, and nothing is kept. A stage opens a scope around the
+    calls that share results (one chunk's blades, one window of a topic's channels), so
+    that what is remembered is dropped with them and memory never holds more than one
+    scope's worth. Scopes nest: an inner one uses the outer's memo."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._memo: ValueMemo | None = None
+
+    @contextmanager
+    def scope(self) -> Iterator[None]:
+        outer = self._memo
+        if outer is None:
+            self._memo = ValueMemo(self.size)
+        try:
+            yield
+        finally:
+            if outer is None:
+                self._memo = None
+
+    def get(self, key: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+        """``make()``, or inside a scope the result remembered for an equal ``key``."""
+        return make() if self._memo is None else self._memo.get(key, make)

@@ -21,15 +21,17 @@ behind another on a common time base (§9).
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from rascal_reduce.core.arrays import ValueMemo, rows_finite, windowed_median
+from rascal_reduce.core.arrays import ScopedMemo, rows_finite, windowed_median
 from rascal_reduce.core.errors import InputError
 from rascal_reduce.core.spill import Appender, Spill, windows
 
@@ -205,10 +207,21 @@ def _stencil(t_src_ns: IntArray, ok: NDArray[np.bool_], t_dst_ns: IntArray,
     return _Stencil(None, s, w, rows, te, ts, bad)
 
 
-#: the stencils of the last few distinct times (every blade of a chunk, and each of a
-#: blade's quantities, is aligned at the same times when the sensors share a clock, and
-#: the stencil is most of the cost)
-_STENCILS = ValueMemo(8)
+#: the stencils of the last few distinct times, inside ``shared_stencils()`` (a chunk's
+#: work: every blade of a chunk, and each of a blade's quantities, is aligned at the same
+#: times when the sensors share a clock, and the stencil is most of the cost)
+_STENCILS = ScopedMemo(8)
+shared_stencils = _STENCILS.scope
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def sharing_stencils(fn: F) -> F:
+    """``fn`` run inside :func:`shared_stencils` (a chunk's task)."""
+    @functools.wraps(fn)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        with shared_stencils():
+            return fn(*args, **kwargs)
+    return cast(F, run)
 
 
 def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
@@ -227,7 +240,7 @@ def interp_gapped(t_src_ns: IntArray, values: Array, t_dst_ns: IntArray,
     the same targets as the whole record would.
 
     The stencil (the rows and weights, which depend on the times alone) is shared by the
-    columns and remembered across calls (``_STENCILS``).
+    columns, and remembered across the calls inside :func:`shared_stencils`.
     """
     v = np.asarray(values, float)
     one_d = v.ndim == 1

@@ -22,7 +22,7 @@ from rascal_reduce.core.spill import release_mapped
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import prefilter as pf_mod
 from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
-from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped
+from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped, sharing_stencils
 from rascal_reduce.estimation.filtering import Models, estimate, settling_rows
 from rascal_reduce.estimation.inputs import LASER_COUNTS, BladeInputs, FlightInputs
 from rascal_reduce.estimation.measurements import CHANNELS
@@ -139,6 +139,7 @@ def pass_b(job: PassB, chunks: list[Chunk], mid: int, workers: int) -> Iterator[
     return fork_map(partial(chunk_b, job, chunks, mid), len(chunks), workers)
 
 
+@sharing_stencils
 def chunk_b(job: PassB, chunks: list[Chunk], mid: int, i: int) -> ChunkOut:
     """Pass B on chunk ``i``: every blade's filter and smoother, and the tip-path plane."""
     inputs, ch = job.inputs, chunks[i]

@@ -27,6 +27,7 @@ from rascal_reduce.core.spill import Appender, Spill
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import noise
 from rascal_reduce.estimation import prefilter as pf_mod
+from rascal_reduce.estimation.align import sharing_stencils
 from rascal_reduce.estimation.inputs import BladeInputs, FlightInputs
 from rascal_reduce.estimation.measurements import CHANNELS, predicted_readings
 from rascal_reduce.estimation.setup import Chunk
@@ -105,6 +106,7 @@ def _task(job: PassA, i: int) -> Any:
     return noise_levels(job.inputs, job.noise_chunk, i - len(job.chunks) + 1)
 
 
+@sharing_stencils
 def chunk_evidence(job: PassA, ch: Chunk) -> tuple[NDArray[np.int64],
                                                    dict[int, dict[str, tuple[Array, Array]]]]:
     """One chunk's evidence: per blade and channel, the prefiltered reading and the
@@ -131,6 +133,7 @@ def chunk_evidence(job: PassA, ch: Chunk) -> tuple[NDArray[np.int64],
     return t[keep], out
 
 
+@sharing_stencils
 def noise_levels(inputs: FlightInputs, noise_chunk: Chunk, k: int
                  ) -> tuple[BladeInputs, dict[str, float], dict[str, float]]:
     """Blade k's inputs over the noise window, its readings' white-noise variances and

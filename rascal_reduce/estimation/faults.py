@@ -29,7 +29,13 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from rascal_reduce.core.spill import Appender, Spill, windows
-from rascal_reduce.estimation.noise import CubicResidual, cubic_residual, floor_sigma, mad_sigma
+from rascal_reduce.estimation.noise import (
+    CubicResidual,
+    cubic_residual,
+    floor_sigma,
+    mad_sigma,
+    shared_residual_stencils,
+)
 from rascal_reduce.estimation.noise import (
     noise_sigma as noise_sigma,  # the floor, for the detectors' callers
 )
@@ -269,7 +275,18 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
                    period_ns: float, *, lo: float | None = None, hi: float | None = None,
                    range_abs: float | None = None, spill: Spill | None = None
                    ) -> ChannelHealth:
-    """Run every detector on one channel and collect its fault intervals.
+    """Run every detector on one channel and collect its fault intervals
+    (:func:`topic_health` of that channel alone)."""
+    return topic_health(blade, sensor, t_ns, {channel: x}, period_ns, lo=lo, hi=hi,
+                        range_abs=range_abs, spill=spill)[channel]
+
+
+def topic_health(blade: int, sensor: str, t_ns: NDArray[np.int64], xs: dict[str, Array],
+                 period_ns: float, *, lo: float | None = None, hi: float | None = None,
+                 range_abs: float | None = None, spill: Spill | None = None
+                 ) -> dict[str, ChannelHealth]:
+    """Run every detector on each channel of one topic (its samples ``xs[channel]`` at
+    the topic's times ``t_ns``) and collect its fault intervals.
 
     A sample carries at most one kind. The precedence is invalid, then saturated, then
     stuck, then spike: a saturated burst is not also a string of spikes. With
@@ -284,73 +301,104 @@ def channel_health(blade: int, sensor: str, channel: str, t_ns: NDArray[np.int64
     and the one per-sample float the later passes need again (the residual) is kept in
     ``spill`` when given. The result is the whole record's, bit for bit: every decision
     looks no farther than the context (faults.md; tests/test_streaming.py).
+
+    The first pass runs over the channels window by window together, so that they share
+    the residuals' stencils, which depend on the times alone (noise.py); each channel's
+    result is what it would be alone.
     """
-    fs = 1e9 / period_ns
-    merge = max(MERGE_GAP_S * 1e9, 3 * period_ns)
-    n = x.size
-    w = max(int(round(STUCK_WINDOW_S * fs)), 5)
-    shoulder = int(fs * 0.5) + 1
-    ctx = 4 * w + shoulder + 16
+    n = t_ns.size
     breaks, tm = _clock(t_ns, period_ns)
-    inv, sat = np.zeros(n, bool), np.zeros(n, bool)
-    for a, b, _, _ in _windows(n, 0):
-        xa = np.asarray(x[a:b], float)
-        inv[a:b] = invalid(xa, lo, hi)
-        if range_abs is not None:
-            inv[a:b] |= absurd(xa, range_abs)
-            sat[a:b] = saturated(xa, range_abs) & ~inv[a:b]
+    chans = {c: _Channel(t_ns, x, breaks, lo, hi, range_abs, spill) for c, x in xs.items()}
+    for a, b, a0, b0 in _windows(n, 8):  # pass 1, the channels in lockstep
+        with shared_residual_stencils():
+            for ch in chans.values():
+                ch.first_pass(a, b, a0, b0)
+    return {c: ch.finish(blade, sensor, c, period_ns, tm) for c, ch in chans.items()}
 
-    def clean(a0: int, b0: int, also: Mask | None = None) -> Array:
-        bad = inv[a0:b0] | sat[a0:b0] if also is None else inv[a0:b0] | sat[a0:b0] | also[a0:b0]
-        return np.where(bad, np.nan, np.asarray(x[a0:b0], float))
 
-    def residual(a: int, b: int, a0: int, b0: int, also: Mask | None = None
+class _Channel:
+    """One channel's state through :func:`topic_health`'s passes."""
+
+    def __init__(self, t_ns: NDArray[np.int64], x: Array, breaks: NDArray[np.intp],
+                 lo: float | None, hi: float | None, range_abs: float | None,
+                 spill: Spill | None) -> None:
+        n = x.size
+        self.t_ns, self.x, self.breaks, self.spill = t_ns, x, breaks, spill
+        self.inv, self.sat = np.zeros(n, bool), np.zeros(n, bool)
+        for a, b, _, _ in _windows(n, 0):
+            xa = np.asarray(x[a:b], float)
+            self.inv[a:b] = invalid(xa, lo, hi)
+            if range_abs is not None:
+                self.inv[a:b] |= absurd(xa, range_abs)
+                self.sat[a:b] = saturated(xa, range_abs) & ~self.inv[a:b]
+        # pass 1's gatherings: the residuals kept for the spikes, the floor's sample of
+        # them (every third two-sided one of the record), the quantum's steps
+        self.q_keep = Appender(spill)
+        self.floor_parts: list[Array] = []
+        self.steps: list[float] = []
+        self.inner = np.zeros(n, bool)
+        self.n_two, self.last = 0, np.empty(0)
+
+    def clean(self, a0: int, b0: int, also: Mask | None = None) -> Array:
+        bad = self.inv[a0:b0] | self.sat[a0:b0] if also is None else \
+            self.inv[a0:b0] | self.sat[a0:b0] | also[a0:b0]
+        return np.where(bad, np.nan, np.asarray(self.x[a0:b0], float))
+
+    def residual(self, a: int, b: int, a0: int, b0: int, also: Mask | None = None
                  ) -> tuple[Array, Mask, Mask]:
-        sub = breaks[(breaks >= a0) & (breaks < b0)] - a0
-        c = cubic_residual(t_ns[a0:b0], clean(a0, b0, also), sub)
+        br = self.breaks
+        sub = br[(br >= a0) & (br < b0)] - a0
+        c = cubic_residual(self.t_ns[a0:b0], self.clean(a0, b0, also), sub)
         return c.normalised[a - a0:b - a0], c.two_sided[a - a0:b - a0], c.inner[a - a0:b - a0]
 
-    # pass 1: the residuals, the floor's sample of them (every third two-sided one of the
-    # record), the quantum; the residuals kept for the spikes
-    q_keep = Appender(spill)
-    floor_parts, steps = [], []
-    inner = np.zeros(n, bool)
-    n_two, last = 0, np.empty(0)
-    for a, b, a0, b0 in _windows(n, 8):
-        q, two, inner[a:b] = residual(a, b, a0, b0)
+    def first_pass(self, a: int, b: int, a0: int, b0: int) -> None:
+        """Pass 1 on one window: the residuals, the floor's sample, the quantum."""
+        q, two, self.inner[a:b] = self.residual(a, b, a0, b0)
         qt = q[two]
-        floor_parts.append(qt[(-n_two) % 3::3])
-        n_two += qt.size
-        v = clean(a, b)
-        v = np.r_[last, v[np.isfinite(v)]]
+        self.floor_parts.append(qt[(-self.n_two) % 3::3])
+        self.n_two += qt.size
+        v = self.clean(a, b)
+        v = np.r_[self.last, v[np.isfinite(v)]]
         d = np.abs(np.diff(v))
-        steps.append(d[d > 0].min(initial=np.inf))
-        last = v[-1:] if v.size else last
-        q_keep.append(q)
-    sigma = floor_sigma(np.concatenate(floor_parts) if floor_parts else np.empty(0))
-    q_min = float(min(steps, default=np.inf))
-    stk = np.zeros(n, bool)
-    for a, b, a0, b0 in _windows(n, ctx):
-        stk[a:b] = stuck(clean(a0, b0), fs, floor(sigma, q_min if np.isfinite(q_min)
-                                                   else float("nan")))[a - a0:b - a0]
-    stk &= ~inv & ~sat
-    spk = _spikes_windowed(n, residual, q_keep.done(), inner, stk, inv, sat, spill)
-    # a spike next to a saturated span is the burst's shoulder: saturated too
-    if sat.any() and spk.any():
-        near = ndimage.maximum_filter1d(sat.astype(np.uint8), shoulder) > 0
-        sat |= spk & near
-        spk &= ~near
-    faults: list[FaultInterval] = []
-    for kind, m in (("invalid", inv), ("saturated", sat), ("stuck", stk), ("spike", spk)):
-        for a, b in intervals(t_ns, m, merge):
-            faults.append(FaultInterval(blade, sensor, channel, a, b, kind))
-    for i in breaks.tolist():  # dropouts(t_ns, period_ns), from the same intervals
-        faults.append(FaultInterval(blade, sensor, channel, int(t_ns[i]), int(t_ns[i + 1]),
-                                    "dropout"))
-    for a, b in intervals(t_ns, tm, merge):
-        faults.append(FaultInterval(blade, sensor, channel, a, b, "timing"))
-    faults.sort(key=lambda f: (f.start_ns, f.kind))
-    return ChannelHealth(inv | sat | stk | spk | tm, faults, sigma)
+        self.steps.append(d[d > 0].min(initial=np.inf))
+        self.last = v[-1:] if v.size else self.last
+        self.q_keep.append(q)
+
+    def finish(self, blade: int, sensor: str, channel: str, period_ns: float, tm: Mask
+               ) -> ChannelHealth:
+        """The later passes (stuck, spikes) and the fault intervals."""
+        t_ns, inv, sat, n = self.t_ns, self.inv, self.sat, self.x.size
+        fs = 1e9 / period_ns
+        merge = max(MERGE_GAP_S * 1e9, 3 * period_ns)
+        w = max(int(round(STUCK_WINDOW_S * fs)), 5)
+        shoulder = int(fs * 0.5) + 1
+        ctx = 4 * w + shoulder + 16
+        sigma = floor_sigma(np.concatenate(self.floor_parts) if self.floor_parts
+                            else np.empty(0))
+        q_min = float(min(self.steps, default=np.inf))
+        stk = np.zeros(n, bool)
+        for a, b, a0, b0 in _windows(n, ctx):
+            stk[a:b] = stuck(self.clean(a0, b0), fs, floor(
+                sigma, q_min if np.isfinite(q_min) else float("nan")))[a - a0:b - a0]
+        stk &= ~inv & ~sat
+        spk = _spikes_windowed(n, self.residual, self.q_keep.done(), self.inner, stk, inv,
+                               sat, self.spill)
+        # a spike next to a saturated span is the burst's shoulder: saturated too
+        if sat.any() and spk.any():
+            near = ndimage.maximum_filter1d(sat.astype(np.uint8), shoulder) > 0
+            sat |= spk & near
+            spk &= ~near
+        faults: list[FaultInterval] = []
+        for kind, m in (("invalid", inv), ("saturated", sat), ("stuck", stk), ("spike", spk)):
+            for a, b in intervals(t_ns, m, merge):
+                faults.append(FaultInterval(blade, sensor, channel, a, b, kind))
+        for i in self.breaks.tolist():  # dropouts(t_ns, period_ns), from the same intervals
+            faults.append(FaultInterval(blade, sensor, channel, int(t_ns[i]),
+                                        int(t_ns[i + 1]), "dropout"))
+        for a, b in intervals(t_ns, tm, merge):
+            faults.append(FaultInterval(blade, sensor, channel, a, b, "timing"))
+        faults.sort(key=lambda f: (f.start_ns, f.kind))
+        return ChannelHealth(inv | sat | stk | spk | tm, faults, sigma)
 
 
 def _windows(n: int, ctx: int) -> Iterator[tuple[int, int, int, int]]:

@@ -44,25 +44,33 @@ THETA_SMOOTH_PER_REV = 3.5
 MOTION_PERIOD_MAX_S = 2e-3
 
 
-def smooth(x: Array, fs_hz: float, corner_hz: float = SMOOTH_HZ) -> Array:
+def smooth(x: Array, fs_hz: float, corner_hz: float = SMOOTH_HZ,
+           ends_valid: bool | None = None) -> Array:
     """Zero-phase low-pass of the laser angles (step 2), NaN-aware (prefilter.apply).
 
     The record is first extended at each end by the filter's settling length, by the
     odd reflection about its end sample (value and slope continue), so that the edge
     transient stays in the extension: the few samples of ``filtfilt``'s own padding are
-    short for a corner this far below the sample rate."""
+    short for a corner this far below the sample rate. It is extended only if its end
+    samples are valid (``ends_valid``: default, those of ``x``)."""
     pf = pf_mod.design("offline", fs_hz, SMOOTH_ORDER, min(corner_hz, 0.4 * fs_hz))
     x = np.asarray(x, float)
     m = min(pf.settle_samples, x.shape[0] - 1)
-    if m < 2 or not np.isfinite(x[[0, -1]]).all():
+    if ends_valid is None:
+        ends_valid = bool(np.isfinite(x[[0, -1]]).all())
+    if m < 2 or not ends_valid:
         return pf_mod.apply(pf, x)
     ext = np.concatenate([2 * x[:1] - x[m:0:-1], x, 2 * x[-1:] - x[-2:-m - 2:-1]])
     return pf_mod.apply(pf, ext)[m:m + x.shape[0]]
 
 
 def _smooth_angles(ang: Array, fs_hz: float, rev_hz: float) -> Array:
-    """Step 2 for (β, ζ, θ): β and ζ at ``SMOOTH_HZ``, θ at ``THETA_SMOOTH_PER_REV``."""
-    s = smooth(ang, fs_hz)
+    """Step 2 for (β, ζ, θ): β and ζ at ``SMOOTH_HZ``, θ at ``THETA_SMOOTH_PER_REV``
+    (each column filtered on its own; β and ζ extended at the ends if all three angles
+    are valid there, θ if θ is)."""
+    ends = bool(np.isfinite(ang[[0, -1]]).all()) if ang.shape[0] else True
+    s = np.empty(ang.shape)
+    s[:, :2] = smooth(ang[:, :2], fs_hz, ends_valid=ends)
     s[:, 2] = smooth(ang[:, 2], fs_hz, THETA_SMOOTH_PER_REV * rev_hz)
     return s
 

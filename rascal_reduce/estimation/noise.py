@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize, signal
 
+from rascal_reduce.core.arrays import ScopedMemo
 from rascal_reduce.core.spill import windows
 from rascal_reduce.estimation.align import lagrange_weights
 
@@ -237,25 +238,31 @@ def cubic_residual(t_ns: NDArray[np.int64], x: Array,
     return _cubic_residual_block(t_ns, x, breaks)
 
 
-def _cubic_residual_block(t_ns: NDArray[np.int64], x: Array,
-                          breaks: NDArray[np.int64] | None = None) -> CubicResidual:
-    """:func:`cubic_residual` on one block (the whole of ``x``)."""
-    x = np.asarray(x, float)
-    n = x.size
-    r = np.full(n, np.nan)
-    gain = np.full(n, np.nan)
-    two = np.zeros(n, dtype=bool)
-    inner = np.zeros(n, dtype=bool)
-    ok = np.isfinite(x)
+@dataclass(frozen=True)
+class _ResidualStencil:
+    """What :func:`_cubic_residual_block` computes from the times and the valid samples'
+    positions alone: shared by the channels of a topic (faults.topic_health)."""
+
+    pos: NDArray[np.intp]  # the valid samples
+    w: tuple[Array, ...]  # weights of the two-each-side stencils, samples 2 … m − 3
+    edge: NDArray[np.intp]  # the samples with their own stencils, their neighbours, weights
+    nb: NDArray[np.int64]
+    w_edge: tuple[Array, ...]
+    long_run: Mask
+    two: Mask
+    inner: Mask
+
+
+def _residual_stencil(t_ns: NDArray[np.int64], ok: Mask, breaks: NDArray[np.int64]
+                      ) -> _ResidualStencil | None:
     pos = np.flatnonzero(ok)
     if pos.size < 5:
-        return CubicResidual(r, gain, two, inner)
-    v = x[pos]
+        return None
     ts = (t_ns[pos] - int(t_ns[pos[0]])).astype(float)
     m = pos.size
     # a NaN between two valid samples, or a time that does not increase (a timing fault)
     cut = (np.diff(pos) > 1) | (np.diff(t_ns[pos]) <= 0)
-    if breaks is not None and breaks.size:
+    if breaks.size:
         cut |= np.isin(pos[:-1], breaks)
     run = np.r_[0, np.cumsum(cut)]
     starts = np.r_[0, np.flatnonzero(cut) + 1]
@@ -264,30 +271,60 @@ def _cubic_residual_block(t_ns: NDArray[np.int64], x: Array,
     left = idx - starts[run]
     right = stops[run] - idx
     long_run = left + right >= 4
-    res = np.full(m, np.nan)
-    g = np.full(m, np.nan)
-    # most samples: two neighbours each side, read as slices
-    if m >= 5:  # (a stencil across a cut, duplicate times, is redone below)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w = lagrange_weights(ts[2:-2], ts[:-4], ts[1:-3], ts[3:-1], ts[4:])
-            nbv = (v[:-4], v[1:-3], v[3:-1], v[4:])
-            res[2:-2], g[2:-2] = _apply(v[2:-2], w, nbv)
+    # most samples: two neighbours each side, read as slices (a stencil across a cut,
+    # duplicate times, is redone below)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = lagrange_weights(ts[2:-2], ts[:-4], ts[1:-3], ts[3:-1], ts[4:])
     # the rest (a run's ends, next to a NaN or a break): their own stencils, gathered
     edge = np.flatnonzero(long_run & ((left < 2) | (right < 2)))
-    if edge.size:
-        offs = np.empty((edge.size, 4), dtype=np.int64)
-        offs[:] = _STENCILS["both"]
-        le, ri = left[edge], right[edge]
-        for name, sel in (("left1", le == 1), ("left0", le == 0), ("right1", ri == 1),
-                          ("right0", ri == 0)):
-            offs[sel] = _STENCILS[name]
-        nb = np.clip(edge[:, None] + offs, 0, m - 1)
-        w = lagrange_weights(ts[edge], *(ts[nb[:, j]] for j in range(4)))
-        res[edge], g[edge] = _apply(v[edge], w, tuple(v[nb[:, j]] for j in range(4)))
-    res[~long_run] = np.nan
-    r[pos], gain[pos] = res, g
-    two[pos] = long_run & (left >= 2) & (right >= 2)
-    inner[pos] = (left >= 4) & (right >= 4)
+    offs = np.empty((edge.size, 4), dtype=np.int64)
+    offs[:] = _STENCILS["both"]
+    le, ri = left[edge], right[edge]
+    for name, sel in (("left1", le == 1), ("left0", le == 0), ("right1", ri == 1),
+                      ("right0", ri == 0)):
+        offs[sel] = _STENCILS[name]
+    nb = np.clip(edge[:, None] + offs, 0, m - 1)
+    w_edge = lagrange_weights(ts[edge], *(ts[nb[:, j]] for j in range(4)))
+    return _ResidualStencil(pos, w, edge, nb, w_edge, long_run,
+                            long_run & (left >= 2) & (right >= 2), (left >= 4) & (right >= 4))
+
+
+#: the residual stencils of the last few blocks, inside ``shared_residual_stencils()``:
+#: a topic's channels share their times, and most of their valid samples
+#: (faults.topic_health runs them in lockstep, a scope per window)
+_RESIDUAL_STENCILS = ScopedMemo(4)
+shared_residual_stencils = _RESIDUAL_STENCILS.scope
+
+
+def _cubic_residual_block(t_ns: NDArray[np.int64], x: Array,
+                          breaks: NDArray[np.int64] | None = None) -> CubicResidual:
+    """:func:`cubic_residual` on one block (the whole of ``x``). Its stencil, which
+    depends on the times and the valid samples alone, is shared by the blocks that have
+    the same inside :func:`shared_residual_stencils`."""
+    x = np.asarray(x, float)
+    n = x.size
+    r = np.full(n, np.nan)
+    gain = np.full(n, np.nan)
+    two = np.zeros(n, dtype=bool)
+    inner = np.zeros(n, dtype=bool)
+    ok = np.isfinite(x)
+    br = np.empty(0, np.int64) if breaks is None else np.asarray(breaks, np.int64)
+    st = _RESIDUAL_STENCILS.get((t_ns, ok, br), lambda: _residual_stencil(t_ns, ok, br))
+    if st is None:
+        return CubicResidual(r, gain, two, inner)
+    v = x[st.pos]
+    m = v.size
+    res = np.full(m, np.nan)
+    g = np.full(m, np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        res[2:-2], g[2:-2] = _apply(v[2:-2], st.w, (v[:-4], v[1:-3], v[3:-1], v[4:]))
+    if st.edge.size:
+        res[st.edge], g[st.edge] = _apply(v[st.edge], st.w_edge,
+                                          tuple(v[st.nb[:, j]] for j in range(4)))
+    res[~st.long_run] = np.nan
+    r[st.pos], gain[st.pos] = res, g
+    two[st.pos] = st.two
+    inner[st.pos] = st.inner
     return CubicResidual(r, gain, two, inner)
 
 

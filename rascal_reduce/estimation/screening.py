@@ -49,8 +49,10 @@ def screen(flight: Flight, cfg: AircraftConfig, cal: Calibration, periods: dict[
     tasks: list[tuple[str, tuple[str, ...]]] = [
         (t, LASER_DISTANCES) for t in sorted(flight.topics)
         if schemas.blade_of_topic(t) is not None and t.endswith("/laser")]
-    tasks += [(t, (c,)) for t in sorted(flight.topics) if schemas.blade_of_topic(t) is not None
-              and not t.endswith("/laser") for c in CHANNELS]
+    # one task per topic: its channels share their times, and the fault detectors'
+    # stencils with them (faults.topic_health)
+    tasks += [(t, CHANNELS) for t in sorted(flight.topics) if schemas.blade_of_topic(t)
+              is not None and not t.endswith("/laser")]
     results = fork_map(partial(_task, flight, cfg, cal, periods, t0_ns, tasks, spill),
                        len(tasks) + 1, workers)
     track: RotorTrack = unstow(next(results))
@@ -87,13 +89,12 @@ def check_topic(flight: Flight, cfg: AircraftConfig, cal: Calibration, period_ns
     assert k is not None
     td = flight.topics[topic]
     laser = topic.endswith("/laser")
-    health = {}
-    for ch in channels:
-        kw: dict[str, Any] = ({"lo": cfg.lasers.laser_min_m, "hi": cfg.lasers.laser_max_m}
-                              if laser else {"range_abs": cfg.accel_for(k).range_m_s2})
-        health[(topic, ch)] = faults_mod.channel_health(
-            k, "laser" if laser else "accel", ch, td.t_ns, td.fields[ch], period_ns,
-            spill=spill, **kw)
+    kw: dict[str, Any] = ({"lo": cfg.lasers.laser_min_m, "hi": cfg.lasers.laser_max_m}
+                          if laser else {"range_abs": cfg.accel_for(k).range_m_s2})
+    by_channel = faults_mod.topic_health(k, "laser" if laser else "accel", td.t_ns,
+                                         {ch: td.fields[ch] for ch in channels}, period_ns,
+                                         spill=spill, **kw)
+    health = {(topic, ch): h for ch, h in by_channel.items()}
     if not laser:
         return health, {}
     names = [f.name for f in fields(cal_mod.LaserAngles)]
