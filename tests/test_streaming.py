@@ -405,3 +405,31 @@ def test_read_progress_reaches_the_end(tmp_path: Path) -> None:
     with start_read(path, workers=1, progress=lambda *a: serial.append(a)) as r:
         r.result()
     assert serial == []
+
+
+def test_process_noise_fit_in_parallel_is_inline() -> None:
+    """The two axes' likelihood fits (est. 6.2) run in two workers give what they give
+    inline, bit for bit, and find the jerk density the data were made with (10^4 and
+    10^6, within the search's own tolerance of 0.1 decade; measured 0.010 and 0.011)."""
+    from rascal_reduce.estimation import kalman
+    from rascal_reduce.estimation.filtering import H_BLOCK, fit_process_noise
+
+    rng = np.random.default_rng(21)
+    dt, n = 1e-3, 6000
+    R = np.diag([1e-6, 4.0, 1e-8, 1e-8])
+    windows = {}
+    for axis, log_q in (("flap", 4.0), ("lag", 6.0)):
+        F, Q = kalman.jerk_model(dt, 10.0**log_q)
+        x = np.zeros(3)
+        L = np.linalg.cholesky(Q + 1e-30 * np.eye(3))
+        xs = np.empty((n, 3))
+        for i in range(n):  # the truth, one step at a time (a test's loop)
+            x = F @ x + L @ rng.normal(size=3)
+            xs[i] = x
+        z = xs @ H_BLOCK.T + rng.normal(size=(n, 4)) * np.sqrt(np.diag(R))
+        z[:, 3] = np.nan  # no extrapolated laser
+        windows[axis] = [(z, R)]
+    inline = fit_process_noise(windows, dt, workers=1)
+    parallel = fit_process_noise(windows, dt, workers=2)
+    assert inline == parallel
+    assert abs(inline[0]["flap"] - 4.0) < 0.1 and abs(inline[0]["lag"] - 6.0) < 0.1, inline

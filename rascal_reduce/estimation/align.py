@@ -108,9 +108,17 @@ def lagrange_weights(tc: Array, t0: Array, t1: Array, t2: Array, t3: Array
 def _cubic(v: Array, s: NDArray[np.intp], w: tuple[Array, Array, Array, Array]) -> Array:
     """The cubic through samples ``s … s+3`` of every column of ``v``, weights ``w``."""
     out = np.empty((s.size, v.shape[1]))
+    nodes = (s, s + 1, s + 2, s + 3)
     for j in range(v.shape[1]):
-        col = v[:, j]
-        out[:, j] = w[0] * col[s] + w[1] * col[s + 1] + w[2] * col[s + 2] + w[3] * col[s + 3]
+        col = np.ascontiguousarray(v[:, j])
+        # w0 x0 + w1 x1 + w2 x2 + w3 x3, summed in that order, in place
+        acc = np.take(col, nodes[0])
+        acc *= w[0]
+        for node, wk in zip(nodes[1:], w[1:], strict=True):
+            term = np.take(col, node)
+            term *= wk
+            acc += term
+        out[:, j] = acc
     return out
 
 

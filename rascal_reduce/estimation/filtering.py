@@ -8,11 +8,13 @@ runs the steady-state filter over the likelihood window of the best-measured bla
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from rascal_reduce.core.processes import fork_map
 from rascal_reduce.estimation import kalman, noise
 from rascal_reduce.estimation.fits import Window
 from rascal_reduce.estimation.inputs import AXES
@@ -67,30 +69,34 @@ def estimate(F: Array, Q: Array, R: Array, z: Array, dt_s: float, smooth: bool) 
     return kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
 
 
-def fit_process_noise(windows: dict[str, list[Window]], dt_s: float
+def fit_process_noise(windows: dict[str, list[Window]], dt_s: float, workers: int = 1
                       ) -> tuple[dict[str, float], dict[str, int]]:
     """log10 q per axis by maximum innovation likelihood over the blades' likelihood
-    windows (est. 6.2), and the likelihood evaluations (0: no window, q assumed). In this
-    process: about 0.1 s, less than forking workers for it would save."""
-    res = {}
-    for axis in AXES:
-        # two blades suffice for one spectral density per axis: those with the most data
-        bl = sorted(windows[axis], key=lambda b: -int(np.isfinite(b[0]).all(axis=1).sum()))
-        bl = bl[:ML_BLADES]
-        if not bl:
-            res[axis] = (5.0, 0)
-            continue
+    windows (est. 6.2), and the likelihood evaluations (0: no window, q assumed). The two
+    axes are independent: with ``workers`` > 1 they run in parallel (core/processes.py;
+    0.29 s in one process on a 10-minute flight, against 0.03 s for the fork)."""
+    res = list(fork_map(partial(_fit_axis, windows, dt_s), len(AXES), workers))
+    return ({a: r[0] for a, r in zip(AXES, res, strict=True)},
+            {a: r[1] for a, r in zip(AXES, res, strict=True)})
 
-        def loglik(log10q: float, bl: list[Window] = bl) -> float:
-            F, Q = kalman.jerk_model(dt_s, 10.0**log10q)
-            total = 0.0
-            for zz, R in bl:
-                fr = kalman.run_filter(F, Q, H_BLOCK, R, zz, initial_state(zz, dt_s))
-                total += kalman.log_likelihood(fr, F, Q, H_BLOCK, R, skip=200)
-            return total
 
-        res[axis] = noise.maximise_likelihood(loglik, *Q_LOG10_BOUNDS, xatol=0.1)
-    return {a: r[0] for a, r in res.items()}, {a: r[1] for a, r in res.items()}
+def _fit_axis(windows: dict[str, list[Window]], dt_s: float, i: int) -> tuple[float, int]:
+    """:func:`fit_process_noise` of axis ``AXES[i]``."""
+    # two blades suffice for one spectral density per axis: those with the most data
+    bl = sorted(windows[AXES[i]], key=lambda b: -int(np.isfinite(b[0]).all(axis=1).sum()))
+    bl = bl[:ML_BLADES]
+    if not bl:
+        return 5.0, 0
+
+    def loglik(log10q: float) -> float:
+        F, Q = kalman.jerk_model(dt_s, 10.0**log10q)
+        total = 0.0
+        for zz, R in bl:
+            fr = kalman.run_filter(F, Q, H_BLOCK, R, zz, initial_state(zz, dt_s))
+            total += kalman.log_likelihood(fr, F, Q, H_BLOCK, R, skip=200)
+        return total
+
+    return noise.maximise_likelihood(loglik, *Q_LOG10_BOUNDS, xatol=0.1)
 
 
 def settling_rows(R: dict[int, dict[str, Array]], models: Models, fs_hz: float) -> int:

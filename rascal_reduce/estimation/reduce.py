@@ -307,7 +307,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     # lost too)
     offsets = track_offsets(inputs)
     # 8. loop 3: the process noise, by running the filter over the likelihood windows
-    q, q_evals = fit_process_noise(fits.windows, tb.dt_s)
+    q, q_evals = fit_process_noise(fits.windows, tb.dt_s, workers)
     issue(_q_notes(q, q_evals), warned)
     toc = time.perf_counter()
     models = {a: kalman.jerk_model(tb.dt_s, 10.0 ** q[a]) for a in AXES}

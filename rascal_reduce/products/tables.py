@@ -26,8 +26,17 @@ TPP_COLUMNS = tuple(f"{a}_{s}" for a in ("beta", "zeta") for s in ("0", "1c", "1
     tuple(f"{a}_{s}_dot" for a in ("beta", "zeta") for s in ("0", "1c", "1s", "d"))
 #: Parquet settings: no dictionary for float columns (it never pays); LZ4, which skips the
 #: noisy float columns almost for free (zstd at level 1 would save 7 % of the bytes for
-#: 50 % more writing time: 0.64 against 0.43 s on a 10-minute flight)
-PARQUET = {"compression": "lz4", "use_dictionary": ["blades_used"]}
+#: 50 % more writing time: 0.64 against 0.43 s on a 10-minute flight). The dictionary
+#: columns (health's codes) are written as dictionaries too (:func:`parquet_options`):
+#: without, Parquet writes each code as its string, which took 0.32 of a 10-minute
+#: flight's 0.85 CPU-s of writing, for a larger file
+PARQUET: dict[str, Any] = {"compression": "lz4", "use_dictionary": ["blades_used"]}
+
+
+def parquet_options(schema: pa.Schema) -> dict[str, Any]:
+    """:data:`PARQUET`, with every dictionary column of ``schema`` dictionary-encoded."""
+    dict_cols = [f.name for f in schema if pa.types.is_dictionary(f.type)]
+    return {**PARQUET, "use_dictionary": [*PARQUET["use_dictionary"], *dict_cols]}
 
 
 _ARROW_TYPES = {np.dtype(np.float64): pa.float64(), np.dtype(np.int64): pa.int64(),
@@ -106,7 +115,8 @@ class ParquetSink:
         table = pa.Table.from_arrays([arrow(v) for v in cols.values()], names=list(cols))
         w = self._writers.get(name)
         if w is None:
-            w = pq.ParquetWriter(self.folder / name, table.schema, **PARQUET)
+            w = pq.ParquetWriter(self.folder / name, table.schema,
+                                 **parquet_options(table.schema))
             self._writers[name] = w
         w.write_table(table)
 
