@@ -433,3 +433,26 @@ def test_process_noise_fit_in_parallel_is_inline() -> None:
     parallel = fit_process_noise(windows, dt, workers=2)
     assert inline == parallel
     assert abs(inline[0]["flap"] - 4.0) < 0.1 and abs(inline[0]["lag"] - 6.0) < 0.1, inline
+
+
+def test_topic_health_in_lockstep_costs_one_channels_memory(tmp_path: Path) -> None:
+    """Pass 1 of a topic's channels in lockstep holds no whole-record array per channel
+    (its invalid and saturated tests made per window, what it gathers spilled): four
+    channels peak at 1.11× one channel's traced memory (measured, 400 000 samples)."""
+    import tracemalloc
+
+    from rascal_reduce.estimation import faults
+
+    rng = np.random.default_rng(3)
+    n = 400_000
+    t = (np.arange(n) * 1e6 + rng.normal(0, 1e5, n)).astype(np.int64) + 10**18
+    xs = {c: 50 * np.sin(np.arange(n) * 2 * np.pi / p) + rng.normal(0, 0.3, n)
+          for c, p in zip(("f1", "f2", "l1", "l2"), (200, 210, 220, 230), strict=True)}
+    peaks = []
+    for chans in (("f1",), tuple(xs)):
+        tracemalloc.start()
+        faults.topic_health(1, "accel", t, {c: xs[c] for c in chans}, 1e6, range_abs=500.0,
+                            spill=Spill(tmp_path / str(len(chans))))
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] < 1.2 * peaks[0], peaks

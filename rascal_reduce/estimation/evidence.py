@@ -151,6 +151,7 @@ def noise_levels(inputs: FlightInputs, noise_chunk: Chunk, k: int
     lv = {}
     if k in inputs.lasers:
         lt = inputs.flight.topics[schemas.laser_topic(k)].t_ns
-        for name in ("beta", "zeta", "theta"):
-            lv[name] = noise.noise_sigma(getattr(inputs.lasers[k], name), lt) ** 2
+        with noise.shared_residual_stencils():  # the three angles' valid samples agree
+            for name in ("beta", "zeta", "theta"):
+                lv[name] = noise.noise_sigma(getattr(inputs.lasers[k], name), lt) ** 2
     return inp, raw_var, lv

@@ -317,31 +317,40 @@ def topic_health(blade: int, sensor: str, t_ns: NDArray[np.int64], xs: dict[str,
 
 
 class _Channel:
-    """One channel's state through :func:`topic_health`'s passes."""
+    """One channel's state through :func:`topic_health`'s passes. Pass 1 holds no
+    whole-record array in RAM (its invalid and saturated tests are elementwise, made per
+    window; what it gathers goes to ``spill``), so that a topic's channels in lockstep
+    cost a window each; the later passes run one channel at a time."""
 
     def __init__(self, t_ns: NDArray[np.int64], x: Array, breaks: NDArray[np.intp],
                  lo: float | None, hi: float | None, range_abs: float | None,
                  spill: Spill | None) -> None:
-        n = x.size
         self.t_ns, self.x, self.breaks, self.spill = t_ns, x, breaks, spill
-        self.inv, self.sat = np.zeros(n, bool), np.zeros(n, bool)
-        for a, b, _, _ in _windows(n, 0):
-            xa = np.asarray(x[a:b], float)
-            self.inv[a:b] = invalid(xa, lo, hi)
-            if range_abs is not None:
-                self.inv[a:b] |= absurd(xa, range_abs)
-                self.sat[a:b] = saturated(xa, range_abs) & ~self.inv[a:b]
+        self.lo, self.hi, self.range_abs = lo, hi, range_abs
+        self.inv: Mask | None = None  # whole, once pass 1 is done (:meth:`finish`)
+        self.sat: Mask | None = None
         # pass 1's gatherings: the residuals kept for the spikes, the floor's sample of
-        # them (every third two-sided one of the record), the quantum's steps
-        self.q_keep = Appender(spill)
-        self.floor_parts: list[Array] = []
+        # them (every third two-sided one of the record), the inner flags, the quantum's
+        # steps
+        self.q_keep, self.floor_keep, self.inner_keep = (Appender(spill) for _ in range(3))
         self.steps: list[float] = []
-        self.inner = np.zeros(n, bool)
         self.n_two, self.last = 0, np.empty(0)
 
+    def masks(self, a0: int, b0: int) -> tuple[Mask, Mask]:
+        """Invalid and saturated, samples ``a0 … b0 − 1``."""
+        if self.inv is not None and self.sat is not None:
+            return self.inv[a0:b0], self.sat[a0:b0]
+        xa = np.asarray(self.x[a0:b0], float)
+        inv = invalid(xa, self.lo, self.hi)
+        sat = np.zeros(xa.size, bool)
+        if self.range_abs is not None:
+            inv |= absurd(xa, self.range_abs)
+            sat = saturated(xa, self.range_abs) & ~inv
+        return inv, sat
+
     def clean(self, a0: int, b0: int, also: Mask | None = None) -> Array:
-        bad = self.inv[a0:b0] | self.sat[a0:b0] if also is None else \
-            self.inv[a0:b0] | self.sat[a0:b0] | also[a0:b0]
+        inv, sat = self.masks(a0, b0)
+        bad = inv | sat if also is None else inv | sat | also[a0:b0]
         return np.where(bad, np.nan, np.asarray(self.x[a0:b0], float))
 
     def residual(self, a: int, b: int, a0: int, b0: int, also: Mask | None = None
@@ -353,9 +362,10 @@ class _Channel:
 
     def first_pass(self, a: int, b: int, a0: int, b0: int) -> None:
         """Pass 1 on one window: the residuals, the floor's sample, the quantum."""
-        q, two, self.inner[a:b] = self.residual(a, b, a0, b0)
+        q, two, inner = self.residual(a, b, a0, b0)
+        self.inner_keep.append(inner)
         qt = q[two]
-        self.floor_parts.append(qt[(-self.n_two) % 3::3])
+        self.floor_keep.append(qt[(-self.n_two) % 3::3])
         self.n_two += qt.size
         v = self.clean(a, b)
         v = np.r_[self.last, v[np.isfinite(v)]]
@@ -367,22 +377,25 @@ class _Channel:
     def finish(self, blade: int, sensor: str, channel: str, period_ns: float, tm: Mask
                ) -> ChannelHealth:
         """The later passes (stuck, spikes) and the fault intervals."""
-        t_ns, inv, sat, n = self.t_ns, self.inv, self.sat, self.x.size
+        t_ns, n = self.t_ns, self.x.size
+        inv, sat = np.zeros(n, bool), np.zeros(n, bool)
+        for a, b, _, _ in _windows(n, 0):
+            inv[a:b], sat[a:b] = self.masks(a, b)
+        self.inv, self.sat = inv, sat
         fs = 1e9 / period_ns
         merge = max(MERGE_GAP_S * 1e9, 3 * period_ns)
         w = max(int(round(STUCK_WINDOW_S * fs)), 5)
         shoulder = int(fs * 0.5) + 1
         ctx = 4 * w + shoulder + 16
-        sigma = floor_sigma(np.concatenate(self.floor_parts) if self.floor_parts
-                            else np.empty(0))
+        sigma = floor_sigma(np.asarray(self.floor_keep.done()))
         q_min = float(min(self.steps, default=np.inf))
         stk = np.zeros(n, bool)
         for a, b, a0, b0 in _windows(n, ctx):
             stk[a:b] = stuck(self.clean(a0, b0), fs, floor(
                 sigma, q_min if np.isfinite(q_min) else float("nan")))[a - a0:b - a0]
         stk &= ~inv & ~sat
-        spk = _spikes_windowed(n, self.residual, self.q_keep.done(), self.inner, stk, inv,
-                               sat, self.spill)
+        spk = _spikes_windowed(n, self.residual, self.q_keep.done(),
+                               self.inner_keep.done(np.bool_), stk, inv, sat, self.spill)
         # a spike next to a saturated span is the burst's shoulder: saturated too
         if sat.any() and spk.any():
             near = ndimage.maximum_filter1d(sat.astype(np.uint8), shoulder) > 0
@@ -398,7 +411,10 @@ class _Channel:
         for a, b in intervals(t_ns, tm, merge):
             faults.append(FaultInterval(blade, sensor, channel, a, b, "timing"))
         faults.sort(key=lambda f: (f.start_ns, f.kind))
-        return ChannelHealth(inv | sat | stk | spk | tm, faults, sigma)
+        exclude = inv | sat
+        for m in (stk, spk, tm):
+            exclude |= m
+        return ChannelHealth(exclude, faults, sigma)
 
 
 def _windows(n: int, ctx: int) -> Iterator[tuple[int, int, int, int]]:
@@ -435,7 +451,7 @@ def _spikes_windowed(n: int, residual: Callable[..., tuple[Array, Mask, Mask]], 
             q, _, inner[a:b] = residual(a, b, a0, b0, stk)
             keep.append(q)
         q_all = keep.done()
-    n_ok, n_fin, sample = 0, 0, []
+    n_ok, n_fin, sample = 0, 0, Appender(spill)
     for a, b, _, _ in _windows(n, 0):
         q = np.asarray(q_all[a:b])
         ok = np.isfinite(q)
@@ -443,7 +459,7 @@ def _spikes_windowed(n: int, residual: Callable[..., tuple[Array, Mask, Mask]], 
         qo = q[ok]
         sample.append(qo[(-n_ok) % 4::4])
         n_ok += qo.size
-    qs = np.concatenate(sample) if sample else np.empty(0)
+    qs = np.asarray(sample.done())
     if n_fin < 16 or qs.size < 4:
         return out
     s = mad_sigma(qs)
@@ -456,4 +472,6 @@ def _spikes_windowed(n: int, residual: Callable[..., tuple[Array, Mask, Mask]], 
         big = big[(big >= a - a0) & (big < b - a0)]
         near9 = np.clip(big[:, None] + np.arange(-4, 5)[None, :], 0, aq.size - 1)
         out[a0 + big[aq[big] >= aq[near9].max(axis=1, initial=0.0)]] = True
-    return out & ~inv & ~sat & ~stk
+    for m in (inv, sat, stk):  # out & ~inv & ~sat & ~stk, one temporary at a time
+        out &= ~m
+    return out

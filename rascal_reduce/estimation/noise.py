@@ -356,7 +356,11 @@ def floor_sigma(q: Array) -> float:
 
 
 def mad_sigma(q: Array) -> float:
-    """The normal σ from the median absolute deviation, ``1.4826 · median|q − median q|``."""
-    return 1.4826 * float(np.median(np.abs(q - np.median(q))))
+    """The normal σ from the median absolute deviation, ``1.4826 · median|q − median q|``
+    (the deviations made in one array, and their median taken in place: a sample of a
+    long record's residuals costs one copy of it, not three)."""
+    dev = np.subtract(q, np.median(q))
+    np.abs(dev, out=dev)
+    return 1.4826 * float(np.median(dev, overwrite_input=True))
 
 
