@@ -267,7 +267,7 @@ class ChannelHealth:
     sigma: float
 
 
-#: samples per window of :func:`channel_health`: its float temporaries are a window's
+#: samples per window of :func:`topic_health`: its float temporaries are a window's
 HEALTH_WINDOW = 1 << 16
 
 
