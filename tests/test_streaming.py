@@ -456,3 +456,38 @@ def test_topic_health_in_lockstep_costs_one_channels_memory(tmp_path: Path) -> N
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
     assert peaks[1] < 1.2 * peaks[0], peaks
+
+
+def test_scoped_memo_is_each_threads_own() -> None:
+    """Two threads in their own scopes at once (two flights in one Dask worker) have two
+    memos, and one's scope ending leaves the other's in place."""
+    import threading
+
+    from rascal_reduce.core.arrays import ScopedMemo
+
+    memo = ScopedMemo(2)
+    inside, first_done, seen = threading.Event(), threading.Event(), {}
+
+    def first() -> None:
+        with memo.scope():
+            seen["first"] = memo._memo
+            inside.set()
+        first_done.set()
+
+    def second() -> None:
+        with memo.scope():
+            inside.wait(5)
+            first_done.wait(5)
+            seen["second"] = memo._memo
+            seen["second_value"] = memo.get((np.arange(3),), lambda: 1)
+            seen["second_hit"] = memo.get((np.arange(3),), lambda: 2)
+
+    threads = [threading.Thread(target=f) for f in (second, first)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert seen["first"] is not None and seen["second"] is not None
+    assert seen["first"] is not seen["second"]
+    assert (seen["second_value"], seen["second_hit"]) == (1, 1)
+    assert memo._memo is None

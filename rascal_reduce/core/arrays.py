@@ -9,6 +9,7 @@ column. The results are identical.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -135,12 +136,13 @@ class ValueMemo:
         return value
 
 
-class ScopedMemo:
+class ScopedMemo(threading.local):
     """A :class:`ValueMemo` that exists only inside :meth:`scope`: outside one, every
     :meth:`get` computes afresh, and nothing is kept. A stage opens a scope around the
     calls that share results (one chunk's blades, one window of a topic's channels), so
     that what is remembered is dropped with them and memory never holds more than one
-    scope's worth. Scopes nest: an inner one uses the outer's memo."""
+    scope's worth. Scopes nest: an inner one uses the outer's memo. Each thread has its
+    own (flights reduced in threads of one process, as a Dask worker may, do not meet)."""
 
     def __init__(self, size: int) -> None:
         self.size = size
