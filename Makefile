@@ -6,6 +6,7 @@ STAMP   := $(VENV)/.installed
 DEMO    ?= demo-out
 JS      := tests/js
 JS_STAMP := $(JS)/node_modules/.installed
+DEPS_STAMP := $(VENV)/.test-deps
 
 .PHONY: install test test-fast test-deps demo lint bench clean calibrations fuzz
 
@@ -15,9 +16,15 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-# everything the package and its tests need: the venv, and test-deps below. The tests
-# themselves install nothing; they skip what is missing, saying which target provides it.
-install: $(STAMP) test-deps
+# everything the package and its tests need: the venv, and test-deps below, tried once
+# per venv (its stamp is set whatever the outcome, so that `make test` does not run
+# apt-get or npm again; `make test-deps` tries again). The tests themselves install
+# nothing; they skip what is missing, saying which target provides it.
+install: $(STAMP) $(DEPS_STAMP)
+
+$(DEPS_STAMP): $(STAMP) $(JS)/package.json
+	@$(MAKE) --no-print-directory test-deps
+	@touch $@
 
 # every test, the long end-to-end ones (@pytest.mark.slow) included, on one process per
 # CPU (pytest-xdist): 2–4 min on 2 cores, against 6.3 min on one process

@@ -208,22 +208,32 @@ def spikes(x: Array, t_ns: NDArray[np.int64] | None = None,
     s = mad_sigma(qs)
     if s <= 0:
         return out
-    aq = np.where(ok, np.abs(q), 0.0)
-    # a spike's residual spreads to its neighbours (2/3 of it on a uniform grid): keep the
-    # peak only (of the 9 samples around it, tested only where the bound is exceeded)
-    big = np.flatnonzero(c.inner & (aq > SPIKE_SIGMAS * s))
-    near9 = np.clip(big[:, None] + np.arange(-4, 5)[None, :], 0, aq.size - 1)
-    out[big[aq[big] >= aq[near9].max(axis=1, initial=0.0)]] = True
+    out[_peaks(q, c.inner, s)] = True
     return out
+
+
+def _peaks(q: Array, inner: Mask, s: float) -> NDArray[np.intp]:
+    """The judged samples (``inner``) whose normalised residual ``q`` is beyond
+    ``SPIKE_SIGMAS`` · ``s`` and the peak of the 9 samples around it: a spike's residual
+    spreads to its neighbours (2/3 of it on a uniform grid), so only the peak is kept
+    (tested only where the bound is exceeded)."""
+    aq = np.where(np.isfinite(q), np.abs(q), 0.0)
+    big = np.flatnonzero(inner & (aq > SPIKE_SIGMAS * s))
+    near9 = np.clip(big[:, None] + np.arange(-4, 5)[None, :], 0, aq.size - 1)
+    return big[aq[big] >= aq[near9].max(axis=1, initial=0.0)]
 
 
 def dropouts(t_ns: NDArray[np.int64], period_ns: float) -> list[tuple[int, int]]:
     """Gaps in the sample times: ``(last sample before, first sample after)``, ns."""
     if t_ns.size < 2:
         return []
-    d = np.diff(t_ns)
-    idx = np.flatnonzero(d > DROPOUT_FACTOR * period_ns)
+    idx = _gaps(np.diff(t_ns), period_ns)
     return [(int(t_ns[i]), int(t_ns[i + 1])) for i in idx]
+
+
+def _gaps(d: NDArray[np.int64], period_ns: float) -> NDArray[np.intp]:
+    """The sample intervals ``d`` that are dropouts."""
+    return np.flatnonzero(d > DROPOUT_FACTOR * period_ns)
 
 
 def timing(t_ns: NDArray[np.int64]) -> Mask:
@@ -353,21 +363,25 @@ class _Channel:
         bad = inv | sat if also is None else inv | sat | also[a0:b0]
         return np.where(bad, np.nan, np.asarray(self.x[a0:b0], float))
 
-    def residual(self, a: int, b: int, a0: int, b0: int, also: Mask | None = None
-                 ) -> tuple[Array, Mask, Mask]:
+    def residual(self, a: int, b: int, a0: int, b0: int, also: Mask | None = None,
+                 xc: Array | None = None) -> tuple[Array, Mask, Mask]:
+        """The window's residuals (of ``xc``, its samples ``a0 … b0 − 1`` cleaned, if
+        made already)."""
         br = self.breaks
         sub = br[(br >= a0) & (br < b0)] - a0
-        c = cubic_residual(self.t_ns[a0:b0], self.clean(a0, b0, also), sub)
+        c = cubic_residual(self.t_ns[a0:b0], self.clean(a0, b0, also) if xc is None else xc,
+                           sub)
         return c.normalised[a - a0:b - a0], c.two_sided[a - a0:b - a0], c.inner[a - a0:b - a0]
 
     def first_pass(self, a: int, b: int, a0: int, b0: int) -> None:
         """Pass 1 on one window: the residuals, the floor's sample, the quantum."""
-        q, two, inner = self.residual(a, b, a0, b0)
+        xc = self.clean(a0, b0)
+        q, two, inner = self.residual(a, b, a0, b0, xc=xc)
         self.inner_keep.append(inner)
         qt = q[two]
         self.floor_keep.append(qt[(-self.n_two) % 3::3])
         self.n_two += qt.size
-        v = self.clean(a, b)
+        v = xc[a - a0:b - a0]
         v = np.r_[self.last, v[np.isfinite(v)]]
         d = np.abs(np.diff(v))
         self.steps.append(d[d > 0].min(initial=np.inf))
@@ -430,10 +444,9 @@ def _clock(t_ns: NDArray[np.int64], period_ns: float) -> tuple[NDArray[np.intp],
     tm = np.zeros(n, bool)
     parts = [np.empty(0, np.intp)]
     for a, b, _, _ in _windows(n, 0):
-        d = np.diff(t_ns[max(a - 1, 0):b])  # the intervals ending at a (or a + 1) … b − 1
-        first = a if a > 0 else 1
-        tm[first:b] = d <= 0
-        parts.append(np.flatnonzero(d > DROPOUT_FACTOR * period_ns) + (first - 1))
+        tw = t_ns[max(a - 1, 0):b]  # with the sample before the window's first
+        tm[a:b] = timing(tw)[min(a, 1):]
+        parts.append(_gaps(np.diff(tw), period_ns) + max(a - 1, 0))
     return np.concatenate(parts), tm
 
 
@@ -466,12 +479,8 @@ def _spikes_windowed(n: int, residual: Callable[..., tuple[Array, Mask, Mask]], 
     if s <= 0:
         return out
     for a, b, a0, b0 in _windows(n, 4):
-        q = np.asarray(q_all[a0:b0])
-        aq = np.where(np.isfinite(q), np.abs(q), 0.0)
-        big = np.flatnonzero(inner[a0:b0] & (aq > SPIKE_SIGMAS * s))
-        big = big[(big >= a - a0) & (big < b - a0)]
-        near9 = np.clip(big[:, None] + np.arange(-4, 5)[None, :], 0, aq.size - 1)
-        out[a0 + big[aq[big] >= aq[near9].max(axis=1, initial=0.0)]] = True
+        peak = _peaks(np.asarray(q_all[a0:b0]), inner[a0:b0], s)
+        out[a0 + peak[(peak >= a - a0) & (peak < b - a0)]] = True
     for m in (inv, sat, stk):  # out & ~inv & ~sat & ~stk, one temporary at a time
         out &= ~m
     return out

@@ -74,7 +74,7 @@ def fit_process_noise(windows: dict[str, list[Window]], dt_s: float, workers: in
     """log10 q per axis by maximum innovation likelihood over the blades' likelihood
     windows (est. 6.2), and the likelihood evaluations (0: no window, q assumed). The two
     axes are independent: with ``workers`` > 1 they run in parallel (core/processes.py;
-    0.29 s in one process on a 10-minute flight, against 0.03 s for the fork)."""
+    0.29 s in one process on a 10-minute flight, against 0.02–0.03 s for the fork)."""
     res = list(fork_map(partial(_fit_axis, windows, dt_s), len(AXES), workers))
     return ({a: r[0] for a, r in zip(AXES, res, strict=True)},
             {a: r[1] for a, r in zip(AXES, res, strict=True)})

@@ -308,16 +308,14 @@ def exclude_inconsistent(inputs: FlightInputs, found: list[faults_mod.FaultInter
     for (topic, channel), sp in spans.items():
         k = schemas.blade_of_topic(topic)
         assert k is not None
-        rows = cons.rows_in(inputs.flight.topics[topic].t_ns, sp)
+        t = inputs.flight.topics[topic].t_ns
         if channel == "*":
+            rows = cons.rows_in(t, sp)
             lasers[k] = replace(lasers[k], **{a: _blanked(getattr(lasers[k], a), rows, spill)
                                               for a in _LASER_ARRAYS})
         else:
             h = health[(topic, channel)]
-            m = h.exclude.copy()
-            for i0, i1 in rows:
-                m[i0:i1] = True
-            health[(topic, channel)] = replace(h, exclude=m)
+            health[(topic, channel)] = replace(h, exclude=h.exclude | cons.in_intervals(t, sp))
     faults.sort(key=fault_order)
     return inputs.excluding(health, lasers), faults, notes
 

@@ -22,11 +22,11 @@ from rascal_reduce.physics.calibration import Calibration
 from rascal_reduce.physics.config import AircraftConfig
 from rascal_reduce.products.summary import summary
 from rascal_reduce.products.tables import (
-    PARQUET,
     ParquetSink,
     arrow,
     consistency_columns,
     evidence_columns,
+    parquet_options,
 )
 
 log = logging.getLogger(__name__)
@@ -71,8 +71,8 @@ def write_reduction(tmp: Path, flight: Flight, cfg: AircraftConfig, cal: Calibra
     for name, cols in (("evidence.parquet", evidence_columns(r)),
                        ("consistency.parquet", consistency_columns(r))):
         if cols:
-            pq.write_table(pa.Table.from_arrays([arrow(v) for v in cols.values()],
-                                                names=list(cols)), tmp / name, **PARQUET)
+            table = pa.Table.from_arrays([arrow(v) for v in cols.values()], names=list(cols))
+            pq.write_table(table, tmp / name, **parquet_options(table.schema))
             files.append(name)
     files.append("summary.json")
     if plots and r.figure4 is not None:
