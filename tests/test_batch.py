@@ -142,6 +142,29 @@ def test_scheduler_on_loopback(flights, tmp_path):
 
 
 @pytest.mark.slow
+def test_local_cluster_starts_with_dasks_default_port_taken(tmp_path):
+    """Another Dask cluster on this machine holds port 8787 (the dashboard's default): the
+    batch's own cluster still starts and runs a task, with no warning."""
+    import socket
+    import warnings
+
+    from rascal_reduce.campaign.batch import dask_client
+
+    holder = socket.socket()
+    try:
+        holder.bind(("", 8787))
+        holder.listen()
+    except OSError:
+        pass  # already taken by someone else: the case under test all the same
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with dask_client(1, None) as client:
+                assert client.submit(sum, [1, 2, 3]).result() == 6
+    finally:
+        holder.close()
+
+
 def test_timeout_fails_only_that_flight(flights, tmp_path):
     camp = tmp_path / "c"
     camp.mkdir()

@@ -208,6 +208,30 @@ def test_figure4_on_a_short_stretch_between_lost_lasers(tmp_path: Path) -> None:
     assert _longest_run(np.zeros(5, bool)).size == 0
 
 
+@pytest.mark.parametrize("n", [500, 40_000])
+def test_sigma_band_spans_the_widest_edges(n: int) -> None:
+    """style.draw_band: drawn as it is when short; per screen column when long, from the
+    lowest lower edge to the highest upper one, so a widening σ is never lost."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rascal_reduce.plots.style import draw_band
+
+    rng = np.random.default_rng(11)
+    t = np.linspace(0, 10, n)
+    y = np.sin(t) + rng.normal(0, 0.01, n)
+    s = np.full(n, 0.01)
+    s[n // 2: n // 2 + 30] = 0.5  # a blade's lasers lost for 30 samples
+    fig, ax = plt.subplots()
+    draw_band(ax, t, y - 2 * s, y + 2 * s, "k")
+    (band,) = ax.collections
+    ymin, ymax = band.get_datalim(ax.transData).intervaly
+    assert ymin == pytest.approx(np.min(y - 2 * s)) and ymax == pytest.approx(np.max(y + 2 * s))
+    plt.close(fig)
+
+
 @pytest.mark.slow
 def test_blade_histories_shade_the_faults(tmp_path: Path) -> None:
     rng = np.random.default_rng(5)
@@ -228,6 +252,14 @@ def test_blade_histories_shade_the_faults(tmp_path: Path) -> None:
                                      tmp_path / "h0.png"), (14, 8.4))
     assert not _has_colour(rgb0, laser, tol=3, min_px=3000)
     assert not _has_colour(rgb0, accel, tol=3, min_px=3000)
+    # the ±2σ bands: a wide σ on blade 2's θ shows as the band's grey
+    sig = {k: {n: np.full(t.size, 1e-5) for n in ("beta", "zeta", "theta")} for k in blades}
+    sig[2]["theta"][:] = np.radians(1.0)
+    rgb_s = _png(plot_blade_histories(t, blades, [], tmp_path / "hs.png", sigma=sig),
+                 (14, 8.4))
+    grey = _blend("#000000", 0.18)
+    assert _has_colour(rgb_s, grey, tol=6, min_px=3000)
+    assert not _has_colour(rgb0, grey, tol=6, min_px=3000)
     # a blade without estimates is said, not drawn empty
     one = {2: {n: np.full(t.size, np.nan) for n in ("beta", "zeta", "theta")}}
     _png(plot_blade_histories(t, one, faults, tmp_path / "h1.png"), (14, 2.7), min_colours=10)

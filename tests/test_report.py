@@ -206,6 +206,13 @@ def test_summary_table_against_the_truth(flight: tuple[Path, Path], report: Path
     assert f"<td class='num'>{(f['start_ns'] - t0) * 1e-9:.3f}</td>" in text
     assert f"{summary['causal_delay_ms']:.1f} ms" in text
     assert "intact" in text
+    # each blade's median 1-σ of β, ζ, θ in degrees, from blades.parquet's σ columns
+    b = pd.read_parquet(out / "blades.parquet")
+    assert "Median 1-σ of the estimates (deg)" in text
+    for k in (1, 4):
+        cells = "".join(f"<td class='num'>{np.degrees(np.nanmedian(b[f'{a}_sigma_{k}'])):.4f}"
+                        "</td>" for a in ("beta", "zeta", "theta"))
+        assert f"<tr><td>blade {k}</td>{cells}</tr>" in text
 
 
 @pytest.mark.slow

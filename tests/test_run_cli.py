@@ -183,7 +183,8 @@ def no_laser3(flight: Sim, tmp_path_factory: pytest.TempPathFactory
 def test_outputs_follow_icd_section_6(flight: Sim, full: Path) -> None:
     # ---- blades.parquet: exact column order and types
     schema = pq.read_schema(full / "blades.parquet")
-    expected = ["t_ns"] + [f"{c}_{k}" for k in range(1, N_BLADES + 1) for c in BLADE_COLS]
+    expected = ["t_ns"] + [f"{c}_{k}" for k in range(1, N_BLADES + 1) for c in BLADE_COLS] \
+        + [f"{c}_sigma_{k}" for k in range(1, N_BLADES + 1) for c in BLADE_COLS]
     assert schema.names == expected
     assert str(schema.field("t_ns").type) == "int64"
     assert all(str(schema.field(c).type) == "double" for c in expected[1:])
@@ -207,6 +208,7 @@ def test_outputs_follow_icd_section_6(flight: Sim, full: Path) -> None:
     tschema = pq.read_schema(full / "tpp.parquet")
     assert tschema.names[:9] == ["t_ns", *TPP_ANGLES]
     assert set(tschema.names[9:]) == {f"{c}_dot" for c in TPP_ANGLES} | {
+        f"{c}{d}_sigma" for c in TPP_ANGLES for d in ("", "_dot")} | {
         "blades_used", "psi_rad", "omega_rad_s"}
     assert str(tschema.field("t_ns").type) == "int64"
     assert all(str(tschema.field(c).type) == "double" for c in TPP_ANGLES)

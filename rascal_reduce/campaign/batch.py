@@ -235,8 +235,10 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Any]:
         finally:
             client.close()
         return
+    # the scheduler's HTTP server on a free port: on its default, 8787, a second batch on
+    # the same machine (or a Jupyter Dask session) made the cluster fail to start
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None, memory_limit=0,
+                      dashboard_address=":0", memory_limit=0,
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
 

@@ -23,11 +23,17 @@ from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import prefilter as pf_mod
 from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped, sharing_stencils
-from rascal_reduce.estimation.filtering import Models, estimate, settling_rows
+from rascal_reduce.estimation.filtering import (
+    Models,
+    estimate,
+    estimate_with_sigma,
+    settling_rows,
+)
 from rascal_reduce.estimation.inputs import LASER_COUNTS, BladeInputs, FlightInputs
 from rascal_reduce.estimation.measurements import CHANNELS
 from rascal_reduce.estimation.rebuild import SOURCES, TrackOffsets, prior_angles, rebuilder
 from rascal_reduce.estimation.setup import Chunk
+from rascal_reduce.estimation.uncertainty import SIGMA_COLUMNS, SigmaBudget, blade_sigma
 from rascal_reduce.physics import mbc
 from rascal_reduce.physics.frames import blade_azimuth
 
@@ -78,6 +84,7 @@ class FigureTraces:
 
     t_ns: NDArray[np.int64]
     blades: dict[int, tuple[Array, Array, Array | None]]
+    sigma: dict[int, Array]  # the smoothed (or, causal, the filtered) flap's 1-σ
 
 
 @dataclass(frozen=True)
@@ -103,6 +110,7 @@ class PassB:
     pf_causal: pf_mod.Prefilter
     calibrated: dict[int, bool]  # every channel of the blade has a finite scale factor
     baseline: bool
+    budgets: dict[int, SigmaBudget]  # the errors beyond the white-noise model (est. 12)
 
 
 def pass_b_chunks(inputs: FlightInputs, chunks: list[Chunk], margin: int,
@@ -160,9 +168,10 @@ def chunk_b(job: PassB, chunks: list[Chunk], mid: int, i: int) -> ChunkOut:
     traces: dict[int, tuple[Array, Array, Array | None]] = {}
     laser_ok: dict[int, NDArray[np.bool_]] = {}
     for k in range(1, N + 1):
-        a_prior, theta_source = prior_angles(rb, k)
+        a_prior, theta_source, prior_sigma = prior_angles(rb, k)
         inp = inputs.with_readings(k, base[k], t, a_prior)
-        blades[k], padded[k], laser_ok[k] = blade_b(job, ch, k, inp, h, t, theta_source, same)
+        blades[k], padded[k], laser_ok[k] = blade_b(job, ch, k, inp, h, t,
+                                                    (theta_source, prior_sigma), same)
         health_s[k] = {system: np.bincount(blades[k][f"{system}_status"], minlength=len(
             HEALTH_NAMES)) * inputs.dt_s for system in ("laser", "accel")}
         health_s[k]["theta_source"] = np.bincount(blades[k]["theta_source"], minlength=len(
@@ -180,18 +189,22 @@ def chunk_b(job: PassB, chunks: list[Chunk], mid: int, i: int) -> ChunkOut:
         rot_out = inputs.track.at(t_out)
         psi, omega = rot_out.psi_rad, rot_out.omega_rad_s
     tpp = tip_path_plane(blades, psi, omega, N, job.calibrated, laser_ok)
-    figure = FigureTraces(t[lo:lo + m][figure_rows(m, inputs.dt_s)], traces) \
-        if i == mid else None
+    fw = figure_rows(m, inputs.dt_s)
+    figure = FigureTraces(t[lo:lo + m][fw], traces,
+                          {k: blades[k]["beta_sigma"][fw] for k in traces}) if i == mid else None
     return ChunkOut(ChunkResult(ch.core.start, t_out, psi, omega, blades, tpp),
                     {k: base[k].counts for k in range(1, N + 1)}, health_s, figure)
 
 
 def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArray[np.int64],
-            theta_source: Array, same: bool
+            prior: tuple[Array, Array], same: bool
             ) -> tuple[dict[str, Array], dict[str, Array], NDArray[np.bool_]]:
-    """Blade k on a chunk: its estimates over the core (``OUT_COLUMNS``, health codes, θ's
-    source), the estimates over the core and ``OUT_PAD`` rows each side where the output
-    rows are not the grid (for their interpolation), and where its lasers were valid."""
+    """Blade k on a chunk: its estimates over the core (``OUT_COLUMNS``, their 1-σ
+    ``SIGMA_COLUMNS``, health codes, θ's source), the estimates and σ over the core and
+    ``OUT_PAD`` rows each side where the output rows are not the grid (for their
+    interpolation), and where its lasers were valid. ``prior``: θ's source and the prior
+    angles' 1-σ (:func:`.rebuild.prior_angles`)."""
+    theta_source, prior_sigma = prior
     inputs = job.inputs
     causal = job.pf.mode == "causal"
     lo, m = ch.lo, ch.core.stop - ch.core.start
@@ -200,9 +213,11 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     blank_record_ends(z, ch, inputs.t_ns.size, job.pf)
     out: dict[str, Array] = {}
     padded: dict[str, Array] = {}
+    model_sigma: dict[str, Array] = {}
     for axis, name in (("flap", "beta"), ("lag", "zeta")):
         F, Q = job.models[axis]
-        xp = estimate(F, Q, job.R[k][axis], z[axis], inputs.dt_s, not causal)[pad]
+        xp, sp = estimate_with_sigma(F, Q, job.R[k][axis], z[axis], inputs.dt_s, not causal)
+        xp, model_sigma[axis] = xp[pad], sp[pad]
         x = xp[lo - pad.start:lo - pad.start + m]
         # contiguous copies of the core: the chunk's state arrays are freed at once
         out[name], out[f"{name}_dot"], out[f"{name}_ddot"] = (
@@ -228,6 +243,9 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     out["laser_status"] = np.where(las_ok, HEALTH_OK, np.where(
         las_ext, HEALTH_DEGRADED, HEALTH_FAILED)).astype(np.int8)
     out["theta_source"] = np.ascontiguousarray(theta_source[lo:lo + m])
+    core = slice(lo - pad.start, lo - pad.start + m)
+    out.update(blade_sigma(job.budgets[k], {a: s[core] for a, s in model_sigma.items()}, out,
+                           las_ok, las_ext & ~las_ok, prior_sigma[lo:lo + m]))
     n_acc = sum(np.isfinite(inp.raw[c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
     hub_assumed = cons.in_intervals(t[lo:lo + m], inputs.hub.gaps)
     out["accel_status"] = np.where((n_acc == len(CHANNELS)) & ~hub_assumed, HEALTH_OK,
@@ -268,7 +286,9 @@ def to_output_rows(b: dict[str, Array], padded: dict[str, Array], t: NDArray[np.
             b[col] = np.full(t_out.size, np.nan) if vals is None else \
                 np.ascontiguousarray(vals[:, j])
     near = np.clip(np.searchsorted(t[lo:lo + m], t_out, side="left"), 0, m - 1)
-    for col in ("laser_status", "accel_status", "theta_source"):
+    # the codes, and the σ (a step where a sensor is lost must not ring), from the
+    # nearest grid row
+    for col in ("laser_status", "accel_status", "theta_source", *SIGMA_COLUMNS):
         b[col] = b[col][near]
     for col in [c for c in b if c.startswith("laser_only_")]:
         b[col] = np.interp(t_out.astype(float), t[lo:lo + m].astype(float), b[col])
@@ -288,8 +308,11 @@ def tip_path_plane(blades: dict[int, dict[str, Array]], psi: Array, omega: Array
 
     used = np.column_stack([np.isfinite(blades[k]["beta"]) & (calibrated[k] | laser_ok[k])
                             for k in range(1, N + 1)])
-    return mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
-                               stack("zeta_dot"), psi_k, omega, used=used)
+    tpp = mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
+                              stack("zeta_dot"), psi_k, omega, used=used)
+    sigma = {c: stack(f"{c}_sigma") for c in ("beta", "zeta", "beta_dot", "zeta_dot")}
+    tpp.update(mbc.tpp_sigma(sigma, tpp, psi_k, omega, used))
+    return tpp
 
 
 def padded_core(lo: int, m: int, n: int) -> slice:

@@ -59,14 +59,31 @@ def initial_state(z: Array, dt_s: float) -> Array:
     return x0
 
 
+def _filter(F: Array, Q: Array, R: Array, z: Array, dt_s: float) -> kalman.FilterResult:
+    return kalman.run_filter(F, Q, H_BLOCK, R, z, initial_state(z, dt_s),
+                             max_blind=MAX_BLIND_SAMPLES,
+                             reinit=lambda zr: initial_state(zr, dt_s))
+
+
 def estimate(F: Array, Q: Array, R: Array, z: Array, dt_s: float, smooth: bool) -> Array:
     """The states (n, 3) of one block from its first row: the filter, and the smoother if
     asked. Too long without any measurement is a break (``MAX_BLIND_SAMPLES``): not
     estimable, and no bridge; the filter starts again after it."""
-    fr = kalman.run_filter(F, Q, H_BLOCK, R, z, initial_state(z, dt_s),
-                           max_blind=MAX_BLIND_SAMPLES,
-                           reinit=lambda zr: initial_state(zr, dt_s))
+    fr = _filter(F, Q, R, z, dt_s)
     return kalman.rts_smooth(F, Q, H_BLOCK, R, fr).x if smooth else fr.x
+
+
+def estimate_with_sigma(F: Array, Q: Array, R: Array, z: Array, dt_s: float, smooth: bool
+                        ) -> tuple[Array, Array]:
+    """:func:`estimate`, and the per-sample 1-σ (n, 3) of its states from the white-noise
+    model: the smoother's steady-state covariance of each run of measurement availability
+    (est. 5.6), or the filter's (est. 5.4) when not smoothing (``kalman.runs_sigma``)."""
+    fr = _filter(F, Q, R, z, dt_s)
+    n = fr.x.shape[0]
+    if not smooth:
+        return fr.x, kalman.runs_sigma(kalman.filter_P_runs(fr, Q, R), n)
+    sr = kalman.rts_smooth(F, Q, H_BLOCK, R, fr)
+    return sr.x, kalman.runs_sigma(sr.P_runs, n)
 
 
 def fit_process_noise(windows: dict[str, list[Window]], dt_s: float, workers: int = 1

@@ -70,6 +70,8 @@ class BladeFits:
         At most ``EVIDENCE_SAMPLES`` rows of the evidence, for the report.
     found : list of FaultInterval
         The consistency test's intervals (excluded from the second fit).
+    operating : dict of blade to (float, float)
+        The median θ (rad) and Ω² (rad²/s²) at which R was made (est. 4.3).
     """
 
     errs: dict[int, dict[str, AccelErrorEstimate]]
@@ -79,6 +81,7 @@ class BladeFits:
     consistency: dict[int, dict[str, cons.WindowedTest]]
     evidence: dict[int, dict[str, tuple[NDArray[np.int64], Array, Array]]]
     found: list[faults_mod.FaultInterval]
+    operating: dict[int, tuple[float, float]]
 
 
 @dataclass(frozen=True)
@@ -122,7 +125,8 @@ def fit_blades(inputs: FlightInputs, ev: Evidence, noise_chunk: Chunk, window_s:
                      {k: r.R for k, r in results.items()}, windows,
                      {k: r.tests for k, r in results.items()},
                      {k: _evidence_sample(ev, k) for k in results},
-                     [f for r in results.values() for f in r.found]), notes
+                     [f for r in results.values() for f in r.found],
+                     {k: r.operating for k, r in results.items()}), notes
 
 
 def _assumed_notes(inputs: FlightInputs, k: int, assumed: list[str]) -> list[Note]:
@@ -165,6 +169,7 @@ class BladeFit:
     found: list[faults_mod.FaultInterval]
     tests: dict[str, cons.WindowedTest]
     assumed: list[str]
+    operating: tuple[float, float]  # the median θ, rad, and Ω², rad²/s², of R
 
 
 def fit_blade(job: FitJob, i: int) -> BladeFit:
@@ -184,7 +189,8 @@ def fit_blade(job: FitJob, i: int) -> BladeFit:
         assumed.append("theta")
     w2 = float(np.nanmedian(job.rot.omega_rad_s)) ** 2
     R = measurement_noise(inputs, k, th, w2, nv, ev.laser_var.get(k, {}), assumed)
-    return BladeFit(errs, nv, R, {a: z[a][job.win] for a in AXES}, found, tests, assumed)
+    return BladeFit(errs, nv, R, {a: z[a][job.win] for a in AXES}, found, tests, assumed,
+                    (th, w2))
 
 
 def scale_factors(job: FitJob, k: int) -> tuple[dict[str, AccelErrorEstimate],

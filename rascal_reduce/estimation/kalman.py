@@ -294,6 +294,40 @@ def availability_runs(avail: NDArray[np.bool_]) -> list[tuple[int, int, tuple[bo
                                                                                strict=True)]
 
 
+def runs_sigma(P_runs: list[tuple[int, int, Array]], n: int) -> Array:
+    """Per-sample 1-σ of the three states, shape (n, 3), from per-run covariances
+    (:attr:`SmootherResult.P_runs`, :func:`filter_P_runs`).
+
+    A short run without any measurement (a prediction, infinite steady state) takes the
+    larger σ of the runs next to it: it is at most ``MAX_BLIND_SAMPLES`` long, over which
+    the jerk model's growth is negligible against the neighbours' σ. A break stays NaN.
+    """
+    diag = [np.sqrt(np.diag(P)) for _, _, P in P_runs]
+    sig = np.full((n, 3), np.nan)
+    order = sorted(range(len(P_runs)), key=lambda i: P_runs[i][0])
+    for j, i in enumerate(order):
+        a, b, _ = P_runs[i]
+        d = diag[i]
+        if np.isinf(d).any():
+            near = [diag[order[m]] for m in (j - 1, j + 1)
+                    if 0 <= m < len(order) and np.isfinite(diag[order[m]]).all()]
+            d = np.max(near, axis=0) if near else np.full(3, np.nan)
+        sig[a:b] = d
+    return sig
+
+
+def filter_P_runs(fr: FilterResult, Q: Array, R: Array) -> list[tuple[int, int, Array]]:
+    """The filter's a-posteriori steady-state covariance of each run of ``fr`` (est. 5.4,
+    Joseph form): ``(start, stop, P_filt)``; NaN over a break."""
+    out = []
+    for a, b, mask in fr.segments:
+        if not any(mask) and np.isnan(fr.x[a:b]).all():
+            out.append((a, b, np.full((3, 3), np.nan)))
+        else:
+            out.append((a, b, gains(fr.F, Q, fr.H, R, mask).P_filt))
+    return out
+
+
 def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
                max_blind: int | None = None,
                reinit: Callable[[Array], Array] | None = None) -> FilterResult:

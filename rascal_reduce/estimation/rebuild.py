@@ -171,8 +171,10 @@ def rebuilder(cal: Calibration, n_blades: int, track: TrackOffsets,
     return Rebuilder(cal, N, track, inputs, grid, own, var, psi_k)
 
 
-def prior_angles(rb: Rebuilder, k: int) -> tuple[Array, Array]:
-    """Blade k's prior angles (β, ζ, θ) (n, 3) and θ's source per sample (``SOURCES``).
+def prior_angles(rb: Rebuilder, k: int) -> tuple[Array, Array, Array]:
+    """Blade k's prior angles (β, ζ, θ) (n, 3), θ's source per sample (``SOURCES``) and
+    the 1-σ (n, 3) of each angle's source outside the grid (NaN inside it, where the
+    blade's own laser angles are used).
 
     Inside the hangar grid the blade's own laser angles are used. Elsewhere, per sample
     and angle, the candidate with the smallest 1-σ error:
@@ -193,8 +195,9 @@ def prior_angles(rb: Rebuilder, k: int) -> tuple[Array, Array]:
     n = inp.ang.shape[0]
     source = np.where(rb.grid[:, k - 1], SRC_LASER, SRC_NONE).astype(np.int8)
     rows = ~rb.grid[:, k - 1]
+    sigma = np.full((n, 3), np.nan)
     if not rows.any():
-        return inp.ang, source
+        return inp.ang, source, sigma
     a_prior = inp.ang.copy()
     bc = rb.cal.blades.get(k)
     r = np.flatnonzero(rows)
@@ -225,6 +228,7 @@ def prior_angles(rb: Rebuilder, k: int) -> tuple[Array, Array]:
             better = rows & ok & np.isfinite(v_) & ((sig_ < best) | (src == SRC_NONE))
             best[better], val[better], src[better] = sig_[better], v_[better], code
         a_prior[rows, i] = val[rows]
+        sigma[rows, i] = np.where(np.isfinite(val[rows]), best[rows], np.nan)
         if i == 2:
             source[rows] = src[rows]
-    return a_prior, source
+    return a_prior, source, sigma

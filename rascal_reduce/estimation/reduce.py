@@ -77,6 +77,12 @@ from rascal_reduce.estimation.rebuild import SOURCES, TrackOffsets, track_offset
 from rascal_reduce.estimation.screening import screen
 from rascal_reduce.estimation.setup import check_configuration, check_flight, chunk_plan
 from rascal_reduce.estimation.timebase import time_base
+from rascal_reduce.estimation.uncertainty import (
+    SIGMA_COLUMNS,
+    SigmaBudget,
+    blade_budget,
+    systematic_covariance,
+)
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight
 from rascal_reduce.physics.calibration import Calibration
@@ -89,7 +95,8 @@ log = logging.getLogger(__name__)
 OFFLINE_CUTOFF_PER_REV, OFFLINE_ORDER = 2.5, 16
 
 __all__ = ["HEALTH_DEGRADED", "HEALTH_FAILED", "HEALTH_NAMES", "HEALTH_OK", "H_BLOCK",
-           "LASER_COUNTS", "OFFLINE_CUTOFF_PER_REV", "OUT_COLUMNS", "SOURCES", "ChunkResult",
+           "LASER_COUNTS", "OFFLINE_CUTOFF_PER_REV", "OUT_COLUMNS", "SIGMA_COLUMNS", "SOURCES",
+           "ChunkResult",
            "Figure4Traces", "NoiseFit", "Progress", "ReduceOptions", "Reduction", "hub_force_at",
            "hub_gaps", "reduce_flight"]
 
@@ -121,6 +128,7 @@ class Figure4Traces:
     smooth: Array
     delay_ms: float
     omega_rad_s: float
+    smooth_sigma: Array | None = None  # the smoothed flap's 1-σ (est. 12), rad
 
 
 @dataclass(frozen=True)
@@ -315,17 +323,17 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     collected: list[ChunkResult] = []
     chunks_b, long_margin = pass_b_chunks(inputs, plan.pass_b, plan.margin_b, fits.R, models)
     report("fits", 1.0)  # (the chunk edges' sensor checks read every topic's times)
+    sigma = _sigma(inputs, fits, models, laser_var, offsets)
     job = PassB(inputs, fits.errs, fits.R, models, offsets,
                 pf_causal if opts.mode == "causal" else pf_off, pf_causal,
                 {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
-                 for k in fits.errs}, opts.baseline)
+                 for k in fits.errs}, opts.baseline, _budgets(inputs, fits, sigma))
     fig4, delays, counts, health_s = _collect(
         pass_b(job, chunks_b, plan.mid, workers), opts, cfg.n_blades, tb.dt_s,
         sc.track.omega_bar, sink if sink is not None else collected.append,
         lambda t_ns: report("pass B", (t_ns - t0_ns) / max(t1_ns - t0_ns, 1)))
     log.debug("pass A %.2f s, fits %.2f s, pass B %.2f s (%d workers)", tac - tic,
               toc - tac, time.perf_counter() - toc, workers)
-    sigma = _sigma(inputs, fits, models, laser_var, offsets)
     dt = tb.dt_s
     issue(_envelope_notes(counts), warned)
     return Reduction(
@@ -368,7 +376,8 @@ def _collect(results: Iterator[ChunkOut], opts: ReduceOptions, N: int, dt_s: flo
                 if k == opts.figure_blade or (fig4 is None and k == N):
                     fig4 = Figure4Traces(k, res.figure.t_ns, laser_beta, causal_beta,
                                          smooth_beta if smooth_beta is not None
-                                         else np.full(laser_beta.size, np.nan), d, omega_bar)
+                                         else np.full(laser_beta.size, np.nan), d, omega_bar,
+                                         res.figure.sigma.get(k))
         sink(res.result)
         reached(int(res.result.t_ns[-1]) if res.result.t_ns.size else 0)
     return fig4, delays, counts, health_s
@@ -414,6 +423,19 @@ def _sigma(inputs: FlightInputs, fits: BladeFits, models: dict[str, tuple[Array,
             sig["theta_rad_rebuilt"] = offsets.sigma[(k, 2)]
         sigma[k] = sig
     return sigma
+
+
+def _budgets(inputs: FlightInputs, fits: BladeFits, sigma: dict[int, dict[str, float]]
+             ) -> dict[int, SigmaBudget]:
+    """Every blade's errors beyond the white-noise model (estimation.md §12)."""
+    e = inputs.cfg.rotor.hinge_offset_m
+    out = {}
+    for k in range(1, inputs.cfg.n_blades + 1):
+        th, w2 = fits.operating[k]
+        sys_cov = systematic_covariance(inputs.cfg.accel_for(k), e, th, w2, fits.errs[k])
+        out[k] = blade_budget(inputs.cal.blades.get(k), sigma[k].get("theta_rad", np.nan),
+                              sys_cov, fits.errs[k])
+    return out
 
 
 def _q_notes(q: dict[str, float], q_evals: dict[str, int]) -> list[Note]:

@@ -109,6 +109,60 @@ def fit_coefficients(values: Array, psi_k: Array, used: NDArray[np.bool_] | None
     return coef, np.where(count >= 3, mask, 0)
 
 
+def coefficient_sigma(sigma: Array, psi_k: Array, used: NDArray[np.bool_]) -> Array:
+    """1-σ of the unweighted per-sample fit of :func:`fit_coefficients`, shape (n, 4),
+    from the blades' own 1-σ ``sigma`` (n, N), their errors taken as independent (each
+    blade has its own calibration and sensors).
+
+    The coefficients are linear in the blade values, ``c = G v`` with
+    ``G = (AᵀA)⁻¹Aᵀ`` over the blades used (mbc. 1, 2), so ``σ²_c,j = Σ_k G²_jk σ²_k``.
+    With all four blades, (mbc. 2) gives G directly: ``σ²_0 = σ²_d = Σσ²_k/16``,
+    ``σ²_1c = Σ cos²ψ_k σ²_k/4``, ``σ²_1s = Σ sin²ψ_k σ²_k/4``. NaN where the fit is.
+    """
+    n, N = sigma.shape
+    ok = used & np.isfinite(sigma) & np.isfinite(psi_k)
+    count = ok.sum(axis=1)
+    var = np.where(ok, sigma * sigma, 0.0)
+    out = np.full((n, 4), np.nan)
+    full = (count == 4) & (N == 4)
+    if full.any():
+        c2, s2 = np.cos(psi_k[full]) ** 2, np.sin(psi_k[full]) ** 2
+        v = var[full]
+        out[full, 0] = out[full, 3] = np.sqrt(v.sum(axis=1) / 16.0)
+        out[full, 1] = np.sqrt((c2 * v).sum(axis=1) / 4.0)
+        out[full, 2] = np.sqrt((s2 * v).sum(axis=1) / 4.0)
+    part = (count >= 3) & ~full
+    if part.any():
+        idx = np.flatnonzero(part)
+        A = basis(np.nan_to_num(psi_k[idx]), False) * ok[idx][..., None]  # (m, N, 3)
+        normal = np.einsum("mki,mkj->mij", A, A)
+        G = np.linalg.solve(normal, np.transpose(A, (0, 2, 1)))  # (m, 3, N)
+        out[idx, :3] = np.sqrt(np.einsum("mjk,mk->mj", G * G, var[idx]))
+    return out
+
+
+def tpp_sigma(sigma: dict[str, Array], tpp: dict[str, Array], psi_k: Array, omega: Array,
+              used: NDArray[np.bool_]) -> dict[str, Array]:
+    """The 1-σ of each :func:`tpp_from_blades` coefficient, ``<name>_sigma``, from the
+    blades' 1-σ of ``beta``, ``zeta``, ``beta_dot`` and ``zeta_dot`` (n, N each): the
+    angles' by :func:`coefficient_sigma`; the rates', by (mbc. 3), ``σ²(ẋ_1c) =
+    σ²(fit of the rates)_1c + Ω² σ²(x_1s)`` and likewise for 1s, the two taken as
+    independent. ``·_d`` only with every blade of a 4-blade rotor."""
+    out: dict[str, Array] = {}
+    for name in ("beta", "zeta"):
+        sa = coefficient_sigma(sigma[name], psi_k, used)
+        sr = coefficient_sigma(sigma[f"{name}_dot"], psi_k, used)
+        d = tpp[f"{name}_d"]
+        for j, suffix in enumerate(("0", "1c", "1s", "d")):
+            out[f"{name}_{suffix}_sigma"] = np.where(np.isfinite(tpp[f"{name}_{suffix}"]),
+                                                     sa[:, j], np.nan)
+        out[f"{name}_0_dot_sigma"] = np.where(np.isfinite(tpp[f"{name}_0_dot"]), sr[:, 0], np.nan)
+        out[f"{name}_1c_dot_sigma"] = np.hypot(sr[:, 1], omega * sa[:, 2])
+        out[f"{name}_1s_dot_sigma"] = np.hypot(sr[:, 2], omega * sa[:, 1])
+        out[f"{name}_d_dot_sigma"] = np.where(np.isfinite(d), sr[:, 3], np.nan)
+    return out
+
+
 def tpp_from_blades(beta: Array, zeta: Array, beta_dot: Array, zeta_dot: Array,
                     psi_k: Array, omega: Array, used: NDArray[np.bool_] | None = None,
                     weights: dict[str, Array] | None = None) -> dict[str, Array]:

@@ -29,6 +29,7 @@ class Figure4:
     smooth: NDArray[np.float64]
     delay_ms: float
     omega_rad_s: float = 27.0
+    smooth_sigma: NDArray[np.float64] | None = None  # the smoother's 1-σ, rad
 
 def _clock(t_ns: int) -> str:
     return _dt.datetime.fromtimestamp(t_ns * 1e-9, _dt.UTC).strftime("%H:%M:%S.%f")[:-3]
@@ -72,6 +73,7 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
             label="causal filter (paper's 6-pole prefilter)")
     ax.plot(tt, fig4.smooth[sl] * DEG, color=COLORS["smooth"], lw=1.2,
             label="smoother (offline, zero phase)")
+    _band(ax, tt, fig4, sl)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("flap β (deg)")
     ax.set_title(f"Laser measured and filter estimated flap angle, blade {fig4.blade} "
@@ -96,6 +98,7 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     az.plot(tz, fig4.laser[zs] * DEG, color=COLORS["laser"], lw=4.0, alpha=0.35, label="laser")
     az.plot(tz, fig4.causal[zs] * DEG, "--", color=COLORS["causal"], label="causal filter")
     az.plot(tz, fig4.smooth[zs] * DEG, color=COLORS["smooth"], lw=1.2, label="smoother")
+    _band(az, tz, fig4, zs)
     y0 = float(fig4.laser[k] * DEG)
     az.plot([0.0], [y0], "o", color=COLORS["laser"], ms=5)
     if np.isfinite(d):
@@ -119,6 +122,16 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     az.legend(loc="best")
     fig.tight_layout()
     return save(fig, path)
+
+
+def _band(ax: Any, t: Any, fig4: Figure4, rows: slice) -> None:
+    """The smoother's ±2σ band (docs/outputs.md, the σ columns), when recorded."""
+    if fig4.smooth_sigma is None:
+        return
+    y, s = fig4.smooth[rows], fig4.smooth_sigma[rows]
+    two = 2 * float(np.nanmedian(s)) * DEG if np.isfinite(s).any() else float("nan")
+    ax.fill_between(t, (y - 2 * s) * DEG, (y + 2 * s) * DEG, color=COLORS["smooth"],
+                    alpha=0.25, lw=0, label=f"smoother ±2σ (2σ ≈ {two:.4f}°)")
 
 
 def _longest_run(ok: np.ndarray) -> np.ndarray:

@@ -16,6 +16,7 @@ from rascal_reduce.plots.style import (
     FaultSpan,
     axes_grid,
     blade_color,
+    draw_band,
     draw_history,
     no_data,
     save,
@@ -29,8 +30,12 @@ _SENSOR_NAME = {"laser": "laser fault", "accel": "accelerometer fault"}
 
 
 def plot_blade_histories(t_s: Array, blades: Mapping[int, Mapping[str, Array]],
-                         faults: Sequence[FaultSpan], path: str | Path) -> Path:
+                         faults: Sequence[FaultSpan], path: str | Path,
+                         sigma: Mapping[int, Mapping[str, Array]] | None = None) -> Path:
     """One row per blade, one column per angle (β, ζ, θ in degrees) against time in s.
+
+    ``sigma[k][name]``, when given, is the angle's 1-σ (rad): its ±2σ band is shaded
+    about the history.
 
     ``blades[k][name]`` is blade k's angle in rad on the rows ``t_s``. Each blade's fault
     intervals are shaded (laser faults on all three angles, accelerometer faults on β and
@@ -47,6 +52,9 @@ def plot_blade_histories(t_s: Array, blades: Mapping[int, Mapping[str, Array]],
             ax = axes[r, c]
             y = np.asarray(blades[k].get(name, np.full(t_s.size, np.nan)), dtype=float)
             if np.isfinite(y).any():
+                s = (sigma or {}).get(k, {}).get(name)
+                if s is not None:
+                    draw_band(ax, t_s, (y - 2 * s) * DEG, (y + 2 * s) * DEG, "k")
                 draw_history(ax, t_s, y * DEG, blade_color(k))
             else:
                 no_data(ax, f"blade {k}: no {name} estimate (NaN throughout)")

@@ -23,7 +23,7 @@ import logging
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +64,8 @@ class _Inputs:
     health: dict[str, NDArray[np.int64]] | None
     evidence: Any | None  # pandas.DataFrame
     consistency: dict[str, Array] | None
+    #: per blade, the 1-σ of β, ζ, θ (``beta_sigma_k`` …; empty for an older folder)
+    sigma: dict[int, dict[str, Array]] = field(default_factory=dict)
 
     @property
     def t0_ns(self) -> int:
@@ -124,6 +126,9 @@ def _load(folder: Path) -> _Inputs:
     blades = {k: {a: tb.column(f"{a}_{k}").to_numpy().astype(np.float64)
                   for a in ("beta", "zeta", "theta") if f"{a}_{k}" in tb.column_names}
               for k in ks}
+    sigma = {k: {a: tb.column(f"{a}_sigma_{k}").to_numpy().astype(np.float64)
+                 for a in ("beta", "zeta", "theta") if f"{a}_sigma_{k}" in tb.column_names}
+             for k in ks}
     n_blades = len(summary.get("accelerometers", {})) or len(ks)
     tpp = rotor = None
     if (folder / "tpp.parquet").is_file():
@@ -149,7 +154,7 @@ def _load(folder: Path) -> _Inputs:
         tc = _read_table(folder / "consistency.parquet")
         consistency = {n: tc.column(n).to_numpy() for n in tc.column_names}
     return _Inputs(folder, summary, t_ns, blades, max(n_blades, len(ks)), tpp, rotor,
-                   health, evidence, consistency)
+                   health, evidence, consistency, sigma)
 
 
 def _num(x: Any) -> float:
@@ -221,10 +226,12 @@ def _copy_figure4(inp: _Inputs, out: Path) -> Section:
 def _histories(inp: _Inputs, faults: list[Any], out: Path) -> Section:
     from rascal_reduce.plots.histories import plot_blade_histories
 
-    plot_blade_histories(inp.seconds(inp.t_ns), inp.blades, faults, out / "histories.png")
+    plot_blade_histories(inp.seconds(inp.t_ns), inp.blades, faults, out / "histories.png",
+                         sigma=inp.sigma)
     n = len(faults)
     return Section("histories", "Blade angle histories", "histories.png",
-                   f"β, ζ, θ of every blade (min/max band per screen column with its mean); "
+                   f"β, ζ, θ of every blade (min/max band per screen column with its mean), "
+                   "with the ±2σ band of each (outputs.md, the σ columns); "
                    f"the {n} fault interval{'s' if n != 1 else ''} of summary.json shaded, "
                    "red for lasers, grey for accelerometers.")
 
@@ -520,6 +527,21 @@ def _scale_rows(acc: Mapping[str, Any]) -> tuple[list[dict[str, Any]], int]:
     return rows, n_far
 
 
+def _sigma_rows(inp: _Inputs) -> list[dict[str, Any]]:
+    """Each blade's median 1-σ of β, ζ, θ over the flight, in degrees (docs/report.md)."""
+    rows = []
+    for k in sorted(inp.sigma):
+        cells = []
+        for a in ("beta", "zeta", "theta"):
+            v = inp.sigma[k].get(a)
+            if v is None or not np.isfinite(v).any():
+                cells.append("–")
+            else:
+                cells.append(f"{np.degrees(np.nanmedian(v)):.4f}")
+        rows.append({"blade": k, "cells": cells})
+    return rows
+
+
 def _summary_data(inp: _Inputs, faults: list[Any], omega: float, how: str) -> dict[str, Any]:
     """The context of ``_summary.html.j2`` (docs/report.md, "The summary table")."""
     s = inp.summary
@@ -552,6 +574,7 @@ def _summary_data(inp: _Inputs, faults: list[Any], omega: float, how: str) -> di
         "scale_rows": scale_rows,
         "n_far": n_far,
         "health_rows": health_rows,
+        "sigma_rows": _sigma_rows(inp),
         "faults": [[str(f.blade), f.sensor, f.channel, f.kind, f"{f.start_s:.3f}",
                     f"{f.end_s:.3f}", f"{f.end_s - f.start_s:.3f}"]
                    for f in sorted(faults, key=lambda f: (f.start_s, f.blade, f.sensor,

@@ -17,6 +17,7 @@ from rascal_reduce.estimation.measurements import CHANNELS
 from rascal_reduce.estimation.reduce import (
     HEALTH_NAMES,
     OUT_COLUMNS,
+    SIGMA_COLUMNS,
     SOURCES,
     ChunkResult,
     Reduction,
@@ -24,6 +25,8 @@ from rascal_reduce.estimation.reduce import (
 
 TPP_COLUMNS = tuple(f"{a}_{s}" for a in ("beta", "zeta") for s in ("0", "1c", "1s", "d")) + \
     tuple(f"{a}_{s}_dot" for a in ("beta", "zeta") for s in ("0", "1c", "1s", "d"))
+#: the 1-σ of each coefficient (mbc.tpp_sigma), after the coefficients
+TPP_SIGMA_COLUMNS = tuple(f"{c}_sigma" for c in TPP_COLUMNS)
 #: Parquet settings: no dictionary for float columns (it never pays); LZ4, which skips the
 #: noisy float columns almost for free (zstd at level 1 would save 7 % of the bytes for
 #: 50 % more writing time: 0.64 against 0.43 s on a 10-minute flight). The dictionary
@@ -64,18 +67,21 @@ def _strings(values: tuple[str, ...]) -> pa.Array:
 
 
 def blade_columns(chunk: ChunkResult) -> dict[str, Any]:
-    """``blades.parquet`` columns of one chunk: ``t_ns`` and, per blade k, the ICD seven."""
+    """``blades.parquet`` columns of one chunk: ``t_ns``, per blade k the ICD seven, then
+    per blade their seven 1-σ columns (``beta_sigma_k`` …)."""
     cols: dict[str, Any] = {"t_ns": chunk.t_ns.astype(np.int64)}
-    for k, b in sorted(chunk.blades.items()):
-        for c in OUT_COLUMNS:
-            cols[f"{c}_{k}"] = b[c]
+    # the ICD's columns of every blade first, then their 1-σ (outputs.md)
+    for group in (OUT_COLUMNS, SIGMA_COLUMNS):
+        for k, b in sorted(chunk.blades.items()):
+            for c in group:
+                cols[f"{c}_{k}"] = b[c]
     return cols
 
 
 def tpp_columns(chunk: ChunkResult) -> dict[str, Any]:
     """``tpp.parquet`` columns of one chunk."""
     cols: dict[str, Any] = {"t_ns": chunk.t_ns.astype(np.int64)}
-    for c in TPP_COLUMNS:
+    for c in (*TPP_COLUMNS, *TPP_SIGMA_COLUMNS):
         cols[c] = chunk.tpp[c]
     cols["blades_used"] = chunk.tpp["blades_used"].astype(np.int64)
     # the rotor state the coefficients were fitted with: ψ of blade 1 as the encoder

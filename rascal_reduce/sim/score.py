@@ -235,3 +235,46 @@ def format_score(name: str, s: Score) -> list[str]:
         lines.append(f"  during fault, blade {k} {st}: {v:.4f} deg")
     lines.append(f"  false alarms: {s.false_alarm_s:.3f} s")
     return lines
+
+
+@dataclass(frozen=True)
+class SigmaCalibration:
+    """How well a reduction's 1-σ columns describe its errors, per state over every
+    blade's scored samples, fault windows included (docs/estimation.md §12).
+
+    Attributes
+    ----------
+    within_2sigma : dict of state to float
+        The share of samples with ``|error| ≤ 2σ`` (a Gaussian: 0.954).
+    median_ratio : dict of state to float
+        The median of ``|error|/σ`` (a Gaussian: 0.674; an inflated σ gives less).
+    samples : int
+    """
+
+    within_2sigma: dict[str, float]
+    median_ratio: dict[str, float]
+    samples: int
+
+
+def sigma_calibration(blades: pd.DataFrame, truth: pd.DataFrame, n_blades: int,
+                      edge_s: float = 2.0,
+                      states: tuple[str, ...] = STATES) -> SigmaCalibration:
+    """:class:`SigmaCalibration` of ``blades.parquet`` against the truth, interpolated
+    linearly onto its rows; the first and last ``edge_s`` left out, and nothing else."""
+    t = blades["t_ns"].to_numpy()
+    keep = (t > t[0] + edge_s * 1e9) & (t < t[-1] - edge_s * 1e9)
+    t_true = truth["t_ns"].to_numpy()
+    within, median = {}, {}
+    n = 0
+    for st in states:
+        ratios = []
+        for k in range(1, n_blades + 1):
+            tru = np.interp(t[keep], t_true, truth[f"{st}_{k}"].to_numpy(float))
+            err = blades[f"{st}_{k}"].to_numpy()[keep] - tru
+            sig = blades[f"{st}_sigma_{k}"].to_numpy()[keep]
+            ok = np.isfinite(err) & np.isfinite(sig) & (sig > 0)
+            ratios.append(np.abs(err[ok]) / sig[ok])
+        r = np.concatenate(ratios)
+        within[st], median[st] = float(np.mean(r <= 2.0)), float(np.median(r))
+        n = max(n, r.size)
+    return SigmaCalibration(within, median, n)
