@@ -28,7 +28,7 @@ from rascal_reduce.flightlog.reader import read_flight
 from rascal_reduce.physics.calibration import load_calibration
 from rascal_reduce.physics.config import load_config
 from rascal_reduce.sim.floors import floors
-from rascal_reduce.sim.score import ACCELERATIONS, ANGLES, score_folder
+from rascal_reduce.sim.score import ACCELERATIONS, ANGLES, score_folder, sigma_calibration
 
 ACCEPTANCE = Path(__file__).resolve().parents[2] / "shared" / "acceptance"
 CASES = ("a1-maneuver", "a2-rascal263-protobuf", "a3-hover")
@@ -69,7 +69,11 @@ def run() -> dict:
             if rc:
                 raise RuntimeError(f"{name}: exit {rc}: {err.getvalue()}")
             s = score_folder(out / "reduced", src, 4)
+            sc = sigma_calibration(pd.read_parquet(out / "reduced" / "blades.parquet"),
+                                   pd.read_parquet(src / "truth.parquet"), 4)
             res[name] = {
+                "sigma": {st: (sc.within_2sigma[st], sc.median_ratio[st])
+                          for st in sc.within_2sigma},
                 "seconds": time.perf_counter() - t0,
                 "worst": {st: max(s.blades[k][st] for k in s.blades) for st in TARGETS},
                 "per_blade": {st: [s.blades[k][st] for k in sorted(s.blades)]
@@ -111,6 +115,9 @@ def format_lines(res: dict) -> list[str]:
                      f"{r['bias_m_s2']:.3f} m/s2 (target 0.1), tpp {r['tpp_deg']:.4f} deg "
                      f"(target 0.005), faults covered {100 * cov:.0f} % at least, false "
                      f"alarms {r['false_alarm_s']:.2f} s; {r['seconds']:.1f} s to reduce")
+        lines.append(f"{name}: σ columns, share within ±2σ and median |e|/σ (target for "
+                     "angles 90-99 %, 0.45-0.9): " + ", ".join(
+                         f"{st} {100 * w:.1f} % {m:.2f}" for st, (w, m) in r["sigma"].items()))
     return lines
 
 
