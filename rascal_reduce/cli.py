@@ -221,6 +221,52 @@ def run(flight: Path, config_path: Path | None, cal_path: Path | None, out_dir: 
         click.echo(f"plots: {', '.join(str(out / p) for p in result.plots)}")
 
 
+def _meta_items(ctx: click.Context, param: click.Parameter, value: tuple[str, ...]
+                ) -> dict[str, str]:
+    """Callback: ``--meta KEY=VALUE`` options as a dict (else a one-line usage error)."""
+    out = {}
+    for item in value:
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise click.BadParameter(f"{item!r}: expected KEY=VALUE", ctx, param)
+        out[key.strip()] = text
+    return out
+
+
+@cli.command("import")
+@click.argument("src", type=click.Path(path_type=Path))
+@click.option("--out", "out_path", required=True, type=click.Path(path_type=Path),
+              help="The flight log to write (.mcap).")
+@click.option("--map", "map_path", callback=_existing_file, default=None,
+              help="Import map TOML: files and columns to topics and fields, time, units "
+                   "(default: SRC is a folder of per-topic files).")
+@click.option("--encoding", default="json", show_default=True,
+              type=click.Choice(["json", "protobuf"]))
+@click.option("--flight-id", default=None, help="rascal.flight 'flight_id' (default: the "
+              "output's name).")
+@click.option("--aircraft", default=None, help="rascal.flight 'aircraft'.")
+@click.option("--date", default=None, help="rascal.flight 'date', ISO 8601 (default: the "
+              "first sample's time).")
+@click.option("--description", default=None, help="rascal.flight 'description'.")
+@click.option("--meta", "meta", multiple=True, metavar="KEY=VALUE", callback=_meta_items,
+              help="Any rascal.flight key (repeatable); the options above win.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+def import_cmd(src: Path, out_path: Path, map_path: Path | None, encoding: str,
+               flight_id: str | None, aircraft: str | None, date: str | None,
+               description: str | None, meta: dict[str, str], overwrite: bool) -> None:
+    """Import CSV, Parquet or MATLAB recordings into an ICD flight log (docs/how-to/import.md)."""
+    from rascal_reduce.flightlog.importer import import_flight
+
+    named = {"flight_id": flight_id, "aircraft": aircraft, "date": date,
+             "description": description}
+    md = {**meta, **{k: v for k, v in named.items() if v is not None}}
+    res = import_flight(src, out_path, map_path=map_path, encoding=encoding, metadata=md,
+                        overwrite=overwrite)
+    n = sum(res.n_samples.values())
+    click.echo(f"imported {len(res.n_samples)} topics ({n} samples, {res.duration_s:.1f} s, "
+               f"{encoding}) into {res.path}")
+
+
 def _existing_dir(ctx: click.Context, param: click.Parameter, value: Path | None):
     if value is None:
         return None

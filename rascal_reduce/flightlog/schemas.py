@@ -44,6 +44,10 @@ HUB_FORCE = BlockSchema("rascal.HubForceBlock", ("fx", "fy", "fz"))
 ALL_SCHEMAS: tuple[BlockSchema, ...] = (AZIMUTH, ACCEL, LASER, HUB_FORCE)
 SCHEMAS_BY_NAME = {s.name: s for s in ALL_SCHEMAS}
 
+#: the SI unit of every value field of each schema (ICD sections 2 and 3)
+SI_UNITS: dict[str, str] = {AZIMUTH.name: "rad", ACCEL.name: "m/s^2", LASER.name: "m",
+                            HUB_FORCE.name: "m/s^2"}
+
 AZIMUTH_TOPIC = "/rotor/azimuth"
 HUB_FORCE_TOPIC = "/aircraft/hub_force"
 _BLADE_TOPIC = re.compile(r"^/blade/([1-9][0-9]*)/(accel|laser)$")

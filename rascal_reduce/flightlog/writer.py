@@ -85,6 +85,10 @@ class FlightWriter:
         Written as the ``rascal.flight`` Metadata record.
     chunked : bool
         Group messages in chunks (the default) or write them one by one.
+    overwrite : bool
+        Replace an existing ``path`` (the default). Without it an existing file is
+        refused with :class:`~rascal_reduce.core.errors.OutputExistsError`, here and
+        again when the file is moved into place.
 
     Examples
     --------
@@ -102,6 +106,7 @@ class FlightWriter:
         block_ns: int = 50_000_000,
         metadata: Mapping[str, str] | None = None,
         chunked: bool = True,
+        overwrite: bool = True,
     ) -> None:
         if encoding not in ("json", "protobuf"):
             raise FlightLogError(f"encoding {encoding!r}: expected 'json' or 'protobuf'")
@@ -122,7 +127,7 @@ class FlightWriter:
         self._last_t: dict[str, int] = {}
         self._closed = False
         try:
-            self._out = AtomicFile(self.path, overwrite=True)
+            self._out = AtomicFile(self.path, overwrite=overwrite)
         except OutputWriteError as exc:
             raise FlightLogError(str(exc)) from None
         self._file: IO[bytes] = self._out.file
@@ -197,6 +202,34 @@ class FlightWriter:
         for t0, ch, data in blocks:
             add(ch, log_time=t0, data=data, publish_time=t0)
         self.n_messages += len(blocks)
+
+    def write_series(self, series: Series, *, segment_ns: int = 10_000_000_000) -> None:
+        """Write whole-flight series in time segments of about ``segment_ns``.
+
+        The same samples as one :meth:`write_segment` call, but only one segment's
+        encoded blocks are held at a time. Segments start on the block grid, so the
+        blocks are those one call would write.
+
+        Parameters
+        ----------
+        series : mapping of str to (t_ns, fields)
+            As for :meth:`write_segment`; each topic's ``t_ns`` strictly increasing.
+        segment_ns : int
+            Segment length, ns (rounded up to whole blocks).
+        """
+        live = {k: v for k, v in series.items() if len(v[0])}
+        if not live:
+            return
+        step = -(-int(segment_ns) // self.block_ns) * self.block_ns
+        t0 = min(int(t[0]) for t, _ in live.values()) // self.block_ns * self.block_ns
+        t_end = max(int(t[-1]) for t, _ in live.values()) + 1
+        for a in range(t0, t_end, step):
+            seg = {}
+            for topic, (t, fields) in live.items():
+                i0, i1 = np.searchsorted(t, [a, a + step])
+                if i1 > i0:
+                    seg[topic] = (t[i0:i1], {f: v[i0:i1] for f, v in fields.items()})
+            self.write_segment(seg)
 
     def _encode_topic(
         self, topic: str, t_ns: np.ndarray, fields: Mapping[str, np.ndarray]
