@@ -328,7 +328,8 @@ def test_map_wide_file_units_scale_offset_and_time(tmp_path: Path,
 def test_unit_factors() -> None:
     """Hand-computed: 1 g = 9.80665 m/s² exactly, 1 in = 25.4 mm, 180 deg = π rad."""
     assert unit_factor("g", "m/s^2", "x") == G0
-    assert unit_factor(" m/s2 ", "m/s^2", "x") == unit_factor("m s^-2", "m/s^2", "x") == 1.0
+    for spelled in (" m/s2 ", "m s^-2", "m·s⁻²", "m/s/s", "m/s**2", "m/s²"):
+        assert unit_factor(spelled, "m/s^2", "x") == 1.0, spelled
     assert unit_factor("in", "m", "x") == 25.4 * unit_factor("mm", "m", "x")
     assert 180.0 * unit_factor("deg", "rad", "x") == math.pi
     assert unit_factor("°", "rad", "x") == unit_factor("deg", "rad", "x")
@@ -408,12 +409,21 @@ l2 = "B1L2"
 
 
 def _map(folder: Path, *, topic: str = "/blade/1/accel", unit: str = "g", extra: str = "",
-         text: str | None = None) -> list[str]:
+         text: str | None = None, data: str = WIDE) -> list[str]:
     folder.mkdir(exist_ok=True)
-    (folder / "w.csv").write_text(WIDE)
+    (folder / "w.csv").write_text(data)
     (folder / "m.toml").write_text(text or ACCEL_MAP.format(topic=topic, unit=unit,
                                                             extra=extra))
     return [str(folder), "--map", str(folder / "m.toml")]
+
+
+ISO_MAP = """
+[[source]]
+file = "w.csv"
+time = { column = "Time", unit = "iso8601" }
+[source.topics."/rotor/azimuth"]
+psi = "PSI"
+"""
 
 
 def _case(name: str, tmp: Path) -> tuple[list[str], list[str]]:
@@ -467,6 +477,10 @@ def _case(name: str, tmp: Path) -> tuple[list[str], list[str]]:
         return _map(src, text=ACCEL_MAP.format(topic="/blade/1/accel", unit="g", extra="")
                     .replace('unit = "s"', 'unit = "sec"')), [
             "w.csv: column 'Time': time unit 'sec' does not parse"]
+    if name == "text time without offset":
+        data = "Time,PSI\n2026-03-02T10:00:00Z,0.1\n2026-03-02 10:00:00.001,0.2\n"
+        return _map(src, text=ISO_MAP, data=data), [
+            "w.csv: column 'Time': time '2026-03-02 10:00:00.001' at row 2 has no UTC offset"]
     assert name == "output exists"
     (tmp / "out.mcap").write_bytes(b"keep")
     return [str(_azimuth_csv(src, rows))], ["out.mcap: exists (use --overwrite to replace it)"]
@@ -475,7 +489,8 @@ def _case(name: str, tmp: Path) -> tuple[list[str], list[str]]:
 CASES = ["missing column", "time not increasing", "same time, other values", "empty time",
          "not a number", "float ns", "unknown topic (folder)", "unknown topic (map)",
          "unit does not parse", "unit of another quantity", "missing column (map)",
-         "unknown map key", "unknown field key", "bad time unit", "output exists"]
+         "unknown map key", "unknown field key", "bad time unit", "text time without offset",
+         "output exists"]
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -541,3 +556,33 @@ def test_a_date_that_is_not_iso_8601_exits_2(tmp_path: Path,
                                   "'02/03/2026' is not ISO 8601 (e.g. 2026-03-02 or "
                                   "2026-03-02T10:00:00Z)"]
     assert not (tmp_path / "f.mcap").exists()
+
+
+def test_iso_8601_text_times(tmp_path: Path) -> None:
+    """To the ns, any offset; an empty time cell is an error, as for any time."""
+    rows = ["2026-03-02T10:00:00.000000001Z", "2026-03-02 11:00:00.5+01:00",
+            "2026-03-02T10:00:00.75+0000", "2026-03-02T05:00:01-05:00"]
+    data = "Time,PSI\n" + "".join(f"{r},{0.1 * i}\n" for i, r in enumerate(rows))
+    args = _map(tmp_path, text=ISO_MAP, data=data)
+    res = import_flight(args[0], tmp_path / "f.mcap", map_path=args[2],
+                        metadata={"flight_id": "x"})
+    az = read_flight(res.path, workers=1).topics["/rotor/azimuth"]
+    np.testing.assert_array_equal(az.t_ns - T0_NS, [1, 500_000_000, 750_000_000,
+                                                    1_000_000_000])
+    (tmp_path / "w.csv").write_text(data.replace(rows[2], ""))
+    with pytest.raises(SourceError, match=r"w\.csv: column 'Time': empty or non-finite "
+                                          r"time at row 3$"):
+        import_flight(args[0], tmp_path / "g.mcap", map_path=args[2])
+
+
+def test_topics_the_reduction_needs_are_named_when_absent(tmp_path: Path) -> None:
+    src = tmp_path / "src"
+    src.mkdir()
+    t = T0_NS + np.arange(4) * 1_000_000
+    pd.DataFrame({"t_ns": t, **{f: np.zeros(4) for f in ("f1", "f2", "l1", "l2")}}
+                 ).to_parquet(src / "blade_2_accel.parquet")
+    (src / "notes.txt").write_text("left alone")
+    with pytest.warns(SourceWarning, match=r"^no samples for /rotor/azimuth, /blade/1/accel, "
+                                           r"/blade/1/laser, /blade/2/laser;"):
+        res = import_flight(src, tmp_path / "f.mcap", metadata={"flight_id": "x"})
+    assert res.n_samples == {"/blade/2/accel": 4}

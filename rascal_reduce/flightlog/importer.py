@@ -126,13 +126,15 @@ class ColumnMap:
 
 @dataclass(frozen=True)
 class TimeMap:
-    """A topic's sample times: a column (``unit`` s, ms, us or ns, plus ``start_ns``),
-    or ``start_ns + round(i · 1e9 / rate_hz)`` for row ``i``."""
+    """A topic's sample times: a column (``unit`` s, ms, us or ns, plus ``start_ns``;
+    or ISO 8601 text, ``text``), or ``start_ns + round(i · 1e9 / rate_hz)`` for row
+    ``i``."""
 
     column: str | None = None
     unit_ns: int = 1
     start_ns: int = 0
     rate_hz: float | None = None
+    text: bool = False
 
     def describe(self) -> str:
         return f"column '{self.column}'" if self.column else f"time (rate {self.rate_hz:g} Hz)"
@@ -239,7 +241,7 @@ def topic_of_file_stem(stem: str) -> str | None:
 
 
 def _normalise_unit(unit: str) -> str:
-    s = unit.strip().replace("²", "^2").replace("**", "^").replace(" ", "")
+    s = unit.strip().replace("⁻²", "^-2").replace("²", "^2").replace("**", "^").replace(" ", "")
     s = re.sub(r"^(m|mm|cm|ft|in)(?:/s2|/s/s|/sec\^2|/sec2|[·*.]?s\^?-2)$", r"\1/s^2", s)
     return s
 
@@ -265,11 +267,12 @@ def unit_factor(unit: str, si_unit: str, where: str) -> float:
 
 
 def time_unit_ns(unit: str, where: str) -> int:
-    """ns per unit of a time column (s, ms, us, ns), else a :class:`SourceError`."""
-    ns = TIME_UNITS_NS.get(unit.strip())
+    """ns per unit of a time column (s, ms, us, ns; ISO 8601 text counts as ns), else a
+    :class:`SourceError`."""
+    ns = 1 if unit.strip() == "iso8601" else TIME_UNITS_NS.get(unit.strip())
     if ns is None:
-        raise SourceError(f"{where}: time unit {unit!r} does not parse (expected s, ms, us "
-                          "or ns)")
+        raise SourceError(f"{where}: time unit {unit!r} does not parse (expected s, ms, us, "
+                          "ns or iso8601)")
     return ns
 
 
@@ -470,7 +473,10 @@ def _time_map(t: _TimeModel, where: str) -> TimeMap:
     if t.start is not None:
         start_ns = timestamp_ns(t.start, f"{where}: start")
     unit_ns = 1 if t.unit is None else time_unit_ns(t.unit, where)
-    return TimeMap(t.column, unit_ns, start_ns, t.rate_hz)
+    text = t.unit is not None and t.unit.strip() == "iso8601"
+    if text and (t.start is not None or t.start_ns is not None):
+        raise SourceError(f"{where}: ISO 8601 times are absolute; leave out the start")
+    return TimeMap(t.column, unit_ns, start_ns, t.rate_hz, text)
 
 
 def _metadata_value(v: str | int | dt.date | dt.datetime, where: str) -> str:
@@ -510,8 +516,8 @@ class _Columns:
 
 
 def _wanted(source: SourceMap) -> tuple[set[str], set[str], dict[str, str]]:
-    """The float and the integer-ns columns the source's topics use, and what each is
-    for (``"/blade/1/accel f1"``), for the messages."""
+    """The float and the integer-ns columns (ISO 8601 text among them) the source's
+    topics use, and what each is for (``"/blade/1/accel f1"``), for the messages."""
     floats: set[str] = set()
     ints: set[str] = set()
     used: dict[str, str] = {}
@@ -589,7 +595,9 @@ def _read_csv(source: SourceMap, names: tuple[str, ...], floats: set[str],
     import pyarrow.csv as pacsv
 
     p = source.path
-    types = {c: pa.float64() for c in floats} | {c: pa.int64() for c in ints}
+    texts = {tm.time.column for tm in source.topics if tm.time.text}
+    types = {c: pa.float64() for c in floats} | {
+        c: pa.string() if c in texts else pa.int64() for c in ints}
     try:
         table = pacsv.read_csv(
             p,
@@ -632,6 +640,9 @@ def _from_arrow(p: Path, names: tuple[str, ...], table: Any, floats: set[str],
     for c in ints:
         col = table.column(c)
         missing = np.asarray(pc.is_null(col).to_numpy(zero_copy_only=False), dtype=bool)
+        if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
+            out_i[c] = (_iso_ns(p, c, col, missing), missing)
+            continue
         if pa.types.is_timestamp(col.type):
             col = col.cast(pa.timestamp("ns", tz=col.type.tz)).cast(pa.int64())
         elif pa.types.is_floating(col.type):
@@ -647,6 +658,31 @@ def _from_arrow(p: Path, names: tuple[str, ...], table: Any, floats: set[str],
             raise SourceError(f"{p}: column '{c}': ns beyond int64") from None
         out_i[c] = (v, missing)
     return _Columns(p, names, out_f, out_i)
+
+
+def _iso_ns(p: Path, c: str, col: Any, missing: np.ndarray) -> np.ndarray:
+    """ISO 8601 text times, each with its UTC offset or ``Z``, as int64 ns since the
+    epoch (to the ns); ``missing`` gains the empty cells."""
+    import pandas as pd
+    import pyarrow.compute as pc
+
+    missing |= np.asarray(pc.equal(pc.utf8_trim_whitespace(col), "").fill_null(True)
+                          .to_numpy(zero_copy_only=False), dtype=bool)
+    zoned = np.asarray(pc.match_substring_regex(col, r"(Z|[+-]\d\d(:?\d\d)?)\s*$")
+                       .fill_null(False).to_numpy(zero_copy_only=False), dtype=bool)
+    text = np.asarray(col.to_numpy(zero_copy_only=False), dtype=object)
+    naive = ~zoned & ~missing
+    if naive.any():
+        i = int(np.argmax(naive))
+        raise SourceError(f"{p}: column '{c}': time {text[i]!r} at row {i + 1} has no UTC "
+                          "offset (end it with Z or +hh:mm)")
+    try:
+        text[missing] = None
+        ts = pd.to_datetime(pd.Series(text), format="ISO8601", utc=True)
+    except (ValueError, OverflowError) as exc:
+        raise SourceError(f"{p}: column '{c}': not ISO 8601 times "
+                          f"({str(exc).splitlines()[0]})") from None
+    return np.where(missing, 0, ts.dt.as_unit("ns").array.asi8).astype(np.int64)
 
 
 def _exact_ns(p: Path, c: str, v: np.ndarray, missing: np.ndarray) -> np.ndarray:
