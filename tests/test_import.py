@@ -9,6 +9,7 @@ conversions (1 g = 9.80665 m/s², 1 in = 25.4 mm, 180° = π); an exact rational
 
 from __future__ import annotations
 
+import hashlib
 import math
 import warnings
 from fractions import Fraction
@@ -292,6 +293,7 @@ def test_map_wide_file_units_scale_offset_and_time(tmp_path: Path,
     assert md["flight_id"] == "GS-0412b" and md["aircraft"] == "RASCAL UH-60A 748"
     assert md["date"] == "2026-03-02T10:00:00+00:00" and md["test_card"] == "7"
     assert md["pilot"] == "J. Doe" and md["import_map"] == str(tmp_path / "gs.toml")
+    assert md["import_map_sha256"] == hashlib.sha256(MAP.encode()).hexdigest()
     # only the description was assumed, and the azimuth wrapped: the two warning lines
     assert [ln for ln in err if "warning" in ln and "assumed" in ln] == [
         ln for ln in err if "'description' not given" in ln]
@@ -473,6 +475,15 @@ def _case(name: str, tmp: Path) -> tuple[list[str], list[str]]:
     if name == "unknown field key":
         return _map(src, extra='f5 = "X"'), ["m.toml: source[0] topic '/blade/1/accel': "
                                              "unknown key 'f5'"]
+    if name == "unknown key of a field":
+        return _map(src, unit='g", colum = "X'), [
+            "m.toml: source[0] topic '/blade/1/accel' field 'f1': unknown key 'colum' "
+            "(expected one of column, unit, scale, offset)"]
+    if name == "start without offset":
+        return _map(src, text=ACCEL_MAP.format(topic="/blade/1/accel", unit="g", extra="")
+                    .replace("start_ns = 1772445600000000000", 'start = "2026-03-02T10:00"')), [
+            "m.toml: source[0] topic '/blade/1/accel' time 'start': '2026-03-02T10:00' has no "
+            "UTC offset"]
     if name == "bad time unit":
         return _map(src, text=ACCEL_MAP.format(topic="/blade/1/accel", unit="g", extra="")
                     .replace('unit = "s"', 'unit = "sec"')), [
@@ -489,7 +500,8 @@ def _case(name: str, tmp: Path) -> tuple[list[str], list[str]]:
 CASES = ["missing column", "time not increasing", "same time, other values", "empty time",
          "not a number", "float ns", "unknown topic (folder)", "unknown topic (map)",
          "unit does not parse", "unit of another quantity", "missing column (map)",
-         "unknown map key", "unknown field key", "bad time unit", "text time without offset",
+         "unknown map key", "unknown field key", "unknown key of a field",
+         "start without offset", "bad time unit", "text time without offset",
          "output exists"]
 
 

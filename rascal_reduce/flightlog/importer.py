@@ -352,7 +352,7 @@ class _TimeModel(BaseModel):
         if self.start is not None and self.start_ns is not None:
             raise ValueError("takes 'start' or 'start_ns', not both")
         if self.column is not None and self.unit is None:
-            raise ValueError("needs 'unit' (s, ms, us or ns) with 'column'")
+            raise ValueError("needs 'unit' (s, ms, us, ns or iso8601) with 'column'")
         if self.rate_hz is not None and self.start is None and self.start_ns is None:
             raise ValueError("needs 'start' or 'start_ns' with 'rate_hz'")
         if self.rate_hz is not None and self.unit is not None:
@@ -393,9 +393,9 @@ class _MapModel(BaseModel):
 
 @functools.cache
 def _topic_model(schema: BlockSchema) -> type[BaseModel]:
-    """The map table of one topic: its ICD fields (a column name or a field table),
-    ``time`` and ``drop_empty_rows``, and nothing else."""
-    spec: dict[str, Any] = {name: (str | _FieldModel, ...) for name in schema.fields}
+    """The map table of one topic: its ICD fields (each a column name or a field table,
+    checked by :func:`_field_map`), ``time`` and ``drop_empty_rows``, and nothing else."""
+    spec: dict[str, Any] = {name: (Any, ...) for name in schema.fields}
     return create_model(f"{schema.short_name}Map", __config__=STRICT,
                         time=(_TimeModel | None, None), drop_empty_rows=(bool | None, None),
                         **spec)
@@ -455,27 +455,39 @@ def _topic_map(map_path: Path, i: int, path: Path, s: _SourceModel, topic: str,
     if time is None:
         raise SourceError(f"{map_path}: source[{i}] topic '{topic}': no time (give 'time' in "
                           "the source or in the topic)")
-    si = SI_UNITS[schema.name]
-    fields = {}
-    for name in schema.fields:
-        spec = getattr(t, name)
-        spec = _FieldModel(column=spec) if isinstance(spec, str) else spec
-        factor = 1.0 if spec.unit is None else \
-            unit_factor(spec.unit, si, f"{path}: column '{spec.column}' ({topic} {name})")
-        fields[name] = ColumnMap(spec.column, spec.unit, spec.scale, spec.offset, factor)
+    where = f"{map_path}: source[{i}] topic '{topic}'"
+    fields = {name: _field_map(getattr(t, name), SI_UNITS[schema.name], path,
+                               f"{where} field '{name}'", f"{topic} {name}")
+              for name in schema.fields}
     drop = t.drop_empty_rows  # type: ignore[attr-defined]
-    return TopicMap(topic, _time_map(time, f"{path}: column '{time.column}'"), fields,
+    return TopicMap(topic, _time_map(time, path, f"{where} time"), fields,
                     s.drop_empty_rows if drop is None else drop)
 
 
-def _time_map(t: _TimeModel, where: str) -> TimeMap:
+def _field_map(value: object, si_unit: str, path: Path, key: str, what: str) -> ColumnMap:
+    """One field's map entry: a column name, or a ``{column, unit, scale, offset}``
+    table (``key`` names it in the map; a unit error names the file and the column)."""
+    if isinstance(value, str):
+        return ColumnMap(value)
+    if not isinstance(value, dict):
+        raise SourceError(f"{key}: must be a column name or a table {{ column, unit, scale, "
+                          f"offset }}, got {value!r}")
+    spec = validate(_FieldModel, value, key, SourceError)
+    factor = 1.0 if spec.unit is None else \
+        unit_factor(spec.unit, si_unit, f"{path}: column '{spec.column}' ({what})")
+    return ColumnMap(spec.column, spec.unit, spec.scale, spec.offset, factor)
+
+
+def _time_map(t: _TimeModel, path: Path, key: str) -> TimeMap:
+    """A time table; ``key`` names it in the map (for its start), a unit error names the
+    file and the column."""
     start_ns = t.start_ns or 0
     if t.start is not None:
-        start_ns = timestamp_ns(t.start, f"{where}: start")
-    unit_ns = 1 if t.unit is None else time_unit_ns(t.unit, where)
+        start_ns = timestamp_ns(t.start, f"{key} 'start'")
+    unit_ns = 1 if t.unit is None else time_unit_ns(t.unit, f"{path}: column '{t.column}'")
     text = t.unit is not None and t.unit.strip() == "iso8601"
     if text and (t.start is not None or t.start_ns is not None):
-        raise SourceError(f"{where}: ISO 8601 times are absolute; leave out the start")
+        raise SourceError(f"{key}: ISO 8601 times are absolute; leave out the start")
     return TimeMap(t.column, unit_ns, start_ns, t.rate_hz, text)
 
 
