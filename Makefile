@@ -40,7 +40,12 @@ test-fast: install
 # * Debian's chromium, for tests/test_report.py's headless render (apt-get, as root;
 #   without root or apt-get its check is skipped);
 # * the npm packages of the independent MCAP reader tests/js/read_mcap.mjs, for
-#   tests/test_export.py (into tests/js/node_modules; Node.js and npm from apt if absent).
+#   tests/test_export.py (into tests/js/node_modules; Node.js and npm from apt if absent);
+# * Debian's GNU Octave, for tests/test_export.py's load of the .mat export, with
+#   gnuplot-nox and the FreeFont fonts so that octave-cli can plot headless (apt-get, as
+#   root, without the recommended packages: about 75 MB to download, 275 MB installed,
+#   30 s from a warm apt cache; without root or apt-get those checks are skipped).
+OCTAVE_PKGS := octave gnuplot-nox fonts-freefont-otf
 test-deps: $(JS_STAMP)
 	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; \
 	then :; \
@@ -50,6 +55,15 @@ test-deps: $(JS_STAMP)
 		DEBIAN_FRONTEND=noninteractive apt-get install -y chromium \
 		|| { apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; } \
 		|| echo "test-deps: apt-get could not install chromium; tests/test_report.py will skip its chromium check"; \
+	fi
+	@if command -v octave-cli >/dev/null 2>&1 && command -v gnuplot >/dev/null 2>&1 \
+		&& [ -e /usr/share/fonts/opentype/freefont/FreeSans.otf ]; then :; \
+	elif [ "$$(id -u)" != 0 ] || ! command -v apt-get >/dev/null 2>&1; then \
+		echo "test-deps: GNU Octave is missing and cannot be installed here (needs root and apt-get); tests/test_export.py will skip its Octave checks"; \
+	else \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $(OCTAVE_PKGS) \
+		|| { apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $(OCTAVE_PKGS); } \
+		|| echo "test-deps: apt-get could not install GNU Octave; tests/test_export.py will skip its Octave checks"; \
 	fi
 
 # re-run when package.json changes; no stamp (so tried again next time) when it fails

@@ -310,6 +310,22 @@ def test_mat_columns_and_meta(reduced: Path, tables) -> None:
     cols = meta["rascal_export"]["columns"]
     assert [c["name"] for c in cols] == ["t", "t_ns", *blades.columns[1:], *tpp.columns[1:]]
     assert {c["name"]: c["unit"] for c in cols}["beta_ddot_1"] == "rad/s^2"
+    # MATLAB and Octave: a v5 file, every variable a column, names MATLAB takes, units
+    assert path.read_bytes()[:19] == b"MATLAB 5.0 MAT-file"
+    assert path.read_bytes()[124:128] == b"\x00\x01IM"  # version 0x0100, little-endian
+    variables = scipy.io.whosmat(path)
+    for name, shape, cls in variables:
+        assert MATLAB_ID.match(name) and len(name) <= MATLAB_NAME_MAX, name
+        if name not in ("meta", "units"):
+            assert shape == (n, 1), name
+            assert cls == ("int64" if name == "t_ns" else "double"), name
+    assert m["blades_used"].dtype == np.float64  # exact: small integers
+    units = scipy.io.loadmat(path, simplify_cells=True)["units"]
+    assert set(units) == {c["matlab"] for c in cols} == {v for v, *_ in variables} - {
+        "meta", "units"}
+    assert units["beta_1"] == "rad" and units["zeta_dot_3"] == "rad/s"
+    assert units["beta_ddot_2"] == "rad/s^2" and units["t_ns"] == "ns since the Unix epoch"
+    assert units["omega_rad_s"] == "rad/s" and units["psi_rad"] == "rad"
 
 
 def test_mat_meta_shapes_follow_jsondecode(tmp_path: Path) -> None:
@@ -413,7 +429,8 @@ def test_mcap_python_reader(reduced: Path, tables) -> None:
     assert schemas["rascal.reduced.BladeBlock"]["required"][:3] == ["t0_ns", "dt_ns", "beta"]
     msgs = _mcap_messages(path)
     assert set(msgs) == {*(f"/reduced/blade/{k}" for k in range(1, 5)), "/reduced/tpp",
-                         *(f"/plot/blade/{k}" for k in range(1, 5)), "/plot/tpp"}
+                         *(f"/plot/blade/{k}" for k in range(1, 5)), "/plot/tpp",
+                         *(f"/health/blade/{k}" for k in range(1, 5))}
     t_ns = blades["t_ns"].to_numpy()
 
     # ---- block topics: every row, exactly, in 50-ms blocks on the fixed grid
@@ -499,7 +516,8 @@ def test_mcap_read_by_mcap_core(reduced: Path, tables, node_read_mcap, tmp_path:
     assert js["library"].startswith("rascal-reduce")
     assert set(js["topics"]) == set(py)
     for topic, info in js["topics"].items():
-        expected = n_plot if topic.startswith("/plot/") else n_blocks
+        expected = {"plot": n_plot, "reduced": n_blocks}.get(topic.split("/")[1],
+                                                            len(py[topic]))
         assert info["count"] == info["statsCount"] == len(py[topic]) == expected, topic
         assert info["ordered"]
         assert info["messageEncoding"] == "json" and info["schemaEncoding"] == "jsonschema"
@@ -511,7 +529,8 @@ def test_mcap_read_by_mcap_core(reduced: Path, tables, node_read_mcap, tmp_path:
                 assert got["t0NsText"] == str(d["t0_ns"])
                 got["data"]["t0_ns"] = d["t0_ns"]  # a JS number cannot hold int64 ns
             assert got["data"] == d, topic
-    assert js["messageCount"] == 5 * n_blocks + 5 * n_plot
+    n_health = sum(len(py[f"/health/blade/{k}"]) for k in range(1, 5))
+    assert js["messageCount"] == 5 * n_blocks + 5 * n_plot + n_health
     assert js["messageStartTime"] == str(t_ns[0])
     # the first block of blade 2, straight from blades.parquet
     first = js["topics"]["/reduced/blade/2"]["first"][0]
@@ -732,3 +751,418 @@ def test_resample_of_scattered_rows_uses_their_true_times():
     # the last step's linear interpolation between 1-ms rows: (Ωh)²/8 of the 1/rev's
     # 0.03 rad is 2.7e-6 rad; scattered rows taken as uniform would give 5e-5
     assert np.max(np.abs(err)) < 3e-6
+
+
+# --------------------------------------------------------------------------- Foxglove layout
+
+#: Foxglove's message path syntax: a topic (quoted when it holds a dot), then ``.field``
+#: parts, each possibly followed by slices ``[...]`` and filters ``{...}``, which name no
+#: field
+_PATH = re.compile(r'^(?P<topic>"[^"]+"|/[^.\[{"]*)(?P<rest>.*)$')
+
+
+def _parse_message_path(path: str) -> tuple[str, list[str]]:
+    """``/topic.field.sub[0]{a==1}`` -> ``("/topic", ["field", "sub"])``."""
+    m = _PATH.match(path)
+    assert m is not None, f"not a message path: {path!r}"
+    rest = re.sub(r"\[[^\]]*\]|\{[^}]*\}", "", m["rest"])
+    assert rest == "" or rest.startswith("."), path
+    return m["topic"].strip('"'), [f for f in rest.split(".")[1:]]
+
+
+def _layout_paths(config: Any) -> list[str]:
+    """Every string of the layout's panel configurations that starts with ``/``: the
+    message paths (``paths[].value``, ``xAxisPath.value``, ...), wherever they sit."""
+    if isinstance(config, dict):
+        return [p for v in config.values() for p in _layout_paths(v)]
+    if isinstance(config, list):
+        return [p for v in config for p in _layout_paths(v)]
+    return [config] if isinstance(config, str) and config.startswith("/") else []
+
+
+def _mosaic_leaves(node: Any) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    assert set(node) == {"first", "second", "direction", "splitPercentage"}, node
+    assert node["direction"] in ("row", "column") and 0 < node["splitPercentage"] < 100
+    return _mosaic_leaves(node["first"]) + _mosaic_leaves(node["second"])
+
+
+def _mcap_summary(path: Path) -> dict[str, dict[str, Any]]:
+    """topic -> its channel's JSON schema, from the MCAP's summary section alone."""
+    with open(path, "rb") as f:
+        s = make_reader(f).get_summary()
+    assert s is not None
+    return {c.topic: json.loads(s.schemas[c.schema_id].data) for c in s.channels.values()}
+
+
+def _check_layout_against(layout: dict[str, Any], channels: dict[str, dict[str, Any]]
+                          ) -> dict[str, list[str]]:
+    """Every message path of ``layout`` names a topic of the export and a field of that
+    topic's schema; returns panel id -> its paths."""
+    assert {"configById", "layout", "globalVariables", "userNodes"} <= set(layout)
+    leaves = _mosaic_leaves(layout["layout"])
+    assert sorted(leaves) == sorted(layout["configById"])  # every panel placed, once
+    panels = {}
+    for pid, cfg in layout["configById"].items():
+        assert re.fullmatch(r"(Plot|StateTransitions)![A-Za-z0-9_]+", pid), pid
+        paths = _layout_paths(cfg)
+        assert paths and [p["value"] for p in cfg["paths"]] == paths, pid
+        for p in paths:
+            topic, fields = _parse_message_path(p)
+            assert topic in channels, (pid, p)
+            schema = channels[topic]
+            for f in fields:
+                assert f in schema.get("properties", {}), (pid, p, f)
+                schema = schema["properties"][f]
+        panels[pid] = paths
+    return panels
+
+
+@pytest.mark.slow
+def test_mcap_layout_names_only_what_the_export_has(reduced: Path, tables,
+                                                    tmp_path: Path) -> None:
+    blades, tpp, summary = tables
+    path = export_reduction(reduced, "mcap", start_s=None, end_s=None, rate_hz=None,
+                            out=tmp_path / "x" / "f.mcap", overwrite=False)
+    lpath = tmp_path / "x" / "f.layout.json"  # beside the --out file, not in DIR/export
+    assert sorted(p.name for p in lpath.parent.iterdir()) == ["f.layout.json", "f.mcap"]
+    assert not (reduced / "export" / "f.layout.json").exists()
+    layout = json.loads(lpath.read_text())
+    channels = _mcap_summary(path)
+    panels = _check_layout_against(layout, channels)
+    by_paths = {frozenset(p): pid for pid, p in panels.items()}
+    k = summary["options"]["figure_blade"]
+    # figure 4: one blade's estimator β, ζ and laser θ
+    assert by_paths[frozenset(f"/plot/blade/{k}.{a}_deg" for a in ("beta", "zeta", "theta"))
+                    ] == "Plot!figure4"
+    assert "Figure 4" in layout["configById"]["Plot!figure4"]["foxglovePanelTitle"]
+    # all blades' β, ζ, θ
+    for a in ("beta", "zeta", "theta"):
+        assert frozenset(f"/plot/blade/{b}.{a}_deg" for b in range(1, 5)) in by_paths, a
+    # the tip-path plane
+    assert {f"/plot/tpp.beta_{c}_deg" for c in ("0", "1c", "1s", "d")} in \
+        [set(p) for p in panels.values()]
+    # health: a State Transitions panel over every blade's lasers and accelerometers
+    health = [p for pid, p in panels.items() if pid.startswith("StateTransitions!")]
+    assert len(health) == 1
+    assert {f"/health/blade/{b}.{s}" for b in range(1, 5) for s in ("laser", "accel")} <= \
+        set(health[0])
+    meta = {}
+    with open(path, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["rascal.export"]["layout"] == "f.layout.json"
+    assert json.loads(meta["rascal.export"]["figure_blade"]) == k
+
+
+def test_layout_drops_what_the_export_lacks() -> None:
+    """A series whose field the channels lack is left out, a panel with none dropped."""
+    from rascal_reduce.products.foxglove import foxglove_layout
+
+    channels = {"/plot/blade/1": ["beta_deg"], "/plot/blade/2": ["beta_deg", "zeta_deg"],
+                "/plot/tpp": ["beta_1c_deg"], "/health/blade/2": ["laser"]}
+    layout = foxglove_layout(channels, [1, 2], 2)
+    schemas = {t: {"properties": dict.fromkeys(f, {})} for t, f in channels.items()}
+    panels = _check_layout_against(layout, schemas)
+    assert panels == {
+        "Plot!figure4": ["/plot/blade/2.beta_deg", "/plot/blade/2.zeta_deg"],
+        "Plot!beta": ["/plot/blade/1.beta_deg", "/plot/blade/2.beta_deg"],
+        "Plot!zeta": ["/plot/blade/2.zeta_deg"],
+        "Plot!tpp_beta": ["/plot/tpp.beta_1c_deg"],
+        "StateTransitions!health": ["/health/blade/2.laser"]}
+    assert _parse_message_path('"/a.b".c[0]{x==1}.d') == ("/a.b", ["c", "d"])
+
+
+def _write_health(folder: Path, t_ns: np.ndarray, states: dict[str, list[str]]) -> None:
+    pq.write_table(pa.table({"t_ns": t_ns, **{c: pa.array(v).dictionary_encode()
+                                              for c, v in states.items()}}),
+                   folder / "health.parquet")
+
+
+def _health_folder(tmp_path: Path, summary: dict[str, Any]) -> tuple[Path, np.ndarray, dict]:
+    """300 rows at 1 kHz, two blades; blade 1's lasers fail over rows [100, 150) and are
+    extrapolated after, its accelerometers fail at row 200 alone; blade 2 stays healthy."""
+    rng = np.random.default_rng(21)
+    n = 300
+    t_ns = T0_NS + np.arange(n, dtype=np.int64) * 1_000_000
+    folder = _write_reduced(tmp_path / "hx", t_ns, _blade_table(n, rng, blades=2),
+                            _tpp_table(n, rng), summary)
+    states = {
+        "laser_1": ["ok"] * 100 + ["failed"] * 50 + ["degraded"] * 150,
+        "accel_1": ["ok"] * 200 + ["failed"] + ["ok"] * 99,
+        "theta_source_1": ["laser"] * 100 + ["rebuilt"] * 50 + ["extrapolated"] * 150,
+        "laser_2": ["ok"] * n, "accel_2": ["ok"] * n, "theta_source_2": ["laser"] * n,
+    }
+    _write_health(folder, t_ns, states)
+    return folder, t_ns, states
+
+
+def test_health_topics_carry_every_change(tmp_path: Path) -> None:
+    folder, t_ns, states = _health_folder(tmp_path, _synthetic_summary())
+    path = export_reduction(folder, "mcap", start_s=None, end_s=None, rate_hz=50.0,
+                            out=None, overwrite=False)
+    msgs = _mcap_messages(path)
+    schema = _mcap_summary(path)["/health/blade/1"]
+    order = {s: schema["properties"][s]["enum"] for s in ("laser", "accel", "theta_source")}
+    assert order["laser"] == ["ok", "degraded", "failed"]
+    rows = {1: [0, 99, 100, 149, 150, 199, 200, 201, 299], 2: [0, 299]}
+    for k in (1, 2):
+        m = msgs[f"/health/blade/{k}"]
+        assert [lt for lt, *_ in m] == t_ns[rows[k]].tolist()
+        assert all(lt == pt for lt, pt, _ in m)
+        # the messages alone give every row's state (carried forward): the oracle
+        at = np.searchsorted([lt for lt, *_ in m], t_ns, side="right") - 1
+        for system, names in order.items():
+            got = [m[i][2][system] for i in at]
+            assert got == states[f"{system}_{k}"], (k, system)
+            assert all(d[f"{system}_code"] == names.index(d[system]) for *_, d in m)
+    # a window: its first and last rows, and the changes inside it
+    p = export_reduction(folder, "mcap", start_s=0.12, end_s=0.25, rate_hz=50.0,
+                         out=tmp_path / "w.mcap", overwrite=False)
+    m = _mcap_messages(p)["/health/blade/1"]
+    assert [lt for lt, *_ in m] == t_ns[[120, 149, 150, 199, 200, 201, 250]].tolist()
+    assert [d["accel"] for *_, d in m] == ["ok"] * 4 + ["failed", "ok", "ok"]
+    assert json.loads((tmp_path / "w.layout.json").read_text())["configById"][
+        "StateTransitions!health"]["paths"][0]["value"] == "/health/blade/1.laser"
+
+
+def test_layout_follows_the_mcap_overwrite_rule(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    folder, *_ = _health_folder(tmp_path, _synthetic_summary())
+    path = export_reduction(folder, "mcap", start_s=None, end_s=None, rate_hz=50.0,
+                            out=None, overwrite=False)
+    lpath = folder / "export" / "hx.layout.json"
+    assert path == folder / "export" / "hx.mcap" and lpath.is_file()
+    assert sorted(p.name for p in lpath.parent.iterdir()) == ["hx.layout.json", "hx.mcap"]
+    # a layout alone already refuses the export, and stays as it was
+    path.unlink()
+    lpath.write_text("my own layout")
+    with pytest.raises(OutputExistsError, match="hx.layout.json: exists"):
+        export_reduction(folder, "mcap", start_s=None, end_s=None, rate_hz=50.0, out=None,
+                         overwrite=False)
+    assert lpath.read_text() == "my own layout" and not path.exists()
+    assert main(["export", str(folder), "--format", "mcap", "--rate", "50"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "hx.layout.json: exists (use --overwrite" in err[0]
+    # --overwrite replaces both; nothing temporary is left
+    assert main(["export", str(folder), "--format", "mcap", "--rate", "50",
+                 "--overwrite"]) == 0
+    assert json.loads(lpath.read_text())["configById"] and path.is_file()
+    assert sorted(p.name for p in lpath.parent.iterdir()) == ["hx.layout.json", "hx.mcap"]
+    # a directory in the layout's place is refused before any work
+    other = tmp_path / "o" / "g.mcap"
+    (tmp_path / "o" / "g.layout.json").mkdir(parents=True)
+    with pytest.raises(InputError, match="g.layout.json: is a directory"):
+        export_reduction(folder, "mcap", start_s=None, end_s=None, rate_hz=50.0, out=other,
+                         overwrite=True)
+    assert sorted(p.name for p in other.parent.iterdir()) == ["g.layout.json"]
+
+
+def test_layout_figure_blade(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    summary = {**_synthetic_summary(), "options": {"figure_blade": 2}}
+    folder, *_ = _health_folder(tmp_path, summary)
+    export_reduction(folder, "mcap", start_s=None, end_s=None, rate_hz=50.0, out=None,
+                     overwrite=False)
+    layout = json.loads((folder / "export" / "hx.layout.json").read_text())
+    assert [p["value"] for p in layout["configById"]["Plot!figure4"]["paths"]] == [
+        "/plot/blade/2.beta_deg", "/plot/blade/2.zeta_deg", "/plot/blade/2.theta_deg"]
+    # no figure blade recorded: blade 1, with a warning
+    folder2, *_ = _health_folder(tmp_path / "b", _synthetic_summary())
+    with caplog.at_level(logging.WARNING, logger="rascal_reduce"):
+        export_reduction(folder2, "mcap", start_s=None, end_s=None, rate_hz=50.0, out=None,
+                         overwrite=False)
+    assert "records no figure blade" in caplog.text
+    layout = json.loads((folder2 / "export" / "hx.layout.json").read_text())
+    assert layout["configById"]["Plot!figure4"]["paths"][0]["value"] == \
+        "/plot/blade/1.beta_deg"
+
+
+# --------------------------------------------------------------------------- GNU Octave
+
+#: the MATLAB lines of docs/export.md §"Figure 4 in MATLAB or Octave", run as they are
+_DOCS = Path(__file__).parent.parent / "docs" / "export.md"
+
+
+@pytest.fixture(scope="session")
+def octave() -> Callable[..., subprocess.CompletedProcess[str]]:
+    """``octave-cli`` running a script in a folder (installed by ``make test-deps``)."""
+    exe = shutil.which("octave-cli")
+    if exe is None:
+        pytest.skip("the MAT checks in GNU Octave need octave-cli: run `make test-deps`")
+
+    def run(script: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+        r = subprocess.run([exe, "--norc", "--quiet", "--no-window-system", "--eval", script],
+                           cwd=cwd, capture_output=True, text=True, timeout=120)
+        if "ft_text_renderer" in r.stderr:
+            pytest.skip("Octave has no font to draw with: run `make test-deps` "
+                        "(fonts-freefont-otf)")
+        assert r.returncode == 0, r.stderr
+        return r
+
+    return run
+
+
+def _octave_lines(out: str, tag: str) -> list[list[str]]:
+    return [ln.split()[1:] for ln in out.splitlines() if ln.startswith(tag + " ")]
+
+
+@pytest.mark.slow
+def test_mat_loads_in_octave(reduced: Path, tables, octave, tmp_path: Path) -> None:
+    blades, tpp, summary = tables
+    path = export_reduction(reduced, "mat", start_s=None, end_s=None, rate_hz=None,
+                            out=tmp_path / "flight20.mat", overwrite=False)
+    n = len(blades)
+    r = octave("""
+S = load('flight20.mat');
+names = fieldnames(S);
+for i = 1:numel(names)
+  x = S.(names{i});
+  fprintf('var %s %s %d %d\\n', names{i}, class(x), rows(x), columns(x));
+end
+fprintf('beta_2 %.17g\\n', S.beta_2(1234));
+fprintf('theta_4 %.17g\\n', S.theta_4(end));
+fprintf('blades_used %.17g\\n', S.blades_used(10));
+fprintf('t_ns %d %d\\n', S.t_ns(1), S.t_ns(end));
+fprintf('t %.17g\\n', S.t(777));
+fprintf('unit beta_1 %s\\n', S.units.beta_1);
+fprintf('unit zeta_ddot_3 %s\\n', S.units.zeta_ddot_3);
+fprintf('figure_blade %d %s\\n', S.meta.options.figure_blade, class(S.meta.options.figure_blade));
+fprintf('start_ns %d\\n', S.meta.input.start_ns);
+fprintf('scale %.17g\\n', S.meta.accelerometers.x2.f1.scale_factor);
+""", tmp_path)
+    out = r.stdout
+    var = {v[0]: (v[1], int(v[2]), int(v[3])) for v in _octave_lines(out, "var")}
+    assert set(var) == {"t", "t_ns", "meta", "units", *blades.columns[1:], *tpp.columns[1:]}
+    for name, (cls, rows, cols) in var.items():
+        if name in ("meta", "units"):
+            assert (cls, rows, cols) == ("struct", 1, 1), name
+        else:  # every data variable an (n, 1) column, double but the exact ns
+            assert (rows, cols) == (n, 1), name
+            assert cls == ("int64" if name == "t_ns" else "double"), name
+    one = {v[0]: v[1:] for v in (ln.split() for ln in out.splitlines()) if v[0] != "var"}
+    assert float(one["beta_2"][0]) == blades["beta_2"].iloc[1233]
+    assert float(one["theta_4"][0]) == blades["theta_4"].iloc[-1]
+    assert float(one["blades_used"][0]) == tpp["blades_used"].iloc[9]
+    t_ns = blades["t_ns"].to_numpy()
+    assert [int(x) for x in one["t_ns"]] == [t_ns[0], t_ns[-1]]  # exact int64 ns
+    assert float(one["t"][0]) == (t_ns[776] - t_ns[0]) * 1e-9
+    assert "unit beta_1 rad" in out and "unit zeta_ddot_3 rad/s^2" in out
+    assert one["figure_blade"] == [str(summary["options"]["figure_blade"]), "int64"]
+    assert int(one["start_ns"][0]) == summary["input"]["start_ns"]
+    assert float(one["scale"][0]) == summary["accelerometers"]["2"]["f1"]["scale_factor"]
+    assert path.is_file()
+
+
+def test_mat_long_names_load_in_octave(tmp_path: Path, octave) -> None:
+    """Renamed columns (longer than 63 characters, clashing, reserved) load in Octave
+    under the names ``meta.rascal_export.renamed`` gives them."""
+    rng = np.random.default_rng(22)
+    n = 50
+    t_ns = T0_NS + np.arange(n, dtype=np.int64) * 1_000_000
+    blades = {"beta_1": rng.standard_normal(n), "beta-1": rng.standard_normal(n),
+              "x" * 70: rng.standard_normal(n), "units": rng.standard_normal(n)}
+    folder = _write_reduced(tmp_path / "syn", t_ns, blades, _tpp_table(n, rng),
+                            _synthetic_summary())
+    path = export_reduction(folder, "mat", start_s=None, end_s=None, rate_hz=None,
+                            out=tmp_path / "syn.mat", overwrite=False)
+    renamed = {r["name"]: r["matlab"] for r in
+               scipy.io.loadmat(path, simplify_cells=True)["meta"]["rascal_export"]["renamed"]}
+    assert set(renamed) >= {"beta-1", "x" * 70, "units"}
+    r = octave("""
+S = load('syn.mat');
+R = S.meta.rascal_export.renamed;
+for i = 1:numel(R)
+  if isfield(S.units, R(i).matlab)  % a variable (not a renamed key of meta)
+    fprintf('renamed %s %s %.17g %s\\n', R(i).name, R(i).matlab, S.(R(i).matlab)(7), ...
+            class(S.units.(R(i).matlab)));
+  end
+end
+fprintf('units %s\\n', class(S.units));
+""", tmp_path)
+    got = {v[0]: v[1:] for v in _octave_lines(r.stdout, "renamed")}
+    for name in ("beta-1", "x" * 70, "units"):
+        matlab, value, unit_class = got[name]
+        assert matlab == renamed[name] and len(matlab) <= MATLAB_NAME_MAX
+        assert float(value) == blades[name][6] and unit_class == "char"
+    assert "units struct" in r.stdout  # the column named "units" did not take its place
+
+
+def _docs_matlab_figure4() -> str:
+    text = _DOCS.read_text()
+    sec = text[text.index("### Figure 4 in MATLAB or Octave"):]
+    return sec[sec.index("```matlab\n") + 10:sec.index("\n```", sec.index("```matlab"))]
+
+
+@pytest.mark.slow
+def test_docs_figure4_lines_run_in_octave(reduced: Path, tables, octave,
+                                          tmp_path: Path) -> None:
+    """docs/export.md's MATLAB lines, unchanged, headless: the three plotted lines are the
+    figure blade's β, ζ, θ in degrees over four revolutions at the middle of the export,
+    straight from the Parquet tables."""
+    if shutil.which("gnuplot") is None:
+        pytest.skip("Octave plots headless through gnuplot: run `make test-deps`")
+    blades, tpp, summary = tables
+    export_reduction(reduced, "mat", start_s=None, end_s=None, rate_hz=None,
+                     out=tmp_path / "flight20.mat", overwrite=False)
+    lines = _docs_matlab_figure4()
+    assert "load('flight20.mat')" in lines
+    octave("graphics_toolkit('gnuplot'); set(0, 'defaultfigurevisible', 'off');\n" + lines + """
+ax = findobj(gcf, 'type', 'axes');
+for i = 1:numel(ax)
+  name = strrep(strrep(get(get(ax(i), 'ylabel'), 'string'), '\\', ''), ' (deg)', '');
+  ln = findobj(ax(i), 'type', 'line');
+  fid = fopen([name '.txt'], 'w');
+  fprintf(fid, '%.17g %.17g\\n', [get(ln, 'xdata'); get(ln, 'ydata')]);
+  fclose(fid);
+end
+print(gcf, '-dpngcairo', 'figure4.png');
+""", tmp_path)
+    k = summary["options"]["figure_blade"]
+    t_ns = blades["t_ns"].to_numpy()
+    t = (t_ns - t_ns[0]).astype(np.float64) * 1e-9
+    om = tpp["omega_rad_s"].to_numpy()
+    omega = np.mean(om[np.isfinite(om)])
+    w = np.abs(t - t[-1] / 2) <= 2 * (2 * np.pi / omega)
+    assert 3.9 < (t[w][-1] - t[w][0]) * omega / (2 * np.pi) < 4.1  # four revolutions
+    for angle in ("beta", "zeta", "theta"):
+        xy = np.loadtxt(tmp_path / f"{angle}.txt", ndmin=2)
+        np.testing.assert_array_equal(xy[:, 0], t[w], err_msg=angle)
+        np.testing.assert_array_equal(xy[:, 1], (180 / np.pi) * blades[f"{angle}_{k}"]
+                                      .to_numpy()[w], err_msg=angle)
+    png = (tmp_path / "figure4.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_health_states_are_the_reductions() -> None:
+    """The export's own code order (its contract, docs/export.md) names every state the
+    reduction writes (estimation: chunks.HEALTH_NAMES, rebuild.SOURCES), and no other."""
+    from rascal_reduce.estimation.chunks import HEALTH_NAMES
+    from rascal_reduce.estimation.rebuild import SOURCES
+    from rascal_reduce.products.export import HEALTH_STATES, THETA_SOURCES
+
+    assert sorted(HEALTH_STATES) == sorted(HEALTH_NAMES)
+    assert sorted(THETA_SOURCES) == sorted(SOURCES)
+
+
+def test_health_parquet_checked_or_absent(tmp_path: Path,
+                                          caplog: pytest.LogCaptureFixture) -> None:
+    folder, t_ns, states = _health_folder(tmp_path, _synthetic_summary())
+    _write_health(folder, t_ns, {**states, "laser_2": ["ok"] * 299 + ["broken"]})
+    with pytest.raises(InputError, match="laser_2' holds 'broken', expected one of ok, "
+                                         "degraded, failed"):
+        export_reduction(folder, "mcap", start_s=None, end_s=None, rate_hz=50.0, out=None,
+                         overwrite=False)
+    _write_health(folder, t_ns + 1, states)
+    with pytest.raises(InputError, match="health.parquet: t_ns differs from blades.parquet"):
+        export_reduction(folder, "mcap", start_s=None, end_s=None, rate_hz=50.0, out=None,
+                         overwrite=False)
+    assert not (folder / "export").exists()  # refused before anything was written
+    (folder / "health.parquet").unlink()
+    with caplog.at_level(logging.WARNING, logger="rascal_reduce"):
+        path = export_reduction(folder, "mcap", start_s=None, end_s=None, rate_hz=50.0,
+                                out=None, overwrite=False)
+    assert "no health.parquet" in caplog.text
+    assert not [t for t in _mcap_summary(path) if t.startswith("/health/")]
+    layout = json.loads((folder / "export" / "hx.layout.json").read_text())
+    assert [p["value"] for p in layout["configById"]["StateTransitions!health"]["paths"]] \
+        == ["/plot/tpp.blades_used"]

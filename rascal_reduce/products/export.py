@@ -14,7 +14,9 @@ The stages are pure functions over arrays, with the I/O at the two ends:
   grid: the anti-aliasing rule of ``docs/export.md`` §"Resampling", used by ``--rate``
   and by the MCAP plot topics;
 * :func:`matlab_names` and :func:`matlab_value` map names and the summary to MATLAB;
-* one writer per format.
+* one writer per format. The MCAP export also reads ``health.parquet`` (:func:`read_health`)
+  for its health topics, and writes its Foxglove layout beside it
+  (``products/foxglove.py``, :func:`layout_output`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import os
 import re
 import string
 import time
@@ -39,6 +42,13 @@ from numpy.typing import NDArray
 from rascal_reduce import __version__
 from rascal_reduce.core.errors import InputError, OutputExistsError
 from rascal_reduce.core.files import atomic_file
+from rascal_reduce.products.foxglove import (
+    TPP_BLOCK_TOPIC,
+    TPP_PLOT_TOPIC,
+    blade_block_topic,
+    blade_plot_topic,
+    health_topic,
+)
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +65,8 @@ AA_FRACTION = 0.4
 AA_ORDER = 8
 #: the MCAP scalar (plot) topics' default rate, Hz
 MCAP_PLOT_RATE_HZ = 100.0
+#: the Foxglove layout beside an MCAP export: ``<name>.layout.json``
+LAYOUT_SUFFIX = ".layout.json"
 #: the MCAP block topics' block length, ns (blocks on a fixed grid, as the flight log)
 MCAP_BLOCK_NS = 50_000_000
 #: MCAP chunk size (uncompressed), bytes
@@ -68,7 +80,9 @@ MATLAB_KEYWORDS = frozenset(
     "break case catch classdef continue else elseif end for function global if otherwise "
     "parfor persistent return spmd switch try while".split())
 #: MAT variables the export writes besides the columns
-MAT_RESERVED = ("t", "t_ns", "meta")
+MAT_RESERVED = ("t", "t_ns", "meta", "units")
+#: the largest integer that a double holds exactly (MAT: integer columns become double)
+_DOUBLE_EXACT = 1 << 53
 #: CSV / Parquet columns the export writes before the data columns
 TIME_COLUMNS = ("time_utc", "time_s", "t_ns")
 #: the key of the export's own description inside the MAT ``meta`` struct
@@ -175,16 +189,23 @@ def column_unit(name: str) -> str:
 # --------------------------------------------------------------------------- reading
 
 
-def _read_parquet(path: Path) -> dict[str, Array]:
+def _read_table(path: Path) -> Any:
+    """The Parquet file ``path`` as a pyarrow table."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    if not path.is_file():
-        raise InputError(f"{path.parent}: not a folder of reduced outputs (no {path.name})")
     try:
-        table = pq.read_table(path)
+        return pq.read_table(path)
     except (OSError, pa.ArrowException) as exc:
         raise InputError(f"{path}: not a readable Parquet file ({exc})") from None
+
+
+def _read_parquet(path: Path) -> dict[str, Array]:
+    import pyarrow as pa
+
+    if not path.is_file():
+        raise InputError(f"{path.parent}: not a folder of reduced outputs (no {path.name})")
+    table = _read_table(path)
     out: dict[str, Array] = {}
     for name in table.column_names:
         typ = table.schema.field(name).type
@@ -680,10 +701,22 @@ def _write_mat(f: IO[bytes], rows: Rows, t0_ns: int, info: dict[str, Any],
     mdict: dict[str, Any] = {"t": _time_s(rows.t_ns, t0_ns).reshape(-1, 1),
                              "t_ns": rows.t_ns.reshape(-1, 1)}
     for n, col in rows.columns.items():
-        mdict[names[n]] = np.ascontiguousarray(col).reshape(-1, 1)
+        mdict[names[n]] = _mat_column(col)
     mdict["meta"] = meta
+    # units.<variable> = 'rad', ...: the one struct a plot label reads
+    mdict["units"] = {c["matlab"]: c["unit"] for c in export_meta["columns"]}
     savemat(f, mdict, format="5", long_field_names=True, do_compression=False,
             oned_as="column")
+
+
+def _mat_column(col: Array) -> Array:
+    """A column as an (n, 1) MAT variable. Integers become double when it holds them
+    exactly (``blades_used``): MATLAB's int64 arithmetic rounds a mixed expression such as
+    ``0.5 * x`` to an integer. ``t_ns`` stays int64 (ns since the epoch need 61 bits)."""
+    x = np.ascontiguousarray(col).reshape(-1, 1)
+    if x.dtype.kind in "iu" and (x.size == 0 or int(np.max(np.abs(x))) <= _DOUBLE_EXACT):
+        return x.astype(np.float64)
+    return x
 
 
 # --------------------------------------------------------------------------- MCAP
@@ -739,28 +772,47 @@ class _Topic:
     fields: tuple[tuple[str, str], ...]
 
 
-def _mcap_topics(red: Reduction) -> tuple[list[_Topic], list[_Topic]]:
-    """The block topics (full rate, rad) and the plot topics (decimated, deg)."""
+@dataclass(frozen=True)
+class McapTopics:
+    """The topics of an MCAP export: the one list the writer registers and the layout
+    reads (:meth:`channels`)."""
+
+    blocks: tuple[_Topic, ...]
+    plots: tuple[_Topic, ...]
+    health: tuple[_Topic, ...]
+
+    @property
+    def all(self) -> tuple[_Topic, ...]:
+        return (*self.blocks, *self.plots, *self.health)
+
+    def channels(self) -> dict[str, list[str]]:
+        """topic -> its message fields (the JSON keys of its schema)."""
+        return {tp.topic: [name for name, _ in tp.fields] for tp in self.all}
+
+
+def _mcap_topics(red: Reduction, health: Health | None = None) -> McapTopics:
+    """The block topics (full rate, rad), the plot topics (decimated, deg) and the health
+    topics (one message per change), under the names of ``products/foxglove.py``."""
     blocks: list[_Topic] = []
     plots: list[_Topic] = []
     for k, cols in _blade_groups(red.blade_columns, str(red.folder / "blades.parquet")).items():
         units = {b: (column_unit(c), red.columns[c].dtype.kind in "iu") for b, c in cols}
         blocks.append(_Topic(
-            f"/reduced/blade/{k}", "rascal.reduced.BladeBlock",
+            blade_block_topic(k), "rascal.reduced.BladeBlock",
             _block_schema("rascal.reduced.BladeBlock",
                           "rascal-reduce: one blade's reduced states over a 50-ms block "
                           "(blades.parquet, docs/outputs.md)", units), tuple(cols)))
         pcols = tuple((f"{b}_deg", c) for b, c in cols if b in ("beta", "zeta", "theta"))
         if pcols:
             plots.append(_Topic(
-                f"/plot/blade/{k}", "rascal.plot.Blade",
+                blade_plot_topic(k), "rascal.plot.Blade",
                 _scalar_schema("rascal.plot.Blade",
                                "rascal-reduce: one blade's angles, one sample per message, "
                                "decimated (anti-aliased)",
                                {f: ("deg", False) for f, _ in pcols}), pcols))
     tcols = tuple((c, c) for c in red.tpp_columns)
     blocks.append(_Topic(
-        "/reduced/tpp", "rascal.reduced.TppBlock",
+        TPP_BLOCK_TOPIC, "rascal.reduced.TppBlock",
         _block_schema("rascal.reduced.TppBlock",
                       "rascal-reduce: the tip-path plane over a 50-ms block (tpp.parquet, "
                       "docs/outputs.md)",
@@ -771,13 +823,143 @@ def _mcap_topics(red: Reduction) -> tuple[list[_Topic], list[_Topic]]:
     pt += tuple((c, c) for c in red.tpp_columns if c == "blades_used")
     if pt:
         plots.append(_Topic(
-            "/plot/tpp", "rascal.plot.Tpp",
+            TPP_PLOT_TOPIC, "rascal.plot.Tpp",
             _scalar_schema("rascal.plot.Tpp",
                            "rascal-reduce: tip-path-plane coefficients, one sample per "
                            "message, decimated (anti-aliased)",
                            {f: ("deg" if f.endswith("_deg") else column_unit(c),
                                 red.columns[c].dtype.kind in "iu") for f, c in pt}), pt))
-    return blocks, plots
+    return McapTopics(tuple(blocks), tuple(plots),
+                      () if health is None else tuple(_health_topics(health)))
+
+
+# --------------------------------------------------------------------------- health
+
+
+#: the states of health.parquet's ``laser_k`` and ``accel_k`` (docs/outputs.md), in the
+#: order of their codes in the MCAP health topics (docs/export.md): 0, 1, 2
+HEALTH_STATES = ("ok", "degraded", "failed")
+#: the same for ``theta_source_k``: 0 to 4
+THETA_SOURCES = ("laser", "extrapolated", "rebuilt", "extrapolated_far", "none")
+#: health.parquet's columns: ``<system>_<k>``
+_HEALTH_COLUMN = re.compile(r"^(?P<system>laser|accel|theta_source)_(?P<k>\d+)$")
+
+
+@dataclass(frozen=True)
+class Health:
+    """``health.parquet`` on the reduction's rows (``docs/outputs.md``).
+
+    Attributes
+    ----------
+    codes : dict of str to ndarray of int8, shape (n,)
+        Per column (``laser_k``, ``accel_k``, ``theta_source_k``), each row's state as its
+        index in ``states[column]``.
+    states : dict of str to tuple of str
+        The states of a column, in code order: ``ok``, ``degraded``, ``failed`` (lasers,
+        accelerometers); ``laser``, ``extrapolated``, ``rebuilt``, ``extrapolated_far``,
+        ``none`` (the source of θ).
+    """
+
+    codes: dict[str, NDArray[np.int8]]
+    states: dict[str, tuple[str, ...]]
+
+
+def read_health(red: Reduction) -> Health | None:
+    """``DIR/health.parquet``, checked against the reduction's rows; ``None`` (with a
+    warning) when the folder has none.
+
+    Raises
+    ------
+    InputError
+        An unreadable file, other rows than ``blades.parquet``, an unknown column or state.
+    """
+    import pyarrow.compute as pc
+
+    path = red.folder / "health.parquet"
+    if not path.is_file():
+        log.warning("%s: no health.parquet; the MCAP export has no health topics", red.folder)
+        return None
+    table = _read_table(path)
+    if "t_ns" not in table.column_names or \
+            not np.array_equal(table.column("t_ns").to_numpy(), red.t_ns):
+        raise InputError(f"{path}: t_ns differs from blades.parquet")
+    codes: dict[str, NDArray[np.int8]] = {}
+    states: dict[str, tuple[str, ...]] = {}
+    for name in (c for c in table.column_names if c != "t_ns"):
+        m = _HEALTH_COLUMN.match(name)
+        if m is None:
+            raise InputError(f"{path}: column {name!r} is not laser_k, accel_k or "
+                             "theta_source_k")
+        known = THETA_SOURCES if m["system"] == "theta_source" else HEALTH_STATES
+        col = pc.dictionary_encode(table.column(name)).combine_chunks()
+        if col.null_count:
+            raise InputError(f"{path}: column {name!r} has {col.null_count} nulls")
+        values = col.dictionary.to_pylist()
+        bad = [v for v in values if v not in known]
+        if bad:
+            raise InputError(f"{path}: column {name!r} holds {bad[0]!r}, expected one of "
+                             f"{', '.join(known)}")
+        lut = np.array([known.index(v) for v in values], dtype=np.int8)
+        codes[name] = lut[col.indices.to_numpy(zero_copy_only=False)]
+        states[name] = tuple(known)
+    return Health(codes, states)
+
+
+def _health_topics(health: Health) -> list[_Topic]:
+    """One topic per blade: each system's state (a string) and its code (an integer)."""
+    topics = []
+    for k, cols in _blade_groups(list(health.codes), "health.parquet").items():
+        props: dict[str, Any] = {}
+        fields: list[tuple[str, str]] = []
+        for system, col in cols:
+            st = health.states[col]
+            codes = ", ".join(f"{i} = {v}" for i, v in enumerate(st))
+            props[system] = {"type": "string", "enum": list(st),
+                             "description": f"{system} state of blade {k} (health.parquet)"}
+            props[f"{system}_code"] = {"type": "integer", "minimum": 0,
+                                       "maximum": len(st) - 1,
+                                       "description": f"the {system} state as a number: "
+                                                      f"{codes}"}
+            fields += [(system, col), (f"{system}_code", col)]
+        schema = orjson.dumps({
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": "rascal.health.Blade",
+            "description": "rascal-reduce: one blade's health (health.parquet); a message at "
+                           "the window's first and last rows and on both sides of each change "
+                           "of state", "type": "object", "properties": props,
+            "required": list(props)})
+        topics.append(_Topic(health_topic(k), "rascal.health.Blade", schema, tuple(fields)))
+    return topics
+
+
+def _health_change_rows(codes: Sequence[NDArray[np.int8]]) -> NDArray[np.intp]:
+    """The rows that carry every change of the ``codes`` columns (each of shape (n,)):
+    the first and the last row, and both rows on the two sides of each change, so that
+    a step plot and a state-transition plot of these rows alone are exact."""
+    n = codes[0].size
+    change = np.zeros(max(n - 1, 0), dtype=bool)
+    for c in codes:
+        change |= c[1:] != c[:-1]
+    i = np.flatnonzero(change)
+    return np.unique(np.concatenate([[0, n - 1], i, i + 1]))
+
+
+def _health_messages(health: Health, topics: Sequence[_Topic], rows: slice,
+                     t_ns: NDArray[np.int64]) -> dict[str, tuple[NDArray[np.int64], list[bytes]]]:
+    """Per health topic: the message times and JSON bodies over the window ``rows``."""
+    out = {}
+    for tp in topics:
+        cols = {col: health.codes[col][rows] for _, col in tp.fields}
+        at = _health_change_rows(list(cols.values()))
+        bodies = []
+        for i in at.tolist():
+            doc: dict[str, Any] = {}
+            for name, col in tp.fields:
+                code = int(cols[col][i])
+                doc[name] = code if name.endswith("_code") else health.states[col][code]
+            bodies.append(orjson.dumps(doc))
+        out[tp.topic] = (t_ns[rows][at], bodies)
+    return out
 
 
 def _metadata_map(doc: Mapping[str, Any]) -> dict[str, str]:
@@ -786,15 +968,16 @@ def _metadata_map(doc: Mapping[str, Any]) -> dict[str, str]:
             for k, v in doc.items()}
 
 
-def _write_mcap(f: IO[bytes], red: Reduction, full: Rows, plot: Rows, info: dict[str, Any]
+def _write_mcap(f: IO[bytes], red: Reduction, topics: McapTopics, full: Rows, plot: Rows,
+                health: dict[str, tuple[NDArray[np.int64], list[bytes]]], info: dict[str, Any]
                 ) -> None:
     from mcap.writer import CompressionType, Writer
 
-    block_topics, plot_topics = _mcap_topics(red)
+    block_topics, plot_topics = topics.blocks, topics.plots
     w = Writer(f, chunk_size=MCAP_CHUNK_BYTES, compression=CompressionType.ZSTD)
     w.start(profile="", library=f"rascal-reduce {__version__}")
     channels: dict[str, int] = {}
-    for tp in (*block_topics, *plot_topics):
+    for tp in topics.all:
         sid = w.register_schema(tp.schema_name, "jsonschema", tp.schema)
         channels[tp.topic] = w.register_channel(tp.topic, "json", sid)
     w.add_metadata(MCAP_SUMMARY_METADATA, _metadata_map(red.summary))
@@ -842,6 +1025,12 @@ def _write_mcap(f: IO[bytes], red: Reduction, full: Rows, plot: Rows, info: dict
             cols = [x[pa_:pb_].tolist() for x in plot_deg[tp.topic]]
             for ti, *vals in zip(pt, *cols, strict=True):
                 msgs.append((ti, ch, orjson.dumps(dict(zip(keys, vals, strict=True)))))
+        # the health changes in the same span
+        for topic, (ht, bodies) in health.items():
+            ha = 0 if s == 0 else int(np.searchsorted(ht, t[a]))
+            hb = ht.size if e == n_blocks else int(np.searchsorted(ht, t[b]))
+            msgs += zip(ht[ha:hb].tolist(), [channels[topic]] * (hb - ha), bodies[ha:hb],
+                        strict=True)
         msgs.sort(key=itemgetter(0, 1))
         for ti, ch, data in msgs:
             w.add_message(ch, log_time=ti, data=data, publish_time=ti, sequence=seq[ch])
@@ -858,10 +1047,86 @@ def default_output(reduced_dir: str | Path, fmt: str) -> Path:
     return d / "export" / f"{d.resolve().name or 'reduction'}.{FORMATS[fmt]}"
 
 
+def layout_output(mcap_path: str | Path) -> Path:
+    """The Foxglove layout beside an MCAP export: ``<name>.layout.json`` for
+    ``<name>.mcap`` (any other name: ``<name>.layout.json`` after the whole name)."""
+    p = Path(mcap_path)
+    return p.with_name(p.name.removesuffix(".mcap") + LAYOUT_SUFFIX)
+
+
+def figure_blade(summary: Mapping[str, Any], blades: Sequence[int]) -> int:
+    """The blade of the layout's figure-4 panel: ``summary.json``'s ``options.figure_blade``
+    (``run --blade``), else the first blade, with a warning."""
+    opts = summary.get("options")
+    k = opts.get("figure_blade") if isinstance(opts, dict) else None
+    if isinstance(k, int) and not isinstance(k, bool) and k in blades:
+        return k
+    first = min(blades) if blades else 1
+    if k is None:
+        log.warning("summary.json records no figure blade (options.figure_blade); the "
+                    "layout's figure-4 panel shows blade %d", first)
+    else:
+        log.warning("summary.json's figure blade %r is not a blade of the export; the "
+                    "layout's figure-4 panel shows blade %d", k, first)
+    return first
+
+
+def _mcap_layout(red: Reduction, topics: McapTopics) -> tuple[bytes, int]:
+    """The layout JSON (``products/foxglove.py``) of these topics, and its figure blade."""
+    from rascal_reduce.products.foxglove import foxglove_layout
+
+    blades = sorted(_blade_groups(red.blade_columns, str(red.folder / "blades.parquet")))
+    k = figure_blade(red.summary, blades)
+    estimate = "causal filter" if red.summary.get("mode") == "causal" else "smoother"
+    layout = foxglove_layout(topics.channels(), blades, k, estimate)
+    return orjson.dumps(layout, option=orjson.OPT_INDENT_2) + b"\n", k
+
+
+def _export_mcap(red: Reduction, full: Rows, rows: slice, window: tuple[int, int],
+                 rate_hz: float | None, info: dict[str, Any], path: Path, overwrite: bool
+                 ) -> Rows:
+    """The MCAP and, beside it, its Foxglove layout: each written atomically, the layout
+    committed after the MCAP; returns the plot rows."""
+    health = read_health(red)
+    topics = _mcap_topics(red, health)
+    plot_cols = {c: red.columns[c] for tp in topics.plots for _, c in tp.fields}
+    plot = resample(red.t_ns, plot_cols, rate_hz or MCAP_PLOT_RATE_HZ, red.t0_ns, *window)
+    changes = {} if health is None else _health_messages(health, topics.health, rows, red.t_ns)
+    layout, k = _mcap_layout(red, topics)
+    lpath = layout_output(path)
+    info.update(rate_hz=plot.rate_hz, rows=int(full.t_ns.size), plot_rows=int(plot.t_ns.size),
+                block_ns=MCAP_BLOCK_NS, layout=lpath.name, figure_blade=k,
+                antialias=_antialias(plot))
+    _make_parent(path)
+    with atomic_file(lpath, overwrite=overwrite) as lf:  # committed second
+        lf.write(layout)
+        with atomic_file(path, overwrite=overwrite) as f:
+            _write_mcap(f, red, topics, full, plot, changes, info)
+    log.info("wrote the Foxglove layout %s", lpath)
+    return plot
+
+
+def _make_parent(path: Path) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{path.parent}: cannot create the output folder "
+                         f"({exc.strerror or exc})") from None
+
+
+def _antialias(rows: Rows) -> dict[str, Any] | None:
+    if rows.cutoff_hz is None:
+        return None
+    return {"cutoff_hz": rows.cutoff_hz, "order": AA_ORDER, "zero_phase": True,
+            "rule": "docs/export.md"}
+
+
 def export_reduction(reduced_dir: Path, fmt: str, *, start_s: float | None = None,
                      end_s: float | None = None, rate_hz: float | None = None,
                      out: Path | None = None, overwrite: bool = False) -> Path:
     """Export a reduced folder to one file (``docs/export.md``) and return its path.
+
+    ``mcap`` also writes its Foxglove layout beside it (:func:`layout_output`).
 
     Parameters
     ----------
@@ -877,35 +1142,32 @@ def export_reduction(reduced_dir: Path, fmt: str, *, start_s: float | None = Non
     out : Path, optional
         The file to write (default :func:`default_output`).
     overwrite : bool
-        Replace an existing file.
+        Replace an existing file (for mcap: the MCAP and its layout).
 
     Raises
     ------
     InputError
         An unknown format, a folder that is not a reduction, a bad window or rate.
     OutputExistsError
-        ``out`` exists and ``overwrite`` is false.
+        ``out`` (or, for mcap, its layout) exists and ``overwrite`` is false.
     """
     t_start = time.perf_counter()
     if fmt not in FORMATS:
         raise InputError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
     reduced_dir = Path(reduced_dir)
     path = Path(out) if out is not None else default_output(reduced_dir, fmt)
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory, expected an output file")
-    if path.exists() and not overwrite:
-        raise OutputExistsError(f"{path}: exists (use --overwrite to replace it)")
+    for p in (path, layout_output(path)) if fmt == "mcap" else (path,):
+        if p.is_dir():
+            raise InputError(f"{p}: is a directory, expected an output file")
+        if os.path.lexists(p) and not overwrite:
+            raise OutputExistsError(f"{p}: exists (use --overwrite to replace it)")
     red = read_reduction(reduced_dir)
     lo_ns, hi_ns = window_ns(red.t_ns, start_s, end_s)
     rows = window_rows(red.t_ns, lo_ns, hi_ns)
     if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
         raise InputError(f"--rate {rate_hz}: expected a positive number of Hz")
     full = Rows(red.t_ns[rows], {n: c[rows] for n, c in red.columns.items()})
-    if fmt == "mcap":
-        plot_cols = {c: red.columns[c] for tp in _mcap_topics(red)[1] for _, c in tp.fields}
-        written = plot = resample(red.t_ns, plot_cols, rate_hz or MCAP_PLOT_RATE_HZ,
-                                  red.t0_ns, lo_ns, hi_ns)
-    elif rate_hz is not None:
+    if rate_hz is not None and fmt != "mcap":
         written = resample(red.t_ns, red.columns, rate_hz, red.t0_ns, lo_ns, hi_ns)
     else:
         written = full
@@ -920,35 +1182,23 @@ def export_reduction(reduced_dir: Path, fmt: str, *, start_s: float | None = Non
         "last_row_ns": int(full.t_ns[-1]),
         "reduction_start_ns": red.t0_ns,
         "rate_hz": written.rate_hz,
-        "antialias": None if written.cutoff_hz is None else {
-            "cutoff_hz": written.cutoff_hz, "order": AA_ORDER, "zero_phase": True,
-            "rule": "docs/export.md"},
+        "antialias": _antialias(written),
         "rows": int(written.t_ns.size),
     }
     if fmt == "mcap":
-        info["rows"] = int(full.t_ns.size)
-        info["plot_rows"] = int(plot.t_ns.size)
-        info["block_ns"] = MCAP_BLOCK_NS
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{path.parent}: cannot create the output folder "
-                         f"({exc.strerror or exc})") from None
-    with atomic_file(path, overwrite=overwrite) as f:  # core/files.py: temp, then rename
-        if fmt == "csv":
-            _write_csv(f, written, red.t0_ns)
-        elif fmt == "parquet":
-            _write_parquet(f, written, red.t0_ns, info, red.summary)
-        elif fmt == "mat":
-            _write_mat(f, written, red.t0_ns, info, red.summary)
-        else:
-            _write_mcap(f, red, full, plot, info)
-    if fmt == "mcap":
+        plot = _export_mcap(red, full, rows, (lo_ns, hi_ns), rate_hz, info, path, overwrite)
         what = f"{full.t_ns.size} rows, plot topics at {plot.rate_hz:g} Hz"
-    elif written.rate_hz is None:
-        what = f"{written.t_ns.size} rows"
     else:
-        what = f"{written.t_ns.size} rows at {written.rate_hz:g} Hz"
+        _make_parent(path)
+        with atomic_file(path, overwrite=overwrite) as f:  # core/files.py: temp, rename
+            if fmt == "csv":
+                _write_csv(f, written, red.t0_ns)
+            elif fmt == "parquet":
+                _write_parquet(f, written, red.t0_ns, info, red.summary)
+            else:
+                _write_mat(f, written, red.t0_ns, info, red.summary)
+        what = (f"{written.t_ns.size} rows" if written.rate_hz is None
+                else f"{written.t_ns.size} rows at {written.rate_hz:g} Hz")
     log.info("exported %s (%s) to %s in %.2f s", reduced_dir, what, path,
              time.perf_counter() - t_start)
     return path
