@@ -848,7 +848,6 @@ def test_mcap_layout_names_only_what_the_export_has(reduced: Path, tables,
     assert len(health) == 1
     assert {f"/health/blade/{b}.{s}" for b in range(1, 5) for s in ("laser", "accel")} <= \
         set(health[0])
-    meta = {}
     with open(path, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["rascal.export"]["layout"] == "f.layout.json"
