@@ -311,11 +311,13 @@ def report(reduced: Path, open_browser: bool, overwrite: bool) -> None:
 def export(reduced: Path, fmt: str, start_s: float | None, end_s: float | None,
            rate_hz: float | None, out_path: Path | None, overwrite: bool) -> None:
     """Export the reduced time histories to CSV, MATLAB, MCAP or Parquet (docs/export.md)."""
-    from rascal_reduce.products.export import export_reduction
+    from rascal_reduce.products.export import export_reduction, layout_output
 
     path = export_reduction(reduced, fmt, start_s=start_s, end_s=end_s, rate_hz=rate_hz,
                             out=out_path, overwrite=overwrite)
     click.echo(f"exported {fmt}: {path}")
+    if fmt == "mcap":
+        click.echo(f"Foxglove layout: {layout_output(path)} (Layouts → Import from file)")
 
 
 @cli.command()

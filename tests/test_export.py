@@ -44,6 +44,7 @@ from rascal_reduce.products.export import (
     AA_FRACTION,
     MATLAB_NAME_MAX,
     MCAP_BLOCK_NS,
+    PLOT_BLADE_COLUMNS,
     export_reduction,
     matlab_names,
 )
@@ -475,14 +476,16 @@ def test_mcap_python_reader(reduced: Path, tables) -> None:
     for k in range(1, 5):
         m = msgs[f"/plot/blade/{k}"]
         np.testing.assert_array_equal([lt for lt, *_ in m], grid)
-        assert set(m[0][2]) == {"beta_deg", "zeta_deg", "theta_deg"}
-        for c in ("beta", "zeta", "theta"):
+        assert set(m[0][2]) == {f"{c}_deg" for c in PLOT_BLADE_COLUMNS}
+        for c in PLOT_BLADE_COLUMNS:
             x = blades[f"{c}_{k}"].to_numpy()
             got = np.array([d[f"{c}_deg"] for *_, d in m])
             np.testing.assert_allclose(got[inner], oracle(x)[inner], rtol=0, atol=1e-9)
-            # and the decimated angles are the angles (little is above the corner)
-            ref = np.interp(tg, tt, x) * DEG
-            assert np.max(np.abs(got - ref)[inner]) < 1e-3, (k, c)
+            # and the decimated angles are the angles (little is above the corner; the
+            # laser angles carry their white noise, which the anti-alias filter removes)
+            if c in ("beta", "zeta", "theta"):
+                ref = np.interp(tg, tt, x) * DEG
+                assert np.max(np.abs(got - ref)[inner]) < 1e-3, (k, c)
     m = msgs["/plot/tpp"]
     np.testing.assert_array_equal([lt for lt, *_ in m], grid)
     got = np.array([d["beta_1c_deg"] for *_, d in m])
@@ -723,6 +726,12 @@ def test_cli_overwrite_replaces(reduced: Path, tmp_path: Path,
                  "--end", "1"]) == 0
     assert capsys.readouterr().out.strip() == f"exported parquet: {out}"
     n1 = pq.read_metadata(out).num_rows
+    # an MCAP export says where its Foxglove layout went too
+    om = tmp_path / "m" / "x.mcap"
+    assert main(["export", str(reduced), "--format", "mcap", "--out", str(om), "--end", "1"]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        f"exported mcap: {om}",
+        f"Foxglove layout: {tmp_path / 'm' / 'x.layout.json'} (Layouts → Import from file)"]
     assert main(["export", str(reduced), "--format", "parquet", "--out", str(out),
                  "--end", "2", "--overwrite"]) == 0
     assert pq.read_metadata(out).num_rows > n1
@@ -833,10 +842,14 @@ def test_mcap_layout_names_only_what_the_export_has(reduced: Path, tables,
     panels = _check_layout_against(layout, channels)
     by_paths = {frozenset(p): pid for pid, p in panels.items()}
     k = summary["options"]["figure_blade"]
-    # figure 4: one blade's estimator β, ζ and laser θ
-    assert by_paths[frozenset(f"/plot/blade/{k}.{a}_deg" for a in ("beta", "zeta", "theta"))
-                    ] == "Plot!figure4"
+    # figure 4: one blade's laser-measured flap against the smoother's, and its σ
+    assert layout["configById"]["Plot!figure4"]["paths"][0]["value"] == \
+        f"/plot/blade/{k}.laser_beta_deg"
+    assert by_paths[frozenset(f"/plot/blade/{k}.{a}_deg" for a in (
+        "laser_beta", "beta", "beta_sigma"))] == "Plot!figure4"
     assert "Figure 4" in layout["configById"]["Plot!figure4"]["foxglovePanelTitle"]
+    # the plot topic's laser flap is blades.parquet's, in degrees
+    assert "laser_beta_deg" in channels[f"/plot/blade/{k}"]["properties"]
     # all blades' β, ζ, θ
     for a in ("beta", "zeta", "theta"):
         assert frozenset(f"/plot/blade/{b}.{a}_deg" for b in range(1, 5)) in by_paths, a
@@ -1095,9 +1108,9 @@ def _docs_matlab_figure4() -> str:
 @pytest.mark.slow
 def test_docs_figure4_lines_run_in_octave(reduced: Path, tables, octave,
                                           tmp_path: Path) -> None:
-    """docs/export.md's MATLAB lines, unchanged, headless: the three plotted lines are the
-    figure blade's β, ζ, θ in degrees over four revolutions at the middle of the export,
-    straight from the Parquet tables."""
+    """docs/export.md's MATLAB lines, unchanged, headless: the plotted lines are the figure
+    blade's laser-measured flap, the smoother's and its ±2σ, in degrees over four
+    revolutions at the middle of the export, straight from the Parquet tables."""
     if shutil.which("gnuplot") is None:
         pytest.skip("Octave plots headless through gnuplot: run `make test-deps`")
     blades, tpp, summary = tables
@@ -1106,14 +1119,13 @@ def test_docs_figure4_lines_run_in_octave(reduced: Path, tables, octave,
     lines = _docs_matlab_figure4()
     assert "load('flight20.mat')" in lines
     octave("graphics_toolkit('gnuplot'); set(0, 'defaultfigurevisible', 'off');\n" + lines + """
-ax = findobj(gcf, 'type', 'axes');
-for i = 1:numel(ax)
-  name = strrep(strrep(get(get(ax(i), 'ylabel'), 'string'), '\\', ''), ' (deg)', '');
-  ln = findobj(ax(i), 'type', 'line');
-  fid = fopen([name '.txt'], 'w');
-  fprintf(fid, '%.17g %.17g\\n', [get(ln, 'xdata'); get(ln, 'ydata')]);
+ln = findobj(gca, 'type', 'line');
+for i = 1:numel(ln)
+  fid = fopen([get(ln(i), 'displayname') '.txt'], 'w');
+  fprintf(fid, '%.17g %.17g\\n', [get(ln(i), 'xdata'); get(ln(i), 'ydata')]);
   fclose(fid);
 end
+fprintf('ylabel %s\\n', get(get(gca, 'ylabel'), 'string'));
 print(gcf, '-dpngcairo', 'figure4.png');
 """, tmp_path)
     k = summary["options"]["figure_blade"]
@@ -1123,11 +1135,18 @@ print(gcf, '-dpngcairo', 'figure4.png');
     omega = np.mean(om[np.isfinite(om)])
     w = np.abs(t - t[-1] / 2) <= 2 * (2 * np.pi / omega)
     assert 3.9 < (t[w][-1] - t[w][0]) * omega / (2 * np.pi) < 4.1  # four revolutions
-    for angle in ("beta", "zeta", "theta"):
-        xy = np.loadtxt(tmp_path / f"{angle}.txt", ndmin=2)
-        np.testing.assert_array_equal(xy[:, 0], t[w], err_msg=angle)
-        np.testing.assert_array_equal(xy[:, 1], (180 / np.pi) * blades[f"{angle}_{k}"]
-                                      .to_numpy()[w], err_msg=angle)
+    deg = 180 / np.pi
+    beta, sigma = deg * blades[f"beta_{k}"].to_numpy()[w], deg * blades[f"beta_sigma_{k}"
+                                                                      ].to_numpy()[w]
+    want = {"laser transducer": deg * blades[f"laser_beta_{k}"].to_numpy()[w],
+            "smoother": beta, "smoother +2 sigma": beta + 2 * sigma,
+            "smoother -2 sigma": beta - 2 * sigma}
+    for name, y in want.items():
+        xy = np.loadtxt(tmp_path / f"{name}.txt", ndmin=2)
+        np.testing.assert_array_equal(xy[:, 0], t[w], err_msg=name)
+        np.testing.assert_array_equal(xy[:, 1], y, err_msg=name)
+    # the laser flap is the flap, not a copy of the estimate: within 0.01° of it
+    assert 0 < np.nanmax(np.abs(want["laser transducer"] - beta)) < 0.01
     png = (tmp_path / "figure4.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 

@@ -184,7 +184,8 @@ def test_outputs_follow_icd_section_6(flight: Sim, full: Path) -> None:
     # ---- blades.parquet: exact column order and types
     schema = pq.read_schema(full / "blades.parquet")
     expected = ["t_ns"] + [f"{c}_{k}" for k in range(1, N_BLADES + 1) for c in BLADE_COLS] \
-        + [f"{c}_sigma_{k}" for k in range(1, N_BLADES + 1) for c in BLADE_COLS]
+        + [f"{c}_sigma_{k}" for k in range(1, N_BLADES + 1) for c in BLADE_COLS] \
+        + [f"laser_{c}_{k}" for k in range(1, N_BLADES + 1) for c in ("beta", "zeta")]
     assert schema.names == expected
     assert str(schema.field("t_ns").type) == "int64"
     assert all(str(schema.field(c).type) == "double" for c in expected[1:])
@@ -613,3 +614,27 @@ def test_console_script_runs_exit_handlers_and_keeps_the_exit_code(args, code):
                           timeout=120)
     assert proc.returncode == code
     assert "EXIT-HANDLER-RAN" in proc.stderr
+
+
+@pytest.mark.parametrize("keep_s", [5.0, 1.5])
+def test_a_short_flight_is_reduced(flight: Sim, tmp_path: Path, keep_s: float) -> None:
+    """The first seconds of a flight: too short for a consistency window clear of its
+    ends (the test has nothing to judge, and used to crash on an empty window list), but
+    reduced, with θ near the truth away from the record's ends (with them, 0.008° and
+    0.014° RMS: the zero-phase smoothing's edges are a large share of so short a record)."""
+    t0 = min(int(t[0]) for t, _ in flight.sim.series.values())
+    end = t0 + int(keep_s * 1e9)
+    series = {name: (t[t < end], {f: v[t < end] for f, v in fields.items()})
+              for name, (t, fields) in flight.sim.series.items()}
+    path = _write_flight(tmp_path / "short.mcap", flight.sim, series)
+    out = tmp_path / "out"
+    with _stderr_to(io.StringIO()):
+        rc = _run(path, "--config", flight.config, "--calibration", flight.calibration,
+                  "--out", out, "--no-plots")
+    assert rc == 0
+    b = pd.read_parquet(out / "blades.parquet")
+    t_ns = b["t_ns"].to_numpy()
+    err = b["theta_1"].to_numpy() - _truth_at(flight.truth, t_ns, "theta_1")
+    assert np.isfinite(err).mean() > 0.9
+    mid = np.abs((t_ns - t_ns[0]) * 1e-9 - keep_s / 2) < keep_s / 2 - 0.5  # ends left out
+    assert _rms_deg(err[mid]) < 0.0015  # measured 0.0007 (5 s) and 0.0009° (1.5 s)

@@ -39,6 +39,9 @@ from rascal_reduce.physics.frames import blade_azimuth
 
 Array = NDArray[Any]
 OUT_COLUMNS = ("beta", "zeta", "theta", "beta_dot", "zeta_dot", "beta_ddot", "zeta_ddot")
+#: the laser-measured flap and lag inside the hangar grid (the calibration equations
+#: alone, no filter): the seed paper's figure 4 sets them against the estimates
+LASER_COLUMNS = ("laser_beta", "laser_zeta")
 #: health codes of ``health.parquet`` (outputs.md)
 HEALTH_OK, HEALTH_DEGRADED, HEALTH_FAILED = 0, 1, 2
 HEALTH_NAMES = ("ok", "degraded", "failed")
@@ -61,7 +64,8 @@ class ChunkResult:
     psi_rad, omega_rad_s : ndarray, shape (m,)
         Azimuth of blade 1 (unwrapped) and rotor speed.
     blades : dict of int to dict of str to ndarray
-        Per blade, ``OUT_COLUMNS`` (best estimates), ``laser_status`` and
+        Per blade, ``OUT_COLUMNS`` (best estimates), their 1-σ ``SIGMA_COLUMNS``, the
+        laser angles ``LASER_COLUMNS``, ``laser_status`` and
         ``accel_status`` (int8 health codes), ``theta_source`` and, with ``baseline``,
         ``laser_only_beta`` … (shape (m,) each).
     tpp : dict of str to ndarray
@@ -234,6 +238,8 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     theta = inp.prior.theta
     theta = pf_mod.apply(job.pf_causal, theta) if causal else theta
     out["theta"] = theta[lo:lo + m]
+    for j, col in enumerate(LASER_COLUMNS):
+        out[col] = np.ascontiguousarray(inp.ang[lo:lo + m, j])
     if not same:
         padded["theta"] = theta[pad, None]
     # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample; the
@@ -290,7 +296,7 @@ def to_output_rows(b: dict[str, Array], padded: dict[str, Array], t: NDArray[np.
     # nearest grid row
     for col in ("laser_status", "accel_status", "theta_source", *SIGMA_COLUMNS):
         b[col] = b[col][near]
-    for col in [c for c in b if c.startswith("laser_only_")]:
+    for col in [c for c in b if c.startswith(("laser_only_", *LASER_COLUMNS))]:
         b[col] = np.interp(t_out.astype(float), t[lo:lo + m].astype(float), b[col])
     return laser_ok[near]
 
@@ -341,4 +347,4 @@ def blank_record_ends(z: dict[str, Array], ch: Chunk, n: int, pf: pf_mod.Prefilt
             zz[zz.shape[0] - s:, :2] = np.nan
 
 
-__all__ = ["LASER_COUNTS", "ChunkOut", "ChunkResult", "FigureTraces", "PassB"]
+__all__ = ["LASER_COLUMNS", "LASER_COUNTS", "ChunkOut", "ChunkResult", "FigureTraces", "PassB"]

@@ -125,6 +125,8 @@ def attribute(blade: int, tests: dict[str, WindowedTest], merge_gap_ns: float = 
         return []
     chans = sorted(tests)
     starts = tests[chans[0]].start_ns
+    if starts.size == 0:  # a flight too short for any window clear of its ends
+        return []
     flags = np.column_stack([_through_untested(tests[c]) for c in chans])  # (w, channels)
     n_flag = flags.sum(axis=1)
     laser = n_flag >= 2

@@ -48,6 +48,7 @@ from rascal_reduce.estimation.chunks import (
     HEALTH_FAILED,
     HEALTH_NAMES,
     HEALTH_OK,
+    LASER_COLUMNS,
     OUT_COLUMNS,
     ChunkOut,
     ChunkResult,
@@ -95,10 +96,9 @@ log = logging.getLogger(__name__)
 OFFLINE_CUTOFF_PER_REV, OFFLINE_ORDER = 2.5, 16
 
 __all__ = ["HEALTH_DEGRADED", "HEALTH_FAILED", "HEALTH_NAMES", "HEALTH_OK", "H_BLOCK",
-           "LASER_COUNTS", "OFFLINE_CUTOFF_PER_REV", "OUT_COLUMNS", "SIGMA_COLUMNS", "SOURCES",
-           "ChunkResult",
-           "Figure4Traces", "NoiseFit", "Progress", "ReduceOptions", "Reduction", "hub_force_at",
-           "hub_gaps", "reduce_flight"]
+           "LASER_COLUMNS", "LASER_COUNTS", "OFFLINE_CUTOFF_PER_REV", "OUT_COLUMNS",
+           "SIGMA_COLUMNS", "SOURCES", "ChunkResult", "Figure4Traces", "NoiseFit", "Progress",
+           "ReduceOptions", "Reduction", "hub_force_at", "hub_gaps", "reduce_flight"]
 
 
 @dataclass(frozen=True)

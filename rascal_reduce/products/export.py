@@ -54,6 +54,10 @@ log = logging.getLogger(__name__)
 
 Array = NDArray[Any]
 
+#: the blades.parquet columns of the plot topics, in degrees: the angles, the laser-measured
+#: flap and lag (figure 4), and the angles' 1-σ
+PLOT_BLADE_COLUMNS = ("beta", "zeta", "theta", "laser_beta", "laser_zeta", "beta_sigma",
+                      "zeta_sigma", "theta_sigma")
 #: format -> file extension
 FORMATS = {"csv": "csv", "mat": "mat", "mcap": "mcap", "parquet": "parquet"}
 #: the files of a reduced folder that the export reads
@@ -177,6 +181,8 @@ def column_unit(name: str) -> str:
         return "rad"
     if name == "omega_rad_s":
         return "rad/s"
+    if name.startswith("laser_"):  # the laser-measured angles (outputs.md)
+        name = name[len("laser_"):]
     if not name.startswith(("beta", "zeta", "theta")):
         return ""
     if "_ddot" in name:
@@ -802,7 +808,7 @@ def _mcap_topics(red: Reduction, health: Health | None = None) -> McapTopics:
             _block_schema("rascal.reduced.BladeBlock",
                           "rascal-reduce: one blade's reduced states over a 50-ms block "
                           "(blades.parquet, docs/outputs.md)", units), tuple(cols)))
-        pcols = tuple((f"{b}_deg", c) for b, c in cols if b in ("beta", "zeta", "theta"))
+        pcols = tuple((f"{b}_deg", c) for b, c in cols if b in PLOT_BLADE_COLUMNS)
         if pcols:
             plots.append(_Topic(
                 blade_plot_topic(k), "rascal.plot.Blade",

@@ -84,11 +84,18 @@ def _blade_panels(channels: Mapping[str, Sequence[str]], blades: Sequence[int],
                   figure_blade: int, estimate: str) -> dict[str, dict[str, Any]]:
     """Figure 4 of ``figure_blade``, and β, ζ, θ of every blade (one Plot each)."""
     top = blade_plot_topic(figure_blade)
-    fig4 = (_series(channels, top, "beta_deg", f"β, {estimate}")
-            + _series(channels, top, "zeta_deg", f"ζ, {estimate}")
-            + _series(channels, top, "theta_deg", "θ, lasers"))
-    panels = {"Plot!figure4": _plot(
-        f"Figure 4, blade {figure_blade}: lasers (θ) and {estimate} (β, ζ), deg", fig4)}
+    if "laser_beta_deg" in channels.get(top, ()):
+        # the seed paper's figure 4: the laser-measured flap against the estimate's
+        fig4 = (_series(channels, top, "laser_beta_deg", "β, lasers")
+                + _series(channels, top, "beta_deg", f"β, {estimate}")
+                + _series(channels, top, "beta_sigma_deg", f"σ of the {estimate}'s β"))
+        title = f"Figure 4, blade {figure_blade}: laser measured and {estimate} flap β, deg"
+    else:  # a folder written before the laser columns: the estimates and the lasers' θ
+        fig4 = (_series(channels, top, "beta_deg", f"β, {estimate}")
+                + _series(channels, top, "zeta_deg", f"ζ, {estimate}")
+                + _series(channels, top, "theta_deg", "θ, lasers"))
+        title = f"Figure 4, blade {figure_blade}: lasers (θ) and {estimate} (β, ζ), deg"
+    panels = {"Plot!figure4": _plot(title, fig4)}
     for angle, word in (("beta", "Flap"), ("zeta", "Lag"), ("theta", "Feathering")):
         sym = _SYMBOL[angle]
         paths = [s for k in blades for s in _series(channels, blade_plot_topic(k),

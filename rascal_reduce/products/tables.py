@@ -16,6 +16,7 @@ import pyarrow.parquet as pq
 from rascal_reduce.estimation.measurements import CHANNELS
 from rascal_reduce.estimation.reduce import (
     HEALTH_NAMES,
+    LASER_COLUMNS,
     OUT_COLUMNS,
     SIGMA_COLUMNS,
     SOURCES,
@@ -68,10 +69,12 @@ def _strings(values: tuple[str, ...]) -> pa.Array:
 
 def blade_columns(chunk: ChunkResult) -> dict[str, Any]:
     """``blades.parquet`` columns of one chunk: ``t_ns``, per blade k the ICD seven, then
-    per blade their seven 1-σ columns (``beta_sigma_k`` …)."""
+    per blade their seven 1-σ columns (``beta_sigma_k`` …), then per blade the laser
+    flap and lag (``laser_beta_k``, ``laser_zeta_k``)."""
     cols: dict[str, Any] = {"t_ns": chunk.t_ns.astype(np.int64)}
-    # the ICD's columns of every blade first, then their 1-σ (outputs.md)
-    for group in (OUT_COLUMNS, SIGMA_COLUMNS):
+    # the ICD's columns of every blade first, then their 1-σ, then the laser angles
+    # (outputs.md)
+    for group in (OUT_COLUMNS, SIGMA_COLUMNS, LASER_COLUMNS):
         for k, b in sorted(chunk.blades.items()):
             for c in group:
                 cols[f"{c}_{k}"] = b[c]
