@@ -47,11 +47,32 @@ class _OneLineFormatter(logging.Formatter):
         return f"rascal-reduce: {msg}"
 
 
+class _CliHandler(logging.StreamHandler):  # type: ignore[type-arg]
+    """The command's one-line log output on its stderr (removed when the command ends)."""
+
+
+_SHOW_WARNING = warnings.showwarning
+
+
+def _teardown_logging() -> None:
+    """Undo :func:`_setup_logging` when ``main`` returns: a caller that runs commands in
+    its own process (a test, a notebook, a Dask worker) keeps no handler bound to a
+    stream it has since closed."""
+    for name in ("rascal_reduce", "py.warnings"):
+        lg = logging.getLogger(name)
+        if any(isinstance(h, _CliHandler) for h in lg.handlers):
+            lg.handlers[:] = [h for h in lg.handlers if not isinstance(h, _CliHandler)]
+            lg.propagate = True
+    logging.getLogger("rascal_reduce").setLevel(logging.NOTSET)
+    logging.captureWarnings(False)
+    warnings.showwarning = _SHOW_WARNING
+
+
 def _setup_logging(verbose: int, quiet: int) -> None:
     n = verbose - quiet
     levels = [logging.CRITICAL, logging.ERROR, logging.WARNING, logging.INFO, logging.DEBUG]
     level = levels[min(max(n + 2, 0), len(levels) - 1)]
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _CliHandler(sys.stderr)
     handler.setFormatter(_OneLineFormatter())
     root = logging.getLogger("rascal_reduce")
     root.handlers[:] = [handler]
@@ -582,6 +603,14 @@ def main(argv: list[str] | None = None) -> int:
     """Console-script entry point: run the CLI and map every failure to an exit code."""
     signal.signal(signal.SIGTERM, _terminate)
     verbose = sum(a in ("-v", "--verbose") for a in (argv or sys.argv[1:]))
+    try:
+        return _main(argv, verbose)
+    finally:
+        _teardown_logging()
+
+
+def _main(argv: list[str] | None, verbose: int) -> int:
+    """:func:`main`'s body: the command, and the one boundary from errors to exit codes."""
     try:
         cli.main(args=argv, prog_name="rascal-reduce", standalone_mode=False)
     except click.exceptions.Exit as exc:

@@ -638,3 +638,20 @@ def test_a_short_flight_is_reduced(flight: Sim, tmp_path: Path, keep_s: float) -
     assert np.isfinite(err).mean() > 0.9
     mid = np.abs((t_ns - t_ns[0]) * 1e-9 - keep_s / 2) < keep_s / 2 - 0.5  # ends left out
     assert _rms_deg(err[mid]) < 0.0015  # measured 0.0007 (5 s) and 0.0009° (1.5 s)
+
+
+def test_main_leaves_no_handler_behind(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                       caplog: pytest.LogCaptureFixture) -> None:
+    """``main`` called in-process (a test, a notebook, a Dask worker) leaves no log handler
+    bound to its stderr: the library's later warnings reach the caller's own logging, and
+    no "Logging error" from a closed stream."""
+    import logging
+
+    assert main(["run", str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "o")]) == 2
+    capsys.readouterr()
+    lg = logging.getLogger("rascal_reduce")
+    assert lg.handlers == [] and lg.propagate
+    with caplog.at_level(logging.WARNING, logger="rascal_reduce"):
+        logging.getLogger("rascal_reduce.products.export").warning("after the command")
+    assert "after the command" in caplog.text
+    assert "Logging error" not in capsys.readouterr().err

@@ -144,3 +144,21 @@ def test_systematic_covariance_is_the_residual_through_the_pseudo_map() -> None:
                                                 "l1": 0.03**2, "l2": (0.02 / 0.8) ** 2})
     np.testing.assert_allclose(got["flap"], want[0])
     np.testing.assert_allclose(got["lag"], want[1])
+
+
+def test_an_error_that_cannot_be_quantified_makes_sigma_nan() -> None:
+    """Accelerometers without a scale-factor fit (no laser evidence: k = 1, b = 0 assumed,
+    possibly 30 % off) give no σ where their flap and lag stand alone: NaN, not the
+    white-noise model's small one; nor does a θ rebuilt without its track offset (σ inf)."""
+    n = 2
+    nan_sys = {a: np.full((2, 2), np.nan) for a in ("flap", "lag")}
+    b = SigmaBudget((3e-5, 2e-5, 1e-5), 2e-5, nan_sys, {"flap": np.nan, "lag": np.nan})
+    model = {a: np.full((n, 3), 1e-5) for a in ("flap", "lag")}
+    states = {"beta": np.full(n, 0.07), "zeta": np.full(n, 0.02), "theta": np.full(n, 0.2),
+              "beta_ddot": np.full(n, 10.0), "zeta_ddot": np.full(n, -1.0)}
+    inside = np.array([True, False])
+    prior = np.array([[np.nan] * 3, [np.inf, np.inf, np.inf]])
+    out = blade_sigma(b, model, states, inside, np.zeros(n, bool), prior)
+    assert np.isfinite(out["beta_sigma"][0]) and np.isnan(out["beta_sigma"][1])
+    assert np.isnan(out["zeta_sigma"][1]) and np.isnan(out["theta_sigma"][1])
+    assert np.isnan(out["beta_ddot_sigma"]).all()  # the scale factor's error is unknown

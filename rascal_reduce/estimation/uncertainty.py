@@ -14,8 +14,10 @@ reduction itself measured:
   through the de-rotation (est. 12.3);
 * the scale factor's standard error in the accelerations (est. 12.4).
 
-The terms are independent and add in variance. Pure functions over arrays; the budget
-of each blade is plain data for the pass-B workers.
+The terms are independent and add in variance. An error that cannot be quantified (a
+blade whose accelerometers have no scale-factor fit, a θ rebuilt without the blade's own
+track offset) makes σ NaN, never small. Pure functions over arrays; the budget of each
+blade is plain data for the pass-B workers.
 """
 
 from __future__ import annotations
@@ -112,12 +114,13 @@ def blade_budget(bc: BladeCalibration | None, theta_noise_rad: float,
 
 
 def _add(*variances: Array) -> Array:
-    """σ from independent variances; a NaN term counts as none, but the first (the
-    model's own) decides where σ is defined."""
+    """σ from independent variances. A term that does not apply is 0; a NaN or infinite
+    one (an error that cannot be quantified) makes σ NaN: unknown, never small."""
     total = variances[0]
     for v in variances[1:]:
-        total = total + np.nan_to_num(v, nan=0.0, posinf=np.inf)
-    return np.sqrt(total)
+        total = total + v
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isfinite(total), np.sqrt(np.abs(total)), np.nan)
 
 
 def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array],
@@ -156,11 +159,13 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
         # the accelerations: the scale factor's standard error (est. 12.4), and lasers
         # lost, the systematic error of the α̈ pseudo-measurement
         acc = np.where(lost, sys_cov[1, 1], 0.0)
+        scale = b.scale_rel[axis] if np.isfinite(b.scale_rel[axis]) else np.nan
         out[f"{name}_ddot_sigma"] = _add(s[:, 2] ** 2, acc,
-                                         (b.scale_rel[axis] * states[f"{name}_ddot"]) ** 2)
+                                         (scale * states[f"{name}_ddot"]) ** 2)
     theta_in = b.theta_noise_rad ** 2 + b.surface_rad[2] ** 2
     out["theta_sigma"] = np.where(inside, math.sqrt(theta_in) if np.isfinite(theta_in)
-                                  else np.nan, sig_theta)
+                                  else np.nan, np.where(np.isfinite(sig_theta), sig_theta,
+                                                        np.nan))
     for name in ("beta", "zeta", "theta"):
         out[f"{name}_sigma"] = np.where(np.isfinite(states[name]), out[f"{name}_sigma"], np.nan)
     return {c: np.ascontiguousarray(out[c]) for c in SIGMA_COLUMNS}
