@@ -845,8 +845,11 @@ def test_mcap_layout_names_only_what_the_export_has(reduced: Path, tables,
     # figure 4: one blade's laser-measured flap against the smoother's, and its σ
     assert layout["configById"]["Plot!figure4"]["paths"][0]["value"] == \
         f"/plot/blade/{k}.laser_beta_deg"
-    assert by_paths[frozenset(f"/plot/blade/{k}.{a}_deg" for a in (
-        "laser_beta", "beta", "beta_sigma"))] == "Plot!figure4"
+    assert by_paths[frozenset(f"/plot/blade/{k}.{a}_deg" for a in ("laser_beta", "beta"))
+                    ] == "Plot!figure4"
+    # the 1-σ of every blade's β, ζ, θ
+    assert by_paths[frozenset(f"/plot/blade/{b}.{a}_sigma_deg" for b in range(1, 5)
+                              for a in ("beta", "zeta", "theta"))] == "Plot!sigma"
     assert "Figure 4" in layout["configById"]["Plot!figure4"]["foxglovePanelTitle"]
     # the plot topic's laser flap is blades.parquet's, in degrees
     assert "laser_beta_deg" in channels[f"/plot/blade/{k}"]["properties"]

@@ -87,8 +87,7 @@ def _blade_panels(channels: Mapping[str, Sequence[str]], blades: Sequence[int],
     if "laser_beta_deg" in channels.get(top, ()):
         # the seed paper's figure 4: the laser-measured flap against the estimate's
         fig4 = (_series(channels, top, "laser_beta_deg", "β, lasers")
-                + _series(channels, top, "beta_deg", f"β, {estimate}")
-                + _series(channels, top, "beta_sigma_deg", f"σ of the {estimate}'s β"))
+                + _series(channels, top, "beta_deg", f"β, {estimate}"))
         title = f"Figure 4, blade {figure_blade}: laser measured and {estimate} flap β, deg"
     else:  # a folder written before the laser columns: the estimates and the lasers' θ
         fig4 = (_series(channels, top, "beta_deg", f"β, {estimate}")
@@ -101,6 +100,12 @@ def _blade_panels(channels: Mapping[str, Sequence[str]], blades: Sequence[int],
         paths = [s for k in blades for s in _series(channels, blade_plot_topic(k),
                                                     f"{angle}_deg", f"{sym}{k}")]
         panels[f"Plot!{angle}"] = _plot(f"{word} {sym}, all blades, deg", paths)
+    # the estimates' 1-σ (outputs.md): flat while every sensor works, a step where a
+    # blade's lasers are lost
+    panels["Plot!sigma"] = _plot("1-σ of β, ζ, θ, all blades, deg", [
+        s for angle in ("beta", "zeta", "theta") for k in blades
+        for s in _series(channels, blade_plot_topic(k), f"{angle}_sigma_deg",
+                         f"σ {_SYMBOL[angle]}{k}")])
     return panels
 
 
@@ -127,9 +132,11 @@ def foxglove_layout(channels: Mapping[str, Sequence[str]], blades: Sequence[int]
                     figure_blade: int, estimate: str = "smoother") -> dict[str, Any]:
     """The Foxglove layout of an MCAP export (``docs/export.md`` §"Foxglove layout").
 
-    Panels: *Figure 4* (one blade's β, ζ from the estimator and θ from the lasers), the
-    flap, lag and feathering of all blades, the tip-path plane (flap) and the lag
-    multi-blade coordinates, and the health (a State Transitions panel). A series whose
+    Panels: *Figure 4* (one blade's laser-measured flap against the estimator's; in a
+    folder without the laser columns, its β, ζ from the estimator and θ from the lasers),
+    the flap, lag and feathering of all blades, the tip-path plane (flap) and the lag
+    multi-blade coordinates, the estimates' 1-σ, and the health (a State Transitions
+    panel). A series whose
     field is not in ``channels`` is left out, and a panel left with none is dropped, so
     that every message path of the layout exists in the export.
 
@@ -153,11 +160,12 @@ def foxglove_layout(channels: Mapping[str, Sequence[str]], blades: Sequence[int]
     panels = {**_blade_panels(channels, blades, figure_blade, estimate),
               **_rotor_panels(channels, blades)}
     panels = {pid: cfg for pid, cfg in panels.items() if cfg["paths"]}
-    # left: figure 4 above the three angles; right: the TPP, the lag MBC, the health
+    # left: figure 4 above the three angles; right: the TPP, the lag MBC, the σ, the
+    # health
     columns = []
     for placed in ((("Plot!figure4", 2.0), ("Plot!beta", 1.0), ("Plot!zeta", 1.0),
                     ("Plot!theta", 1.0)),
-                   (("Plot!tpp_beta", 1.0), ("Plot!tpp_zeta", 1.0),
+                   (("Plot!tpp_beta", 1.0), ("Plot!tpp_zeta", 1.0), ("Plot!sigma", 1.0),
                     ("StateTransitions!health", 1.5))):
         here = [(pid, w) for pid, w in placed if pid in panels]
         if here:
