@@ -169,7 +169,10 @@ def test_faults(case: tuple[str, Path, Path, Score]) -> None:
     if name == "a1-maneuver":
         assert {(c["blade"], c["kind"]) for c in s.coverage} == {(1, "lost"), (3, "stuck"),
                                                                  (4, "dropout")}
-        assert s.during_fault_deg[(3, "beta")] < 0.03  # measured 0.017°
+        # while blade 3's lasers are stuck, its flap and lag from its accelerometers, with
+        # the prior refined from them (est. 4.6; before it 0.0084° and 0.034°)
+        assert s.during_fault_deg[(3, "beta")] < 0.0072  # measured 0.0057°
+        assert s.during_fault_deg[(3, "zeta")] < 0.0094  # measured 0.0075°
         # through the pull-up, θ beyond the hangar grid (0.385 against 0.35 rad): β and θ
         # of the blades with lasers within 0.01° (measured 0.0029 and 0.0028° RMS)
         b = pd.read_parquet(reduced / "blades.parquet")
@@ -190,7 +193,7 @@ def test_faults(case: tuple[str, Path, Path, Score]) -> None:
 #: the 1-σ columns against the truth, per case: (share within ±2σ, median |error|/σ) of
 #: β, ζ, θ over every blade, fault windows included (docs/estimation.md §12)
 SIGMA_MEASURED = {
-    "a1-maneuver": {"beta": (0.979, 0.58), "zeta": (0.965, 0.60), "theta": (0.972, 0.59)},
+    "a1-maneuver": {"beta": (0.979, 0.57), "zeta": (0.979, 0.57), "theta": (0.972, 0.59)},
     "a2-rascal263-protobuf": {"beta": (0.974, 0.58), "zeta": (0.987, 0.57),
                               "theta": (0.963, 0.64)},
     "a3-hover": {"beta": (0.971, 0.74), "zeta": (0.993, 0.56), "theta": (0.961, 0.65)},

@@ -328,3 +328,28 @@ def test_a_long_blind_stretch_is_a_break_not_a_bridge():
     assert np.isnan(sm.x[2000:4000]).all()
     err = np.abs(sm.x[:, 0] - beta)
     assert np.nanmax(err[200:2000]) < 5e-4 and np.nanmax(err[4200:]) < 5e-4
+
+
+def test_refined_prior_replaces_only_the_rows_outside_the_grid() -> None:
+    """est. 4.6: the estimates' β, β̇, β̈, ζ, ζ̇, ζ̈ replace the prior motion where the
+    lasers are not inside the grid and the estimate exists; θ, Ω and ψ stay; inside the
+    grid the lasers' own motion stays."""
+    from rascal_reduce.estimation.chunks import refined_prior
+    from rascal_reduce.physics.accel_model import BladeMotion
+
+    rng = np.random.default_rng(46)
+    n = 6
+    prior = BladeMotion(*(rng.normal(size=n) for _ in range(10)))
+    est = {a: (rng.normal(size=(n, 3)), np.ones((n, 3))) for a in ("flap", "lag")}
+    est["lag"][0][4, 1] = np.nan  # a break: the prior stays there
+    grid = np.array([True, True, False, False, False, True])
+    got = refined_prior(prior, grid, est)
+    for axis, name in (("flap", "beta"), ("lag", "zeta")):
+        for j, suffix in enumerate(("", "_dot", "_ddot")):
+            new, old = getattr(got, name + suffix), getattr(prior, name + suffix)
+            x = est[axis][0][:, j]
+            want = np.where(~grid & np.isfinite(x), x, old)
+            np.testing.assert_array_equal(new, want)
+    assert got.zeta_dot[4] == prior.zeta_dot[4]
+    for f in ("theta", "omega", "omega_dot", "psi_k"):
+        np.testing.assert_array_equal(getattr(got, f), getattr(prior, f))

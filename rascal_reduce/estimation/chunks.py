@@ -9,7 +9,7 @@ another: they run in worker processes, each given the plain data of :class:`Pass
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
 
@@ -35,6 +35,7 @@ from rascal_reduce.estimation.rebuild import SOURCES, TrackOffsets, prior_angles
 from rascal_reduce.estimation.setup import Chunk
 from rascal_reduce.estimation.uncertainty import SIGMA_COLUMNS, SigmaBudget, blade_sigma
 from rascal_reduce.physics import mbc
+from rascal_reduce.physics.accel_model import BladeMotion
 from rascal_reduce.physics.frames import blade_azimuth
 
 Array = NDArray[Any]
@@ -215,13 +216,22 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     pad = padded_core(lo, m, t.size)
     z = inputs.blocks(k, inp, h, job.pf, job.errs[k])
     blank_record_ends(z, ch, inputs.t_ns.size, job.pf)
+    est = axis_states(job, k, z, not causal)
+    grid = rows_finite(inp.ang)
+    if not causal and not grid.all():
+        # outside the grid the prior motion is not the lasers': refined once from the
+        # estimates themselves (est. 4.6)
+        assert inp.prior is not None
+        inp = replace(inp, prior=refined_prior(inp.prior, grid, est))
+        z = inputs.blocks(k, inp, h, job.pf, job.errs[k])
+        blank_record_ends(z, ch, inputs.t_ns.size, job.pf)
+        est = axis_states(job, k, z, True)
     out: dict[str, Array] = {}
     padded: dict[str, Array] = {}
     model_sigma: dict[str, Array] = {}
     for axis, name in (("flap", "beta"), ("lag", "zeta")):
         F, Q = job.models[axis]
-        xp, sp = estimate_with_sigma(F, Q, job.R[k][axis], z[axis], inputs.dt_s, not causal)
-        xp, model_sigma[axis] = xp[pad], sp[pad]
+        xp, model_sigma[axis] = est[axis][0][pad], est[axis][1][pad]
         x = xp[lo - pad.start:lo - pad.start + m]
         # contiguous copies of the core: the chunk's state arrays are freed at once
         out[name], out[f"{name}_dot"], out[f"{name}_ddot"] = (
@@ -258,6 +268,34 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
                                    np.where(n_acc == 0, HEALTH_FAILED,
                                             HEALTH_DEGRADED)).astype(np.int8)
     return out, padded, np.isfinite(inp.ang[lo:lo + m, 0])
+
+
+def axis_states(job: PassB, k: int, z: dict[str, Array], smooth: bool
+                ) -> dict[str, tuple[Array, Array]]:
+    """Blade k's states (n, 3) and their white-noise 1-σ (n, 3) per axis, from its
+    measurement blocks ``z`` (:func:`.filtering.estimate_with_sigma`)."""
+    out = {}
+    for axis in ("flap", "lag"):
+        F, Q = job.models[axis]
+        out[axis] = estimate_with_sigma(F, Q, job.R[k][axis], z[axis], job.inputs.dt_s, smooth)
+    return out
+
+
+def refined_prior(prior: BladeMotion, grid: NDArray[np.bool_],
+                  est: dict[str, tuple[Array, Array]]) -> BladeMotion:
+    """The prior motion x̂ with the estimated β, β̇, β̈, ζ, ζ̇, ζ̈ where the lasers are not
+    inside the hangar grid (est. 4.6). There x̂ was rebuilt from the other blades or
+    extrapolated, and its error enters the known input (est. 4.0) through the products
+    with the motion, chiefly the Coriolis terms ``2Ω(r−e)ββ̇`` and ``−2Ω(r−e)βζ̇``
+    (physics.md eqs. 2.8–2.9); the estimates, from the blade's own accelerometers, are an
+    order of magnitude closer. θ stays its source's."""
+    repl = {}
+    for axis, name in (("flap", "beta"), ("lag", "zeta")):
+        x = est[axis][0]
+        for j, suffix in enumerate(("", "_dot", "_ddot")):
+            use = ~grid & np.isfinite(x[:, j])
+            repl[name + suffix] = np.where(use, x[:, j], getattr(prior, name + suffix))
+    return replace(prior, **repl)
 
 
 def figure_traces(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, beta: Array
