@@ -117,14 +117,16 @@ def test_blade_sigma_terms_by_health() -> None:
     inside = np.array([True, False, False])
     extrap = np.array([False, True, False])
     prior = np.array([[np.nan] * 3, [5e-5, 6e-5, 7e-5], [1e-4, 1e-4, 1e-3]])
-    out = blade_sigma(_budget(), model, states, inside, extrap, prior)
+    out = blade_sigma(_budget(), model, states, inside, extrap, prior, 27.0)
     np.testing.assert_allclose(out["beta_sigma"], [np.hypot(1e-5, 3e-5), np.hypot(1e-5, 5e-5),
                                                    np.sqrt(1e-10 + 4e-8 + (0.02e-3) ** 2)])
     np.testing.assert_allclose(out["zeta_sigma"][2], np.sqrt(1e-10 + 9e-8 + (0.07e-3) ** 2))
     np.testing.assert_allclose(out["theta_sigma"], [np.hypot(2e-5, 1e-5), 7e-5, 1e-3])
     np.testing.assert_allclose(out["beta_ddot_sigma"], [np.hypot(1e-5, 1e-2)] * 2
                                + [np.sqrt(1e-10 + 0.01 + 1e-4)])
-    np.testing.assert_allclose(out["zeta_dot_sigma"], 1e-5)
+    # the rates: the surface error's rate Ω·σ_surf inside the grid only (est. 12.1b)
+    np.testing.assert_allclose(out["zeta_dot_sigma"], [np.hypot(1e-5, 27.0 * 2e-5), 1e-5,
+                                                       1e-5])
 
 
 def test_systematic_covariance_is_the_residual_through_the_pseudo_map() -> None:
@@ -158,7 +160,7 @@ def test_an_error_that_cannot_be_quantified_makes_sigma_nan() -> None:
               "beta_ddot": np.full(n, 10.0), "zeta_ddot": np.full(n, -1.0)}
     inside = np.array([True, False])
     prior = np.array([[np.nan] * 3, [np.inf, np.inf, np.inf]])
-    out = blade_sigma(b, model, states, inside, np.zeros(n, bool), prior)
+    out = blade_sigma(b, model, states, inside, np.zeros(n, bool), prior, 27.0)
     assert np.isfinite(out["beta_sigma"][0]) and np.isnan(out["beta_sigma"][1])
     assert np.isnan(out["zeta_sigma"][1]) and np.isnan(out["theta_sigma"][1])
     assert np.isnan(out["beta_ddot_sigma"]).all()  # the scale factor's error is unknown

@@ -5,7 +5,9 @@ estimates also carry errors that model leaves out, each taken here from what the
 reduction itself measured:
 
 * the calibration surface's own error (cal. 3): where the lasers are inside the hangar
-  grid, the fitted polynomial's error, ``σ_surf = fit_rms · √(p/(n − p))`` (est. 12.1);
+  grid, the fitted polynomial's error, ``σ_surf = fit_rms · √(p/(n − p))`` (est. 12.1),
+  and in the rates, its change as the blade moves through the grid, ``Ω·σ_surf``
+  (est. 12.1b);
 * the accelerometer system's systematic error (est. 12.2): the scale-factor fit's
   residual against the lasers (elastic residual, bias and scale-factor uncertainty,
   model error) through the pseudo-measurement map of est. 4.3, where a blade's lasers
@@ -125,7 +127,7 @@ def _add(*variances: Array) -> Array:
 
 def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array],
                 inside: NDArray[np.bool_], extrapolated: NDArray[np.bool_],
-                prior_sigma: Array) -> dict[str, Array]:
+                prior_sigma: Array, omega_rad_s: Array | float) -> dict[str, Array]:
     """Per-sample 1-σ of a blade's seven states (``SIGMA_COLUMNS``), est. 12.5.
 
     Parameters
@@ -140,6 +142,8 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
     prior_sigma : ndarray, shape (n, 3)
         Outside the grid, the 1-σ of the source each prior angle came from (β, ζ, θ:
         extrapolated or rebuilt, est. 4.5); NaN inside it.
+    omega_rad_s : ndarray, shape (n,), or float
+        The rotor speed Ω (the surface error's rate, est. 12.1b).
     """
     out: dict[str, Array] = {}
     sig_theta = prior_sigma[:, 2]
@@ -155,7 +159,10 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
                          np.where(extrapolated, prior_sigma[:, i] ** 2,
                                   sys_cov[0, 0] + (states[other] * sig_theta) ** 2))
         out[f"{name}_sigma"] = _add(s[:, 0] ** 2, extra)
-        out[f"{name}_dot_sigma"] = s[:, 1].copy()
+        # the surface error moves with the blade through the grid, once per revolution:
+        # its rate, Ω·σ_surf (est. 12.1b)
+        out[f"{name}_dot_sigma"] = _add(s[:, 1] ** 2, np.where(
+            inside, (omega_rad_s * b.surface_rad[i]) ** 2, 0.0))
         # the accelerations: the scale factor's standard error (est. 12.4), and lasers
         # lost, the systematic error of the α̈ pseudo-measurement
         acc = np.where(lost, sys_cov[1, 1], 0.0)
