@@ -4,7 +4,7 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 DEMO    ?= demo-out
-JS      := tests/js
+JS      := tools/mcap-js
 JS_STAMP := $(JS)/node_modules/.installed
 DEPS_STAMP := $(VENV)/.test-deps
 
@@ -39,8 +39,8 @@ test-fast: install
 # when present:
 # * Debian's chromium, for tests/test_report.py's headless render (apt-get, as root;
 #   without root or apt-get its check is skipped);
-# * the npm packages of the independent MCAP reader tests/js/read_mcap.mjs, for
-#   tests/test_export.py (into tests/js/node_modules; Node.js and npm from apt if absent);
+# * the npm packages of the independent MCAP reader tools/mcap-js/read_mcap.mjs, for
+#   tests/test_export.py (into tools/mcap-js/node_modules, outside the test tree; Node.js and npm from apt if absent);
 # * Debian's GNU Octave, for tests/test_export.py's load of the .mat export, with
 #   gnuplot-nox and the FreeFont fonts so that octave-cli can plot headless (apt-get, as
 #   root, without the recommended packages: about 75 MB to download, 275 MB installed,

@@ -9,7 +9,7 @@ closed-form sines (a resampled sine below the new Nyquist frequency keeps its am
 and phase; one above it must not alias), ``numpy.interp`` (resampling without a low-pass
 is plain linear interpolation), ``hashlib`` (the MATLAB name rule), ``scipy.io.loadmat``,
 the Python ``mcap`` reader, and an independent MCAP implementation: the TypeScript
-``@mcap/core`` package under Node (``tests/js/read_mcap.mjs``).
+``@mcap/core`` package under Node (``tools/mcap-js/read_mcap.mjs``).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ from rascal_reduce.products.export import (
 from rascal_reduce.products.pipeline import run_flight
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
-JS_DIR = Path(__file__).parent / "js"
+JS_DIR = Path(__file__).parent.parent / "tools" / "mcap-js"
 DEG = 180.0 / np.pi
 T0_NS = 1_772_445_600_000_000_000  # synthetic folders: 2026-03-02T10:00:00Z
 MATLAB_ID = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -179,7 +179,7 @@ def tables(reduced: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:
 
 @pytest.fixture(scope="session")
 def node_read_mcap() -> Callable[[Path], dict[str, Any]]:
-    """``tests/js/read_mcap.mjs`` with ``@mcap/core`` from ``tests/js/node_modules``
+    """``tools/mcap-js/read_mcap.mjs`` with ``@mcap/core`` from ``tools/mcap-js/node_modules``
     (installed by ``make test-deps``; the tests never install anything)."""
     node = shutil.which("node")
     if node is None:
@@ -187,7 +187,7 @@ def node_read_mcap() -> Callable[[Path], dict[str, Any]]:
     needed = [JS_DIR / "node_modules" / p / "package.json"
               for p in ("@mcap/core", "@foxglove/wasm-zstd")]
     if not all(p.is_file() for p in needed):
-        pytest.skip("the @mcap/core cross-check needs tests/js/node_modules: "
+        pytest.skip("the @mcap/core cross-check needs tools/mcap-js/node_modules: "
                     "run `make test-deps`")
 
     def read(path: Path) -> dict[str, Any]:

@@ -152,14 +152,12 @@ def tpp_sigma(sigma: dict[str, Array], tpp: dict[str, Array], psi_k: Array, omeg
     for name in ("beta", "zeta"):
         sa = coefficient_sigma(sigma[name], psi_k, used)
         sr = coefficient_sigma(sigma[f"{name}_dot"], psi_k, used)
-        d = tpp[f"{name}_d"]
+        # (mbc. 3): ẋ_1c = (fit of the rates)_1c − Ω x_1s, ẋ_1s = (…)_1s + Ω x_1c
+        rate = np.column_stack([sr[:, 0], np.hypot(sr[:, 1], omega * sa[:, 2]),
+                                np.hypot(sr[:, 2], omega * sa[:, 1]), sr[:, 3]])
         for j, suffix in enumerate(("0", "1c", "1s", "d")):
-            out[f"{name}_{suffix}_sigma"] = np.where(np.isfinite(tpp[f"{name}_{suffix}"]),
-                                                     sa[:, j], np.nan)
-        out[f"{name}_0_dot_sigma"] = np.where(np.isfinite(tpp[f"{name}_0_dot"]), sr[:, 0], np.nan)
-        out[f"{name}_1c_dot_sigma"] = np.hypot(sr[:, 1], omega * sa[:, 2])
-        out[f"{name}_1s_dot_sigma"] = np.hypot(sr[:, 2], omega * sa[:, 1])
-        out[f"{name}_d_dot_sigma"] = np.where(np.isfinite(d), sr[:, 3], np.nan)
+            for col, s in ((f"{name}_{suffix}", sa[:, j]), (f"{name}_{suffix}_dot", rate[:, j])):
+                out[f"{col}_sigma"] = np.where(np.isfinite(tpp[col]), s, np.nan)
     return out
 
 

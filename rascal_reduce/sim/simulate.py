@@ -423,17 +423,7 @@ def write_simulation(out_dir: str | Path, sim: SimulatedFlight, cfg: AircraftCon
     with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
         with FlightWriter(tmp / "flight.mcap", encoding=encoding,
                           metadata=sim.metadata) as w:
-            # the first sample: scatter may put it just before the nominal start
-            t0 = min(int(t[0]) for t, _ in sim.series.values())
-            step = int(segment_s * 1e9)
-            t_end = max(int(t[-1]) for t, _ in sim.series.values()) + 1
-            for a in range(t0, t_end, step):
-                seg = {}
-                for topic, (t, fields) in sim.series.items():
-                    i0, i1 = np.searchsorted(t, [a, a + step])
-                    if i1 > i0:
-                        seg[topic] = (t[i0:i1], {f: v[i0:i1] for f, v in fields.items()})
-                w.write_segment(seg)
+            w.write_series(sim.series, segment_ns=int(segment_s * 1e9))
         hangar_rig.write_hangar_csv(sim.hangar, tmp / "hangar.csv")
         (tmp / "aircraft.toml").write_text(to_toml(cfg))
         sim.truth.to_parquet(tmp / "truth.parquet", index=False)
