@@ -199,9 +199,10 @@ SIGMA_MEASURED = {
     "a3-hover": {"beta": (0.971, 0.74), "zeta": (0.993, 0.56), "theta": (0.961, 0.65)},
 }
 #: bands not met, and why (docs/estimation.md §12)
-SIGMA_OPEN = {("a3-hover", "zeta"): "the hover's lag error is light-tailed (a slowly varying "
-              "calibration error): 99.3 % within 2σ at a median ratio of 0.56; the surface's "
-              "σ is the grid's mean leverage, not each sample's"}
+SIGMA_OPEN = {("a3-hover", "zeta"): "99.3 % within 2σ at a median ratio of 0.56: the hover's "
+              "error is four constant draws of the calibration surface's (one per blade), "
+              "and with an exact σ such a flight passes each band only about half the time "
+              "(tools/sigma_band.py)"}
 
 
 def test_sigma_is_calibrated(case: tuple[str, Path, Path, Score]) -> None:
