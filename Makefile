@@ -99,7 +99,7 @@ fuzz: $(STAMP)
 		tests/test_reliability.py -k "fuzz or mutated"
 
 lint: $(STAMP)
-	$(BIN)/ruff check rascal_reduce tests bench
+	$(BIN)/ruff check rascal_reduce tests bench tools
 	$(BIN)/mypy
 
 bench: $(STAMP)

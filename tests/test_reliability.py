@@ -758,11 +758,17 @@ def long_flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+def _as_a_terminal_job() -> None:
+    """SIGINT as a terminal's foreground job has it: a suite started in the background of
+    a non-interactive shell passes SIGINT down ignored (POSIX), and Python keeps it so."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_run(flight: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen([PY, "-m", "rascal_reduce", "run", str(flight), "--out", str(out),
                              "--no-plots", "--workers", "2", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_as_a_terminal_job)
 
 
 @pytest.mark.slow
