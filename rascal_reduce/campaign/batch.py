@@ -43,6 +43,7 @@ from rascal_reduce.campaign.manifest import Campaign, FlightSpec, resolve
 from rascal_reduce.campaign.table import row_from_outputs
 from rascal_reduce.core.errors import BatchLockedError, InputError
 from rascal_reduce.core.files import atomic_write_bytes
+from rascal_reduce.flightlog.schemas import FLIGHT_METADATA_NAME, metadata_date
 
 log = logging.getLogger(__name__)
 
@@ -314,8 +315,8 @@ def _flight_date(f: FlightSpec) -> dt.date | None:
         with open(f.path, "rb") as fh:
             reader = make_reader(fh)
             for m in reader.iter_metadata():
-                if m.name == "rascal.flight" and "date" in m.metadata:
-                    return dt.date.fromisoformat(m.metadata["date"][:10])
+                if m.name == FLIGHT_METADATA_NAME and "date" in m.metadata:
+                    return metadata_date(m.metadata["date"])
             summary = reader.get_summary()
             if summary is not None and summary.statistics is not None:
                 ns = summary.statistics.message_start_time

@@ -36,7 +36,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
-from rascal_reduce.core.errors import OutputExistsError, ReductionError
+from rascal_reduce.core.errors import InputError, OutputExistsError, ReductionError
 from rascal_reduce.core.processes import InterruptGuard, children_die_with_parent
 
 
@@ -48,6 +48,16 @@ def _why(exc: OSError) -> str:
     what = exc.strerror or str(exc) or type(exc).__name__
     name = getattr(exc, "filename", None)
     return f"{what}: {name}" if name else what
+
+
+def make_parent(path: Path) -> None:
+    """``mkdir -p`` of an output file's folder; :class:`InputError` (exit code 2, one line
+    naming the folder) if it cannot be made."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{path.parent}: cannot create the output folder "
+                         f"({exc.strerror or exc})") from None
 
 
 def check_output_dir(path: Path, overwrite: bool) -> None:

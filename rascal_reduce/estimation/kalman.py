@@ -233,6 +233,11 @@ class FilterResult:
     z: Array
     x0: Array
 
+    def is_break(self, a: int, b: int, mask: tuple[bool, ...]) -> bool:
+        """Run ``[a, b)`` is a break: no measurement, and not estimated (NaN, see
+        :func:`run_filter`'s ``max_blind``)."""
+        return not any(mask) and bool(np.isnan(self.x[a:b]).all())
+
     @cached_property
     def x_pred(self) -> Array:
         x_pred = np.empty_like(self.x)
@@ -321,7 +326,7 @@ def filter_P_runs(fr: FilterResult, Q: Array, R: Array) -> list[tuple[int, int, 
     Joseph form): ``(start, stop, P_filt)``; NaN over a break."""
     out = []
     for a, b, mask in fr.segments:
-        if not any(mask) and np.isnan(fr.x[a:b]).all():
+        if fr.is_break(a, b, mask):
             out.append((a, b, np.full((3, 3), np.nan)))
         else:
             out.append((a, b, gains(fr.F, Q, fr.H, R, mask).P_filt))
@@ -385,7 +390,7 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     nxt = xs[n - 1]
     I3 = np.eye(3)
     for a, b, mask in reversed(fr.segments):
-        if not any(mask) and np.isnan(fr.x[a:b]).all():
+        if fr.is_break(a, b, mask):
             # a break (see run_filter): smooth what precedes it as the end of a record
             xs[a:b] = np.nan
             Ps.append((a, b, np.full((3, 3), np.nan)))

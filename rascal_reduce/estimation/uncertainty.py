@@ -166,9 +166,8 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
         # the accelerations: the scale factor's standard error (est. 12.4), and lasers
         # lost, the systematic error of the α̈ pseudo-measurement
         acc = np.where(lost, sys_cov[1, 1], 0.0)
-        scale = b.scale_rel[axis] if np.isfinite(b.scale_rel[axis]) else np.nan
         out[f"{name}_ddot_sigma"] = _add(s[:, 2] ** 2, acc,
-                                         (scale * states[f"{name}_ddot"]) ** 2)
+                                         (b.scale_rel[axis] * states[f"{name}_ddot"]) ** 2)
     theta_in = b.theta_noise_rad ** 2 + b.surface_rad[2] ** 2
     out["theta_sigma"] = np.where(inside, math.sqrt(theta_in) if np.isfinite(theta_in)
                                   else np.nan, np.where(np.isfinite(sig_theta), sig_theta,

@@ -43,6 +43,7 @@ from rascal_reduce.core.errors import (
     OutputExistsError,
     RascalWarning,
 )
+from rascal_reduce.core.files import make_parent
 from rascal_reduce.core.validation import STRICT, read_toml, validate
 from rascal_reduce.flightlog.schemas import (
     AZIMUTH_TOPIC,
@@ -52,6 +53,7 @@ from rascal_reduce.flightlog.schemas import (
     accel_topic,
     blade_of_topic,
     laser_topic,
+    metadata_date,
     schema_for_topic,
 )
 from rascal_reduce.flightlog.writer import FlightWriter
@@ -504,9 +506,10 @@ def _metadata_value(v: str | int | dt.date | dt.datetime, where: str) -> str:
 
 def check_date(value: str, where: str) -> str:
     """``value`` if it starts with an ISO 8601 date (``2026-03-02``, with or without a
-    time), as ``rascal-reduce batch`` reads a flight's ``date``; else a SourceError."""
+    time), as ``rascal-reduce batch`` reads a flight's ``date``
+    (:func:`~rascal_reduce.flightlog.schemas.metadata_date`); else a SourceError."""
     try:
-        dt.date.fromisoformat(value[:10])
+        metadata_date(value)
     except ValueError:
         raise SourceError(f"{where}: date {value!r} is not ISO 8601 (e.g. 2026-03-02 or "
                           "2026-03-02T10:00:00Z)") from None
@@ -991,7 +994,7 @@ def import_flight(src: str | Path, out: str | Path, *, map_path: str | Path | No
     t_first = min(int(t[0]) for t, _ in series.values())
     t_last = max(int(t[-1]) for t, _ in series.values())
     md = flight_metadata(given, out, t_first, str(src))
-    out.parent.mkdir(parents=True, exist_ok=True)
+    make_parent(out)
     with FlightWriter(out, encoding=encoding, metadata=md, overwrite=overwrite) as w:
         w.write_series(series)
     return ImportResult(out, encoding, {k: int(t.size) for k, (t, _) in series.items()},

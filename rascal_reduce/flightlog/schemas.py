@@ -6,6 +6,7 @@ here, so the contract is written down once.
 
 from __future__ import annotations
 
+import datetime as dt
 import re
 from dataclasses import dataclass
 
@@ -13,6 +14,13 @@ from rascal_reduce.physics.sensors import ACCEL_CHANNELS
 
 #: Metadata record name for flight metadata (ICD section 3).
 FLIGHT_METADATA_NAME = "rascal.flight"
+
+
+def metadata_date(value: str) -> dt.date:
+    """The day of a ``rascal.flight`` ``date``: its first ten characters as an ISO 8601
+    date (``2026-03-02``, with or without a time after it); ``ValueError`` if they are
+    not one. ``batch`` dates flights by it; ``import`` checks what it writes with it."""
+    return dt.date.fromisoformat(value[:10])
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rascal_reduce.estimation.noise import finite_runs
-from rascal_reduce.plots.style import COLORS, TIME_LABEL, new_figure, save
+from rascal_reduce.plots.style import COLORS, TIME_LABEL, draw_band, new_figure, save
 
 DEG = 180.0 / np.pi
 
@@ -130,8 +130,8 @@ def _band(ax: Any, t: Any, fig4: Figure4, rows: slice) -> None:
         return
     y, s = fig4.smooth[rows], fig4.smooth_sigma[rows]
     two = 2 * float(np.nanmedian(s)) * DEG if np.isfinite(s).any() else float("nan")
-    ax.fill_between(t, (y - 2 * s) * DEG, (y + 2 * s) * DEG, color=COLORS["smooth"],
-                    alpha=0.25, lw=0, label=f"smoother ±2σ (2σ ≈ {two:.4f}°)")
+    draw_band(ax, np.asarray(t), (y - 2 * s) * DEG, (y + 2 * s) * DEG, COLORS["smooth"],
+              label=f"smoother ±2σ (2σ ≈ {two:.4f}°)", alpha=0.25)
 
 
 def _longest_run(ok: np.ndarray) -> np.ndarray:

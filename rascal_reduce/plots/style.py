@@ -135,15 +135,15 @@ def draw_history(ax: Any, t: Array, y: Array, color: str, label: str | None = No
 
 
 def draw_band(ax: Any, t: Array, lo: Array, hi: Array, color: str, bins: int = 2000,
-              label: str | None = "±2σ") -> None:
+              label: str | None = "±2σ", alpha: float = 0.18) -> None:
     """An uncertainty band between ``lo`` and ``hi``: drawn as it is when short, else the
     lowest ``lo`` and highest ``hi`` per screen column (:func:`envelope`), so a widening
     is never lost."""
     e_lo, e_hi = envelope(t, lo, bins), envelope(t, hi, bins)
     if e_lo is None or e_hi is None:
-        ax.fill_between(t, lo, hi, color=color, alpha=0.18, lw=0, label=label)
+        ax.fill_between(t, lo, hi, color=color, alpha=alpha, lw=0, label=label)
         return
-    ax.fill_between(e_lo[0], e_lo[1], e_hi[2], color=color, alpha=0.18, lw=0, label=label)
+    ax.fill_between(e_lo[0], e_lo[1], e_hi[2], color=color, alpha=alpha, lw=0, label=label)
 
 
 def merge_spans(spans: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from rascal_reduce import __version__
 from rascal_reduce.core.errors import InputError, OutputExistsError
-from rascal_reduce.core.files import atomic_file
+from rascal_reduce.core.files import atomic_file, make_parent
 from rascal_reduce.products.foxglove import (
     TPP_BLOCK_TOPIC,
     TPP_PLOT_TOPIC,
@@ -1103,21 +1103,13 @@ def _export_mcap(red: Reduction, full: Rows, rows: slice, window: tuple[int, int
     info.update(rate_hz=plot.rate_hz, rows=int(full.t_ns.size), plot_rows=int(plot.t_ns.size),
                 block_ns=MCAP_BLOCK_NS, layout=lpath.name, figure_blade=k,
                 antialias=_antialias(plot))
-    _make_parent(path)
+    make_parent(path)
     with atomic_file(lpath, overwrite=overwrite) as lf:  # committed second
         lf.write(layout)
         with atomic_file(path, overwrite=overwrite) as f:
             _write_mcap(f, red, topics, full, plot, changes, info)
     log.info("wrote the Foxglove layout %s", lpath)
     return plot
-
-
-def _make_parent(path: Path) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{path.parent}: cannot create the output folder "
-                         f"({exc.strerror or exc})") from None
 
 
 def _antialias(rows: Rows) -> dict[str, Any] | None:
@@ -1195,7 +1187,7 @@ def export_reduction(reduced_dir: Path, fmt: str, *, start_s: float | None = Non
         plot = _export_mcap(red, full, rows, (lo_ns, hi_ns), rate_hz, info, path, overwrite)
         what = f"{full.t_ns.size} rows, plot topics at {plot.rate_hz:g} Hz"
     else:
-        _make_parent(path)
+        make_parent(path)
         with atomic_file(path, overwrite=overwrite) as f:  # core/files.py: temp, rename
             if fmt == "csv":
                 _write_csv(f, written, red.t0_ns)

@@ -123,12 +123,7 @@ def _load(folder: Path) -> _Inputs:
         raise InputError(f"{folder / 'blades.parquet'}: {t_ns.size} rows; nothing to report")
     ks = sorted({int(n.rsplit("_", 1)[1]) for n in tb.column_names
                  if n.startswith("beta_") and n.rsplit("_", 1)[1].isdigit()})
-    blades = {k: {a: tb.column(f"{a}_{k}").to_numpy().astype(np.float64)
-                  for a in ("beta", "zeta", "theta") if f"{a}_{k}" in tb.column_names}
-              for k in ks}
-    sigma = {k: {a: tb.column(f"{a}_sigma_{k}").to_numpy().astype(np.float64)
-                 for a in ("beta", "zeta", "theta") if f"{a}_sigma_{k}" in tb.column_names}
-             for k in ks}
+    blades, sigma = _angle_columns(tb, ks, ""), _angle_columns(tb, ks, "_sigma")
     n_blades = len(summary.get("accelerometers", {})) or len(ks)
     tpp = rotor = None
     if (folder / "tpp.parquet").is_file():
@@ -155,6 +150,13 @@ def _load(folder: Path) -> _Inputs:
         consistency = {n: tc.column(n).to_numpy() for n in tc.column_names}
     return _Inputs(folder, summary, t_ns, blades, max(n_blades, len(ks)), tpp, rotor,
                    health, evidence, consistency, sigma)
+
+
+def _angle_columns(tb: Any, ks: Sequence[int], suffix: str) -> dict[int, dict[str, Array]]:
+    """Per blade k, the columns ``<angle><suffix>_k`` of β, ζ, θ that the table has."""
+    return {k: {a: tb.column(f"{a}{suffix}_{k}").to_numpy().astype(np.float64)
+                for a in ("beta", "zeta", "theta") if f"{a}{suffix}_{k}" in tb.column_names}
+            for k in ks}
 
 
 def _num(x: Any) -> float:
