@@ -22,6 +22,7 @@ from rascal_reduce.core.processes import fork_map
 from rascal_reduce.core.spill import Appender, Spill, release_mapped, windows
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import faults as faults_mod
+from rascal_reduce.estimation import noise
 from rascal_reduce.estimation import prefilter as pf_mod
 from rascal_reduce.estimation.accel_errors import (
     PLAUSIBLE_ABS_SCALE,
@@ -31,7 +32,13 @@ from rascal_reduce.estimation.accel_errors import (
 )
 from rascal_reduce.estimation.evidence import Evidence
 from rascal_reduce.estimation.inputs import AXES, FlightInputs
-from rascal_reduce.estimation.measurements import CHANNELS, hub_noise, pseudo_noise
+from rascal_reduce.estimation.measurements import (
+    CHANNELS,
+    derotated,
+    hub_noise,
+    pseudo_noise,
+    states_from_pq,
+)
 from rascal_reduce.estimation.notes import Note
 from rascal_reduce.estimation.rotor import RotorState
 from rascal_reduce.estimation.setup import Chunk
@@ -49,6 +56,8 @@ EVIDENCE_SAMPLES = 4000
 ASSUMED_ACCEL_VAR_M2_S4 = 0.05**2
 ASSUMED_LASER_VAR_RAD2 = (1e-4) ** 2
 ASSUMED_THETA_RAD = 0.2
+#: where a blade's pseudo-measurement R came from (est. 6.1b; est. 4.3, 4.3a)
+PSEUDO_IN_BAND, PSEUDO_FROM_SENSORS = "in_band", "sensor_floors"
 Window = tuple[Array, Array]  # a blade's measurements over the likelihood window, and R
 
 
@@ -72,6 +81,12 @@ class BladeFits:
         The consistency test's intervals (excluded from the second fit).
     operating : dict of blade to (float, float)
         The median θ (rad) and Ω² (rad²/s²) at which R was made (est. 4.3).
+    pseudo_source : dict of blade to dict of axis to str
+        Where the pseudo-measurements' R came from: ``PSEUDO_IN_BAND`` (read in band
+        against the lasers, est. 6.1b) or ``PSEUDO_FROM_SENSORS`` (est. 4.3, 4.3a).
+    motion : dict of blade to dict of axis to (f_hz, psd)
+        The flown motion's spectrum from the laser angles over the noise window
+        (``noise.motion_spectrum``, est. 12.7); empty arrays without lasers.
     """
 
     errs: dict[int, dict[str, AccelErrorEstimate]]
@@ -82,6 +97,8 @@ class BladeFits:
     evidence: dict[int, dict[str, tuple[NDArray[np.int64], Array, Array]]]
     found: list[faults_mod.FaultInterval]
     operating: dict[int, tuple[float, float]]
+    pseudo_source: dict[int, dict[str, str]]
+    motion: dict[int, dict[str, tuple[Array, Array]]]
 
 
 @dataclass(frozen=True)
@@ -126,7 +143,9 @@ def fit_blades(inputs: FlightInputs, ev: Evidence, noise_chunk: Chunk, window_s:
                      {k: r.tests for k, r in results.items()},
                      {k: _evidence_sample(ev, k) for k in results},
                      [f for r in results.values() for f in r.found],
-                     {k: r.operating for k, r in results.items()}), notes
+                     {k: r.operating for k, r in results.items()},
+                     {k: r.pseudo_source for k, r in results.items()},
+                     {k: r.motion for k, r in results.items()}), notes
 
 
 def _assumed_notes(inputs: FlightInputs, k: int, assumed: list[str]) -> list[Note]:
@@ -170,6 +189,8 @@ class BladeFit:
     tests: dict[str, cons.WindowedTest]
     assumed: list[str]
     operating: tuple[float, float]  # the median θ, rad, and Ω², rad²/s², of R
+    pseudo_source: dict[str, str]  # per axis, PSEUDO_IN_BAND or PSEUDO_FROM_SENSORS
+    motion: dict[str, tuple[Array, Array]]  # per axis, the flown motion's spectrum
 
 
 def fit_blade(job: FitJob, i: int) -> BladeFit:
@@ -188,9 +209,72 @@ def fit_blade(job: FitJob, i: int) -> BladeFit:
         th = ASSUMED_THETA_RAD
         assumed.append("theta")
     w2 = float(np.nanmedian(job.rot.omega_rad_s)) ** 2
-    R = measurement_noise(inputs, k, th, w2, nv, ev.laser_var.get(k, {}), assumed)
+    measured = pseudo_in_band(job, k, z, w2)
+    R = measurement_noise(inputs, k, th, w2, nv, ev.laser_var.get(k, {}), assumed, measured)
     return BladeFit(errs, nv, R, {a: z[a][job.win] for a in AXES}, found, tests, assumed,
-                    (th, w2))
+                    (th, w2), {a: PSEUDO_IN_BAND if measured[a] is not None
+                               else PSEUDO_FROM_SENSORS for a in AXES},
+                    flown_motion(job, k, raw_states(job, k, errs)))
+
+
+def raw_states(job: FitJob, k: int, errs: dict[str, AccelErrorEstimate]) -> Array | None:
+    """Blade k's pseudo-measurements ``(β, β̈, ζ, ζ̈)`` over the noise window before the
+    prefilter (est. 4.1–4.2 without step 4): the accelerometers' own view of the motion
+    at every frequency, elastic modes included."""
+    inputs = job.inputs
+    inp = job.ev.noise_inputs[k]
+    if inp.raw is None or inp.prior is None:
+        return None
+    corr = {c: correction(errs[c]) for c in CHANNELS}
+    a = {c: (inp.raw[c] - corr[c].bias_m_s2) / corr[c].scale_factor for c in CHANNELS}
+    e = inputs.cfg.rotor.hinge_offset_m
+    PQ = derotated(a, inp.prior, inputs.cfg.accel_for(k), e, job.h)
+    return states_from_pq(PQ, e, inp.prior.omega ** 2)
+
+
+def _laser_rate_hz(inputs: FlightInputs, k: int) -> float:
+    lt = schemas.laser_topic(k)
+    return 1e9 / inputs.period(lt) if inputs.has(lt) else float("nan")
+
+
+def flown_motion(job: FitJob, k: int, corrected_pq: Array | None) -> dict[str, tuple[Array, Array]]:
+    """Blade k's flown flap and lag spectra over the noise window, from its laser angles
+    inside the hangar grid and its accelerometers' raw pseudo-measurements
+    (``noise.motion_spectrum``, est. 12.7); empty arrays without either."""
+    inp = job.ev.noise_inputs[k]
+    lv = job.ev.laser_var.get(k, {})
+    rate = _laser_rate_hz(job.inputs, k)
+    out = {}
+    for j, (axis, name) in enumerate(zip(AXES, ("beta", "zeta"), strict=True)):
+        v = lv.get(name, np.nan)
+        if corrected_pq is None or not (np.isfinite(v) and rate > 0):
+            out[axis] = (np.zeros(0), np.zeros(0))
+            continue
+        out[axis] = noise.motion_spectrum(inp.ang[:, j], corrected_pq[:, 2 * j],
+                                          job.inputs.fs_hz, job.inputs.rev_hz, 2 * v / rate)
+    return out
+
+
+def pseudo_in_band(job: FitJob, k: int, z: dict[str, Array], omega2: float
+                   ) -> dict[str, Array | None]:
+    """Blade k's pseudo-measurement noise per axis, read in band against its laser motion
+    over the noise window (est. 6.1b; ``noise.pseudo_noise_in_band``), on the rows where
+    its lasers are inside the hangar grid (elsewhere the prior is not the lasers');
+    ``None`` where it cannot be read."""
+    inputs = job.inputs
+    inp = job.ev.noise_inputs[k]
+    assert inp.prior is not None
+    rate = _laser_rate_hz(inputs, k)
+    lasers_in = np.isfinite(inp.ang[:, 0])
+    out: dict[str, Array | None] = {}
+    for axis, name in zip(AXES, ("beta", "zeta"), strict=True):
+        e = z[axis][:, :2] - np.column_stack([getattr(inp.prior, name),
+                                              getattr(inp.prior, f"{name}_ddot")])
+        e[~lasers_in] = np.nan
+        out[axis] = noise.pseudo_noise_in_band(
+            e, omega2, inputs.fs_hz, inputs.rev_hz, job.pf_off.cutoff_hz,
+            job.ev.laser_var.get(k, {}).get(name, np.nan), rate)
+    return out
 
 
 def scale_factors(job: FitJob, k: int) -> tuple[dict[str, AccelErrorEstimate],
@@ -245,14 +329,20 @@ def reading_noise(job: FitJob, k: int, errs: dict[str, AccelErrorEstimate],
 
 def measurement_noise(inputs: FlightInputs, k: int, theta_rad: float, omega2: float,
                       noise_var: dict[str, float], laser_var: dict[str, float],
-                      assumed: list[str]) -> dict[str, Array]:
+                      assumed: list[str], measured: dict[str, Array | None] | None = None
+                      ) -> dict[str, Array]:
     """R of H_BLOCK's rows per axis (est. 4.3, 4.3a, 6.1; cal. 2), at the noise window's
-    median θ and Ω²."""
+    median θ and Ω². The pseudo-measurements' block is ``measured``'s where it was read
+    in band (est. 6.1b), and otherwise propagated from the sensors' floors and the hub
+    force's noise (est. 4.3, 4.3a)."""
     e = inputs.cfg.rotor.hinge_offset_m
     pseudo = dict(zip(AXES, pseudo_noise(inputs.cfg.accel_for(k), e, theta_rad, omega2,
                                          noise_var), strict=True))
     for axis, Rh in zip(AXES, hub_noise(e, omega2, inputs.hub.var), strict=True):
         pseudo[axis] = pseudo[axis] + Rh
+        m = (measured or {}).get(axis)
+        if m is not None:
+            pseudo[axis] = m
     R = {}
     bc = inputs.cal.blades[k]
     lt = schemas.laser_topic(k)

@@ -283,7 +283,10 @@ class FlightInputs:
         # (reading − b)/k, est. 3.3; NaN for an excluded channel
         corrected = {c: (inp.raw[c] - corr[c].bias_m_s2) / corr[c].scale_factor
                      for c in CHANNELS}
-        PQ = derotated(corrected, inp.prior, geo, e, h)
+        # offline, the cross-axis terms from the readings in band (est. 4.1b); the causal
+        # mode keeps the readings, whose prefiltered residual would lag the prior
+        PQ = derotated(corrected, inp.prior, geo, e, h,
+                       pf if pf.mode == "offline" else None)
         pm = pseudo_measurements(PQ, inp.prior, geo, e, pf)
         ang, ext = inp.ang, inp.ang_margin
         if pf.mode == "causal":  # keep the sensors time-aligned: the lasers pass it too

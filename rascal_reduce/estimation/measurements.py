@@ -133,7 +133,7 @@ def _stations(geo: AccelerometerConfig, e_m: float) -> tuple[Array, Array]:
 
 
 def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig, e_m: float,
-              hub_force_S: Array) -> Array:
+              hub_force_S: Array, pf: Prefilter | None = None) -> Array:
     """Steps 1–3: ``(P⁰, P¹, Q⁰, Q¹)`` before the prefilter, shape (n, 4) (est. 4.0–4.1).
 
     Each axis's pair is fitted along the span (:func:`station_fit`), then the two axes are
@@ -143,12 +143,31 @@ def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig,
     ``P_L = eΩ²β + ρ(Ω²β + β̈)``, ``Q_L = eΩ²ζ + ρζ̈`` (est. 4.1). That equals fitting and
     rotating ``y = a − u`` of step 1, term for term, in fewer operations.
 
+    **The cross-axis terms in band** (est. 4.1b). A blade's elastic modes move its
+    sections along their own principal axes, which are the sensors' (they turn with θ):
+    the flap pair reads the flap modes, the lag pair the lag modes. The de-rotation
+    multiplies each axis's reading by ``sin θ`` into the other axis, and a θ with a cyclic
+    part (forward flight) shifts a mode at ``f`` to ``f ± 1/rev``: the flap mode at
+    2.8/rev lands at 1.8/rev in Q, inside the prefilter's band, where no later filter can
+    remove it. With ``pf`` (the offline prefilter), the readings that enter the cross
+    terms (``sin θ · a_L`` in P, ``sin θ · a_F`` in Q) are the prior's prediction of them
+    plus their prefiltered residual, ``a_x = a(x̂) + PF(a − a(x̂))``: the mode removed in
+    the sensors' own axes before it is turned, and the rigid content they hold beyond
+    the band (θ's harmonics times the motion's) kept, from the prior. Within the
+    prefilter's settling length of a gap the reading itself is used. The direct terms
+    (``cos θ``) are unchanged: their modulation by θ's cyclic part is second order.
+    ``a(x̂)`` comes from the same projections: the sensor axes are the de-rotated ones
+    turned by θ, ``n_F = cos θ n_P + sin θ n_Q``, ``n_L = cos θ n_Q − sin θ n_P``.
+
     Parameters
     ----------
     a : dict of channel to ndarray, shape (n,)
         Corrected readings ``(reading − b)/k``, m/s²; NaN where invalid.
     prior : BladeMotion
         The prior estimate x̂, with θ, Ω, Ω̇ and ψ_k on the same time base.
+    pf : Prefilter, optional
+        The offline prefilter: the cross-axis terms from the readings in band (above).
+        Without it, the readings themselves (as :func:`known_input` defines).
 
     Returns
     -------
@@ -163,13 +182,24 @@ def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig,
     PL = (e_m * W2 * prior.beta, W2 * prior.beta + prior.beta_ddot)
     QL = (e_m * W2 * prior.zeta, prior.zeta_ddot)
     known_P, known_Q = (pq.flap0, pq.flap1), (pq.lag0, pq.lag1)
+    # each axis's line along the span, coefficient i = 0 at the hinge, 1 per metre
+    Fa = [MF[i, 0] * a["f1"] + MF[i, 1] * a["f2"] for i in range(2)]
+    La = [ML[i, 0] * a["l1"] + ML[i, 1] * a["l2"] for i in range(2)]
+    Fx, Lx = Fa, La
+    if pf is not None:
+        # the cross terms' readings in band: a(x̂) + PF(a − a(x̂))              (est. 4.1b)
+        pred_F = [ct * known_P[i] + st * known_Q[i] for i in range(2)]
+        pred_L = [ct * known_Q[i] - st * known_P[i] for i in range(2)]
+        res = prefilter_apply(pf, np.column_stack(
+            [Fa[i] - pred_F[i] for i in range(2)] + [La[i] - pred_L[i] for i in range(2)]))
+        Fx = [np.where(np.isfinite(res[:, i]), pred_F[i] + res[:, i], Fa[i]) for i in range(2)]
+        Lx = [np.where(np.isfinite(res[:, 2 + i]), pred_L[i] + res[:, 2 + i], La[i])
+              for i in range(2)]
     out = np.empty((ct.size, 4))
-    for i in range(2):  # i = 0: at the hinge, 1: per metre of span
-        F = MF[i, 0] * a["f1"] + MF[i, 1] * a["f2"]
-        L = ML[i, 0] * a["l1"] + ML[i, 1] * a["l2"]
+    for i in range(2):
         # P = cos θ a_F − sin θ a_L − u_P ; Q = sin θ a_F + cos θ a_L − u_Q      (est. 4.1)
-        out[:, i] = (ct * F - st * L) - known_P[i] + PL[i]
-        out[:, 2 + i] = (st * F + ct * L) - known_Q[i] + QL[i]
+        out[:, i] = (ct * Fa[i] - st * Lx[i]) - known_P[i] + PL[i]
+        out[:, 2 + i] = (st * Fx[i] + ct * La[i]) - known_Q[i] + QL[i]
     return out
 
 

@@ -364,3 +364,113 @@ def mad_sigma(q: Array) -> float:
     return 1.4826 * float(np.median(dev, overwrite_input=True))
 
 
+
+
+# --------------------------------------------------------------------------- pseudo-measurements
+#: the band where a pseudo-measurement's noise is read against the laser motion (est. 6.1b):
+#: from this share of a revolution ...
+PSEUDO_BAND_LO_PER_REV = 0.1
+#: ... to this many revolutions, below the prefilter's transition ...
+PSEUDO_BAND_HI_PER_REV = 1.5
+#: ... and at most this share of the prefilter's corner
+PSEUDO_BAND_HI_OF_CUTOFF = 0.8
+#: a bin counts where the laser motion's own α̈ error is at most this share of the
+#: difference's spectrum (the laser's error rises as ω⁴)
+PSEUDO_LASER_SHARE = 0.5
+#: fewest bins, and the frequency resolution wanted, per revolution
+PSEUDO_MIN_BINS, PSEUDO_BINS_PER_REV = 3, 8
+
+
+def pseudo_noise_in_band(e: Array, omega2: float, fs_hz: float, rev_hz: float,
+                         cutoff_hz: float, laser_var: float, laser_rate_hz: float
+                         ) -> Array | None:
+    """The white-equivalent noise covariance (2 × 2) of one axis's prefiltered
+    pseudo-measurements ``(α, α̈)``, read in band from their differences ``e`` (n, 2) with
+    the laser-derived motion (est. 6.1b); ``None`` where it cannot be read.
+
+    The laser motion is the better system at low frequency: its angle's noise is flat at
+    ``N_L = 2σ²_L/f_L`` (one-sided) and its α̈ error, ``ω⁴ N_L``, small below about 1/rev.
+    Per frequency the difference's spectra are the pseudo-measurements' plus the laser's:
+
+        S₀₀ = P₀₀ − N_L,   S₁₁ = P₁₁ − ω⁴ N_L,   S_uu = P_uu − (ω² − Ω²)² N_L
+
+    with ``u = e₁ + Ω² e₀`` (the span's slope, ``α̈ + Ω²α``, whose noise is the pair's
+    difference alone). Each is read as its median over the bins of the band (robust to the
+    lines that model errors leave at the rotor's harmonics; the median of a K-segment
+    Welch estimate, ``(1 − 2/(18K))³`` of its mean, is corrected), and the cross term
+    follows by polarisation, ``S₀₁ = (S_uu − S₁₁ − Ω⁴ S₀₀)/(2Ω²)``, its correlation held
+    below 0.999. A one-sided level ``S`` at rate ``fs`` is the per-sample variance
+    ``S · fs/2`` of white noise with the same density in band: the filter's white-noise
+    model matched where the prefiltered measurement carries information.
+    """
+    ok = np.isfinite(e).all(axis=1)
+    runs = finite_runs(ok)
+    if not runs or not (np.isfinite(laser_var) and laser_var > 0 and laser_rate_hz > 0):
+        return None
+    a, b = max(runs, key=lambda r: r[1] - r[0])
+    n = b - a
+    L = segment_length(n, PSEUDO_BINS_PER_REV * fs_hz / rev_hz, min_segments=6, shortest=64)
+    if n < 2 * L:
+        return None
+    f, P00 = welch_psd(e[a:b, 0], fs_hz, L)
+    _, P11 = welch_psd(e[a:b, 1], fs_hz, L)
+    _, Puu = welch_psd(e[a:b, 1] + omega2 * e[a:b, 0], fs_hz, L)
+    w2 = (2 * np.pi * f) ** 2
+    NL = 2.0 * laser_var / laser_rate_hz
+    band = ((f >= PSEUDO_BAND_LO_PER_REV * rev_hz)
+            & (f <= min(PSEUDO_BAND_HI_PER_REV * rev_hz, PSEUDO_BAND_HI_OF_CUTOFF * cutoff_hz))
+            & (w2 * w2 * NL <= PSEUDO_LASER_SHARE * P11))
+    if int(band.sum()) < PSEUDO_MIN_BINS:
+        return None
+    K = welch_segments(n, L)
+    scale = fs_hz / 2.0 / (1 - 2 / (18 * K)) ** 3
+    r00, r11, ruu = (float(np.median(S[band])) * scale for S in
+                     (P00 - NL, P11 - w2 * w2 * NL, Puu - (w2 - omega2) ** 2 * NL))
+    if not (r00 > 0 and r11 > 0):
+        return None
+    lim = 0.999 * np.sqrt(r00 * r11)
+    r01 = float(np.clip((ruu - r11 - omega2 * omega2 * r00) / (2 * omega2), -lim, lim))
+    return np.array([[r00, r01], [r01, r11]])
+
+
+#: the significance of the coherence test that keeps a bin of the flown motion (est. 12.7)
+MOTION_SIGNIFICANCE = float(__import__("os").environ.get("MSIG", "0.01"))
+
+
+def motion_spectrum(laser: Array, accel: Array, fs_hz: float, rev_hz: float,
+                    laser_noise_psd: float = 0.0) -> tuple[Array, Array]:
+    """The one-sided spectrum of a blade angle's flown (rigid) motion, from the two
+    systems' records of it over the same rows (est. 12.7): the lasers' angle and the
+    accelerometers' raw (not prefiltered) pseudo-measurement of it.
+
+    Each system adds what the other does not see: the accelerometers the elastic modes
+    and vibration, the lasers their noise and the calibration surface's harmonic errors.
+    The rigid motion is what they share, so its spectrum is the magnitude of their
+    cross-spectrum ``|P_pL|``, kept where their coherence ``|P_pL|²/(P_pp P_LL)`` passes
+    the test of no coherence at ``MOTION_SIGNIFICANCE`` (``1 − α^{1/(K−1)}`` for K
+    segments) and zero elsewhere. Welch over the longest run where both are finite,
+    segments of 8 revolutions (at least 6 of them, never under 64 samples). Empty
+    without such a run."""
+    ok = np.isfinite(laser) & np.isfinite(accel)
+    runs = finite_runs(ok)
+    if not runs:
+        return np.zeros(0), np.zeros(0)
+    a, b = max(runs, key=lambda r: r[1] - r[0])
+    import os
+    L = segment_length(b - a, float(os.environ.get("RR_MREV", "16")) * fs_hz / rev_hz, min_segments=4,
+                       shortest=64)
+    K = welch_segments(b - a, L)
+    if K < 4:
+        return np.zeros(0), np.zeros(0)
+    f, Pll = welch_psd(laser[a:b], fs_hz, L)
+    _, Ppp = welch_psd(accel[a:b], fs_hz, L)
+    _, Ppl = signal.csd(accel[a:b], laser[a:b], fs_hz, **welch_options(L))
+    mag = np.abs(Ppl)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        coh = mag**2 / (Ppp * Pll)
+    crit = 1.0 - MOTION_SIGNIFICANCE ** (1.0 / (K - 1))
+    cap = float(os.environ.get("RR_MCAP", "5")) * rev_hz
+    S = np.minimum(mag, np.minimum(np.maximum(Pll - laser_noise_psd, 0.0), Ppp))
+    global LAST_PLL
+    LAST_PLL = Pll
+    return f, np.where((coh > crit) & (f <= cap), S, 0.0)

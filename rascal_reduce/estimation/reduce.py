@@ -29,7 +29,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -82,6 +82,7 @@ from rascal_reduce.estimation.uncertainty import (
     SIGMA_COLUMNS,
     SigmaBudget,
     blade_budget,
+    estimator_variance,
     systematic_covariance,
 )
 from rascal_reduce.flightlog import schemas
@@ -145,6 +146,8 @@ class NoiseFit:
         White-noise variances of the corrected readings, (m/s²)², and of the laser
         angles, rad².
     R : dict of blade to dict of axis to ndarray (4, 4)
+    pseudo_source : dict of blade to dict of axis to str
+        Where the pseudo-measurement block of R came from (est. 6.1b, 4.3).
     """
 
     process_jerk_psd: dict[str, float]
@@ -153,6 +156,7 @@ class NoiseFit:
     accel_var: dict[int, dict[str, float]]
     laser_var: dict[int, dict[str, float]]
     R: dict[int, dict[str, Array]]
+    pseudo_source: dict[int, dict[str, str]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -327,7 +331,8 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     job = PassB(inputs, fits.errs, fits.R, models, offsets,
                 pf_causal if opts.mode == "causal" else pf_off, pf_causal,
                 {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
-                 for k in fits.errs}, opts.baseline, _budgets(inputs, fits, sigma))
+                 for k in fits.errs}, opts.baseline,
+                _budgets(inputs, fits, sigma, models, pf_off if opts.mode == "offline" else None))
     fig4, delays, counts, health_s = _collect(
         pass_b(job, chunks_b, plan.mid, workers), opts, cfg.n_blades, tb.dt_s,
         sc.track.omega_bar, sink if sink is not None else collected.append,
@@ -339,7 +344,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     return Reduction(
         tb.rows.size, t0_ns, t1_ns, fits.errs, sigma, counts,
         NoiseFit({a: 10.0 ** q[a] for a in q}, q_evals, plan.q_window_s, fits.noise_var,
-                 laser_var, fits.R),
+                 laser_var, fits.R, fits.pseudo_source),
         faults, fig4, float(np.nanmedian(delays)) if np.isfinite(delays).any() else float("nan"),
         opts, (pf_off, pf_causal),
         {"margin_s": plan.margin * dt, "margin_s_pass_b": plan.margin_b * dt,
@@ -425,16 +430,26 @@ def _sigma(inputs: FlightInputs, fits: BladeFits, models: dict[str, tuple[Array,
     return sigma
 
 
-def _budgets(inputs: FlightInputs, fits: BladeFits, sigma: dict[int, dict[str, float]]
+def _budgets(inputs: FlightInputs, fits: BladeFits, sigma: dict[int, dict[str, float]],
+             models: dict[str, tuple[Array, Array]], pf: pf_mod.Prefilter | None
              ) -> dict[int, SigmaBudget]:
-    """Every blade's errors beyond the white-noise model (estimation.md §12)."""
+    """Every blade's errors beyond the white-noise model (estimation.md §12); offline
+    (``pf``, the zero-phase prefilter), the actual estimator's rate and acceleration
+    variances with every sensor in (est. 12.7)."""
     e = inputs.cfg.rotor.hinge_offset_m
     out = {}
     for k in range(1, inputs.cfg.n_blades + 1):
         th, w2 = fits.operating[k]
         sys_cov = systematic_covariance(inputs.cfg.accel_for(k), e, th, w2, fits.errs[k])
-        out[k] = blade_budget(inputs.cal.blades.get(k), sigma[k].get("theta_rad", np.nan),
-                              sys_cov, fits.errs[k])
+        b = blade_budget(inputs.cal.blades.get(k), sigma[k].get("theta_rad", np.nan),
+                         sys_cov, fits.errs[k])
+        in_band = {}
+        for axis in AXES:
+            f, S = fits.motion.get(k, {}).get(axis, (np.zeros(0), np.zeros(0)))
+            R = fits.R[k][axis]
+            if pf is not None and f.size and np.isfinite(R[:3, :3]).all():
+                in_band[axis] = estimator_variance(*models[axis], R, inputs.dt_s, pf.sos, f, S)
+        out[k] = replace(b, in_band=in_band or None)
     return out
 
 

@@ -31,6 +31,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from scipy import signal
+
+from rascal_reduce.estimation import kalman
 from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
 from rascal_reduce.estimation.measurements import CHANNELS, pseudo_noise
 from rascal_reduce.physics.calibration import AngleFit, BladeCalibration
@@ -60,12 +63,17 @@ class SigmaBudget:
         residual against the lasers (est. 12.2); NaN where not fitted.
     scale_rel : dict of axis to float
         The largest relative standard error of the axis's scale factors (est. 12.4).
+    in_band : dict of axis to (ndarray (3,), ndarray (3,)), optional
+        With every sensor inside the grid: the steady-state model's variances of
+        (α, α̇, α̈), and the variances of the actual estimator's error (est. 12.7): its
+        noise through the smoother's transfer and the flown motion it does not pass.
     """
 
     surface_rad: tuple[float, float, float]
     theta_noise_rad: float
     systematic: dict[str, Array]
     scale_rel: dict[str, float]
+    in_band: dict[str, tuple[Array, Array]] | None = None
 
 
 def surface_sigma_rad(fit: AngleFit) -> float:
@@ -152,6 +160,14 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
                                              ("lag", "zeta", "beta"))):
         s = model[axis]
         sys_cov = b.systematic[axis]
+        ib = (b.in_band or {}).get(axis)
+        if ib is not None:
+            # every sensor in: the rates' and accelerations' model variance replaced by the
+            # actual estimator's (est. 12.7); the runs of ROWS_ALL are those whose model σ
+            # is the steady state's
+            every = inside & np.isclose(s[:, 2], math.sqrt(ib[0][2]), rtol=1e-9, atol=0.0)
+            s = s.copy()
+            s[:, 1:] = np.where(every[:, None], np.sqrt(ib[1][1:])[None, :], s[:, 1:])
         # inside the grid the surface's error (est. 12.1); within the margin the
         # extrapolation's (cal. 2); lasers lost: the accelerometers' systematic error
         # (est. 12.2) and θ's, turned by the de-rotation, ∂β/∂θ = −ζ, ∂ζ/∂θ = β (est. 12.3)
@@ -175,3 +191,60 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
     for name in ("beta", "zeta", "theta"):
         out[f"{name}_sigma"] = np.where(np.isfinite(states[name]), out[f"{name}_sigma"], np.nan)
     return {c: np.ascontiguousarray(out[c]) for c in SIGMA_COLUMNS}
+
+
+def smoother_transfer(F: Array, Q: Array, H: Array, R: Array, f_hz: Array, dt_s: float
+                      ) -> Array:
+    """The steady-state filter-and-smoother's frequency response (nf, 3, m): state j's
+    response to a unit sinusoid of frequency f in measurement row r (est. 5.3, 5.5)::
+
+        X_f = (I − A z⁻¹)⁻¹ K,   X_s = (I − C z)⁻¹ (I − C F) X_f,   z = e^{iωh}
+    """
+    ss = kalman.steady_state(F, Q, H, R)
+    z = np.exp(1j * 2 * np.pi * f_hz * dt_s)[:, None, None]
+    eye = np.eye(F.shape[0])[None]
+    Xf = np.linalg.solve(eye - ss.A[None] / z, np.broadcast_to(ss.K, (f_hz.size,) + ss.K.shape))
+    rhs = (np.eye(F.shape[0]) - ss.C @ F)[None] @ Xf
+    return np.asarray(np.linalg.solve(eye - ss.C[None] * z, rhs))
+
+
+def estimator_variance(F: Array, Q: Array, R: Array, dt_s: float, pf_sos: Array,
+                       motion_f_hz: Array, motion_psd: Array) -> tuple[Array, Array]:
+    """With every sensor in (rows pseudo α, pseudo α̈, laser α): the model's steady-state
+    variances of (α, α̇, α̈) and those of the actual estimator's error (est. 12.7).
+
+    The white-noise model (est. 5.6) prices the estimates against its own signal, the
+    jerk model, whose α̈ is a random walk with broadband content the lasers cannot see: on
+    the acceptance flights it puts σ of ζ̈ at 4–6 times the error. The actual error of
+    the LTI smoother, with transfer ``T(f)`` (:func:`smoother_transfer`), is per frequency
+
+        E_j(f) = T_j(f) N(f) T_j(f)ᴴ + |T_j0 G + T_j1 G (iω)² + T_j2 − (iω)^j|² S_α(f)
+
+    the noise of the rows through it (the pseudo-measurements' white-equivalent density
+    ``2R/fs`` passed by the zero-phase prefilter, power gain ``|H|⁴``; the laser's ``2R/fs``)
+    and the flown motion it does not pass: the pseudo-measurements carry ``G = |H|²`` of
+    the motion ``S_α`` (the laser angle's spectrum less its noise, one-sided), so above
+    the prefilter's band only the lasers restore it. ``∫ E_j df`` over [0, fs/2].
+    """
+    fs = 1.0 / dt_s
+    f = np.linspace(0.0, fs / 2, 8193)[1:]
+    H_rows = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    Rr = R[:3, :3]
+    T = smoother_transfer(F, Q, H_rows, Rr, f, dt_s)
+    _, h = signal.sosfreqz(pf_sos, worN=f, fs=fs)
+    G = np.abs(h) ** 2
+    N = np.zeros((f.size, 3, 3))
+    N[:, :2, :2] = (G**2)[:, None, None] * (2 * Rr[:2, :2] / fs)[None]
+    N[:, 2, 2] = 2 * Rr[2, 2] / fs
+    noise_psd = np.einsum("fjr,frs,fjs->fj", T, N, np.conj(T)).real
+    iw = 1j * 2 * np.pi * f
+    S = np.interp(f, motion_f_hz, motion_psd, right=0.0)
+    import os
+    if os.environ.get("RR_NODIST"):
+        S = S * 0
+    E = (T[:, :, 0] * G[:, None] + T[:, :, 1] * (G * iw**2)[:, None] + T[:, :, 2]
+         - iw[:, None] ** np.arange(3)[None, :])
+    err_psd = noise_psd + np.abs(E) ** 2 * S[:, None]
+    df = f[1] - f[0]
+    ss = kalman.steady_state(F, Q, H_rows, Rr)
+    return np.diag(ss.P_smooth).copy(), err_psd.sum(axis=0) * df

@@ -90,7 +90,9 @@ def noise_doc(r: Reduction) -> dict[str, Any]:
     n = r.noise
     return {
         "method": "measurement noise: white floor of each signal's PSD above the rotor "
-                  "harmonics (estimation.md §6.1); process noise: jerk spectral density by "
+                  "harmonics (estimation.md §6.1), the pseudo-measurements' read in band "
+                  "against the lasers where they can be (§6.1b); process noise: jerk "
+                  "spectral density by "
                   "maximum innovation likelihood of the steady-state filter over a "
                   f"{n.q_window_s:g} s window (§6.2)",
         "process_jerk_psd": dict(n.process_jerk_psd),
@@ -98,6 +100,7 @@ def noise_doc(r: Reduction) -> dict[str, Any]:
         "accel_var_m2_s4": {str(k): v for k, v in n.accel_var.items()},
         "laser_var_rad2": {str(k): v for k, v in n.laser_var.items()},
         "R": {str(k): {a: m.tolist() for a, m in n.R[k].items()} for k in n.R},
+        "R_pseudo_source": {str(k): dict(v) for k, v in n.pseudo_source.items()},
     }
 
 

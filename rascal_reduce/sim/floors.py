@@ -83,6 +83,18 @@ def consistent_truth(truth: pd.DataFrame) -> pd.DataFrame:
 
 
 @dataclass(frozen=True)
+class WienerSpectra:
+    """Per frequency, the error spectral density of the best linear estimate of an
+    acceleration (its units²/Hz, one-sided): ``band`` with the accelerometers limited to
+    the band, ``every`` with them at every frequency; ``f_hz`` and the signal's ``S``."""
+
+    f_hz: Array
+    S: Array
+    band: Array
+    every: Array
+
+
+@dataclass(frozen=True)
 class Floors:
     """Per blade and acceleration (``beta_ddot``, ``zeta_ddot``), in % of the truth's RMS
     over the longest scored stretch.
@@ -96,11 +108,36 @@ class Floors:
         inconsistency added.
     all_bands : dict of blade to dict of state to float
         Wiener floor with the accelerometers at every frequency, the inconsistency added.
+    spectra : dict of blade to dict of state to WienerSpectra
+        The floors per frequency, over the same stretch (where an estimate loses).
     """
 
     inconsistency: dict[int, dict[str, float]]
     rigid_band: dict[int, dict[str, float]]
     all_bands: dict[int, dict[str, float]]
+    spectra: dict[int, dict[str, WienerSpectra]]
+
+
+def wiener_error(f_hz: Array, S: Array, H: Array, N: Array, H_laser: Array,
+                 N_laser: Array, accel_band_hz: float) -> WienerSpectra:
+    """The error spectrum of the best linear (Wiener) estimate of a signal ``x`` of
+    spectrum ``S`` from sensors ``yᵢ = Hᵢ(f) x + nᵢ`` with noise cross-spectra ``N`` (f, m,
+    m) and a laser ``y_L = H_L x + n_L`` of spectrum ``N_laser`` (∞ where it has none)::
+
+        1 / E(f) = 1 / S(f) + Hᴴ N(f)⁻¹ H + |H_L|² / N_L(f)
+
+    (the information of independent Gaussian observations adds, per frequency, for a
+    stationary signal; ``E = 0`` where ``S = 0``). Pure."""
+    Ha = np.einsum("fi,fi->f", np.conj(H), np.linalg.solve(
+        N, H[..., None].astype(complex))[..., 0]).real
+    laser_info = np.where(np.isfinite(N_laser), np.abs(H_laser) ** 2
+                          / np.where(np.isfinite(N_laser), N_laser, 1.0), 0.0)
+    with np.errstate(divide="ignore"):
+        prior = np.where(S > 0, 1.0 / np.where(S > 0, S, 1.0), np.inf)
+    in_band = f_hz <= accel_band_hz
+    band = np.where(np.isinf(prior), 0.0, 1.0 / (prior + laser_info + np.where(in_band, Ha, 0.0)))
+    every = np.where(np.isinf(prior), 0.0, 1.0 / (prior + laser_info + Ha))
+    return WienerSpectra(f_hz, S, band, every)
 
 
 def _longest_run(mask: NDArray[np.bool_]) -> slice:
@@ -186,6 +223,7 @@ def floors(flight: Flight, cfg: AircraftConfig, cal: Calibration, truth: pd.Data
     inc: dict[int, dict[str, float]] = {}
     rigid: dict[int, dict[str, float]] = {}
     every: dict[int, dict[str, float]] = {}
+    spectra: dict[int, dict[str, WienerSpectra]] = {}
     for k in range(1, cfg.n_blades + 1):
         run = _longest_run(_scored(t, faults, k, edge_s, fault_pad_s))
         col = {s: cons[f"{s}_{k}"].to_numpy(float)[run] for s in
@@ -199,7 +237,7 @@ def floors(flight: Flight, cfg: AircraftConfig, cal: Calibration, truth: pd.Data
         w = 2 * np.pi * np.maximum(f, f[1] if f.size > 1 else 1.0)
         laser_psd = _laser_error_psd(flight, cfg, cal, truth, k, int(t[run][0]),
                                      int(t[run][-1]), f)
-        inc[k], rigid[k], every[k] = {}, {}, {}
+        inc[k], rigid[k], every[k], spectra[k] = {}, {}, {}, {}
         for axis, chans, name in (("flap", FLAP_CHANNELS, "beta"), ("lag", LAG_CHANNELS, "zeta")):
             res, rho = [], []
             for c in chans:
@@ -212,7 +250,6 @@ def floors(flight: Flight, cfg: AircraftConfig, cal: Calibration, truth: pd.Data
                 res.append(y - specific_force_exact(m, r, e, h[run], axis))
             x = cons[f"{name}_ddot_{k}"].to_numpy(float)[run]
             raw = truth[f"{name}_ddot_{k}"].to_numpy(float)[run]
-            _, S = signal.welch(x, fs, nperseg=nper)
             N = np.empty((f.size, 2, 2), complex)
             for i in range(2):
                 for j in range(2):
@@ -222,20 +259,15 @@ def floors(flight: Flight, cfg: AircraftConfig, cal: Calibration, truth: pd.Data
                 H = rh[None, :] - W * W * (e + rh[None, :]) / w[:, None] ** 2
             else:
                 H = rh[None, :] - e * W * W / w[:, None] ** 2
-            Ha = np.einsum("fi,fi->f", H, np.linalg.solve(N, H[..., None].astype(complex))[..., 0]
-                           ).real
-            laser_info = np.where(np.isfinite(laser_psd[name]),
-                                  1.0 / (w**4 * laser_psd[name]), 0.0)
-            prior = np.where(S > 0, 1.0 / np.where(S > 0, S, 1.0), np.inf)
+            _, S = signal.welch(x, fs, nperseg=nper)
+            spec = wiener_error(f, S, H, N, 1.0 / w**2, laser_psd[name], accel_band_hz)
+            err_band, err_all = spec.band, spec.every
             df = f[1] - f[0]
-            in_band = f <= accel_band_hz
-            err_band = np.where(np.isinf(prior), 0.0,
-                                1.0 / (prior + laser_info + np.where(in_band, Ha, 0.0)))
-            err_all = np.where(np.isinf(prior), 0.0, 1.0 / (prior + laser_info + Ha))
             v_inc = float(np.mean((raw - x) ** 2))
             rms = float(np.sqrt(np.mean(raw**2)))
             st = f"{name}_ddot"
             inc[k][st] = 100 * np.sqrt(v_inc) / rms
             rigid[k][st] = 100 * np.sqrt(err_band.sum() * df + v_inc) / rms
             every[k][st] = 100 * np.sqrt(err_all.sum() * df + v_inc) / rms
-    return Floors(inc, rigid, every)
+            spectra[k][st] = spec
+    return Floors(inc, rigid, every, spectra)
