@@ -15,9 +15,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import signal
 
 from rascal_reduce.core.errors import ConfigError, InputError
 from rascal_reduce.core.resources import calibrations_dir
+from rascal_reduce.estimation import prefilter
 from rascal_reduce.estimation.measurements import (
     CHANNELS,
     derotated,
@@ -167,3 +169,46 @@ def test_separate_stations_flight_is_reduced_to_the_truth(tmp_path: Path, cli_re
     doc = json.loads((out / "summary.json").read_text())
     assert doc["faults"] == []
     assert pd.read_parquet(out / "blades.parquet")["t_ns"].is_monotonic_increasing
+
+
+def test_a_flap_mode_is_not_turned_into_the_lag_by_a_cyclic_pitch():
+    """est. 4.1b. A flap mode at 2.8/rev in the flap sensors' own axes, and θ with a cyclic
+    part θ₁: de-rotating the readings as they are turns ``sin θ · a_F`` into the lag,
+    a sideband at 1.8/rev of amplitude ``θ₁/2`` times the mode's slope along the span
+    (closed form, first order), inside the prefilter's band. With the cross-axis terms
+    from the readings in band, only the mode's leak through the prefilter is turned:
+    the sideband falls by the prefilter's gain at 2.8/rev (closed form)."""
+    n, W = 20_000, 27.0
+    t = np.arange(n) * 1e-3
+    psi = W * t
+    th1 = 0.08
+    m = BladeMotion(beta=0.06 + 0.03 * np.cos(psi), beta_dot=-0.03 * W * np.sin(psi),
+                    beta_ddot=-0.03 * W * W * np.cos(psi), zeta=0.01 * np.sin(psi),
+                    zeta_dot=0.01 * W * np.cos(psi), zeta_ddot=-0.01 * W * W * np.sin(psi),
+                    theta=0.2 + th1 * np.cos(psi), omega=np.full(n, W),
+                    omega_dot=np.zeros(n), psi_k=psi)
+    h = np.broadcast_to(np.array([0.0, 0.0, 9.80665]), (n, 3))
+    geo = _geo((0.70, 1.00, 0.72, 1.02))
+    slope = 0.9  # the mode's reading per metre of span, m/s² per m
+    mode = np.sin(2.8 * psi + 0.3)
+    a = {c: specific_force_exact(m, getattr(geo, f"r_{c}_m"), E, h, "flap" if c[0] == "f" else "lag")
+         for c in CHANNELS}
+    for c in ("f1", "f2"):
+        a[c] = a[c] + slope * (getattr(geo, f"r_{c}_m") - E) * mode
+    pf = prefilter.design("offline", 1000.0, 16, 2.5 * W / (2 * np.pi))
+    mid = slice(n // 4, 3 * n // 4)
+    basis = np.column_stack([np.sin(1.8 * psi), np.cos(1.8 * psi)])[mid]
+
+    def sideband(PQ: np.ndarray) -> tuple[float, float]:
+        err = prefilter.apply(pf, PQ[:, 3])[mid] - m.zeta_ddot[mid]  # ζ̈ = Q¹ (est. 4.2)
+        c = np.linalg.lstsq(basis, err, rcond=None)[0]
+        return float(np.hypot(*c)), float(np.sqrt(np.mean((err - basis @ c) ** 2)))
+
+    turned, rest = sideband(derotated(a, m, geo, E, h))
+    assert turned == pytest.approx(th1 / 2 * slope, rel=0.03)
+    kept, rest_b = sideband(derotated(a, m, geo, E, h, pf))
+    # what is left is the mode's leak through the prefilter: its zero-phase gain |H|² at
+    # 2.8/rev (0.027), before the turn (measured 0.0009 of 0.035)
+    gain = np.abs(signal.sosfreqz(pf.sos, worN=[2.8 * W / (2 * np.pi)], fs=1000.0)[1][0]) ** 2
+    assert kept == pytest.approx(gain * turned, rel=0.1)
+    assert rest_b < 0.1 * rest  # the direct sin θ₀ leak at 2.8/rev goes too (8e-5, 3.3e-3)

@@ -56,6 +56,10 @@ EVIDENCE_SAMPLES = 4000
 ASSUMED_ACCEL_VAR_M2_S4 = 0.05**2
 ASSUMED_LASER_VAR_RAD2 = (1e-4) ** 2
 ASSUMED_THETA_RAD = 0.2
+#: the flown motion's spectrum is counted up to this multiple of the prefilter's corner
+#: (est. 12.7): above it the two systems' records share content that is not the rigid
+#: motion (measured: counted to 500 Hz, σ of β̈ on a1 became 30 times its error)
+MOTION_TOP_OF_CUTOFF = 2.0
 #: where a blade's pseudo-measurement R came from (est. 6.1b; est. 4.3, 4.3a)
 PSEUDO_IN_BAND, PSEUDO_FROM_SENSORS = "in_band", "sensor_floors"
 Window = tuple[Array, Array]  # a blade's measurements over the likelihood window, and R
@@ -250,8 +254,9 @@ def flown_motion(job: FitJob, k: int, corrected_pq: Array | None) -> dict[str, t
         if corrected_pq is None or not (np.isfinite(v) and rate > 0):
             out[axis] = (np.zeros(0), np.zeros(0))
             continue
-        out[axis] = noise.motion_spectrum(inp.ang[:, j], corrected_pq[:, 2 * j],
-                                          job.inputs.fs_hz, job.inputs.rev_hz, 2 * v / rate)
+        out[axis] = noise.motion_spectrum(
+            inp.ang[:, j], corrected_pq[:, 2 * j], job.inputs.fs_hz, job.inputs.rev_hz,
+            2 * v / rate, MOTION_TOP_OF_CUTOFF * job.pf_off.cutoff_hz)
     return out
 
 

@@ -397,32 +397,36 @@ def pseudo_noise_in_band(e: Array, omega2: float, fs_hz: float, rev_hz: float,
     with ``u = e₁ + Ω² e₀`` (the span's slope, ``α̈ + Ω²α``, whose noise is the pair's
     difference alone). Each is read as its median over the bins of the band (robust to the
     lines that model errors leave at the rotor's harmonics; the median of a K-segment
-    Welch estimate, ``(1 − 2/(18K))³`` of its mean, is corrected), and the cross term
+    Welch estimate, ``(1 − 2/(18K))³`` of its mean, is corrected; the bins within a
+    Hann main lobe of a harmonic are left out; segments of ``PSEUDO_BINS_PER_REV``
+    bins per revolution, at least 4 of them, over every finite run that holds one), and
+    the cross term
     follows by polarisation, ``S₀₁ = (S_uu − S₁₁ − Ω⁴ S₀₀)/(2Ω²)``, its correlation held
     below 0.999. A one-sided level ``S`` at rate ``fs`` is the per-sample variance
     ``S · fs/2`` of white noise with the same density in band: the filter's white-noise
     model matched where the prefiltered measurement carries information.
     """
-    ok = np.isfinite(e).all(axis=1)
-    runs = finite_runs(ok)
-    if not runs or not (np.isfinite(laser_var) and laser_var > 0 and laser_rate_hz > 0):
+    if not (np.isfinite(laser_var) and laser_var > 0 and laser_rate_hz > 0):
         return None
-    a, b = max(runs, key=lambda r: r[1] - r[0])
-    n = b - a
-    L = segment_length(n, PSEUDO_BINS_PER_REV * fs_hz / rev_hz, min_segments=6, shortest=64)
-    if n < 2 * L:
+    e = np.where(np.isfinite(e).all(axis=1)[:, None], e, np.nan)
+    L = segment_length(int(np.isfinite(e[:, 0]).sum()), PSEUDO_BINS_PER_REV * fs_hz / rev_hz,
+                       min_segments=4, shortest=64)
+    f, P00, K = welch_psd_gapped(e[:, 0], fs_hz, L)
+    _, P11, _ = welch_psd_gapped(e[:, 1], fs_hz, L)
+    _, Puu, _ = welch_psd_gapped(e[:, 1] + omega2 * e[:, 0], fs_hz, L)
+    if K < 2:
         return None
-    f, P00 = welch_psd(e[a:b, 0], fs_hz, L)
-    _, P11 = welch_psd(e[a:b, 1], fs_hz, L)
-    _, Puu = welch_psd(e[a:b, 1] + omega2 * e[a:b, 0], fs_hz, L)
     w2 = (2 * np.pi * f) ** 2
     NL = 2.0 * laser_var / laser_rate_hz
+    r = f / rev_hz
+    # away from the rotor's harmonics, where model errors stand as lines (a Hann
+    # window's main lobe is two bins each side)
+    off_lines = (np.round(r) < 1) | (np.abs(r - np.round(r)) >= 2 * (f[1] - f[0]) / rev_hz)
     band = ((f >= PSEUDO_BAND_LO_PER_REV * rev_hz)
             & (f <= min(PSEUDO_BAND_HI_PER_REV * rev_hz, PSEUDO_BAND_HI_OF_CUTOFF * cutoff_hz))
-            & (w2 * w2 * NL <= PSEUDO_LASER_SHARE * P11))
+            & (w2 * w2 * NL <= PSEUDO_LASER_SHARE * P11) & off_lines)
     if int(band.sum()) < PSEUDO_MIN_BINS:
         return None
-    K = welch_segments(n, L)
     scale = fs_hz / 2.0 / (1 - 2 / (18 * K)) ** 3
     r00, r11, ruu = (float(np.median(S[band])) * scale for S in
                      (P00 - NL, P11 - w2 * w2 * NL, Puu - (w2 - omega2) ** 2 * NL))
@@ -434,33 +438,38 @@ def pseudo_noise_in_band(e: Array, omega2: float, fs_hz: float, rev_hz: float,
 
 
 #: the significance of the coherence test that keeps a bin of the flown motion (est. 12.7)
-MOTION_SIGNIFICANCE = float(__import__("os").environ.get("MSIG", "0.01"))
+MOTION_SIGNIFICANCE = 0.01
+#: the motion spectrum's resolution: segments of this many revolutions, at least this many
+MOTION_SEGMENT_REVS, MOTION_MIN_SEGMENTS = 16, 4
 
 
 def motion_spectrum(laser: Array, accel: Array, fs_hz: float, rev_hz: float,
-                    laser_noise_psd: float = 0.0) -> tuple[Array, Array]:
+                    laser_noise_psd: float, top_hz: float) -> tuple[Array, Array]:
     """The one-sided spectrum of a blade angle's flown (rigid) motion, from the two
     systems' records of it over the same rows (est. 12.7): the lasers' angle and the
     accelerometers' raw (not prefiltered) pseudo-measurement of it.
 
     Each system adds what the other does not see: the accelerometers the elastic modes
-    and vibration, the lasers their noise and the calibration surface's harmonic errors.
-    The rigid motion is what they share, so its spectrum is the magnitude of their
-    cross-spectrum ``|P_pL|``, kept where their coherence ``|P_pL|²/(P_pp P_LL)`` passes
-    the test of no coherence at ``MOTION_SIGNIFICANCE`` (``1 − α^{1/(K−1)}`` for K
-    segments) and zero elsewhere. Welch over the longest run where both are finite,
-    segments of 8 revolutions (at least 6 of them, never under 64 samples). Empty
-    without such a run."""
+    and vibration, the lasers their noise and the calibration surface's errors. The rigid
+    motion is what they share: per bin the smallest of the cross-spectrum's magnitude
+    ``|P_pL|``, the lasers' spectrum less their noise ``P_LL − N_L`` and the
+    accelerometers' ``P_pp`` (two unrelated lines locked to the azimuth are coherent, and
+    their cross-spectrum is the geometric mean of their powers: neither record can hold
+    less motion than it shows), kept where the coherence ``|P_pL|²/(P_pp P_LL)`` passes the
+    test of no coherence at ``MOTION_SIGNIFICANCE`` (``1 − α^{1/(K−1)}`` for K segments),
+    and zero elsewhere and above ``top_hz``. Welch over the longest run where both are
+    finite, segments of ``MOTION_SEGMENT_REVS`` revolutions (a line at 2/rev must not leak
+    into the prefilter's transition band), at least ``MOTION_MIN_SEGMENTS`` of them.
+    Empty without such a run."""
     ok = np.isfinite(laser) & np.isfinite(accel)
     runs = finite_runs(ok)
     if not runs:
         return np.zeros(0), np.zeros(0)
     a, b = max(runs, key=lambda r: r[1] - r[0])
-    import os
-    L = segment_length(b - a, float(os.environ.get("RR_MREV", "16")) * fs_hz / rev_hz, min_segments=4,
-                       shortest=64)
+    L = segment_length(b - a, MOTION_SEGMENT_REVS * fs_hz / rev_hz,
+                       min_segments=MOTION_MIN_SEGMENTS, shortest=64)
     K = welch_segments(b - a, L)
-    if K < 4:
+    if K < MOTION_MIN_SEGMENTS:
         return np.zeros(0), np.zeros(0)
     f, Pll = welch_psd(laser[a:b], fs_hz, L)
     _, Ppp = welch_psd(accel[a:b], fs_hz, L)
@@ -469,8 +478,5 @@ def motion_spectrum(laser: Array, accel: Array, fs_hz: float, rev_hz: float,
     with np.errstate(invalid="ignore", divide="ignore"):
         coh = mag**2 / (Ppp * Pll)
     crit = 1.0 - MOTION_SIGNIFICANCE ** (1.0 / (K - 1))
-    cap = float(os.environ.get("RR_MCAP", "5")) * rev_hz
     S = np.minimum(mag, np.minimum(np.maximum(Pll - laser_noise_psd, 0.0), Ppp))
-    global LAST_PLL
-    LAST_PLL = Pll
-    return f, np.where((coh > crit) & (f <= cap), S, 0.0)
+    return f, np.where((coh > crit) & (f <= top_hz), S, 0.0)

@@ -239,9 +239,6 @@ def estimator_variance(F: Array, Q: Array, R: Array, dt_s: float, pf_sos: Array,
     noise_psd = np.einsum("fjr,frs,fjs->fj", T, N, np.conj(T)).real
     iw = 1j * 2 * np.pi * f
     S = np.interp(f, motion_f_hz, motion_psd, right=0.0)
-    import os
-    if os.environ.get("RR_NODIST"):
-        S = S * 0
     E = (T[:, :, 0] * G[:, None] + T[:, :, 1] * (G * iw**2)[:, None] + T[:, :, 2]
          - iw[:, None] ** np.arange(3)[None, :])
     err_psd = noise_psd + np.abs(E) ** 2 * S[:, None]

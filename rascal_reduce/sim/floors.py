@@ -140,6 +140,39 @@ def wiener_error(f_hz: Array, S: Array, H: Array, N: Array, H_laser: Array,
     return WienerSpectra(f_hz, S, band, every)
 
 
+def acceleration_floor(x: Array, raw: Array, residuals: Array, H: Array, H_laser: Array,
+                       N_laser: Array, fs_hz: float, nperseg: int, accel_band_hz: float
+                       ) -> tuple[float, float, float, WienerSpectra]:
+    """One acceleration's floors from samples (module doc): the truth's own inconsistency,
+    the rigid-band and the all-bands Wiener floors, in % of the raw truth's RMS, and the
+    spectra. Pure.
+
+    Parameters
+    ----------
+    x, raw : ndarray, shape (n,)
+        The consistent and the raw truth of the acceleration.
+    residuals : ndarray, shape (m, n)
+        Each sensor's reading less its exact reading of the truth: its noise.
+    H : ndarray, shape (nf, m)
+        Each sensor's gain from the acceleration, per frequency of
+        ``np.fft.rfftfreq(nperseg, 1/fs)``.
+    H_laser, N_laser : ndarray, shape (nf,)
+        The laser's gain and its error spectrum (∞ where it has none).
+    """
+    f, S = signal.welch(x, fs_hz, nperseg=nperseg)
+    m = residuals.shape[0]
+    N = np.empty((f.size, m, m), complex)
+    for i in range(m):
+        for j in range(m):
+            _, N[:, i, j] = signal.csd(residuals[i], residuals[j], fs_hz, nperseg=nperseg)
+    spec = wiener_error(f, S, H, N, H_laser, N_laser, accel_band_hz)
+    df = f[1] - f[0]
+    v_inc = float(np.mean((raw - x) ** 2))
+    rms = float(np.sqrt(np.mean(raw**2)))
+    return (100 * np.sqrt(v_inc) / rms, 100 * np.sqrt(spec.band.sum() * df + v_inc) / rms,
+            100 * np.sqrt(spec.every.sum() * df + v_inc) / rms, spec)
+
+
 def _longest_run(mask: NDArray[np.bool_]) -> slice:
     idx = np.flatnonzero(mask)
     if idx.size == 0:
@@ -248,26 +281,14 @@ def floors(flight: Flight, cfg: AircraftConfig, cal: Calibration, truth: pd.Data
                               acc.fields[c])
                 y = (y - tk["bias_m_s2"]) / tk["scale_factor"]
                 res.append(y - specific_force_exact(m, r, e, h[run], axis))
-            x = cons[f"{name}_ddot_{k}"].to_numpy(float)[run]
-            raw = truth[f"{name}_ddot_{k}"].to_numpy(float)[run]
-            N = np.empty((f.size, 2, 2), complex)
-            for i in range(2):
-                for j in range(2):
-                    _, N[:, i, j] = signal.csd(res[i], res[j], fs, nperseg=nper)
             rh = np.asarray(rho)
             if axis == "flap":
                 H = rh[None, :] - W * W * (e + rh[None, :]) / w[:, None] ** 2
             else:
                 H = rh[None, :] - e * W * W / w[:, None] ** 2
-            _, S = signal.welch(x, fs, nperseg=nper)
-            spec = wiener_error(f, S, H, N, 1.0 / w**2, laser_psd[name], accel_band_hz)
-            err_band, err_all = spec.band, spec.every
-            df = f[1] - f[0]
-            v_inc = float(np.mean((raw - x) ** 2))
-            rms = float(np.sqrt(np.mean(raw**2)))
             st = f"{name}_ddot"
-            inc[k][st] = 100 * np.sqrt(v_inc) / rms
-            rigid[k][st] = 100 * np.sqrt(err_band.sum() * df + v_inc) / rms
-            every[k][st] = 100 * np.sqrt(err_all.sum() * df + v_inc) / rms
-            spectra[k][st] = spec
+            inc[k][st], rigid[k][st], every[k][st], spectra[k][st] = acceleration_floor(
+                cons[f"{name}_ddot_{k}"].to_numpy(float)[run],
+                truth[f"{name}_ddot_{k}"].to_numpy(float)[run], np.asarray(res), H,
+                1.0 / w**2, laser_psd[name], fs, nper, accel_band_hz)
     return Floors(inc, rigid, every, spectra)
