@@ -110,13 +110,18 @@ def format_lines(res: dict) -> list[str]:
                 + " ".join(f"{v:.2f}" for v in fl["rigid_band"]) + ", all bands "
                 + " ".join(f"{v:.2f}" for v in fl["all_bands"]) + ", of which the truth's "
                 "own inconsistency " + " ".join(f"{v:.2f}" for v in fl["inconsistency"]))
+        lines.append(f"{name}: ratio to the rigid-band floor, blades 1-4 (issue 24's target "
+                     "1.15): " + "; ".join(
+                         f"{st} " + " ".join(f"{v / fl:.2f}" for v, fl in zip(
+                             r["per_blade"][st], r["floors"][st]["rigid_band"], strict=True))
+                         for st in r["floors"]))
         cov = min(r["coverage"]) if r["coverage"] else float("nan")
         lines.append(f"{name}: scale factors {r['scale_factor_pct']:.3f} % (target 0.5), biases "
                      f"{r['bias_m_s2']:.3f} m/s2 (target 0.1), tpp {r['tpp_deg']:.4f} deg "
                      f"(target 0.005), faults covered {100 * cov:.0f} % at least, false "
                      f"alarms {r['false_alarm_s']:.2f} s; {r['seconds']:.1f} s to reduce")
-        lines.append(f"{name}: σ columns, share within ±2σ and median |e|/σ (target for "
-                     "angles 90-99 %, 0.45-0.9): " + ", ".join(
+        lines.append(f"{name}: σ columns, share within ±2σ and median |e|/σ (target 90-99 %; "
+                     "for angles also 0.45-0.9): " + ", ".join(
                          f"{st} {100 * w:.1f} % {m:.2f}" for st, (w, m) in r["sigma"].items()))
     return lines
 

@@ -65,7 +65,7 @@ def test_import_then_reduce_agrees_with_the_mcap_to_the_quantisation(
     """The recording, imported and reduced, against the same flight's ICD MCAP reduced:
     β, ζ, θ within 0.0005° RMS on every blade (the issue's bound; measured on this flight
     7e-5, 6e-5 and 1.1e-4°: 16-bit quantisation and the interpolation of each field onto
-    its topic's instants); the rates close too (5e-5 rad/s)."""
+    its topic's instants); the rates close too (7e-5 rad/s)."""
     code, out, err = _cli("import", str(clean / "flight.ch10"), "--map",
                           str(clean / "import-map.toml"), "--out", str(tmp_path / "f.mcap"),
                           "--encoding", "protobuf")
@@ -90,9 +90,11 @@ def test_import_then_reduce_agrees_with_the_mcap_to_the_quantisation(
             worst[st] = max(worst.get(st, 0.0), float(np.sqrt(np.nanmean(d ** 2))))
     deg = {k: np.degrees(v) for k, v in worst.items()}
     assert deg["beta"] < 0.0005 and deg["zeta"] < 0.0005 and deg["theta"] < 0.0005, deg
-    # measured on this flight: 7.0e-5, 6.3e-5, 1.14e-4 deg; 5.1e-5 and 3.7e-5 rad/s
-    assert deg["beta"] < 8.7e-5 and deg["zeta"] < 7.8e-5 and deg["theta"] < 1.42e-4, deg
-    assert worst["beta_dot"] < 6.4e-5 and worst["zeta_dot"] < 4.7e-5, worst
+    # measured on this flight: 7.2e-5, 6.2e-5, 1.14e-4 deg; 6.8e-5 and 3.4e-5 rad/s (the
+    # pseudo-measurements' R is read from each recording's own data, est. 6.1b, so the
+    # two filters differ a little too)
+    assert deg["beta"] < 9.0e-5 and deg["zeta"] < 7.8e-5 and deg["theta"] < 1.42e-4, deg
+    assert worst["beta_dot"] < 8.5e-5 and worst["zeta_dot"] < 4.3e-5, worst
 
 
 def test_each_sample_has_its_own_instant(clean: Path, tmp_path: Path) -> None:

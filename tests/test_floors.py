@@ -1,6 +1,7 @@
 """The floors of sim/floors.py, against closed forms and invariants.
 
-Oracles: the derivative of a sinusoidal rate (closed form); on a simulated flight, whose
+Oracles: the derivative of a sinusoidal rate (closed form); the Wiener floor of white noise
+on a band-limited signal (closed form); on a simulated flight, whose
 truth is self-consistent, a zero inconsistency; more information never raises the floor
 (the accelerometers at every frequency against the rigid band only); and no reduction
 beats the best linear estimate (the reduction's own score against the floor).
@@ -17,7 +18,7 @@ import pytest
 from rascal_reduce.flightlog.reader import read_flight
 from rascal_reduce.physics.calibration import load_calibration
 from rascal_reduce.physics.config import load_config, shipped_config_path
-from rascal_reduce.sim.floors import consistent_truth, floors
+from rascal_reduce.sim.floors import acceleration_floor, consistent_truth, floors
 from rascal_reduce.sim.score import score_folder
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
 
@@ -72,3 +73,49 @@ def test_floors_on_a_self_consistent_truth(simulated):
             assert fl.inconsistency[k][st] < 0.03, (k, st)  # measured 0.021 %
             assert 0 < fl.all_bands[k][st] <= fl.rigid_band[k][st] * 1.0001, (k, st)
             assert s.blades[k][st] >= 0.95 * fl.all_bands[k][st], (k, st)
+
+
+def _band_limited(rng: np.random.Generator, n: int, fs: float, band_hz: float) -> np.ndarray:
+    """Gaussian noise with a flat spectrum up to ``band_hz`` and none above, unit variance."""
+    spec = np.fft.rfft(rng.normal(size=n))
+    spec[np.fft.rfftfreq(n, 1 / fs) > band_hz] = 0
+    x = np.fft.irfft(spec, n)
+    return x / np.std(x)
+
+
+def test_the_wiener_floor_of_white_noise_on_a_band_limited_signal():
+    """The floor's closed form (issue 24, part 4). A signal of variance 1 flat up to B
+    (one-sided density S₀ = 1/B), read by two sensors of unit gain with independent white
+    noise of densities N₁, N₂, and no laser: the best linear estimate errs by
+    E = 1/(1/S₀ + 1/N₁ + 1/N₂) per Hz inside B and nothing above, so the floor is
+    ``100/√(1 + S₀/N₁ + S₀/N₂)`` % of the signal's RMS. With the sensors limited to B/2,
+    the upper half is the prior's alone: ``100 √((E/S₀ + 1)/2)``. Both from samples through
+    ``acceleration_floor`` (Welch, as a flight's), to 1 % (measured 0.1–0.4 %)."""
+    rng = np.random.default_rng(21)
+    fs, n, B, nper = 1000.0, 400_000, 40.0, 4000
+    x = _band_limited(rng, n, fs, B)
+    s1, s2 = 1.5, 3.0  # per-sample σ: densities 2σ²/fs
+    res = np.vstack([rng.normal(0, s1, n), rng.normal(0, s2, n)])
+    f = np.fft.rfftfreq(nper, 1 / fs)
+    H = np.ones((f.size, 2))
+    S0, N1, N2 = 1 / B, 2 * s1**2 / fs, 2 * s2**2 / fs
+    E = 1 / (1 / S0 + 1 / N1 + 1 / N2)
+    no_laser = np.full(f.size, np.inf)
+    inc, rigid, every, spec = acceleration_floor(x, x, res, H, np.ones(f.size), no_laser, fs,
+                                                 nper, fs)
+    assert inc == 0.0
+    assert rigid == pytest.approx(100 / np.sqrt(1 + S0 / N1 + S0 / N2), rel=0.01)
+    assert every == pytest.approx(rigid, rel=1e-9)
+    _, half, every_h, _ = acceleration_floor(x, x, res, H, np.ones(f.size), no_laser, fs, nper,
+                                             B / 2)
+    assert half == pytest.approx(100 * np.sqrt((E / S0 + 1) / 2), rel=0.01)
+    assert every_h == pytest.approx(every, rel=1e-9)
+    # a laser of density N_L and gain 1/ω² adds its information ω⁻⁴/N_L per frequency
+    NL = 1e-9
+    w = 2 * np.pi * np.maximum(f, f[1])
+    _, with_laser, _, sp = acceleration_floor(x, x, res, H, 1 / w**2, np.full(f.size, NL), fs,
+                                              nper, fs)
+    inside = (f > 1) & (f < B - 1)
+    want = 1 / (1 / S0 + 1 / N1 + 1 / N2 + 1 / (w**4 * NL))
+    assert sp.band[inside].sum() == pytest.approx(want[inside].sum(), rel=0.02)  # 1.1 %
+    assert with_laser < rigid

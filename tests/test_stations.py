@@ -212,3 +212,34 @@ def test_a_flap_mode_is_not_turned_into_the_lag_by_a_cyclic_pitch():
     gain = np.abs(signal.sosfreqz(pf.sos, worN=[2.8 * W / (2 * np.pi)], fs=1000.0)[1][0]) ** 2
     assert kept == pytest.approx(gain * turned, rel=0.1)
     assert rest_b < 0.1 * rest  # the direct sin θ₀ leak at 2.8/rev goes too (8e-5, 3.3e-3)
+
+
+def test_a_gap_in_the_accelerometers_costs_a_few_main_lobes_not_a_settling_length():
+    """est. 3.0b. The pseudo-measurements are the prefiltered prior's plus the
+    prefiltered residual from it, and only the residual has the gap: NaN within
+    ``residual_samples`` of a 1-s dropout (67 ms at 1 kHz, against the settling length's
+    1.47 s), and next to it the same as without the dropout to a fraction of their
+    noise (measured 0.22 of ζ̈'s, 0.19 of β̈'s, RMS over the 0.5 s each side)."""
+    n, W = 20_000, 27.0
+    m, h = _motion(4, n)
+    geo = _geo((0.70, 1.00, 0.72, 1.02))
+    rng = np.random.default_rng(4)
+    a = {c: specific_force_exact(m, getattr(geo, f"r_{c}_m"), E, h,
+                                 "flap" if c[0] == "f" else "lag") + rng.normal(0, 0.05, n)
+         for c in CHANNELS}
+    pf = prefilter.design("offline", 1000.0, 16, 2.5 * W / (2 * np.pi))
+    whole = pseudo_measurements(derotated(a, m, geo, E, h, pf), m, geo, E, pf)
+    gap = slice(10_000, 11_000)
+    cut = {c: v.copy() for c, v in a.items()}
+    for v in cut.values():
+        v[gap] = np.nan
+    holed = pseudo_measurements(derotated(cut, m, geo, E, h, pf), m, geo, E, pf)
+    r = pf.residual_samples
+    assert r < 0.1 * pf.settle_samples
+    lost = ~np.isfinite(holed.z_lag[:, 1])
+    assert np.flatnonzero(lost).min() == gap.start - r and np.flatnonzero(lost).max() == gap.stop - 1 + r
+    near = np.r_[gap.start - r - 500:gap.start - r, gap.stop + r:gap.stop + r + 500]
+    for z_w, z_h, name in ((whole.z_lag, holed.z_lag, "zeta"), (whole.z_flap, holed.z_flap, "beta")):
+        noise = np.std(z_w[2000:8000, 1] - getattr(m, f"{name}_ddot")[2000:8000])
+        d = np.sqrt(np.mean((z_h[near, 1] - z_w[near, 1]) ** 2))
+        assert d < 0.3 * noise, (name, d, noise)

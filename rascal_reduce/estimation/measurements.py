@@ -153,8 +153,8 @@ def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig,
     terms (``sin θ · a_L`` in P, ``sin θ · a_F`` in Q) are the prior's prediction of them
     plus their prefiltered residual, ``a_x = a(x̂) + PF(a − a(x̂))``: the mode removed in
     the sensors' own axes before it is turned, and the rigid content they hold beyond
-    the band (θ's harmonics times the motion's) kept, from the prior. Within the
-    prefilter's settling length of a gap the reading itself is used. The direct terms
+    the band (θ's harmonics times the motion's) kept, from the prior. Next to a gap
+    (``Prefilter.residual_samples``, est. 3.0b) the reading itself is used. The direct terms
     (``cos θ``) are unchanged: their modulation by θ's cyclic part is second order.
     ``a(x̂)`` comes from the same projections: the sensor axes are the de-rotated ones
     turned by θ, ``n_F = cos θ n_P + sin θ n_Q``, ``n_L = cos θ n_Q − sin θ n_P``.
@@ -191,7 +191,8 @@ def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig,
         pred_F = [ct * known_P[i] + st * known_Q[i] for i in range(2)]
         pred_L = [ct * known_Q[i] - st * known_P[i] for i in range(2)]
         res = prefilter_apply(pf, np.column_stack(
-            [Fa[i] - pred_F[i] for i in range(2)] + [La[i] - pred_L[i] for i in range(2)]))
+            [Fa[i] - pred_F[i] for i in range(2)] + [La[i] - pred_L[i] for i in range(2)]),
+            spread=pf.residual_samples)
         Fx = [np.where(np.isfinite(res[:, i]), pred_F[i] + res[:, i], Fa[i]) for i in range(2)]
         Lx = [np.where(np.isfinite(res[:, 2 + i]), pred_L[i] + res[:, 2 + i], La[i])
               for i in range(2)]
@@ -216,9 +217,15 @@ def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerCon
         White-noise variance of each corrected reading, (m/s²)²; without it the noise
         covariances are not computed (NaN).
     """
-    PQ = prefilter_apply(pf, PQ_raw)
     e = e_m
     W2 = prior.omega**2
+    # the prior's own (P⁰, P¹, Q⁰, Q¹) and the residual from it are filtered apart: the
+    # prefilter is linear, and a gap in the residual, which holds no rigid motion, is
+    # bridged without harm a few main lobes from it (est. 3.0b)
+    PQ_prior = np.column_stack([e * W2 * prior.beta, W2 * prior.beta + prior.beta_ddot,
+                                e * W2 * prior.zeta, prior.zeta_ddot])
+    PQ = prefilter_apply(pf, PQ_prior) + prefilter_apply(pf, PQ_raw - PQ_prior,
+                                                           spread=pf.residual_samples)
     b, bdd, z, zdd = states_from_pq(PQ, e, W2).T
     if noise_var is None:
         R_flap = R_lag = np.full((2, 2), np.nan)

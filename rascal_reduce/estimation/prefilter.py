@@ -26,6 +26,9 @@ Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
 #: the paper's causal prefilter
 PAPER_ORDER, PAPER_CUTOFF_HZ = 6, 12.0
+#: the share of a filter's impulse-response energy (one side) a bridged residual may
+#: carry before the output next to a gap is not trusted (est. 3.0b)
+RESIDUAL_ENERGY = 0.05
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,17 @@ class Prefilter:
         return zi
 
     @cached_property
+    def residual_samples(self) -> int:
+        """Samples from a gap beyond which its bridge carries at most
+        ``RESIDUAL_ENERGY`` of the impulse response's energy, one side (est. 3.0b): where
+        a bridged residual of noise-like content no longer matters."""
+        imp = signal.sosfilt(self.sos, np.r_[1.0, np.zeros(int(20 * self.fs_hz / self.cutoff_hz))])
+        if self.mode == "offline":  # forwards and backwards: the autocorrelation
+            imp = np.correlate(imp, imp, mode="full")[imp.size - 1:]
+        tail = np.cumsum((imp**2)[::-1])[::-1] / float(np.sum(imp**2))
+        return int(np.flatnonzero(tail > RESIDUAL_ENERGY)[-1]) + 1
+
+    @cached_property
     def settle_samples(self) -> int:
         """Samples after which the impulse response has decayed to 1e-4 of its peak."""
         imp = signal.sosfilt(self.sos, np.r_[1.0, np.zeros(int(20 * self.fs_hz / self.cutoff_hz))])
@@ -84,8 +98,9 @@ def design(mode: str, fs_hz: float, order: int, cutoff_hz: float) -> Prefilter:
     return Prefilter(sos, mode, order, cutoff_hz, fs_hz)
 
 
-def apply(pf: Prefilter, x: Array) -> Array:
-    """Filter each column of ``x`` (shape (n,) or (n, m)) along time, NaN-aware."""
+def apply(pf: Prefilter, x: Array, spread: int | None = None) -> Array:
+    """Filter each column of ``x`` (shape (n,) or (n, m)) along time, NaN-aware: the
+    samples within ``spread`` of a gap (default the settling length) are NaN."""
     x = np.asarray(x, float)
     bad = ~np.isfinite(x)
     if bad.all():
@@ -96,7 +111,7 @@ def apply(pf: Prefilter, x: Array) -> Array:
     else:
         y = signal.sosfilt(pf.sos, filled, axis=0)
     if bad.any():
-        y[_spread(bad, pf.settle_samples, pf.mode)] = np.nan
+        y[_spread(bad, pf.settle_samples if spread is None else spread, pf.mode)] = np.nan
     return y
 
 

@@ -328,11 +328,10 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     chunks_b, long_margin = pass_b_chunks(inputs, plan.pass_b, plan.margin_b, fits.R, models)
     report("fits", 1.0)  # (the chunk edges' sensor checks read every topic's times)
     sigma = _sigma(inputs, fits, models, laser_var, offsets)
-    job = PassB(inputs, fits.errs, fits.R, models, offsets,
-                pf_causal if opts.mode == "causal" else pf_off, pf_causal,
+    pf_mode = pf_off if opts.mode == "offline" else pf_causal
+    job = PassB(inputs, fits.errs, fits.R, models, offsets, pf_mode, pf_causal,
                 {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
-                 for k in fits.errs}, opts.baseline,
-                _budgets(inputs, fits, sigma, models, pf_off if opts.mode == "offline" else None))
+                 for k in fits.errs}, opts.baseline, _budgets(inputs, fits, sigma, models, pf_mode))
     fig4, delays, counts, health_s = _collect(
         pass_b(job, chunks_b, plan.mid, workers), opts, cfg.n_blades, tb.dt_s,
         sc.track.omega_bar, sink if sink is not None else collected.append,
@@ -431,10 +430,10 @@ def _sigma(inputs: FlightInputs, fits: BladeFits, models: dict[str, tuple[Array,
 
 
 def _budgets(inputs: FlightInputs, fits: BladeFits, sigma: dict[int, dict[str, float]],
-             models: dict[str, tuple[Array, Array]], pf: pf_mod.Prefilter | None
+             models: dict[str, tuple[Array, Array]], pf: pf_mod.Prefilter
              ) -> dict[int, SigmaBudget]:
     """Every blade's errors beyond the white-noise model (estimation.md §12); offline
-    (``pf``, the zero-phase prefilter), the actual estimator's rate and acceleration
+    (``pf`` the zero-phase prefilter), the actual estimator's rate and acceleration
     variances with every sensor in (est. 12.7)."""
     e = inputs.cfg.rotor.hinge_offset_m
     out = {}
@@ -447,7 +446,7 @@ def _budgets(inputs: FlightInputs, fits: BladeFits, sigma: dict[int, dict[str, f
         for axis in AXES:
             f, S = fits.motion.get(k, {}).get(axis, (np.zeros(0), np.zeros(0)))
             R = fits.R[k][axis]
-            if pf is not None and f.size and np.isfinite(R[:3, :3]).all():
+            if pf.mode == "offline" and f.size and np.isfinite(R[:3, :3]).all():
                 in_band[axis] = estimator_variance(*models[axis], R, inputs.dt_s, pf.sos, f, S)
         out[k] = replace(b, in_band=in_band or None)
     return out
