@@ -40,13 +40,13 @@ TARGETS = {"beta": 0.005, "zeta": 0.005, "theta": 0.005, "beta_dot": 0.003,
            "zeta_dot": 0.002, "beta_ddot": 2.0, "zeta_ddot": 8.0}
 #: the worst blade measured per case and state, and its bound (about 1.25×, or the target)
 MEASURED = {
-    "a1-maneuver": {"beta": 0.0029, "zeta": 0.0021, "theta": 0.0027, "beta_dot": 0.0019,
-                    "zeta_dot": 0.0011, "beta_ddot": 0.89, "zeta_ddot": 2.59},
-    "a2-rascal263-protobuf": {"beta": 0.0039, "zeta": 0.0032, "theta": 0.0034,
-                              "beta_dot": 0.0026, "zeta_dot": 0.0014, "beta_ddot": 0.70,
-                              "zeta_ddot": 2.89},
+    "a1-maneuver": {"beta": 0.0029, "zeta": 0.0020, "theta": 0.0027, "beta_dot": 0.0018,
+                    "zeta_dot": 0.00066, "beta_ddot": 0.75, "zeta_ddot": 1.21},
+    "a2-rascal263-protobuf": {"beta": 0.0038, "zeta": 0.0031, "theta": 0.0034,
+                              "beta_dot": 0.0024, "zeta_dot": 0.0010, "beta_ddot": 0.67,
+                              "zeta_ddot": 1.97},
     "a3-hover": {"beta": 0.0029, "zeta": 0.0021, "theta": 0.0031, "beta_dot": 0.0016,
-                 "zeta_dot": 0.0007, "beta_ddot": 3.01, "zeta_ddot": 9.47},
+                 "zeta_dot": 0.00074, "beta_ddot": 3.01, "zeta_ddot": 9.45},
 }
 #: targets not met, and why. The kind names the floor (sim/floors.py) that the target is
 #: read against: "rigid_band", the best linear estimate with the accelerometers in the
@@ -62,16 +62,19 @@ OPEN = {
         "is about 1"),
     ("a3-hover", "zeta_ddot"): (
         "estimator", "blade 1's rigid-band floor is 7.77 %, under the target; the reduction "
-        "is 1.22 times it (issue 24, part 2)"),
+        "is 1.22 times it: the one jerk spectral density of the quiet hover (q = 1.2) "
+        "passes 85 % of its 2/rev lag and the rest of the band's lines (docs/accuracy.md, "
+        "'Where the rest goes')"),
 }
 #: accelerometer errors: worst |k̂/k − 1| and |b̂ − b| measured per case
 SCALE_MEASURED = {"a1-maneuver": (0.00053, 0.033), "a2-rascal263-protobuf": (0.00113, 0.059),
                   "a3-hover": (0.00176, 0.076)}
 #: the tip-path plane on healthy stretches, worst coefficient, deg
-TPP_MEASURED = {"a1-maneuver": 0.0016, "a2-rascal263-protobuf": 0.0023, "a3-hover": 0.0018}
+TPP_MEASURED = {"a1-maneuver": 0.0016, "a2-rascal263-protobuf": 0.0022, "a3-hover": 0.0017}
 #: the accelerations against the same blade's rigid-band floor, the worst ratio measured
-#: per case (a1's manoeuvre is least like the stationary spectra the floor assumes)
-FLOOR_RATIO_MEASURED = {"a1-maneuver": 2.51, "a2-rascal263-protobuf": 2.16, "a3-hover": 1.33}
+#: per case (issue 24's target is 1.15; docs/accuracy.md, "Where the rest goes": a2's is
+#: the jerk model's weight on the pseudo-β̈ at low frequency, 263-Hz sampling)
+FLOOR_RATIO_MEASURED = {"a1-maneuver": 1.33, "a2-rascal263-protobuf": 1.71, "a3-hover": 1.33}
 
 
 def _bound(measured: float, target: float) -> float:
@@ -198,30 +201,54 @@ def test_faults(case: tuple[str, Path, Path, Score]) -> None:
 #: the 1-σ columns against the truth, per case: (share within ±2σ, median |error|/σ) of
 #: β, ζ, θ over every blade, fault windows included (docs/estimation.md §12)
 SIGMA_MEASURED = {
-    "a1-maneuver": {"beta": (0.979, 0.57), "zeta": (0.979, 0.57), "theta": (0.972, 0.59)},
-    "a2-rascal263-protobuf": {"beta": (0.974, 0.58), "zeta": (0.987, 0.57),
-                              "theta": (0.963, 0.64)},
-    "a3-hover": {"beta": (0.971, 0.74), "zeta": (0.993, 0.56), "theta": (0.961, 0.65)},
+    "a1-maneuver": {"beta": (0.978, 0.57), "zeta": (0.991, 0.51), "theta": (0.972, 0.59),
+                    "beta_dot": (0.955, 0.64), "zeta_dot": (0.986, 0.43),
+                    "beta_ddot": (0.835, 0.87), "zeta_ddot": (0.925, 0.64)},
+    "a2-rascal263-protobuf": {"beta": (0.975, 0.58), "zeta": (0.988, 0.58),
+                              "theta": (0.963, 0.64), "beta_dot": (0.958, 0.66),
+                              "zeta_dot": (0.992, 0.47), "beta_ddot": (0.8996, 0.78),
+                              "zeta_ddot": (0.944, 0.56)},
+    "a3-hover": {"beta": (0.971, 0.72), "zeta": (0.993, 0.57), "theta": (0.961, 0.65),
+                 "beta_dot": (0.981, 0.51), "zeta_dot": (1.000, 0.41),
+                 "beta_ddot": (0.829, 0.76), "zeta_ddot": (0.927, 0.77)},
 }
 #: bands not met, and why (docs/estimation.md §12)
-SIGMA_OPEN = {("a3-hover", "zeta"): "99.3 % within 2σ at a median ratio of 0.56: the hover's "
-              "error is four constant draws of the calibration surface's (one per blade), "
-              "and with an exact σ such a flight passes each band only about half the time "
-              "(tools/sigma_band.py)"}
+_SURFACE = ("the error is four constant draws of the calibration surface's (one per blade), "
+            "and with an exact σ such a flight passes each band only about half the time "
+            "(tools/sigma_band.py)")
+_ABOVE_BAND = ("the error is mostly the truth's content above the prefilter's band that the "
+               "estimate does not pass, which neither system resolves (the lasers at an SNR "
+               "of about 1, the accelerometers under their elastic mode at 2.78/rev), so "
+               "est. 12.7 cannot count it; σ has the error's size (median 0.76-0.87)")
+_SURFACE_RATE = ("ζ̇'s σ is mostly the surface's rate, Ω·σ_surf (est. 12.1b), an upper "
+                 "estimate where the lag moves a small part of the hangar grid")
+SIGMA_OPEN = {("a3-hover", "zeta"): "99.3 % within 2σ at a median ratio of 0.56: " + _SURFACE,
+              ("a1-maneuver", "zeta"): "99.1 % within 2σ at a median ratio of 0.51, since "
+              "est. 4.1b cut ζ's error by 9 %: " + _SURFACE,
+              ("a1-maneuver", "beta_ddot"): "83.5 % within 2σ: " + _ABOVE_BAND,
+              ("a3-hover", "beta_ddot"): "82.9 % within 2σ: " + _ABOVE_BAND,
+              ("a2-rascal263-protobuf", "beta_ddot"): "89.96 % within 2σ, at the band's "
+              "edge: " + _ABOVE_BAND,
+              ("a2-rascal263-protobuf", "zeta_dot"): "99.2 % within 2σ: " + _SURFACE_RATE,
+              ("a3-hover", "zeta_dot"): "100 % within 2σ: " + _SURFACE_RATE}
+ANGLES = ("beta", "zeta", "theta")
 
 
 def test_sigma_is_calibrated(case: tuple[str, Path, Path, Score]) -> None:
-    """The per-sample σ of β, ζ and θ (issue 16): 90–99 % of the truth within ±2σ and the
-    median |error|/σ within 0.45–0.9, fault windows included; and within 1 point and
-    0.03 of what was measured."""
+    """The per-sample σ of every state (issues 16 and 24): 90–99 % of the truth within
+    ±2σ, and for the angles a median |error|/σ within 0.45–0.9, fault windows included;
+    a band not met is open with its reason, at its measurement; and every cell within 1
+    point and 0.03 of what was measured."""
     name, src, reduced, _ = case
     cal = sigma_calibration(pd.read_parquet(reduced / "blades.parquet"),
-                            pd.read_parquet(src / "truth.parquet"), 4,
-                            states=("beta", "zeta", "theta"))
+                            pd.read_parquet(src / "truth.parquet"), 4)
     for st, (within, med) in SIGMA_MEASURED[name].items():
-        hi = within if (name, st) in SIGMA_OPEN else 0.99
-        assert 0.90 <= cal.within_2sigma[st] <= hi + 0.001, (name, st, cal)
-        assert 0.45 <= cal.median_ratio[st] <= 0.9, (name, st, cal)
+        if (name, st) in SIGMA_OPEN:
+            assert not 0.90 <= within <= 0.99, (name, st)  # still open
+        else:
+            assert 0.90 <= cal.within_2sigma[st] <= 0.991, (name, st, cal)
+            if st in ANGLES:
+                assert 0.45 <= cal.median_ratio[st] <= 0.9, (name, st, cal)
         assert abs(cal.within_2sigma[st] - within) <= 0.01, (name, st, cal)
         assert abs(cal.median_ratio[st] - med) <= 0.03, (name, st, cal)
 

@@ -24,6 +24,7 @@ from rascal_reduce.estimation.measurements import (
     CHANNELS,
     derotated,
     hub_noise,
+    pseudo_measurements,
     pseudo_noise,
     reading_transform,
 )
@@ -191,8 +192,8 @@ def test_a_flap_mode_is_not_turned_into_the_lag_by_a_cyclic_pitch():
     geo = _geo((0.70, 1.00, 0.72, 1.02))
     slope = 0.9  # the mode's reading per metre of span, m/s² per m
     mode = np.sin(2.8 * psi + 0.3)
-    a = {c: specific_force_exact(m, getattr(geo, f"r_{c}_m"), E, h, "flap" if c[0] == "f" else "lag")
-         for c in CHANNELS}
+    a = {c: specific_force_exact(m, getattr(geo, f"r_{c}_m"), E, h,
+                                 "flap" if c[0] == "f" else "lag") for c in CHANNELS}
     for c in ("f1", "f2"):
         a[c] = a[c] + slope * (getattr(geo, f"r_{c}_m") - E) * mode
     pf = prefilter.design("offline", 1000.0, 16, 2.5 * W / (2 * np.pi))
@@ -219,7 +220,7 @@ def test_a_gap_in_the_accelerometers_costs_a_few_main_lobes_not_a_settling_lengt
     prefiltered residual from it, and only the residual has the gap: NaN within
     ``residual_samples`` of a 1-s dropout (67 ms at 1 kHz, against the settling length's
     1.47 s), and next to it the same as without the dropout to a fraction of their
-    noise (measured 0.22 of ζ̈'s, 0.19 of β̈'s, RMS over the 0.5 s each side)."""
+    noise (measured 0.17 of ζ̈'s, 0.09 of β̈'s, RMS over the 0.5 s each side)."""
     n, W = 20_000, 27.0
     m, h = _motion(4, n)
     geo = _geo((0.70, 1.00, 0.72, 1.02))
@@ -237,9 +238,11 @@ def test_a_gap_in_the_accelerometers_costs_a_few_main_lobes_not_a_settling_lengt
     r = pf.residual_samples
     assert r < 0.1 * pf.settle_samples
     lost = ~np.isfinite(holed.z_lag[:, 1])
-    assert np.flatnonzero(lost).min() == gap.start - r and np.flatnonzero(lost).max() == gap.stop - 1 + r
+    lost_rows = np.flatnonzero(lost)
+    assert lost_rows.min() == gap.start - r and lost_rows.max() == gap.stop - 1 + r
     near = np.r_[gap.start - r - 500:gap.start - r, gap.stop + r:gap.stop + r + 500]
-    for z_w, z_h, name in ((whole.z_lag, holed.z_lag, "zeta"), (whole.z_flap, holed.z_flap, "beta")):
+    for z_w, z_h, name in ((whole.z_lag, holed.z_lag, "zeta"),
+                           (whole.z_flap, holed.z_flap, "beta")):
         noise = np.std(z_w[2000:8000, 1] - getattr(m, f"{name}_ddot")[2000:8000])
         d = np.sqrt(np.mean((z_h[near, 1] - z_w[near, 1]) ** 2))
-        assert d < 0.3 * noise, (name, d, noise)
+        assert d < {"zeta": 0.22, "beta": 0.12}[name] * noise, (name, d, noise)

@@ -400,15 +400,15 @@ def pseudo_noise_in_band(e: Array, omega2: float, fs_hz: float, rev_hz: float,
     Welch estimate, ``(1 − 2/(18K))³`` of its mean, is corrected; the bins within a
     Hann main lobe of a harmonic are left out; segments of ``PSEUDO_BINS_PER_REV``
     bins per revolution, at least 4 of them, over every finite run that holds one), and
-    the cross term
-    follows by polarisation, ``S₀₁ = (S_uu − S₁₁ − Ω⁴ S₀₀)/(2Ω²)``, its correlation held
-    below 0.999. A one-sided level ``S`` at rate ``fs`` is the per-sample variance
+    the cross term follows by polarisation, ``S₀₁ = (S_uu − S₁₁ − Ω⁴ S₀₀)/(2Ω²)``, its
+    correlation held below 0.999. A one-sided level ``S`` at rate ``fs`` is the per-sample variance
     ``S · fs/2`` of white noise with the same density in band: the filter's white-noise
     model matched where the prefiltered measurement carries information.
     """
     if not (np.isfinite(laser_var) and laser_var > 0 and laser_rate_hz > 0):
         return None
-    e = np.where(np.isfinite(e).all(axis=1)[:, None], e, np.nan)
+    rows_ok = np.asarray(np.isfinite(e).all(axis=1), dtype=bool)
+    e = np.where(rows_ok[:, None], e, np.nan)
     L = segment_length(int(np.isfinite(e[:, 0]).sum()), PSEUDO_BINS_PER_REV * fs_hz / rev_hz,
                        min_segments=4, shortest=64)
     f, P00, K = welch_psd_gapped(e[:, 0], fs_hz, L)
