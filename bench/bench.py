@@ -10,6 +10,8 @@ absolute figures for context. Sections grow with the issues:
   scaling with flight length, and the accuracy table of docs/accuracy.md;
 * streaming: peak memory of 5-minute, 30-minute and 2-hour flights, and the reduction's
   own cost in flight seconds per CPU second, from 1 minute to 2 hours;
+* content: the reduction's cost per flight second when the measurement availability
+  changes every revolution, against the same flight with steady availability;
 * acceptance: the independent flights of ../shared/acceptance/ against their truth;
 * ch10: a recorder's Chapter 10 file: the reader's and the import's MB/s, import + run
   against run, and the import's memory from 5 to 30 minutes.
@@ -77,7 +79,8 @@ def main() -> None:
         # each section: its module's run(), then its lines, prefixed with its name
         for name, kwargs in (("decode", {"minutes": args.minutes}), ("faults", {}),
                              ("calibration", {}), ("reduce", {"minutes": args.minutes}),
-                             ("streaming", {}), ("batch", {}), ("acceptance", {}),
+                             ("content", {}), ("streaming", {}), ("batch", {}),
+                             ("acceptance", {}),
                              ("ch10", {})):
             mod = importlib.import_module(f"bench_{name}")
             results[name] = mod.run(**kwargs)

@@ -182,7 +182,7 @@ def inspect(flight: Path, as_json: bool, tmats: str | None, date: str | None) ->
               help="Flight length, s.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Random seed.")
 @click.option("--scenario", default="nominal", show_default=True,
-              type=click.Choice(["nominal", "maneuver", "faults", "hover", "pullup"]))
+              type=click.Choice(["nominal", "maneuver", "faults", "hover", "pullup", "edge"]))
 @click.option("--encoding", default="json", show_default=True,
               type=click.Choice(["json", "protobuf"]))
 @click.option("--rate-hz", type=float, default=None,
@@ -215,12 +215,15 @@ def inspect(flight: Path, as_json: bool, tmats: str | None, date: str | None) ->
 @click.option("--no-recording-date", is_flag=True,
               help="ch10: leave the recording date (R-1\\RI4) out of the TMATS, so that the "
                    "day-of-year time needs --date to import.")
+@click.option("--laser-toggle", is_flag=True,
+              help="Blade 1's d2 loses its reflection over a quarter of every revolution "
+                   "(an obstruction): the lasers' availability changes at 1/rev.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
 def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encoding: str,
              rate_hz: float | None, rates_opt: tuple[str, ...], timing_scatter: float | None,
              config_path: Path | None, fmt: str, pcm_mode: str,
              recorder_faults: tuple[str, ...], analog_azimuth: bool, no_recording_date: bool,
-             overwrite: bool) -> None:
+             laser_toggle: bool, overwrite: bool) -> None:
     """Simulate a flight: flight.mcap, hangar.csv, aircraft.toml, truth.parquet, truth.json
     (with --format ch10, also flight.ch10, flight.tmats and import-map.toml)."""
     from dataclasses import replace
@@ -261,7 +264,8 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
                                  "accelerometers and the azimuth run at twice it, the hub "
                                  "force at a quarter), and no --rate-hz or --timing-scatter",
                                  param_hint="'--format ch10'")
-    opt = SimulationOptions(duration_s=duration_s, seed=seed, scenario=scenario, rates=rates)
+    opt = SimulationOptions(duration_s=duration_s, seed=seed, scenario=scenario, rates=rates,
+                            laser_toggle=laser_toggle)
     if timing_scatter is not None:
         opt = replace(opt, timing_scatter=timing_scatter)
     from rascal_reduce.core.files import check_output_dir

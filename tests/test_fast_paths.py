@@ -339,3 +339,127 @@ def test_cubic_residual_in_blocks_equals_the_whole_record(monkeypatch):
         np.testing.assert_array_equal(getattr(blocks, f), getattr(whole, f))
     for f in ("two_sided", "inner"):
         np.testing.assert_array_equal(getattr(blocks, f), getattr(whole, f))
+
+
+def _recursion_by_definition(mats, segs, u, x_start):
+    """``x_k = M_s x_{k−1} + u_k`` step by step (the oracle of the batched engine)."""
+    x = np.full(u.shape, np.nan)
+    prev = np.asarray(x_start, float)
+    for sg in segs:
+        prev = sg.init if sg.init is not None else prev
+        for k in range(sg.start, sg.stop):
+            prev = mats[sg.matrix] @ prev + u[k]
+            x[k] = prev
+    return x
+
+
+@pytest.mark.parametrize("n_segments", [5, 600])
+def test_segmented_recursion_equals_its_definition(n_segments):
+    """issue 25: every run of availability at once (few runs: in turn) equals the
+    recursion step by step, with restarts and a defective matrix (F, a prediction run)
+    among the runs; to 1e-12 of the state's scale (measured 2e-13)."""
+    from rascal_reduce.estimation import kalman as K
+
+    rng = np.random.default_rng(n_segments)
+    F, Q = K.jerk_model(1e-3, 500.0)
+    H = np.array([[1.0, 0, 0], [0, 0, 1.0], [1.0, 0, 0]])
+    R = np.diag([3e-7, 0.3, 4e-8])
+    masks = [(True, True, True), (True, True, False), (False, False, True),
+             (False, False, False)]
+    mats = [K.gains(F, Q, H, R, m).A for m in masks]
+    n = 12_000
+    u = rng.normal(size=(n, 3))
+    cuts = np.r_[0, np.sort(rng.choice(np.arange(1, n), n_segments - 1, replace=False)), n]
+    segs = []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        mid = 3 if (b - a <= 20 and rng.random() < 0.3) else int(rng.integers(0, 3))
+        init = rng.normal(size=3) if rng.random() < 0.02 else None
+        segs.append(K.Segment(int(a), int(b), mid, init))
+    x0 = rng.normal(size=3)
+    got = np.full((n, 3), np.nan)
+    K.segmented_recursion(mats, segs, u, x0, got)
+    want = _recursion_by_definition(mats, segs, u, x0)
+    assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))
+
+
+def test_filter_smoother_sigma_and_likelihood_equal_the_run_by_run_definitions():
+    """issue 25: availability that changes every few samples (a laser toggling at
+    1/rev and an accelerometer channel lost now and then) and one break. The filter and
+    smoother equal the steady-state recursions run by run (est. 5.3, 5.5) to 1e-9 of the
+    state's scale; σ per run and the likelihood equal their per-run sums."""
+    from rascal_reduce.estimation import kalman as K
+    from rascal_reduce.estimation.filtering import H_BLOCK, initial_state
+
+    rng = np.random.default_rng(25)
+    F, Q = K.jerk_model(1e-3, 800.0)
+    R = np.diag([3e-7, 0.3, 4e-8, 4e-7])
+    n = 8000
+    t = np.arange(n) * 1e-3
+    z = np.column_stack([0.05 * np.cos(27 * t), -36 * np.cos(27 * t), 0.05 * np.cos(27 * t),
+                         0.05 * np.cos(27 * t)]) + rng.normal(0, 1e-3, (n, 4))
+    z[np.mod(27 * t, 2 * np.pi) < np.pi / 2, 2] = np.nan  # the laser toggling at 1/rev
+    z[~np.isnan(z[:, 2]), 3] = np.nan  # the extrapolated row where the grid's is absent
+    z[rng.random(n) < 0.01, :2] = np.nan  # the pseudo-measurements lost now and then
+    z[4000:4050] = np.nan  # a break (longer than max_blind)
+    fr = K.run_filter(F, Q, H_BLOCK, R, z, initial_state(z, 1e-3), max_blind=20,
+                      reinit=lambda zr: initial_state(zr, 1e-3))
+    # the filter by definition, run by run
+    x = np.full((n, 3), np.nan)
+    prev = initial_state(z, 1e-3)
+    broken = False
+    for a, b, mask in fr.segments:
+        if not any(mask) and b - a > 20:
+            broken = True
+            continue
+        if broken:
+            prev, broken = initial_state(z[a:], 1e-3), False
+        ss = K.gains(F, Q, H_BLOCK, R, mask)
+        sel = np.array(mask, bool)
+        for k in range(a, b):
+            prev = ss.A @ prev + (ss.K @ z[k, sel] if sel.any() else 0.0)
+            x[k] = prev
+    scale = np.nanmax(np.abs(x), axis=0)
+    np.testing.assert_array_equal(np.isnan(fr.x), np.isnan(x))
+    assert (np.nanmax(np.abs(fr.x - x), axis=0) <= 1e-9 * scale).all()
+    sr = K.rts_smooth(F, Q, H_BLOCK, R, fr)
+    xs = np.full((n, 3), np.nan)
+    nxt = fr.x[n - 1]
+    xs[n - 1] = nxt
+    for a, b, mask in reversed(fr.segments):
+        if fr.is_break(a, b, mask):
+            xs[a - 1] = nxt = fr.x[a - 1]
+            continue
+        ss = K.gains(F, Q, H_BLOCK, R, mask)
+        C = ss.C if any(mask) else np.linalg.inv(F)
+        hi = b if (b < n and not np.isnan(xs[b]).all()) else b - 1
+        for k in range(hi - 1, a - 1, -1):
+            nxt = C @ nxt + (np.eye(3) - C @ F) @ fr.x[k]
+            xs[k] = nxt
+        nxt = xs[a]
+    np.testing.assert_array_equal(np.isnan(sr.x), np.isnan(xs))
+    assert (np.nanmax(np.abs(sr.x - xs), axis=0) <= 1e-9 * scale).all()
+    # σ: each run's steady-state σ, a prediction run its larger finite neighbour's
+    sig = K.runs_sigma(sr.P_runs, n)
+    runs = sorted(sr.P_runs, key=lambda r: r[0])
+    for j, (a, b, P) in enumerate(runs):
+        d = np.sqrt(np.diag(P))
+        if np.isinf(d).any():
+            near = [np.sqrt(np.diag(runs[i][2])) for i in (j - 1, j + 1)
+                    if 0 <= i < len(runs) and np.isfinite(np.diag(runs[i][2])).all()]
+            d = np.max(near, axis=0) if near else np.full(3, np.nan)
+        np.testing.assert_array_equal(sig[a:b], np.broadcast_to(d, (b - a, 3)))
+    # the likelihood (its windows have no break): the sum over runs
+    zl = z.copy()
+    zl[4000:4050] = z[3900:3950]
+    fr = K.run_filter(F, Q, H_BLOCK, R, zl, initial_state(zl, 1e-3))
+    want = 0.0
+    for a, b, mask in fr.segments:
+        a = max(a, 200)
+        if not any(mask) or a >= b:
+            continue
+        ss = K.gains(F, Q, H_BLOCK, R, mask)
+        e = fr.innovation[a:b][:, np.array(mask, bool)]
+        want += -0.5 * (np.einsum("ki,ij,kj->", e, np.linalg.inv(ss.S), e)
+                        + (b - a) * (np.linalg.slogdet(ss.S)[1]
+                                     + e.shape[1] * np.log(2 * np.pi)))
+    assert K.log_likelihood(fr, F, Q, H_BLOCK, R, skip=200) == pytest.approx(want, rel=1e-12)

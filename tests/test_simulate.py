@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from rascal_reduce.cli import main
+from rascal_reduce.flightlog import schemas
 from rascal_reduce.physics.accel_model import BladeMotion, specific_force_small_angle
 from rascal_reduce.physics.config import load_config, shipped_config_path
 from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
@@ -157,3 +158,34 @@ def test_cli_simulate_refuses_to_clobber(tmp_path, capsys):
     assert main(["simulate", "--out", str(out), "--duration", "6", "--seed", "9",
                  "--overwrite"]) == 0
     assert (out / "flight.mcap").read_bytes() != before
+
+
+def test_flight_content_that_changes_every_revolution():
+    """issue 25's flights. ``edge``: the feathering passes the short hangar grid's top
+    (``PULLUP_HANGAR_THETA_MAX_RAD``) in every revolution and stays under it for part of
+    each; with ``short_hangar=False`` the same flight's hangar covers it. ``laser_toggle``:
+    blade 1's ``d2`` reads the out-of-range code over a quarter of each revolution of its
+    azimuth (closed form: 25 %), the rest of the flight unchanged."""
+    from rascal_reduce.sim.scenarios import PULLUP_HANGAR_THETA_MAX_RAD
+
+    cfg = load_config(shipped_config_path())
+    edge = simulate_flight(cfg, SimulationOptions(duration_s=10.0, seed=3, scenario="edge"))
+    th = edge.truth["theta_1"].to_numpy()
+    revs = np.floor(np.unwrap(edge.truth["psi"].to_numpy()) / (2 * np.pi))
+    above = [bool((th[revs == r] > PULLUP_HANGAR_THETA_MAX_RAD).any()) for r in np.unique(revs)]
+    below = [bool((th[revs == r] < PULLUP_HANGAR_THETA_MAX_RAD).any()) for r in np.unique(revs)]
+    assert all(above[1:-1]) and all(below[1:-1])
+    full = simulate_flight(cfg, SimulationOptions(duration_s=10.0, seed=3, scenario="edge",
+                                                  short_hangar=False))
+    assert edge.hangar["theta_rad"].max() <= PULLUP_HANGAR_THETA_MAX_RAD + 1e-9
+    assert full.hangar["theta_rad"].max() > th.max()
+    plain = simulate_flight(cfg, SimulationOptions(duration_s=10.0, seed=3, scenario="maneuver"))
+    tog = simulate_flight(cfg, SimulationOptions(duration_s=10.0, seed=3, scenario="maneuver",
+                                                 laser_toggle=True))
+    topic = schemas.laser_topic(1)
+    d2 = tog.series[topic][1]["d2"]
+    lost = d2 == 0.0
+    assert lost.mean() == pytest.approx(0.25, abs=0.01)
+    np.testing.assert_array_equal(d2[~lost], plain.series[topic][1]["d2"][~lost])
+    np.testing.assert_array_equal(tog.series[schemas.laser_topic(2)][1]["d2"],
+                                  plain.series[schemas.laser_topic(2)][1]["d2"])

@@ -223,9 +223,9 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
         # estimates themselves (est. 4.6)
         assert inp.prior is not None
         inp = replace(inp, prior=refined_prior(inp.prior, grid, est))
-        z = inputs.blocks(k, inp, h, job.pf, job.errs[k])
+        z0, z = z, inputs.blocks(k, inp, h, job.pf, job.errs[k])
         blank_record_ends(z, ch, inputs.t_ns.size, job.pf)
-        est = axis_states(job, k, z, True)
+        est = axis_states(job, k, z, True, known=(z0, est))
     out: dict[str, Array] = {}
     padded: dict[str, Array] = {}
     model_sigma: dict[str, Array] = {}
@@ -271,14 +271,22 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     return out, padded, np.isfinite(inp.ang[lo:lo + m, 0])
 
 
-def axis_states(job: PassB, k: int, z: dict[str, Array], smooth: bool
+def axis_states(job: PassB, k: int, z: dict[str, Array], smooth: bool,
+                known: tuple[dict[str, Array], dict[str, tuple[Array, Array]]] | None = None
                 ) -> dict[str, tuple[Array, Array]]:
     """Blade k's states (n, 3) and their white-noise 1-σ (n, 3) per axis, from its
-    measurement blocks ``z`` (:func:`.filtering.estimate_with_sigma`)."""
+    measurement blocks ``z`` (:func:`.filtering.estimate_with_sigma`). ``known``: blocks
+    already estimated and their result; an axis whose measurements are available on the
+    same rows keeps its σ, which depends on nothing else (est. 12.0)."""
     out = {}
     for axis in ("flap", "lag"):
         F, Q = job.models[axis]
-        out[axis] = estimate_with_sigma(F, Q, job.R[k][axis], z[axis], job.inputs.dt_s, smooth)
+        R, dt = job.R[k][axis], job.inputs.dt_s
+        if known is not None and np.array_equal(np.isfinite(known[0][axis]),
+                                                np.isfinite(z[axis])):
+            out[axis] = (estimate(F, Q, R, z[axis], dt, smooth), known[1][axis][1])
+        else:
+            out[axis] = estimate_with_sigma(F, Q, R, z[axis], dt, smooth)
     return out
 
 

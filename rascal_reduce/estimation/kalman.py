@@ -140,6 +140,84 @@ def _stein(A: Array, X: Array, max_iter: int = 64) -> Array:
     return P
 
 
+#: runs up to this long take the block-Toeplitz product (:func:`_short_recursion`);
+#: longer ones the modal IIR filters. Measured (``bench/bench_reduce.py`` [content]):
+#: at 32 samples the product costs about what one ``lfilter`` call's set-up does
+SHORT_RUN = 32
+#: up to this many runs, :func:`segmented_recursion` filters them in turn (one pass of
+#: the modal filters each, the decomposition cached) rather than all at once (two passes)
+SEQUENTIAL_SEGMENTS = 16
+
+
+@dataclass(frozen=True)
+class _Modal:
+    """What the recursion ``x_k = M x_{k−1} + u_k`` needs of one M, made once per M.
+
+    ``lam`` the eigenvalues kept (one per real mode, one per conjugate pair), ``pair``
+    whether each is a pair, ``p_in`` (r, 3) and ``p_out`` (r, 3) the real projections into
+    and out of modal coordinates (two rows per pair), ``Vinv`` the inverse eigenvector
+    matrix; ``None`` for a near-defective M."""
+
+    lam: Array | None
+    pair: tuple[bool, ...]
+    p_in: Array | None
+    p_out: Array | None
+    Vinv: Array | None
+    lam_all: Array | None = None  # every eigenvalue, and V and V⁻¹ whole: M^n = V Λⁿ V⁻¹
+    V_all: Array | None = None
+    Vinv_all: Array | None = None
+
+
+@lru_cache(maxsize=64)
+def _short_of(key: bytes, n: int) -> tuple[Array, Array]:
+    """The short runs' block-Toeplitz matrix ``T[k, j] = M^{k−j}`` (3S, 3S) and the
+    powers ``M^{k+1}`` (S, 3, 3), k < S = ``SHORT_RUN``, of one M (made when first
+    needed: most matrices never see a short run alone)."""
+    M = np.frombuffer(key, dtype=np.float64).reshape(n, n)
+    P = np.empty((SHORT_RUN + 1, n, n))
+    P[0] = np.eye(n)
+    for j in range(1, SHORT_RUN + 1):
+        P[j] = M @ P[j - 1]
+    lag = np.arange(SHORT_RUN)[:, None] - np.arange(SHORT_RUN)[None, :]
+    T = np.where((lag >= 0)[..., None, None], P[np.maximum(lag, 0)], 0.0)
+    return T.transpose(0, 2, 1, 3).reshape(SHORT_RUN * n, SHORT_RUN * n), P[1:]
+
+
+@lru_cache(maxsize=256)
+def _modal_of(key: bytes, n: int) -> _Modal:
+    M = np.frombuffer(key, dtype=np.float64).reshape(n, n)
+    lam, V = np.linalg.eig(M)
+    if np.linalg.cond(V) > 1e8:  # near-defective: the modal form is ill-conditioned
+        return _Modal(None, (), None, None, None)
+    Vinv = np.linalg.inv(V)
+    p_in: list[Array] = []
+    p_out: list[Array] = []
+    keep: list[int] = []
+    pair: list[bool] = []
+    done = np.zeros(lam.size, dtype=bool)
+    for j, lj in enumerate(lam):
+        if done[j]:
+            continue
+        done[j] = True
+        if abs(lj.imag) < 1e-14 * max(1.0, abs(lj)):
+            p_in.append(Vinv[j].real)
+            p_out.append(V[:, j].real)
+            keep.append(j)
+            pair.append(False)
+        else:
+            other = np.flatnonzero(~done & np.isclose(lam, np.conj(lj)))
+            if other.size == 0:  # pragma: no cover - eig returns conjugate pairs for real M
+                raise RuntimeError("complex eigenvalue without its conjugate")
+            done[other[0]] = True
+            # y = y_r + i y_i adds 2 Re(v y) = 2 v_r y_r − 2 v_i y_i
+            p_in += [Vinv[j].real, Vinv[j].imag]
+            p_out += [2.0 * V[:, j].real, -2.0 * V[:, j].imag]
+            keep.append(j)
+            pair.append(True)
+    return _Modal(lam[keep], tuple(pair), np.array(p_in), np.array(p_out), Vinv[keep],
+                  lam, V, Vinv)
+
+
 def _modal_recursion(M: Array, u: Array, x0: Array) -> Array:
     """``x_k = M x_{k−1} + u_k`` for k = 0..n−1, with ``x_{−1} = x0``; u shape (n, 3).
 
@@ -149,48 +227,206 @@ def _modal_recursion(M: Array, u: Array, x0: Array) -> Array:
     contribute ``2 Re(v y)`` together. The projections in and out of modal coordinates
     are real matrix products: ``W = u Pᵢₙᵀ`` with a row per real mode and two (the real
     and imaginary parts of ``V⁻¹``'s row) per pair, and ``x = Y Pₒᵤₜ``.
+
+    The decomposition is made once per M (:func:`_modal_of`): a flight's runs of
+    measurement availability use a few dozen distinct matrices, tens of thousands of
+    times. A run of at most ``SHORT_RUN`` samples is one product with M's block-Toeplitz
+    matrix, ``x = T u + [M^{k+1}] x0``, exact, without the filters' set-up.
     """
-    lam, V = np.linalg.eig(M)
-    if np.linalg.cond(V) > 1e8:  # near-defective: the modal form is ill-conditioned
+    Mc = np.ascontiguousarray(M, dtype=np.float64)
+    n, d = u.shape
+    if n <= SHORT_RUN:
+        T, P = _short_of(Mc.tobytes(), Mc.shape[0])
+        return (T[:n * d, :n * d] @ u.reshape(-1) + P[:n].reshape(n * d, d) @ x0).reshape(n, d)
+    md = _modal_of(Mc.tobytes(), Mc.shape[0])
+    if md.lam is None:
         return _scan_recursion(M, u, x0)
-    Vinv = np.linalg.inv(V)
-    y0 = Vinv @ x0
-    p_in: list[Array] = []
-    p_out: list[Array] = []
-    modes: list[tuple[int, bool]] = []  # (eigenvalue index, complex pair?)
-    done = np.zeros(lam.size, dtype=bool)
-    for j, lj in enumerate(lam):
-        if done[j]:
-            continue
-        done[j] = True
-        if abs(lj.imag) < 1e-14 * max(1.0, abs(lj)):
-            p_in.append(Vinv[j].real)
-            p_out.append(V[:, j].real)
-            modes.append((j, False))
-        else:
-            pair = np.flatnonzero(~done & np.isclose(lam, np.conj(lj)))
-            if pair.size == 0:  # pragma: no cover - eig returns conjugate pairs for real M
-                raise RuntimeError("complex eigenvalue without its conjugate")
-            done[pair[0]] = True
-            # y = y_r + i y_i adds 2 Re(v y) = 2 v_r y_r − 2 v_i y_i
-            p_in += [Vinv[j].real, Vinv[j].imag]
-            p_out += [2.0 * V[:, j].real, -2.0 * V[:, j].imag]
-            modes.append((j, True))
-    W = u @ np.array(p_in).T
+    assert md.p_in is not None and md.p_out is not None and md.Vinv is not None
+    y0 = md.Vinv @ x0
+    W = u @ md.p_in.T
     Y = np.empty_like(W)
     c = 0
-    for j, pair_ in modes:
-        lj = lam[j]
-        if pair_:
+    for i, (lj, is_pair) in enumerate(zip(md.lam, md.pair, strict=True)):
+        if is_pair:
             yj = signal.lfilter([1.0], [1.0, -lj], W[:, c] + 1j * W[:, c + 1],
-                                zi=np.array([lj * y0[j]]))[0]
+                                zi=np.array([lj * y0[i]]))[0]
             Y[:, c], Y[:, c + 1] = yj.real, yj.imag
             c += 2
         else:
             Y[:, c] = signal.lfilter([1.0], [1.0, -lj.real], W[:, c],
-                                     zi=np.array([lj.real * y0[j].real]))[0]
+                                     zi=np.array([lj.real * y0[i].real]))[0]
             c += 1
-    return Y @ np.array(p_out)
+    return np.asarray(Y @ md.p_out)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One run of :func:`segmented_recursion`: rows ``[start, stop)`` in processing order,
+    the index of its matrix, and its start state (``None``: the previous segment's last
+    row carries on)."""
+
+    start: int
+    stop: int
+    matrix: int
+    init: Array | None = None
+
+
+def segmented_recursion(mats: list[Array], segs: list[Segment], u: Array, x_start: Array,
+                        out: Array) -> None:
+    """``x_k = M_s x_{k−1} + u_k`` over consecutive segments s of rows, each with its own
+    matrix, written into ``out`` (n, d) on the segments' rows (est. 5.3, 5.5).
+
+    The per-run set-up is the cost when a flight's availability changes every
+    revolution: tens of thousands of runs, of a few dozen distinct matrices. So no work
+    is done per run that numpy cannot do for all runs at once. Per matrix, its segments'
+    rows are laid end to end and each mode's IIR runs over them twice:
+
+    1. from rest: the response at each segment's last row, less what the rows before the
+       segment carried into it, ``λ^len y[p − 1]``, is the segment's zero-state end
+       ``z``; and ``A = M^len = V Λ^len V⁻¹`` is its transition;
+    2. the start states of all segments follow from one prefix scan (Hillis–Steele) of
+       the affine maps ``s_{i+1} = A_i s_i + z_i`` (or a given start state);
+    3. again, with an input at each segment's first row that replaces what the layout
+       carried in by the segment's own start state, ``λ (V⁻¹ s − y_prev)``: the solution.
+
+    A near-defective matrix (``F`` itself, a prediction run) has no modal form: its
+    segments take a segmented prefix scan instead (:func:`_segmented_scan`).
+    """
+    d = u.shape[1]
+    R = len(segs)
+    if R == 0:
+        return
+    if R <= SEQUENTIAL_SEGMENTS:  # a few long runs: each run's filters once, in turn
+        prev = np.asarray(x_start, float)
+        for sg in segs:
+            prev = sg.init if sg.init is not None else prev
+            out[sg.start:sg.stop] = _modal_recursion(mats[sg.matrix], u[sg.start:sg.stop],
+                                                     prev)
+            prev = out[sg.stop - 1]
+        return
+    starts = np.array([sg.start for sg in segs])
+    lens = np.array([sg.stop for sg in segs]) - starts
+    mids = np.array([sg.matrix for sg in segs])
+    modal = [_modal_of(np.ascontiguousarray(M, dtype=np.float64).tobytes(), M.shape[0])
+             for M in mats]
+    A = np.empty((R, d, d))
+    z_end = np.empty((R, d))
+    groups = []
+    for m, md in enumerate(modal):
+        sel = np.flatnonzero(mids == m)
+        if sel.size == 0:
+            continue
+        rows, _, first, pos = _laid_out(starts[sel], lens[sel])
+        if md.lam is None or md.lam_all is None:  # near-defective: a segmented scan
+            Z = _segmented_scan(mats[m], u[rows], pos)
+            z_end[sel] = Z[first + lens[sel] - 1]
+            for L in np.unique(lens[sel]):
+                A[sel[lens[sel] == L]] = np.linalg.matrix_power(mats[m], int(L))
+            groups.append((m, md, sel, (rows, first, pos)))
+            continue
+        assert md.p_in is not None and md.p_out is not None and md.V_all is not None
+        assert md.Vinv_all is not None
+        W = _modal_input(md, u[rows] @ md.p_in.T)
+        Y = _iir(md, W)
+        carried = np.where((first > 0)[:, None], Y[np.maximum(first - 1, 0)], 0.0)
+        y_end = Y[first + lens[sel] - 1] - md.lam[None, :] ** lens[sel][:, None] * carried
+        z_end[sel] = _modal_real(md, y_end) @ md.p_out
+        power = md.lam_all[None, :] ** lens[sel][:, None]
+        A[sel] = np.einsum("ij,rj,jk->rik", md.V_all, power, md.Vinv_all).real
+        groups.append((m, md, sel, (rows, first, W)))
+    # the start states: s_0 given, s_{i+1} = G_i s_i + g_i, by a prefix scan
+    G = A.copy()
+    g = z_end.copy()
+    for i in [i for i in range(1, R) if segs[i].init is not None]:  # restarts: few
+        G[i - 1] = 0.0
+        g[i - 1] = segs[i].init
+    s0 = segs[0].init if segs[0].init is not None else np.asarray(x_start, float)
+    step = 1
+    while step < R:
+        G_new = G.copy()
+        g_new = g.copy()
+        G_new[step:] = G[step:] @ G[:-step]
+        g_new[step:] = np.einsum("rij,rj->ri", G[step:], g[:-step]) + g[step:]
+        G, g = G_new, g_new
+        step *= 2
+    s = np.empty((R, d))
+    s[0] = s0
+    s[1:] = np.einsum("rij,j->ri", G[:-1], s0) + g[:-1]
+    e = np.einsum("rij,rj->ri", A, s) + z_end  # each segment's true end state
+    for m, md, sel, laid in groups:
+        if md.lam is None:
+            rows, first, pos = laid
+            v = u[rows]
+            v[first] += s[sel] @ mats[m].T  # the start state's step into each first row
+            out[rows] = _segmented_scan(mats[m], v, pos)
+            continue
+        assert md.Vinv is not None and md.p_out is not None
+        rows, first, W = laid
+        y_start = s[sel] @ md.Vinv.T  # modal start states (segments, kept modes)
+        y_prev = np.zeros_like(y_start)  # what the layout carries in: the previous end
+        y_prev[1:] = e[sel[:-1]] @ md.Vinv.T
+        W[first] += md.lam[None, :] * (y_start - y_prev)
+        out[rows] = _modal_real(md, _iir(md, W)) @ md.p_out
+
+
+def _segmented_scan(M: Array, u: Array, pos: Array) -> Array:
+    """Zero-state ``y_k = M y_{k−1} + u_k`` of segments laid end to end (``pos`` each
+    row's place in its segment), by a Hillis–Steele scan that never adds across a
+    segment's start: O(n log L) for segments up to L long, no loop per row."""
+    y = np.array(u, dtype=float)
+    P = np.array(M, dtype=float)
+    step = 1
+    longest = int(pos.max()) + 1 if pos.size else 0
+    while step < longest:
+        add = y[:-step] @ P.T
+        y[step:] += np.where((pos[step:] >= step)[:, None], add, 0.0)
+        P = P @ P
+        step *= 2
+    return y
+
+
+def _modal_input(md: _Modal, W: Array) -> Array:
+    """The real projections ``u Pᵢₙᵀ`` as complex modal inputs (rows, kept modes)."""
+    cols = []
+    c = 0
+    for is_pair in md.pair:
+        cols.append(W[:, c] + 1j * W[:, c + 1] if is_pair else W[:, c] + 0j)
+        c += 2 if is_pair else 1
+    return np.column_stack(cols)
+
+
+def _iir(md: _Modal, W: Array) -> Array:
+    """Each column j of W through ``y_k = λ_j y_{k−1} + w_k`` from rest: a real mode in
+    real arithmetic, a pair's mode in complex."""
+    assert md.lam is not None
+    Y = np.empty_like(W)
+    for j, (lj, is_pair) in enumerate(zip(md.lam, md.pair, strict=True)):
+        if is_pair:
+            Y[:, j] = signal.lfilter([1.0], [1.0, -lj], W[:, j])
+        else:
+            Y[:, j] = signal.lfilter([1.0], [1.0, -lj.real], W[:, j].real)
+    return Y
+
+
+def _laid_out(starts: Array, lens: Array) -> tuple[Array, Array, Array, Array]:
+    """Segments' rows laid end to end: the rows, each row's segment, each segment's first
+    place in the layout, and each row's place k in its segment."""
+    first = np.r_[0, np.cumsum(lens)[:-1]]
+    seg_of = np.repeat(np.arange(lens.size), lens)
+    pos = np.arange(int(lens.sum())) - first[seg_of]
+    return starts[seg_of] + pos, seg_of, first, pos
+
+
+def _modal_real(md: _Modal, y: Array) -> Array:
+    """Complex modal values (rows, kept modes) to the real columns of ``p_out``: a real
+    mode's value, a pair's real and imaginary parts."""
+    cols = []
+    for j, is_pair in enumerate(md.pair):
+        if is_pair:
+            cols += [y[:, j].real, y[:, j].imag]
+        else:
+            cols.append(y[:, j].real)
+    return np.column_stack(cols)
 
 
 def _scan_recursion(M: Array, u: Array, x0: Array) -> Array:
@@ -287,6 +523,21 @@ def gains(F: Array, Q: Array, H: Array, R: Array, mask: tuple[bool, ...]) -> Ste
     return _cached_steady_state(_key(F, Q, H, R, mask))
 
 
+def gain_table(F: Array, Q: Array, H: Array, R: Array) -> Callable[[tuple[bool, ...]], SteadyState]:
+    """:func:`gains` of one model for any mask, the model's key made once: a flight's
+    tens of thousands of runs of availability look up a few masks."""
+    base = _key(F, Q, H, R, ())[:4]
+    memo: dict[tuple[bool, ...], SteadyState] = {}
+
+    def of(mask: tuple[bool, ...]) -> SteadyState:
+        ss = memo.get(mask)
+        if ss is None:
+            ss = memo[mask] = _cached_steady_state(base + (mask,))
+        return ss
+
+    return of
+
+
 def availability_runs(avail: NDArray[np.bool_]) -> list[tuple[int, int, tuple[bool, ...]]]:
     """Runs of constant availability: ``[(start, stop, mask), …]`` covering all samples."""
     n = avail.shape[0]
@@ -307,29 +558,50 @@ def runs_sigma(P_runs: list[tuple[int, int, Array]], n: int) -> Array:
     larger σ of the runs next to it: it is at most ``MAX_BLIND_SAMPLES`` long, over which
     the jerk model's growth is negligible against the neighbours' σ. A break stays NaN.
     """
-    diag = [np.sqrt(np.diag(P)) for _, _, P in P_runs]
-    sig = np.full((n, 3), np.nan)
-    order = sorted(range(len(P_runs)), key=lambda i: P_runs[i][0])
-    for j, i in enumerate(order):
-        a, b, _ = P_runs[i]
-        d = diag[i]
-        if np.isinf(d).any():
-            near = [diag[order[m]] for m in (j - 1, j + 1)
-                    if 0 <= m < len(order) and np.isfinite(diag[order[m]]).all()]
-            d = np.max(near, axis=0) if near else np.full(3, np.nan)
-        sig[a:b] = d
+    if not P_runs:
+        return np.full((n, 3), np.nan)
+    order = np.argsort([a for a, _, _ in P_runs], kind="stable")
+    starts = np.array([P_runs[i][0] for i in order])
+    stops = np.array([P_runs[i][1] for i in order])
+    # one σ per distinct covariance: a flight's runs share a few dozen
+    ids: dict[bytes, int] = {}
+    which = np.array([ids.setdefault(np.asarray(P_runs[i][2]).tobytes(), len(ids))
+                      for i in order])
+    uniq: list[Array] = [np.empty(0)] * len(ids)
+    for i, j in zip(order, which, strict=True):
+        uniq[j] = P_runs[i][2]
+    table = np.array([np.sqrt(np.diag(P))[:3] for P in uniq])  # (distinct, 3)
+    d = table[which]  # (runs, 3)
+    pred = np.isinf(d).any(axis=1)
+    if pred.any():  # a prediction run takes the larger σ of its finite neighbours
+        ok = np.isfinite(d).all(axis=1)
+        left = np.where(np.r_[False, ok[:-1]][:, None], np.r_[d[:1] * np.nan, d[:-1]], np.nan)
+        right = np.where(np.r_[ok[1:], False][:, None], np.r_[d[1:], d[:1] * np.nan], np.nan)
+        with np.errstate(invalid="ignore"):
+            near = np.fmax(left, right)
+        d = np.where(pred[:, None], near, d)
+    return np.repeat(d, stops - starts, axis=0) if starts[0] == 0 and \
+        (starts[1:] == stops[:-1]).all() and stops[-1] == n else _spread_runs(d, starts, stops, n)
+
+
+def _spread_runs(d: Array, starts: Array, stops: Array, n: int) -> Array:
+    """Per-run rows of ``d`` onto n rows (runs not covering every row: NaN between)."""
+    sig = np.full((n, d.shape[1]), np.nan)
+    rows, seg_of, _, _ = _laid_out(starts, stops - starts)
+    sig[rows] = d[seg_of]
     return sig
 
 
 def filter_P_runs(fr: FilterResult, Q: Array, R: Array) -> list[tuple[int, int, Array]]:
     """The filter's a-posteriori steady-state covariance of each run of ``fr`` (est. 5.4,
     Joseph form): ``(start, stop, P_filt)``; NaN over a break."""
+    table = gain_table(fr.F, Q, fr.H, R)
     out = []
     for a, b, mask in fr.segments:
         if fr.is_break(a, b, mask):
             out.append((a, b, np.full((3, 3), np.nan)))
         else:
-            out.append((a, b, gains(fr.F, Q, fr.H, R, mask).P_filt))
+            out.append((a, b, table(mask).P_filt))
     return out
 
 
@@ -354,24 +626,32 @@ def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
     """
     n = z.shape[0]
     avail = np.isfinite(z)
-    x = np.empty((n, F.shape[0]))
-    prev = np.asarray(x0, float)
+    x = np.full((n, F.shape[0]), np.nan)
     runs = availability_runs(avail)
+    table = gain_table(F, Q, H, R)
+    masks = list(dict.fromkeys(mask for _, _, mask in runs))
+    mid = {m: i for i, m in enumerate(masks)}
+    # u_k = K z_k for every row, one product per mask                       (est. 5.3)
+    u = np.zeros((n, F.shape[0]))
+    run_mask = np.repeat([mid[m] for _, _, m in runs], [b - a for a, b, _ in runs])
+    for m, i in mid.items():
+        if any(m):
+            rows = run_mask == i
+            sel = np.array(m, bool)
+            u[rows] = rows_times(z[rows][:, sel], table(m).K)
+    segs: list[Segment] = []
     broken = False
     for a, b, mask in runs:
         if max_blind is not None and not any(mask) and b - a > max_blind:
-            x[a:b] = np.nan
-            broken = True
+            broken = True  # a break: NaN, and the filter restarts after it
             continue
-        if broken and reinit is not None:
-            prev = reinit(z[a:])
+        init = None
+        if broken:
+            init = reinit(z[a:]) if reinit is not None else None
             broken = False
-        ss = gains(F, Q, H, R, mask)
-        sel = np.array(mask, bool)
-        zz = z[a:b][:, sel]
-        # x_k = (I − K H) F x_{k−1} + K z_k                                   (est. 5.3)
-        x[a:b] = _modal_recursion(ss.A, rows_times(zz, ss.K), prev)
-        prev = x[b - 1]
+        segs.append(Segment(a, b, mid[mask], init))
+    # x_k = (I − K H) F x_{k−1} + K z_k, run by run                          (est. 5.3)
+    segmented_recursion([table(m).A for m in masks], segs, u, np.asarray(x0, float), x)
     return FilterResult(x, runs, F, H, z, np.asarray(x0, float))
 
 
@@ -384,48 +664,77 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     the far side of the gap.
     """
     n = fr.x.shape[0]
-    xs = np.empty_like(fr.x)
+    d = F.shape[0]
+    xs = np.full_like(fr.x, np.nan)
     Ps: list[tuple[int, int, Array]] = []
-    xs[n - 1] = fr.x[n - 1]
-    nxt = xs[n - 1]
-    I3 = np.eye(3)
+    I3 = np.eye(d)
+    table = gain_table(F, Q, H, R)
+    F_inv = np.linalg.inv(F)
+    masks = list(dict.fromkeys(mask for _, _, mask in fr.segments))
+    mid = {m: i for i, m in enumerate(masks)}
+    # per mask: C, and I − C F; in a run without any measurement C = F⁻¹
+    back = [(table(m).C, I3 - table(m).C @ F) if any(m) else (F_inv, I3 - F_inv @ F)
+            for m in masks]
+    # the rows set directly: the record's end, and the row before each break
+    fixed = {n - 1}
+    for a, b, mask in fr.segments:
+        if fr.is_break(a, b, mask):
+            fixed.add(a - 1)
+    fixed.discard(-1)
+    # backwards in time, as segments of the reversed rows r = n − 1 − k
+    u = np.zeros((n, d))
+    run_mask = np.repeat([mid[m] for _, _, m in fr.segments],
+                         [b - a for a, b, _ in fr.segments])
+    for i, (_, ICF) in enumerate(back):
+        rows = run_mask == i
+        u[rows] = rows_times(fr.x[rows], ICF)
+    u_rev = u[::-1]
+    segs: list[Segment] = []
+    last_stop = 1  # reversed row 0 is the record's end, set directly
     for a, b, mask in reversed(fr.segments):
         if fr.is_break(a, b, mask):
-            # a break (see run_filter): smooth what precedes it as the end of a record
-            xs[a:b] = np.nan
-            Ps.append((a, b, np.full((3, 3), np.nan)))
-            if a > 0:
-                xs[a - 1] = fr.x[a - 1]
-                nxt = fr.x[a - 1]
+            Ps.append((a, b, np.full((d, d), np.nan)))
             continue
-        ss = gains(F, Q, H, R, mask)
-        Ps.append((a, b, ss.P_smooth))
-        C = ss.C if any(mask) else np.linalg.inv(F)
-        hi = b if (b < n and not np.isnan(xs[b]).all()) else b - 1
+        Ps.append((a, b, table(mask).P_smooth))
+        hi = b - 1 if (b - 1) in fixed else b  # the run's rows recomputed: [a, hi)
         if hi > a:
+            start, stop = n - hi, n - a
             # x^s_k = C x^s_{k+1} + (I − C F) x_k                             (est. 5.5)
-            u = rows_times(fr.x[a:hi], I3 - C @ F)
-            xs[a:hi] = _modal_recursion(C, u[::-1], nxt)[::-1]
-        nxt = xs[a]
+            init = None if start == last_stop else fr.x[hi]
+            segs.append(Segment(start, stop, mid[mask], init))
+            last_stop = stop
+    xs_rev = np.full_like(fr.x, np.nan)
+    segmented_recursion([C for C, _ in back], segs, u_rev, fr.x[n - 1], xs_rev)
+    xs[:] = xs_rev[::-1]
+    for k in fixed:
+        xs[k] = fr.x[k]
     return SmootherResult(xs, Ps)
 
 
 def log_likelihood(fr: FilterResult, F: Array, Q: Array, H: Array, R: Array,
                    skip: int = 0) -> float:
     """Innovation log-likelihood ``−½ Σ (eᵀ S⁻¹ e + log det S + m log 2π)`` (est. 6.2)."""
+    table = gain_table(F, Q, H, R)
+    n = fr.x.shape[0]
+    run_masks = [mask for _, _, mask in fr.segments]
+    lens = [b - a for a, b, _ in fr.segments]
+    masks = list(dict.fromkeys(run_masks))
+    mid = {m: i for i, m in enumerate(masks)}
+    row_mask = np.repeat([mid[m] for m in run_masks], lens)
+    counted = np.arange(n) >= skip
     total = 0.0
-    for a, b, mask in fr.segments:
-        if not any(mask):
+    for m, i in mid.items():  # one sum per mask of availability
+        if not any(m):
             continue
-        a = max(a, skip)
-        if a >= b:
+        rows = (row_mask == i) & counted
+        k = int(rows.sum())
+        if k == 0:
             continue
-        ss = gains(F, Q, H, R, mask)
-        sel = np.array(mask, bool)
-        e = fr.innovation[a:b][:, sel]
+        ss = table(m)
+        sel = np.array(m, bool)
+        e = fr.innovation[rows][:, sel]
         Sinv = np.linalg.inv(ss.S)
-        m = int(sel.sum())
         quad = np.einsum("ki,ij,kj->k", e, Sinv, e)
-        total += -0.5 * float(np.sum(quad) + (b - a) * (np.linalg.slogdet(ss.S)[1]
-                                                         + m * np.log(2 * np.pi)))
+        total += -0.5 * float(np.sum(quad) + k * (np.linalg.slogdet(ss.S)[1]
+                                                  + int(sel.sum()) * np.log(2 * np.pi)))
     return total

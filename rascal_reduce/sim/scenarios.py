@@ -20,7 +20,7 @@ from rascal_reduce.sim.signals import band_limited_noise, pulse, smoothstep
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
-SCENARIOS = ("nominal", "maneuver", "faults", "hover", "pullup")
+SCENARIOS = ("nominal", "maneuver", "faults", "hover", "pullup", "edge")
 
 #: the top of the hangar fixture's feathering range in the ``pullup`` scenario, rad: a
 #: hangar run that does not cover the whole flight (docs/simulator.md)
@@ -76,6 +76,9 @@ def make_profile(scenario: str, duration_s: float, rng: np.random.Generator,
     * ``pullup``: violent: forward flight at μ = 0.25, then at 40 % a hard pull-up (load
       factor 2.2, collective up 0.12 rad, rotor droop 3 %) whose feathering leaves the
       hangar grid (``PULLUP_HANGAR_THETA_MAX_RAD``), and a sharp lateral doublet at 70 %.
+    * ``edge``: a sustained climb at high collective in forward flight (μ = 0.25): every
+      revolution's feathering passes the same short hangar grid and its margin, so the
+      lasers' availability changes four times a revolution, the whole flight through.
 
     About 90 lines, on purpose: one branch per scenario, each a short table of schedule
     breakpoints; split apart, a scenario's numbers would no longer read together.
@@ -113,6 +116,17 @@ def make_profile(scenario: str, duration_s: float, rng: np.random.Generator,
         lag_mode += 0.0025 * _decaying_burst(t, t_d + 0.2, 0.4, LAG_MODE_DECAY_S)
         bank = 0.12 * (pulse(t, t_d + 0.3, 0.6, 0.6) - pulse(t, t_d + 1.7, 0.6, 0.6))
         pitch_up = 0.08 * pulse(t, t_p, 1.2, 2.0)
+    elif scenario == "edge":
+        # a sustained climb at high collective: every revolution's feathering passes the
+        # hangar grid's top and its margin (PULLUP_HANGAR_THETA_MAX_RAD), so the lasers'
+        # availability changes four times a revolution for the whole flight
+        mu = zero + 0.25
+        nz = zero + 1.1
+        d_theta0 = zero + 0.13
+        d_theta1s = d_theta1c = droop = zero
+        lag_mode = zero.copy()
+        bank = zero
+        pitch_up = zero + 0.03
     elif quiet:
         mu = zero.copy()
         nz = zero + 1.0

@@ -100,6 +100,12 @@ class SimulationOptions:
     #: not depend on either, so the two give the same flight sampled two ways.
     clock: SampleClock | None = None
     word_instants: bool = False
+    #: the hangar run short of the flight's feathering (PULLUP_HANGAR_THETA_MAX_RAD);
+    #: ``None``: as the scenario has it (``pullup`` and ``edge``: short)
+    short_hangar: bool | None = None
+    #: a laser whose reflection comes and goes once a revolution: blade 1's ``d2`` reads
+    #: the out-of-range code over a quarter of each turn of its azimuth (an obstruction)
+    laser_toggle: bool = False
 
 
 @dataclass(frozen=True)
@@ -266,6 +272,10 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
                 d[:, j] = laser_model.laser_distances(geoms[k], mj.beta, mj.zeta,
                                                       mj.theta)[:, j]
         d = d + rng.normal(0.0, LASER_NOISE_M, d.shape)
+        if opt.laser_toggle and k == 1:  # lost over a quarter of each revolution
+            lost = np.mod(model.rotor(_seconds(t_k, T0)).psi, 2 * np.pi) < np.pi / 2
+            d[lost, 1] = 0.0  # the transducer's out-of-range code
+            faults.append(Fault(k, "laser", "d2", int(t_k[0]), int(t_k[-1]), "invalid"))
         series[schemas.laser_topic(k)] = _laser_faults(
             k, t_k, d, fault_plan, rng, faults, opt)
     # ---- azimuth encoder and INS
@@ -290,7 +300,8 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
     series[schemas.HUB_FORCE_TOPIC] = (t_hub, {"fx": hub[:, 0], "fy": hub[:, 1],
                                                "fz": hub[:, 2]})
     envelope = laser_model.HANGAR_ENVELOPE
-    if opt.scenario == "pullup":  # a hangar run short of the flight's feathering
+    short = opt.scenario in ("pullup", "edge") if opt.short_hangar is None else opt.short_hangar
+    if short:  # a hangar run short of the flight's feathering
         envelope = envelope._replace(theta_rad=(envelope.theta_rad[0],
                                                 PULLUP_HANGAR_THETA_MAX_RAD))
     hangar = hangar_rig.hangar_points(geoms, rng=np.random.default_rng([opt.seed, 7]),

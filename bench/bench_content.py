@@ -1,0 +1,96 @@
+"""Flight content: the reduction's cost when the measurement availability changes every
+revolution, against the same flight with steady availability (issue 25).
+
+Two pairs of simulated flights, each pair identical but for the availability:
+
+* ``edge``: a sustained climb at high collective whose feathering passes the hangar grid
+  and its margin every revolution (the short hangar run), against the same flight
+  calibrated over a hangar run that covers it (lasers always inside);
+* ``toggle``: blade 1's ``d2`` lost over a quarter of every revolution, against the same
+  flight without it.
+
+Each flight is reduced in-process with one worker (``reduce_flight``, reading and
+writing excluded), best of 3, CPU seconds per flight second; the ratio is the target
+(at most 1.15). ``.venv/bin/python bench/bench_content.py`` prints the lines alone.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
+from rascal_reduce.flightlog.reader import read_flight
+from rascal_reduce.physics.calibration import Calibration, fit_calibration, read_hangar_csv
+from rascal_reduce.physics.config import load_config, shipped_config_path
+from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight, write_simulation
+
+DURATION_S = 120.0
+TARGET = 1.15
+
+
+def _cpu_per_flight_s(d: Path, repeats: int = 3) -> tuple[float, int]:
+    cfg = load_config(d / "aircraft.toml")
+    flight = read_flight(d / "flight.mcap")
+    cal = fit_calibration_of(d)
+    best = float("inf")
+    runs = 0
+    for _ in range(repeats):
+        t0 = time.process_time()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            red = reduce_flight(flight, cfg, cal, ReduceOptions(workers=1))
+        best = min(best, time.process_time() - t0)
+        runs = sum(c["laser_extrapolated"] + c["laser_outside_envelope"]
+                   for c in red.laser_counts.values())
+    return best / DURATION_S, runs
+
+
+def fit_calibration_of(d: Path) -> Calibration:
+    """The flight's own hangar run fitted, as ``calibrate fit`` does."""
+    return fit_calibration(read_hangar_csv(d / "hangar.csv"))
+
+
+def run() -> dict:
+    cfg = load_config(shipped_config_path())
+    res: dict = {}
+    with tempfile.TemporaryDirectory(prefix="rascal-bench-content-") as tmp:
+        pairs = {
+            "edge": (SimulationOptions(duration_s=DURATION_S, seed=2, scenario="edge"),
+                     SimulationOptions(duration_s=DURATION_S, seed=2, scenario="edge",
+                                       short_hangar=False)),
+            "toggle": (SimulationOptions(duration_s=DURATION_S, seed=2, scenario="maneuver",
+                                         laser_toggle=True),
+                       SimulationOptions(duration_s=DURATION_S, seed=2, scenario="maneuver")),
+        }
+        for name, (changing, steady) in pairs.items():
+            out = {}
+            for kind, opt in (("changing", changing), ("steady", steady)):
+                d = write_simulation(Path(tmp) / f"{name}-{kind}", simulate_flight(cfg, opt),
+                                     cfg)
+                out[kind], out[f"{kind}_laser_samples_not_inside"] = _cpu_per_flight_s(d)
+            out["ratio"] = out["changing"] / out["steady"]
+            res[name] = out
+    return res
+
+
+def format_lines(res: dict) -> list[str]:
+    lines = []
+    for name, r in res.items():
+        ok = "met" if r["ratio"] <= TARGET else "NOT met"
+        lines.append(
+            f"{name}: reduce_flight CPU s per flight-second, availability changing every "
+            f"revolution {r['changing']:.4f} ({r['changing_laser_samples_not_inside']} laser "
+            f"samples outside the grid), steady {r['steady']:.4f}: ratio {r['ratio']:.2f} "
+            f"(target <= {TARGET}, {ok}); {1 / r['changing']:.0f} and {1 / r['steady']:.0f} "
+            "flight-s per CPU-s")
+    return lines
+
+
+if __name__ == "__main__":
+    r = run()
+    print(json.dumps(r, indent=2))
+    print("\n".join(format_lines(r)))
