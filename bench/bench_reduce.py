@@ -6,7 +6,8 @@ All figures are measured in one run, with public tools only (``docs/accuracy.md`
    ``rascal-reduce run FLIGHT --out X --no-plots --overwrite`` on a 10-minute ``maneuver``
    JSON flight (1 kHz accelerometers, 500 Hz lasers), against a *bare decode* process:
    ``mcap``'s ``iter_messages`` + ``orjson.loads`` per message, one ``np.array`` per field
-   and message, concatenated per topic. Target: run/bare ≤ 1.3 (issue 15).
+   and message, concatenated per topic. Target: run/bare ≤ 2.0 (issue 25, on a 10-min
+   manoeuvring flight; issue 15 had asked 1.3 and was blocked).
 2. **memory**: the peak, over the run, of the *process tree's* proportional set size (PSS,
    ``/proc/PID/smaps_rollup`` of the run and of its forked workers, sampled every 50 ms; PSS
    counts a page shared by k processes 1/k times, so the inherited flight is counted
@@ -51,7 +52,7 @@ SCALING_MINUTES = (1, 2, 4, 8)
 #: targets (offline estimates; the causal filter and the laser-only smoother are reported
 #: for comparison)
 TARGETS: dict[str, Any] = {
-    "run_over_bare": 1.3,
+    "run_over_bare": 2.0,
     "rss_ratio": 4.0,
     "filterpy_speedup": 100.0,
     "scaling_spread": 0.20,

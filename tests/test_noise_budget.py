@@ -119,3 +119,22 @@ def test_estimator_variance_is_the_monte_carlo_of_the_smoother(motion):
         S[near] = A * A / 2 / (near.sum() * (fm[1] - fm[0]))
     _, var = estimator_variance(F, Q, R, h, PF.sos, fm, S)
     np.testing.assert_allclose(var, mc, rtol=0.06)
+
+
+def test_a_transient_in_the_window_is_not_taken_for_noise():
+    """A step of the motion in the noise window (a flight's joint, a fault) is broadband:
+    no median over bins rejects it, and the reading comes out orders of magnitude above
+    the sensors' floors; the fit keeps the floors' R then (est. 6.1b). A clean window's
+    reading stands."""
+    from rascal_reduce.estimation.fits import plausible_in_band
+
+    rng = np.random.default_rng(12)
+    n = 30_000
+    e = prefilter_apply(PF, _white(rng, R_TRUE, n))
+    clean = noise.pseudo_noise_in_band(e, W * W, FS, REV, PF.cutoff_hz, 4e-8, FS)
+    assert clean is not None and plausible_in_band(clean, R_TRUE)
+    e[n // 2:, 0] += 0.05  # a 0.05-rad step in the pseudo-measured angle
+    e[n // 2:, 1] += 5.0
+    stepped = noise.pseudo_noise_in_band(e, W * W, FS, REV, PF.cutoff_hz, 4e-8, FS)
+    assert stepped is not None and not plausible_in_band(stepped, R_TRUE)
+    assert stepped[0, 0] > 100 * R_TRUE[0, 0]

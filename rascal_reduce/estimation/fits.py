@@ -62,6 +62,9 @@ ASSUMED_THETA_RAD = 0.2
 MOTION_TOP_OF_CUTOFF = 2.0
 #: where a blade's pseudo-measurement R came from (est. 6.1b; est. 4.3, 4.3a)
 PSEUDO_IN_BAND, PSEUDO_FROM_SENSORS = "in_band", "sensor_floors"
+#: an in-band reading above this many times the floors' R is not taken (est. 6.1b):
+#: measured 0.05–1.2 times on every flight with truth
+IN_BAND_MAX_OVER_FLOORS = 2.0
 Window = tuple[Array, Array]  # a blade's measurements over the likelihood window, and R
 
 
@@ -215,9 +218,11 @@ def fit_blade(job: FitJob, i: int) -> BladeFit:
     w2 = float(np.nanmedian(job.rot.omega_rad_s)) ** 2
     measured = pseudo_in_band(job, k, z, w2)
     R = measurement_noise(inputs, k, th, w2, nv, ev.laser_var.get(k, {}), assumed, measured)
+    used = {a: (m := measured[a]) is not None and np.array_equal(R[a][:2, :2], m)
+            for a in AXES}
     return BladeFit(errs, nv, R, {a: z[a][job.win] for a in AXES}, found, tests, assumed,
-                    (th, w2), {a: PSEUDO_IN_BAND if measured[a] is not None
-                               else PSEUDO_FROM_SENSORS for a in AXES},
+                    (th, w2), {a: PSEUDO_IN_BAND if used[a] else PSEUDO_FROM_SENSORS
+                               for a in AXES},
                     flown_motion(job, k, raw_states(job, k, errs)))
 
 
@@ -332,6 +337,15 @@ def reading_noise(job: FitJob, k: int, errs: dict[str, AccelErrorEstimate],
     return nv
 
 
+def plausible_in_band(measured: Array, propagated: Array) -> bool:
+    """Whether an in-band reading of the pseudo-measurements' noise (est. 6.1b) may stand
+    for the propagated one: neither variance above ``IN_BAND_MAX_OVER_FLOORS`` times the
+    sensors' floors allow. The floors already bound the in-band noise (est. 6.1); a
+    reading far above them holds something that is not noise (a transient in the
+    window: a step is broadband, so no median over bins rejects it)."""
+    return bool(np.all(np.diag(measured) <= IN_BAND_MAX_OVER_FLOORS * np.diag(propagated)))
+
+
 def measurement_noise(inputs: FlightInputs, k: int, theta_rad: float, omega2: float,
                       noise_var: dict[str, float], laser_var: dict[str, float],
                       assumed: list[str], measured: dict[str, Array | None] | None = None
@@ -346,7 +360,7 @@ def measurement_noise(inputs: FlightInputs, k: int, theta_rad: float, omega2: fl
     for axis, Rh in zip(AXES, hub_noise(e, omega2, inputs.hub.var), strict=True):
         pseudo[axis] = pseudo[axis] + Rh
         m = (measured or {}).get(axis)
-        if m is not None:
+        if m is not None and plausible_in_band(m, pseudo[axis]):
             pseudo[axis] = m
     R = {}
     bc = inputs.cal.blades[k]

@@ -332,7 +332,7 @@ def segmented_recursion(mats: list[Array], segs: list[Segment], u: Array, x_star
         y_end = Y[first + lens[sel] - 1] - md.lam[None, :] ** lens[sel][:, None] * carried
         z_end[sel] = _modal_real(md, y_end) @ md.p_out
         power = md.lam_all[None, :] ** lens[sel][:, None]
-        A[sel] = np.einsum("ij,rj,jk->rik", md.V_all, power, md.Vinv_all).real
+        A[sel] = ((md.V_all[None, :, :] * power[:, None, :]) @ md.Vinv_all).real
         groups.append((m, md, sel, (rows, first, W)))
     # the start states: s_0 given, s_{i+1} = G_i s_i + g_i, by a prefix scan
     G = A.copy()
@@ -346,13 +346,13 @@ def segmented_recursion(mats: list[Array], segs: list[Segment], u: Array, x_star
         G_new = G.copy()
         g_new = g.copy()
         G_new[step:] = G[step:] @ G[:-step]
-        g_new[step:] = np.einsum("rij,rj->ri", G[step:], g[:-step]) + g[step:]
+        g_new[step:] = (G[step:] @ g[:-step, :, None])[..., 0] + g[step:]
         G, g = G_new, g_new
         step *= 2
     s = np.empty((R, d))
     s[0] = s0
-    s[1:] = np.einsum("rij,j->ri", G[:-1], s0) + g[:-1]
-    e = np.einsum("rij,rj->ri", A, s) + z_end  # each segment's true end state
+    s[1:] = G[:-1] @ s0 + g[:-1]
+    e = (A @ s[:, :, None])[..., 0] + z_end  # each segment's true end state
     for m, md, sel, laid in groups:
         if md.lam is None:
             rows, first, pos = laid

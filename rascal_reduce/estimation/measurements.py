@@ -224,8 +224,11 @@ def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerCon
     # bridged without harm a few main lobes from it (est. 3.0b)
     PQ_prior = np.column_stack([e * W2 * prior.beta, W2 * prior.beta + prior.beta_ddot,
                                 e * W2 * prior.zeta, prior.zeta_ddot])
-    PQ = prefilter_apply(pf, PQ_prior) + prefilter_apply(pf, PQ_raw - PQ_prior,
-                                                           spread=pf.residual_samples)
+    if np.isfinite(PQ_raw).all():  # no gap: the sum filtered at once is the same
+        PQ = prefilter_apply(pf, PQ_raw)
+    else:
+        PQ = prefilter_apply(pf, PQ_prior) + prefilter_apply(pf, PQ_raw - PQ_prior,
+                                                               spread=pf.residual_samples)
     b, bdd, z, zdd = states_from_pq(PQ, e, W2).T
     if noise_var is None:
         R_flap = R_lag = np.full((2, 2), np.nan)
