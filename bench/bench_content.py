@@ -37,16 +37,16 @@ def _cpu_per_flight_s(d: Path, repeats: int = 3) -> tuple[float, int]:
     flight = read_flight(d / "flight.mcap")
     cal = fit_calibration_of(d)
     best = float("inf")
-    runs = 0
+    not_inside = 0
     for _ in range(repeats):
         t0 = time.process_time()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             red = reduce_flight(flight, cfg, cal, ReduceOptions(workers=1))
         best = min(best, time.process_time() - t0)
-        runs = sum(c["laser_extrapolated"] + c["laser_outside_envelope"]
-                   for c in red.laser_counts.values())
-    return best / DURATION_S, runs
+        not_inside = sum(c["laser_extrapolated"] + c["laser_outside_envelope"]
+                         for c in red.laser_counts.values())
+    return best / DURATION_S, not_inside
 
 
 def fit_calibration_of(d: Path) -> Calibration:

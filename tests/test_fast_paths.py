@@ -357,7 +357,7 @@ def _recursion_by_definition(mats, segs, u, x_start):
 def test_segmented_recursion_equals_its_definition(n_segments):
     """issue 25: every run of availability at once (few runs: in turn) equals the
     recursion step by step, with restarts and a defective matrix (F, a prediction run)
-    among the runs; to 1e-12 of the state's scale (measured 2e-13)."""
+    among the runs; to 1e-12 of the state's scale (measured 1.6e-14 and 1.1e-13)."""
     from rascal_reduce.estimation import kalman as K
 
     rng = np.random.default_rng(n_segments)

@@ -94,7 +94,7 @@ def test_estimator_variance_is_the_monte_carlo_of_the_smoother(motion):
     """The production filter and smoother fed the prefiltered pseudo-measurements'
     noise of R, the laser's white noise, and (``motion``) a flap line at 3/rev, above the
     prefilter's band, that only the lasers pass: the error variance of each state is
-    est. 12.7's, to 6 % (measured 1–3 %)."""
+    est. 12.7's, to 6 % (measured 0.1–2.9 %)."""
     rng = np.random.default_rng(8 + motion)
     n, h = 120_000, 1 / FS
     R = np.zeros((4, 4))
@@ -117,7 +117,7 @@ def test_estimator_variance_is_the_monte_carlo_of_the_smoother(motion):
     if motion:  # the line's power A²/2 over a few bins at 3/rev
         near = np.abs(fm - w3 / (2 * np.pi)) < 0.03
         S[near] = A * A / 2 / (near.sum() * (fm[1] - fm[0]))
-    _, var = estimator_variance(F, Q, R, h, PF.sos, fm, S)
+    var = estimator_variance(F, Q, R, h, PF.sos, fm, S)
     np.testing.assert_allclose(var, mc, rtol=0.06)
 
 

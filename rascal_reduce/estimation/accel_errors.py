@@ -147,3 +147,14 @@ def correction(e: AccelErrorEstimate) -> Correction:
     if not lo <= abs(k) <= hi:
         return Correction(float("nan"), float("nan"), "implausible")
     return Correction(k, b, "reversed" if k < 0 else "fitted")
+
+
+def corrected_readings(raw: dict[str, Array], errs: dict[str, AccelErrorEstimate]
+                       ) -> dict[str, Array]:
+    """Each channel's reading corrected, ``(reading − b)/k`` (est. 3.3); NaN for an
+    excluded channel (:func:`correction`)."""
+    out = {}
+    for c, v in raw.items():
+        corr = correction(errs[c])
+        out[c] = (v - corr.bias_m_s2) / corr.scale_factor
+    return out

@@ -262,7 +262,8 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     core = slice(lo - pad.start, lo - pad.start + m)
     out.update(blade_sigma(job.budgets[k], {a: s[core] for a, s in model_sigma.items()}, out,
                            las_ok, las_ext & ~las_ok, prior_sigma[lo:lo + m],
-                           inp.rot.omega_rad_s[lo:lo + m]))
+                           inp.rot.omega_rad_s[lo:lo + m],
+                           {a: rows_finite(z[a][lo:lo + m, :3]) for a in ("flap", "lag")}))
     n_acc = sum(np.isfinite(inp.raw[c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
     hub_assumed = cons.in_intervals(t[lo:lo + m], inputs.hub.gaps)
     out["accel_status"] = np.where((n_acc == len(CHANNELS)) & ~hub_assumed, HEALTH_OK,

@@ -27,6 +27,7 @@ from rascal_reduce.estimation import prefilter as pf_mod
 from rascal_reduce.estimation.accel_errors import (
     PLAUSIBLE_ABS_SCALE,
     AccelErrorEstimate,
+    corrected_readings,
     correction,
     fit_scale_and_bias,
 )
@@ -58,12 +59,13 @@ ASSUMED_LASER_VAR_RAD2 = (1e-4) ** 2
 ASSUMED_THETA_RAD = 0.2
 #: the flown motion's spectrum is counted up to this multiple of the prefilter's corner
 #: (est. 12.7): above it the two systems' records share content that is not the rigid
-#: motion (measured: counted to 500 Hz, σ of β̈ on a1 became 30 times its error)
+#: motion (measured: counted to 500 Hz, σ of β̈ became 10–50 times its error on the
+#: acceptance flights, median |e|/σ 0.02–0.10)
 MOTION_TOP_OF_CUTOFF = 2.0
 #: where a blade's pseudo-measurement R came from (est. 6.1b; est. 4.3, 4.3a)
 PSEUDO_IN_BAND, PSEUDO_FROM_SENSORS = "in_band", "sensor_floors"
 #: an in-band reading above this many times the floors' R is not taken (est. 6.1b):
-#: measured 0.05–1.2 times on every flight with truth
+#: measured 0.06–1.54 times on the acceptance flights and two simulated ones
 IN_BAND_MAX_OVER_FLOORS = 2.0
 Window = tuple[Array, Array]  # a blade's measurements over the likelihood window, and R
 
@@ -216,14 +218,10 @@ def fit_blade(job: FitJob, i: int) -> BladeFit:
         th = ASSUMED_THETA_RAD
         assumed.append("theta")
     w2 = float(np.nanmedian(job.rot.omega_rad_s)) ** 2
-    measured = pseudo_in_band(job, k, z, w2)
-    R = measurement_noise(inputs, k, th, w2, nv, ev.laser_var.get(k, {}), assumed, measured)
-    used = {a: (m := measured[a]) is not None and np.array_equal(R[a][:2, :2], m)
-            for a in AXES}
+    R, source = measurement_noise(inputs, k, th, w2, nv, ev.laser_var.get(k, {}), assumed,
+                                  pseudo_in_band(job, k, z, w2))
     return BladeFit(errs, nv, R, {a: z[a][job.win] for a in AXES}, found, tests, assumed,
-                    (th, w2), {a: PSEUDO_IN_BAND if used[a] else PSEUDO_FROM_SENSORS
-                               for a in AXES},
-                    flown_motion(job, k, raw_states(job, k, errs)))
+                    (th, w2), source, flown_motion(job, k, raw_states(job, k, errs)))
 
 
 def raw_states(job: FitJob, k: int, errs: dict[str, AccelErrorEstimate]) -> Array | None:
@@ -234,8 +232,7 @@ def raw_states(job: FitJob, k: int, errs: dict[str, AccelErrorEstimate]) -> Arra
     inp = job.ev.noise_inputs[k]
     if inp.raw is None or inp.prior is None:
         return None
-    corr = {c: correction(errs[c]) for c in CHANNELS}
-    a = {c: (inp.raw[c] - corr[c].bias_m_s2) / corr[c].scale_factor for c in CHANNELS}
+    a = corrected_readings({c: inp.raw[c] for c in CHANNELS}, errs)
     e = inputs.cfg.rotor.hinge_offset_m
     PQ = derotated(a, inp.prior, inputs.cfg.accel_for(k), e, job.h)
     return states_from_pq(PQ, e, inp.prior.omega ** 2)
@@ -246,7 +243,7 @@ def _laser_rate_hz(inputs: FlightInputs, k: int) -> float:
     return 1e9 / inputs.period(lt) if inputs.has(lt) else float("nan")
 
 
-def flown_motion(job: FitJob, k: int, corrected_pq: Array | None) -> dict[str, tuple[Array, Array]]:
+def flown_motion(job: FitJob, k: int, raw: Array | None) -> dict[str, tuple[Array, Array]]:
     """Blade k's flown flap and lag spectra over the noise window, from its laser angles
     inside the hangar grid and its accelerometers' raw pseudo-measurements
     (``noise.motion_spectrum``, est. 12.7); empty arrays without either."""
@@ -256,11 +253,11 @@ def flown_motion(job: FitJob, k: int, corrected_pq: Array | None) -> dict[str, t
     out = {}
     for j, (axis, name) in enumerate(zip(AXES, ("beta", "zeta"), strict=True)):
         v = lv.get(name, np.nan)
-        if corrected_pq is None or not (np.isfinite(v) and rate > 0):
+        if raw is None or not (np.isfinite(v) and rate > 0):
             out[axis] = (np.zeros(0), np.zeros(0))
             continue
         out[axis] = noise.motion_spectrum(
-            inp.ang[:, j], corrected_pq[:, 2 * j], job.inputs.fs_hz, job.inputs.rev_hz,
+            inp.ang[:, j], raw[:, 2 * j], job.inputs.fs_hz, job.inputs.rev_hz,
             2 * v / rate, MOTION_TOP_OF_CUTOFF * job.pf_off.cutoff_hz)
     return out
 
@@ -349,19 +346,22 @@ def plausible_in_band(measured: Array, propagated: Array) -> bool:
 def measurement_noise(inputs: FlightInputs, k: int, theta_rad: float, omega2: float,
                       noise_var: dict[str, float], laser_var: dict[str, float],
                       assumed: list[str], measured: dict[str, Array | None] | None = None
-                      ) -> dict[str, Array]:
+                      ) -> tuple[dict[str, Array], dict[str, str]]:
     """R of H_BLOCK's rows per axis (est. 4.3, 4.3a, 6.1; cal. 2), at the noise window's
-    median θ and Ω². The pseudo-measurements' block is ``measured``'s where it was read
-    in band (est. 6.1b), and otherwise propagated from the sensors' floors and the hub
-    force's noise (est. 4.3, 4.3a)."""
+    median θ and Ω², and per axis where its pseudo-measurement block came from: the
+    in-band reading ``measured`` where it stands (est. 6.1b, ``PSEUDO_IN_BAND``), else
+    propagated from the sensors' floors and the hub force's noise (est. 4.3, 4.3a,
+    ``PSEUDO_FROM_SENSORS``)."""
     e = inputs.cfg.rotor.hinge_offset_m
     pseudo = dict(zip(AXES, pseudo_noise(inputs.cfg.accel_for(k), e, theta_rad, omega2,
                                          noise_var), strict=True))
+    source = {}
     for axis, Rh in zip(AXES, hub_noise(e, omega2, inputs.hub.var), strict=True):
         pseudo[axis] = pseudo[axis] + Rh
         m = (measured or {}).get(axis)
+        source[axis] = PSEUDO_FROM_SENSORS
         if m is not None and plausible_in_band(m, pseudo[axis]):
-            pseudo[axis] = m
+            pseudo[axis], source[axis] = m, PSEUDO_IN_BAND
     R = {}
     bc = inputs.cal.blades[k]
     lt = schemas.laser_topic(k)
@@ -383,7 +383,7 @@ def measurement_noise(inputs: FlightInputs, k: int, theta_rad: float, omega2: fl
         ext = bc.angles[name].extrapolation_rms_rad
         Rb[3, 3] = Rb[2, 2] + (ext**2 * n_corr if np.isfinite(ext) else np.inf)
         R[axis] = Rb
-    return R
+    return R, source
 
 
 # --------------------------------------------------------------------------- the loop's end

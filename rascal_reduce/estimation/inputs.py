@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from rascal_reduce.core.arrays import rows_finite
 from rascal_reduce.estimation import laser_motion
 from rascal_reduce.estimation import prefilter as pf_mod
-from rascal_reduce.estimation.accel_errors import AccelErrorEstimate, correction
+from rascal_reduce.estimation.accel_errors import AccelErrorEstimate, corrected_readings
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped, topic_window
 from rascal_reduce.estimation.hub import HubForce
 from rascal_reduce.estimation.measurements import CHANNELS, derotated, pseudo_measurements
@@ -279,10 +279,7 @@ class FlightInputs:
         assert inp.raw is not None and inp.prior is not None
         geo = self.cfg.accel_for(k)
         e = self.cfg.rotor.hinge_offset_m
-        corr = {c: correction(errs[c]) for c in CHANNELS}
-        # (reading − b)/k, est. 3.3; NaN for an excluded channel
-        corrected = {c: (inp.raw[c] - corr[c].bias_m_s2) / corr[c].scale_factor
-                     for c in CHANNELS}
+        corrected = corrected_readings({c: inp.raw[c] for c in CHANNELS}, errs)
         # offline, the cross-axis terms from the readings in band (est. 4.1b); the causal
         # mode keeps the readings, whose prefiltered residual would lag the prior
         PQ = derotated(corrected, inp.prior, geo, e, h,

@@ -140,10 +140,6 @@ def _stein(A: Array, X: Array, max_iter: int = 64) -> Array:
     return P
 
 
-#: runs up to this long take the block-Toeplitz product (:func:`_short_recursion`);
-#: longer ones the modal IIR filters. Measured (``bench/bench_reduce.py`` [content]):
-#: at 32 samples the product costs about what one ``lfilter`` call's set-up does
-SHORT_RUN = 32
 #: up to this many runs, :func:`segmented_recursion` filters them in turn (one pass of
 #: the modal filters each, the decomposition cached) rather than all at once (two passes)
 SEQUENTIAL_SEGMENTS = 16
@@ -168,19 +164,9 @@ class _Modal:
     Vinv_all: Array | None = None
 
 
-@lru_cache(maxsize=64)
-def _short_of(key: bytes, n: int) -> tuple[Array, Array]:
-    """The short runs' block-Toeplitz matrix ``T[k, j] = M^{k−j}`` (3S, 3S) and the
-    powers ``M^{k+1}`` (S, 3, 3), k < S = ``SHORT_RUN``, of one M (made when first
-    needed: most matrices never see a short run alone)."""
-    M = np.frombuffer(key, dtype=np.float64).reshape(n, n)
-    P = np.empty((SHORT_RUN + 1, n, n))
-    P[0] = np.eye(n)
-    for j in range(1, SHORT_RUN + 1):
-        P[j] = M @ P[j - 1]
-    lag = np.arange(SHORT_RUN)[:, None] - np.arange(SHORT_RUN)[None, :]
-    T = np.where((lag >= 0)[..., None, None], P[np.maximum(lag, 0)], 0.0)
-    return T.transpose(0, 2, 1, 3).reshape(SHORT_RUN * n, SHORT_RUN * n), P[1:]
+def _matrix_key(M: Array) -> bytes:
+    """M's bytes, the key of its cached decomposition (:func:`_modal_of`)."""
+    return np.ascontiguousarray(M, dtype=np.float64).tobytes()
 
 
 @lru_cache(maxsize=256)
@@ -230,15 +216,9 @@ def _modal_recursion(M: Array, u: Array, x0: Array) -> Array:
 
     The decomposition is made once per M (:func:`_modal_of`): a flight's runs of
     measurement availability use a few dozen distinct matrices, tens of thousands of
-    times. A run of at most ``SHORT_RUN`` samples is one product with M's block-Toeplitz
-    matrix, ``x = T u + [M^{k+1}] x0``, exact, without the filters' set-up.
+    times.
     """
-    Mc = np.ascontiguousarray(M, dtype=np.float64)
-    n, d = u.shape
-    if n <= SHORT_RUN:
-        T, P = _short_of(Mc.tobytes(), Mc.shape[0])
-        return (T[:n * d, :n * d] @ u.reshape(-1) + P[:n].reshape(n * d, d) @ x0).reshape(n, d)
-    md = _modal_of(Mc.tobytes(), Mc.shape[0])
+    md = _modal_of(_matrix_key(M), M.shape[0])
     if md.lam is None:
         return _scan_recursion(M, u, x0)
     assert md.p_in is not None and md.p_out is not None and md.Vinv is not None
@@ -307,8 +287,7 @@ def segmented_recursion(mats: list[Array], segs: list[Segment], u: Array, x_star
     starts = np.array([sg.start for sg in segs])
     lens = np.array([sg.stop for sg in segs]) - starts
     mids = np.array([sg.matrix for sg in segs])
-    modal = [_modal_of(np.ascontiguousarray(M, dtype=np.float64).tobytes(), M.shape[0])
-             for M in mats]
+    modal = [_modal_of(_matrix_key(M), M.shape[0]) for M in mats]
     A = np.empty((R, d, d))
     z_end = np.empty((R, d))
     groups = []
@@ -430,19 +409,12 @@ def _modal_real(md: _Modal, y: Array) -> Array:
 
 
 def _scan_recursion(M: Array, u: Array, x0: Array) -> Array:
-    """The same recursion by a vectorised prefix scan (Hillis–Steele), O(n log n).
-
-    Used when ``M`` is close to defective, where the modal form is ill-conditioned.
-    """
-    y = np.vstack([np.asarray(x0, float)[None, :], u])
-    P = M.copy()
-    d = 1
-    while d < y.shape[0]:
-        # y_k += M^d y_{k−d}: after step j, y_k sums the last 2^j terms
-        y[d:] = y[d:] + y[:-d] @ P.T
-        P = P @ P
-        d *= 2
-    return y[1:]
+    """The same recursion by a vectorised prefix scan (Hillis–Steele), O(n log n): the
+    one-segment case of :func:`_segmented_scan`, ``x0``'s step folded into the first row.
+    Used when ``M`` is close to defective, where the modal form is ill-conditioned."""
+    v = np.array(u, dtype=float)
+    v[0] += M @ np.asarray(x0, float)
+    return _segmented_scan(M, v, np.arange(v.shape[0]))
 
 
 @dataclass(frozen=True)
@@ -538,6 +510,16 @@ def gain_table(F: Array, Q: Array, H: Array, R: Array) -> Callable[[tuple[bool, 
     return of
 
 
+def _mask_rows(runs: list[tuple[int, int, tuple[bool, ...]]]
+               ) -> tuple[list[tuple[bool, ...]], dict[tuple[bool, ...], int], NDArray[np.int64]]:
+    """The distinct masks of ``runs`` (in order of appearance), each one's index, and the
+    index of every row's mask: per-mask work is one product over its rows."""
+    masks = list(dict.fromkeys(mask for _, _, mask in runs))
+    mid = {m: i for i, m in enumerate(masks)}
+    row_mask = np.repeat([mid[m] for _, _, m in runs], [b - a for a, b, _ in runs])
+    return masks, mid, row_mask
+
+
 def availability_runs(avail: NDArray[np.bool_]) -> list[tuple[int, int, tuple[bool, ...]]]:
     """Runs of constant availability: ``[(start, stop, mask), …]`` covering all samples."""
     n = avail.shape[0]
@@ -564,13 +546,10 @@ def runs_sigma(P_runs: list[tuple[int, int, Array]], n: int) -> Array:
     starts = np.array([P_runs[i][0] for i in order])
     stops = np.array([P_runs[i][1] for i in order])
     # one σ per distinct covariance: a flight's runs share a few dozen
-    ids: dict[bytes, int] = {}
-    which = np.array([ids.setdefault(np.asarray(P_runs[i][2]).tobytes(), len(ids))
-                      for i in order])
-    uniq: list[Array] = [np.empty(0)] * len(ids)
-    for i, j in zip(order, which, strict=True):
-        uniq[j] = P_runs[i][2]
-    table = np.array([np.sqrt(np.diag(P))[:3] for P in uniq])  # (distinct, 3)
+    seen: dict[bytes, tuple[int, Array]] = {}
+    which = np.array([seen.setdefault(np.asarray(P_runs[i][2]).tobytes(),
+                                      (len(seen), P_runs[i][2]))[0] for i in order])
+    table = np.array([np.sqrt(np.diag(P))[:3] for _, P in seen.values()])  # (distinct, 3)
     d = table[which]  # (runs, 3)
     pred = np.isinf(d).any(axis=1)
     if pred.any():  # a prediction run takes the larger σ of its finite neighbours
@@ -580,12 +559,11 @@ def runs_sigma(P_runs: list[tuple[int, int, Array]], n: int) -> Array:
         with np.errstate(invalid="ignore"):
             near = np.fmax(left, right)
         d = np.where(pred[:, None], near, d)
-    return np.repeat(d, stops - starts, axis=0) if starts[0] == 0 and \
-        (starts[1:] == stops[:-1]).all() and stops[-1] == n else _spread_runs(d, starts, stops, n)
+    return _spread_runs(d, starts, stops, n)
 
 
 def _spread_runs(d: Array, starts: Array, stops: Array, n: int) -> Array:
-    """Per-run rows of ``d`` onto n rows (runs not covering every row: NaN between)."""
+    """Per-run rows of ``d`` onto n rows (NaN on rows no run covers)."""
     sig = np.full((n, d.shape[1]), np.nan)
     rows, seg_of, _, _ = _laid_out(starts, stops - starts)
     sig[rows] = d[seg_of]
@@ -629,11 +607,9 @@ def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
     x = np.full((n, F.shape[0]), np.nan)
     runs = availability_runs(avail)
     table = gain_table(F, Q, H, R)
-    masks = list(dict.fromkeys(mask for _, _, mask in runs))
-    mid = {m: i for i, m in enumerate(masks)}
+    masks, mid, run_mask = _mask_rows(runs)
     # u_k = K z_k for every row, one product per mask                       (est. 5.3)
     u = np.zeros((n, F.shape[0]))
-    run_mask = np.repeat([mid[m] for _, _, m in runs], [b - a for a, b, _ in runs])
     for m, i in mid.items():
         if any(m):
             rows = run_mask == i
@@ -670,8 +646,7 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     I3 = np.eye(d)
     table = gain_table(F, Q, H, R)
     F_inv = np.linalg.inv(F)
-    masks = list(dict.fromkeys(mask for _, _, mask in fr.segments))
-    mid = {m: i for i, m in enumerate(masks)}
+    masks, mid, run_mask = _mask_rows(fr.segments)
     # per mask: C, and I − C F; in a run without any measurement C = F⁻¹
     back = [(table(m).C, I3 - table(m).C @ F) if any(m) else (F_inv, I3 - F_inv @ F)
             for m in masks]
@@ -683,8 +658,6 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     fixed.discard(-1)
     # backwards in time, as segments of the reversed rows r = n − 1 − k
     u = np.zeros((n, d))
-    run_mask = np.repeat([mid[m] for _, _, m in fr.segments],
-                         [b - a for a, b, _ in fr.segments])
     for i, (_, ICF) in enumerate(back):
         rows = run_mask == i
         u[rows] = rows_times(fr.x[rows], ICF)
@@ -715,13 +688,8 @@ def log_likelihood(fr: FilterResult, F: Array, Q: Array, H: Array, R: Array,
                    skip: int = 0) -> float:
     """Innovation log-likelihood ``−½ Σ (eᵀ S⁻¹ e + log det S + m log 2π)`` (est. 6.2)."""
     table = gain_table(F, Q, H, R)
-    n = fr.x.shape[0]
-    run_masks = [mask for _, _, mask in fr.segments]
-    lens = [b - a for a, b, _ in fr.segments]
-    masks = list(dict.fromkeys(run_masks))
-    mid = {m: i for i, m in enumerate(masks)}
-    row_mask = np.repeat([mid[m] for m in run_masks], lens)
-    counted = np.arange(n) >= skip
+    _, mid, row_mask = _mask_rows(fr.segments)
+    counted = np.arange(fr.x.shape[0]) >= skip
     total = 0.0
     for m, i in mid.items():  # one sum per mask of availability
         if not any(m):

@@ -222,11 +222,11 @@ def pseudo_measurements(PQ_raw: Array, prior: BladeMotion, geo: AccelerometerCon
     # the prior's own (P⁰, P¹, Q⁰, Q¹) and the residual from it are filtered apart: the
     # prefilter is linear, and a gap in the residual, which holds no rigid motion, is
     # bridged without harm a few main lobes from it (est. 3.0b)
-    PQ_prior = np.column_stack([e * W2 * prior.beta, W2 * prior.beta + prior.beta_ddot,
-                                e * W2 * prior.zeta, prior.zeta_ddot])
     if np.isfinite(PQ_raw).all():  # no gap: the sum filtered at once is the same
         PQ = prefilter_apply(pf, PQ_raw)
     else:
+        PQ_prior = np.column_stack([e * W2 * prior.beta, W2 * prior.beta + prior.beta_ddot,
+                                    e * W2 * prior.zeta, prior.zeta_ddot])
         PQ = prefilter_apply(pf, PQ_prior) + prefilter_apply(pf, PQ_raw - PQ_prior,
                                                                spread=pf.residual_samples)
     b, bdd, z, zdd = states_from_pq(PQ, e, W2).T

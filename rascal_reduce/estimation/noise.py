@@ -67,7 +67,13 @@ def white_noise_variance(x: Array, fs_hz: float, f_lo_hz: float, f_hi_hz: float)
         return float("nan")
     k = welch_segments(seg.size, nper)
     # σ² = S fs / 2                                                           (est. 6.1)
-    return float(min(levels) / (1 - 2 / (18 * k)) ** 3 * fs_hz / 2.0)
+    return float(min(levels) / median_over_mean(k) * fs_hz / 2.0)
+
+
+def median_over_mean(k: int) -> float:
+    """The median of a K-segment Welch estimate of a noise level over its mean,
+    ``(1 − 2/(18K))³`` (Wilson–Hilferty, χ² of 2K degrees of freedom)."""
+    return (1 - 2 / (18 * k)) ** 3
 
 
 # --------------------------------------------------------------------------- Welch
@@ -427,7 +433,7 @@ def pseudo_noise_in_band(e: Array, omega2: float, fs_hz: float, rev_hz: float,
             & (w2 * w2 * NL <= PSEUDO_LASER_SHARE * P11) & off_lines)
     if int(band.sum()) < PSEUDO_MIN_BINS:
         return None
-    scale = fs_hz / 2.0 / (1 - 2 / (18 * K)) ** 3
+    scale = fs_hz / 2.0 / median_over_mean(K)
     r00, r11, ruu = (float(np.median(S[band])) * scale for S in
                      (P00 - NL, P11 - w2 * w2 * NL, Puu - (w2 - omega2) ** 2 * NL))
     if not (r00 > 0 and r11 > 0):

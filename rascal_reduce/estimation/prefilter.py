@@ -72,16 +72,23 @@ class Prefilter:
         """Samples from a gap beyond which its bridge carries at most
         ``RESIDUAL_ENERGY`` of the impulse response's energy, one side (est. 3.0b): where
         a bridged residual of noise-like content no longer matters."""
-        imp = signal.sosfilt(self.sos, np.r_[1.0, np.zeros(int(20 * self.fs_hz / self.cutoff_hz))])
+        imp = self._impulse
         if self.mode == "offline":  # forwards and backwards: the autocorrelation
             imp = np.correlate(imp, imp, mode="full")[imp.size - 1:]
         tail = np.cumsum((imp**2)[::-1])[::-1] / float(np.sum(imp**2))
         return int(np.flatnonzero(tail > RESIDUAL_ENERGY)[-1]) + 1
 
     @cached_property
+    def _impulse(self) -> Array:
+        """The one-pass impulse response, 20 corner periods long."""
+        imp: Array = signal.sosfilt(self.sos, np.r_[1.0, np.zeros(int(20 * self.fs_hz
+                                                                        / self.cutoff_hz))])
+        return imp
+
+    @cached_property
     def settle_samples(self) -> int:
         """Samples after which the impulse response has decayed to 1e-4 of its peak."""
-        imp = signal.sosfilt(self.sos, np.r_[1.0, np.zeros(int(20 * self.fs_hz / self.cutoff_hz))])
+        imp = self._impulse
         big = np.flatnonzero(np.abs(imp) > 1e-4 * np.abs(imp).max())
         return int(big[-1]) + 1
 

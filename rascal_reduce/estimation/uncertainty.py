@@ -34,6 +34,7 @@ from scipy import signal
 
 from rascal_reduce.estimation import kalman
 from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
+from rascal_reduce.estimation.filtering import H_BLOCK
 from rascal_reduce.estimation.measurements import CHANNELS, pseudo_noise
 from rascal_reduce.physics.calibration import AngleFit, BladeCalibration
 from rascal_reduce.physics.config import AccelerometerConfig
@@ -62,17 +63,17 @@ class SigmaBudget:
         residual against the lasers (est. 12.2); NaN where not fitted.
     scale_rel : dict of axis to float
         The largest relative standard error of the axis's scale factors (est. 12.4).
-    in_band : dict of axis to (ndarray (3,), ndarray (3,)), optional
-        With every sensor inside the grid: the steady-state model's variances of
-        (α, α̇, α̈), and the variances of the actual estimator's error (est. 12.7): its
-        noise through the smoother's transfer and the flown motion it does not pass.
+    in_band : dict of axis to ndarray (3,), optional
+        With every sensor inside the grid: the variances of (α, α̇, α̈) of the actual
+        estimator's error (est. 12.7), its noise through the smoother's transfer and the
+        flown motion it does not pass.
     """
 
     surface_rad: tuple[float, float, float]
     theta_noise_rad: float
     systematic: dict[str, Array]
     scale_rel: dict[str, float]
-    in_band: dict[str, tuple[Array, Array]] | None = None
+    in_band: dict[str, Array] | None = None
 
 
 def surface_sigma_rad(fit: AngleFit) -> float:
@@ -134,7 +135,8 @@ def _add(*variances: Array) -> Array:
 
 def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array],
                 inside: NDArray[np.bool_], extrapolated: NDArray[np.bool_],
-                prior_sigma: Array, omega_rad_s: Array | float) -> dict[str, Array]:
+                prior_sigma: Array, omega_rad_s: Array | float,
+                every_sensor: dict[str, NDArray[np.bool_]] | None = None) -> dict[str, Array]:
     """Per-sample 1-σ of a blade's seven states (``SIGMA_COLUMNS``), est. 12.5.
 
     Parameters
@@ -151,6 +153,9 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
         extrapolated or rebuilt, est. 4.5); NaN inside it.
     omega_rad_s : ndarray, shape (n,), or float
         The rotor speed Ω (the surface error's rate, est. 12.1b).
+    every_sensor : dict of axis to ndarray of bool, shape (n,), optional
+        The rows where the axis's pseudo-measurements and its lasers inside the grid are
+        all available (``ROWS_ALL``): there, with ``b.in_band``, est. 12.7's variances.
     """
     out: dict[str, Array] = {}
     sig_theta = prior_sigma[:, 2]
@@ -160,13 +165,12 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
         s = model[axis]
         sys_cov = b.systematic[axis]
         ib = (b.in_band or {}).get(axis)
-        if ib is not None:
+        if ib is not None and every_sensor is not None:
             # every sensor in: the rates' and accelerations' model variance replaced by the
-            # actual estimator's (est. 12.7); the runs of ROWS_ALL are those whose model σ
-            # is the steady state's
-            every = inside & np.isclose(s[:, 2], math.sqrt(ib[0][2]), rtol=1e-9, atol=0.0)
+            # actual estimator's (est. 12.7)
+            every = inside & every_sensor[axis]
             s = s.copy()
-            s[:, 1:] = np.where(every[:, None], np.sqrt(ib[1][1:])[None, :], s[:, 1:])
+            s[:, 1:] = np.where(every[:, None], np.sqrt(ib[1:])[None, :], s[:, 1:])
         # inside the grid the surface's error (est. 12.1); within the margin the
         # extrapolation's (cal. 2); lasers lost: the accelerometers' systematic error
         # (est. 12.2) and θ's, turned by the de-rotation, ∂β/∂θ = −ζ, ∂ζ/∂θ = β (est. 12.3)
@@ -192,14 +196,12 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
     return {c: np.ascontiguousarray(out[c]) for c in SIGMA_COLUMNS}
 
 
-def smoother_transfer(F: Array, Q: Array, H: Array, R: Array, f_hz: Array, dt_s: float
-                      ) -> Array:
+def smoother_transfer(ss: kalman.SteadyState, F: Array, f_hz: Array, dt_s: float) -> Array:
     """The steady-state filter-and-smoother's frequency response (nf, 3, m): state j's
     response to a unit sinusoid of frequency f in measurement row r (est. 5.3, 5.5)::
 
         X_f = (I − A z⁻¹)⁻¹ K,   X_s = (I − C z)⁻¹ (I − C F) X_f,   z = e^{iωh}
     """
-    ss = kalman.steady_state(F, Q, H, R)
     z = np.exp(1j * 2 * np.pi * f_hz * dt_s)[:, None, None]
     eye = np.eye(F.shape[0])[None]
     Xf = np.linalg.solve(eye - ss.A[None] / z, np.broadcast_to(ss.K, (f_hz.size,) + ss.K.shape))
@@ -208,13 +210,13 @@ def smoother_transfer(F: Array, Q: Array, H: Array, R: Array, f_hz: Array, dt_s:
 
 
 def estimator_variance(F: Array, Q: Array, R: Array, dt_s: float, pf_sos: Array,
-                       motion_f_hz: Array, motion_psd: Array) -> tuple[Array, Array]:
-    """With every sensor in (rows pseudo α, pseudo α̈, laser α): the model's steady-state
-    variances of (α, α̇, α̈) and those of the actual estimator's error (est. 12.7).
+                       motion_f_hz: Array, motion_psd: Array) -> Array:
+    """With every sensor in (the rows pseudo α, pseudo α̈, laser α of ``H_BLOCK``): the
+    variances of (α, α̇, α̈) of the actual estimator's error (est. 12.7).
 
     The white-noise model (est. 5.6) prices the estimates against its own signal, the
     jerk model, whose α̈ is a random walk with broadband content the lasers cannot see: on
-    the acceptance flights it puts σ of ζ̈ at 4–6 times the error. The actual error of
+    the acceptance flights it put σ of ζ̈ at 3–6 times the error. The actual error of
     the LTI smoother, with transfer ``T(f)`` (:func:`smoother_transfer`), is per frequency
 
         E_j(f) = T_j(f) N(f) T_j(f)ᴴ + |T_j0 G + T_j1 G (iω)² + T_j2 − (iω)^j|² S_α(f)
@@ -222,14 +224,14 @@ def estimator_variance(F: Array, Q: Array, R: Array, dt_s: float, pf_sos: Array,
     the noise of the rows through it (the pseudo-measurements' white-equivalent density
     ``2R/fs`` passed by the zero-phase prefilter, power gain ``|H|⁴``; the laser's ``2R/fs``)
     and the flown motion it does not pass: the pseudo-measurements carry ``G = |H|²`` of
-    the motion ``S_α`` (the laser angle's spectrum less its noise, one-sided), so above
-    the prefilter's band only the lasers restore it. ``∫ E_j df`` over [0, fs/2].
+    the motion ``S_α`` (what the lasers and the accelerometers share of it,
+    ``noise.motion_spectrum``, one-sided), so above the prefilter's band only the lasers
+    restore it. ``∫ E_j df`` over [0, fs/2].
     """
     fs = 1.0 / dt_s
     f = np.linspace(0.0, fs / 2, 8193)[1:]
-    H_rows = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
     Rr = R[:3, :3]
-    T = smoother_transfer(F, Q, H_rows, Rr, f, dt_s)
+    T = smoother_transfer(kalman.steady_state(F, Q, H_BLOCK[:3], Rr), F, f, dt_s)
     _, h = signal.sosfreqz(pf_sos, worN=f, fs=fs)
     G = np.abs(h) ** 2
     N = np.zeros((f.size, 3, 3))
@@ -241,6 +243,4 @@ def estimator_variance(F: Array, Q: Array, R: Array, dt_s: float, pf_sos: Array,
     E = (T[:, :, 0] * G[:, None] + T[:, :, 1] * (G * iw**2)[:, None] + T[:, :, 2]
          - iw[:, None] ** np.arange(3)[None, :])
     err_psd = noise_psd + np.abs(E) ** 2 * S[:, None]
-    df = f[1] - f[0]
-    ss = kalman.steady_state(F, Q, H_rows, Rr)
-    return np.diag(ss.P_smooth).copy(), err_psd.sum(axis=0) * df
+    return np.asarray(err_psd.sum(axis=0) * (f[1] - f[0]))

@@ -162,9 +162,10 @@ def acceleration_floor(x: Array, raw: Array, residuals: Array, H: Array, H_laser
     f, S = signal.welch(x, fs_hz, nperseg=nperseg)
     m = residuals.shape[0]
     N = np.empty((f.size, m, m), complex)
-    for i in range(m):
-        for j in range(m):
+    for i in range(m):  # Hermitian: the upper triangle, and its conjugate below
+        for j in range(i, m):
             _, N[:, i, j] = signal.csd(residuals[i], residuals[j], fs_hz, nperseg=nperseg)
+            N[:, j, i] = np.conj(N[:, i, j])
     spec = wiener_error(f, S, H, N, H_laser, N_laser, accel_band_hz)
     df = f[1] - f[0]
     v_inc = float(np.mean((raw - x) ** 2))
