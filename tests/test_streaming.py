@@ -8,6 +8,7 @@ arrays live, never a value); the kernel's own count of this process's resident p
 from __future__ import annotations
 
 import io
+import os
 import time
 from pathlib import Path
 
@@ -491,3 +492,78 @@ def test_scoped_memo_is_each_threads_own() -> None:
     assert seen["first"] is not seen["second"]
     assert (seen["second_value"], seen["second_hit"]) == (1, 1)
     assert memo._memo is None
+
+
+def _big_result(i: int) -> dict:
+    """A task result with large arrays of several dtypes and layouts (seeded)."""
+    rng = np.random.default_rng(i)
+    return {"i": i, "x": rng.normal(size=(300_000, 3)), "t": np.arange(400_000, dtype=np.int64),
+            "codes": rng.integers(0, 3, 100_001).astype(np.int8),
+            "strided": rng.normal(size=(1000, 400))[:, ::2], "small": np.ones(3)}
+
+
+def _shared_files(prefix: str = "rascal-reduce-") -> list[Path]:
+    from rascal_reduce.core import processes
+
+    return sorted(processes.SHARED_DIR.glob(f"{prefix}{os.getpid()}-*"))
+
+
+@pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="no /dev/shm")
+def test_large_results_cross_in_shared_memory() -> None:
+    """A worker's large result comes back through a file in /dev/shm (only its name
+    crosses the pipe): the same arrays, bit for bit, aligned and writable; no file is
+    left behind."""
+    from rascal_reduce.core import processes
+
+    got = list(fork_map(_big_result, 4, 2))
+    for i, r in enumerate(got):
+        want = _big_result(i)
+        assert r.keys() == want.keys() and r["i"] == i
+        for k in ("x", "t", "codes", "strided", "small"):
+            assert r[k].dtype == want[k].dtype and np.array_equal(r[k], want[k]), k
+        assert r["x"].flags.aligned and r["x"].flags.writeable
+        r["x"][0, 0] = 1.0  # a private copy: writing to it touches no one else's pages
+    assert _shared_files() == []
+    # what went through the pipe: the handle, not the data
+    processes._STAGE_PREFIX = "rascal-reduce-test-"
+    try:
+        h = processes._share(_big_result(0))
+        assert isinstance(h, processes._Shared) and len(h.head) < 10_000
+        assert Path(h.path).exists()
+        back = processes._unshare(h)
+        assert not Path(h.path).exists()  # unlinked once mapped
+        assert np.array_equal(back["x"], _big_result(0)["x"])
+        assert processes._share({"small": np.ones(10)})["small"].size == 10  # not shared
+    finally:
+        processes._STAGE_PREFIX = ""
+
+
+def _fails(i: int) -> dict:
+    if i == 3:
+        raise RuntimeError("task 3")
+    return _big_result(i)
+
+
+@pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="no /dev/shm")
+def test_shared_files_of_a_stage_that_fails_are_removed(tmp_path: Path) -> None:
+    """A stage that ends early (a task raises) leaves no file in /dev/shm, whether the
+    parent read it or not; and a file of a run that was killed (its process gone) is
+    removed by the next stage."""
+    from rascal_reduce.core import processes
+
+    dead = processes.SHARED_DIR / "rascal-reduce-999999999-0-1-0"
+    dead.write_bytes(b"x")
+    with pytest.raises(RuntimeError, match="task 3"):
+        for _ in fork_map(_fails, 6, 2):
+            pass
+    assert _shared_files() == [] and not dead.exists()
+
+
+@pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="no /dev/shm")
+def test_without_shared_memory_results_go_through_the_pipe(monkeypatch) -> None:
+    """No usable /dev/shm: the results are pickled through the pipe, the same."""
+    from rascal_reduce.core import processes
+
+    monkeypatch.setattr(processes, "SHARED_DIR", Path("/nonexistent-shm"))
+    got = list(fork_map(_big_result, 2, 2))
+    assert np.array_equal(got[1]["x"], _big_result(1)["x"])

@@ -18,6 +18,13 @@ The rules that keep this simple:
   memory is one task's, not the flight's.
 - Where ``fork`` is unavailable (not Linux), or with one worker or one task, the tasks
   run inline, in order, in the caller: the results are the same.
+- A large result does not go through the pipe. Pickling it and pushing it through the
+  pipe took the worker 30 ms for each 16-MB chunk of pass B (a fifth of the chunk's
+  time), and the worker can take no task meanwhile. Its arrays are written instead to a
+  file in shared memory (``/dev/shm``), as pickle protocol 5's out-of-band buffers, and
+  only the file's name crosses; the parent maps the file, unlinks it, and unpickles the
+  result over the mapping (:func:`_share`, :func:`_unshare`). The arrays are the same
+  bytes; where there is no ``/dev/shm``, or it is full, the result is pickled as before.
 
 The process and interrupt handling every stage shares lives here too, below every other
 layer (the flight reader, the reduction and the atomic outputs use it): the signals that
@@ -29,17 +36,26 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
+import io
+import itertools
 import logging
+import mmap
 import multiprocessing
 import os
+import pickle
 import signal
 import threading
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
 from typing import Any, TypeVar
+
+import numpy as np
 
 from rascal_reduce.core.errors import ReductionError
 from rascal_reduce.core.spill import release_mapped
@@ -57,14 +73,150 @@ _TASK: Callable[[int], Any] | None = None
 
 def _init_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _keep_heap()
+
+
+#: glibc ``mallopt`` parameters
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+#: a worker's arrays up to this size come from its heap, not from fresh mappings
+_WORKER_MMAP_BYTES = 32 << 20
+#: and its heap is given back to the system only above this much free at the top
+_WORKER_TRIM_BYTES = 512 << 20
+
+
+def _keep_heap() -> None:
+    """In a worker: keep freed memory for the next task's arrays.
+
+    glibc maps each array of more than its threshold afresh and gives back the free top
+    of the heap, so every task faulted in its temporaries again: 10 000 page faults per
+    pass-B chunk, a fifth of its system time. A worker's memory is one task's (the pages
+    are reused, not added to), and it ends with its stage."""
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):  # not glibc
+        return
+    mallopt(_M_MMAP_THRESHOLD, _WORKER_MMAP_BYTES)
+    mallopt(_M_TRIM_THRESHOLD, _WORKER_TRIM_BYTES)
 
 
 def _call(i: int) -> Any:
     assert _TASK is not None
     try:
-        return _TASK(i)
+        return _share(_TASK(i))
     finally:
         release_mapped()  # the task's pages of the spilled arrays (core/spill.py)
+
+
+# --------------------------------------------------------------------------------------
+# large results through shared memory
+
+#: where a worker's large results are written (tmpfs: memory, not disk)
+SHARED_DIR = Path("/dev/shm")
+#: results whose out-of-band buffers are smaller than this are pickled through the pipe
+SHARED_MIN_BYTES = 1 << 20
+#: each buffer starts on a cache line, so the arrays over the mapping are aligned
+_ALIGN = 64
+_PREFIX = "rascal-reduce-"
+#: the running stage's file-name prefix (set in the parent before the fork)
+_STAGE_PREFIX = ""
+_STAGES = itertools.count()
+
+
+@dataclass(frozen=True)
+class _Shared:
+    """A result whose buffers are in the file ``path``: its pickle (``head``, protocol 5)
+    and each out-of-band buffer's ``(offset, nbytes)`` in the file."""
+
+    head: bytes
+    path: str
+    size: int
+    spans: tuple[tuple[int, int], ...]
+
+
+class _Pickler(pickle.Pickler):
+    """Protocol 5 with every large array out of band: a strided view (a column of a
+    table) is pickled as its contiguous copy, which protocol 5 would otherwise copy into
+    the pickle itself."""
+
+    def reducer_override(self, obj: Any) -> Any:
+        if type(obj) is np.ndarray and obj.nbytes >= _ALIGN and not (
+                obj.flags.c_contiguous or obj.flags.f_contiguous):
+            return np.ascontiguousarray(obj).__reduce_ex__(5)
+        return NotImplemented
+
+
+def _share(result: Any) -> Any:
+    """``result``, or a :class:`_Shared` handle to it when its arrays are large (in a
+    worker, before the result is pickled into the pipe)."""
+    if not _STAGE_PREFIX:
+        return result
+    buffers: list[pickle.PickleBuffer] = []
+    f = io.BytesIO()
+    _Pickler(f, protocol=5, buffer_callback=buffers.append).dump(result)
+    head = f.getvalue()
+    raws = [b.raw() for b in buffers]
+    if sum(r.nbytes for r in raws) < SHARED_MIN_BYTES:
+        return result
+    spans, end = [], 0
+    for r in raws:
+        spans.append((end, r.nbytes))
+        end = -(-(end + r.nbytes) // _ALIGN) * _ALIGN
+    path = SHARED_DIR / f"{_STAGE_PREFIX}{os.getpid()}-{next(_STAGES)}"
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError:
+        return result
+    try:  # written, not mapped: the kernel copies into its pages, with no page faults
+        os.ftruncate(fd, max(end, 1))
+        for (off, n), r in zip(spans, raws, strict=True):
+            done = 0
+            while done < n:
+                done += os.pwrite(fd, r[done:], off + done)
+    except OSError:  # /dev/shm full: through the pipe, as before
+        path.unlink(missing_ok=True)
+        return result
+    finally:
+        os.close(fd)
+    return _Shared(head, str(path), max(end, 1), tuple(spans))
+
+
+def _unshare(result: Any) -> Any:
+    """:func:`_share` undone, in the parent: the result over a private (copy-on-write)
+    mapping of its file, which is unlinked at once (the mapping keeps the pages)."""
+    if not isinstance(result, _Shared):
+        return result
+    fd = os.open(result.path, os.O_RDONLY)
+    try:
+        m = mmap.mmap(fd, result.size, access=mmap.ACCESS_COPY)
+    finally:
+        os.close(fd)
+        os.unlink(result.path)
+    view = memoryview(m)
+    return pickle.loads(result.head, buffers=[view[o:o + n] for o, n in result.spans])
+
+
+def _stage_prefix() -> str:
+    """A new stage's prefix for its shared files (``""``: none, no ``/dev/shm``); the
+    files of earlier runs whose process is gone (killed before it could unlink them) are
+    removed first."""
+    if not SHARED_DIR.is_dir() or not os.access(SHARED_DIR, os.W_OK):
+        return ""
+    for p in SHARED_DIR.glob(f"{_PREFIX}*"):
+        try:
+            pid = int(p.name[len(_PREFIX):].split("-", 1)[0])
+        except ValueError:
+            continue
+        if pid != os.getpid() and not Path(f"/proc/{pid}").exists():
+            p.unlink(missing_ok=True)
+    return f"{_PREFIX}{os.getpid()}-{next(_STAGES)}-"
+
+
+def _remove_stage_files(prefix: str) -> None:
+    """The files a stage's workers wrote that the parent never read (the stage ended
+    early: an error, an interrupt)."""
+    if prefix:
+        for p in SHARED_DIR.glob(f"{prefix}*"):
+            p.unlink(missing_ok=True)
 
 
 def _load_trim() -> Callable[[int], int] | None:
@@ -119,7 +271,7 @@ def fork_map(fn: Callable[[int], T], n_tasks: int, workers: int,
     ReductionError
         A worker process died (killed, or out of memory).
     """
-    global _TASK
+    global _TASK, _STAGE_PREFIX
     workers = min(workers, n_tasks)
     if workers <= 1 or not can_fork():
         for i in range(n_tasks):
@@ -132,11 +284,16 @@ def fork_map(fn: Callable[[int], T], n_tasks: int, workers: int,
     if _TASK is not None:
         raise RuntimeError("fork_map: stages run one at a time")
     _TASK = fn
+    _STAGE_PREFIX = prefix = _stage_prefix()
     release_free_memory()
     window = window or 2 * workers
     ex = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
                              initializer=_init_worker)
     pending: deque[Future] = deque()
+    # the objects alive now are left out of the workers' garbage collections: a
+    # collection writes to every object it visits, and each page it writes to is copied
+    # (copy-on-write) into the worker
+    gc.freeze()
     try:
         nxt = 0
         while nxt < n_tasks and len(pending) < window:
@@ -144,7 +301,7 @@ def fork_map(fn: Callable[[int], T], n_tasks: int, workers: int,
             nxt += 1
         while pending:
             try:
-                result = pending.popleft().result()
+                result = _unshare(pending.popleft().result())
             except BrokenProcessPool:
                 raise ReductionError("a worker process died (killed, or out of memory); "
                                      "nothing was written") from None
@@ -156,7 +313,9 @@ def fork_map(fn: Callable[[int], T], n_tasks: int, workers: int,
         for f in pending:
             f.cancel()
         ex.shutdown(wait=True, cancel_futures=True)
-        _TASK = None
+        gc.unfreeze()
+        _TASK, _STAGE_PREFIX = None, ""
+        _remove_stage_files(prefix)
 
 
 # --------------------------------------------------------------------------------------

@@ -105,18 +105,28 @@ class Appender:
         return open_mapped(Stowed(str(self.path), self.dtype.str, (self.n, *self.tail)))
 
 
+#: a windowed pass gives back the pages it read after this many samples (4 MB of each
+#: float record it reads)
+RELEASE_SAMPLES = 1 << 19
+
+
 def windows(n: int, size: int, ctx: int = 0) -> Iterator[tuple[int, int, int, int]]:
     """The windows of a record of ``n`` samples, ``size`` each: ``(a, b, a0, b0)``, the
     core ``[a, b)`` and, ``ctx`` samples wider each side, what it reads ``[a0, b0)``; one
     empty window for an empty record (so that what is built from the windows has its
-    shape). After each window the pages it read of the spilled records are given back
-    (:func:`release_mapped`): a windowed pass over hours of samples holds one window."""
+    shape). After every ``RELEASE_SAMPLES`` samples of windows, and after the last, the
+    pages they read of the spilled records are given back (:func:`release_mapped`): a
+    windowed pass over hours of samples holds a few MB of each record it reads. (After
+    every window of 2¹⁶ samples, the calls were an eighth of fault detection's time: each
+    visits every live mapping.)"""
     if n == 0:
         yield 0, 0, 0, 0
         return
-    for a in range(0, n, size):
+    every = max(1, RELEASE_SAMPLES // max(size, 1))
+    for i, a in enumerate(range(0, n, size)):
         yield a, min(a + size, n), max(a - ctx, 0), min(a + size + ctx, n)
-        release_mapped()
+        if (i + 1) % every == 0 or a + size >= n:
+            release_mapped()
 
 
 def open_mapped(s: Stowed) -> np.ndarray:

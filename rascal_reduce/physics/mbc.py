@@ -109,10 +109,12 @@ def fit_coefficients(values: Array, psi_k: Array, used: NDArray[np.bool_] | None
     return coef, np.where(count >= 3, mask, 0)
 
 
-def coefficient_sigma(sigma: Array, psi_k: Array, used: NDArray[np.bool_]) -> Array:
+def coefficient_sigma(sigma: Array, psi_k: Array, used: NDArray[np.bool_],
+                      trig: tuple[Array, Array] | None = None) -> Array:
     """1-σ of the unweighted per-sample fit of :func:`fit_coefficients`, shape (n, 4),
     from the blades' own 1-σ ``sigma`` (n, N), their errors taken as independent (each
-    blade has its own calibration and sensors).
+    blade has its own calibration and sensors). ``trig``: ``(cos ψ_k, sin ψ_k)``, if
+    computed already.
 
     The coefficients are linear in the blade values, ``c = G v`` with
     ``G = (AᵀA)⁻¹Aᵀ`` over the blades used (mbc. 1, 2), so ``σ²_c,j = Σ_k G²_jk σ²_k``.
@@ -121,16 +123,26 @@ def coefficient_sigma(sigma: Array, psi_k: Array, used: NDArray[np.bool_]) -> Ar
     """
     n, N = sigma.shape
     ok = used & np.isfinite(sigma) & np.isfinite(psi_k)
-    count = ok.sum(axis=1)
     var = np.where(ok, sigma * sigma, 0.0)
+    # small-axis reductions column by column, as in :func:`fit_coefficients`
+    count = np.zeros(n, dtype=np.int64)
+    for k in range(N):
+        count += ok[:, k]
     out = np.full((n, 4), np.nan)
     full = (count == 4) & (N == 4)
     if full.any():
-        c2, s2 = np.cos(psi_k[full]) ** 2, np.sin(psi_k[full]) ** 2
-        v = var[full]
-        out[full, 0] = out[full, 3] = np.sqrt(v.sum(axis=1) / 16.0)
-        out[full, 1] = np.sqrt((c2 * v).sum(axis=1) / 4.0)
-        out[full, 2] = np.sqrt((s2 * v).sum(axis=1) / 4.0)
+        sel: Any = slice(None) if full.all() else full
+        cos_k, sin_k = trig if trig is not None else (np.cos(psi_k), np.sin(psi_k))
+        s0 = s1 = s2 = 0.0
+        for k in range(4):
+            v = var[sel, k]
+            c, s = cos_k[sel, k], sin_k[sel, k]
+            s0 = s0 + v
+            s1 = s1 + c * c * v
+            s2 = s2 + s * s * v
+        out[sel, 0] = out[sel, 3] = np.sqrt(s0 / 16.0)
+        out[sel, 1] = np.sqrt(s1 / 4.0)
+        out[sel, 2] = np.sqrt(s2 / 4.0)
     part = (count >= 3) & ~full
     if part.any():
         idx = np.flatnonzero(part)
@@ -149,9 +161,10 @@ def tpp_sigma(sigma: dict[str, Array], tpp: dict[str, Array], psi_k: Array, omeg
     σ²(fit of the rates)_1c + Ω² σ²(x_1s)`` and likewise for 1s, the two taken as
     independent. ``·_d`` only with every blade of a 4-blade rotor."""
     out: dict[str, Array] = {}
+    trig = (np.cos(psi_k), np.sin(psi_k))
     for name in ("beta", "zeta"):
-        sa = coefficient_sigma(sigma[name], psi_k, used)
-        sr = coefficient_sigma(sigma[f"{name}_dot"], psi_k, used)
+        sa = coefficient_sigma(sigma[name], psi_k, used, trig)
+        sr = coefficient_sigma(sigma[f"{name}_dot"], psi_k, used, trig)
         # (mbc. 3): ẋ_1c = (fit of the rates)_1c − Ω x_1s, ẋ_1s = (…)_1s + Ω x_1c
         rate = np.column_stack([sr[:, 0], np.hypot(sr[:, 1], omega * sa[:, 2]),
                                 np.hypot(sr[:, 2], omega * sa[:, 1]), sr[:, 3]])

@@ -33,8 +33,11 @@ TPP_SIGMA_COLUMNS = tuple(f"{c}_sigma" for c in TPP_COLUMNS)
 #: 50 % more writing time: 0.64 against 0.43 s on a 10-minute flight). The dictionary
 #: columns (health's codes) are written as dictionaries too (:func:`parquet_options`):
 #: without, Parquet writes each code as its string, which took 0.32 of a 10-minute
-#: flight's 0.85 CPU-s of writing, for a larger file
-PARQUET: dict[str, Any] = {"compression": "lz4", "use_dictionary": ["blades_used"]}
+#: flight's 0.85 CPU-s of writing, for a larger file. Column statistics (each row
+#: group's min and max) only for the times, which a reader filters on: for the float
+#: columns they were a fifth of the writing (5.2 against 6.6 ms a 10-MB row group)
+PARQUET: dict[str, Any] = {"compression": "lz4", "use_dictionary": ["blades_used"],
+                           "write_statistics": ["t_ns", "start_ns"]}
 
 
 def parquet_options(schema: pa.Schema) -> dict[str, Any]:
