@@ -362,10 +362,11 @@ def tip_path_plane(blades: dict[int, dict[str, Array]], psi: Array, omega: Array
 
     used = np.column_stack([np.isfinite(blades[k]["beta"]) & (calibrated[k] | laser_ok[k])
                             for k in range(1, N + 1)])
+    trig = (np.cos(psi_k), np.sin(psi_k))
     tpp = mbc.tpp_from_blades(stack("beta"), stack("zeta"), stack("beta_dot"),
-                              stack("zeta_dot"), psi_k, omega, used=used)
+                              stack("zeta_dot"), psi_k, omega, used=used, trig=trig)
     sigma = {c: stack(f"{c}_sigma") for c in ("beta", "zeta", "beta_dot", "zeta_dot")}
-    tpp.update(mbc.tpp_sigma(sigma, tpp, psi_k, omega, used))
+    tpp.update(mbc.tpp_sigma(sigma, tpp, psi_k, omega, used, trig))
     return tpp
 
 

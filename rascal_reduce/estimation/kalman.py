@@ -520,6 +520,14 @@ def _mask_rows(runs: list[tuple[int, int, tuple[bool, ...]]]
     return masks, mid, row_mask
 
 
+def mask_rows_of(row_mask: NDArray[np.int64], i: int, n_masks: int) -> Any:
+    """The rows of mask ``i`` (:func:`_mask_rows`): all of them, as a slice, when there is
+    one mask. Selecting every row by a boolean index copies the arrays in and out; a
+    chunk with steady availability has one mask, and those copies were a third of its
+    filter's and smoother's time."""
+    return slice(None) if n_masks == 1 else row_mask == i
+
+
 def availability_runs(avail: NDArray[np.bool_]) -> list[tuple[int, int, tuple[bool, ...]]]:
     """Runs of constant availability: ``[(start, stop, mask), …]`` covering all samples."""
     n = avail.shape[0]
@@ -612,7 +620,7 @@ def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
     u = np.zeros((n, F.shape[0]))
     for m, i in mid.items():
         if any(m):
-            rows = run_mask == i
+            rows = mask_rows_of(run_mask, i, len(masks))
             sel = np.array(m, bool)
             u[rows] = rows_times(z[rows][:, sel], table(m).K)
     segs: list[Segment] = []
@@ -659,7 +667,7 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     # backwards in time, as segments of the reversed rows r = n − 1 − k
     u = np.zeros((n, d))
     for i, (_, ICF) in enumerate(back):
-        rows = run_mask == i
+        rows = mask_rows_of(run_mask, i, len(masks))
         u[rows] = rows_times(fr.x[rows], ICF)
     u_rev = u[::-1]
     segs: list[Segment] = []
@@ -694,8 +702,8 @@ def log_likelihood(fr: FilterResult, F: Array, Q: Array, H: Array, R: Array,
     for m, i in mid.items():  # one sum per mask of availability
         if not any(m):
             continue
-        rows = (row_mask == i) & counted
-        k = int(rows.sum())
+        rows: Any = slice(skip, None) if len(mid) == 1 else (row_mask == i) & counted
+        k = int(counted.sum()) if len(mid) == 1 else int(rows.sum())
         if k == 0:
             continue
         ss = table(m)

@@ -154,14 +154,16 @@ def coefficient_sigma(sigma: Array, psi_k: Array, used: NDArray[np.bool_],
 
 
 def tpp_sigma(sigma: dict[str, Array], tpp: dict[str, Array], psi_k: Array, omega: Array,
-              used: NDArray[np.bool_]) -> dict[str, Array]:
+              used: NDArray[np.bool_], trig: tuple[Array, Array] | None = None
+              ) -> dict[str, Array]:
     """The 1-σ of each :func:`tpp_from_blades` coefficient, ``<name>_sigma``, from the
     blades' 1-σ of ``beta``, ``zeta``, ``beta_dot`` and ``zeta_dot`` (n, N each): the
     angles' by :func:`coefficient_sigma`; the rates', by (mbc. 3), ``σ²(ẋ_1c) =
     σ²(fit of the rates)_1c + Ω² σ²(x_1s)`` and likewise for 1s, the two taken as
-    independent. ``·_d`` only with every blade of a 4-blade rotor."""
+    independent. ``·_d`` only with every blade of a 4-blade rotor. ``trig``: ``(cos ψ_k,
+    sin ψ_k)``, if computed already."""
     out: dict[str, Array] = {}
-    trig = (np.cos(psi_k), np.sin(psi_k))
+    trig = trig if trig is not None else (np.cos(psi_k), np.sin(psi_k))
     for name in ("beta", "zeta"):
         sa = coefficient_sigma(sigma[name], psi_k, used, trig)
         sr = coefficient_sigma(sigma[f"{name}_dot"], psi_k, used, trig)
@@ -176,8 +178,10 @@ def tpp_sigma(sigma: dict[str, Array], tpp: dict[str, Array], psi_k: Array, omeg
 
 def tpp_from_blades(beta: Array, zeta: Array, beta_dot: Array, zeta_dot: Array,
                     psi_k: Array, omega: Array, used: NDArray[np.bool_] | None = None,
-                    weights: dict[str, Array] | None = None) -> dict[str, Array]:
-    """``tpp.parquet`` columns (ICD section 6) from per-blade estimates, shape (n, N) each.
+                    weights: dict[str, Array] | None = None,
+                    trig: tuple[Array, Array] | None = None) -> dict[str, Array]:
+    """``tpp.parquet`` columns (ICD section 6) from per-blade estimates, shape (n, N) each
+    (``trig``: ``(cos ψ_k, sin ψ_k)``, if computed already).
 
     Returns
     -------
@@ -188,7 +192,7 @@ def tpp_from_blades(beta: Array, zeta: Array, beta_dot: Array, zeta_dot: Array,
     out: dict[str, Array] = {}
     wts = weights or {}
     mask_all = None
-    trig = (np.cos(psi_k), np.sin(psi_k))
+    trig = trig if trig is not None else (np.cos(psi_k), np.sin(psi_k))
     for name, ang, rate in (("beta", beta, beta_dot), ("zeta", zeta, zeta_dot)):
         c, mask = fit_coefficients(ang, psi_k, used, wts.get(name), trig)
         cr, _ = fit_coefficients(rate, psi_k, used, wts.get(name), trig)

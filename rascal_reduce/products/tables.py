@@ -6,6 +6,7 @@ appends each chunk as a row group, so the whole flight is never held in memory t
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from rascal_reduce.core.files import start_writeback
 from rascal_reduce.estimation.measurements import CHANNELS
 from rascal_reduce.estimation.reduce import (
     HEALTH_NAMES,
@@ -121,6 +123,7 @@ class ParquetSink:
     def __init__(self, folder: Path) -> None:
         self.folder = folder
         self._writers: dict[str, pq.ParquetWriter] = {}
+        self._fds: dict[str, int] = {}  # each file's, for its writeback
         self.rows = 0
 
     def _write(self, name: str, cols: dict[str, Any]) -> None:
@@ -130,7 +133,9 @@ class ParquetSink:
             w = pq.ParquetWriter(self.folder / name, table.schema,
                                  **parquet_options(table.schema))
             self._writers[name] = w
+            self._fds[name] = os.open(self.folder / name, os.O_RDONLY)
         w.write_table(table)
+        start_writeback(self._fds[name])  # on disk by the commit (core/files.py)
 
     def __call__(self, chunk: ChunkResult) -> None:
         self._write("blades.parquet", blade_columns(chunk))
@@ -139,9 +144,14 @@ class ParquetSink:
         self.rows += chunk.t_ns.size
 
     def close(self) -> None:
-        for w in self._writers.values():
-            w.close()
-        self._writers.clear()
+        try:
+            for w in self._writers.values():
+                w.close()
+        finally:
+            for fd in self._fds.values():
+                os.close(fd)
+            self._writers.clear()
+            self._fds.clear()
 
 
 def evidence_columns(r: Reduction) -> dict[str, Any]:
