@@ -234,11 +234,14 @@ def test_accuracy_against_truth(maneuver, reduced):
 
 @pytest.mark.slow
 def test_chunking_does_not_change_the_result(maneuver, reduced):
-    """Chunks of 15 s and one chunk of the whole flight: the margins make them agree."""
+    """Chunks of 15 s and one chunk of the whole flight: the margins make them agree. The
+    laser angles, linear between the grid rows, are the same to rounding: an output row
+    past a core's last grid row is interpolated towards the next chunk's first (it was
+    held at the last one, 1e-3 rad off at the boundaries of this manoeuvre)."""
     whole = reduce_flight(maneuver[1], CFG, CAL, ReduceOptions(chunk_s=1000.0))
     assert len(whole.chunks) == 1 and len(reduced.chunks) > 2
     for col, tol in (("beta_3", 1e-9), ("zeta_3", 1e-9), ("beta_ddot_3", 1e-5),
-                     ("theta_3", 1e-12)):
+                     ("theta_3", 1e-12), ("laser_beta_3", 1e-12), ("laser_zeta_1", 1e-12)):
         np.testing.assert_allclose(reduced.column(col), whole.column(col), rtol=0, atol=tol)
     for c in ("f1", "l2"):
         assert reduced.accel_errors[1][c].scale_factor == pytest.approx(

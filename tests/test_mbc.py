@@ -76,3 +76,43 @@ def test_rebuild_blade_from_the_others():
     np.testing.assert_allclose(got, want, atol=1e-14)
     assert rebuild_blade(np.full((3, 4), np.nan), psi_k[:3], 3) == pytest.approx(
         np.full(3, np.nan), nan_ok=True)
+
+
+@pytest.mark.parametrize("N", [3, 4, 5])
+def test_partial_fits_are_per_row_least_squares(N):
+    """Rows with some blades out (any rotor size, any weights): each row's (·_0, ·_1c,
+    ·_1s) is its own weighted least-squares solution, and their 1-σ the rows of
+    ``G = (AᵀWA)⁻¹AᵀW`` applied to the blades' variances (numpy's ``lstsq`` and ``pinv``,
+    row by row, as the oracle)."""
+    from rascal_reduce.physics.mbc import coefficient_sigma
+
+    rng = np.random.default_rng(N)
+    n = 400
+    psi_k = rng.uniform(0, 2 * np.pi, n)[:, None] + 2 * np.pi * np.arange(N) / N
+    values = rng.normal(0.05, 0.02, (n, N))
+    weights = rng.uniform(0.5, 2.0, (n, N))
+    used = np.ones((n, N), bool)
+    for i in range(n):  # leave out 1 or 2 blades, keeping at least 3 (N = 4: exactly one)
+        drop = 1 if N == 4 else rng.integers(0, N - 2)
+        used[i, rng.choice(N, drop, replace=False)] = False
+    sigma = rng.uniform(1e-4, 1e-3, (n, N))
+    coef, _ = fit_coefficients(values, psi_k, used=used, weights=weights)
+    sig = coefficient_sigma(sigma, psi_k, used)
+    for i in range(n):
+        u = used[i]
+        A = np.column_stack([np.ones(u.sum()), np.cos(psi_k[i, u]), np.sin(psi_k[i, u])])
+        sw = np.sqrt(weights[i, u])
+        want = np.linalg.lstsq(A * sw[:, None], values[i, u] * sw, rcond=None)[0]
+        np.testing.assert_allclose(coef[i, :3], want, rtol=0, atol=1e-14)
+        G = np.linalg.pinv(A)
+        np.testing.assert_allclose(sig[i, :3], np.sqrt((G * G) @ sigma[i, u] ** 2),
+                                   rtol=1e-12)
+
+
+def test_a_singular_partial_fit_is_nan():
+    """Three blades allowed but one of zero weight: two blades cannot fix three
+    coefficients, and the row is NaN (the stacked solve raised instead)."""
+    values = np.array([[0.06, 0.05, np.nan, 0.04]])
+    weights = np.array([[1.0, 0.0, 1.0, 1.0]])
+    coef, used = fit_coefficients(values, _psi_k(np.array([0.4])), weights=weights)
+    assert np.isnan(coef[0, :3]).all() and used[0] == 0b1011

@@ -241,15 +241,19 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
         if job.baseline:  # the laser-only smoother, for the accuracy tables
             zl = z[axis].copy()
             zl[:, :2] = np.nan
-            xl = estimate(F, Q, job.R[k][axis], zl, inputs.dt_s, True)[lo:lo + m]
+            xl = estimate(F, Q, job.R[k][axis], zl, inputs.dt_s, True)
             for j, suffix in enumerate(("", "_dot", "_ddot")):
-                out[f"laser_only_{name}{suffix}"] = xl[:, j]
+                out[f"laser_only_{name}{suffix}"] = xl[lo:lo + m, j]
+                if not same:
+                    padded[f"laser_only_{name}{suffix}"] = xl[pad, j]
     assert inp.prior is not None and inp.raw is not None
     theta = inp.prior.theta
     theta = pf_mod.apply(job.pf_causal, theta) if causal else theta
     out["theta"] = theta[lo:lo + m]
     for j, col in enumerate(LASER_COLUMNS):
         out[col] = np.ascontiguousarray(inp.ang[lo:lo + m, j])
+        if not same:
+            padded[col] = inp.ang[pad, j]
     if not same:
         padded["theta"] = theta[pad, None]
     # health (outputs.md): 0 ok, 1 degraded, 2 failed, per system and sample; the
@@ -344,8 +348,14 @@ def to_output_rows(b: dict[str, Array], padded: dict[str, Array], t: NDArray[np.
     # nearest grid row
     for col in ("laser_status", "accel_status", "theta_source", *SIGMA_COLUMNS):
         b[col] = b[col][near]
+    # the laser angles (and the laser-only smoother's states) linear between the grid
+    # rows, over the padded core like the states: an output row past the core's last grid
+    # row lies between it and the next chunk's first, not on it; in seconds from the
+    # padded core's start (ns since the epoch lose 256 ns to a float)
+    t0 = int(t_pad[0])
+    x_out, x_pad = (t_out - t0) * 1e-9, (t_pad - t0) * 1e-9
     for col in [c for c in b if c.startswith(("laser_only_", *LASER_COLUMNS))]:
-        b[col] = np.interp(t_out.astype(float), t[lo:lo + m].astype(float), b[col])
+        b[col] = np.interp(x_out, x_pad, padded[col])
     return laser_ok[near]
 
 

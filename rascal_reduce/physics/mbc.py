@@ -39,6 +39,48 @@ def basis(psi_k: Array, with_d: bool) -> Array:
     return np.stack(cols, axis=-1)
 
 
+#: a partial fit's normal matrix is singular below this determinant, relative to (Σw)³
+SINGULAR_DET = 1e-10
+
+
+def _normal_inverse(w: Array, c: Array, s: Array) -> tuple[Array, ...]:
+    """Per row, the inverse of the normal matrix ``Σ_k w_k a_k a_kᵀ`` of (mbc. 1)'s first
+    three columns, ``a_k = (1, cos ψ_k, sin ψ_k)``: its six distinct entries
+    ``(i00, i01, i02, i11, i12, i22)``, as the adjugate over the determinant; NaN where
+    it is singular (``SINGULAR_DET``). ``w``, ``c``, ``s``: shape (m, N), with ``w = 0``
+    for a blade left out.
+
+    The per-row 3×3 solves went through ``numpy.linalg.solve`` on stacked matrices and
+    ``einsum``: with one blade out of the fit for a whole flight, 70 ms of every 20-s
+    chunk's 150 ms. Written out, they are a few dozen products per row."""
+    N = w.shape[1]
+    zero = np.zeros(w.shape[0])
+    n00, n01, n02, n11, n12, n22 = (zero,) * 6
+    for k in range(N):
+        wk, ck, sk = w[:, k], c[:, k], s[:, k]
+        wc, ws = wk * ck, wk * sk
+        n00, n01, n02 = n00 + wk, n01 + wc, n02 + ws
+        n11, n12, n22 = n11 + wc * ck, n12 + wc * sk, n22 + ws * sk
+    a00, a01, a02 = n11 * n22 - n12 * n12, n02 * n12 - n01 * n22, n01 * n12 - n02 * n11
+    a11, a12, a22 = n00 * n22 - n02 * n02, n01 * n02 - n00 * n12, n00 * n11 - n01 * n01
+    det = n00 * a00 + n01 * a01 + n02 * a02
+    # singular to rounding: fewer than three blades of weight (three 90° apart give
+    # det / (Σw)³ = 4/27)
+    singular = ~(np.abs(det) > SINGULAR_DET * n00 ** 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_det = np.where(singular, np.nan, 1.0 / np.where(singular, 1.0, det))
+    return tuple(a * inv_det for a in (a00, a01, a02, a11, a12, a22))
+
+
+def _part_rows(psi_k: Array, ok: NDArray[np.bool_], idx: NDArray[np.intp],
+               trig: tuple[Array, Array] | None) -> tuple[Array, Array]:
+    """``cos ψ_k`` and ``sin ψ_k`` of rows ``idx``, 0 where a blade is not ``ok``."""
+    cos_k, sin_k = (trig[0][idx], trig[1][idx]) if trig is not None else (
+        np.cos(psi_k[idx]), np.sin(psi_k[idx]))
+    okr = ok[idx]
+    return np.where(okr, cos_k, 0.0), np.where(okr, sin_k, 0.0)
+
+
 def fit_coefficients(values: Array, psi_k: Array, used: NDArray[np.bool_] | None = None,
                      weights: Array | None = None,
                      trig: tuple[Array, Array] | None = None) -> tuple[Array, NDArray[np.int64]]:
@@ -97,15 +139,18 @@ def fit_coefficients(values: Array, psi_k: Array, used: NDArray[np.bool_] | None
     else:
         part = count >= 3
     if part.any():
-        # (weighted) least squares for (·_0, ·_1c, ·_1s) over the healthy blades
+        # (weighted) least squares for (·_0, ·_1c, ·_1s) over the healthy blades: the
+        # normal equations, solved by their inverse written out (_normal_inverse)
         idx = np.flatnonzero(part)
         w = np.ones((idx.size, N)) if weights is None else np.nan_to_num(weights[idx])
         w = np.where(ok[idx], w, 0.0)
-        A = basis(np.nan_to_num(psi_k[idx]), False)  # (m, N, 3)
-        Aw = A * w[..., None]
-        normal = np.einsum("mki,mkj->mij", Aw, A)
-        rhs = np.einsum("mki,mk->mi", Aw, np.where(ok[idx], values[idx], 0.0))
-        coef[idx, :3] = np.linalg.solve(normal, rhs[..., None])[..., 0]
+        c, s = _part_rows(psi_k, ok, idx, trig)
+        wv = w * np.where(ok[idx], values[idx], 0.0)
+        r0, r1, r2 = wv.sum(axis=1), (wv * c).sum(axis=1), (wv * s).sum(axis=1)
+        i00, i01, i02, i11, i12, i22 = _normal_inverse(w, c, s)
+        coef[idx, 0] = i00 * r0 + i01 * r1 + i02 * r2
+        coef[idx, 1] = i01 * r0 + i11 * r1 + i12 * r2
+        coef[idx, 2] = i02 * r0 + i12 * r1 + i22 * r2
     return coef, np.where(count >= 3, mask, 0)
 
 
@@ -145,11 +190,20 @@ def coefficient_sigma(sigma: Array, psi_k: Array, used: NDArray[np.bool_],
         out[sel, 2] = np.sqrt(s2 / 4.0)
     part = (count >= 3) & ~full
     if part.any():
+        # G = (AᵀA)⁻¹Aᵀ, column k = (AᵀA)⁻¹ a_k; a left-out blade's a_k and σ² are 0
         idx = np.flatnonzero(part)
-        A = basis(np.nan_to_num(psi_k[idx]), False) * ok[idx][..., None]  # (m, N, 3)
-        normal = np.einsum("mki,mkj->mij", A, A)
-        G = np.linalg.solve(normal, np.transpose(A, (0, 2, 1)))  # (m, 3, N)
-        out[idx, :3] = np.sqrt(np.einsum("mjk,mk->mj", G * G, var[idx]))
+        c, s = _part_rows(psi_k, ok, idx, trig)
+        okf = ok[idx].astype(float)
+        i00, i01, i02, i11, i12, i22 = _normal_inverse(okf, c, s)
+        v = var[idx]
+        s0 = s1 = s2 = 0.0
+        for k in range(N):
+            a0, a1, a2 = okf[:, k], c[:, k], s[:, k]
+            g0 = i00 * a0 + i01 * a1 + i02 * a2
+            g1 = i01 * a0 + i11 * a1 + i12 * a2
+            g2 = i02 * a0 + i12 * a1 + i22 * a2
+            s0, s1, s2 = s0 + g0 * g0 * v[:, k], s1 + g1 * g1 * v[:, k], s2 + g2 * g2 * v[:, k]
+        out[idx, 0], out[idx, 1], out[idx, 2] = np.sqrt(s0), np.sqrt(s1), np.sqrt(s2)
     return out
 
 
