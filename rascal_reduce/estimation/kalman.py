@@ -251,8 +251,29 @@ class Segment:
     init: Array | None = None
 
 
-def segmented_recursion(mats: list[Array], segs: list[Segment], u: Array, x_start: Array,
-                        out: Array) -> None:
+@dataclass(frozen=True)
+class Segments:
+    """The segments of :func:`segmented_recursion` as arrays (no object per run): each
+    one's rows ``[start, stop)``, its matrix, and the few given start states by index."""
+
+    start: NDArray[np.int64]
+    stop: NDArray[np.int64]
+    matrix: NDArray[np.int64]
+    init: dict[int, Array]
+
+    @staticmethod
+    def of(segs: list[Segment]) -> Segments:
+        return Segments(np.array([sg.start for sg in segs], np.int64),
+                        np.array([sg.stop for sg in segs], np.int64),
+                        np.array([sg.matrix for sg in segs], np.int64),
+                        {i: sg.init for i, sg in enumerate(segs) if sg.init is not None})
+
+    def __len__(self) -> int:
+        return int(self.start.size)
+
+
+def segmented_recursion(mats: list[Array], segs: list[Segment] | Segments, u: Array,
+                        x_start: Array, out: Array) -> None:
     """``x_k = M_s x_{k−1} + u_k`` over consecutive segments s of rows, each with its own
     matrix, written into ``out`` (n, d) on the segments' rows (est. 5.3, 5.5).
 
@@ -272,21 +293,22 @@ def segmented_recursion(mats: list[Array], segs: list[Segment], u: Array, x_star
     A near-defective matrix (``F`` itself, a prediction run) has no modal form: its
     segments take a segmented prefix scan instead (:func:`_segmented_scan`).
     """
+    sa = segs if isinstance(segs, Segments) else Segments.of(segs)
     d = u.shape[1]
-    R = len(segs)
+    R = len(sa)
     if R == 0:
         return
     if R <= SEQUENTIAL_SEGMENTS:  # a few long runs: each run's filters once, in turn
         prev = np.asarray(x_start, float)
-        for sg in segs:
-            prev = sg.init if sg.init is not None else prev
-            out[sg.start:sg.stop] = _modal_recursion(mats[sg.matrix], u[sg.start:sg.stop],
-                                                     prev)
-            prev = out[sg.stop - 1]
+        for i, (a, b, mi) in enumerate(zip(sa.start.tolist(), sa.stop.tolist(),
+                                           sa.matrix.tolist(), strict=True)):
+            prev = sa.init.get(i, prev)
+            out[a:b] = _modal_recursion(mats[mi], u[a:b], prev)
+            prev = out[b - 1]
         return
-    starts = np.array([sg.start for sg in segs])
-    lens = np.array([sg.stop for sg in segs]) - starts
-    mids = np.array([sg.matrix for sg in segs])
+    starts = sa.start
+    lens = sa.stop - starts
+    mids = sa.matrix
     modal = [_modal_of(_matrix_key(M), M.shape[0]) for M in mats]
     A = np.empty((R, d, d))
     z_end = np.empty((R, d))
@@ -316,10 +338,10 @@ def segmented_recursion(mats: list[Array], segs: list[Segment], u: Array, x_star
     # the start states: s_0 given, s_{i+1} = G_i s_i + g_i, by a prefix scan
     G = A.copy()
     g = z_end.copy()
-    for i in [i for i in range(1, R) if segs[i].init is not None]:  # restarts: few
+    for i in sorted(i for i in sa.init if i >= 1):  # restarts: few
         G[i - 1] = 0.0
-        g[i - 1] = segs[i].init
-    s0 = segs[0].init if segs[0].init is not None else np.asarray(x_start, float)
+        g[i - 1] = sa.init[i]
+    s0 = sa.init[0] if 0 in sa.init else np.asarray(x_start, float)
     step = 1
     while step < R:
         G_new = G.copy()
@@ -510,14 +532,29 @@ def gain_table(F: Array, Q: Array, H: Array, R: Array) -> Callable[[tuple[bool, 
     return of
 
 
+def _run_arrays(runs: list[tuple[int, int, tuple[bool, ...]]]
+                ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                           list[tuple[bool, ...]], dict[tuple[bool, ...], int]]:
+    """``runs`` as arrays: their starts, stops and mask indices, the distinct masks (in
+    order of appearance) and each one's index. Built by C-level iteration (``zip``,
+    ``map``): a flight whose availability changes every revolution has tens of
+    thousands of runs, and a Python statement per run was a quarter of its filter."""
+    if not runs:
+        e = np.zeros(0, np.int64)
+        return e, e, e, [], {}
+    a, b, mask_of = zip(*runs, strict=True)
+    masks = list(dict.fromkeys(mask_of))
+    mid = {m: i for i, m in enumerate(masks)}
+    ids = np.fromiter(map(mid.__getitem__, mask_of), np.int64, len(runs))
+    return np.array(a, np.int64), np.array(b, np.int64), ids, masks, mid
+
+
 def _mask_rows(runs: list[tuple[int, int, tuple[bool, ...]]]
                ) -> tuple[list[tuple[bool, ...]], dict[tuple[bool, ...], int], NDArray[np.int64]]:
     """The distinct masks of ``runs`` (in order of appearance), each one's index, and the
     index of every row's mask: per-mask work is one product over its rows."""
-    masks = list(dict.fromkeys(mask for _, _, mask in runs))
-    mid = {m: i for i, m in enumerate(masks)}
-    row_mask = np.repeat([mid[m] for _, _, m in runs], [b - a for a, b, _ in runs])
-    return masks, mid, row_mask
+    a, b, ids, masks, mid = _run_arrays(runs)
+    return masks, mid, np.repeat(ids, b - a)
 
 
 def mask_rows_of(row_mask: NDArray[np.int64], i: int, n_masks: int) -> Any:
@@ -536,8 +573,16 @@ def availability_runs(avail: NDArray[np.bool_]) -> list[tuple[int, int, tuple[bo
     change = np.flatnonzero(rows_any(avail[1:] != avail[:-1])) + 1
     starts = np.r_[0, change]
     stops = np.r_[change, n]
-    return [(int(a), int(b), tuple(bool(v) for v in avail[a])) for a, b in zip(starts, stops,
-                                                                               strict=True)]
+    # one tuple per distinct mask, shared by its runs
+    first = avail[starts]
+    if first.shape[1] <= 62:  # each mask as the bits of one integer
+        codes = first.astype(np.int64) @ (1 << np.arange(first.shape[1], dtype=np.int64))
+        _, at, which = np.unique(codes, return_index=True, return_inverse=True)
+    else:
+        _, at, which = np.unique(first, axis=0, return_index=True, return_inverse=True)
+    masks = [tuple(bool(v) for v in first[i]) for i in at]
+    return list(zip(starts.tolist(), stops.tolist(), map(masks.__getitem__, which.tolist()),
+                    strict=True))
 
 
 def runs_sigma(P_runs: list[tuple[int, int, Array]], n: int) -> Array:
@@ -550,13 +595,17 @@ def runs_sigma(P_runs: list[tuple[int, int, Array]], n: int) -> Array:
     """
     if not P_runs:
         return np.full((n, 3), np.nan)
-    order = np.argsort([a for a, _, _ in P_runs], kind="stable")
-    starts = np.array([P_runs[i][0] for i in order])
-    stops = np.array([P_runs[i][1] for i in order])
-    # one σ per distinct covariance: a flight's runs share a few dozen
-    seen: dict[bytes, tuple[int, Array]] = {}
-    which = np.array([seen.setdefault(np.asarray(P_runs[i][2]).tobytes(),
-                                      (len(seen), P_runs[i][2]))[0] for i in order])
+    a_of, b_of, P_of = zip(*P_runs, strict=True)
+    order = np.argsort(np.array(a_of), kind="stable")
+    starts = np.array(a_of)[order]
+    stops = np.array(b_of)[order]
+    # one σ per distinct covariance object: a flight's runs share a few dozen (the gain
+    # table's), and equal ones give equal σ
+    seen: dict[int, tuple[int, Array]] = {}
+    for P in P_of:
+        seen.setdefault(id(P), (len(seen), P))
+    idx = {k: v[0] for k, v in seen.items()}
+    which = np.fromiter(map(idx.__getitem__, map(id, P_of)), np.int64, len(P_of))[order]
     table = np.array([np.sqrt(np.diag(P))[:3] for _, P in seen.values()])  # (distinct, 3)
     d = table[which]  # (runs, 3)
     pred = np.isinf(d).any(axis=1)
@@ -582,13 +631,9 @@ def filter_P_runs(fr: FilterResult, Q: Array, R: Array) -> list[tuple[int, int, 
     """The filter's a-posteriori steady-state covariance of each run of ``fr`` (est. 5.4,
     Joseph form): ``(start, stop, P_filt)``; NaN over a break."""
     table = gain_table(fr.F, Q, fr.H, R)
-    out = []
-    for a, b, mask in fr.segments:
-        if fr.is_break(a, b, mask):
-            out.append((a, b, np.full((3, 3), np.nan)))
-        else:
-            out.append((a, b, table(mask).P_filt))
-    return out
+    nan_P = np.full((3, 3), np.nan)
+    return [(a, b, nan_P if fr.is_break(a, b, m) else table(m).P_filt)
+            for a, b, m in fr.segments]
 
 
 def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
@@ -615,7 +660,8 @@ def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
     x = np.full((n, F.shape[0]), np.nan)
     runs = availability_runs(avail)
     table = gain_table(F, Q, H, R)
-    masks, mid, run_mask = _mask_rows(runs)
+    starts, stops, ids, masks, mid = _run_arrays(runs)
+    run_mask = np.repeat(ids, stops - starts)
     # u_k = K z_k for every row, one product per mask                       (est. 5.3)
     u = np.zeros((n, F.shape[0]))
     for m, i in mid.items():
@@ -623,17 +669,19 @@ def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
             rows = mask_rows_of(run_mask, i, len(masks))
             sel = np.array(m, bool)
             u[rows] = rows_times(z[rows][:, sel], table(m).K)
-    segs: list[Segment] = []
-    broken = False
-    for a, b, mask in runs:
-        if max_blind is not None and not any(mask) and b - a > max_blind:
-            broken = True  # a break: NaN, and the filter restarts after it
-            continue
-        init = None
-        if broken:
-            init = reinit(z[a:]) if reinit is not None else None
-            broken = False
-        segs.append(Segment(a, b, mid[mask], init))
+    # a run without any measurement longer than max_blind is a break: NaN, and the filter
+    # restarts after it from reinit (a break's neighbours are measurement runs)
+    blind = np.array([not any(m) for m in masks], bool)[ids] if ids.size else \
+        np.zeros(0, bool)
+    brk = blind & (stops - starts > max_blind) if max_blind is not None else \
+        np.zeros(ids.size, bool)
+    keep = np.flatnonzero(~brk)
+    place = np.cumsum(~brk) - 1  # each run's segment index
+    init: dict[int, Array] = {}
+    for j in np.flatnonzero(brk).tolist():
+        if j + 1 < ids.size and reinit is not None:
+            init[int(place[j + 1])] = reinit(z[int(starts[j + 1]):])
+    segs = Segments(starts[keep], stops[keep], ids[keep], init)
     # x_k = (I − K H) F x_{k−1} + K z_k, run by run                          (est. 5.3)
     segmented_recursion([table(m).A for m in masks], segs, u, np.asarray(x0, float), x)
     return FilterResult(x, runs, F, H, z, np.asarray(x0, float))
@@ -650,45 +698,55 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     n = fr.x.shape[0]
     d = F.shape[0]
     xs = np.full_like(fr.x, np.nan)
-    Ps: list[tuple[int, int, Array]] = []
     I3 = np.eye(d)
     table = gain_table(F, Q, H, R)
     F_inv = np.linalg.inv(F)
-    masks, mid, run_mask = _mask_rows(fr.segments)
+    starts, stops, ids, masks, mid = _run_arrays(fr.segments)
+    run_mask = np.repeat(ids, stops - starts)
     # per mask: C, and I − C F; in a run without any measurement C = F⁻¹
     back = [(table(m).C, I3 - table(m).C @ F) if any(m) else (F_inv, I3 - F_inv @ F)
             for m in masks]
-    # the rows set directly: the record's end, and the row before each break
-    fixed = {n - 1}
-    for a, b, mask in fr.segments:
-        if fr.is_break(a, b, mask):
-            fixed.add(a - 1)
-    fixed.discard(-1)
+    # the breaks (only a run without any measurement can be one), and the rows set
+    # directly: the record's end, and the row before each break
+    brk = np.zeros(ids.size, bool)
+    for i, m in enumerate(masks):
+        if not any(m):
+            for j in np.flatnonzero(ids == i).tolist():
+                brk[j] = fr.is_break(int(starts[j]), int(stops[j]), m)
+    fixed = np.zeros(n + 1, bool)
+    fixed[n - 1] = True
+    fixed[starts[brk] - 1] = True
+    fixed[-1] = False  # a break at the record's start sets no row
     # backwards in time, as segments of the reversed rows r = n − 1 − k
     u = np.zeros((n, d))
     for i, (_, ICF) in enumerate(back):
         rows = mask_rows_of(run_mask, i, len(masks))
         u[rows] = rows_times(fr.x[rows], ICF)
     u_rev = u[::-1]
-    segs: list[Segment] = []
-    last_stop = 1  # reversed row 0 is the record's end, set directly
-    for a, b, mask in reversed(fr.segments):
-        if fr.is_break(a, b, mask):
-            Ps.append((a, b, np.full((d, d), np.nan)))
-            continue
-        Ps.append((a, b, table(mask).P_smooth))
-        hi = b - 1 if (b - 1) in fixed else b  # the run's rows recomputed: [a, hi)
-        if hi > a:
-            start, stop = n - hi, n - a
-            # x^s_k = C x^s_{k+1} + (I − C F) x_k                             (est. 5.5)
-            init = None if start == last_stop else fr.x[hi]
-            segs.append(Segment(start, stop, mid[mask], init))
-            last_stop = stop
+    # each run that is not a break, last first: its rows recomputed, [a, hi)
+    rev = np.flatnonzero(~brk)[::-1]
+    a, b = starts[rev], stops[rev]
+    hi = b - fixed[b - 1]
+    kept = hi > a
+    a, hi, mids = a[kept], hi[kept], ids[rev][kept]
+    seg_start, seg_stop = n - hi, n - a
+    # x^s_k = C x^s_{k+1} + (I − C F) x_k (est. 5.5); a segment that does not follow
+    # the previous one (reversed row 0 is the record's end, set directly) starts from
+    # the filtered state at its first row
+    prev_stop = np.r_[1, seg_stop[:-1]]
+    init = {int(j): fr.x[int(hi[j])] for j in np.flatnonzero(seg_start != prev_stop)}
     xs_rev = np.full_like(fr.x, np.nan)
-    segmented_recursion([C for C, _ in back], segs, u_rev, fr.x[n - 1], xs_rev)
+    segmented_recursion([C for C, _ in back], Segments(seg_start, seg_stop, mids, init),
+                        u_rev, fr.x[n - 1], xs_rev)
     xs[:] = xs_rev[::-1]
-    for k in fixed:
-        xs[k] = fr.x[k]
+    rows_fixed = np.flatnonzero(fixed[:n])
+    xs[rows_fixed] = fr.x[rows_fixed]
+    # the steady-state covariance of each run, last first (NaN over a break)
+    P_of = [table(m).P_smooth for m in masks]
+    nan_P = np.full((d, d), np.nan)
+    Ps = [(ra, rb, nan_P if bk else P_of[ri]) for ra, rb, ri, bk in zip(
+        starts[::-1].tolist(), stops[::-1].tolist(), ids[::-1].tolist(), brk[::-1].tolist(),
+        strict=True)]
     return SmootherResult(xs, Ps)
 
 
