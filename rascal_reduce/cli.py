@@ -726,10 +726,11 @@ def _main(argv: list[str] | None, verbose: int) -> int:
         return int(exc.exit_code)
     except click.ClickException as exc:
         msg = exc.format_message().splitlines()[0] if exc.format_message() else str(exc)
-        ctx_name = ""
+        # the program's name once: "rascal-reduce run: error: …" for a command's usage
+        where = "rascal-reduce"
         if isinstance(exc, click.UsageError) and exc.ctx is not None:
-            ctx_name = f"{exc.ctx.command_path}: "
-        click.echo(f"rascal-reduce: error: {ctx_name}{msg}", err=True)
+            where = exc.ctx.command_path
+        click.echo(f"{where}: error: {msg}", err=True)
         return exc.exit_code
     except click.exceptions.Abort as exc:
         # click turns a KeyboardInterrupt (Ctrl-C, or SIGTERM via _terminate) into Abort

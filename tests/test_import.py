@@ -514,7 +514,8 @@ def test_bad_source_exits_2_with_one_line(tmp_path: Path, case: str,
     assert main(["import", *args, "--out", str(out), *META]) == 2
     err = _err_lines(capsys)
     assert len(err) == 1, err
-    assert err[0].startswith("rascal-reduce: error: ")
+    assert err[0].startswith(("rascal-reduce: error: ", "rascal-reduce import: error: "))
+    assert err[0].count("rascal-reduce") == 1, err[0]  # the program's name once
     for part in expect:
         assert part in err[0], (part, err[0])
     # nothing written, nothing left behind

@@ -655,3 +655,19 @@ def test_main_leaves_no_handler_behind(tmp_path: Path, capsys: pytest.CaptureFix
         logging.getLogger("rascal_reduce.products.export").warning("after the command")
     assert "after the command" in caplog.text
     assert "Logging error" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, want", [
+    (["run", "MISSING"], "rascal-reduce run: error: Invalid value for 'FLIGHT': "),
+    (["run"], "rascal-reduce run: error: Missing argument 'FLIGHT'."),
+    (["nosuch"], "rascal-reduce: error: No such command 'nosuch'."),
+])
+def test_usage_errors_name_the_program_once(tmp_path: Path, argv: list[str], want: str,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """A usage error is one line that names the program, and the command, once
+    (issue 26: it read "rascal-reduce: error: rascal-reduce run: Invalid value …")."""
+    argv = [str(tmp_path / a) if a == "MISSING" else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(want), err
+    assert err[0].count("rascal-reduce") == 1
