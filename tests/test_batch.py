@@ -88,11 +88,18 @@ def test_local_cluster_campaign_statuses_and_rerun(flights, tmp_path, capsys):
         assert f"campaign-plots/{png}" in html
         assert (out / "campaign-plots" / png).stat().st_size > 5000
 
-    # everything up to date: skipped, quickly, and the table still whole
+    # everything up to date: skipped, quickly, and the table still whole; a skipped
+    # flight keeps the time and memory of the run that made its outputs (issue 26)
+    made = t.loc[["F001", "F002", "F003"], ["wall_s", "peak_rss_mb"]].copy()
+    assert (made > 0).all().all()
     t0 = time.perf_counter()
     assert main([*args[:-2], "--workers", "1"]) == 1  # the garbage flight fails again
     t = _table(out)
     assert list(t["status"]) == ["skipped", "skipped", "skipped", "failed"]
+    pd.testing.assert_frame_equal(t.loc[made.index, made.columns], made)
+    assert orjson.loads((out / "F001" / FINGERPRINT_NAME).read_bytes())["run"] == {
+        "status": "ok", "wall_s": made.loc["F001", "wall_s"],
+        "peak_rss_mb": made.loc["F001", "peak_rss_mb"]}
     assert t.loc["F001", "scale_factor_4_f1"] == pytest.approx(
         truth["4"]["f1"]["scale_factor"], rel=0.01)
     assert time.perf_counter() - t0 < 15

@@ -373,3 +373,35 @@ def test_calibration_surfaces(tmp_path: Path) -> None:
     _png(plot_blade_surfaces(cal.blades[1], ang, d, tmp_path / "cal.png", note="a test"),
          (15, 8.2))
     _png(plot_surface(cal.blades[1], "theta", ang, d, tmp_path / "one.png"), (11, 4.8))
+
+
+def test_figure4_of_a_causal_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A causal run has no smoother (all NaN): its figure 4 is the laser against the
+    causal filter, with the filter's ±2σ band and its delay in the zoom, not two blank
+    axes saying there is no stretch of the three (issue 26)."""
+    import rascal_reduce.plots.figure4 as f4
+
+    t = _time(20.0)
+    t_ns = (1_772_445_600_000_000_000 + t * 1e9).astype(np.int64)
+    laser = np.radians(3 + 2 * np.cos(OMEGA * t))
+    causal = np.radians(3 + 2 * np.cos(OMEGA * (t - 0.052)))
+    sigma = np.full(t.size, np.radians(0.01))
+    figs = []
+    real_save = f4.save
+    monkeypatch.setattr(f4, "save", lambda fig, p: (figs.append(fig), real_save(fig, p))[1])
+    fig4 = Figure4(1, t_ns, laser, causal, np.full(t.size, np.nan), 52.0, OMEGA, sigma)
+    _png(plot_figure4(fig4, tmp_path / "f4c.png"), (9, 7.5))
+    top, zoom = figs[0].axes[:2]
+    texts = [x.get_text() for a in (top, zoom) for x in a.texts]
+    assert not any("no stretch" in x for x in texts)
+    labels = [ln.get_label() for ln in top.get_lines()]
+    assert labels[:2] == ["laser transducer", "causal filter (paper's 6-pole prefilter)"]
+    assert not any("smoother" in lb for lb in labels)
+    # the traces drawn are the data, in degrees
+    drawn = top.get_lines()[1].get_ydata()
+    assert np.allclose(drawn, np.degrees(causal)[np.searchsorted(
+        (t_ns - t_ns[0]) * 1e-9, top.get_lines()[1].get_xdata()[0]):][:drawn.size])
+    legend = [x.get_text() for x in top.get_legend().get_texts()]
+    assert any(x.startswith("causal filter ±2σ (2σ ≈ 0.0200°)") for x in legend), legend
+    assert zoom.get_title() == ("Zoom: the causal filter lags the laser by 52.0 ms (a causal "
+                                "run: no smoother)")

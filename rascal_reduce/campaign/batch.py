@@ -49,6 +49,9 @@ log = logging.getLogger(__name__)
 
 LOCK_NAME = ".batch.lock"
 FINGERPRINT_NAME = "fingerprint.json"
+#: the fingerprint's record of the run that made the outputs, and its columns
+RUN_RECORD = "run"
+RUN_COLUMNS = ("status", "wall_s", "peak_rss_mb")
 #: where the MCAP of each Chapter 10 flight goes, with its import's fingerprint
 IMPORTS_DIR = ".imports"
 STATUSES = ("ok", "partial", "failed", "skipped")
@@ -212,16 +215,18 @@ def reduce_one(job: _Job) -> dict[str, Any]:
     if not job.plots:
         cmd.append("--no-plots")
     code, err, peak_kib, timed_out = _run_child(cmd, job.timeout_s)
-    row: dict[str, Any]
-    if code == 0:
-        atomic_write_bytes(dest / FINGERPRINT_NAME,
-                           orjson.dumps(job.fingerprint, option=orjson.OPT_INDENT_2))
-        row = row_from_outputs(dest)
-        row["status"] = "partial" if row.get("truncated") else "ok"
-        row["error"] = ""
-    else:
-        row = {"status": "failed", "error": _failure(job, err, code, timed_out)}
-    return _finished(job, t0, max(peak_kib, peak_import), row)
+    if code != 0:
+        return _finished(job, t0, max(peak_kib, peak_import),
+                         {"status": "failed", "error": _failure(job, err, code, timed_out)})
+    row = row_from_outputs(dest)
+    row["status"] = "partial" if row.get("truncated") else "ok"
+    row["error"] = ""
+    row = _finished(job, t0, max(peak_kib, peak_import), row)
+    # the fingerprint, with the record of the run that made the outputs: a later batch
+    # that skips the flight reports these (they are not part of the hash)
+    record = {**job.fingerprint, RUN_RECORD: {c: row[c] for c in RUN_COLUMNS}}
+    atomic_write_bytes(dest / FINGERPRINT_NAME, orjson.dumps(record, option=orjson.OPT_INDENT_2))
+    return row
 
 
 def _failure(job: _Job, err: str, code: int, timed_out: bool) -> str:
@@ -368,10 +373,14 @@ def plan(campaign: Campaign, out: Path, opts: BatchOptions, config: Path | None,
         fp = fingerprint(f.path, cfg, cal, opts, previous,
                          imp.fingerprint if imp is not None else None)
         if not opts.force and previous and previous.get("sha256") == fp["sha256"]:
+            # up to date: the row of the run that made the outputs (its time and memory;
+            # unknown, not 0, for outputs made before runs were recorded)
+            made = previous.get(RUN_RECORD)
+            made = made if isinstance(made, dict) else {}
             row = row_from_outputs(dest)
             row.update({"id": f.id, "file": str(f.path), "tags": ",".join(f.tags),
                         "status": "skipped", "error": "", "fingerprint": fp["sha256"],
-                        "wall_s": 0.0, "peak_rss_mb": 0.0})
+                        "wall_s": made.get("wall_s"), "peak_rss_mb": made.get("peak_rss_mb")})
             skipped.append(row)
             continue
         jobs.append(_Job(f.id, str(f.path), f.tags, str(cfg) if cfg else None,

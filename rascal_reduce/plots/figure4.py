@@ -20,7 +20,8 @@ DEG = 180.0 / np.pi
 class Figure4:
     """The plot's record (the products layer fills it from the reduction): the seed paper's
     figure 4 for one blade, its laser flap, causal filter and smoother (rad) at ``t_ns``,
-    the causal delay (ms) and the mean rotor speed (rad/s)."""
+    the causal delay (ms) and the mean rotor speed (rad/s). A causal run has no smoother
+    (``smooth`` all NaN): its figure is the laser against the causal filter."""
 
     blade: int
     t_ns: NDArray[np.int64]
@@ -29,7 +30,8 @@ class Figure4:
     smooth: NDArray[np.float64]
     delay_ms: float
     omega_rad_s: float = 27.0
-    smooth_sigma: NDArray[np.float64] | None = None  # the smoother's 1-σ, rad
+    #: the estimate's 1-σ, rad: the smoother's, or a causal run's filter's
+    smooth_sigma: NDArray[np.float64] | None = None
 
 def _clock(t_ns: int) -> str:
     return _dt.datetime.fromtimestamp(t_ns * 1e-9, _dt.UTC).strftime("%H:%M:%S.%f")[:-3]
@@ -49,14 +51,19 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     t_ref = int(fig4.t_ns[0]) if t0_ns is None else int(t0_ns)
     t = (fig4.t_ns - t_ref) * 1e-9
     xlabel = TIME_LABEL if t0_ns is not None else f"time after {_clock(t_ref)} UTC (s)"
-    ok = np.isfinite(fig4.causal) & np.isfinite(fig4.laser) & np.isfinite(fig4.smooth)
+    # a causal run has no smoother: its figure is the laser against the causal filter
+    offline = bool(np.isfinite(fig4.smooth).any())
+    ok = np.isfinite(fig4.causal) & np.isfinite(fig4.laser)
+    if offline:
+        ok &= np.isfinite(fig4.smooth)
     idx = _longest_run(ok)
     fig, axes = new_figure(2, 1, figsize=(9, 7.5), gridspec_kw={"height_ratios": [3, 2]})
     ax: Any = axes[0]  # type: ignore[index]
     az: Any = axes[1]  # type: ignore[index]
     if idx.size < 10:
+        what = "laser, causal and smoothed flap" if offline else "laser and causal flap"
         for a in (ax, az):
-            a.text(0.5, 0.5, "no stretch with laser, causal and smoothed flap together",
+            a.text(0.5, 0.5, f"no stretch with {what} together",
                    ha="center", transform=a.transAxes)
             a.set_xlabel(xlabel)
             a.set_ylabel("flap β (deg)")
@@ -71,21 +78,34 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
             label="laser transducer")
     ax.plot(tt, fig4.causal[sl] * DEG, "--", color=COLORS["causal"],
             label="causal filter (paper's 6-pole prefilter)")
-    ax.plot(tt, fig4.smooth[sl] * DEG, color=COLORS["smooth"], lw=1.2,
-            label="smoother (offline, zero phase)")
-    _band(ax, tt, fig4, sl)
+    if offline:
+        ax.plot(tt, fig4.smooth[sl] * DEG, color=COLORS["smooth"], lw=1.2,
+                label="smoother (offline, zero phase)")
+    _band(ax, tt, fig4, sl, offline)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("flap β (deg)")
     ax.set_title(f"Laser measured and filter estimated flap angle, blade {fig4.blade} "
                  "(seed paper, figure 4)")
-    ax.legend(loc="upper center", ncol=3, bbox_to_anchor=(0.5, -0.14))
+    ax.legend(loc="upper center", ncol=3 if offline else 2, bbox_to_anchor=(0.5, -0.14))
 
     # zoom: around the steepest laser slope of the middle revolution
+    _zoom(az, t, fig4, ok, sl, span, rev_s / dt, mid, offline)
+    fig.tight_layout()
+    return save(fig, path)
+
+
+def _zoom(az: Any, t: Any, fig4: Figure4, ok: Any, sl: slice, span: int, rev_n: float,
+          mid: int, offline: bool) -> None:
+    """The zoom panel: around the steepest laser slope of the middle revolution of the top
+    panel's rows ``sl`` (``span`` rows, a revolution ``rev_n`` rows), the causal delay
+    marked and annotated."""
+    dt = float(np.median(np.diff(t)))
+    rev_s = rev_n * dt
     d = float(fig4.delay_ms)
     d_s = d * 1e-3 if np.isfinite(d) else 0.0
-    a0 = sl.start + int(0.5 * (span - rev_s / dt)) if span > rev_s / dt else sl.start
-    a0 = min(a0, max(sl.stop - int(rev_s / dt), sl.start))
-    a1 = min(sl.stop, a0 + int(rev_s / dt))
+    a0 = sl.start + int(0.5 * (span - rev_n)) if span > rev_n else sl.start
+    a0 = min(a0, max(sl.stop - int(rev_n), sl.start))
+    a1 = min(sl.stop, a0 + int(rev_n))
     seg = np.where(ok, fig4.laser, np.nan)[a0:a1]
     # a short valid stretch (lasers lost around it) has no revolution to search: its middle
     slope = np.abs(np.gradient(seg)) if seg.size >= 3 else np.full(seg.size, np.nan)
@@ -97,8 +117,9 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     tz = (t[zs] - t[k]) * 1e3
     az.plot(tz, fig4.laser[zs] * DEG, color=COLORS["laser"], lw=4.0, alpha=0.35, label="laser")
     az.plot(tz, fig4.causal[zs] * DEG, "--", color=COLORS["causal"], label="causal filter")
-    az.plot(tz, fig4.smooth[zs] * DEG, color=COLORS["smooth"], lw=1.2, label="smoother")
-    _band(az, tz, fig4, zs)
+    if offline:
+        az.plot(tz, fig4.smooth[zs] * DEG, color=COLORS["smooth"], lw=1.2, label="smoother")
+    _band(az, tz, fig4, zs, offline)
     y0 = float(fig4.laser[k] * DEG)
     az.plot([0.0], [y0], "o", color=COLORS["laser"], ms=5)
     if np.isfinite(d):
@@ -113,25 +134,28 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
                 va="bottom", fontsize=10, fontweight="bold",
                 bbox={"boxstyle": "round", "fc": "white", "ec": "none", "alpha": 0.8})
         title = (f"Zoom: the causal filter lags the laser by {d:.1f} ms; the smoother "
-                 "does not")
+                 "does not") if offline else (
+            f"Zoom: the causal filter lags the laser by {d:.1f} ms (a causal run: no "
+            "smoother)")
     else:
         title = "Zoom: causal delay not computable on this flight"
     az.set_xlabel("time from the marked laser sample (ms)")
     az.set_ylabel("flap β (deg)")
     az.set_title(title)
     az.legend(loc="best")
-    fig.tight_layout()
-    return save(fig, path)
 
 
-def _band(ax: Any, t: Any, fig4: Figure4, rows: slice) -> None:
-    """The smoother's ±2σ band (docs/outputs.md, the σ columns), when recorded."""
+def _band(ax: Any, t: Any, fig4: Figure4, rows: slice, offline: bool = True) -> None:
+    """The estimate's ±2σ band (docs/outputs.md, the σ columns), when recorded: about the
+    smoother, or in a causal run about the causal filter (its σ are the filter's)."""
     if fig4.smooth_sigma is None:
         return
-    y, s = fig4.smooth[rows], fig4.smooth_sigma[rows]
+    est, name, color = ((fig4.smooth, "smoother", COLORS["smooth"]) if offline
+                        else (fig4.causal, "causal filter", COLORS["causal"]))
+    y, s = est[rows], fig4.smooth_sigma[rows]
     two = 2 * float(np.nanmedian(s)) * DEG if np.isfinite(s).any() else float("nan")
-    draw_band(ax, np.asarray(t), (y - 2 * s) * DEG, (y + 2 * s) * DEG, COLORS["smooth"],
-              label=f"smoother ±2σ (2σ ≈ {two:.4f}°)", alpha=0.25)
+    draw_band(ax, np.asarray(t), (y - 2 * s) * DEG, (y + 2 * s) * DEG, color,
+              label=f"{name} ±2σ (2σ ≈ {two:.4f}°)", alpha=0.25)
 
 
 def _longest_run(ok: np.ndarray) -> np.ndarray:

@@ -219,10 +219,16 @@ def _copy_figure4(inp: _Inputs, out: Path) -> Section:
         return Section("figure4", title, None, f"Not available: {why}; rerun rascal-reduce "
                        "run without --no-plots to draw it.")
     shutil.copyfile(src, out / "figure4.png")
+    if opts.get("mode") == "causal":  # no smoother: the laser against the causal filter
+        return Section("figure4", title, "figure4.png",
+                       f"Blade {blade}: laser flap (wide pale line) and the causal filter "
+                       f"(dashed) with its ±2σ band over four revolutions; the zoom marks "
+                       f"the causal delay ({d:.1f} ms, median over blades). A causal run "
+                       "has no smoother.")
     return Section("figure4", title, "figure4.png",
                    f"Blade {blade}: laser flap (wide pale line), causal filter (dashed) and "
-                   f"smoother over four revolutions; the zoom marks the causal delay "
-                   f"({d:.1f} ms, median over blades).")
+                   f"smoother with its ±2σ band over four revolutions; the zoom marks the "
+                   f"causal delay ({d:.1f} ms, median over blades).")
 
 
 def _histories(inp: _Inputs, faults: list[Any], out: Path) -> Section:
