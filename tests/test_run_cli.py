@@ -671,3 +671,22 @@ def test_usage_errors_name_the_program_once(tmp_path: Path, argv: list[str], wan
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(want), err
     assert err[0].count("rascal-reduce") == 1
+
+
+def test_a_configuration_taken_by_default_is_a_warning(flight: Sim, full: Path, tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    """Without ``--config`` (or ``--calibration``) the shipped file is assumed: a warning
+    each, and a line each of summary.json's warnings; given, neither (issue 26: a flight
+    reduced with another aircraft's stations got a wrong scale factor and exit 0, silent)."""
+    out = tmp_path / "out"
+    assert _run(flight.flight, "--out", out, "--no-plots") == 0
+    err = [ln for ln in _err_lines(capsys) if "warning" in ln]
+    assert any("no --config: the shipped aircraft configuration" in ln and
+               "rascal-uh60.toml assumed" in ln for ln in err), err
+    assert any("no --calibration: the shipped laser calibration" in ln for ln in err), err
+    doc = json.loads((out / "summary.json").read_text())
+    assert [w.split(":", 1)[0] for w in doc["warnings"][:2]] == ["AssumptionWarning"] * 2
+    assert "no --config" in doc["warnings"][0] and "no --calibration" in doc["warnings"][1]
+    given = json.loads((full / "summary.json").read_text())["warnings"]
+    assert not any("no --config" in w or "no --calibration" in w for w in given)

@@ -55,10 +55,12 @@ def reduce_to_folder(out_dir: str | Path, flight: Flight, cfg: AircraftConfig,
 
 def write_reduction(tmp: Path, flight: Flight, cfg: AircraftConfig, cal: Calibration,
                     opts: ReduceOptions, *, plots: bool = True, spill: Spill | None = None,
-                    progress: Progress | None = None) -> tuple[Reduction, list[str]]:
+                    progress: Progress | None = None, warned: list[str] | None = None
+                    ) -> tuple[Reduction, list[str]]:
     """Reduce ``flight`` into the (temporary) folder ``tmp``: the tables as the chunks
     arrive, then the summary and figure 4. ``spill`` and ``progress``: as for
-    :func:`~rascal_reduce.estimation.reduce.reduce_flight`."""
+    :func:`~rascal_reduce.estimation.reduce.reduce_flight`; ``warned``: the caller's
+    warning lines (what it assumed), first in ``summary.json``'s ``warnings``."""
     options = {"mode": opts.mode, "prefilter_order": opts.prefilter_order,
                "prefilter_cutoff_hz": opts.prefilter_cutoff_hz,
                "figure_blade": opts.figure_blade, "plots": plots}
@@ -82,6 +84,7 @@ def write_reduction(tmp: Path, flight: Flight, cfg: AircraftConfig, cal: Calibra
                      t0_ns=r.t_start_ns)
         files.append("plots/figure4.png")
     doc = summary(r, flight, cfg, cal, options)
+    doc["warnings"] = [*(warned or []), *doc["warnings"]]
     doc["outputs"] = files
     (tmp / "summary.json").write_bytes(orjson.dumps(
         doc, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))

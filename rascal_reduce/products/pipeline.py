@@ -17,8 +17,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rascal_reduce.core.errors import AssumptionWarning
 from rascal_reduce.core.files import atomic_output_dir, check_output_dir
 from rascal_reduce.core.spill import Spill
+from rascal_reduce.estimation.notes import Note, issue
 from rascal_reduce.estimation.setup import check_configuration
 from rascal_reduce.flightlog.reader import start_read
 from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
@@ -68,17 +70,19 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
     cfg = load_config(config_path or shipped_config_path())
     cal = load_calibration(calibration_path or shipped_calibration_path())
     check_configuration(cfg, cal, figure_blade, mode)
+    assumed = default_notes(config_path, calibration_path)
     t_start = time.perf_counter()
     with atomic_output_dir(out, overwrite=overwrite) as tmp:
         spill_dir = tmp / SPILL_FOLDER
         try:
             flight, r, files = _read_and_reduce(
                 flight_path, tmp, Spill(spill_dir), cfg, cal, workers, progress,
-                mode=mode, prefilter_order=prefilter_order,
+                assumed=assumed, mode=mode, prefilter_order=prefilter_order,
                 prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade,
                 plots=plots)
         finally:  # the spill files go before the folder is committed (mapped ones too)
             shutil.rmtree(spill_dir, ignore_errors=True)
+    issue(assumed, [])
     truncated = flight.truncated
     del flight
     log.info("reduced and wrote %s in %.2f s", out, time.perf_counter() - t_start)
@@ -88,7 +92,8 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
 
 def _read_and_reduce(flight_path: str | Path, tmp: Path, spill: Spill, cfg: AircraftConfig,
                      cal: Calibration, workers: int, progress: Progress | None, *,
-                     plots: bool, **options: Any) -> tuple[Flight, Reduction, list[str]]:
+                     plots: bool, assumed: list[Note], **options: Any
+                     ) -> tuple[Flight, Reduction, list[str]]:
     """The read (the reduction's imports meanwhile), then the reduction into ``tmp``."""
     t0 = time.perf_counter()
     with start_read(flight_path, workers=workers, spill=spill, progress=progress) as reading:
@@ -109,6 +114,27 @@ def _read_and_reduce(flight_path: str | Path, tmp: Path, spill: Spill, cfg: Airc
     if flight.truncated:
         log.warning("%s: truncated recording, reduced up to %s ns (the last good sample)",
                     flight_path, flight.recovered_until_ns)
+    # what the run assumed: in summary.json's warnings now, said once the run succeeded
+    # (a failure is one line)
     r, files = write_reduction(tmp, flight, cfg, cal, ReduceOptions(workers=workers, **options),
-                               plots=plots, spill=spill, progress=progress)
+                               plots=plots, spill=spill, progress=progress,
+                               warned=[n.line for n in assumed])
     return flight, r, files
+
+
+def default_notes(config_path: str | Path | None, calibration_path: str | Path | None
+                  ) -> list[Note]:
+    """What a run assumes when it is not told: the shipped aircraft configuration (its
+    sensor stations, rotor and ranges) or the shipped laser calibration. Each is a warning
+    and a line of ``summary.json``'s ``warnings`` (no silent fallbacks): a flight reduced
+    with another aircraft's stations gets wrong scale factors and no error."""
+    notes = []
+    if config_path is None:
+        notes.append(Note(AssumptionWarning, "no --config: the shipped aircraft "
+                          f"configuration {shipped_config_path()} assumed (its sensor "
+                          "stations, rotor and ranges); pass the flight's own with --config"))
+    if calibration_path is None:
+        notes.append(Note(AssumptionWarning, "no --calibration: the shipped laser "
+                          f"calibration {shipped_calibration_path()} assumed; pass the "
+                          "hangar fit of this aircraft's lasers with --calibration"))
+    return notes
