@@ -128,6 +128,17 @@ def test_force_and_a_changed_calibration_redo(flights, tmp_path):
     second = orjson.loads((out / "F001" / FINGERPRINT_NAME).read_bytes())
     assert second["input_sha256"] == first["input_sha256"]
     assert second["calibration_sha256"] != first["calibration_sha256"]
+    # a changed aircraft configuration (another station) is not up to date either
+    cfg = tmp_path / "aircraft.toml"
+    cfg.write_text(flights["aircraft"].read_text().replace("r_f2_m = 1.05", "r_f2_m = 1.1"))
+    assert cfg.read_text() != flights["aircraft"].read_text()
+    again = ["batch", str(camp), "--out", str(out), "--config", str(cfg), "--no-plots",
+             "--workers", "1", "--calibration", str(cal)]
+    assert main(again) == 0 and _table(out).loc["F001", "status"] == "ok"
+    third = orjson.loads((out / "F001" / FINGERPRINT_NAME).read_bytes())
+    assert third["config_sha256"] != second["config_sha256"]
+    assert third["calibration_sha256"] == second["calibration_sha256"]
+    assert main(again) == 0 and _table(out).loc["F001", "status"] == "skipped"
 
 
 @pytest.mark.slow

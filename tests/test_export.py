@@ -327,6 +327,11 @@ def test_mat_columns_and_meta(reduced: Path, tables) -> None:
     assert units["beta_1"] == "rad" and units["zeta_dot_3"] == "rad/s"
     assert units["beta_ddot_2"] == "rad/s^2" and units["t_ns"] == "ns since the Unix epoch"
     assert units["omega_rad_s"] == "rad/s" and units["psi_rad"] == "rad"
+    # every column's unit, the lasers' and the 1-σ's among them (issue 26)
+    for k in range(1, 5):
+        assert units[f"laser_beta_{k}"] == units[f"laser_zeta_{k}"] == "rad"
+        assert units[f"beta_sigma_{k}"] == "rad" and units[f"beta_dot_sigma_{k}"] == "rad/s"
+        assert units[f"zeta_ddot_sigma_{k}"] == "rad/s^2"
 
 
 def test_mat_meta_shapes_follow_jsondecode(tmp_path: Path) -> None:
@@ -864,6 +869,20 @@ def test_mcap_layout_names_only_what_the_export_has(reduced: Path, tables,
     assert len(health) == 1
     assert {f"/health/blade/{b}.{s}" for b in range(1, 5) for s in ("laser", "accel")} <= \
         set(health[0])
+    # the whole layout, path by path: a misspelt or dropped field shows (issue 26)
+    B = range(1, 5)
+    assert panels == {
+        "Plot!figure4": [f"/plot/blade/{k}.laser_beta_deg", f"/plot/blade/{k}.beta_deg"],
+        **{f"Plot!{a}": [f"/plot/blade/{b}.{a}_deg" for b in B]
+           for a in ("beta", "zeta", "theta")},
+        "Plot!sigma": [f"/plot/blade/{b}.{a}_sigma_deg" for a in ("beta", "zeta", "theta")
+                       for b in B],
+        **{f"Plot!tpp_{a}": [f"/plot/tpp.{a}_{c}_deg" for c in ("0", "1c", "1s", "d")]
+           for a in ("beta", "zeta")},
+        "StateTransitions!health": [f"/health/blade/{b}.{s}" for b in B
+                                    for s in ("laser", "accel", "theta_source")]
+        + ["/plot/tpp.blades_used"],
+    }
     with open(path, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["rascal.export"]["layout"] == "f.layout.json"

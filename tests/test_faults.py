@@ -150,6 +150,18 @@ def test_dropout_interval_spans_the_gap():
     assert not h.exclude.any()  # there is no sample to exclude
 
 
+def test_dropout_boundary_is_one_and_a_half_periods():
+    """A sample interval of exactly 1.5 nominal periods is not a dropout; one nanosecond
+    more is (faults.md, ``DROPOUT_FACTOR``), whatever the period."""
+    from rascal_reduce.estimation.faults import DROPOUT_FACTOR, dropouts
+
+    assert DROPOUT_FACTOR == 1.5
+    for period in (1_000_000, 2_000_000, 3_802_281):  # 1 kHz, 500 Hz, 263 Hz
+        at = int(1.5 * period)
+        t = np.cumsum([0, period, at, period, at + 1, period]).astype(np.int64)
+        assert dropouts(t, float(period)) == [(int(t[3]), int(t[4]))], period
+
+
 def test_timing_duplicates_and_backwards_clock():
     t, x, _ = _channel(11)
     t = t.copy()

@@ -29,6 +29,7 @@ from rascal_reduce.flightlog.importer import (
     _Columns,
     _times,
     import_flight,
+    time_unit_ns,
     topic_file_stem,
     topic_of_file_stem,
     unit_factor,
@@ -343,9 +344,11 @@ def test_time_in_seconds_is_rounded_to_the_exact_ns() -> None:
     """Against the exact rational value of each double: absolute epoch seconds (238 ns
     resolution), relative ms, negative times before a start."""
     rng = np.random.default_rng(8)
-    for unit, scale, start in (("s", 1.0, 0), ("ms", 1.0, T0_NS), ("s", -1.0, T0_NS)):
+    for unit, scale, start in (("s", 1.0, 0), ("ms", 1.0, T0_NS), ("s", -1.0, T0_NS),
+                               ("us", 1.0, T0_NS), ("µs", 1000.0, T0_NS)):
         v = (1.7e9 if start == 0 else 0.0) + scale * rng.uniform(0.0, 3600.0, 2000)
-        per = {"s": 10**9, "ms": 10**6}[unit]
+        per = time_unit_ns(unit, "x")
+        assert per == {"s": 10**9, "ms": 10**6, "us": 10**3, "µs": 10**3}[unit]
         cols = _Columns(Path("x.csv"), ("t",), {"t": v}, {})
         got = _times(cols, TimeMap("t", per, start), np.arange(v.size))
         expect = [start + round(Fraction(x) * per) for x in v.tolist()]

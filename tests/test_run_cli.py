@@ -690,3 +690,31 @@ def test_a_configuration_taken_by_default_is_a_warning(flight: Sim, full: Path, 
     assert "no --config" in doc["warnings"][0] and "no --calibration" in doc["warnings"][1]
     given = json.loads((full / "summary.json").read_text())["warnings"]
     assert not any("no --config" in w or "no --calibration" in w for w in given)
+
+
+def test_tip_path_plane_sigma_values(full: Path) -> None:
+    """``tpp.parquet``'s 1-σ columns are (mbc. 2) applied to the blades' own 1-σ
+    (blades.parquet), the blades' errors independent: with all four blades,
+    ``σ_0 = σ_d = √(Σσ_k²)/4``, ``σ_1c = √(Σ cos²ψ_k σ_k²)/2``, ``σ_1s = √(Σ sin²ψ_k σ_k²)/2``,
+    and the rates' ``σ(ẋ_1c)² = σ(fit of the rates)_1c² + Ω² σ(x_1s)²`` (mbc. 3). The values,
+    not only the names (issue 26: a planted error in them went unnoticed)."""
+    b = pd.read_parquet(full / "blades.parquet")
+    t = pd.read_parquet(full / "tpp.parquet")
+    all4 = (t["blades_used"] == 15).to_numpy()
+    assert all4.mean() > 0.9
+    psi_k = t["psi_rad"].to_numpy()[:, None] + np.arange(4) * np.pi / 2
+    c2, s2 = np.cos(psi_k) ** 2, np.sin(psi_k) ** 2
+    om = t["omega_rad_s"].to_numpy()
+    for name in ("beta", "zeta"):
+        v = np.column_stack([b[f"{name}_sigma_{k}"] for k in range(1, 5)]) ** 2
+        vd = np.column_stack([b[f"{name}_dot_sigma_{k}"] for k in range(1, 5)]) ** 2
+        want = {"0": np.sqrt(v.sum(1)) / 4, "d": np.sqrt(v.sum(1)) / 4,
+                "1c": np.sqrt((c2 * v).sum(1)) / 2, "1s": np.sqrt((s2 * v).sum(1)) / 2}
+        rate = {"0": np.sqrt(vd.sum(1)) / 4, "d": np.sqrt(vd.sum(1)) / 4,
+                "1c": np.hypot(np.sqrt((c2 * vd).sum(1)) / 2, om * want["1s"]),
+                "1s": np.hypot(np.sqrt((s2 * vd).sum(1)) / 2, om * want["1c"])}
+        for s in ("0", "1c", "1s", "d"):
+            np.testing.assert_allclose(t[f"{name}_{s}_sigma"].to_numpy()[all4],
+                                       want[s][all4], rtol=1e-12, err_msg=f"{name}_{s}")
+            np.testing.assert_allclose(t[f"{name}_{s}_dot_sigma"].to_numpy()[all4],
+                                       rate[s][all4], rtol=1e-12, err_msg=f"{name}_{s}_dot")

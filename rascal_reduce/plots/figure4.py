@@ -85,7 +85,7 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     ax.set_xlabel(xlabel)
     ax.set_ylabel("flap β (deg)")
     ax.set_title(f"Laser measured and filter estimated flap angle, blade {fig4.blade} "
-                 "(seed paper, figure 4)")
+                 "(Fletcher and Chen, figure 4)")
     ax.legend(loc="upper center", ncol=3 if offline else 2, bbox_to_anchor=(0.5, -0.14))
 
     # zoom: around the steepest laser slope of the middle revolution

@@ -238,10 +238,11 @@ def _histories(inp: _Inputs, faults: list[Any], out: Path) -> Section:
                          sigma=inp.sigma)
     n = len(faults)
     return Section("histories", "Blade angle histories", "histories.png",
-                   f"β, ζ, θ of every blade (min/max band per screen column with its mean), "
+                   "β, ζ, θ of every blade (min/max band per screen column with its mean), "
                    "with the ±2σ band of each (outputs.md, the σ columns); "
-                   f"the {n} fault interval{'s' if n != 1 else ''} of summary.json shaded, "
-                   "red for lasers, grey for accelerometers.")
+                   + (f"the {n} fault interval{'s' if n != 1 else ''} of summary.json "
+                      "shaded, red for lasers, grey for accelerometers." if n else
+                      "no fault intervals in summary.json, so nothing is shaded."))
 
 
 def _tpp(inp: _Inputs, out: Path, omega: float) -> list[Section]:
