@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import orjson
 import pandas as pd
 import pytest
@@ -311,3 +312,34 @@ def test_folder_campaign_and_missing_inputs(tmp_path):
     (tmp_path / "F1.mcap").write_bytes(b"")
     jobs, skipped = plan(load_campaign(tmp_path), tmp_path / "out", BatchOptions(), None, None)
     assert [j.id for j in jobs] == ["F1"] and skipped == []
+
+
+def test_campaign_plots_tell_the_series_apart(tmp_path, monkeypatch):
+    """The 16 scale-factor series: the colour is the blade's, the line style and marker the
+    channel's, so no two look alike; a campaign without faults says so on faults.png, and
+    the first and last flights' ticks sit off the axis edges (issue 26)."""
+    import matplotlib.figure
+
+    from rascal_reduce.campaign.table import trend_plots
+
+    figs = []
+    real = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig",
+                        lambda self, *a, **k: (figs.append(self), real(self, *a, **k))[1])
+    rng = np.random.default_rng(2)
+    df = pd.DataFrame({"id": [f"F{i}" for i in range(5)],
+                       **{f"scale_factor_{k}_{c}": 1 + rng.normal(0, 0.01, 5)
+                          for k in range(1, 5) for c in ("f1", "f2", "l1", "l2")},
+                       "faults_spike": np.zeros(5)})
+    got = trend_plots(df, tmp_path)
+    assert [p.name for p, _ in got] == ["scale-factors.png", "faults.png"]
+    sf, faults = figs
+    lines = sf.axes[0].get_lines()
+    looks = {(ln.get_color(), ln.get_linestyle(), ln.get_marker()) for ln in lines}
+    assert len(lines) == 16 and len(looks) == 16
+    by_blade = {ln.get_label().split()[1]: ln.get_color() for ln in lines}
+    assert len(set(by_blade.values())) == 4
+    assert all(t.get_fontsize() >= 8 for t in sf.axes[0].get_legend().get_texts())
+    ax = faults.axes[0]
+    assert any(t.get_text() == "no faults in any of the 5 flights" for t in ax.texts)
+    assert ax.get_xlim() == (-0.5, 4.5)

@@ -157,7 +157,8 @@ def trend_plots(df: Any, folder: Path) -> list[tuple[Path, str]]:
     out = []
 
     def finish(fig: Any, ax: Any, name: str, caption: str) -> None:
-        ax.set_xticks(x, ids, rotation=60, ha="right", fontsize=7)
+        ax.set_xticks(x, ids, rotation=60, ha="right", fontsize=8)
+        ax.set_xlim(-0.5, len(df) - 0.5)  # the first and last flights off the axis edges
         ax.grid(True, alpha=0.3)
         fig.tight_layout()
         p = folder / name
@@ -167,19 +168,23 @@ def trend_plots(df: Any, folder: Path) -> list[tuple[Path, str]]:
 
     for prefix, ylabel, name, caption in (
             ("scale_factor_", "scale factor [-]", "scale-factors.png",
-             "Accelerometer scale factors per flight (1 = no error)"),
+             "Accelerometer scale factors per flight (1 = no error); colour: the blade, "
+             "line and marker: the channel"),
             ("residual_rms_", "residual RMS [m/s²]", "residuals.png",
-             "Laser-against-accelerometer residual RMS per sensor and flight")):
+             "Laser-against-accelerometer residual RMS per sensor and flight; colour: the "
+             "blade, line and marker: the channel")):
         cols = [c for c in df.columns if c.startswith(prefix)]
         if not cols:
             continue
-        fig, ax = plt.subplots(figsize=(9, 4))
+        fig, ax = plt.subplots(figsize=(9, 5.5))
         for c in cols:
-            ax.plot(x, df[c].to_numpy(dtype=float), marker="o", ms=3, lw=0.8,
-                    label=c.removeprefix(prefix).replace("_", " "))
+            blade, _, chan = c.removeprefix(prefix).partition("_")
+            color, (ls, marker) = _blade_color(blade), _CHANNEL_STYLE.get(chan, ("-", "o"))
+            ax.plot(x, df[c].to_numpy(dtype=float), ls=ls, marker=marker, ms=5, lw=1.0,
+                    color=color, label=f"blade {blade} {chan}")
         ax.set_ylabel(ylabel)
         ax.set_xlabel("flight")
-        ax.legend(ncol=8, fontsize=6, loc="upper center", bbox_to_anchor=(0.5, 1.18))
+        ax.legend(ncol=4, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.28))
         finish(fig, ax, name, caption)
     fcols = [c for c in df.columns if c.startswith("faults_")]
     fig, ax = plt.subplots(figsize=(9, 3.5))
@@ -190,7 +195,24 @@ def trend_plots(df: Any, folder: Path) -> list[tuple[Path, str]]:
         bottom += v
     ax.set_ylabel("faults [count]")
     ax.set_xlabel("flight")
-    if fcols:
-        ax.legend(fontsize=7)
+    if fcols and bottom.any():
+        ax.legend(fontsize=8)
+    else:
+        ax.set_ylim(0, 1)
+        ax.text(0.5, 0.5, f"no faults in any of the {len(df)} flights", ha="center",
+                va="center", transform=ax.transAxes, fontsize=11)
     finish(fig, ax, "faults.png", "Faults found per flight, by kind")
     return out
+
+
+#: a channel's line style and marker in the campaign plots (the colour is the blade's)
+_CHANNEL_STYLE = {"f1": ("-", "o"), "f2": ("--", "s"), "l1": (":", "^"), "l2": ("-.", "D")}
+
+
+def _blade_color(blade: str) -> str:
+    """Blade k's colour in the campaign plots: the default cycle's k-th."""
+    try:
+        k = int(blade)
+    except ValueError:
+        k = 0
+    return f"C{(k - 1) % 10}"
