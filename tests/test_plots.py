@@ -405,3 +405,26 @@ def test_figure4_of_a_causal_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     assert any(x.startswith("causal filter ±2σ (2σ ≈ 0.0200°)") for x in legend), legend
     assert zoom.get_title() == ("Zoom: the causal filter lags the laser by 52.0 ms (a causal "
                                 "run: no smoother)")
+
+
+def test_spectrogram_colours_span_the_data(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+                                           ) -> None:
+    """The spectrogram's colour scale runs from the data's 1st percentile to their peak:
+    a flap with the smoother's band ending at 2.5/rev (its PSD 10⁻¹⁰ of the peak above)
+    keeps its harmonics above 2.2/rev distinguishable, not one black (issue 26)."""
+    import rascal_reduce.plots.spectra as sp
+
+    figs = []
+    real = sp.save
+    monkeypatch.setattr(sp, "save", lambda fig, p: (figs.append(fig), real(fig, p))[1])
+    rng = np.random.default_rng(5)
+    t = _time(40.0)
+    rev_hz = OMEGA / (2 * np.pi)
+    x = sum(np.radians(a) * np.cos(2 * np.pi * m * rev_hz * t)
+            for m, a in ((1, 2.0), (2, 0.3), (3, 1e-4), (4, 3e-5))) + 1e-9 * rng.normal(size=t.size)
+    plot_spectrogram(t, x, FS, OMEGA, tmp_path / "sg.png")
+    mesh = figs[0].axes[0].collections[0]
+    S = np.ma.compressed(mesh.get_array())
+    assert mesh.norm.vmin == pytest.approx(np.percentile(S[S > 0], 1.0), rel=1e-9)
+    assert mesh.norm.vmax == pytest.approx(S.max(), rel=1e-12)
+    assert mesh.norm.vmin < 1e-12 * mesh.norm.vmax  # the 3/rev and 4/rev lines in the scale

@@ -87,6 +87,10 @@ def plot_spectra(fs_hz: float, blades: Mapping[int, Mapping[str, Array]],
     return save(fig, path)
 
 
+#: the spectrogram's colour floor: this percentile of its positive values
+SPECTROGRAM_FLOOR_PCT = 1.0
+
+
 def plot_spectrogram(t_s: Array, x: Array, fs_hz: float, omega_rad_s: float,
                      path: str | Path, *, title: str = "flap β", window_revs: float = 8.0,
                      max_harmonic: float = 8.0) -> Path:
@@ -116,8 +120,12 @@ def plot_spectrogram(t_s: Array, x: Array, fs_hz: float, omega_rad_s: float,
     if pos.size == 0:
         no_data(ax, "no NaN-free window")
     else:
+        # the colours span what the data hold: from their 1st percentile to their peak
+        # (a floor at a fixed 1e-7 of the peak left everything above 2.2/rev, where the
+        # smoother's band ends, one black)
         vmax = float(np.max(pos))
-        norm = LogNorm(vmin=max(float(np.min(pos)), vmax * 1e-7), vmax=vmax)
+        norm = LogNorm(vmin=min(float(np.percentile(pos, SPECTROGRAM_FLOOR_PCT)), vmax * 0.999),
+                       vmax=vmax)
         Sm = np.ma.masked_invalid(np.where(S > 0, S, np.nan))
         mesh = ax.pcolormesh(tc, f[keep] / rev_hz, Sm.T, shading="nearest", norm=norm,
                              cmap="magma", rasterized=True)
