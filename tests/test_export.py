@@ -45,6 +45,7 @@ from rascal_reduce.products.export import (
     MATLAB_NAME_MAX,
     MCAP_BLOCK_NS,
     PLOT_BLADE_COLUMNS,
+    csv_column_name,
     export_reduction,
     matlab_names,
 )
@@ -236,8 +237,17 @@ def test_csv_within_float32_rounding(reduced: Path, tables, tmp_path: Path) -> N
     path = export_reduction(reduced, "csv", start_s=None, end_s=None, rate_hz=None,
                             out=tmp_path / "f.csv", overwrite=False)
     header = path.read_text().split("\n", 1)[0].split(",")
-    assert header == ["time_utc", "time_s", "t_ns", *blades.columns[1:], *tpp.columns[1:]]
+    # the units travel in the names (issue 26): by hand, then every column by the rule
+    for name, unit in (("beta_1", "beta_1_rad"), ("beta_dot_2", "beta_dot_2_rad_s"),
+                       ("zeta_ddot_3", "zeta_ddot_3_rad_s2"), ("laser_zeta_4", "laser_zeta_4_rad"),
+                       ("beta_sigma_1", "beta_sigma_1_rad"), ("beta_1c_dot", "beta_1c_dot_rad_s"),
+                       ("psi_rad", "psi_rad"), ("omega_rad_s", "omega_rad_s"),
+                       ("blades_used", "blades_used")):
+        assert csv_column_name(name) == unit
+    assert header == ["time_utc", "time_s", "t_ns",
+                      *map(csv_column_name, [*blades.columns[1:], *tpp.columns[1:]])]
     got = pd.read_csv(path, dtype={"time_utc": str})
+    got = got.rename(columns={csv_column_name(c): c for df in (blades, tpp) for c in df.columns})
     t_ns = blades["t_ns"].to_numpy()
     assert len(got) == len(t_ns)
     np.testing.assert_array_equal(got["t_ns"].to_numpy(), t_ns)
@@ -268,12 +278,12 @@ def test_csv_writes_nan_as_NaN(tmp_path: Path) -> None:
     path = export_reduction(folder, "csv", start_s=None, end_s=None, rate_hz=None, out=None,
                             overwrite=False)
     lines = path.read_text().splitlines()
-    col = lines[0].split(",").index("theta_1")
+    col = lines[0].split(",").index("theta_1_rad")
     cells = [ln.split(",")[col] for ln in lines[1:]]
     assert [i for i, c in enumerate(cells) if c == "NaN"] == list(range(50, 80))
     assert all(c not in ("", "nan") for c in cells)
     got = pd.read_csv(path)
-    np.testing.assert_array_equal(np.isnan(got["theta_1"].to_numpy()),
+    np.testing.assert_array_equal(np.isnan(got["theta_1_rad"].to_numpy()),
                                   np.isnan(blades["theta_1"]))
 
 
@@ -665,7 +675,7 @@ def test_rate_above_the_source_is_plain_interpolation(sines, tmp_path: Path) -> 
     assert np.all(np.diff(tt) == 400_000)
     ref = np.interp((tt - T0_NS).astype(np.float64), (t_ns - T0_NS).astype(np.float64),
                     src["zeta_3"])
-    np.testing.assert_array_equal(got["zeta_3"].to_numpy().astype(np.float32),
+    np.testing.assert_array_equal(got["zeta_3_rad"].to_numpy().astype(np.float32),
                                   ref.astype(np.float32))
 
 

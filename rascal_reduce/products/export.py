@@ -192,6 +192,22 @@ def column_unit(name: str) -> str:
     return "rad"
 
 
+#: a physical unit as a column-name suffix (the CSV export's names)
+_UNIT_SUFFIX = {"rad": "rad", "rad/s": "rad_s", "rad/s^2": "rad_s2"}
+
+
+def csv_column_name(name: str) -> str:
+    """A reduced column's name in the CSV export: with its unit as a suffix
+    (``beta_1_rad``, ``beta_dot_1_rad_s``, ``zeta_ddot_3_rad_s2``), so that the numbers
+    carry their unit out of the file; a name that ends in its unit already
+    (``psi_rad``, ``omega_rad_s``) or has none (``blades_used``, the health codes)
+    stays as it is (``docs/export.md``)."""
+    suffix = _UNIT_SUFFIX.get(column_unit(name))
+    if suffix is None or name.endswith("_" + suffix):
+        return name
+    return f"{name}_{suffix}"
+
+
 # --------------------------------------------------------------------------- reading
 
 
@@ -634,7 +650,7 @@ def _write_csv(f: IO[bytes], rows: Rows, t0_ns: int) -> None:
     import pyarrow as pa
     import pyarrow.csv as pcsv
 
-    names = [*TIME_COLUMNS, *rows.columns]
+    names = [*TIME_COLUMNS, *map(csv_column_name, rows.columns)]
     f.write((",".join(map(_csv_field, names)) + "\n").encode())
     opts = pcsv.WriteOptions(include_header=False, null_string="NaN", quoting_style="none")
     with pcsv.CSVWriter(f, _csv_schema(rows), write_options=opts) as w:
@@ -665,7 +681,8 @@ def _csv_schema(rows: Rows) -> Any:
     fields = [pa.field("time_utc", pa.string()), pa.field("time_s", pa.float64()),
               pa.field("t_ns", pa.int64())]
     for name, col in rows.columns.items():
-        fields.append(pa.field(name, pa.float32() if col.dtype.kind == "f" else pa.int64()))
+        fields.append(pa.field(csv_column_name(name),
+                               pa.float32() if col.dtype.kind == "f" else pa.int64()))
     return pa.schema(fields)
 
 
