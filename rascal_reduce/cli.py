@@ -165,10 +165,21 @@ def inspect(flight: Path, as_json: bool, tmats: str | None, date: str | None) ->
     if tmats is not None or date is not None:
         raise InputError(f"{flight}: --tmats and --date are for Chapter 10 recordings; it is "
                          "an MCAP flight log")
+    from rascal_reduce.core.errors import NoICDTopicsError
     from rascal_reduce.flightlog.reader import read_flight
     from rascal_reduce.products.inspect import inspect_flight
 
-    result = inspect_flight(read_flight(flight))
+    try:
+        decoded = read_flight(flight)
+    except NoICDTopicsError:  # any other MCAP: what it holds, and how to map it
+        from rascal_reduce.flightlog.contents import mcap_contents
+        from rascal_reduce.products.inspect import format_mcap_contents, mcap_contents_dict
+
+        contents = mcap_contents(flight)
+        click.echo(orjson.dumps(mcap_contents_dict(contents), option=orjson.OPT_INDENT_2)
+                   .decode() if as_json else format_mcap_contents(contents))
+        return
+    result = inspect_flight(decoded)
     if as_json:
         click.echo(orjson.dumps(result.to_dict(), option=orjson.OPT_INDENT_2).decode())
     else:

@@ -77,3 +77,52 @@ def test_truncated_flight_is_reported(tmp_path):
     assert ins.end_ns == fl.recovered_until_ns
     assert "TRUNCATED: recovered until" in ins.format_text()
     assert ins.to_dict()["problems"] == list(fl.problems)
+
+
+def _other_mcap(path):
+    """An MCAP file of another tool: a 100 Hz IMU topic (100 messages, 0.99 s), a
+    10 Hz status topic without a schema, an empty channel, and a metadata record."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        sid = w.register_schema(name="imu.Sample", encoding="jsonschema",
+                                data=b'{"type":"object"}')
+        imu = w.register_channel(topic="/imu", message_encoding="json", schema_id=sid)
+        st = w.register_channel(topic="/status", message_encoding="text", schema_id=0)
+        w.register_channel(topic="/quiet", message_encoding="json", schema_id=sid)
+        for i in range(100):
+            w.add_message(imu, log_time=T0_NS + i * 10_000_000, data=b'{"ax": 1}',
+                          publish_time=T0_NS)
+        for i in range(10):
+            w.add_message(st, log_time=T0_NS + i * 100_000_000, data=b"ok", publish_time=T0_NS)
+        w.add_metadata("session", {"pilot": "A", "tail": "N123"})
+        w.finish()
+    return path
+
+
+def test_inspect_shows_any_mcap(tmp_path, capsys):
+    """An MCAP file without ICD topics is listed as `mcap info` lists it: each channel's
+    topic, schema, encodings, message count, span and rate, and the metadata; then that
+    no ICD topics were found and how to map them. Exit 0; `run` still refuses it (2)."""
+    from rascal_reduce.cli import main
+
+    path = _other_mcap(tmp_path / "other.mcap")
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == f"{path}: an MCAP file without ICD topics (profile 'ros2')"
+    rows = {ln.split()[0]: ln.split() for ln in out[2:5]}
+    assert rows["/imu"] == ["/imu", "imu.Sample", "(jsonschema)", "json", "100", "0.990",
+                           "100.0"]
+    assert rows["/status"] == ["/status", "(none)", "text", "10", "0.900", "10.0"]
+    assert rows["/quiet"] == ["/quiet", "imu.Sample", "(jsonschema)", "json", "0", "-", "-"]
+    assert "metadata session: pilot=A, tail=N123" in out
+    assert out[-1].startswith("No ICD topics") and "rascal-reduce import" in out[-1]
+    assert main(["inspect", str(path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["icd"] is False and doc["metadata"] == {"session": {"pilot": "A", "tail": "N123"}}
+    imu = next(c for c in doc["channels"] if c["topic"] == "/imu")
+    assert imu["n_messages"] == 100 and abs(imu["rate_hz"] - 100.0) < 1e-9
+    assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "no ICD topics" in capsys.readouterr().err

@@ -29,6 +29,11 @@ class FlightLogError(InputError):
     """A flight log (MCAP) that cannot be read, or that breaks the ICD."""
 
 
+class NoICDTopicsError(FlightLogError):
+    """An MCAP file with no channel on an ICD topic: readable, but not a flight log of
+    the ICD (``inspect`` lists what it holds)."""
+
+
 class ConfigError(InputError):
     """An aircraft configuration (TOML) that is malformed or non-physical."""
 

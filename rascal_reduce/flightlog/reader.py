@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 import orjson
 
-from rascal_reduce.core.errors import FlightLogError
+from rascal_reduce.core.errors import FlightLogError, NoICDTopicsError
 from rascal_reduce.core.processes import (
     InterruptGuard,
     Progress,
@@ -1464,9 +1464,8 @@ class _FlightScan:
             self.problem(f"{self.short_messages} message records shorter than their header skipped")
         n_blocks = sum(p.n_blocks for p in self.topics.values())
         if n_blocks == 0:
-            raise FlightLogError(
-                f"{self.path}: no ICD topics with readable blocks ({self._why_empty()})"
-            )
+            cls = NoICDTopicsError if not self.topics else FlightLogError
+            raise cls(f"{self.path}: no ICD topics with readable blocks ({self._why_empty()})")
         topics: dict[str, TopicData] = {}
         for name in sorted(self.topics):
             parts = self.topics.pop(name)

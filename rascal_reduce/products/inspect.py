@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from rascal_reduce.flightlog.contents import McapContents
 from rascal_reduce.flightlog.reader import Flight, TopicData
 
 #: an interval longer than this many median intervals is a gap
@@ -251,3 +252,49 @@ def inspect_flight(flight: Flight) -> FlightInspection:
         ignored_topics=flight.ignored_topics,
         problems=flight.problems,
     )
+
+
+#: what an MCAP file without ICD topics needs (``format_mcap_contents``)
+NO_ICD_HINT = (
+    "No ICD topics (../shared/icd.md, section 3) were found, so this file cannot be reduced "
+    "as it is. To reduce it, map its topics onto the ICD's: export them to CSV or Parquet "
+    "(one file per topic, or any columns with a map TOML) and run `rascal-reduce import` "
+    "(docs/how-to/import.md)."
+)
+
+
+def mcap_contents_dict(c: McapContents) -> dict[str, Any]:
+    """:class:`~rascal_reduce.flightlog.contents.McapContents` as JSON-ready data."""
+    return {
+        "path": str(c.path), "icd": False, "profile": c.profile,
+        "channels": [{**asdict(ch), "rate_hz": ch.rate_hz} for ch in c.channels],
+        "metadata": c.metadata, "hint": NO_ICD_HINT,
+    }
+
+
+def format_mcap_contents(c: McapContents) -> str:
+    """The text ``inspect`` prints for an MCAP file without ICD topics: every channel
+    (topic, schema and its encoding, message encoding, messages, span, rate), the metadata
+    records, and how to map the topics (``mcap info``'s view, and what to do next)."""
+    lines = [f"{c.path}: an MCAP file without ICD topics"
+             + (f" (profile {c.profile!r})" if c.profile else "")]
+    head = ("topic", "schema (encoding)", "message encoding", "messages", "span s", "rate Hz")
+    rows = []
+    for ch in c.channels:
+        span = (None if ch.start_ns is None or ch.end_ns is None
+                else (ch.end_ns - ch.start_ns) * 1e-9)
+        schema = f"{ch.schema_name} ({ch.schema_encoding})" if ch.schema_name else "(none)"
+        rows.append((ch.topic, schema, ch.message_encoding or "(none)", str(ch.n_messages),
+                     _num(span, ".3f"), _num(ch.rate_hz, ".1f")))
+    if rows:
+        widths = [max(len(r[i]) for r in (head, *rows)) for i in range(len(head))]
+        for r in (head, *rows):
+            cells = (v.ljust(w) for v, w in zip(r, widths, strict=True))
+            lines.append(("  " + "  ".join(cells)).rstrip())
+    else:
+        lines.append("  no channels")
+    for name, meta in sorted(c.metadata.items()):
+        pairs = ", ".join(f"{k}={v}" for k, v in sorted(meta.items()))
+        lines.append(f"metadata {name}: {pairs or '(empty)'}")
+    lines.append(NO_ICD_HINT)
+    return "\n".join(lines)
