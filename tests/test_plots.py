@@ -182,8 +182,8 @@ def test_figure4_with_its_delay_zoom(tmp_path: Path) -> None:
     causal = np.radians(3 + 2 * np.cos(OMEGA * (t - delay_s)))
     smooth = laser + rng.normal(0, 1e-5, t.size)
     fig4 = Figure4(1, t_ns, laser, causal, smooth, delay_s * 1e3, OMEGA)
-    _png(plot_figure4(fig4, tmp_path / "f4.png"), (9, 7.5))
-    _png(plot_figure4(fig4, tmp_path / "f4b.png", t0_ns=int(t_ns[0]) - 10**9), (9, 7.5))
+    _png(plot_figure4(fig4, tmp_path / "f4.png"), (9, 10.5))
+    _png(plot_figure4(fig4, tmp_path / "f4b.png", t0_ns=int(t_ns[0]) - 10**9), (9, 10.5))
     nan = Figure4(1, t_ns, laser, np.full(t.size, np.nan), smooth, float("nan"), OMEGA)
     p = plot_figure4(nan, tmp_path / "f4n.png")
     assert p.is_file()
@@ -200,7 +200,7 @@ def test_figure4_on_a_short_stretch_between_lost_lasers(tmp_path: Path) -> None:
     laser[60: t.size - 30] = np.nan
     causal = np.radians(3 + 2 * np.cos(OMEGA * (t - 0.05)))
     fig4 = Figure4(1, t_ns, laser, causal, laser.copy(), float("nan"), OMEGA)
-    _png(plot_figure4(fig4, tmp_path / "f4s.png"), (9, 7.5))
+    _png(plot_figure4(fig4, tmp_path / "f4s.png"), (9, 10.5))
     ok = np.zeros(t.size, bool)
     ok[[3, 4, 10, 11, 12]] = True
     from rascal_reduce.plots.figure4 import _longest_run
@@ -390,18 +390,20 @@ def test_figure4_of_a_causal_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     real_save = f4.save
     monkeypatch.setattr(f4, "save", lambda fig, p: (figs.append(fig), real_save(fig, p))[1])
     fig4 = Figure4(1, t_ns, laser, causal, np.full(t.size, np.nan), 52.0, OMEGA, sigma)
-    _png(plot_figure4(fig4, tmp_path / "f4c.png"), (9, 7.5))
-    top, zoom = figs[0].axes[:2]
-    texts = [x.get_text() for a in (top, zoom) for x in a.texts]
+    _png(plot_figure4(fig4, tmp_path / "f4c.png"), (9, 10.5))
+    top, resid, zoom = figs[0].axes[:3]
+    texts = [x.get_text() for a in (top, resid, zoom) for x in a.texts]
     assert not any("no stretch" in x for x in texts)
     labels = [ln.get_label() for ln in top.get_lines()]
-    assert labels[:2] == ["laser transducer", "causal filter (paper's 6-pole prefilter)"]
-    assert not any("smoother" in lb for lb in labels)
+    assert labels == ["causal filter (6-pole prefilter)", "laser"]
     # the traces drawn are the data, in degrees
-    drawn = top.get_lines()[1].get_ydata()
-    assert np.allclose(drawn, np.degrees(causal)[np.searchsorted(
-        (t_ns - t_ns[0]) * 1e-9, top.get_lines()[1].get_xdata()[0]):][:drawn.size])
-    legend = [x.get_text() for x in top.get_legend().get_texts()]
+    drawn = top.get_lines()[0].get_ydata()
+    i0 = np.searchsorted((t_ns - t_ns[0]) * 1e-9, top.get_lines()[0].get_xdata()[0])
+    assert np.allclose(drawn, np.degrees(causal)[i0:i0 + drawn.size])
+    # the residual panel: where the two systems disagree, with the filter's ±2σ about 0
+    d = next(ln for ln in resid.get_lines() if ln.get_label().startswith("causal filter − laser"))
+    assert np.allclose(d.get_ydata(), np.degrees(causal - laser)[i0:i0 + drawn.size])
+    legend = [x.get_text() for x in resid.get_legend().get_texts()]
     assert any(x.startswith("causal filter ±2σ (2σ ≈ 0.0200°)") for x in legend), legend
     assert zoom.get_title() == ("Zoom: the causal filter lags the laser by 52.0 ms (a causal "
                                 "run: no smoother)")

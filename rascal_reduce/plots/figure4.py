@@ -57,12 +57,14 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     if offline:
         ok &= np.isfinite(fig4.smooth)
     idx = _longest_run(ok)
-    fig, axes = new_figure(2, 1, figsize=(9, 7.5), gridspec_kw={"height_ratios": [3, 2]})
+    fig, axes = new_figure(3, 1, figsize=(9, 10.5),
+                           gridspec_kw={"height_ratios": [3, 1.6, 2.2]})
     ax: Any = axes[0]  # type: ignore[index]
-    az: Any = axes[1]  # type: ignore[index]
+    ar: Any = axes[1]  # type: ignore[index]
+    az: Any = axes[2]  # type: ignore[index]
     if idx.size < 10:
         what = "laser, causal and smoothed flap" if offline else "laser and causal flap"
-        for a in (ax, az):
+        for a in (ax, ar, az):
             a.text(0.5, 0.5, f"no stretch with {what} together",
                    ha="center", transform=a.transAxes)
             a.set_xlabel(xlabel)
@@ -74,19 +76,22 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     mid = idx[idx.size // 2]
     sl = slice(max(idx[0], mid - span // 2), min(idx[-1], mid + span // 2))
     tt = t[sl]
-    ax.plot(tt, fig4.laser[sl] * DEG, color=COLORS["laser"], lw=4.0, alpha=0.35,
-            label="laser transducer")
-    ax.plot(tt, fig4.causal[sl] * DEG, "--", color=COLORS["causal"],
-            label="causal filter (paper's 6-pole prefilter)")
     if offline:
-        ax.plot(tt, fig4.smooth[sl] * DEG, color=COLORS["smooth"], lw=1.2,
-                label="smoother (offline, zero phase)")
-    _band(ax, tt, fig4, sl, offline)
+        ax.plot(tt, fig4.smooth[sl] * DEG, color=COLORS["smooth"], lw=2.5, alpha=0.8,
+                label="smoother (zero phase)")
+    ax.plot(tt, fig4.causal[sl] * DEG, "--", color=COLORS["causal"], lw=1.2,
+            label="causal filter (6-pole prefilter)")
+    # the laser on top, thin: where the smoother lies on it, both stay visible
+    ax.plot(tt, fig4.laser[sl] * DEG, color=COLORS["laser"], lw=0.9, label="laser")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("flap β (deg)")
     ax.set_title(f"Laser measured and filter estimated flap angle, blade {fig4.blade} "
                  "(Fletcher and Chen, figure 4)")
-    ax.legend(loc="upper center", ncol=3 if offline else 2, bbox_to_anchor=(0.5, -0.14))
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.22 * (hi - lo))  # room for the legend above the traces
+    ax.legend(loc="upper center", ncol=3 if offline else 2, fontsize=8, framealpha=0.9)
+    _residual(ar, tt, fig4, sl, offline)
+    ar.set_xlim(ax.get_xlim())
 
     # zoom: around the steepest laser slope of the middle revolution
     _zoom(az, t, fig4, ok, sl, span, rev_s / dt, mid, offline)
@@ -143,6 +148,28 @@ def _zoom(az: Any, t: Any, fig4: Figure4, ok: Any, sl: slice, span: int, rev_n: 
     az.set_ylabel("flap β (deg)")
     az.set_title(title)
     az.legend(loc="best")
+
+
+def _residual(ar: Any, t: Any, fig4: Figure4, rows: slice, offline: bool) -> None:
+    """Where the two systems disagree: the estimate (the smoother, or a causal run's
+    filter) less the laser, with the estimate's ±2σ band about zero; a difference outside
+    the band is more than the estimate's own uncertainty."""
+    est, name, color = ((fig4.smooth, "smoother", COLORS["smooth"]) if offline
+                        else (fig4.causal, "causal filter", COLORS["causal"]))
+    d = (est[rows] - fig4.laser[rows]) * DEG
+    if fig4.smooth_sigma is not None:
+        s2 = 2 * fig4.smooth_sigma[rows] * DEG
+        draw_band(ar, np.asarray(t), -s2, s2, color,
+                  label=f"{name} ±2σ (2σ ≈ {float(np.nanmedian(s2)):.4f}°)", alpha=0.25)
+    ar.axhline(0.0, color="k", lw=0.6)
+    ok = np.isfinite(d)
+    rms = float(np.sqrt(np.mean(d[ok] ** 2))) if ok.any() else float("nan")
+    ar.plot(t, d, color=color, lw=0.9, label=f"{name} − laser (RMS {rms:.4f}°)")
+    ar.set_ylabel("difference (deg)")
+    ar.set_title(f"Where the two systems disagree: {name} − laser", loc="left", fontsize=10)
+    lo, hi = ar.get_ylim()
+    ar.set_ylim(lo, hi + 0.35 * (hi - lo))  # room for the legend
+    ar.legend(loc="upper center", ncol=2, fontsize=8, framealpha=0.9)
 
 
 def _band(ax: Any, t: Any, fig4: Figure4, rows: slice, offline: bool = True) -> None:

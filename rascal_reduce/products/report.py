@@ -221,14 +221,15 @@ def _copy_figure4(inp: _Inputs, out: Path) -> Section:
     shutil.copyfile(src, out / "figure4.png")
     if opts.get("mode") == "causal":  # no smoother: the laser against the causal filter
         return Section("figure4", title, "figure4.png",
-                       f"Blade {blade}: laser flap (wide pale line) and the causal filter "
-                       f"(dashed) with its ±2σ band over four revolutions; the zoom marks "
-                       f"the causal delay ({d:.1f} ms, median over blades). A causal run "
-                       "has no smoother.")
+                       f"Blade {blade}: laser flap (thin) and the causal filter (dashed) "
+                       f"over four revolutions; under it, the filter less the laser with "
+                       f"the filter's ±2σ band; the zoom marks the causal delay ({d:.1f} ms, "
+                       "median over blades). A causal run has no smoother.")
     return Section("figure4", title, "figure4.png",
-                   f"Blade {blade}: laser flap (wide pale line), causal filter (dashed) and "
-                   f"smoother with its ±2σ band over four revolutions; the zoom marks the "
-                   f"causal delay ({d:.1f} ms, median over blades).")
+                   f"Blade {blade}: laser flap (thin), causal filter (dashed) and smoother "
+                   f"(wide) over four revolutions; under it, where the two systems disagree: "
+                   f"the smoother less the laser, with the smoother's ±2σ band; the zoom "
+                   f"marks the causal delay ({d:.1f} ms, median over blades).")
 
 
 def _histories(inp: _Inputs, faults: list[Any], out: Path) -> Section:
