@@ -1464,7 +1464,9 @@ class _FlightScan:
             self.problem(f"{self.short_messages} message records shorter than their header skipped")
         n_blocks = sum(p.n_blocks for p in self.topics.values())
         if n_blocks == 0:
-            cls = NoICDTopicsError if not self.topics else FlightLogError
+            # an intact MCAP file of another tool (inspect lists it); damage is damage
+            other = not self.topics and not self.truncated and not self.lost_spans
+            cls = NoICDTopicsError if other else FlightLogError
             raise cls(f"{self.path}: no ICD topics with readable blocks ({self._why_empty()})")
         topics: dict[str, TopicData] = {}
         for name in sorted(self.topics):
