@@ -357,7 +357,7 @@ def test_consistency_plot(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_calibration_surfaces(tmp_path: Path) -> None:
+def test_calibration_surfaces(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # a synthetic hangar run: distances a smooth invertible function of the set angles
     rng = np.random.default_rng(10)
     n = 300
@@ -370,8 +370,25 @@ def test_calibration_surfaces(tmp_path: Path) -> None:
     d += rng.normal(0, 1e-6, d.shape)
     hangar = HangarData(np.ones(n, dtype=np.int64), ang, d)
     cal = fit_calibration(hangar, order=2)
+    import rascal_reduce.plots.calibration as pc
+
+    figs = []
+    real = pc.save
+    monkeypatch.setattr(pc, "save", lambda fig, p: (figs.append(fig), real(fig, p))[1])
     _png(plot_blade_surfaces(cal.blades[1], ang, d, tmp_path / "cal.png", note="a test"),
-         (15, 8.2))
+         (15, 9.5))
+    # readable at the report's width (about 900 px for 15 in): titles of 16 pt, at most
+    # four ticks on each 3-D axis (issue 26: crowded ticks, titles about 6 px high)
+    fig = figs[0]
+    surfaces = [a for a in fig.axes if a.name == "3d"]
+    hists = [a for a in fig.axes if a.name != "3d"]
+    assert len(surfaces) == 3 and len(hists) == 3
+    for a in fig.axes:
+        assert a.title.get_fontsize() >= 16
+    for a in surfaces:
+        for axis in (a.xaxis, a.yaxis, a.zaxis):
+            lo, hi = axis.get_view_interval()
+            assert sum(lo <= v <= hi for v in axis.get_ticklocs()) <= 5
     _png(plot_surface(cal.blades[1], "theta", ang, d, tmp_path / "one.png"), (11, 4.8))
 
 

@@ -92,23 +92,37 @@ def plot_blade_surfaces(bc: BladeCalibration, angles_rad: NDArray[np.float64],
     points, and each angle's residual histogram below its surface. ``note`` is added to
     the title (for example which hangar run the points come from)."""
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
-    with plt.rc_context(RC):
-        fig = plt.figure(figsize=(15, 8.2))
+    # the report shows this 15-inch figure at about 900 px: its type is set large enough
+    # to read there (REPORT_FONT points, about 12 px on the page), and each 3-D axis has
+    # at most four ticks
+    with plt.rc_context({**RC, "font.size": REPORT_FONT, "axes.titlesize": REPORT_FONT + 2,
+                         "axes.labelsize": REPORT_FONT, "xtick.labelsize": REPORT_FONT - 2,
+                         "ytick.labelsize": REPORT_FONT - 2}):
+        fig = plt.figure(figsize=(15, 9.5))
         gs = fig.add_gridspec(2, 3, height_ratios=[1.6, 1])
         for c, name in enumerate(ANGLES):
             ax = fig.add_subplot(gs[0, c], projection="3d")
             n_near = _draw_surface(ax, bc, name, angles_rad, d_m, legend=False)
+            for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+                axis.set_major_locator(MaxNLocator(4))
+            ax.tick_params(labelsize=REPORT_FONT - 3)
             _, _, k = dominant_distances(bc, name)
             f = bc.angles[name]
-            ax.set_title(f"{_LABEL[name]}: order {f.order}; d{k + 1} at its median,\n"
-                         f"{n_near} hangar points near that slice (orange)")
+            ax.set_title(f"{_LABEL[name]}: order {f.order}\n"
+                         f"d{k + 1} at median, {n_near} points near")
             ax2 = fig.add_subplot(gs[1, c])
             resid = _draw_residuals(ax2, bc, name, angles_rad, d_m)
+            ax2.xaxis.set_major_locator(MaxNLocator(5))
             ax2.set_title(f"{_LABEL[name]} residuals: RMS "
-                          f"{np.sqrt(np.mean(resid**2)) * 1e3:.2f} mdeg (fit CV "
+                          f"{np.sqrt(np.mean(resid**2)) * 1e3:.2f} mdeg\n(fit CV "
                           f"{f.cv_rms_rad * DEG * 1e3:.2f}), n = {resid.size}")
         fig.suptitle(f"Laser calibration surfaces, blade {bc.blade}"
-                     + (f" ({note})" if note else ""), fontsize=11)
-        fig.subplots_adjust(wspace=0.3, hspace=0.3)
+                     + (f" ({note})" if note else ""), fontsize=REPORT_FONT + 4)
+        fig.subplots_adjust(wspace=0.3, hspace=0.45)
     return save(fig, path)
+
+
+#: the type size of the report's calibration panels, points
+REPORT_FONT = 14
