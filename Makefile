@@ -86,7 +86,8 @@ $(JS_STAMP): $(JS)/package.json
 demo: $(STAMP)
 	$(BIN)/rascal-reduce simulate --out $(DEMO)/sim --duration 60 --scenario maneuver --seed 1 --overwrite
 	$(BIN)/rascal-reduce inspect $(DEMO)/sim/flight.mcap
-	$(BIN)/rascal-reduce run $(DEMO)/sim/flight.mcap --config $(DEMO)/sim/aircraft.toml --out $(DEMO)/reduced --overwrite
+	$(BIN)/rascal-reduce calibrate fit $(DEMO)/sim/hangar.csv --out $(DEMO)/cal.toml --overwrite
+	$(BIN)/rascal-reduce run $(DEMO)/sim/flight.mcap --config $(DEMO)/sim/aircraft.toml --calibration $(DEMO)/cal.toml --out $(DEMO)/reduced --overwrite
 	$(BIN)/rascal-reduce report $(DEMO)/reduced --overwrite
 	@echo "demo: plots in $(CURDIR)/$(DEMO)/reduced/plots/"
 	@echo "demo: report at $(CURDIR)/$(DEMO)/reduced/report/index.html"
