@@ -8,7 +8,7 @@ JS      := tools/mcap-js
 JS_STAMP := $(JS)/node_modules/.installed
 DEPS_STAMP := $(VENV)/.test-deps
 
-.PHONY: install test test-fast test-deps demo lint bench clean calibrations fuzz
+.PHONY: install test test-fast test-deps demo lint bench clean calibrations fuzz mutation
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -98,6 +98,14 @@ demo: $(STAMP)
 fuzz: $(STAMP)
 	HYPOTHESIS_PROFILE=fuzz RASCAL_FUZZ_CORPUS=tests/data/fuzz $(BIN)/pytest -q \
 		tests/test_reliability.py -k "fuzz or mutated"
+
+# Mutation testing (mutmut) of estimation/, physics/ and flightlog/ ([tool.mutmut] in
+# pyproject.toml), outside CI: hours over the three rooms. A surviving mutant is a missing
+# test; the scores are in docs/architecture.md ("Mutation testing").
+mutation: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[dev,mutation]'
+	$(BIN)/mutmut run
+	$(BIN)/mutmut results
 
 lint: $(STAMP)
 	$(BIN)/ruff check rascal_reduce tests bench tools
