@@ -116,3 +116,15 @@ def test_a_singular_partial_fit_is_nan():
     weights = np.array([[1.0, 0.0, 1.0, 1.0]])
     coef, used = fit_coefficients(values, _psi_k(np.array([0.4])), weights=weights)
     assert np.isnan(coef[0, :3]).all() and used[0] == 0b1011
+
+
+def test_a_nan_blade_stays_out_even_when_allowed():
+    """``used`` allows a blade; a NaN value still keeps it out of the fit (a mutant that
+    let ``used`` replace the finite test survived the suite): the same three-blade answer
+    as without the allowance, and its bit clear."""
+    values = np.array([[0.07, 0.065, np.nan, 0.045]])
+    psi_k = _psi_k(np.array([0.3]))
+    want, mask = fit_coefficients(values, psi_k)
+    got, used = fit_coefficients(values, psi_k, used=np.ones((1, 4), bool))
+    np.testing.assert_array_equal(got, want)
+    assert used[0] == mask[0] == 0b1011
