@@ -151,6 +151,7 @@ def trend_plots(df: Any, folder: Path) -> list[tuple[Path, str]]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     x = np.arange(len(df))
     ids = [str(i) for i in df["id"]]
@@ -195,6 +196,7 @@ def trend_plots(df: Any, folder: Path) -> list[tuple[Path, str]]:
         bottom += v
     ax.set_ylabel("faults [count]")
     ax.set_xlabel("flight")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts: whole ticks
     if fcols and bottom.any():
         ax.legend(fontsize=8)
     else:
