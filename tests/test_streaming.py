@@ -525,7 +525,7 @@ def test_large_results_cross_in_shared_memory() -> None:
         r["x"][0, 0] = 1.0  # a private copy: writing to it touches no one else's pages
     assert _shared_files() == []
     # what went through the pipe: the handle, not the data
-    processes._STAGE_PREFIX = "rascal-reduce-test-"
+    processes._STAGE_PREFIX = f"rascal-reduce-{os.getpid()}-test-"
     try:
         h = processes._share(_big_result(0))
         assert isinstance(h, processes._Shared) and len(h.head) < 10_000
@@ -535,6 +535,7 @@ def test_large_results_cross_in_shared_memory() -> None:
         assert np.array_equal(back["x"], _big_result(0)["x"])
         assert processes._share({"small": np.ones(10)})["small"].size == 10  # not shared
     finally:
+        processes._remove_stage_files(processes._STAGE_PREFIX)  # nothing left if it failed
         processes._STAGE_PREFIX = ""
 
 
