@@ -369,9 +369,10 @@ def test_spilled_memory_does_not_grow_with_the_flight(tmp_path: Path, traced_red
     buffers: measured 40–42 MiB), and the reduction's RAM grows by a fifth of what the
     decoded flight grows from 80 to 160 s (measured 0.173 three times in a row here and
     0.202 once in a fresh clone's CI; without a spill it is the decoded growth plus 0.87
-    of it: test_reliability). What grows is the noise window, 10 % of the flight up to its
-    60-s cap (estimation.md §6), whose inputs the fits hold whole. Measured with
-    tracemalloc, which sees numpy's buffers (not the mapped files)."""
+    of it: test_reliability). Some growth is by design: the noise window is 10 % of the
+    flight up to its 60-s cap (estimation.md §6); how much of the 0.17 it is was not
+    measured. Measured with tracemalloc, which sees numpy's buffers (not the mapped
+    files)."""
     res = {}
     for seconds in (80.0, 160.0):
         decoded, held, read_peak, work_peak = traced_reduction(tmp_path, seconds, spill=True)
