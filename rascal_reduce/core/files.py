@@ -130,7 +130,8 @@ def start_writeback(fd: int) -> None:
 
     An output written over minutes is then mostly on disk when it is committed, and the
     commit's ``fsync`` (:func:`_fsync_tree`) waits only for its tail: on a 10-minute
-    flight the commit's 0.14 s, serial at the end of the run, fell to TBD s. Linux's
+    flight the commit took 0.055–0.112 s in three runs against 0.139 s in one before,
+    and the whole ``run`` 0.98 of its time (6 pairs, ``farm-bench``). Linux's
     ``posix_fadvise(POSIX_FADV_DONTNEED)`` starts the writeback of the dirty pages (and
     drops the clean ones, which an output being appended to does not read again);
     elsewhere nothing is done."""

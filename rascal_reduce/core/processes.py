@@ -91,10 +91,9 @@ def _keep_heap() -> None:
     of the heap, so every task faulted in its temporaries again: 10 000 page faults per
     pass-B chunk, a fifth of its system time. A worker's memory is one task's (the pages
     are reused, not added to), and it ends with its stage."""
-    try:
-        mallopt = ctypes.CDLL("libc.so.6").mallopt
-    except (OSError, AttributeError):  # not glibc
+    if _LIBC is None or not hasattr(_LIBC, "mallopt"):  # not glibc
         return
+    mallopt = _LIBC.mallopt
     mallopt(_M_MMAP_THRESHOLD, _WORKER_MMAP_BYTES)
     mallopt(_M_TRIM_THRESHOLD, _WORKER_TRIM_BYTES)
 
@@ -219,14 +218,16 @@ def _remove_stage_files(prefix: str) -> None:
             p.unlink(missing_ok=True)
 
 
-def _load_trim() -> Callable[[int], int] | None:
+def _load_libc() -> Any:
     try:
-        return ctypes.CDLL("libc.so.6").malloc_trim  # type: ignore[no-any-return]
-    except (OSError, AttributeError):  # not glibc
+        return ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc
         return None
 
 
-_TRIM = _load_trim()
+#: glibc, for ``malloc_trim`` and ``mallopt`` (``None`` elsewhere)
+_LIBC = _load_libc()
+_TRIM: Callable[[int], int] | None = getattr(_LIBC, "malloc_trim", None)
 
 
 def release_free_memory() -> None:

@@ -447,8 +447,9 @@ class FilterResult:
     ----------
     x : ndarray, shape (n, 3)
         Filtered (a-posteriori) state.
-    segments : list of (start, stop, mask)
-        Runs of constant measurement availability, ``mask`` of shape (m,).
+    runs : Runs
+        Runs of constant measurement availability; ``segments`` lists them as
+        ``(start, stop, mask)``, ``mask`` of shape (m,).
     x_pred : ndarray, shape (n, 3)
         Predicted (a-priori) state ``F x_{k−1}`` (computed when first read).
     innovation : ndarray, shape (n, m)
@@ -457,11 +458,16 @@ class FilterResult:
     """
 
     x: Array
-    segments: list[tuple[int, int, tuple[bool, ...]]]
+    runs: Runs
     F: Array
     H: Array
     z: Array
     x0: Array
+
+    @cached_property
+    def segments(self) -> list[tuple[int, int, tuple[bool, ...]]]:
+        """The runs as ``(start, stop, mask)`` tuples."""
+        return self.runs.as_list()
 
     def is_break(self, a: int, b: int, mask: tuple[bool, ...]) -> bool:
         """Run ``[a, b)`` is a break: no measurement, and not estimated (NaN, see
@@ -532,33 +538,30 @@ def gain_table(F: Array, Q: Array, H: Array, R: Array) -> Callable[[tuple[bool, 
     return of
 
 
-def _run_arrays(runs: list[tuple[int, int, tuple[bool, ...]]]
-                ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
-                           list[tuple[bool, ...]], dict[tuple[bool, ...], int]]:
-    """``runs`` as arrays: their starts, stops and mask indices, the distinct masks (in
-    order of appearance) and each one's index. Built by C-level iteration (``zip``,
-    ``map``): a flight whose availability changes every revolution has tens of
-    thousands of runs, and a Python statement per run was a quarter of its filter."""
-    if not runs:
-        e = np.zeros(0, np.int64)
-        return e, e, e, [], {}
-    a, b, mask_of = zip(*runs, strict=True)
-    masks = list(dict.fromkeys(mask_of))
-    mid = {m: i for i, m in enumerate(masks)}
-    ids = np.fromiter(map(mid.__getitem__, mask_of), np.int64, len(runs))
-    return np.array(a, np.int64), np.array(b, np.int64), ids, masks, mid
+@dataclass(frozen=True)
+class Runs:
+    """Runs of constant measurement availability as arrays: each run's rows
+    ``[start, stop)`` and the index of its mask in ``masks`` (the distinct masks, in order
+    of first appearance). No object per run: a flight whose availability changes every
+    revolution has tens of thousands of runs of a few dozen masks."""
 
+    start: NDArray[np.int64]
+    stop: NDArray[np.int64]
+    mask_id: NDArray[np.int64]
+    masks: list[tuple[bool, ...]]
 
-def _mask_rows(runs: list[tuple[int, int, tuple[bool, ...]]]
-               ) -> tuple[list[tuple[bool, ...]], dict[tuple[bool, ...], int], NDArray[np.int64]]:
-    """The distinct masks of ``runs`` (in order of appearance), each one's index, and the
-    index of every row's mask: per-mask work is one product over its rows."""
-    a, b, ids, masks, mid = _run_arrays(runs)
-    return masks, mid, np.repeat(ids, b - a)
+    @cached_property
+    def row_mask(self) -> NDArray[np.int64]:
+        """The index of every row's mask."""
+        return np.repeat(self.mask_id, self.stop - self.start)
+
+    def as_list(self) -> list[tuple[int, int, tuple[bool, ...]]]:
+        return list(zip(self.start.tolist(), self.stop.tolist(),
+                        map(self.masks.__getitem__, self.mask_id.tolist()), strict=True))
 
 
 def mask_rows_of(row_mask: NDArray[np.int64], i: int, n_masks: int) -> Any:
-    """The rows of mask ``i`` (:func:`_mask_rows`): all of them, as a slice, when there is
+    """The rows of mask ``i`` (:attr:`Runs.row_mask`): all of them, as a slice, when there is
     one mask. Selecting every row by a boolean index copies the arrays in and out; a
     chunk with steady availability has one mask, and those copies were a third of its
     filter's and smoother's time."""
@@ -567,22 +570,30 @@ def mask_rows_of(row_mask: NDArray[np.int64], i: int, n_masks: int) -> Any:
 
 def availability_runs(avail: NDArray[np.bool_]) -> list[tuple[int, int, tuple[bool, ...]]]:
     """Runs of constant availability: ``[(start, stop, mask), …]`` covering all samples."""
+    return runs_of(avail).as_list()
+
+
+def runs_of(avail: NDArray[np.bool_]) -> Runs:
+    """:func:`availability_runs` as :class:`Runs`: one tuple per distinct mask, shared by
+    its runs, and no Python statement per run."""
     n = avail.shape[0]
     if n == 0:
-        return []
+        e = np.zeros(0, np.int64)
+        return Runs(e, e, e, [])
     change = np.flatnonzero(rows_any(avail[1:] != avail[:-1])) + 1
-    starts = np.r_[0, change]
-    stops = np.r_[change, n]
-    # one tuple per distinct mask, shared by its runs
+    starts = np.r_[0, change].astype(np.int64)
+    stops = np.r_[change, n].astype(np.int64)
     first = avail[starts]
     if first.shape[1] <= 62:  # each mask as the bits of one integer
         codes = first.astype(np.int64) @ (1 << np.arange(first.shape[1], dtype=np.int64))
         _, at, which = np.unique(codes, return_index=True, return_inverse=True)
     else:
         _, at, which = np.unique(first, axis=0, return_index=True, return_inverse=True)
-    masks = [tuple(bool(v) for v in first[i]) for i in at]
-    return list(zip(starts.tolist(), stops.tolist(), map(masks.__getitem__, which.tolist()),
-                    strict=True))
+    order = np.argsort(at)  # the masks in order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    masks = [tuple(bool(v) for v in first[at[j]]) for j in order]
+    return Runs(starts, stops, rank[np.ravel(which)].astype(np.int64), masks)
 
 
 def runs_sigma(P_runs: list[tuple[int, int, Array]], n: int) -> Array:
@@ -658,15 +669,14 @@ def run_filter(F: Array, Q: Array, H: Array, R: Array, z: Array, x0: Array,
     n = z.shape[0]
     avail = np.isfinite(z)
     x = np.full((n, F.shape[0]), np.nan)
-    runs = availability_runs(avail)
+    runs = runs_of(avail)
     table = gain_table(F, Q, H, R)
-    starts, stops, ids, masks, mid = _run_arrays(runs)
-    run_mask = np.repeat(ids, stops - starts)
+    starts, stops, ids, masks = runs.start, runs.stop, runs.mask_id, runs.masks
     # u_k = K z_k for every row, one product per mask                       (est. 5.3)
     u = np.zeros((n, F.shape[0]))
-    for m, i in mid.items():
+    for i, m in enumerate(masks):
         if any(m):
-            rows = mask_rows_of(run_mask, i, len(masks))
+            rows = mask_rows_of(runs.row_mask, i, len(masks))
             sel = np.array(m, bool)
             u[rows] = rows_times(z[rows][:, sel], table(m).K)
     # a run without any measurement longer than max_blind is a break: NaN, and the filter
@@ -701,8 +711,7 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     I3 = np.eye(d)
     table = gain_table(F, Q, H, R)
     F_inv = np.linalg.inv(F)
-    starts, stops, ids, masks, mid = _run_arrays(fr.segments)
-    run_mask = np.repeat(ids, stops - starts)
+    starts, stops, ids, masks = fr.runs.start, fr.runs.stop, fr.runs.mask_id, fr.runs.masks
     # per mask: C, and I − C F; in a run without any measurement C = F⁻¹
     back = [(table(m).C, I3 - table(m).C @ F) if any(m) else (F_inv, I3 - F_inv @ F)
             for m in masks]
@@ -720,7 +729,7 @@ def rts_smooth(F: Array, Q: Array, H: Array, R: Array, fr: FilterResult) -> Smoo
     # backwards in time, as segments of the reversed rows r = n − 1 − k
     u = np.zeros((n, d))
     for i, (_, ICF) in enumerate(back):
-        rows = mask_rows_of(run_mask, i, len(masks))
+        rows = mask_rows_of(fr.runs.row_mask, i, len(masks))
         u[rows] = rows_times(fr.x[rows], ICF)
     u_rev = u[::-1]
     # each run that is not a break, last first: its rows recomputed, [a, hi)
@@ -754,14 +763,15 @@ def log_likelihood(fr: FilterResult, F: Array, Q: Array, H: Array, R: Array,
                    skip: int = 0) -> float:
     """Innovation log-likelihood ``−½ Σ (eᵀ S⁻¹ e + log det S + m log 2π)`` (est. 6.2)."""
     table = gain_table(F, Q, H, R)
-    _, mid, row_mask = _mask_rows(fr.segments)
+    masks = fr.runs.masks
     counted = np.arange(fr.x.shape[0]) >= skip
     total = 0.0
-    for m, i in mid.items():  # one sum per mask of availability
+    for i, m in enumerate(masks):  # one sum per mask of availability
         if not any(m):
             continue
-        rows: Any = slice(skip, None) if len(mid) == 1 else (row_mask == i) & counted
-        k = int(counted.sum()) if len(mid) == 1 else int(rows.sum())
+        rows: Any = slice(skip, None) if len(masks) == 1 else \
+            (fr.runs.row_mask == i) & counted
+        k = int(counted.sum()) if len(masks) == 1 else int(rows.sum())
         if k == 0:
             continue
         ss = table(m)

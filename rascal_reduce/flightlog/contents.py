@@ -2,9 +2,9 @@
 count, time span, rate) and its metadata records, as ``mcap info`` lists them.
 
 ``rascal-reduce inspect`` shows this for an MCAP file without ICD topics (the file a user
-inspects to write an import map, ``docs/how-to/import.md``). The messages are counted
-from the file's own summary statistics when it has them; otherwise (or without the
-summary's per-channel times) every message record's header is read, never its data.
+inspects to write an import map, ``docs/how-to/import.md``). Every message is read
+for its channel and log time (its chunk decompressed, its data never decoded); the
+summary adds the channels and schemas that have no messages.
 """
 
 from __future__ import annotations

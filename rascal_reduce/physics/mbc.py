@@ -51,8 +51,9 @@ def _normal_inverse(w: Array, c: Array, s: Array) -> tuple[Array, ...]:
     for a blade left out.
 
     The per-row 3×3 solves went through ``numpy.linalg.solve`` on stacked matrices and
-    ``einsum``: with one blade out of the fit for a whole flight, 70 ms of every 20-s
-    chunk's 150 ms. Written out, they are a few dozen products per row."""
+    ``einsum``; written out, they are a few dozen products per row. With three blades in
+    the plane on half its rows (the 30-minute ``[streaming]`` flight), the median 20-s
+    chunk went from 0.165 to 0.106 s."""
     N = w.shape[1]
     zero = np.zeros(w.shape[0])
     n00, n01, n02, n11, n12, n22 = (zero,) * 6
@@ -72,11 +73,15 @@ def _normal_inverse(w: Array, c: Array, s: Array) -> tuple[Array, ...]:
     return tuple(a * inv_det for a in (a00, a01, a02, a11, a12, a22))
 
 
+def _trig(psi_k: Array, trig: tuple[Array, Array] | None) -> tuple[Array, Array]:
+    """``(cos ψ_k, sin ψ_k)``: ``trig`` if computed already."""
+    return trig if trig is not None else (np.cos(psi_k), np.sin(psi_k))
+
+
 def _part_rows(psi_k: Array, ok: NDArray[np.bool_], idx: NDArray[np.intp],
                trig: tuple[Array, Array] | None) -> tuple[Array, Array]:
     """``cos ψ_k`` and ``sin ψ_k`` of rows ``idx``, 0 where a blade is not ``ok``."""
-    cos_k, sin_k = (trig[0][idx], trig[1][idx]) if trig is not None else (
-        np.cos(psi_k[idx]), np.sin(psi_k[idx]))
+    cos_k, sin_k = _trig(psi_k[idx], None if trig is None else (trig[0][idx], trig[1][idx]))
     okr = ok[idx]
     return np.where(okr, cos_k, 0.0), np.where(okr, sin_k, 0.0)
 
@@ -123,7 +128,7 @@ def fit_coefficients(values: Array, psi_k: Array, used: NDArray[np.bool_] | None
         # all four blades: (mbc. 1) is square, and (mbc. 2) is its exact inverse
         full = count == 4
         sel: Any = slice(None) if full.all() else full
-        cos_k, sin_k = trig if trig is not None else (np.cos(psi_k), np.sin(psi_k))
+        cos_k, sin_k = _trig(psi_k, trig)
         c0 = c1 = c2 = c3 = 0.0
         for k in range(4):
             v = values[sel, k]
@@ -177,7 +182,7 @@ def coefficient_sigma(sigma: Array, psi_k: Array, used: NDArray[np.bool_],
     full = (count == 4) & (N == 4)
     if full.any():
         sel: Any = slice(None) if full.all() else full
-        cos_k, sin_k = trig if trig is not None else (np.cos(psi_k), np.sin(psi_k))
+        cos_k, sin_k = _trig(psi_k, trig)
         s0 = s1 = s2 = 0.0
         for k in range(4):
             v = var[sel, k]
@@ -217,7 +222,7 @@ def tpp_sigma(sigma: dict[str, Array], tpp: dict[str, Array], psi_k: Array, omeg
     independent. ``·_d`` only with every blade of a 4-blade rotor. ``trig``: ``(cos ψ_k,
     sin ψ_k)``, if computed already."""
     out: dict[str, Array] = {}
-    trig = trig if trig is not None else (np.cos(psi_k), np.sin(psi_k))
+    trig = _trig(psi_k, trig)
     for name in ("beta", "zeta"):
         sa = coefficient_sigma(sigma[name], psi_k, used, trig)
         sr = coefficient_sigma(sigma[f"{name}_dot"], psi_k, used, trig)
@@ -246,7 +251,7 @@ def tpp_from_blades(beta: Array, zeta: Array, beta_dot: Array, zeta_dot: Array,
     out: dict[str, Array] = {}
     wts = weights or {}
     mask_all = None
-    trig = trig if trig is not None else (np.cos(psi_k), np.sin(psi_k))
+    trig = _trig(psi_k, trig)
     for name, ang, rate in (("beta", beta, beta_dot), ("zeta", zeta, zeta_dot)):
         c, mask = fit_coefficients(ang, psi_k, used, wts.get(name), trig)
         cr, _ = fit_coefficients(rate, psi_k, used, wts.get(name), trig)

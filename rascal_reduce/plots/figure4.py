@@ -39,8 +39,9 @@ def _clock(t_ns: int) -> str:
 
 def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
                  t0_ns: int | None = None) -> Path:
-    """Laser flap, causal filter and smoother over a few revolutions, with a zoom that
-    shows the causal delay, annotated in ms.
+    """Laser flap, causal filter and smoother over a few revolutions; under them, the
+    estimate less the laser with its ±2σ band (where the two systems disagree); and a
+    zoom that shows the causal delay, annotated in ms.
 
     The top panel's time is from ``t0_ns`` (the flight's first row) when given, else from
     the first sample of ``fig4`` (labelled with its UTC clock time). The zoom is centred
@@ -94,18 +95,17 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
     ar.set_xlim(ax.get_xlim())
 
     # zoom: around the steepest laser slope of the middle revolution
-    _zoom(az, t, fig4, ok, sl, span, rev_s / dt, mid, offline)
+    _zoom(az, t, fig4, ok, sl, span, rev_s, dt, mid, offline)
     fig.tight_layout()
     return save(fig, path)
 
 
-def _zoom(az: Any, t: Any, fig4: Figure4, ok: Any, sl: slice, span: int, rev_n: float,
-          mid: int, offline: bool) -> None:
+def _zoom(az: Any, t: Any, fig4: Figure4, ok: Any, sl: slice, span: int, rev_s: float,
+          dt: float, mid: int, offline: bool) -> None:
     """The zoom panel: around the steepest laser slope of the middle revolution of the top
-    panel's rows ``sl`` (``span`` rows, a revolution ``rev_n`` rows), the causal delay
-    marked and annotated."""
-    dt = float(np.median(np.diff(t)))
-    rev_s = rev_n * dt
+    panel's rows ``sl`` (``span`` rows; a revolution ``rev_s`` long, rows ``dt`` apart),
+    the causal delay marked and annotated."""
+    rev_n = rev_s / dt
     d = float(fig4.delay_ms)
     d_s = d * 1e-3 if np.isfinite(d) else 0.0
     a0 = sl.start + int(0.5 * (span - rev_n)) if span > rev_n else sl.start
@@ -150,12 +150,18 @@ def _zoom(az: Any, t: Any, fig4: Figure4, ok: Any, sl: slice, span: int, rev_n: 
     az.legend(loc="best")
 
 
+def _estimate(fig4: Figure4, offline: bool) -> tuple[Any, str, str]:
+    """The estimate the figure's σ belong to, its name and its colour: the smoother, or
+    in a causal run the causal filter."""
+    return ((fig4.smooth, "smoother", COLORS["smooth"]) if offline
+            else (fig4.causal, "causal filter", COLORS["causal"]))
+
+
 def _residual(ar: Any, t: Any, fig4: Figure4, rows: slice, offline: bool) -> None:
     """Where the two systems disagree: the estimate (the smoother, or a causal run's
     filter) less the laser, with the estimate's ±2σ band about zero; a difference outside
     the band is more than the estimate's own uncertainty."""
-    est, name, color = ((fig4.smooth, "smoother", COLORS["smooth"]) if offline
-                        else (fig4.causal, "causal filter", COLORS["causal"]))
+    est, name, color = _estimate(fig4, offline)
     d = (est[rows] - fig4.laser[rows]) * DEG
     if fig4.smooth_sigma is not None:
         s2 = 2 * fig4.smooth_sigma[rows] * DEG
@@ -177,8 +183,7 @@ def _band(ax: Any, t: Any, fig4: Figure4, rows: slice, offline: bool = True) -> 
     smoother, or in a causal run about the causal filter (its σ are the filter's)."""
     if fig4.smooth_sigma is None:
         return
-    est, name, color = ((fig4.smooth, "smoother", COLORS["smooth"]) if offline
-                        else (fig4.causal, "causal filter", COLORS["causal"]))
+    est, name, color = _estimate(fig4, offline)
     y, s = est[rows], fig4.smooth_sigma[rows]
     two = 2 * float(np.nanmedian(s)) * DEG if np.isfinite(s).any() else float("nan")
     draw_band(ax, np.asarray(t), (y - 2 * s) * DEG, (y + 2 * s) * DEG, color,

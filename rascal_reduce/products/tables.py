@@ -37,7 +37,8 @@ TPP_SIGMA_COLUMNS = tuple(f"{c}_sigma" for c in TPP_COLUMNS)
 #: without, Parquet writes each code as its string, which took 0.32 of a 10-minute
 #: flight's 0.85 CPU-s of writing, for a larger file. Column statistics (each row
 #: group's min and max) only for the times, which a reader filters on: for the float
-#: columns they were a fifth of the writing (5.2 against 6.6 ms a 10-MB row group)
+#: columns they were a fifth of the writing (uncompressed: 6.6 against 5.2 ms a 10-MB
+#: row group)
 PARQUET: dict[str, Any] = {"compression": "lz4", "use_dictionary": ["blades_used"],
                            "write_statistics": ["t_ns", "start_ns"]}
 
