@@ -690,6 +690,9 @@ def test_a_configuration_taken_by_default_is_a_warning(flight: Sim, full: Path, 
     assert "no --config" in doc["warnings"][0] and "no --calibration" in doc["warnings"][1]
     given = json.loads((full / "summary.json").read_text())["warnings"]
     assert not any("no --config" in w or "no --calibration" in w for w in given)
+    # the flight was made with the shipped configuration, which its metadata records
+    assert not any(w.startswith("ConfigurationMismatchWarning")
+                   for w in doc["warnings"] + given)
 
 
 def test_tip_path_plane_sigma_values(full: Path) -> None:

@@ -169,7 +169,19 @@ def test_separate_stations_flight_is_reduced_to_the_truth(tmp_path: Path, cli_re
             assert abs(e) < 0.00065, (k, c)
     doc = json.loads((out / "summary.json").read_text())
     assert doc["faults"] == []
+    assert not any(w.startswith("ConfigurationMismatchWarning") for w in doc["warnings"])
     assert pd.read_parquet(out / "blades.parquet")["t_ns"].is_monotonic_increasing
+    # reduced with the other shipped configuration (issue 26: exit 0, silent, blade 1's l1
+    # scale factor 1.054 against 0.998): the flight's metadata records its own, and the
+    # warning names each station that differs
+    (tmp_path / "other").mkdir()
+    other = cli_reduce(d, shipped_config_path(), tmp_path / "other")
+    [w] = [w for w in json.loads((other / "summary.json").read_text())["warnings"]
+           if w.startswith("ConfigurationMismatchWarning")]
+    for diff in ("accelerometers.r_f1_m: 0.7 vs 0.75", "accelerometers.r_l1_m: 0.82 vs 0.75",
+                 "accelerometers.r_l2_m: 1.12 vs 1.05",
+                 "blade.3.accelerometers.r_l2_m: 1.08 vs 1.05"):
+        assert diff in w, w
 
 
 def test_a_flap_mode_is_not_turned_into_the_lag_by_a_cyclic_pitch():

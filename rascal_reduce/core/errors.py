@@ -68,6 +68,12 @@ class AssumptionWarning(RascalWarning):
     Each is listed in ``summary.json`` ``warnings`` (``docs/faults.md``)."""
 
 
+class ConfigurationMismatchWarning(RascalWarning):
+    """The flight's metadata records the aircraft configuration it was made with
+    (``aircraft_config``, docs/icd-extensions.md), and the run's configuration differs
+    from it."""
+
+
 class SensorFaultWarning(RascalWarning):
     """A sensor's data changed how it is used: a reversed accelerometer corrected, an
     implausible scale factor's channel excluded, a scale factor that could not be fitted."""

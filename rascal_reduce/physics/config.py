@@ -226,19 +226,63 @@ def shipped_config_path() -> Path:
     return calibrations_dir() / "rascal-uh60.toml"
 
 
+def config_document(cfg: AircraftConfig) -> dict[str, Any]:
+    """The ICD section-5 document of ``cfg`` (as ``tomllib`` reads it), per-blade overrides
+    kept only where they differ from ``[accelerometers]``: ``parse_config`` of it gives
+    ``cfg`` back. The simulator records it in the flight's metadata
+    (``aircraft_config``, docs/icd-extensions.md)."""
+    doc: dict[str, Any] = {name: {f.name: getattr(table, f.name) for f in fields(table)}
+                           for name, table in (("rotor", cfg.rotor),
+                                               ("accelerometers", cfg.accelerometers),
+                                               ("lasers", cfg.lasers))}
+    blades = {}
+    for k, a in sorted(cfg.blade_accelerometers.items()):
+        changed = {f.name: getattr(a, f.name) for f in fields(a)
+                   if getattr(a, f.name) != getattr(cfg.accelerometers, f.name)}
+        if changed:
+            blades[str(k)] = {"accelerometers": changed}
+    if blades:
+        doc["blade"] = blades
+    return doc
+
+
 def to_toml(cfg: AircraftConfig) -> str:
     """Serialise a configuration back to ICD section-5 TOML (overrides included)."""
-    lines = ["[rotor]"]
-    for name, table in (("rotor", cfg.rotor), ("accelerometers", cfg.accelerometers),
-                        ("lasers", cfg.lasers)):
-        if name != "rotor":
-            lines += ["", f"[{name}]"]
-        for f in fields(table):
-            lines.append(f"{f.name} = {getattr(table, f.name)!r}")
-    for k, a in sorted(cfg.blade_accelerometers.items()):
+    doc = config_document(cfg)
+    lines: list[str] = []
+    for name in ("rotor", "accelerometers", "lasers"):
+        lines += [*([""] if lines else []), f"[{name}]"]
+        lines += [f"{key} = {v!r}" for key, v in doc[name].items()]
+    for k, b in doc.get("blade", {}).items():
         lines += ["", f"[blade.{k}.accelerometers]"]
-        for f in fields(a):
-            v = getattr(a, f.name)
-            if v != getattr(cfg.accelerometers, f.name):
-                lines.append(f"{f.name} = {v!r}")
+        lines += [f"{key} = {v!r}" for key, v in b["accelerometers"].items()]
     return "\n".join(lines) + "\n"
+
+
+def config_differences(recorded: AircraftConfig, used: AircraftConfig) -> list[str]:
+    """Each value in which ``used`` differs from ``recorded``, as ``key: recorded vs used``
+    with the ICD key (``accelerometers.r_l1_m``; a blade's own value as
+    ``blade.3.accelerometers.r_l2_m`` where a blade's pair of values is not the table's).
+    With another blade count the blades' values are not compared."""
+    out = []
+    for name in ("rotor", "lasers"):
+        a, b = getattr(recorded, name), getattr(used, name)
+        out += [f"{name}.{f.name}: {getattr(a, f.name)!r} vs {getattr(b, f.name)!r}"
+                for f in fields(a) if getattr(a, f.name) != getattr(b, f.name)]
+    if recorded.n_blades != used.n_blades:
+        return out
+    def pair(k: int | None, key: str) -> tuple[float, float]:
+        a, b = ((recorded.accelerometers, used.accelerometers) if k is None
+                else (recorded.accel_for(k), used.accel_for(k)))
+        return getattr(a, key), getattr(b, key)
+
+    # the ICD table's value once, then each blade whose pair is not the table's
+    for f in fields(AccelerometerConfig):
+        base = pair(None, f.name)
+        if base[0] != base[1]:
+            out.append(f"accelerometers.{f.name}: {base[0]!r} vs {base[1]!r}")
+        for k in range(1, used.n_blades + 1):
+            p = pair(k, f.name)
+            if p != base and (p[0] != p[1] or base[0] != base[1]):
+                out.append(f"blade.{k}.accelerometers.{f.name}: {p[0]!r} vs {p[1]!r}")
+    return out

@@ -13,18 +13,30 @@ from __future__ import annotations
 import logging
 import shutil
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rascal_reduce.core.errors import AssumptionWarning
+import orjson
+
+from rascal_reduce.core.errors import (
+    AssumptionWarning,
+    ConfigError,
+    ConfigurationMismatchWarning,
+)
 from rascal_reduce.core.files import atomic_output_dir, check_output_dir
 from rascal_reduce.core.spill import Spill
 from rascal_reduce.estimation.notes import Note, issue
 from rascal_reduce.estimation.setup import check_configuration
 from rascal_reduce.flightlog.reader import start_read
 from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
-from rascal_reduce.physics.config import load_config, shipped_config_path
+from rascal_reduce.physics.config import (
+    config_differences,
+    load_config,
+    parse_config,
+    shipped_config_path,
+)
 
 if TYPE_CHECKING:  # the heavy modules are imported while the flight is read
     from rascal_reduce.estimation.reduce import Progress, Reduction
@@ -75,7 +87,7 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
     with atomic_output_dir(out, overwrite=overwrite) as tmp:
         spill_dir = tmp / SPILL_FOLDER
         try:
-            flight, r, files = _read_and_reduce(
+            flight, r, files, assumed = _read_and_reduce(
                 flight_path, tmp, Spill(spill_dir), cfg, cal, workers, progress,
                 assumed=assumed, mode=mode, prefilter_order=prefilter_order,
                 prefilter_cutoff_hz=prefilter_cutoff_hz, figure_blade=figure_blade,
@@ -93,8 +105,9 @@ def run_flight(flight_path: str | Path, out_dir: str | Path, *,
 def _read_and_reduce(flight_path: str | Path, tmp: Path, spill: Spill, cfg: AircraftConfig,
                      cal: Calibration, workers: int, progress: Progress | None, *,
                      plots: bool, assumed: list[Note], **options: Any
-                     ) -> tuple[Flight, Reduction, list[str]]:
-    """The read (the reduction's imports meanwhile), then the reduction into ``tmp``."""
+                     ) -> tuple[Flight, Reduction, list[str], list[Note]]:
+    """The read (the reduction's imports meanwhile), then the reduction into ``tmp``;
+    ``assumed`` and what the flight's metadata adds to it (:func:`metadata_notes`)."""
     t0 = time.perf_counter()
     with start_read(flight_path, workers=workers, spill=spill, progress=progress) as reading:
         t_started = time.perf_counter()
@@ -116,10 +129,11 @@ def _read_and_reduce(flight_path: str | Path, tmp: Path, spill: Spill, cfg: Airc
                     flight_path, flight.recovered_until_ns)
     # what the run assumed: in summary.json's warnings now, said once the run succeeded
     # (a failure is one line)
+    assumed = [*assumed, *metadata_notes(flight.metadata, cfg)]
     r, files = write_reduction(tmp, flight, cfg, cal, ReduceOptions(workers=workers, **options),
                                plots=plots, spill=spill, progress=progress,
                                warned=[n.line for n in assumed])
-    return flight, r, files
+    return flight, r, files, assumed
 
 
 def default_notes(config_path: str | Path | None, calibration_path: str | Path | None
@@ -138,3 +152,37 @@ def default_notes(config_path: str | Path | None, calibration_path: str | Path |
                           f"calibration {shipped_calibration_path()} assumed; pass the "
                           "hangar fit of this aircraft's lasers with --calibration"))
     return notes
+
+
+#: the flight metadata key with the configuration the flight was made with
+AIRCRAFT_CONFIG_KEY = "aircraft_config"
+#: differences named in the warning, the rest counted
+MAX_DIFFERENCES = 6
+
+
+def metadata_notes(metadata: Mapping[str, str], cfg: AircraftConfig) -> list[Note]:
+    """The configuration against the flight's own record of it: where the ``rascal.flight``
+    metadata has ``aircraft_config`` (the ICD section-5 document as JSON,
+    docs/icd-extensions.md) and ``cfg`` differs from it, a
+    :class:`~rascal_reduce.core.errors.ConfigurationMismatchWarning` naming each key with
+    the flight's value and the run's; an unreadable record is a warning too. Without the
+    key nothing is said: the ICD's metadata need not carry it."""
+    text = metadata.get(AIRCRAFT_CONFIG_KEY)
+    if text is None:
+        return []
+    aircraft = metadata.get("aircraft")
+    whose = f"aircraft {aircraft!r}" if aircraft else "the flight"
+    try:
+        recorded = parse_config(orjson.loads(text), source=f"metadata {AIRCRAFT_CONFIG_KEY}")
+    except (orjson.JSONDecodeError, ConfigError) as exc:
+        return [Note(ConfigurationMismatchWarning, f"the flight's metadata "
+                     f"{AIRCRAFT_CONFIG_KEY} is not an ICD section-5 configuration, so the "
+                     f"run's {cfg.source} is not checked against it ({exc})")]
+    diffs = config_differences(recorded, cfg)
+    if not diffs:
+        return []
+    more = len(diffs) - MAX_DIFFERENCES
+    listed = "; ".join(diffs[:MAX_DIFFERENCES]) + (f"; and {more} more" if more > 0 else "")
+    return [Note(ConfigurationMismatchWarning, f"{cfg.source} is not the configuration "
+                 f"{whose} was recorded with (metadata {AIRCRAFT_CONFIG_KEY}, the flight's "
+                 f"value vs the run's): {listed}; pass the flight's own with --config")]
