@@ -353,6 +353,16 @@ def _recursion_by_definition(mats, segs, u, x_start):
     return x
 
 
+def _assert_recursion_by_definition(mats, segs, u, x0):
+    """The batched engine against the step-by-step recursion, to 1e-12 of the scale."""
+    from rascal_reduce.estimation import kalman as K
+
+    got = np.full(u.shape, np.nan)
+    K.segmented_recursion(mats, segs, u, x0, got)
+    want = _recursion_by_definition(mats, segs, u, x0)
+    assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))
+
+
 @pytest.mark.parametrize("n_segments", [5, 600])
 def test_segmented_recursion_equals_its_definition(n_segments):
     """issue 25: every run of availability at once (few runs: in turn) equals the
@@ -375,11 +385,20 @@ def test_segmented_recursion_equals_its_definition(n_segments):
         mid = 3 if (b - a <= 20 and rng.random() < 0.3) else int(rng.integers(0, 3))
         init = rng.normal(size=3) if rng.random() < 0.02 else None
         segs.append(K.Segment(int(a), int(b), mid, init))
-    x0 = rng.normal(size=3)
-    got = np.full((n, 3), np.nan)
-    K.segmented_recursion(mats, segs, u, x0, got)
-    want = _recursion_by_definition(mats, segs, u, x0)
-    assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))
+    _assert_recursion_by_definition(mats, segs, u, rng.normal(size=3))
+
+
+def _one_blade_block(rng, n):
+    """One blade's flap block at 1 kHz (est. 5.1): the jerk model, its noise, and a 1/rev
+    laser, pseudo-β̈ and two more laser rows with white noise."""
+    from rascal_reduce.estimation import kalman as K
+
+    F, Q = K.jerk_model(1e-3, 800.0)
+    R = np.diag([3e-7, 0.3, 4e-8, 4e-7])
+    t = np.arange(n) * 1e-3
+    z = np.column_stack([0.05 * np.cos(27 * t), -36 * np.cos(27 * t), 0.05 * np.cos(27 * t),
+                         0.05 * np.cos(27 * t)]) + rng.normal(0, 1e-3, (n, 4))
+    return F, Q, R, t, z
 
 
 def test_filter_smoother_sigma_and_likelihood_equal_the_run_by_run_definitions():
@@ -391,12 +410,8 @@ def test_filter_smoother_sigma_and_likelihood_equal_the_run_by_run_definitions()
     from rascal_reduce.estimation.filtering import H_BLOCK, initial_state
 
     rng = np.random.default_rng(25)
-    F, Q = K.jerk_model(1e-3, 800.0)
-    R = np.diag([3e-7, 0.3, 4e-8, 4e-7])
-    n = 8000
-    t = np.arange(n) * 1e-3
-    z = np.column_stack([0.05 * np.cos(27 * t), -36 * np.cos(27 * t), 0.05 * np.cos(27 * t),
-                         0.05 * np.cos(27 * t)]) + rng.normal(0, 1e-3, (n, 4))
+    F, Q, R, t, z = _one_blade_block(rng, 8000)
+    n = t.size
     z[np.mod(27 * t, 2 * np.pi) < np.pi / 2, 2] = np.nan  # the laser toggling at 1/rev
     z[~np.isnan(z[:, 2]), 3] = np.nan  # the extrapolated row where the grid's is absent
     z[rng.random(n) < 0.01, :2] = np.nan  # the pseudo-measurements lost now and then
@@ -463,3 +478,74 @@ def test_filter_smoother_sigma_and_likelihood_equal_the_run_by_run_definitions()
                         + (b - a) * (np.linalg.slogdet(ss.S)[1]
                                      + e.shape[1] * np.log(2 * np.pi)))
     assert K.log_likelihood(fr, F, Q, H_BLOCK, R, skip=200) == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize("lens", [[1, 2, 3, 4, 5], [8, 9, 16, 17], [31, 32, 33, 3]])
+def test_segmented_scan_equals_its_definition_at_every_length(lens):
+    """The Hillis–Steele scan of segments laid end to end equals the recursion from rest
+    in each segment, step by step, for lengths at and either side of powers of two
+    (where a scan one doubling short first goes wrong), to 1e-12."""
+    from rascal_reduce.estimation import kalman as K
+
+    rng = np.random.default_rng(sum(lens))
+    M = rng.normal(size=(3, 3)) * 0.4
+    u = rng.normal(size=(sum(lens), 3))
+    pos = np.concatenate([np.arange(L) for L in lens])
+    want = np.empty_like(u)
+    for k in range(u.shape[0]):
+        want[k] = u[k] + (M @ want[k - 1] if pos[k] > 0 else 0.0)
+    np.testing.assert_allclose(K._segmented_scan(M, u, pos), want, rtol=0, atol=1e-12)
+
+
+def test_segmented_recursion_with_three_real_modes_equals_its_definition():
+    """A matrix with three distinct real eigenvalues (no conjugate pair: each mode its
+    own real IIR) among many runs, the batched path: equal to the recursion step by step
+    to 1e-12 of the state's scale."""
+    from rascal_reduce.estimation import kalman as K
+
+    rng = np.random.default_rng(263)
+    V = rng.normal(size=(3, 3))
+    real3 = V @ np.diag([0.95, 0.6, -0.4]) @ np.linalg.inv(V)
+    F, Q = K.jerk_model(1e-3, 500.0)
+    H = np.array([[1.0, 0, 0], [0, 0, 1.0], [1.0, 0, 0]])
+    pair = K.gains(F, Q, H, np.diag([3e-7, 0.3, 4e-8]), (True, True, True)).A
+    mats = [real3, pair]
+    n = 6000
+    u = rng.normal(size=(n, 3))
+    cuts = np.r_[0, np.sort(rng.choice(np.arange(1, n), K.SEQUENTIAL_SEGMENTS * 4,
+                                       replace=False)), n]
+    segs = [K.Segment(int(a), int(b), int(rng.integers(0, 2)))
+            for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+    _assert_recursion_by_definition(mats, segs, u, rng.normal(size=3))
+
+
+def test_filter_covariance_per_run_nan_only_over_a_break():
+    """``filter_P_runs``: a measured run's steady-state P (est. 5.4) from its own mask, a
+    short blind run (a prediction, not a break) an infinite P, and NaN over a break alone."""
+    from rascal_reduce.estimation import kalman as K
+    from rascal_reduce.estimation.filtering import H_BLOCK, initial_state
+
+    rng = np.random.default_rng(54)
+    F, Q, R, _, z = _one_blade_block(rng, 3000)
+    z[:, 3] = np.nan
+    z[1000:1010] = np.nan  # blind for 10 samples: a prediction
+    z[2000:2100] = np.nan  # blind for 100: a break
+    z[500:700, 2] = np.nan  # the laser lost: another mask
+    fr = K.run_filter(F, Q, H_BLOCK, R, z, initial_state(z, 1e-3), max_blind=20,
+                      reinit=lambda zr: initial_state(zr, 1e-3))
+    got = K.filter_P_runs(fr, Q, R)
+    assert [(a, b) for a, b, _ in got] == [(a, b) for a, b, _ in fr.segments]
+    kinds = set()
+    for (a, b, P), (_, _, mask) in zip(got, fr.segments, strict=True):
+        if any(mask):
+            np.testing.assert_array_equal(P, K.gains(F, Q, H_BLOCK, R, mask).P_filt)
+            kinds.add("measured")
+        elif b - a > 20:
+            assert np.isnan(P).all() and (a, b) == (2000, 2100)
+            kinds.add("break")
+        else:
+            # no steady state without a measurement: infinite, which runs_sigma takes from
+            # the larger finite neighbour; a break's NaN would leave the run without σ
+            assert np.isinf(P).all() and (a, b) == (1000, 1010)
+            kinds.add("prediction")
+    assert kinds == {"measured", "break", "prediction"}

@@ -312,3 +312,57 @@ def test_hub_force_gap_policy_and_chunk_invariance():
     assert spans[0] == (int(grid[0]), int(t[0]))  # before the first sample
     assert (int(t[keep][t[keep] < 3e9][-1]), int(t[keep][t[keep] > 5e9][0])) in spans
     assert spans[-1][1] == int(grid[-1])  # after the last
+
+
+# ----------------------------------------------- mutation survivors (issue 26): pinned by oracles
+
+
+def test_spikes_on_sample_numbers_breaks_and_a_given_residual():
+    """``spikes`` judged on sample numbers (no times) finds the planted spikes alone, as at
+    the true times of a uniform clock; with the dropout's index in ``breaks`` a step
+    across it is no spike, and without it the step is; a residual passed in gives the
+    same as the one computed."""
+    from rascal_reduce.estimation.noise import cubic_residual
+
+    t, x, sigma = _channel(41, seconds=4.0)
+    planted = [300, 800, 1500]
+    x[planted] += np.array([40, -30, 50]) * sigma
+    assert np.flatnonzero(faults.spikes(x)).tolist() == planted
+    assert np.flatnonzero(faults.spikes(x, t)).tolist() == planted
+    # a 1 mm step between samples 1000 and 1001, a break there: the stencils end at it
+    xs, ts = x.copy(), t.copy()
+    xs[1001:] += 1e-3
+    brk = np.array([1000])
+    assert np.flatnonzero(faults.spikes(xs, ts, brk)).tolist() == planted
+    assert set(np.flatnonzero(faults.spikes(xs, ts)).tolist()) - set(planted)
+    given = cubic_residual(ts, xs, brk)
+    assert np.array_equal(faults.spikes(xs, ts, brk, residual=given),
+                          faults.spikes(xs, ts, brk))
+    assert not faults.spikes(x[:15]).any()  # fewer than 16 valid samples: not judged
+
+
+def test_quantum_is_the_smallest_step_and_nan_without_one():
+    """The smallest nonzero step between successive valid readings, NaN ignored; NaN
+    when the valid readings do not change."""
+    assert faults.quantum(np.array([0.0, 0.5, np.nan, 0.5, 1.25, 0.25])) == 0.5
+    assert np.isnan(faults.quantum(np.array([0.2, 0.2, np.nan, 0.2])))
+    assert np.isnan(faults.quantum(np.array([0.2])))
+
+
+def test_two_samples_with_a_gap_are_a_dropout():
+    """The shortest record that can have a gap: two samples."""
+    assert faults.dropouts(np.array([0, 3_000_000], np.int64), 1e6) == [(0, 3_000_000)]
+    assert faults.dropouts(np.array([0], np.int64), 1e6) == []
+
+
+def test_channel_health_names_its_blade_sensor_and_honours_the_upper_bound():
+    """A channel's faults carry the blade and sensor given; a reading above ``hi`` is
+    invalid (the window's upper edge, as the lower)."""
+    t, x, _ = _channel(42, seconds=4.0)
+    x[1000:1010] = 0.3  # beyond laser_max_m = 0.25
+    h = faults.channel_health(3, "laser", "d2", t, x, PERIOD_NS, lo=0.03, hi=0.25)
+    (f,) = h.faults
+    assert (f.blade, f.sensor, f.channel, f.kind) == (3, "laser", "d2", "invalid")
+    assert h.exclude[1000:1010].all() and h.exclude.sum() == 10
+    unbounded = faults.channel_health(3, "laser", "d2", t, x, PERIOD_NS, lo=0.03).faults
+    assert "invalid" not in {f.kind for f in unbounded}

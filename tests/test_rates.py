@@ -70,3 +70,50 @@ def test_quiet_hover_flags_nothing(tmp_path: Path) -> None:
         assert r["beta"] < 0.0011 and r["zeta"] < 0.0015 and r["theta"] < 0.0015, k
     sf = max(abs(v) for d in s.scale_factor_error.values() for v in d.values())
     assert sf < 0.0018
+
+
+@pytest.mark.slow
+def test_an_azimuth_gap_at_a_slow_encoder_rate_is_a_dropout_not_a_wrong_turn(tmp_path: Path
+                                                                           ) -> None:
+    """A 100-Hz encoder (the ICD allows any rate) loses 0.2 s, 0.86 of a revolution: the
+    turns cannot be counted across it. The gap is a dropout of every blade's
+    accelerometers (channel ``azimuth``) from the last sample before it to the first
+    after, with a warning, and the tip-path plane is NaN there; the flight's scale factors
+    stay right (an 8-s manoeuvre: measured within 0.15 %, 0.06 % without the gap).
+    (Issue 26's mutation run: the unwrapping had bridged 30 encoder periods, 0.3 s here;
+    the turn it lost made every scale factor implausible, 0.006 to -0.0001,
+    and excluded every accelerometer.)"""
+    import json
+
+    import numpy as np
+    import pandas as pd
+
+    from rascal_reduce.estimation.rotor import unwrap_gap_s
+    from rascal_reduce.flightlog import schemas
+
+    assert unwrap_gap_s(27.0) == pytest.approx(np.pi / 54.0)  # a quarter turn: 58 ms
+    sim = simulate_flight(CFG, SimulationOptions(
+        duration_s=8.0, seed=5, scenario="maneuver", rates=SensorRates(1000.0, 500.0, 100.0,
+                                                                        200.0)))
+    t, f = sim.series[schemas.AZIMUTH_TOPIC]
+    s = (t - t[0]) * 1e-9
+    keep = (s < 4.0) | (s > 4.2)
+    sim.series[schemas.AZIMUTH_TOPIC] = (t[keep], {k: v[keep] for k, v in f.items()})
+    before, after = int(t[keep][s[keep] < 4.0][-1]), int(t[keep][s[keep] > 4.2][0])
+    d = write_simulation(tmp_path / "sim", sim, CFG)
+    cal = fit_calibration(read_hangar_csv(d / "hangar.csv"))
+    reduce_to_folder(tmp_path / "out", read_flight(d / "flight.mcap"), CFG, cal,
+                     ReduceOptions(), overwrite=False, plots=False)
+    doc = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert doc["faults"] == [{"blade": k, "sensor": "accel", "channel": "azimuth",
+                              "start_ns": before, "end_ns": after, "kind": "dropout"}
+                             for k in range(1, 5)]
+    [w] = [w for w in doc["warnings"] if "/rotor/azimuth" in w]
+    assert w.startswith("SensorFaultWarning") and "1 gap(s)" in w and "58 ms" in w
+    tpp = pd.read_parquet(tmp_path / "out" / "tpp.parquet")
+    inside = (tpp["t_ns"] > before) & (tpp["t_ns"] < after)
+    assert inside.sum() > 150 and tpp.loc[inside, "beta_1c"].isna().all()
+    assert tpp.loc[~inside, "beta_1c"].notna().mean() > 0.99
+    sc = score_folder(tmp_path / "out", d, CFG.n_blades)
+    sf = max(abs(v) for dd in sc.scale_factor_error.values() for v in dd.values())
+    assert sf < 0.002, sf  # measured 0.0015 (0.0006 without the gap)

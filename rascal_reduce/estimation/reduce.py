@@ -294,11 +294,11 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     # 4. prefilters; 3. the hub force
     pf_off, pf_causal = prefilters(opts, tb.fs_hz, rev_hz)
     hub, hub_faults, notes = hub_stage(flight, tb.t_ns, tb.fs_hz, tb.periods, cfg.n_blades)
-    issue(notes, warned)
+    issue(notes + sc.track_notes, warned)
     inputs = FlightInputs(flight, cfg, cal, tb, sc.track, hub, sc.health, sc.lasers)
     plan = chunk_plan(tb.t_ns.size, tb.fs_hz, pf_off.settle_samples, opts.chunk_s,
                       opts.margin_s, opts.q_window_s)
-    faults += hub_faults + [f.to_dict() for h in sc.health.values() for f in h.faults]
+    faults += hub_faults + sc.fault_records()
     faults.sort(key=fault_order)
     log.debug("fault detection %.2f s", time.perf_counter() - tic)
     report("screening", 1.0)

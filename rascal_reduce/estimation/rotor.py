@@ -22,10 +22,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rascal_reduce.core.arrays import windowed_median
-from rascal_reduce.core.errors import InputError
+from rascal_reduce.core.errors import InputError, SensorFaultWarning
 from rascal_reduce.core.spill import Appender, Spill, windows
 from rascal_reduce.estimation import prefilter
 from rascal_reduce.estimation.align import derivative, interp_gapped
+from rascal_reduce.estimation.notes import Note
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
 
@@ -77,6 +78,18 @@ class RotorTrack:
     delta_ddot: Array
     max_gap_s: float
 
+    def gaps_ns(self) -> list[tuple[int, int]]:
+        """The encoder's gaps longer than ``max_gap_s``, where :meth:`at` is NaN:
+        ``(last sample before, first sample after)``, ns (the samples' times to the
+        nanosecond, from ``ts``)."""
+        out: list[tuple[int, int]] = []
+        for a, b, _, _ in windows(self.ts.size, TRACK_WINDOW):
+            lo = max(a - 1, 0)
+            i = np.flatnonzero(np.diff(self.ts[lo:b]) > self.max_gap_s) + lo
+            out += [(self.t_ref_ns + round(float(self.ts[j]) * 1e9),
+                     self.t_ref_ns + round(float(self.ts[j + 1]) * 1e9)) for j in i.tolist()]
+        return out
+
     def at(self, t_ns: NDArray[np.int64]) -> RotorState:
         """ψ, Ω, Ω̇ at ``t_ns`` by linear interpolation; NaN across encoder gaps."""
         tq = (t_ns - self.t_ref_ns) * 1e-9
@@ -112,6 +125,14 @@ class RotorTrack:
 #: constant 0.1 s) decay by e^-90 over it, so that a window's core is the whole
 #: record's to rounding
 TRACK_WINDOW, TRACK_MARGIN_S = 1 << 16, 10.0
+
+
+def unwrap_gap_s(omega_rad_s: float) -> float:
+    """The longest encoder gap the unwrapping bridges: a quarter of a revolution at the
+    nominal speed (58 ms at 27 rad/s), whatever the encoder's rate. Across a longer one
+    the count of turns is not known (half a revolution, π/Ω, is where it is lost; a
+    quarter leaves the margin for droop and noise), so the state is NaN there."""
+    return 0.5 * np.pi / omega_rad_s
 
 
 def rotor_track(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ref_ns: int,
@@ -227,3 +248,24 @@ def rotor_state(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ns: NDArray[n
                 t_ref_ns: int, max_gap_s: float = 0.05) -> RotorState:
     """ψ, Ω, Ω̇ at times ``t_ns`` from encoder samples (est. 2.1)."""
     return rotor_track(t_enc_ns, psi_enc_rad, t_ref_ns, max_gap_s).at(t_ns)
+
+
+def azimuth_gap_faults(track: RotorTrack, n_blades: int
+                       ) -> tuple[list[dict[str, Any]], list[Note]]:
+    """The encoder's gaps (:meth:`RotorTrack.gaps_ns`) as fault records, one per blade
+    (``sensor: "accel"``, ``channel: "azimuth"``, ``kind: "dropout"``, as a hub-force
+    gap's: every blade's accelerometer model needs ψ and Ω, so the accelerometers are not
+    used there), and a warning: ψ and Ω, and so the tip-path plane, are NaN there
+    (faults.md)."""
+    gaps = track.gaps_ns()
+    if not gaps:
+        return [], []
+    faults = [{"blade": k, "sensor": "accel", "channel": "azimuth", "start_ns": a,
+               "end_ns": b, "kind": "dropout"} for a, b in gaps for k in range(1, n_blades + 1)]
+    lost_s = sum(b - a for a, b in gaps) * 1e-9
+    note = Note(SensorFaultWarning,
+                f"/rotor/azimuth: {len(gaps)} gap(s) longer than the unwrapping bridges "
+                f"({track.max_gap_s * 1e3:.0f} ms, a quarter of a revolution), {lost_s:.3g} s "
+                "in all: the azimuth and rotor speed are not known there, so the "
+                "accelerometers are not used and the tip-path plane is NaN (faults.md)")
+    return faults, [note]

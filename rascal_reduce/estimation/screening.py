@@ -9,7 +9,7 @@ accelerometer channel. Each worker gets the task's plain data through :func:`_ta
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from functools import partial
 from typing import Any
 
@@ -18,9 +18,14 @@ import numpy as np
 from rascal_reduce.core.processes import fork_map
 from rascal_reduce.core.spill import Appender, Spill, stow, unstow, windows
 from rascal_reduce.estimation import faults as faults_mod
-from rascal_reduce.estimation.align import MAX_GAP_PERIODS
 from rascal_reduce.estimation.measurements import CHANNELS
-from rascal_reduce.estimation.rotor import RotorTrack, rotor_track
+from rascal_reduce.estimation.notes import Note
+from rascal_reduce.estimation.rotor import (
+    RotorTrack,
+    azimuth_gap_faults,
+    rotor_track,
+    unwrap_gap_s,
+)
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight
 from rascal_reduce.physics import calibration as cal_mod
@@ -34,11 +39,19 @@ Health = dict[tuple[str, str], faults_mod.ChannelHealth]
 @dataclass(frozen=True)
 class Screening:
     """Stage 0's findings: the rotor track, each channel's health (keyed by topic and
-    channel) and each blade's calibrated laser angles."""
+    channel) and each blade's calibrated laser angles; the encoder's gaps as fault
+    records and their warning (:func:`~.rotor.azimuth_gap_faults`)."""
 
     track: RotorTrack
     health: Health
     lasers: dict[int, cal_mod.LaserAngles]
+    track_faults: list[dict[str, Any]] = field(default_factory=list)
+    track_notes: list[Note] = field(default_factory=list)
+
+    def fault_records(self) -> list[dict[str, Any]]:
+        """The encoder's fault records, then every channel's (summary.json ``faults``)."""
+        return self.track_faults + [f.to_dict() for h in self.health.values()
+                                    for f in h.faults]
 
 
 def screen(flight: Flight, cfg: AircraftConfig, cal: Calibration, periods: dict[str, float],
@@ -61,7 +74,7 @@ def screen(flight: Flight, cfg: AircraftConfig, cal: Calibration, periods: dict[
     for h_i, l_i in results:
         health.update({key: unstow(h) for key, h in h_i.items()})
         lasers.update({k: unstow(la) for k, la in l_i.items()})
-    return Screening(track, health, lasers)
+    return Screening(track, health, lasers, *azimuth_gap_faults(track, cfg.n_blades))
 
 
 def _task(flight: Flight, cfg: AircraftConfig, cal: Calibration, periods: dict[str, float],
@@ -69,9 +82,9 @@ def _task(flight: Flight, cfg: AircraftConfig, cal: Calibration, periods: dict[s
           i: int) -> Any:
     if i == 0:
         az = flight.topics[schemas.AZIMUTH_TOPIC]
-        az_gap_s = 10 * MAX_GAP_PERIODS * periods[schemas.AZIMUTH_TOPIC] * 1e-9
         return stow(spill, rotor_track(az.t_ns, az.fields["psi"], t0_ns,
-                                       max_gap_s=max(0.05, az_gap_s), spill=spill))
+                                       max_gap_s=unwrap_gap_s(cfg.rotor.nominal_speed_rad_s),
+                                       spill=spill))
     topic, channels = tasks[i - 1]
     health, lasers = check_topic(flight, cfg, cal, periods[topic], topic, channels, spill)
     return ({key: stow(spill, h) for key, h in health.items()},
