@@ -13,6 +13,7 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import signal
 
 from rascal_reduce.estimation import kalman
 from rascal_reduce.estimation.accel_errors import fit_scale_and_bias
@@ -184,6 +185,58 @@ def test_robust_scale_fit_ignores_outliers():
     est = fit_scale_and_bias(y, f, np.ones(f.size, bool), decimate=1)
     assert est.scale_factor == pytest.approx(1.3, abs=1e-3)
     assert est.bias_m_s2 == pytest.approx(0.25, abs=0.03)
+
+
+def test_scale_fit_uses_the_usable_finite_samples_alone_and_needs_fifty():
+    """The fit over a mask equals the fit of those samples alone (NaN in either signal
+    and unusable samples, here wild, left out), decimated as asked; with fewer than 50
+    samples nothing is fitted (NaN, and the count)."""
+    rng = np.random.default_rng(91)
+    n = 6000
+    f = 40 + 8 * np.sin(np.linspace(0, 60, n))
+    y = 0.75 * f - 0.4 + rng.normal(0, 0.05, n)
+    usable = np.ones(n, bool)
+    usable[1000:2000] = False
+    y[1000:2000] = 1e3  # a saturated stretch, marked unusable
+    y[rng.integers(0, n, 50)] = np.nan
+    f[rng.integers(0, n, 50)] = np.nan
+    keep = usable & np.isfinite(y) & np.isfinite(f)
+    for dec in (1, 10):
+        got = fit_scale_and_bias(y, f, usable, decimate=dec)
+        want = fit_scale_and_bias(y[keep], f[keep], np.ones(keep.sum(), bool), decimate=dec)
+        assert got == want and got.n_used == len(range(0, int(keep.sum()), dec))
+        assert got.scale_factor == pytest.approx(0.75, abs=5e-4)
+        assert got.bias_m_s2 == pytest.approx(-0.4, abs=0.02)
+    f50 = 40 + 0.1 * np.arange(50)
+    y50 = 1.2 * f50 + rng.normal(0, 0.01, 50)
+    assert fit_scale_and_bias(y50, f50, np.ones(50, bool), 1).scale_factor == \
+        pytest.approx(1.2, abs=0.01)
+    few = fit_scale_and_bias(y50[:49], f50[:49], np.ones(49, bool), 1)
+    assert few.n_used == 49 and np.isnan([few.scale_factor, few.bias_m_s2,
+                                          few.residual_rms_m_s2, few.slope_se]).all()
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.8])
+def test_scale_fit_standard_error_and_noise_are_the_spread_over_flights(rho):
+    """The slope's standard error is the spread of k over 300 seeded repeats of the fit,
+    with white residuals and with AR(1) residuals of lag-1 correlation 0.8 (the effective
+    sample size); the residual RMS is the noise's σ. Measured: se/spread 0.954 (white),
+    0.959 (AR 0.8); residual RMS within 0.5 %."""
+    n, sigma = 3000, 0.05
+    f = 40 + 8 * np.sin(np.linspace(0, 90, n))
+    ks, ses, rms = [], [], []
+    for seed in range(300):
+        rng = np.random.default_rng([seed, 7])
+        w = rng.normal(0, sigma * np.sqrt(1 - rho**2), n)
+        e = signal.lfilter([1.0], [1.0, -rho], w)  # AR(1), stationary σ
+        e[0] = rng.normal(0, sigma)
+        est = fit_scale_and_bias(1.1 * f + 0.2 + e, f, np.ones(n, bool), decimate=1)
+        ks.append(est.scale_factor)
+        ses.append(est.slope_se)
+        rms.append(est.residual_rms_m_s2)
+    ratio = np.mean(ses) / np.std(ks)
+    assert 0.9 < ratio < 1.02, ratio
+    assert np.mean(rms) == pytest.approx(sigma, rel=0.01)
 
 
 # --------------------------------------------------------------------------- end to end

@@ -366,3 +366,31 @@ def test_channel_health_names_its_blade_sensor_and_honours_the_upper_bound():
     assert h.exclude[1000:1010].all() and h.exclude.sum() == 10
     unbounded = faults.channel_health(3, "laser", "d2", t, x, PERIOD_NS, lo=0.03).faults
     assert "invalid" not in {f.kind for f in unbounded}
+
+
+def test_topic_health_window_by_window_equals_the_whole_record(monkeypatch):
+    """The detectors run window by window (``HEALTH_WINDOW`` samples with context); on a
+    record four windows long, with a dropout, spikes, a NaN next to an absurd reading
+    and a stuck stretch in later windows, the faults and exclusions are those of one
+    window over the whole record, and each planted fault is found."""
+    t, x, sigma = _channel(43, seconds=4 * faults.HEALTH_WINDOW / FS)
+    n = t.size
+    keep = np.ones(n, bool)
+    keep[150_000:150_600] = False  # a 1.2-s dropout in the third window
+    t, x = t[keep], x[keep]
+    x[[70_000, 200_000]] += 50 * sigma
+    x[100_000] = np.nan
+    x[100_001] = 5e3  # beyond twice the range
+    x[230_000:231_000] = x[230_000]
+    kw = {"range_abs": 1e3}
+    by_window = faults.channel_health(1, "accel", "f1", t, x, PERIOD_NS, **kw)
+    monkeypatch.setattr(faults, "HEALTH_WINDOW", 1 << 22)
+    whole = faults.channel_health(1, "accel", "f1", t, x, PERIOD_NS, **kw)
+    assert by_window.faults == whole.faults
+    np.testing.assert_array_equal(by_window.exclude, whole.exclude)
+    kinds = {f.kind for f in whole.faults}
+    assert {"dropout", "spike", "invalid", "stuck"} <= kinds, kinds
+    assert whole.exclude[[100_000, 100_001]].all()
+    # the NaN and the absurd reading are one invalid interval (NaN is invalid too)
+    assert [(f.start_ns, f.end_ns) for f in whole.faults if f.kind == "invalid"] == \
+        [(t[100_000], t[100_001])]
