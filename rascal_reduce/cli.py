@@ -314,7 +314,8 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
 @click.option("--mode", default="offline", show_default=True,
               type=click.Choice(list(MODES)),
               help="offline: zero-phase prefilter, filter and smoother; causal: the paper's "
-                   "causal prefilter and the forward filter only.")
+                   "causal prefilter and the forward filter only; realtime: strictly causal, "
+                   "no prefilter, the elastic errors modelled (docs/estimation.md §13).")
 @click.option("--prefilter-order", type=click.IntRange(1, 24), default=None,
               help="Butterworth order (default: 16 offline, 6 causal).")
 @click.option("--prefilter-cutoff-hz", type=click.FloatRange(0.5, None), default=None,

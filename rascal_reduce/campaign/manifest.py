@@ -121,7 +121,7 @@ class _Defaults(BaseModel):
     model_config = STRICT
     config: _Path | None = None
     calibration: _Path | None = None
-    mode: Literal["offline", "causal"] = "offline"
+    mode: Literal["offline", "causal", "realtime"] = "offline"
     map: _Path | None = None
     tmats: _Path | None = None
 

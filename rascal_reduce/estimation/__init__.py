@@ -3,4 +3,4 @@ their real order (reduce.py). It imports physics, flightlog and core, never prod
 
 #: the reduction's modes: the zero-phase prefilter and the smoother, or the paper's causal
 #: prefilter and the forward filter only (here, light, for the CLI's option checks)
-MODES = ("offline", "causal")
+MODES = ("offline", "causal", "realtime")

@@ -21,6 +21,7 @@ from rascal_reduce.core.processes import fork_map
 from rascal_reduce.core.spill import release_mapped
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import prefilter as pf_mod
+from rascal_reduce.estimation import realtime as rt_mod
 from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped, sharing_stencils
 from rascal_reduce.estimation.filtering import (
@@ -116,6 +117,7 @@ class PassB:
     calibrated: dict[int, bool]  # every channel of the blade has a finite scale factor
     baseline: bool
     budgets: dict[int, SigmaBudget]  # the errors beyond the white-noise model (est. 12)
+    realtime: rt_mod.Realtime | None = None  # the real-time mode's models (est. 13)
 
 
 def pass_b_chunks(inputs: FlightInputs, chunks: list[Chunk], margin: int,
@@ -158,6 +160,8 @@ def chunk_b(job: PassB, chunks: list[Chunk], mid: int, i: int) -> ChunkOut:
     inputs, ch = job.inputs, chunks[i]
     N = inputs.cfg.n_blades
     t, rot, h = inputs.shared(ch)
+    if job.realtime is not None:  # what a flight computer has at each row (est. 13.2)
+        rot, h = rt_mod.rotor_state(inputs, t), rt_mod.hub_force(inputs, t)
     m = ch.core.stop - ch.core.start
     lo = ch.lo
     # the output rows of this chunk (the accelerometers' own clock, est. 1.2)
@@ -214,11 +218,17 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     causal = job.pf.mode == "causal"
     lo, m = ch.lo, ch.core.stop - ch.core.start
     pad = padded_core(lo, m, t.size)
-    z = inputs.blocks(k, inp, h, job.pf, job.errs[k])
-    blank_record_ends(z, ch, inputs.t_ns.size, job.pf)
-    est = axis_states(job, k, z, not causal)
+    if job.realtime is not None:
+        br = rt_mod.blade(inputs, job.realtime, k, t, inp.rot, h)
+        est = br.states
+        z = {a: np.column_stack([est[a][0][:, :1], est[a][0][:, 2:3], br.ang[:, j:j + 1]])
+             for j, a in enumerate(("flap", "lag"))}
+    else:
+        z = inputs.blocks(k, inp, h, job.pf, job.errs[k])
+        blank_record_ends(z, ch, inputs.t_ns.size, job.pf)
+        est = axis_states(job, k, z, not causal)
     grid = rows_finite(inp.ang)
-    if not causal and not grid.all():
+    if job.realtime is None and not causal and not grid.all():
         # outside the grid the prior motion is not the lasers': refined once from the
         # estimates themselves (est. 4.6)
         assert inp.prior is not None
@@ -249,6 +259,8 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     assert inp.prior is not None and inp.raw is not None
     theta = inp.prior.theta
     theta = pf_mod.apply(job.pf_causal, theta) if causal else theta
+    if job.realtime is not None:
+        theta = br.theta
     out["theta"] = theta[lo:lo + m]
     for j, col in enumerate(LASER_COLUMNS):
         out[col] = np.ascontiguousarray(inp.ang[lo:lo + m, j])
@@ -320,7 +332,7 @@ def figure_traces(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, bet
     lo, m = ch.lo, ch.core.stop - ch.core.start
     fw = figure_rows(m, job.inputs.dt_s)
     laser_beta = inp.ang[lo:lo + m, 0]
-    if job.pf.mode == "causal":
+    if job.pf.mode == "causal" or job.realtime is not None:
         return laser_beta[fw], beta[fw], None
     sub = slice(fw.start, lo + fw.stop)  # rows of the extended chunk
     zc = job.inputs.blocks(k, inp.rows(sub), h[sub], job.pf_causal, job.errs[k])["flap"]

@@ -41,6 +41,7 @@ from rascal_reduce.core.spill import Spill, release_mapped
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import kalman, laser_motion
 from rascal_reduce.estimation import prefilter as pf_mod
+from rascal_reduce.estimation import realtime as rt_mod
 from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
 from rascal_reduce.estimation.align import delay_ms
 from rascal_reduce.estimation.chunks import (
@@ -130,6 +131,8 @@ class Figure4Traces:
     delay_ms: float
     omega_rad_s: float
     smooth_sigma: Array | None = None  # the smoothed flap's 1-σ (est. 12), rad
+    filter_name: str = "causal filter"  # the forward filter drawn: the paper's, or est. 13's
+    filter_note: str = "6-pole prefilter"
 
 
 @dataclass(frozen=True)
@@ -331,7 +334,9 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     pf_mode = pf_off if opts.mode == "offline" else pf_causal
     job = PassB(inputs, fits.errs, fits.R, models, offsets, pf_mode, pf_causal,
                 {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
-                 for k in fits.errs}, opts.baseline, _budgets(inputs, fits, sigma, models, pf_mode))
+                 for k in fits.errs}, opts.baseline, _budgets(inputs, fits, sigma, models, pf_mode),
+                identify_realtime(flight, cfg, cal, inputs, opts) if rt_mod.is_realtime(opts.mode)
+                else None)
     fig4, delays, counts, health_s = _collect(
         pass_b(job, chunks_b, plan.mid, workers), opts, cfg.n_blades, tb.dt_s,
         sc.track.omega_bar, sink if sink is not None else collected.append,
@@ -381,7 +386,7 @@ def _collect(results: Iterator[ChunkOut], opts: ReduceOptions, N: int, dt_s: flo
                     fig4 = Figure4Traces(k, res.figure.t_ns, laser_beta, causal_beta,
                                          smooth_beta if smooth_beta is not None
                                          else np.full(laser_beta.size, np.nan), d, omega_bar,
-                                         res.figure.sigma.get(k))
+                                         res.figure.sigma.get(k), *_filter_names(opts.mode))
         sink(res.result)
         reached(int(res.result.t_ns[-1]) if res.result.t_ns.size else 0)
     return fig4, delays, counts, health_s
@@ -476,3 +481,60 @@ def _envelope_notes(counts: dict[int, dict[str, int]]) -> list[Note]:
                               "accelerometers there, feathering from the best other source "
                               "(estimation.md §4.5)"))
     return notes
+
+
+def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
+                      inputs: FlightInputs, opts: ReduceOptions) -> rt_mod.Realtime:
+    """The real-time mode's models (est. 13.3), each from data before its use. For each
+    window of :func:`.realtime.schedule`, the flight up to the window's end, from its
+    start, is reduced offline: the accelerometers' errors, the noise and the jerk
+    densities; the real-time pseudo-measurements over the window, against that
+    reduction's states, give each axis's error bands. The models apply from the
+    window's end. Before the first, the lasers alone, their noise from the first
+    ``START_S``; before that, no estimate."""
+    tb = inputs.tb
+    t0, t1 = int(tb.t_ns[0]), int(tb.t_ns[-1])
+    t_start = t0 + int(rt_mod.START_S * 1e9)
+    lasers = {k: rt_mod.laser_models(inputs, t_start, k, tb.dt_s)
+              for k in range(1, cfg.n_blades + 1)}
+    done: list[rt_mod.Identification] = []
+    for a, b in rt_mod.schedule(t0, t1):
+        log.info("real-time mode: identifying on %.1f to %.1f s", (a - t0) * 1e-9,
+                 (b - t0) * 1e-9)
+        window = rt_mod.until(flight, b) if a == t0 else rt_mod.between(flight, a, b)
+        r = reduce_flight(window, cfg, cal, ReduceOptions(workers=opts.workers,
+                                                          chunk_s=opts.chunk_s))
+        models = {ax: kalman.jerk_model(tb.dt_s, r.noise.process_jerk_psd[ax]) for ax in AXES}
+        axes = {k: rt_mod.identified(models, r.noise.R[k], {})
+                for k in range(1, cfg.n_blades + 1)}
+        plain = rt_mod.Identification(b, axes, r.accel_errors)
+        rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
+        if (rows[-1] - rows[0]) * 1e-9 < rt_mod.BANDS_MIN_S:  # too short for the bands:
+            continue  # the accelerometers wait for the next window
+        rows_rt = rt_mod.Realtime(t_start, lasers, (*done, replace(plain, t_from_ns=int(rows[0]))))
+        rot, h = rt_mod.rotor_state(inputs, rows), rt_mod.hub_force(inputs, rows)
+        t_ref = r.column("t_ns")
+        for k in range(1, cfg.n_blades + 1):
+            br = rt_mod.blade(inputs, rows_rt, k, rows, rot, h, bands=False)
+            bands = {}
+            for axis, name in (("flap", "beta"), ("lag", "zeta")):
+                ref = np.interp(rows, t_ref, r.column(f"{name}_{k}"))
+                ref_dd = np.interp(rows, t_ref, r.column(f"{name}_ddot_{k}"))
+                za, zdd = br.pseudo[axis]
+                bands[axis] = rt_mod.error_bands(za - ref, zdd - ref_dd, tb.fs_hz,
+                                                 inputs.rev_hz)
+            axes[k] = rt_mod.identified(models, r.noise.R[k], bands)
+        trial = replace(rows_rt, schedule=(*done, replace(plain, axes=axes,
+                                                          t_from_ns=int(rows[0]))))
+        for k in range(1, cfg.n_blades + 1):
+            axes[k] = rt_mod.judged(axes[k], rt_mod.blade(inputs, trial, k, rows, rot, h), rows,
+                                    t_ref, {a: r.column(f"{n}_{k}") for a, n in
+                                            (("flap", "beta"), ("lag", "zeta"))})
+        done.append(rt_mod.Identification(b, axes, r.accel_errors))
+    return rt_mod.Realtime(t_start, lasers, tuple(done))
+
+
+def _filter_names(mode: str) -> tuple[str, str]:
+    """Figure 4's name for the forward filter of a mode, and its note."""
+    return (("real-time filter", "no prefilter, est. 13") if rt_mod.is_realtime(mode)
+            else ("causal filter", "6-pole prefilter"))

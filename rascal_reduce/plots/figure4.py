@@ -32,6 +32,10 @@ class Figure4:
     omega_rad_s: float = 27.0
     #: the estimate's 1-σ, rad: the smoother's, or a causal run's filter's
     smooth_sigma: NDArray[np.float64] | None = None
+    #: what the forward filter is: the paper's causal design, or the real-time one
+    #: (docs/estimation.md §13)
+    filter_name: str = "causal filter"
+    filter_note: str = "6-pole prefilter"
 
 def _clock(t_ns: int) -> str:
     return _dt.datetime.fromtimestamp(t_ns * 1e-9, _dt.UTC).strftime("%H:%M:%S.%f")[:-3]
@@ -81,7 +85,7 @@ def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
         ax.plot(tt, fig4.smooth[sl] * DEG, color=COLORS["smooth"], lw=2.5, alpha=0.8,
                 label="smoother (zero phase)")
     ax.plot(tt, fig4.causal[sl] * DEG, "--", color=COLORS["causal"], lw=1.2,
-            label="causal filter (6-pole prefilter)")
+            label=f"{fig4.filter_name} ({fig4.filter_note})")
     # the laser on top, thin: where the smoother lies on it, both stay visible
     ax.plot(tt, fig4.laser[sl] * DEG, color=COLORS["laser"], lw=0.9, label="laser")
     ax.set_xlabel(xlabel)
@@ -121,7 +125,7 @@ def _zoom(az: Any, t: Any, fig4: Figure4, ok: Any, sl: slice, span: int, rev_s: 
                int(np.searchsorted(t, centre + half)))
     tz = (t[zs] - t[k]) * 1e3
     az.plot(tz, fig4.laser[zs] * DEG, color=COLORS["laser"], lw=4.0, alpha=0.35, label="laser")
-    az.plot(tz, fig4.causal[zs] * DEG, "--", color=COLORS["causal"], label="causal filter")
+    az.plot(tz, fig4.causal[zs] * DEG, "--", color=COLORS["causal"], label=fig4.filter_name)
     if offline:
         az.plot(tz, fig4.smooth[zs] * DEG, color=COLORS["smooth"], lw=1.2, label="smoother")
     _band(az, tz, fig4, zs, offline)
@@ -135,12 +139,12 @@ def _zoom(az: Any, t: Any, fig4: Figure4, ok: Any, sl: slice, span: int, rev_s: 
         az.annotate("", xy=(d, y0), xytext=(0.0, y0),
                     arrowprops={"arrowstyle": "<->", "color": "k", "lw": 1.2})
         rng = np.nanmax(fig4.laser[zs] * DEG) - np.nanmin(fig4.laser[zs] * DEG)
-        az.text(0.5 * d, y0 + 0.04 * rng, f"causal delay {d:.1f} ms", ha="center",
+        az.text(0.5 * d, y0 + 0.04 * rng, f"delay {d:.1f} ms", ha="center",
                 va="bottom", fontsize=10, fontweight="bold",
                 bbox={"boxstyle": "round", "fc": "white", "ec": "none", "alpha": 0.8})
-        title = (f"Zoom: the causal filter lags the laser by {d:.1f} ms; the smoother "
+        title = (f"Zoom: the {fig4.filter_name} lags the laser by {d:.1f} ms; the smoother "
                  "does not") if offline else (
-            f"Zoom: the causal filter lags the laser by {d:.1f} ms (a causal run: no "
+            f"Zoom: the {fig4.filter_name} lags the laser by {d:.1f} ms (a causal run: no "
             "smoother)")
     else:
         title = "Zoom: causal delay not computable on this flight"
@@ -154,7 +158,7 @@ def _estimate(fig4: Figure4, offline: bool) -> tuple[Any, str, str]:
     """The estimate the figure's σ belong to, its name and its colour: the smoother, or
     in a causal run the causal filter."""
     return ((fig4.smooth, "smoother", COLORS["smooth"]) if offline
-            else (fig4.causal, "causal filter", COLORS["causal"]))
+            else (fig4.causal, fig4.filter_name, COLORS["causal"]))
 
 
 def _residual(ar: Any, t: Any, fig4: Figure4, rows: slice, offline: bool) -> None:

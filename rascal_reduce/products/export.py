@@ -1100,7 +1100,8 @@ def _mcap_layout(red: Reduction, topics: McapTopics) -> tuple[bytes, int]:
 
     blades = sorted(_blade_groups(red.blade_columns, str(red.folder / "blades.parquet")))
     k = figure_blade(red.summary, blades)
-    estimate = "causal filter" if red.summary.get("mode") == "causal" else "smoother"
+    estimate = {"causal": "causal filter", "realtime": "real-time filter"}.get(
+        str(red.summary.get("mode")), "smoother")
     layout = foxglove_layout(topics.channels(), blades, k, estimate)
     return orjson.dumps(layout, option=orjson.OPT_INDENT_2) + b"\n", k
 
