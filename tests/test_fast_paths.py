@@ -549,3 +549,43 @@ def test_filter_covariance_per_run_nan_only_over_a_break():
             assert np.isinf(P).all() and (a, b) == (1000, 1010)
             kinds.add("prediction")
     assert kinds == {"measured", "break", "prediction"}
+
+
+@pytest.mark.parametrize("n, m", [(0, 4), (1, 4), (500, 4), (500, 70)])
+def test_runs_of_equals_the_runs_by_definition(n, m):
+    """``runs_of``: each run of equal availability rows, its mask an index into the
+    distinct masks in order of first appearance, against a loop over the rows; with more
+    columns than an integer's bits (70) too, and for no row and one."""
+    from rascal_reduce.estimation import kalman as K
+
+    rng = np.random.default_rng(n + m)
+    # availability that changes now and then, from a few distinct masks
+    pool = rng.random((5, m)) < 0.5
+    avail = pool[np.repeat(rng.integers(0, 5, n // 7 + 1), 7)[:n]] if n else \
+        np.zeros((0, m), bool)
+    want, masks = [], []
+    for i in range(n):
+        mask = tuple(bool(v) for v in avail[i])
+        if mask not in masks:
+            masks.append(mask)
+        if want and want[-1][2] == mask:
+            want[-1][1] = i + 1
+        else:
+            want.append([i, i + 1, mask])
+    runs = K.runs_of(avail)
+    assert runs.masks == masks
+    assert runs.as_list() == [tuple(w) for w in want]
+
+
+def test_steady_state_without_a_measurement_is_the_prediction():
+    """No measurement row (a blind run): no gain, the covariances unbounded, the
+    closed loop ``F`` itself and the smoother's gain the identity (est. 5.4–5.5)."""
+    from rascal_reduce.estimation import kalman as K
+
+    F, Q = K.jerk_model(1e-3, 500.0)
+    ss = K.steady_state(F, Q, np.zeros((0, 3)), np.zeros((0, 0)))
+    assert ss.K.shape == (3, 0) and ss.S.shape == (0, 0)
+    for P in (ss.P_pred, ss.P_filt, ss.P_smooth):
+        assert P.shape == (3, 3) and np.isposinf(P).all()
+    np.testing.assert_array_equal(ss.A, F)
+    np.testing.assert_array_equal(ss.C, np.eye(3))
