@@ -43,9 +43,12 @@ from rascal_reduce.physics.frames import blade_azimuth
 
 Array = NDArray[Any]
 
-#: the laser row's age is binned this finely (est. 13.2): half a bin, 50 µs, moves a
-#: 1/rev flap of 0.5° by at most 0.0006°
+#: the laser row's age is rounded to this (est. 13.2): half of it, 50 µs, moves a 1/rev
+#: flap of 0.5° by at most 0.0006°; a sample at its row's time is exact
 AGE_BIN_S = 1e-4
+#: the lasers' and the encoder's own tracks (three states, cheap gains) round the age to
+#: this: the encoder's 50 µs at Ω is 1.4 mrad of ψ, which made Ω̇ 1.4 rad/s² noisy
+TRACK_BIN_S = 1e-5
 #: a run of rows without any measurement longer than this is a break (as offline,
 #: ``filtering.MAX_BLIND_SAMPLES``)
 MAX_BLIND_SAMPLES = 20
@@ -86,9 +89,6 @@ class AxisModel:
     Q0: Array
     R: Array
     bands: tuple[ErrorBand, ...] = ()
-    #: the accelerometers are used: over its identification window, they brought the
-    #: estimate closer to that window's offline reduction than the lasers alone (est. 13.3)
-    accels: bool = True
 
 
 def resonator(dt_s: float, freq_hz: float, damping: float, rms: float) -> tuple[Array, Array]:
@@ -143,13 +143,13 @@ class _Mode:
 
 
 @lru_cache(maxsize=4096)
-def _mode(d: int, mask: tuple[bool, ...], age_bin: int, F_bytes: bytes, Q_bytes: bytes,
+def _mode(d: int, mask: tuple[bool, ...], age_s: float, F_bytes: bytes, Q_bytes: bytes,
           H_bytes: bytes, R_bytes: bytes) -> _Mode:
     """The steady-state gain of one (availability, age bin), cached by the model's
     bytes: a flight's chunks share them."""
     F = np.frombuffer(F_bytes).reshape(d, d)
     Q = np.frombuffer(Q_bytes).reshape(d, d)
-    H = aged(np.frombuffer(H_bytes).reshape(4, d), (age_bin + 0.5) * AGE_BIN_S)
+    H = aged(np.frombuffer(H_bytes).reshape(4, d), age_s)
     R = np.frombuffer(R_bytes).reshape(4, 4)
     sel = np.array(mask, bool)
     ss = kalman.steady_state(F, Q, H[sel], R[np.ix_(sel, sel)])
@@ -157,7 +157,7 @@ def _mode(d: int, mask: tuple[bool, ...], age_bin: int, F_bytes: bytes, Q_bytes:
 
 
 def run(m: AxisModel, dt_s: float, z: Array, age_s: Array, x0: Array | None = None,
-        max_blind: int = MAX_BLIND_SAMPLES) -> tuple[Array, Array]:
+        max_blind: int = MAX_BLIND_SAMPLES, bin_s: float = AGE_BIN_S) -> tuple[Array, Array]:
     """The causal filter of one axis over the rows of ``z`` (n, 4), the laser rows'
     samples ``age_s`` (n,) old: states (n, d) and their steady-state 1-σ (n, 3) of
     ``(α, α̇, α̈)`` per row (est. 13.2). One gain per (availability, age bin); the
@@ -170,14 +170,15 @@ def run(m: AxisModel, dt_s: float, z: Array, age_s: Array, x0: Array | None = No
     avail = np.isfinite(z) & np.isfinite(np.diag(m.R))[None, :]
     z = np.where(avail, z, np.nan)
     laser = avail[:, 2] | avail[:, 3]
-    bins = np.where(laser, np.floor(np.nan_to_num(age_s) / AGE_BIN_S), -1).astype(np.int64)
+    bins = np.where(laser, np.rint(np.nan_to_num(age_s) / bin_s), -1).astype(np.int64)
     code = (avail.astype(np.int64) @ (1 << np.arange(4))) * _BIN_CODES + (bins + 1)
     uniq, inv = np.unique(code, return_inverse=True)
     key = (F.tobytes(), Q.tobytes(), H.tobytes(), np.ascontiguousarray(m.R, float).tobytes())
     modes = []
     for c in uniq.tolist():
         mask = tuple(bool((c // _BIN_CODES) >> j & 1) for j in range(4))
-        modes.append(_mode(d, mask, max(c % _BIN_CODES - 1, 0), *key) if any(mask) else None)
+        modes.append(_mode(d, mask, max(c % _BIN_CODES - 1, 0) * bin_s, *key) if any(mask)
+                     else None)
     u = np.zeros((n, d))
     mats = []
     for i, md in enumerate(modes):
@@ -310,7 +311,7 @@ def error_bands(e1: Array, e2: Array, fs_hz: float, rev_hz: float,
 #: the encoder's azimuth tracked with the jerk model: its spectral density, (rad/s³)²/Hz
 #: (a 2 % droop over a second is Ω̈ ≈ 1 rad/s³), and the reading's noise, rad (a 14-bit
 #: encoder's quantum over √12)
-PSI_JERK_PSD = 10.0
+PSI_JERK_PSD = 0.1
 PSI_SIGMA_RAD = 1.1e-4
 #: the identifications (est. 13.3): the first this long after the start, then at twice
 #: the time since the start while that is shorter than ``ID_WINDOW_S``, then every
@@ -323,7 +324,7 @@ Q_MARGIN = 20.0
 #: and kept within these bounds, (rad/s³)²/Hz: a short window's likelihood can run to its
 #: search bound (10⁹ on a1's 16-s window), with which the filter follows the
 #: accelerometers' noise; below the lower bound it lags a pull-up
-Q_BOUNDS = (1e3, float(__import__('os').environ.get('RT_QH', '1e4')))
+Q_BOUNDS = (1e3, 1e4)
 #: the first rows: the lasers' noise and the jerk's density from this long a start, s
 #: (est. 13.3); before it, no estimate
 START_S = 1.0
@@ -375,7 +376,7 @@ def track(m: AxisModel, dt_s: float, t_s: NDArray[np.int64], x: Array,
     x0 = np.zeros(m.F0.shape[0])
     if first.size:
         x0[0] = v[first[0]]
-    xs, sig = run(laser_only(m, dt_s), dt_s, z, age, x0)
+    xs, sig = run(laser_only(m, dt_s), dt_s, z, age, x0, bin_s=TRACK_BIN_S)
     return rigid(xs), sig
 
 
@@ -428,7 +429,7 @@ def rotor_state(inputs: FlightInputs, t_rows: NDArray[np.int64]) -> RotorState:
     if t_e.size >= 2:  # at rest on the first two samples' slope
         x0[:2] = psi_u[0] - (t_e[0] - t_rows[0]) * 1e-9 * inputs.track.omega_bar, \
             inputs.track.omega_bar
-    xs, _ = run(m, inputs.dt_s, z, age, x0)
+    xs, _ = run(m, inputs.dt_s, z, age, x0, bin_s=TRACK_BIN_S)
     return RotorState(xs[:, 0], xs[:, 1], xs[:, 2])
 
 
@@ -510,10 +511,17 @@ def blade(inputs: FlightInputs, rt: Realtime, k: int, t: NDArray[np.int64], rot:
         for j, name in enumerate(("flap", "lag", "theta")):
             tracks[name] = track(rt.lasers[k][name], inputs.dt_s, td.t_ns[w], either[:, j],
                                  t, per)
-    prior = BladeMotion(*tracks["flap"][0].T, *tracks["lag"][0].T, tracks["theta"][0][:, 0],
-                        rot.omega_rad_s, rot.omega_dot_rad_s2,
+    fl, lg = tracks["flap"][0], tracks["lag"][0]
+    prior = BladeMotion(fl[:, 0], fl[:, 1], fl[:, 2], lg[:, 0], lg[:, 1], lg[:, 2],
+                        tracks["theta"][0][:, 0], rot.omega_rad_s, rot.omega_dot_rad_s2,
                         blade_azimuth(rot.psi_rad, k, N))
     raw, age_a = held_topic(inputs, schemas.accel_topic(k), CHANNELS, t, clean=True)
+    # the readings were taken their age before the row: the known inputs and the
+    # de-rotation at their own time (the hub's horizontal force turns at Ω into the lag
+    # axis: 0.5 ms of it is 0.006° of ζ, est. 13.2)
+    tau = np.nan_to_num(age_a)
+    at_reading = _earlier(prior, tracks["theta"][0][:, 1], tau)
+    h_reading = hub_force(inputs, t - np.rint(tau * 1e9).astype(np.int64))
     geo = inputs.cfg.accel_for(k)
     raw = np.where(np.abs(raw) >= 0.98 * geo.range_m_s2, np.nan, raw)
     e = inputs.cfg.rotor.hinge_offset_m
@@ -528,7 +536,7 @@ def blade(inputs: FlightInputs, rt: Realtime, k: int, t: NDArray[np.int64], rot:
         if a0 >= b0:
             continue
         rows = slice(a0, b0)
-        sub = replace(prior, **{f: getattr(prior, f)[rows] for f in (
+        sub = replace(at_reading, **{f: getattr(at_reading, f)[rows] for f in (
             "beta", "beta_dot", "beta_ddot", "zeta", "zeta_dot", "zeta_ddot", "theta",
             "omega", "omega_dot", "psi_k")})
         # a channel the window could not fit is not used (offline takes k = 1 with a
@@ -536,20 +544,18 @@ def blade(inputs: FlightInputs, rt: Realtime, k: int, t: NDArray[np.int64], rot:
         fitted = {c: bool(np.isfinite(ident.errs[k][c].scale_factor)) for c in CHANNELS}
         corrected = corrected_readings({c: raw[rows, j] if fitted[c] else np.full(b0 - a0, np.nan)
                                         for j, c in enumerate(CHANNELS)}, ident.errs[k])
-        PQ = derotated(corrected, sub, geo, e, h[rows], None)
+        PQ = derotated(corrected, sub, geo, e, h_reading[rows], None)
         b, bdd, zz, zdd = states_from_pq(PQ, e, sub.omega**2).T
         # each reading is its age old at the row: α then was α − τ α̇ (est. 13.2)
         b, zz = b + age_a[rows] * sub.beta_dot, zz + age_a[rows] * sub.zeta_dot
         for j, (axis, za, zdda) in enumerate((("flap", b, bdd), ("lag", zz, zdd))):
             pseudo[axis][0][rows], pseudo[axis][1][rows] = za, zdda
-            z = np.column_stack([za, zdda, ang[rows, j], ang_m[rows, j]])
+            # the lasers' age beyond its rounding, carried by the prior's rate
+            rest = (ages[rows] - np.rint(ages[rows] / AGE_BIN_S) * AGE_BIN_S) * \
+                tracks[axis][0][rows, 1]
+            z = np.column_stack([za, zdda, ang[rows, j] + rest, ang_m[rows, j] + rest])
             m = ident.axes[k][axis]
             m = m if bands else replace(m, bands=())
-            if not m.accels:  # the lasers alone do better on this axis: their track
-                out[axis][0][rows], out[axis][1][rows] = (tracks[axis][0][rows],
-                                                          tracks[axis][1][rows])
-                x_prev[axis] = tracks[axis][0][b0 - 1]
-                continue
             x0 = np.zeros(3 + 2 * len(m.bands))
             x0[:3] = np.nan_to_num(x_prev.get(axis, tracks[axis][0][a0]))
             xs, sig = run(m, inputs.dt_s, z, ages[rows], x0)
@@ -560,6 +566,18 @@ def blade(inputs: FlightInputs, rt: Realtime, k: int, t: NDArray[np.int64], rot:
     return BladeRealtime(out, np.where(started, th[:, 0], np.nan),
                          np.where(started, th_sig[:, 0], np.nan), ang, pseudo,
                          {a: tracks[a][0][:, 0] for a in ("flap", "lag")})
+
+
+def _earlier(m: BladeMotion, theta_dot: Array, tau_s: Array) -> BladeMotion:
+    """The motion ``tau_s`` before its rows, to second order in the rates it carries."""
+    def back(x: Array, xd: Array, xdd: Array | None = None) -> Array:
+        return x - tau_s * xd + (0.0 if xdd is None else 0.5 * tau_s**2 * xdd)
+
+    return BladeMotion(back(m.beta, m.beta_dot, m.beta_ddot), back(m.beta_dot, m.beta_ddot),
+                       m.beta_ddot, back(m.zeta, m.zeta_dot, m.zeta_ddot),
+                       back(m.zeta_dot, m.zeta_ddot), m.zeta_ddot, back(m.theta, theta_dot),
+                       back(m.omega, m.omega_dot), m.omega_dot,
+                       back(m.psi_k, m.omega, m.omega_dot))
 
 
 def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float
@@ -617,22 +635,13 @@ def is_realtime(mode: str) -> bool:
     return mode == "realtime"
 
 
-#: the share of an identification window at its start left out of the judgement: the
-#: filter's settling from the lasers' state
-JUDGE_SKIP = 0.25
-
-
-def judged(axes: dict[str, AxisModel], br: BladeRealtime, rows: NDArray[np.int64],
-           t_ref: NDArray[np.int64], ref: dict[str, Array]) -> dict[str, AxisModel]:
-    """Each axis's model with its accelerometers kept only if, over the identification
-    window (after its first ``JUDGE_SKIP``), the estimate with them is closer to the
-    window's offline reduction ``ref`` (at ``t_ref``) than the lasers alone (est. 13.3):
-    a short window's bands can miss an elastic mode the accelerometers carry."""
-    out = {}
-    keep = rows >= rows[0] + JUDGE_SKIP * (rows[-1] - rows[0])
-    for a, m in axes.items():
-        truth = np.interp(rows, t_ref, ref[a])
-        with_acc = np.nanmean((br.states[a][0][keep, 0] - truth[keep]) ** 2)
-        lasers = np.nanmean((br.prior[a][keep] - truth[keep]) ** 2)
-        out[a] = replace(m, accels=bool(with_acc < lasers))
+def with_errors(R: Array, e1: Array, e2: Array) -> Array:
+    """``R`` with the pseudo-measurements' errors ``e1``, ``e2`` against a reference
+    added as white noise (their covariance): for a window too short to resolve their
+    bands (est. 13.3)."""
+    ok = np.isfinite(e1) & np.isfinite(e2)
+    if ok.sum() < 16:
+        return R
+    out = R.copy()
+    out[:2, :2] += np.cov(np.vstack([e1[ok], e2[ok]]))
     return out

@@ -509,27 +509,23 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                 for k in range(1, cfg.n_blades + 1)}
         plain = rt_mod.Identification(b, axes, r.accel_errors)
         rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
-        if (rows[-1] - rows[0]) * 1e-9 < rt_mod.BANDS_MIN_S:  # too short for the bands:
-            continue  # the accelerometers wait for the next window
+        short = (rows[-1] - rows[0]) * 1e-9 < rt_mod.BANDS_MIN_S  # too short for bands
         rows_rt = rt_mod.Realtime(t_start, lasers, (*done, replace(plain, t_from_ns=int(rows[0]))))
         rot, h = rt_mod.rotor_state(inputs, rows), rt_mod.hub_force(inputs, rows)
         t_ref = r.column("t_ns")
         for k in range(1, cfg.n_blades + 1):
             br = rt_mod.blade(inputs, rows_rt, k, rows, rot, h, bands=False)
             bands = {}
+            R_k = dict(r.noise.R[k])
             for axis, name in (("flap", "beta"), ("lag", "zeta")):
                 ref = np.interp(rows, t_ref, r.column(f"{name}_{k}"))
                 ref_dd = np.interp(rows, t_ref, r.column(f"{name}_ddot_{k}"))
                 za, zdd = br.pseudo[axis]
-                bands[axis] = rt_mod.error_bands(za - ref, zdd - ref_dd, tb.fs_hz,
-                                                 inputs.rev_hz)
-            axes[k] = rt_mod.identified(models, r.noise.R[k], bands)
-        trial = replace(rows_rt, schedule=(*done, replace(plain, axes=axes,
-                                                          t_from_ns=int(rows[0]))))
-        for k in range(1, cfg.n_blades + 1):
-            axes[k] = rt_mod.judged(axes[k], rt_mod.blade(inputs, trial, k, rows, rot, h), rows,
-                                    t_ref, {a: r.column(f"{n}_{k}") for a, n in
-                                            (("flap", "beta"), ("lag", "zeta"))})
+                bands[axis] = () if short else rt_mod.error_bands(
+                    za - ref, zdd - ref_dd, tb.fs_hz, inputs.rev_hz)
+                if short:  # the errors as white noise: the accelerometers, trusted less
+                    R_k[axis] = rt_mod.with_errors(R_k[axis], za - ref, zdd - ref_dd)
+            axes[k] = rt_mod.identified(models, R_k, bands)
         done.append(rt_mod.Identification(b, axes, r.accel_errors))
     return rt_mod.Realtime(t_start, lasers, tuple(done))
 

@@ -1,0 +1,162 @@
+"""The real-time mode's pieces (docs/estimation.md §13, issue 27): every sample at the
+first row after it with its age, the causal filter against its definition and against
+filterpy, causality itself, the error bands recovered from a known resonance, and the
+identification schedule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rascal_reduce.estimation import kalman
+from rascal_reduce.estimation import realtime as rt
+
+
+def test_a_sample_is_held_at_the_first_row_after_it_with_its_age():
+    """Rows every 10 ns: a sample at a row's time is that row's (age 0); of two samples
+    before one row the newer; one past the last row is dropped; one older than three
+    periods at its row is not used."""
+    rows = np.array([0, 10, 20, 30, 40], np.int64)
+    t = np.array([0, 3, 7, 12, 31, 45], np.int64)
+    x = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    v, age = rt.held(t, x, rows, period_ns=5.0)
+    np.testing.assert_array_equal(v, [1.0, 3.0, 4.0, np.nan, 5.0])
+    np.testing.assert_allclose(age, [0.0, 3e-9, 8e-9, np.nan, 9e-9])
+    v, age = rt.held(t, x, rows, period_ns=2.0)  # at most 6 ns old
+    np.testing.assert_array_equal(v, [1.0, 3.0, np.nan, np.nan, np.nan])
+
+
+def _model(bands=()):
+    F0, Q0 = kalman.jerk_model(1e-3, 2000.0)
+    R = np.array([[3e-7, -2e-4, 0, 0], [-2e-4, 0.35, 0, 0], [0, 0, 8e-8, 0],
+                  [0, 0, 0, 1e-5]])
+    return rt.AxisModel(F0, Q0, R, bands)
+
+
+def _measurements(rng, n, dt=1e-3):
+    t = np.arange(n) * dt
+    beta = 0.05 * np.cos(27 * t) + 0.01 * np.sin(54 * t)
+    bdd = -0.05 * 27**2 * np.cos(27 * t) - 0.01 * 54**2 * np.sin(54 * t)
+    z = np.column_stack([beta + rng.normal(0, 5e-4, n), bdd + rng.normal(0, 0.6, n),
+                         beta + rng.normal(0, 3e-4, n), np.full(n, np.nan)])
+    z[rng.random(n) < 0.5, 2] = np.nan  # the lasers at every other row or so
+    z[rng.random(n) < 0.02, :2] = np.nan  # a reading lost now and then
+    age = np.where(np.isfinite(z[:, 2]), rng.uniform(0, 1e-3, n), np.nan)
+    return z, age, beta
+
+
+def test_the_filter_equals_its_definition_step_by_step():
+    """``run``: per row, the gain of its (availability, age bin), ``x_k = (I − K H_k) F
+    x_{k−1} + K z_k`` step by step; with an error band in the state; to 1e-10."""
+    rng = np.random.default_rng(27)
+    m = _model((rt.ErrorBand(12.0, 0.02, 1.0, -3.9e-4),))
+    z, age, _ = _measurements(rng, 3000)
+    got, _ = rt.run(m, 1e-3, z, age)
+    F, Q, H = rt.augmented(m, 1e-3)
+    x = np.zeros(F.shape[0])
+    want = np.empty_like(got)
+    for i in range(z.shape[0]):
+        sel = np.isfinite(z[i])
+        Ha = rt.aged(H, np.rint(np.nan_to_num(age[i]) / rt.AGE_BIN_S) * rt.AGE_BIN_S)
+        x = F @ x
+        if sel.any():
+            ss = kalman.steady_state(F, Q, Ha[sel], m.R[np.ix_(sel, sel)])
+            x = x + ss.K @ (z[i, sel] - Ha[sel] @ x)
+        want[i] = x
+    assert (np.abs(got - want).max(axis=0) <= 1e-10 * np.abs(want).max(axis=0)).all()
+
+
+def test_the_gain_is_filterpys_converged_gain():
+    """Every row with every measurement at age 0: after filterpy's Kalman filter has
+    converged, its estimates equal the steady-state filter's to 1e-9."""
+    filterpy = pytest.importorskip("filterpy.kalman")
+    rng = np.random.default_rng(28)
+    m = _model()
+    n = 4000
+    z, _, _ = _measurements(rng, n)
+    z[:, 2] = z[:, 0] + rng.normal(0, 3e-4, n)
+    z[:, :3] = np.nan_to_num(z[:, :3], nan=0.0)
+    z[:, 3] = np.nan
+    got, _ = rt.run(m, 1e-3, z, np.zeros(n))
+    F, Q, H = rt.augmented(m, 1e-3)
+    kf = filterpy.KalmanFilter(dim_x=3, dim_z=3)
+    kf.F, kf.Q, kf.H, kf.R = F, Q, H[:3], m.R[:3, :3]
+    kf.x, kf.P = np.zeros(3), np.eye(3)
+    xs = np.array([(kf.predict(), kf.update(zi), kf.x.copy())[2] for zi in z[:, :3]])
+    tail = slice(n // 2, None)
+    assert (np.abs(got[tail] - xs[tail]).max(axis=0)
+            <= 1e-9 * np.abs(xs[tail]).max(axis=0)).all()
+
+
+def test_an_estimate_uses_nothing_after_its_row():
+    """Causality: the estimates of the first j rows do not change when every measurement
+    after row j is replaced (to 1e-12 of their scale)."""
+    rng = np.random.default_rng(29)
+    m = _model((rt.ErrorBand(12.0, 0.02, 1.0, -3.9e-4),))
+    z, age, _ = _measurements(rng, 4000)
+    a, _ = rt.run(m, 1e-3, z, age)
+    j = 2500
+    z2 = z.copy()
+    z2[j:] = rng.normal(size=z2[j:].shape) * np.where(np.isfinite(z[j:]), 1.0, np.nan)
+    b, _ = rt.run(m, 1e-3, z2, age)
+    assert (np.abs(b[:j] - a[:j]).max(axis=0) <= 1e-12 * np.abs(a[:j]).max(axis=0)).all()
+    assert not np.allclose(b[j:], a[j:])
+
+
+def test_the_laser_rows_age_is_taken_out():
+    """A motion the jerk model holds exactly (a parabola), read noise-free by a laser
+    whose samples are up to 1 ms old at their rows: the estimate at each row is the
+    motion at the row's time, not at the sample's (to 1e-7 rad once settled); without
+    the age it lags by the slope times the age."""
+    n, dt = 4000, 1e-3
+    rng = np.random.default_rng(30)
+    age = rng.uniform(0, 1e-3, n)
+    t = np.arange(n) * dt
+    alpha = lambda s: 0.02 + 0.3 * s - 0.1 * s**2  # noqa: E731
+    z = np.full((n, 4), np.nan)
+    z[:, 2] = alpha(t - age)
+    F0, Q0 = kalman.jerk_model(dt, 1e3)
+    R = np.full((4, 4), np.inf)
+    R[2, 2] = 1e-10
+    m = rt.AxisModel(F0, Q0, R)
+    x, _ = rt.run(m, dt, z, age)
+    settled = slice(n // 2, None)
+    # the age rounded to AGE_BIN_S: each reading off by at most half of it, 50 µs, of the
+    # slope (|α̇| ≤ 0.5); the estimate, their weighted sum, measured within 1.45 times that
+    slope = np.abs(0.3 - 0.2 * t[settled])
+    assert (np.abs(x[settled, 0] - alpha(t[settled])) <= 1.6 * slope * rt.AGE_BIN_S / 2
+            + 1e-7).all()
+    x0, _ = rt.run(m, dt, z, np.zeros(n))  # the age ignored: late by the mean age, 0.5 ms
+    assert np.abs(x0[settled, 0] - alpha(t[settled])).mean() > 0.8 * (slope * 5e-4).mean()
+
+
+def test_error_bands_recover_a_resonance_and_its_ratio():
+    """An α̈ error made of a resonance at 12 Hz (damping 0.02, RMS 1 rad/s²) and white
+    noise, the α error ``-3.9e-4`` s² times it plus its own noise: the first band is at
+    12 Hz (within a bin, 0.25 Hz), with the ratio within 3 % and the RMS within 15 %."""
+    fs, n = 1000.0, 60_000
+    rng = np.random.default_rng(31)
+    F, Q = rt.resonator(1 / fs, 12.0, 0.02, 1.0)
+    w = rng.multivariate_normal(np.zeros(2), Q, n)
+    eta = np.empty(n)
+    s = np.zeros(2)
+    for i in range(n):  # the resonator's own recursion: the oracle of its spectrum
+        s = F @ s + w[i]
+        eta[i] = s[0]
+    e2 = eta + rng.normal(0, 0.2, n)
+    e1 = -3.9e-4 * eta + rng.normal(0, 2e-5, n)
+    bands = rt.error_bands(e1, e2, fs, 27 / (2 * np.pi))
+    first = max(bands, key=lambda b: b.rms if b.damping < 0.3 else 0)
+    assert abs(first.freq_hz - 12.0) <= 0.25
+    assert first.ratio_s2 == pytest.approx(-3.9e-4, rel=0.03)
+    assert first.rms == pytest.approx(np.std(eta), rel=0.15)
+    assert float(np.std(eta)) == pytest.approx(1.0, rel=0.1)  # the resonator's own RMS
+
+
+def test_schedule_grows_then_slides():
+    """Windows end 2, 4, 8, 16 and 32 s after the start, from it; then every 30 s, the
+    last 60 s (est. 13.3)."""
+    s = int(1e9)
+    assert rt.schedule(0, 100 * s) == [(0, 2 * s), (0, 4 * s), (0, 8 * s), (0, 16 * s),
+                                       (0, 32 * s), (2 * s, 62 * s), (32 * s, 92 * s)]
+    assert rt.schedule(0, 3 * s) == [(0, 2 * s)]
