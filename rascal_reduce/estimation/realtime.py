@@ -476,6 +476,37 @@ class BladeRealtime:
     prior: dict[str, Array]  # the lasers' own track of α, per axis
 
 
+def _lasers(inputs: FlightInputs, rt: Realtime, k: int, t: NDArray[np.int64]
+            ) -> tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]:
+    """Blade k's lasers on the rows: the angles inside the hangar grid and those within
+    its margin (cal. 2) at the rows they arrived, their age, and each angle's own track
+    (:func:`track`, states and 1-σ)."""
+    n = t.size
+    lt = schemas.laser_topic(k)
+    nan3 = np.full((n, 3), np.nan)
+    tracks: dict[str, tuple[Array, Array]] = dict.fromkeys(("flap", "lag", "theta"),
+                                                           (nan3, nan3))
+    if lt not in inputs.flight.topics:
+        return nan3, nan3, np.full(n, np.nan), tracks
+    td = inputs.flight.topics[lt]
+    per = inputs.period(lt)
+    w = topic_window(td, int(t[0]), int(t[-1]), 2 * MAX_AGE_PERIODS * per)
+    la = inputs.lasers[k]
+    x = np.column_stack([la.beta[w], la.zeta[w], la.theta[w]])
+    # beyond the hangar grid, within the calibration's margin: extrapolated, with its
+    # larger noise (cal. 2), as offline
+    with np.errstate(invalid="ignore"):
+        margin = (la.excess[w] > 0) & (la.excess[w] <= 1)
+    xm = np.where(margin[:, None], la.extrapolated[w], np.nan)
+    ang, ages = held(td.t_ns[w], x, t, per)
+    ang_m, ages_m = held(td.t_ns[w], xm, t, per)
+    ages = np.where(np.isfinite(ages), ages, ages_m)
+    either = np.where(np.isfinite(x), x, xm)
+    for j, name in enumerate(("flap", "lag", "theta")):
+        tracks[name] = track(rt.lasers[k][name], inputs.dt_s, td.t_ns[w], either[:, j], t, per)
+    return ang, ang_m, ages, tracks
+
+
 def blade(inputs: FlightInputs, rt: Realtime, k: int, t: NDArray[np.int64], rot: RotorState,
           h: Array, bands: bool = True) -> BladeRealtime:
     """Blade k's real-time estimates on the rows ``t`` (est. 13): the lasers tracked
@@ -485,32 +516,9 @@ def blade(inputs: FlightInputs, rt: Realtime, k: int, t: NDArray[np.int64], rot:
     carried from one to the next. ``bands=False``: without the error bands (for their
     own identification)."""
     N = inputs.cfg.n_blades
-    lt = schemas.laser_topic(k)
     n = t.size
     started = t >= rt.t_start_ns
-    ang = ang_m = np.full((n, 3), np.nan)
-    ages = np.full(n, np.nan)
-    nan3 = np.full((n, 3), np.nan)
-    tracks: dict[str, tuple[Array, Array]] = dict.fromkeys(("flap", "lag", "theta"),
-                                                           (nan3, nan3))
-    if lt in inputs.flight.topics:
-        td = inputs.flight.topics[lt]
-        per = inputs.period(lt)
-        w = topic_window(td, int(t[0]), int(t[-1]), 2 * MAX_AGE_PERIODS * per)
-        la = inputs.lasers[k]
-        x = np.column_stack([la.beta[w], la.zeta[w], la.theta[w]])
-        # beyond the hangar grid, within the calibration's margin: extrapolated, with
-        # its larger noise (cal. 2), as offline
-        with np.errstate(invalid="ignore"):
-            margin = (la.excess[w] > 0) & (la.excess[w] <= 1)
-        xm = np.where(margin[:, None], la.extrapolated[w], np.nan)
-        ang, ages = held(td.t_ns[w], x, t, per)
-        ang_m, ages_m = held(td.t_ns[w], xm, t, per)
-        ages = np.where(np.isfinite(ages), ages, ages_m)
-        either = np.where(np.isfinite(x), x, xm)
-        for j, name in enumerate(("flap", "lag", "theta")):
-            tracks[name] = track(rt.lasers[k][name], inputs.dt_s, td.t_ns[w], either[:, j],
-                                 t, per)
+    ang, ang_m, ages, tracks = _lasers(inputs, rt, k, t)
     fl, lg = tracks["flap"][0], tracks["lag"][0]
     prior = BladeMotion(fl[:, 0], fl[:, 1], fl[:, 2], lg[:, 0], lg[:, 1], lg[:, 2],
                         tracks["theta"][0][:, 0], rot.omega_rad_s, rot.omega_dot_rad_s2,

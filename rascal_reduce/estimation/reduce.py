@@ -331,12 +331,8 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     chunks_b, long_margin = pass_b_chunks(inputs, plan.pass_b, plan.margin_b, fits.R, models)
     report("fits", 1.0)  # (the chunk edges' sensor checks read every topic's times)
     sigma = _sigma(inputs, fits, models, laser_var, offsets)
-    pf_mode = pf_off if opts.mode == "offline" else pf_causal
-    job = PassB(inputs, fits.errs, fits.R, models, offsets, pf_mode, pf_causal,
-                {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
-                 for k in fits.errs}, opts.baseline, _budgets(inputs, fits, sigma, models, pf_mode),
-                identify_realtime(flight, cfg, cal, inputs, opts) if rt_mod.is_realtime(opts.mode)
-                else None)
+    job = _pass_b_job(flight, cal, inputs, fits, models, offsets, sigma, opts,
+                      (pf_off, pf_causal))
     fig4, delays, counts, health_s = _collect(
         pass_b(job, chunks_b, plan.mid, workers), opts, cfg.n_blades, tb.dt_s,
         sc.track.omega_bar, sink if sink is not None else collected.append,
@@ -534,3 +530,19 @@ def _filter_names(mode: str) -> tuple[str, str]:
     """Figure 4's name for the forward filter of a mode, and its note."""
     return (("real-time filter", "no prefilter, est. 13") if rt_mod.is_realtime(mode)
             else ("causal filter", "6-pole prefilter"))
+
+
+def _pass_b_job(flight: Flight, cal: Calibration, inputs: FlightInputs, fits: Any,
+                models: dict[str, tuple[Array, Array]], offsets: TrackOffsets,
+                sigma: dict[int, dict[str, float]], opts: ReduceOptions,
+                pfs: tuple[pf_mod.Prefilter, pf_mod.Prefilter]) -> PassB:
+    """What every pass-B chunk needs: the fits, the mode's prefilter, the σ budgets and,
+    in the real-time mode, its identified models (:func:`identify_realtime`)."""
+    pf_off, pf_causal = pfs
+    pf_mode = pf_off if opts.mode == "offline" else pf_causal
+    rt = identify_realtime(flight, inputs.cfg, cal, inputs, opts) \
+        if rt_mod.is_realtime(opts.mode) else None
+    return PassB(inputs, fits.errs, fits.R, models, offsets, pf_mode, pf_causal,
+                 {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
+                  for k in fits.errs}, opts.baseline,
+                 _budgets(inputs, fits, sigma, models, pf_mode), rt)
