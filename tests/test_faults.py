@@ -170,6 +170,7 @@ def test_timing_duplicates_and_backwards_clock():
     h = _health(t, x, lo=0.03, hi=0.25)
     timing = [f for f in h.faults if f.kind == "timing"]
     assert len(timing) == 2
+    assert {(f.blade, f.sensor, f.channel) for f in timing} == {(2, "laser", "d1")}
     assert h.exclude[600] and h.exclude[2000]
     assert faults.timing(np.array([1, 2, 2, 3, 1, 5])).tolist() == [False, False, True, False,
                                                                       True, False]
@@ -394,3 +395,23 @@ def test_topic_health_window_by_window_equals_the_whole_record(monkeypatch):
     # the NaN and the absurd reading are one invalid interval (NaN is invalid too)
     assert [(f.start_ns, f.end_ns) for f in whole.faults if f.kind == "invalid"] == \
         [(t[100_000], t[100_001])]
+
+
+def test_a_bursts_unclipped_shoulders_are_saturated_and_a_spike_elsewhere_is_not():
+    """The readings either side of a clipped burst, below the range but far off the
+    signal, look like spikes; within 0.5 s of the burst they are its shoulders, saturated
+    (faults.md), and a spike 6 s away is still a spike. Each record names its blade,
+    sensor and channel."""
+    t, x, sigma = _channel(44)
+    x = x * 1000.0
+    x[3000:3100] = np.where(np.arange(100) % 2, 500.0, -500.0)  # clipped at ±range
+    x[2980] = 470.0  # unclipped shoulders, 40 ms out: far off the signal, below the range
+    x[3120] = -470.0
+    x[6000] += 60 * sigma * 1000.0
+    h = faults.channel_health(2, "accel", "l1", t, x, PERIOD_NS, range_abs=500.0)
+    assert {(f.blade, f.sensor, f.channel) for f in h.faults} == {(2, "accel", "l1")}
+    sat = [f for f in h.faults if f.kind == "saturated"]
+    spk = [f for f in h.faults if f.kind == "spike"]
+    assert [f.start_ns for f in spk] == [t[6000]]
+    assert min(f.start_ns for f in sat) <= t[2980] and max(f.end_ns for f in sat) >= t[3120]
+    assert h.exclude[[2980, 3120]].all()
