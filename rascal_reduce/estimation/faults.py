@@ -77,6 +77,15 @@ class FaultInterval:
                 "start_ns": int(self.start_ns), "end_ns": int(self.end_ns), "kind": self.kind}
 
 
+def every_blade_dropout(channel: str, spans: list[tuple[int, int]], n_blades: int
+                        ) -> list[dict[str, Any]]:
+    """The records of a loss that takes every blade's accelerometer model with it (the
+    hub force, the azimuth): per span ``(start_ns, end_ns)``, one ``accel`` ``dropout``
+    of ``channel`` per blade (docs/icd-extensions.md)."""
+    return [FaultInterval(k, "accel", channel, a, b, "dropout").to_dict()
+            for a, b in spans for k in range(1, n_blades + 1)]
+
+
 def quantum(x: Array) -> float:
     """The channel's resolution: the smallest step between successive distinct valid
     readings (NaN with fewer than two distinct values)."""

@@ -19,6 +19,7 @@ from rascal_reduce.core.arrays import rows_finite
 from rascal_reduce.core.errors import AssumptionWarning
 from rascal_reduce.estimation import noise
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped, topic_window
+from rascal_reduce.estimation.faults import every_blade_dropout
 from rascal_reduce.estimation.notes import Note
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight, TopicData
@@ -70,8 +71,7 @@ def hub_stage(flight: Flight, t_ns: NDArray[np.int64], fs_hz: float,
         return HubForce(None, 0.0, [], (0.0, 0.0, 0.0)), [], notes
     period = periods[schemas.HUB_FORCE_TOPIC]
     gaps = hub_gaps(hub, int(t_ns[0]), int(t_ns[-1]), period)
-    faults = [{"blade": k, "sensor": "accel", "channel": "hub_force", "start_ns": a,
-               "end_ns": b, "kind": "dropout"} for a, b in gaps for k in range(1, n_blades + 1)]
+    faults = every_blade_dropout("hub_force", gaps, n_blades)
     if gaps:
         lost_s = sum(b - a for a, b in gaps) * 1e-9
         notes.append(Note(AssumptionWarning,

@@ -26,6 +26,7 @@ from rascal_reduce.core.errors import InputError, SensorFaultWarning
 from rascal_reduce.core.spill import Appender, Spill, windows
 from rascal_reduce.estimation import prefilter
 from rascal_reduce.estimation.align import derivative, interp_gapped
+from rascal_reduce.estimation.faults import every_blade_dropout
 from rascal_reduce.estimation.notes import Note
 
 Array = NDArray[Any]  # float64 arrays; dtype left to numpy
@@ -260,8 +261,7 @@ def azimuth_gap_faults(track: RotorTrack, n_blades: int
     gaps = track.gaps_ns()
     if not gaps:
         return [], []
-    faults = [{"blade": k, "sensor": "accel", "channel": "azimuth", "start_ns": a,
-               "end_ns": b, "kind": "dropout"} for a, b in gaps for k in range(1, n_blades + 1)]
+    faults = every_blade_dropout("azimuth", gaps, n_blades)
     lost_s = sum(b - a for a, b in gaps) * 1e-9
     note = Note(SensorFaultWarning,
                 f"/rotor/azimuth: {len(gaps)} gap(s) longer than the unwrapping bridges "

@@ -226,11 +226,16 @@ def shipped_config_path() -> Path:
     return calibrations_dir() / "rascal-uh60.toml"
 
 
+#: the ``rascal.flight`` metadata key with the configuration a flight was made with
+#: (:func:`config_document` as JSON, docs/icd-extensions.md)
+METADATA_KEY = "aircraft_config"
+
+
 def config_document(cfg: AircraftConfig) -> dict[str, Any]:
     """The ICD section-5 document of ``cfg`` (as ``tomllib`` reads it), per-blade overrides
     kept only where they differ from ``[accelerometers]``: ``parse_config`` of it gives
     ``cfg`` back. The simulator records it in the flight's metadata
-    (``aircraft_config``, docs/icd-extensions.md)."""
+    (:data:`METADATA_KEY`, docs/icd-extensions.md)."""
     doc: dict[str, Any] = {name: {f.name: getattr(table, f.name) for f in fields(table)}
                            for name, table in (("rotor", cfg.rotor),
                                                ("accelerometers", cfg.accelerometers),
@@ -271,6 +276,7 @@ def config_differences(recorded: AircraftConfig, used: AircraftConfig) -> list[s
                 for f in fields(a) if getattr(a, f.name) != getattr(b, f.name)]
     if recorded.n_blades != used.n_blades:
         return out
+
     def pair(k: int | None, key: str) -> tuple[float, float]:
         a, b = ((recorded.accelerometers, used.accelerometers) if k is None
                 else (recorded.accel_for(k), used.accel_for(k)))

@@ -32,6 +32,7 @@ from rascal_reduce.estimation.setup import check_configuration
 from rascal_reduce.flightlog.reader import start_read
 from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
 from rascal_reduce.physics.config import (
+    METADATA_KEY,
     config_differences,
     load_config,
     parse_config,
@@ -154,8 +155,6 @@ def default_notes(config_path: str | Path | None, calibration_path: str | Path |
     return notes
 
 
-#: the flight metadata key with the configuration the flight was made with
-AIRCRAFT_CONFIG_KEY = "aircraft_config"
 #: differences named in the warning, the rest counted
 MAX_DIFFERENCES = 6
 
@@ -167,16 +166,16 @@ def metadata_notes(metadata: Mapping[str, str], cfg: AircraftConfig) -> list[Not
     :class:`~rascal_reduce.core.errors.ConfigurationMismatchWarning` naming each key with
     the flight's value and the run's; an unreadable record is a warning too. Without the
     key nothing is said: the ICD's metadata need not carry it."""
-    text = metadata.get(AIRCRAFT_CONFIG_KEY)
+    text = metadata.get(METADATA_KEY)
     if text is None:
         return []
     aircraft = metadata.get("aircraft")
     whose = f"aircraft {aircraft!r}" if aircraft else "the flight"
     try:
-        recorded = parse_config(orjson.loads(text), source=f"metadata {AIRCRAFT_CONFIG_KEY}")
+        recorded = parse_config(orjson.loads(text), source=f"metadata {METADATA_KEY}")
     except (orjson.JSONDecodeError, ConfigError) as exc:
         return [Note(ConfigurationMismatchWarning, f"the flight's metadata "
-                     f"{AIRCRAFT_CONFIG_KEY} is not an ICD section-5 configuration, so the "
+                     f"{METADATA_KEY} is not an ICD section-5 configuration, so the "
                      f"run's {cfg.source} is not checked against it ({exc})")]
     diffs = config_differences(recorded, cfg)
     if not diffs:
@@ -184,5 +183,5 @@ def metadata_notes(metadata: Mapping[str, str], cfg: AircraftConfig) -> list[Not
     more = len(diffs) - MAX_DIFFERENCES
     listed = "; ".join(diffs[:MAX_DIFFERENCES]) + (f"; and {more} more" if more > 0 else "")
     return [Note(ConfigurationMismatchWarning, f"{cfg.source} is not the configuration "
-                 f"{whose} was recorded with (metadata {AIRCRAFT_CONFIG_KEY}, the flight's "
+                 f"{whose} was recorded with (metadata {METADATA_KEY}, the flight's "
                  f"value vs the run's): {listed}; pass the flight's own with --config")]

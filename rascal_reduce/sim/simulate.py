@@ -24,7 +24,12 @@ from rascal_reduce.core.files import atomic_output_dir
 from rascal_reduce.estimation.faults import FaultInterval as Fault
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.physics.accel_model import BladeMotion, specific_force_exact
-from rascal_reduce.physics.config import AircraftConfig, config_document, to_toml
+from rascal_reduce.physics.config import (
+    METADATA_KEY,
+    AircraftConfig,
+    config_document,
+    to_toml,
+)
 from rascal_reduce.sim import hangar as hangar_rig
 from rascal_reduce.sim import lasers as laser_model
 from rascal_reduce.sim.motion import MotionModel
@@ -314,7 +319,7 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
         "description": f"rascal-reduce {__version__} simulator, scenario {opt.scenario}, "
                        f"seed {opt.seed}, {D:g} s",
         # the configuration the flight was made with: a run with another is warned
-        "aircraft_config": orjson.dumps(config_document(cfg)).decode(),
+        METADATA_KEY: orjson.dumps(config_document(cfg)).decode(),
     }
     faults.sort(key=lambda f: (f.start_ns, f.blade, f.sensor, f.channel))
     return SimulatedFlight(series, pd.DataFrame(truth), errors, faults, hangar, metadata,
