@@ -14,7 +14,10 @@ absolute figures for context. Sections grow with the issues:
   changes every revolution, against the same flight with steady availability;
 * acceptance: the independent flights of ../shared/acceptance/ against their truth;
 * ch10: a recorder's Chapter 10 file: the reader's and the import's MB/s, import + run
-  against run, and the import's memory from 5 to 30 minutes.
+  against run, and the import's memory from 5 to 30 minutes;
+* realtime: a 10-minute flight streamed through the real-time estimator in 10-ms
+  blocks: the latency per block (median, 99.9th percentile) and its CPU, against the
+  whole flight as one block.
 """
 
 from __future__ import annotations
@@ -81,7 +84,7 @@ def main() -> None:
                              ("calibration", {}), ("reduce", {"minutes": args.minutes}),
                              ("content", {}), ("streaming", {}), ("batch", {}),
                              ("acceptance", {}),
-                             ("ch10", {})):
+                             ("ch10", {}), ("realtime", {"minutes": args.minutes})):
             mod = importlib.import_module(f"bench_{name}")
             results[name] = mod.run(**kwargs)
             for line in mod.format_lines(results[name]):

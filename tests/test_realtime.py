@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rascal_reduce.estimation import kalman
+from rascal_reduce.estimation import kalman, stream
 from rascal_reduce.estimation import realtime as rt
 
 
@@ -51,8 +51,8 @@ def test_the_filter_equals_its_definition_step_by_step():
     rng = np.random.default_rng(27)
     m = _model((rt.ErrorBand(12.0, 0.02, 1.0, -3.9e-4),))
     z, age, _ = _measurements(rng, 3000)
-    got, _ = rt.run(m, 1e-3, z, age)
     F, Q, H = rt.augmented(m, 1e-3)
+    got, _ = stream.run(m, 1e-3, z, age, np.zeros(F.shape[0]))
     x = np.zeros(F.shape[0])
     want = np.empty_like(got)
     for i in range(z.shape[0]):
@@ -77,7 +77,7 @@ def test_the_gain_is_filterpys_converged_gain():
     z[:, 2] = z[:, 0] + rng.normal(0, 3e-4, n)
     z[:, :3] = np.nan_to_num(z[:, :3], nan=0.0)
     z[:, 3] = np.nan
-    got, _ = rt.run(m, 1e-3, z, np.zeros(n))
+    got, _ = stream.run(m, 1e-3, z, np.zeros(n), np.zeros(3))
     F, Q, H = rt.augmented(m, 1e-3)
     kf = filterpy.KalmanFilter(dim_x=3, dim_z=3)
     kf.F, kf.Q, kf.H, kf.R = F, Q, H[:3], m.R[:3, :3]
@@ -94,11 +94,11 @@ def test_an_estimate_uses_nothing_after_its_row():
     rng = np.random.default_rng(29)
     m = _model((rt.ErrorBand(12.0, 0.02, 1.0, -3.9e-4),))
     z, age, _ = _measurements(rng, 4000)
-    a, _ = rt.run(m, 1e-3, z, age)
+    a, _ = stream.run(m, 1e-3, z, age)
     j = 2500
     z2 = z.copy()
     z2[j:] = rng.normal(size=z2[j:].shape) * np.where(np.isfinite(z[j:]), 1.0, np.nan)
-    b, _ = rt.run(m, 1e-3, z2, age)
+    b, _ = stream.run(m, 1e-3, z2, age)
     assert (np.abs(b[:j] - a[:j]).max(axis=0) <= 1e-12 * np.abs(a[:j]).max(axis=0)).all()
     assert not np.allclose(b[j:], a[j:])
 
@@ -119,14 +119,14 @@ def test_the_laser_rows_age_is_taken_out():
     R = np.full((4, 4), np.inf)
     R[2, 2] = 1e-10
     m = rt.AxisModel(F0, Q0, R)
-    x, _ = rt.run(m, dt, z, age)
+    x, _ = stream.run(m, dt, z, age)
     settled = slice(n // 2, None)
     # the age rounded to AGE_BIN_S: each reading off by at most half of it, 50 µs, of the
     # slope (|α̇| ≤ 0.5); the estimate, their weighted sum, measured within 1.45 times that
     slope = np.abs(0.3 - 0.2 * t[settled])
     assert (np.abs(x[settled, 0] - alpha(t[settled])) <= 1.6 * slope * rt.AGE_BIN_S / 2
             + 1e-7).all()
-    x0, _ = rt.run(m, dt, z, np.zeros(n))  # the age ignored: late by the mean age, 0.5 ms
+    x0, _ = stream.run(m, dt, z, np.zeros(n))  # the age ignored: late by the mean age, 0.5 ms
     assert np.abs(x0[settled, 0] - alpha(t[settled])).mean() > 0.8 * (slope * 5e-4).mean()
 
 

@@ -21,7 +21,7 @@ from rascal_reduce.core.processes import fork_map
 from rascal_reduce.core.spill import release_mapped
 from rascal_reduce.estimation import consistency as cons
 from rascal_reduce.estimation import prefilter as pf_mod
-from rascal_reduce.estimation import realtime as rt_mod
+from rascal_reduce.estimation import stream
 from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
 from rascal_reduce.estimation.align import MAX_GAP_PERIODS, interp_gapped, sharing_stencils
 from rascal_reduce.estimation.filtering import (
@@ -33,6 +33,7 @@ from rascal_reduce.estimation.filtering import (
 from rascal_reduce.estimation.inputs import LASER_COUNTS, BladeInputs, FlightInputs
 from rascal_reduce.estimation.measurements import CHANNELS
 from rascal_reduce.estimation.rebuild import SOURCES, TrackOffsets, prior_angles, rebuilder
+from rascal_reduce.estimation.rotor import RotorState
 from rascal_reduce.estimation.setup import Chunk
 from rascal_reduce.estimation.uncertainty import SIGMA_COLUMNS, SigmaBudget, blade_sigma
 from rascal_reduce.physics import mbc
@@ -117,7 +118,7 @@ class PassB:
     calibrated: dict[int, bool]  # every channel of the blade has a finite scale factor
     baseline: bool
     budgets: dict[int, SigmaBudget]  # the errors beyond the white-noise model (est. 12)
-    realtime: rt_mod.Realtime | None = None  # the real-time mode's models (est. 13)
+    realtime: stream.Estimates | None = None  # the real-time mode's, on the grid (est. 13)
 
 
 def pass_b_chunks(inputs: FlightInputs, chunks: list[Chunk], margin: int,
@@ -161,7 +162,8 @@ def chunk_b(job: PassB, chunks: list[Chunk], mid: int, i: int) -> ChunkOut:
     N = inputs.cfg.n_blades
     t, rot, h = inputs.shared(ch)
     if job.realtime is not None:  # what a flight computer has at each row (est. 13.2)
-        rot, h = rt_mod.rotor_state(inputs, t), rt_mod.hub_force(inputs, t)
+        r = realtime_rows(job.realtime, t)
+        rot = RotorState(*(np.ascontiguousarray(job.realtime.rotor[r, j]) for j in range(3)))
     m = ch.core.stop - ch.core.start
     lo = ch.lo
     # the output rows of this chunk (the accelerometers' own clock, est. 1.2)
@@ -219,9 +221,11 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     lo, m = ch.lo, ch.core.stop - ch.core.start
     pad = padded_core(lo, m, t.size)
     if job.realtime is not None:
-        br = rt_mod.blade(inputs, job.realtime, k, t, inp.rot, h)
-        est = br.states
-        z = {a: np.column_stack([est[a][0][:, :1], est[a][0][:, 2:3], br.ang[:, j:j + 1]])
+        rtr = realtime_rows(job.realtime, t)
+        est = {a: (job.realtime.states[k][a][0][rtr], job.realtime.states[k][a][1][rtr])
+               for a in ("flap", "lag")}
+        z = {a: np.column_stack([est[a][0][:, :1], est[a][0][:, 2:3],
+                                 job.realtime.ang[k][rtr, j:j + 1]])
              for j, a in enumerate(("flap", "lag"))}
     else:
         z = inputs.blocks(k, inp, h, job.pf, job.errs[k])
@@ -260,7 +264,7 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     theta = inp.prior.theta
     theta = pf_mod.apply(job.pf_causal, theta) if causal else theta
     if job.realtime is not None:
-        theta = br.theta
+        theta = job.realtime.theta[k][0][rtr]
     out["theta"] = theta[lo:lo + m]
     for j, col in enumerate(LASER_COLUMNS):
         out[col] = np.ascontiguousarray(inp.ang[lo:lo + m, j])
@@ -286,6 +290,12 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
                                    np.where(n_acc == 0, HEALTH_FAILED,
                                             HEALTH_DEGRADED)).astype(np.int8)
     return out, padded, np.isfinite(inp.ang[lo:lo + m, 0])
+
+
+def realtime_rows(est: stream.Estimates, t: NDArray[np.int64]) -> slice:
+    """The rows of the real-time estimates (on the whole grid) that are a chunk's ``t``."""
+    i = int(np.searchsorted(est.t_ns, t[0]))
+    return slice(i, i + t.size)
 
 
 def axis_states(job: PassB, k: int, z: dict[str, Array], smooth: bool,

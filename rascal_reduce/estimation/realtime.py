@@ -21,25 +21,18 @@ Pure functions over arrays; :mod:`.chunks` calls them for the ``realtime`` mode.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, signal
 
-from rascal_reduce.core.arrays import rows_finite
 from rascal_reduce.estimation import kalman
-from rascal_reduce.estimation.accel_errors import corrected_readings
-from rascal_reduce.estimation.align import topic_window
 from rascal_reduce.estimation.inputs import FlightInputs
-from rascal_reduce.estimation.measurements import CHANNELS, derotated, states_from_pq
 from rascal_reduce.estimation.noise import noise_sigma
-from rascal_reduce.estimation.rotor import RotorState
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight
 from rascal_reduce.physics.accel_model import BladeMotion
-from rascal_reduce.physics.frames import blade_azimuth
 
 Array = NDArray[Any]
 
@@ -53,7 +46,7 @@ TRACK_BIN_S = 1e-5
 #: ``filtering.MAX_BLIND_SAMPLES``)
 MAX_BLIND_SAMPLES = 20
 #: age bins coded per availability mask (more than any laser's oldest usable sample)
-_BIN_CODES = 1 << 24
+BIN_CODES = 1 << 24
 #: a sample older than this at a row is not used there: the sensor is lost
 MAX_AGE_PERIODS = 3.0
 #: resonator damping bounds of an identified error band (est. 13.3)
@@ -135,89 +128,33 @@ def aged(H: Array, age_s: float) -> Array:
 
 
 @dataclass(frozen=True)
-class _Mode:
+class Mode:
+    """The steady-state filter of one (availability, age bin): ``x_k = A x_{k−1} + K z_k``
+    over the available rows ``sel``, and the 1-σ of ``(α, α̇, α̈)``."""
+
     A: Array
     K: Array
     sel: NDArray[np.bool_]
-    P_filt: Array
+    sigma3: Array
 
 
-@lru_cache(maxsize=4096)
-def _mode(d: int, mask: tuple[bool, ...], age_s: float, F_bytes: bytes, Q_bytes: bytes,
-          H_bytes: bytes, R_bytes: bytes) -> _Mode:
-    """The steady-state gain of one (availability, age bin), cached by the model's
-    bytes: a flight's chunks share them."""
-    F = np.frombuffer(F_bytes).reshape(d, d)
-    Q = np.frombuffer(Q_bytes).reshape(d, d)
-    H = aged(np.frombuffer(H_bytes).reshape(4, d), age_s)
-    R = np.frombuffer(R_bytes).reshape(4, 4)
+def mode_of(F: Array, Q: Array, H: Array, R: Array, mask: tuple[bool, ...], age_s: float
+            ) -> Mode:
+    """The steady-state gain of one (availability, age bin) (est. 13.2)."""
+    Ha = aged(H, age_s)
     sel = np.array(mask, bool)
-    ss = kalman.steady_state(F, Q, H[sel], R[np.ix_(sel, sel)])
-    return _Mode(ss.A, ss.K, sel, ss.P_filt)
+    ss = kalman.steady_state(F, Q, Ha[sel], R[np.ix_(sel, sel)])
+    return Mode(ss.A, ss.K, sel, np.sqrt(np.diag(ss.P_filt)[:3]))
 
 
-def run(m: AxisModel, dt_s: float, z: Array, age_s: Array, x0: Array | None = None,
-        max_blind: int = MAX_BLIND_SAMPLES, bin_s: float = AGE_BIN_S) -> tuple[Array, Array]:
-    """The causal filter of one axis over the rows of ``z`` (n, 4), the laser rows'
-    samples ``age_s`` (n,) old: states (n, d) and their steady-state 1-σ (n, 3) of
-    ``(α, α̇, α̈)`` per row (est. 13.2). One gain per (availability, age bin); the
-    recursion is :func:`.kalman.segmented_recursion` over the runs of equal gains. A
-    row without any measurement is a prediction."""
-    F, Q, H = augmented(m, dt_s)
-    d = F.shape[0]
-    n = z.shape[0]
-    # a row whose noise is not known (an extrapolation error never measured) is not used
-    avail = np.isfinite(z) & np.isfinite(np.diag(m.R))[None, :]
-    z = np.where(avail, z, np.nan)
-    laser = avail[:, 2] | avail[:, 3]
-    bins = np.where(laser, np.rint(np.nan_to_num(age_s) / bin_s), -1).astype(np.int64)
-    code = (avail.astype(np.int64) @ (1 << np.arange(4))) * _BIN_CODES + (bins + 1)
-    uniq, inv = np.unique(code, return_inverse=True)
-    key = (F.tobytes(), Q.tobytes(), H.tobytes(), np.ascontiguousarray(m.R, float).tobytes())
-    modes = []
-    for c in uniq.tolist():
-        mask = tuple(bool((c // _BIN_CODES) >> j & 1) for j in range(4))
-        modes.append(_mode(d, mask, max(c % _BIN_CODES - 1, 0) * bin_s, *key) if any(mask)
-                     else None)
-    u = np.zeros((n, d))
-    mats = []
-    for i, md in enumerate(modes):
-        if md is None:
-            mats.append(F)
-            continue
-        mats.append(md.A)
-        rows = np.flatnonzero(inv == i)
-        u[rows] = z[np.ix_(rows, np.flatnonzero(md.sel))] @ md.K.T
-    cut = np.flatnonzero(np.diff(inv)) + 1
-    starts = np.r_[0, cut].astype(np.int64)
-    stops = np.r_[cut, n].astype(np.int64)
-    ids = inv[starts].astype(np.int64)
-    # a run without any measurement longer than max_blind is a break: NaN, and the
-    # filter starts again after it from its first measurement (est. 13.2)
-    blind = np.array([md is None for md in modes], bool)[ids]
-    brk = blind & (stops - starts > max_blind)
-    keep = np.flatnonzero(~brk)
-    place = np.cumsum(~brk) - 1
-    init = {int(place[j + 1]): restart(z, int(starts[j + 1]), d)
-            for j in np.flatnonzero(brk).tolist() if j + 1 < ids.size}
-    segs = kalman.Segments(starts[keep], stops[keep], ids[keep], init)
-    x = np.full((n, d), np.nan)
-    kalman.segmented_recursion(mats, segs, u, np.zeros(d) if x0 is None else x0, x)
-    sig = np.full((n, 3), np.nan)
-    for i, md in enumerate(modes):
-        if md is not None:
-            sig[inv == i] = np.sqrt(np.diag(md.P_filt)[:3])
-    return x, sig
-
-
-def restart(z: Array, i: int, d: int) -> Array:
-    """The state a filter starts again from at row ``i`` after a break: α from the first
+def restart_states(z: Array, d: int) -> Array:
+    """The state (n, d) a filter starts again from at each row after a break: α from the
     laser row (else the pseudo-measurement), α̈ from the pseudo-measurement, at rest
-    otherwise; the step into row ``i`` is taken from it, so it is the state before."""
-    x = np.zeros(d)
-    a = z[i, 2] if np.isfinite(z[i, 2]) else z[i, 0]
-    x[0] = a if np.isfinite(a) else 0.0
-    x[2] = z[i, 1] if np.isfinite(z[i, 1]) else 0.0
+    otherwise; the step into the row is taken from it, so it is the state before."""
+    x = np.zeros((z.shape[0], d))
+    a = np.where(np.isfinite(z[:, 2]), z[:, 2], z[:, 0])
+    x[:, 0] = np.where(np.isnan(a), 0.0, a)
+    x[:, 2] = np.where(np.isnan(z[:, 1]), 0.0, z[:, 1])
     return x
 
 
@@ -364,22 +301,6 @@ def laser_only(m: AxisModel, dt_s: float) -> AxisModel:
     return AxisModel(*kalman.jerk_model(dt_s, START_Q), R, ())
 
 
-def track(m: AxisModel, dt_s: float, t_s: NDArray[np.int64], x: Array,
-          t_rows: NDArray[np.int64], period_ns: float) -> tuple[Array, Array]:
-    """One quantity sampled at ``t_s`` tracked causally on the rows: the laser-only
-    filter of ``m`` (the jerk model), from the first sample at rest; its states
-    (n, 3) and their 1-σ."""
-    v, age = held(t_s, x, t_rows, period_ns)
-    z = np.full((t_rows.size, 4), np.nan)
-    z[:, 2] = v
-    first = np.flatnonzero(np.isfinite(v))
-    x0 = np.zeros(m.F0.shape[0])
-    if first.size:
-        x0[0] = v[first[0]]
-    xs, sig = run(laser_only(m, dt_s), dt_s, z, age, x0, bin_s=TRACK_BIN_S)
-    return rigid(xs), sig
-
-
 def until(flight: Flight, t_ns: int) -> Flight:
     """The flight up to ``t_ns``: every topic's samples at or before it (the data a
     flight computer has at that time)."""
@@ -408,175 +329,7 @@ def between(flight: Flight, t0_ns: int, t1_ns: int) -> Flight:
     return replace(cut, topics={n: td for n, td in topics.items() if td.t_ns.size})
 
 
-def rotor_state(inputs: FlightInputs, t_rows: NDArray[np.int64]) -> RotorState:
-    """ψ, Ω and Ω̇ on the rows from the encoder samples at or before each row: the
-    encoder's unwrapped reading tracked by the jerk model (``PSI_JERK_PSD``,
-    ``PSI_SIGMA_RAD``), its age at each row taken out as the lasers' (est. 13.2)."""
-    td = inputs.flight.topics[schemas.AZIMUTH_TOPIC]
-    per = inputs.period(schemas.AZIMUTH_TOPIC)
-    w = topic_window(td, int(t_rows[0]), int(t_rows[-1]), 2 * MAX_AGE_PERIODS * per)
-    psi = td.fields["psi"][w]
-    ok = np.isfinite(psi)
-    t_e, psi_u = td.t_ns[w][ok], np.unwrap(psi[ok])
-    F0, Q0 = kalman.jerk_model(inputs.dt_s, PSI_JERK_PSD)
-    R = np.full((4, 4), np.inf)
-    R[2, 2] = PSI_SIGMA_RAD**2
-    m = AxisModel(F0, Q0, R)
-    v, age = held(t_e, psi_u, t_rows, per)
-    z = np.full((t_rows.size, 4), np.nan)
-    z[:, 2] = v
-    x0 = np.zeros(3)
-    if t_e.size >= 2:  # at rest on the first two samples' slope
-        x0[:2] = psi_u[0] - (t_e[0] - t_rows[0]) * 1e-9 * inputs.track.omega_bar, \
-            inputs.track.omega_bar
-    xs, _ = run(m, inputs.dt_s, z, age, x0, bin_s=TRACK_BIN_S)
-    return RotorState(xs[:, 0], xs[:, 1], xs[:, 2])
-
-
-def held_topic(inputs: FlightInputs, topic: str, fields: tuple[str, ...],
-               t_rows: NDArray[np.int64], clean: bool) -> tuple[Array, Array]:
-    """A topic's fields at the rows, each sample at the first row at or after it, and
-    its age (:func:`held`); ``clean``: the samples the screening excluded are NaN."""
-    td = inputs.flight.topics.get(topic)
-    if td is None:
-        return np.full((t_rows.size, len(fields)), np.nan), np.full(t_rows.size, np.nan)
-    per = inputs.period(topic)
-    w = topic_window(td, int(t_rows[0]), int(t_rows[-1]), 2 * MAX_AGE_PERIODS * per)
-    x = np.column_stack([inputs.clean(topic, f, w) if clean else td.fields[f][w]
-                         for f in fields])
-    return held(td.t_ns[w], x, t_rows, per)
-
-
-def hub_force(inputs: FlightInputs, t_rows: NDArray[np.int64]) -> Array:
-    """The hub's specific force at the rows: its latest sample at or before each row,
-    held (the ICD's static 1 g without the topic)."""
-    td = inputs.flight.topics.get(schemas.HUB_FORCE_TOPIC)
-    if td is None:
-        return inputs.hub.at(t_rows)
-    w = topic_window(td, int(t_rows[0]), int(t_rows[-1]),
-                     4 * MAX_AGE_PERIODS * inputs.period(schemas.HUB_FORCE_TOPIC))
-    x = np.column_stack([td.fields[f][w] for f in ("fx", "fy", "fz")])
-    ok = rows_finite(x)
-    tt, x = td.t_ns[w][ok], x[ok]
-    i = np.searchsorted(tt, t_rows, side="right") - 1
-    out = np.where((i >= 0)[:, None], x[np.clip(i, 0, None)], np.nan)
-    return np.where(np.isfinite(out), out, inputs.hub.at(t_rows))
-
-
-@dataclass(frozen=True)
-class BladeRealtime:
-    """A blade's real-time estimates on the rows: per axis its states (n, 3) and 1-σ
-    (n, 3); θ and its 1-σ; the lasers' angles at the rows they arrived (n, 3)."""
-
-    states: dict[str, tuple[Array, Array]]
-    theta: Array
-    theta_sigma: Array
-    ang: Array
-    pseudo: dict[str, tuple[Array, Array]]
-    prior: dict[str, Array]  # the lasers' own track of α, per axis
-
-
-def _lasers(inputs: FlightInputs, rt: Realtime, k: int, t: NDArray[np.int64]
-            ) -> tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]:
-    """Blade k's lasers on the rows: the angles inside the hangar grid and those within
-    its margin (cal. 2) at the rows they arrived, their age, and each angle's own track
-    (:func:`track`, states and 1-σ)."""
-    n = t.size
-    lt = schemas.laser_topic(k)
-    nan3 = np.full((n, 3), np.nan)
-    tracks: dict[str, tuple[Array, Array]] = dict.fromkeys(("flap", "lag", "theta"),
-                                                           (nan3, nan3))
-    if lt not in inputs.flight.topics:
-        return nan3, nan3, np.full(n, np.nan), tracks
-    td = inputs.flight.topics[lt]
-    per = inputs.period(lt)
-    w = topic_window(td, int(t[0]), int(t[-1]), 2 * MAX_AGE_PERIODS * per)
-    la = inputs.lasers[k]
-    x = np.column_stack([la.beta[w], la.zeta[w], la.theta[w]])
-    # beyond the hangar grid, within the calibration's margin: extrapolated, with its
-    # larger noise (cal. 2), as offline
-    with np.errstate(invalid="ignore"):
-        margin = (la.excess[w] > 0) & (la.excess[w] <= 1)
-    xm = np.where(margin[:, None], la.extrapolated[w], np.nan)
-    ang, ages = held(td.t_ns[w], x, t, per)
-    ang_m, ages_m = held(td.t_ns[w], xm, t, per)
-    ages = np.where(np.isfinite(ages), ages, ages_m)
-    either = np.where(np.isfinite(x), x, xm)
-    for j, name in enumerate(("flap", "lag", "theta")):
-        tracks[name] = track(rt.lasers[k][name], inputs.dt_s, td.t_ns[w], either[:, j], t, per)
-    return ang, ang_m, ages, tracks
-
-
-def blade(inputs: FlightInputs, rt: Realtime, k: int, t: NDArray[np.int64], rot: RotorState,
-          h: Array, bands: bool = True) -> BladeRealtime:
-    """Blade k's real-time estimates on the rows ``t`` (est. 13): the lasers tracked
-    alone (the estimate before the first identification, and the prior motion for the
-    accelerometers' known inputs and θ's de-rotation), then each axis's filter with the
-    accelerometers, each identification's models from its time on, the rigid state
-    carried from one to the next. ``bands=False``: without the error bands (for their
-    own identification)."""
-    N = inputs.cfg.n_blades
-    n = t.size
-    started = t >= rt.t_start_ns
-    ang, ang_m, ages, tracks = _lasers(inputs, rt, k, t)
-    fl, lg = tracks["flap"][0], tracks["lag"][0]
-    prior = BladeMotion(fl[:, 0], fl[:, 1], fl[:, 2], lg[:, 0], lg[:, 1], lg[:, 2],
-                        tracks["theta"][0][:, 0], rot.omega_rad_s, rot.omega_dot_rad_s2,
-                        blade_azimuth(rot.psi_rad, k, N))
-    raw, age_a = held_topic(inputs, schemas.accel_topic(k), CHANNELS, t, clean=True)
-    # the readings were taken their age before the row: the known inputs and the
-    # de-rotation at their own time (the hub's horizontal force turns at Ω into the lag
-    # axis: 0.5 ms of it is 0.006° of ζ, est. 13.2)
-    tau = np.nan_to_num(age_a)
-    at_reading = _earlier(prior, tracks["theta"][0][:, 1], tau)
-    h_reading = hub_force(inputs, t - np.rint(tau * 1e9).astype(np.int64))
-    geo = inputs.cfg.accel_for(k)
-    raw = np.where(np.abs(raw) >= 0.98 * geo.range_m_s2, np.nan, raw)
-    e = inputs.cfg.rotor.hinge_offset_m
-    out = {a: (np.where(started[:, None], tracks[a][0], np.nan),
-               np.where(started[:, None], tracks[a][1], np.nan)) for a in ("flap", "lag")}
-    pseudo = {a: (np.full(n, np.nan), np.full(n, np.nan)) for a in ("flap", "lag")}
-    x_prev: dict[str, Array] = {}
-    for i, ident in enumerate(rt.schedule):
-        t_next = rt.schedule[i + 1].t_from_ns if i + 1 < len(rt.schedule) else None
-        a0 = int(np.searchsorted(t, ident.t_from_ns, side="left"))
-        b0 = n if t_next is None else int(np.searchsorted(t, t_next, side="left"))
-        if a0 >= b0:
-            continue
-        rows = slice(a0, b0)
-        sub = replace(at_reading, **{f: getattr(at_reading, f)[rows] for f in (
-            "beta", "beta_dot", "beta_ddot", "zeta", "zeta_dot", "zeta_ddot", "theta",
-            "omega", "omega_dot", "psi_k")})
-        # a channel the window could not fit is not used (offline takes k = 1 with a
-        # warning; a flight computer does not guess a sensor's sensitivity)
-        fitted = {c: bool(np.isfinite(ident.errs[k][c].scale_factor)) for c in CHANNELS}
-        corrected = corrected_readings({c: raw[rows, j] if fitted[c] else np.full(b0 - a0, np.nan)
-                                        for j, c in enumerate(CHANNELS)}, ident.errs[k])
-        PQ = derotated(corrected, sub, geo, e, h_reading[rows], None)
-        b, bdd, zz, zdd = states_from_pq(PQ, e, sub.omega**2).T
-        # each reading is its age old at the row: α then was α − τ α̇ (est. 13.2)
-        b, zz = b + age_a[rows] * sub.beta_dot, zz + age_a[rows] * sub.zeta_dot
-        for j, (axis, za, zdda) in enumerate((("flap", b, bdd), ("lag", zz, zdd))):
-            pseudo[axis][0][rows], pseudo[axis][1][rows] = za, zdda
-            # the lasers' age beyond its rounding, carried by the prior's rate
-            rest = (ages[rows] - np.rint(ages[rows] / AGE_BIN_S) * AGE_BIN_S) * \
-                tracks[axis][0][rows, 1]
-            z = np.column_stack([za, zdda, ang[rows, j] + rest, ang_m[rows, j] + rest])
-            m = ident.axes[k][axis]
-            m = m if bands else replace(m, bands=())
-            x0 = np.zeros(3 + 2 * len(m.bands))
-            x0[:3] = np.nan_to_num(x_prev.get(axis, tracks[axis][0][a0]))
-            xs, sig = run(m, inputs.dt_s, z, ages[rows], x0)
-            out[axis][0][rows], out[axis][1][rows] = rigid(xs), sig
-            last = np.flatnonzero(np.isfinite(xs[:, 0]))
-            x_prev[axis] = xs[last[-1], :3] if last.size else tracks[axis][0][b0 - 1]
-    th, th_sig = tracks["theta"]
-    return BladeRealtime(out, np.where(started, th[:, 0], np.nan),
-                         np.where(started, th_sig[:, 0], np.nan), ang, pseudo,
-                         {a: tracks[a][0][:, 0] for a in ("flap", "lag")})
-
-
-def _earlier(m: BladeMotion, theta_dot: Array, tau_s: Array) -> BladeMotion:
+def earlier(m: BladeMotion, theta_dot: Array, tau_s: Array) -> BladeMotion:
     """The motion ``tau_s`` before its rows, to second order in the rates it carries."""
     def back(x: Array, xd: Array, xdd: Array | None = None) -> Array:
         return x - tau_s * xd + (0.0 if xdd is None else 0.5 * tau_s**2 * xdd)
@@ -586,6 +339,13 @@ def _earlier(m: BladeMotion, theta_dot: Array, tau_s: Array) -> BladeMotion:
                        back(m.zeta_dot, m.zeta_ddot), m.zeta_ddot, back(m.theta, theta_dot),
                        back(m.omega, m.omega_dot), m.omega_dot,
                        back(m.psi_k, m.omega, m.omega_dot))
+
+
+def motion_rows(m: BladeMotion, rows: slice) -> BladeMotion:
+    """The motion on ``rows``."""
+    return BladeMotion(*(getattr(m, f)[rows] for f in (
+        "beta", "beta_dot", "beta_ddot", "zeta", "zeta_dot", "zeta_ddot", "theta", "omega",
+        "omega_dot", "psi_k")))
 
 
 def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float

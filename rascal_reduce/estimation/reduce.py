@@ -39,7 +39,7 @@ from rascal_reduce.core.errors import AssumptionWarning, ExtrapolationWarning
 from rascal_reduce.core.processes import Progress, resolve_workers
 from rascal_reduce.core.spill import Spill, release_mapped
 from rascal_reduce.estimation import consistency as cons
-from rascal_reduce.estimation import kalman, laser_motion
+from rascal_reduce.estimation import kalman, laser_motion, stream
 from rascal_reduce.estimation import prefilter as pf_mod
 from rascal_reduce.estimation import realtime as rt_mod
 from rascal_reduce.estimation.accel_errors import AccelErrorEstimate
@@ -506,17 +506,18 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         plain = rt_mod.Identification(b, axes, r.accel_errors)
         rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
         short = (rows[-1] - rows[0]) * 1e-9 < rt_mod.BANDS_MIN_S  # too short for bands
-        rows_rt = rt_mod.Realtime(t_start, lasers, (*done, replace(plain, t_from_ns=int(rows[0]))))
-        rot, h = rt_mod.rotor_state(inputs, rows), rt_mod.hub_force(inputs, rows)
+        first = replace(plain, t_from_ns=int(rows[0]))
+        su = stream.setup(cfg, cal, tb.dt_s, tb.periods,
+                          rt_mod.Realtime(t_start, lasers, (first,)), bands=False)
+        est = stream.whole_flight(su, flight, rows)
         t_ref = r.column("t_ns")
         for k in range(1, cfg.n_blades + 1):
-            br = rt_mod.blade(inputs, rows_rt, k, rows, rot, h, bands=False)
             bands = {}
             R_k = dict(r.noise.R[k])
             for axis, name in (("flap", "beta"), ("lag", "zeta")):
                 ref = np.interp(rows, t_ref, r.column(f"{name}_{k}"))
                 ref_dd = np.interp(rows, t_ref, r.column(f"{name}_ddot_{k}"))
-                za, zdd = br.pseudo[axis]
+                za, zdd = est.pseudo[k][axis]
                 bands[axis] = () if short else rt_mod.error_bands(
                     za - ref, zdd - ref_dd, tb.fs_hz, inputs.rev_hz)
                 if short:  # the errors as white noise: the accelerometers, trusted less
@@ -540,8 +541,11 @@ def _pass_b_job(flight: Flight, cal: Calibration, inputs: FlightInputs, fits: An
     in the real-time mode, its identified models (:func:`identify_realtime`)."""
     pf_off, pf_causal = pfs
     pf_mode = pf_off if opts.mode == "offline" else pf_causal
-    rt = identify_realtime(flight, inputs.cfg, cal, inputs, opts) \
-        if rt_mod.is_realtime(opts.mode) else None
+    rt = None
+    if rt_mod.is_realtime(opts.mode):  # the whole flight through the stream (est. 13.4)
+        su = stream.setup(inputs.cfg, cal, inputs.dt_s, inputs.tb.periods,
+                          identify_realtime(flight, inputs.cfg, cal, inputs, opts))
+        rt = stream.whole_flight(su, flight, inputs.t_ns)
     return PassB(inputs, fits.errs, fits.R, models, offsets, pf_mode, pf_causal,
                  {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
                   for k in fits.errs}, opts.baseline,

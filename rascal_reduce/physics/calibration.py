@@ -21,6 +21,7 @@ import logging
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from itertools import combinations_with_replacement
 from pathlib import Path
 from typing import Annotated, Any
@@ -63,8 +64,10 @@ class CalibrationWarning(RascalWarning):
     """Numerical trouble in a calibration fit, or flight data outside its envelope."""
 
 
+@lru_cache(maxsize=32)
 def exponents(order: int) -> NDArray[np.int64]:
-    """Monomial exponents of total degree ≤ ``order`` in 3 variables, shape (n_terms, 3).
+    """Monomial exponents of total degree ≤ ``order`` in 3 variables, shape (n_terms, 3),
+    read-only (cached: the stream evaluates a few samples at a time).
 
     Ordered by degree, then lexicographically (``1, z1, z2, z3, z1², z1 z2, …``).
     """
@@ -75,7 +78,28 @@ def exponents(order: int) -> NDArray[np.int64]:
             for j in combo:
                 e[j] += 1
             rows.append(e)
-    return np.array(rows, dtype=np.int64)
+    out = np.array(rows, dtype=np.int64)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _monomial_plan(exps_bytes: bytes) -> tuple[tuple[int, int, int], ...]:
+    """Per monomial its earlier parent row and the variable it is multiplied by: (m, −1,
+    −1) for the constant, (m, −2, −2) for one not closed under lowering."""
+    exps = np.frombuffer(exps_bytes, np.int64).reshape(-1, 3)
+    row: dict[tuple[int, ...], int] = {}
+    plan = []
+    for m, e in enumerate(map(tuple, exps.tolist())):
+        row[e] = m
+        nz = [j for j in range(3) if e[j]]
+        if not nz:
+            plan.append((m, -1, -1))
+            continue
+        j = nz[-1]
+        parent = tuple(v - (i == j) for i, v in enumerate(e))
+        plan.append((m, row[parent], j) if parent in row else (m, -2, -2))
+    return tuple(plan)
 
 
 def monomials(zT: Array, exps: NDArray[np.int64]) -> Array:
@@ -85,18 +109,13 @@ def monomials(zT: Array, exps: NDArray[np.int64]) -> Array:
     variable, so the m rows cost one product each, written contiguously.
     """
     out = np.empty((exps.shape[0], zT.shape[1]))
-    row = {}
-    for m, e in enumerate(map(tuple, exps.tolist())):
-        row[e] = m
-        nz = [j for j in range(3) if e[j]]
-        if not nz:
+    for m, parent, j in _monomial_plan(np.ascontiguousarray(exps, np.int64).tobytes()):
+        if parent == -1:
             out[m] = 1.0
-            continue
-        j = nz[-1]
-        parent = tuple(v - (i == j) for i, v in enumerate(e))
-        if parent in row:
-            np.multiply(out[row[parent]], zT[j], out=out[m])
+        elif parent >= 0:
+            np.multiply(out[parent], zT[j], out=out[m])
         else:  # exponents not closed under lowering (not from exponents()): directly
+            e = exps[m]
             out[m] = np.prod([zT[i] ** e[i] for i in range(3)], axis=0)
     return out
 

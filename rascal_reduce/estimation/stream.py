@@ -1,0 +1,776 @@
+"""The real-time estimator as a flight computer runs it: blocks of samples in, the
+estimates of the rows they complete out (docs/estimation.md §13.4).
+
+:func:`step` is a pure function of the carried :class:`State`, one block's samples and
+the block's rows; every filter's state, every sensor's newest sample and the azimuth's
+count of turns are carried from block to block, so that a flight cut into blocks of any
+length gives the estimates of the whole flight reduced as one block (to the rounding of
+the recursion, 1e-12; ``tests/test_stream.py``). ``run --mode realtime`` is this
+function over the whole flight (:func:`whole_flight`); :class:`Stream` wraps it for a
+caller that keeps no state of its own.
+
+Nothing here reads a sample after the row it estimates, nor any statistic of the whole
+flight: the nominal sample periods and the grid are the recorder's configuration, the
+models (:class:`Setup`) come from the recorded past (:func:`.reduce.identify_realtime`).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rascal_reduce.estimation import kalman
+from rascal_reduce.estimation import realtime as rt
+from rascal_reduce.estimation.accel_errors import corrected_readings
+from rascal_reduce.estimation.measurements import CHANNELS, derotated, states_from_pq
+from rascal_reduce.estimation.screening import LASER_DISTANCES
+from rascal_reduce.flightlog import schemas
+from rascal_reduce.flightlog.reader import Flight
+from rascal_reduce.physics import calibration as cal_mod
+from rascal_reduce.physics.accel_model import BladeMotion
+from rascal_reduce.physics.calibration import Calibration
+from rascal_reduce.physics.config import AircraftConfig
+from rascal_reduce.physics.frames import blade_azimuth
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[Any]
+
+#: a block of at most this many rows takes the stacked affine scan, a longer one the
+#: project's segmented recursion (est. 5.3): the two agree to 1e-12 (tests/test_stream.py)
+SCAN_ROWS = 64
+#: the hub force's newest samples carried to the next block: a reading's age reaches back
+#: at most ``MAX_AGE_PERIODS`` accelerometer periods, a few hub samples
+HUB_CARRY = 8
+#: a laser whose three distances, or an accelerometer channel, repeat the sample
+#: before's exactly this many times running is stuck from there: a frozen recorder
+#: value. Healthy lasers (20 µm of noise on a 16-bit count) repeat all three in a row
+#: with a chance below 10⁻⁴ per sample; an accelerometer channel eight times, below
+#: 10⁻⁸. The latency: that many samples (8 ms at 500 Hz, 8 ms at 1 kHz).
+STUCK_REPEATS_LASER = 4
+STUCK_REPEATS_ACCEL = 8
+#: the rotor filter's ψ is read from a new whole-turn reference every this long, ns
+PSI_EPOCH_NS = 100_000_000
+#: the ICD's hub force without the topic: the stationary vertical shaft, m/s² (S axes)
+HUB_STATIC = (0.0, 0.0, 9.80665)
+AXES = ("flap", "lag")
+ANGLES = ("flap", "lag", "theta")
+
+# --------------------------------------------------------------------------- one filter
+
+
+@dataclass(frozen=True)
+class Carry:
+    """One filter's state after a block: ``x`` after its last row, the rows since its
+    last measurement, and whether it has an estimate (before its first measurement and
+    after a break it has none)."""
+
+    x: Array
+    blind: int = 0
+    live: bool = False
+
+
+class Gains:
+    """A filter's steady-state gains by (availability, age bin) code, as they are first
+    met, laid out for gathering per row: ``A`` (M, d, d), ``K`` (M, d, 4) with a zero
+    column for each row not available, and the 1-σ of ``(α, α̇, α̈)`` (M, 3). Entry 0 is
+    the prediction without a measurement. A cache: the gains are a function of the
+    model and the code."""
+
+    def __init__(self, F: Array, Q: Array, H: Array, R: Array, bin_s: float) -> None:
+        self.F, self.Q, self.H, self.R, self.bin_s = F, Q, H, R, bin_s
+        d = F.shape[0]
+        self.index: dict[int, int] = {}
+        self.A = F[None].copy()
+        self.K = np.zeros((1, d, 4))
+        self.sigma3 = np.full((1, 3), np.nan)
+
+    def rows(self, code: NDArray[np.int64]) -> NDArray[np.intp]:
+        """Each row's entry."""
+        get = self.index.get
+        out = [get(c) for c in code.tolist()]
+        if None in out:
+            for c in {c for c, o in zip(code.tolist(), out, strict=True) if o is None}:
+                self._add(c)
+            out = [self.index[c] for c in code.tolist()]
+        return np.array(out, np.intp)
+
+    def warm(self, codes: list[int]) -> None:
+        """The gains of ``codes`` computed ahead of their rows (:meth:`Stream.prepare`)."""
+        for c in codes:
+            if c not in self.index:
+                self._add(c)
+
+    def _add(self, code: int) -> None:
+        mask = tuple(bool((code // rt.BIN_CODES) >> j & 1) for j in range(4))
+        if not any(mask):
+            self.index[code] = 0
+            return
+        md = rt.mode_of(self.F, self.Q, self.H, self.R, mask,
+                        max(code % rt.BIN_CODES - 1, 0) * self.bin_s)
+        K4 = np.zeros((self.F.shape[0], 4))
+        K4[:, md.sel] = md.K
+        self.index[code] = self.A.shape[0]
+        self.A = np.concatenate([self.A, md.A[None]])
+        self.K = np.concatenate([self.K, K4[None]])
+        self.sigma3 = np.concatenate([self.sigma3, md.sigma3[None]])
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """One axis model ready to run (est. 13.2): its (F, Q, H, R), the age bin, which
+    rows have a finite noise, and its :class:`Gains`."""
+
+    F: Array
+    H: Array
+    bin_s: float
+    usable: NDArray[np.bool_]
+    gains: Gains = field(compare=False)
+
+    @property
+    def d(self) -> int:
+        return int(self.F.shape[0])
+
+
+def compiled(m: rt.AxisModel, dt_s: float, bin_s: float = rt.AGE_BIN_S) -> Compiled:
+    """An axis model's matrices (:func:`.realtime.augmented`) and an empty gain cache."""
+    F, Q, H = rt.augmented(m, dt_s)
+    R = np.ascontiguousarray(m.R, float)
+    return Compiled(F, H, bin_s, np.isfinite(np.diag(R)), Gains(F, Q, H, R, bin_s))
+
+
+_CODE_BITS = (1 << np.arange(4)) * rt.BIN_CODES
+
+
+def advance(cm: Compiled, z: Array, age_s: Array, c: Carry, x_restart: Array,
+            shift: Array | None = None) -> tuple[Array, Array, Carry]:
+    """One filter over a block's rows (est. 13.2): ``z`` (n, 4) the rows' measurements,
+    ``age_s`` the laser rows' ages, ``c`` the state carried in, ``x_restart`` (n, d) the
+    state each row would start again from, ``shift`` (n, d) what the state before a row
+    is moved by (a new reference, :func:`_rotor`). Returns the states (n, d), NaN where
+    there is no estimate, the 1-σ of ``(α, α̇, α̈)`` (n, 3), and the carry out.
+
+    A row without a measurement is a prediction; after ``MAX_BLIND_SAMPLES`` of them the
+    filter has no estimate (a break), and it starts again at its next measurement from
+    ``x_restart``. That rule looks only backwards: the block's length cannot change it."""
+    xs, sig, out = advance_stack([cm], z[None], age_s[None], [c], x_restart[None],
+                                 None if shift is None else shift[None])
+    return xs[0], sig[0], out[0]
+
+
+def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
+                  x_restart: Array, shift: Array | None = None
+                  ) -> tuple[Array, Array, list[Carry]]:
+    """:func:`advance` for several filters at once (every blade's lasers, every blade's
+    axes): ``z`` (f, n, 4), ``age_s`` (f, n), ``x_restart`` (f, n, D) with D the largest
+    filter's size; states (f, n, D), each filter's beyond its own size zero. One pass of
+    numpy for all of them: the per-block cost of a flight computer is the number of
+    passes, not of filters."""
+    f, n = z.shape[0], z.shape[1]
+    D = max(cm.d for cm in cms)
+    if n == 0:
+        return np.zeros((f, 0, D)), np.zeros((f, 0, 3)), list(cs)
+    usable = np.array([cm.usable for cm in cms])
+    avail = ~np.isnan(z) & usable[:, None, :]
+    meas = avail.any(axis=2)
+    laser = avail[:, :, 2] | avail[:, :, 3]
+    bin_s = np.array([cm.bin_s for cm in cms])[:, None]
+    bins = np.where(laser, np.rint(np.where(laser, age_s, 0.0) / bin_s), -1.0)
+    code = avail @ _CODE_BITS + (bins.astype(np.int64) + 1)
+    invs = [cm.gains.rows(code[i]) for i, cm in enumerate(cms)]
+    # rows since the last measurement, carried across the block's start
+    idx = np.arange(n)
+    last = np.maximum.accumulate(np.where(meas, idx, -1), axis=1)
+    blind0 = np.array([c.blind for c in cs])[:, None]
+    dead0 = ~np.array([c.live for c in cs])[:, None]
+    blind = np.where(last >= 0, idx - last, idx + 1 + blind0)
+    broken = ~meas & ((blind > rt.MAX_BLIND_SAMPLES) | ((last < 0) & dead0))
+    restart = meas & np.concatenate([dead0, broken[:, :-1]], axis=1)
+    A = np.zeros((f, n, D, D))
+    K = np.zeros((f, n, D, 4))
+    x0 = np.zeros((f, D))
+    for i, cm in enumerate(cms):
+        d = cm.d
+        A[i, :, :d, :d] = cm.gains.A[invs[i]]
+        K[i, :, :d] = cm.gains.K[invs[i]]
+        if cs[i].live:
+            x0[i, :d] = cs[i].x
+    u = np.einsum("fnij,fnj->fni", K, np.where(avail, z, 0.0))
+    if shift is not None:  # x_{k−1} − s enters the row: A (x − s) + u
+        u -= np.einsum("fnij,fnj->fni", A, np.where(restart[:, :, None], 0.0, shift))
+    if n <= SCAN_ROWS:
+        xs = _scan(A, u, x0, restart, x_restart)
+    else:
+        xs = np.zeros((f, n, D))
+        for i, cm in enumerate(cms):
+            d = cm.d
+            xi = np.empty((n, d))
+            _segments(list(cm.gains.A), invs[i], np.ascontiguousarray(u[i, :, :d]), x0[i, :d],
+                      restart[i], x_restart[i, :, :d], xi)
+            xs[i, :, :d] = xi
+    sig = np.stack([cm.gains.sigma3[inv] for cm, inv in zip(cms, invs, strict=True)])
+    xs[broken] = np.nan
+    sig[broken] = np.nan
+    out = []
+    for i, cm in enumerate(cms):
+        live = not bool(broken[i, -1])
+        out.append(Carry(xs[i, -1, :cm.d].copy() if live else np.zeros(cm.d),
+                         int(blind[i, -1]), live))
+    return xs, sig, out
+
+
+def _scan(A: Array, u: Array, x0: Array, restart: NDArray[np.bool_], x_restart: Array
+          ) -> Array:
+    """``x_k = A_k x_{k−1} + u_k`` from ``x0`` over a short block (filters × rows), a
+    restart row taking its own start state: a Hillis–Steele scan of the affine maps,
+    O(n log n) small products and no loop per row."""
+    A = A.copy()
+    if restart.any():
+        u[restart] += (A[restart] @ x_restart[restart][:, :, None])[..., 0]
+        A[restart] = 0.0
+    u[:, 0] += (A[:, 0] @ x0[..., None])[..., 0]  # (nothing where row 0 starts again)
+    A[:, 0] = 0.0
+    s = 1
+    n = u.shape[1]
+    while s < n:
+        u_new = u.copy()
+        u_new[:, s:] += (A[:, s:] @ u[:, :-s, :, None])[..., 0]
+        A_new = A.copy()
+        A_new[:, s:] = A[:, s:] @ A[:, :-s]
+        A, u = A_new, u_new
+        s *= 2
+    return u
+
+
+def _segments(mats: list[Array], inv: NDArray[np.intp], u: Array, x0: Array,
+              restart: NDArray[np.bool_], x_restart: Array, out: Array) -> None:
+    """The same recursion over a long block: :func:`.kalman.segmented_recursion` over the
+    runs of equal matrices, a restart row beginning a run from its own start state."""
+    n = u.shape[0]
+    cut = np.flatnonzero((np.diff(inv) != 0) | restart[1:]) + 1
+    starts = np.r_[0, cut].astype(np.int64)
+    stops = np.r_[cut, n].astype(np.int64)
+    init = {j: x_restart[s] for j, s in enumerate(starts.tolist()) if restart[s]}
+    segs = kalman.Segments(starts, stops, inv[starts].astype(np.int64), init)
+    kalman.segmented_recursion(mats, segs, u, x0, out)
+
+
+def at_rest(v: Array, d: int, rate: Array | float = 0.0) -> Array:
+    """Start states (n, d): α from ``v``, its rate ``rate``, the rest zero."""
+    x = np.zeros((v.size, d))
+    x[:, 0] = np.where(np.isnan(v), 0.0, v)
+    x[:, 1] = rate
+    return x
+
+
+# --------------------------------------------------------------------------- the setup
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What the stream knows before the flight: the aircraft, the lasers' calibration,
+    the grid's step, every topic's nominal sample period (ns; the recorder's
+    configuration), the first estimated row's time, the lasers' own models per blade and
+    angle and the identifications in time order (:class:`.realtime.Realtime`), compiled.
+    ``bands=False``: the axis filters without their error bands (for the bands' own
+    identification)."""
+
+    cfg: AircraftConfig
+    cal: Calibration
+    dt_s: float
+    periods: dict[str, float]
+    t_start_ns: int
+    tracks: dict[int, dict[str, Compiled]]
+    ident_t_ns: NDArray[np.int64]
+    idents: tuple[rt.Identification, ...]
+    axes: tuple[dict[int, dict[str, Compiled]], ...]
+    rotor: Compiled
+
+
+def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str, float],
+          models: rt.Realtime, bands: bool = True) -> Setup:
+    """The :class:`Setup` of a flight's real-time models."""
+    F0, Q0 = kalman.jerk_model(dt_s, rt.PSI_JERK_PSD)
+    R = np.full((4, 4), np.inf)
+    R[2, 2] = rt.PSI_SIGMA_RAD**2
+    rotor = compiled(rt.AxisModel(F0, Q0, R), dt_s, rt.TRACK_BIN_S)
+    tracks = {k: {a: compiled(rt.laser_only(m, dt_s), dt_s, rt.TRACK_BIN_S)
+                  for a, m in ms.items()} for k, ms in models.lasers.items()}
+    axes = tuple({k: {a: compiled(m if bands else replace(m, bands=()), dt_s)
+                      for a, m in ms.items()} for k, ms in ident.axes.items()}
+                 for ident in models.schedule)
+    return Setup(cfg, cal, dt_s, dict(periods), models.t_start_ns, tracks,
+                 np.array([i.t_from_ns for i in models.schedule], np.int64),
+                 models.schedule, axes, rotor)
+
+
+# --------------------------------------------------------------------------- the state
+
+
+@dataclass(frozen=True)
+class BladeCarry:
+    """One blade's carried filters: its lasers' tracks per angle and its axis filters,
+    with the identification they run."""
+
+    tracks: dict[str, Carry]
+    axes: dict[str, Carry]
+    ident: int = -1
+    laser_rep: tuple[Array, Array] | None = None  # the last distances, their repeats
+    accel_rep: tuple[Array, Array] | None = None  # the last readings, their repeats
+
+
+@dataclass(frozen=True)
+class State:
+    """What the stream carries from block to block: the last row's time, each topic's
+    samples after it, the encoder's last reading and turns, the rotor's filter, the hub
+    force's newest samples and each blade's filters."""
+
+    t_last_ns: int | None
+    pending: dict[str, tuple[NDArray[np.int64], dict[str, Array]]]
+    psi_last: tuple[float, int, int, int, int] | None  # :func:`_rotor`'s
+    psi_ref: float  # the rotor filter's reference, turns
+    rotor: Carry
+    hub: tuple[NDArray[np.int64], Array]
+    blades: dict[int, BladeCarry]
+
+
+def start(su: Setup) -> State:
+    """The state before the first block."""
+    nb = su.cfg.n_blades
+    return State(None, {}, None, 0.0, Carry(np.zeros(3)), (np.zeros(0, np.int64), np.zeros((0, 3))),
+                 {k: BladeCarry({a: Carry(np.zeros(3)) for a in ANGLES},
+                                {a: Carry(np.zeros(3)) for a in AXES})
+                  for k in range(1, nb + 1)})
+
+
+@dataclass(frozen=True)
+class Estimates:
+    """A block's estimates on its rows ``t_ns``: the rotor's ψ, Ω, Ω̇; per blade and
+    axis the states ``(α, α̇, α̈)`` (n, 3) and their 1-σ, θ and its 1-σ, and the lasers'
+    angles at the rows they arrived (n, 3; for the outputs' laser columns)."""
+
+    t_ns: NDArray[np.int64]
+    rotor: Array
+    states: dict[int, dict[str, tuple[Array, Array]]]
+    theta: dict[int, tuple[Array, Array]]
+    ang: dict[int, Array]
+    pseudo: dict[int, dict[str, tuple[Array, Array]]]  # the axis rows' (α, α̈), est. 4.2
+
+
+Samples = dict[str, tuple[NDArray[np.int64], dict[str, Array]]]
+
+# --------------------------------------------------------------------------- one block
+
+
+def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
+         ) -> tuple[State, Estimates]:
+    """One block (est. 13.4): the samples received since the last block, and the rows
+    (grid times, increasing, after the last block's) whose estimates are wanted. A
+    sample after the last row waits for the next block."""
+    rows = np.asarray(rows, np.int64)
+    got, pending = _split(st.pending, samples, int(rows[-1]) if rows.size else None)
+    if rows.size == 0:
+        return replace(st, pending=pending), _empty(su)
+    (psi_last, psi_ref), rotor, rot = _rotor(su, st, got.get(schemas.AZIMUTH_TOPIC), rows)
+    hub = _hub_carry(st.hub, got.get(schemas.HUB_FORCE_TOPIC))
+    blades = sorted(st.blades)
+    las = {k: _laser_rows(su, k, st.blades[k], got.get(schemas.laser_topic(k)), rows)
+           for k in blades}
+    tracks, track_carry = _tracks(su, st, las)
+    acc = {k: _accels(su, k, st.blades[k], got.get(schemas.accel_topic(k)), rows)
+           for k in blades}
+    states, pseudo, axes, ident = _axes(su, st, rows, rot, hub, las, tracks, acc)
+    started = rows >= su.t_start_ns
+    theta = {k: (np.where(started, tracks[k]["theta"][0][:, 0], np.nan),
+                 np.where(started, tracks[k]["theta"][1][:, 0], np.nan)) for k in blades}
+    carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2])
+             for k in blades}
+    new = State(int(rows[-1]), pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry)
+    return new, Estimates(rows, rot, states, theta, {k: las[k].ang for k in blades}, pseudo)
+
+
+def _empty(su: Setup) -> Estimates:
+    e = np.zeros((0, 3))
+    return Estimates(np.zeros(0, np.int64), e,
+                     {k: {a: (e, e) for a in AXES} for k in range(1, su.cfg.n_blades + 1)},
+                     {k: (e[:, 0], e[:, 0]) for k in range(1, su.cfg.n_blades + 1)},
+                     {k: e for k in range(1, su.cfg.n_blades + 1)},
+                     {k: {a: (e[:, 0], e[:, 0]) for a in AXES}
+                      for k in range(1, su.cfg.n_blades + 1)})
+
+
+def _split(pending: Samples, samples: Samples, t_end: int | None
+           ) -> tuple[Samples, Samples]:
+    """Each topic's waiting and new samples: those up to ``t_end`` (used now) and after
+    it (waiting for the next block)."""
+    got: Samples = {}
+    wait: Samples = {}
+    for name in set(pending) | set(samples):
+        parts = [p for p in (pending.get(name), samples.get(name)) if p is not None]
+        t = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
+        f = {c: np.concatenate([p[1][c] for p in parts]) if len(parts) > 1 else parts[0][1][c]
+             for c in parts[-1][1]}
+        j = t.size if t_end is None else int(np.searchsorted(t, t_end, side="right"))
+        if j:
+            got[name] = (t[:j], {c: v[:j] for c, v in f.items()})
+        if j < t.size:
+            wait[name] = (t[j:], {c: v[j:] for c, v in f.items()})
+    return got, wait
+
+
+def _rotor(su: Setup, st: State, enc: tuple[NDArray[np.int64], dict[str, Array]] | None,
+           rows: NDArray[np.int64]) -> tuple[Any, Carry, Array]:
+    """ψ (within one turn), Ω and Ω̇ on the rows: the encoder's reading unwrapped by whole
+    turns carried from the last block, held at the first row after it with its age,
+    tracked by the jerk model (est. 13.2). A restart takes the rate from the previous
+    reading, else the nominal speed.
+
+    The filter's ψ is kept small: each ``PSI_EPOCH_NS`` of samples it is read from the
+    turns of its epoch's first sample, and the state moves by the whole turns at the row
+    that sample reaches. So its rounding does not grow with the flight (at 16 000 rad
+    one ulp is 4·10⁻¹² rad, and Ω̇ is its second difference), and a flight cut into any
+    blocks gives the same numbers."""
+    n = rows.size
+    z = np.full((n, 4), np.nan)
+    age = np.full(n, np.nan)
+    rv = np.full(n, np.nan)
+    ref_rows = np.full(n, np.nan)
+    last = st.psi_last  # reading, turns, time, epoch, its reference turns
+    nominal = su.cfg.rotor.nominal_speed_rad_s
+    per = su.periods[schemas.AZIMUTH_TOPIC]
+    if enc is not None:
+        ok = np.isfinite(enc[1]["psi"])
+        t_e, p = enc[0][ok], enc[1]["psi"][ok]
+        if p.size:
+            p_prev = np.r_[p[0] if last is None else last[0], p[:-1]]
+            jumps = np.rint((p - p_prev) / (2 * np.pi)).astype(np.int64)
+            turns = (0 if last is None else last[1]) - np.cumsum(jumps)
+            epoch = (t_e - su.t_start_ns) // PSI_EPOCH_NS
+            new_epoch = np.r_[last is None or epoch[0] != last[3], epoch[1:] != epoch[:-1]]
+            ref = np.maximum.accumulate(np.where(new_epoch, np.arange(p.size), -1))
+            ref_turns = np.where(ref >= 0, turns[np.maximum(ref, 0)],
+                                 0 if last is None else last[4])
+            rel = p + 2 * np.pi * (turns - ref_turns)  # small integers: exact
+            t_prev = np.r_[t_e[0] if last is None else last[2], t_e[:-1]]
+            step_rad = (p - p_prev) + 2 * np.pi * (turns - np.r_[turns[0] if last is None
+                                                                 else last[1], turns[:-1]])
+            dt = (t_e - t_prev) * 1e-9
+            gap = 0.25 * 2 * np.pi / nominal  # a quarter turn: the count is still sure
+            rate = np.where((dt > 0) & (dt < gap), step_rad / np.where(dt > 0, dt, 1), nominal)
+            h3, age = rt.held(t_e, np.column_stack([rel, rate, ref_turns]), rows, per)
+            z[:, 2], rv, ref_rows = h3.T
+            last = (float(p[-1]), int(turns[-1]), int(t_e[-1]), int(epoch[-1]),
+                    int(ref_turns[-1]))
+    # each row's reference: its sample's, else the last one's
+    r_prev = float(st.psi_ref)
+    filled = np.where(np.isfinite(ref_rows), ref_rows, np.nan)
+    idx = np.maximum.accumulate(np.where(np.isfinite(filled), np.arange(n), -1))
+    ref_now = np.where(idx >= 0, filled[np.maximum(idx, 0)], r_prev)
+    shift = np.zeros((n, 3))
+    shift[:, 0] = 2 * np.pi * (ref_now - np.r_[r_prev, ref_now[:-1]])
+    xr = at_rest(z[:, 2], 3, np.where(np.isfinite(rv), rv, nominal))
+    xs, _, carry = advance(su.rotor, z, age, st.rotor, xr, shift)
+    out = xs.copy()
+    out[:, 0] = np.mod(xs[:, 0], 2 * np.pi)
+    return (last, float(ref_now[-1])), carry, out
+
+
+def _hub_carry(hub: tuple[NDArray[np.int64], Array],
+               new: tuple[NDArray[np.int64], dict[str, Array]] | None
+               ) -> tuple[NDArray[np.int64], Array]:
+    if new is None:
+        return hub
+    x = np.column_stack([new[1][f] for f in ("fx", "fy", "fz")])
+    ok = np.isfinite(x).all(axis=1)
+    return np.r_[hub[0], new[0][ok]], np.vstack([hub[1], x[ok]])
+
+
+def _hub_tail(hub: tuple[NDArray[np.int64], Array]) -> tuple[NDArray[np.int64], Array]:
+    return hub[0][-HUB_CARRY:], hub[1][-HUB_CARRY:]
+
+
+def hub_at(hub: tuple[NDArray[np.int64], Array], t: NDArray[np.int64]) -> Array:
+    """The hub's specific force at times ``t``: its newest sample at or before each,
+    held (the ICD's static 1 g before any sample)."""
+    i = np.searchsorted(hub[0], t, side="right") - 1
+    if hub[0].size == 0:
+        return np.tile(HUB_STATIC, (t.size, 1))
+    return np.where((i >= 0)[:, None], hub[1][np.clip(i, 0, None)], np.asarray(HUB_STATIC))
+
+
+def repeats(x: Array, prev: Array | None, count: Array | None) -> tuple[Array, Array]:
+    """How many samples in a row each column of ``x`` (m, c) has read the very value of
+    the sample before, carried from the last block (``prev``, ``count``): a frozen
+    recorder channel repeats its last value exactly; a live one, with its noise, almost
+    never twice."""
+    m, c = x.shape
+    before = np.vstack([np.full((1, c), np.nan) if prev is None else prev[None], x[:-1]])
+    same = x == before
+    idx = np.arange(m)[:, None]
+    last_new = np.maximum.accumulate(np.where(same, -1, idx), axis=0)
+    c0 = np.zeros(c) if count is None else count
+    return np.where(last_new >= 0, idx - last_new, idx + 1 + c0).astype(float), x[-1]
+
+
+@dataclass(frozen=True)
+class LaserRows:
+    """One blade's lasers on a block's rows: the angles inside the hangar grid and those
+    within its margin (cal. 2) at the rows they arrived, their age, the two together,
+    and what :func:`repeats` carries."""
+
+    ang: Array
+    ang_m: Array
+    ages: Array
+    either: Array
+    rep: tuple[Array, Array] | None
+
+
+def _laser_rows(su: Setup, k: int, bc: BladeCarry,
+                data: tuple[NDArray[np.int64], dict[str, Array]] | None,
+                rows: NDArray[np.int64]) -> LaserRows:
+    """Blade k's lasers on the rows (:class:`LaserRows`). A sample whose three distances
+    have repeated the sample before's ``STUCK_REPEATS_LASER`` times running is stuck,
+    and lost from there (faults.md, causal)."""
+    n = rows.size
+    nan3 = np.full((n, 3), np.nan)
+    if data is None or k not in su.cal.blades:
+        return LaserRows(nan3, nan3, np.full(n, np.nan), nan3, bc.laser_rep)
+    d = np.column_stack([data[1][f] for f in LASER_DISTANCES])
+    prev, cnt = bc.laser_rep if bc.laser_rep is not None else (None, None)
+    runs, last = repeats(d, prev, cnt)
+    run = runs.min(axis=1)  # all three repeated
+    d = np.where((run >= STUCK_REPEATS_LASER)[:, None], np.nan, d)
+    la = cal_mod.apply_calibration(su.cal.blades[k], d, su.cfg.lasers.laser_min_m,
+                                   su.cfg.lasers.laser_max_m)
+    x = np.column_stack([la.beta, la.zeta, la.theta])
+    xm = np.where(la.in_margin()[:, None], la.extrapolated, np.nan)
+    per = su.periods[schemas.laser_topic(k)]
+    both, ages = rt.held(data[0], np.column_stack([x, xm]), rows, per)
+    ang, ang_m = both[:, :3], both[:, 3:]
+    # (the age of a row whose sample is neither: unused)
+    return LaserRows(ang, ang_m, ages, np.where(np.isfinite(ang), ang, ang_m),
+                     (last, np.full(3, run[-1])))
+
+
+def _tracks(su: Setup, st: State, las: dict[int, LaserRows]
+            ) -> tuple[dict[int, dict[str, tuple[Array, Array]]], dict[int, dict[str, Carry]]]:
+    """Every blade's three laser angles tracked alone (the estimate before the first
+    identification, and the prior motion of the accelerometers' known inputs and θ's
+    de-rotation): one :func:`advance_stack` for all of them."""
+    keys = [(k, a) for k in las for a in ANGLES]
+    z = np.full((len(keys), next(iter(las.values())).ages.size, 4), np.nan)
+    for i, (k, a) in enumerate(keys):
+        z[i, :, 2] = las[k].either[:, ANGLES.index(a)]
+    xr = np.zeros(z.shape[:2] + (3,))
+    xr[:, :, 0] = np.where(np.isnan(z[:, :, 2]), 0.0, z[:, :, 2])
+    age = np.stack([las[k].ages for k, _ in keys])
+    xs, sig, cs = advance_stack([su.tracks[k][a] for k, a in keys], z, age,
+                                [st.blades[k].tracks[a] for k, a in keys], xr)
+    tracks: dict[int, dict[str, tuple[Array, Array]]] = {k: {} for k in las}
+    carry: dict[int, dict[str, Carry]] = {k: {} for k in las}
+    for i, (k, a) in enumerate(keys):
+        tracks[k][a], carry[k][a] = (xs[i], sig[i]), cs[i]
+    return tracks, carry
+
+
+def _accels(su: Setup, k: int, bc: BladeCarry,
+            data: tuple[NDArray[np.int64], dict[str, Array]] | None, rows: NDArray[np.int64]
+            ) -> tuple[Array, Array, tuple[Array, Array] | None]:
+    """Blade k's accelerometer readings at the rows they arrived, their age and what
+    :func:`repeats` carries. A reading at 98 % of its range or beyond is saturated, one
+    that has repeated ``STUCK_REPEATS_ACCEL`` times running is stuck: neither is used
+    (faults.md, causal)."""
+    n = rows.size
+    if data is None:
+        return np.full((n, 4), np.nan), np.full(n, np.nan), bc.accel_rep
+    x = np.column_stack([data[1][c] for c in CHANNELS])
+    prev, cnt = bc.accel_rep if bc.accel_rep is not None else (None, None)
+    runs, last = repeats(x, prev, cnt)
+    rng = su.cfg.accel_for(k).range_m_s2
+    x = np.where((runs >= STUCK_REPEATS_ACCEL) | (np.abs(x) >= 0.98 * rng), np.nan, x)
+    raw, age = rt.held(data[0], x, rows, su.periods[schemas.accel_topic(k)])
+    return raw, age, (last, runs[-1])
+
+
+def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
+          hub: tuple[NDArray[np.int64], Array], las: dict[int, LaserRows],
+          tracks: dict[int, dict[str, tuple[Array, Array]]],
+          acc: dict[int, tuple[Array, Array, Any]]) -> tuple[Any, Any, Any, int]:
+    """Every blade's axis filters with the accelerometers (est. 13): each
+    identification's models from its time on, the rigid state carried from one to the
+    next; before the first, the lasers' tracks. One :func:`advance_stack` per
+    identification in the block for all blades and both axes."""
+    n = rows.size
+    started = rows >= su.t_start_ns
+    out = {k: {a: (np.where(started[:, None], tracks[k][a][0][:, :3], np.nan),
+                   np.where(started[:, None], tracks[k][a][1], np.nan)) for a in AXES}
+           for k in las}
+    pseudo = {k: {a: (np.full(n, np.nan), np.full(n, np.nan)) for a in AXES} for k in las}
+    axes = {k: dict(st.blades[k].axes) for k in las}
+    ident = next(iter(st.blades.values())).ident
+    which = np.searchsorted(su.ident_t_ns, rows, side="right") - 1
+    if not (which >= 0).any():
+        return out, pseudo, axes, ident
+    motion = {}
+    for k in las:
+        fl, lg, th = (tracks[k][a][0] for a in ANGLES)
+        prior = BladeMotion(fl[:, 0], fl[:, 1], fl[:, 2], lg[:, 0], lg[:, 1], lg[:, 2],
+                            th[:, 0], rot[:, 1], rot[:, 2],
+                            blade_azimuth(rot[:, 0], k, su.cfg.n_blades))
+        # the readings were taken their age before the row: the known inputs and the
+        # de-rotation at their own time (est. 13.2)
+        tau = np.where(np.isnan(acc[k][1]), 0.0, acc[k][1])
+        motion[k] = (rt.earlier(prior, th[:, 1], tau),
+                     hub_at(hub, rows - np.rint(tau * 1e9).astype(np.int64)))
+    keys = [(k, a) for k in las for a in AXES]
+    for i in np.unique(which[which >= 0]).tolist():
+        sel = np.flatnonzero(which == i)
+        r = slice(int(sel[0]), int(sel[-1]) + 1)
+        if i != ident:  # the new models from here: the rigid state carried over
+            axes = {k: {a: _handover(axes[k][a], su.axes[i][k][a].d, tracks[k][a][0][r.start])
+                        for a in AXES} for k in las}
+            ident = i
+        z = {k: _pseudo(su, k, i, r, acc[k], motion[k], las[k], tracks[k]) for k in las}
+        cms = [su.axes[i][k][a] for k, a in keys]
+        Z = np.stack([z[k][j] for k in las for j in range(2)])
+        xr = np.zeros(Z.shape[:2] + (max(cm.d for cm in cms),))
+        for j, cm in enumerate(cms):
+            xr[j, :, :cm.d] = rt.restart_states(Z[j], cm.d)
+        age = np.stack([las[k].ages[r] for k, _ in keys])
+        xs, sig, cs = advance_stack(cms, Z, age, [axes[k][a] for k, a in keys], xr)
+        for j, (k, a) in enumerate(keys):
+            out[k][a][0][r], out[k][a][1][r] = xs[j, :, :3], sig[j]
+            pseudo[k][a][0][r], pseudo[k][a][1][r] = Z[j, :, 0], Z[j, :, 1]
+            axes[k][a] = cs[j]
+    return out, pseudo, axes, ident
+
+
+def _handover(c: Carry, d: int, x_track: Array) -> Carry:
+    """An axis filter's carry into a new identification's model of ``d`` states: its
+    rigid state, or the lasers' track's where it had none (the first)."""
+    x = np.zeros(d)
+    src = c.x[:3] if c.live else x_track[:3]
+    if not np.isfinite(src).all():
+        return Carry(x, c.blind, False)
+    x[:3] = src
+    return Carry(x, c.blind, True)
+
+
+def _pseudo(su: Setup, k: int, i: int, r: slice, acc: tuple[Array, Array, Any],
+            motion: tuple[BladeMotion, Array], las: LaserRows,
+            tracks: dict[str, tuple[Array, Array]]) -> tuple[Array, Array]:
+    """Blade k's measurement rows ``[pseudo α, pseudo α̈, laser, extrapolated laser]`` of
+    flap and lag over the rows ``r`` with identification i's accelerometer errors: the
+    pseudo-measurements (est. 4.0–4.2) from the corrected readings, the lasers at their
+    age (est. 13.2)."""
+    ident = su.idents[i]
+    raw, age_a = acc[0], acc[1]
+    at_reading, h = motion
+    geo = su.cfg.accel_for(k)
+    e = su.cfg.rotor.hinge_offset_m
+    m = r.stop - r.start
+    sub = rt.motion_rows(at_reading, r)
+    # a channel the window could not fit is not used (a flight computer does not guess a
+    # sensor's sensitivity)
+    corrected = corrected_readings(
+        {c: raw[r, j] if np.isfinite(ident.errs[k][c].scale_factor) else np.full(m, np.nan)
+         for j, c in enumerate(CHANNELS)}, ident.errs[k])
+    PQ = derotated(corrected, sub, geo, e, h[r], None)
+    b, bdd, zz, zdd = states_from_pq(PQ, e, sub.omega**2).T
+    # each reading is its age old at the row: α then was α − τ α̇ (est. 13.2)
+    b, zz = b + age_a[r] * sub.beta_dot, zz + age_a[r] * sub.zeta_dot
+    ages = las.ages[r]
+    out = []
+    for j, (axis, za, zdda) in enumerate((("flap", b, bdd), ("lag", zz, zdd))):
+        # the lasers' age beyond its rounding, carried by the track's rate
+        rest = (ages - np.rint(ages / rt.AGE_BIN_S) * rt.AGE_BIN_S) * tracks[axis][0][r, 1]
+        out.append(np.column_stack([za, zdda, las.ang[r, j] + rest, las.ang_m[r, j] + rest]))
+    return out[0], out[1]
+
+
+# --------------------------------------------------------------------------- drivers
+
+
+def whole_flight(su: Setup, flight: Flight, rows: NDArray[np.int64]) -> Estimates:
+    """The real-time estimates of a whole recorded flight on ``rows``: :func:`step` over
+    it as one block (``run --mode realtime``)."""
+    samples = {name: (td.t_ns, td.fields) for name, td in flight.topics.items()}
+    _, est = step(su, start(su), samples, rows)
+    return est
+
+
+def replay(flight: Flight, rows: NDArray[np.int64], block_ns: int
+           ) -> Iterator[tuple[Samples, NDArray[np.int64]]]:
+    """A recorded flight as a flight computer would have received it: for each block of
+    ``block_ns``, the samples stamped in it and the rows it completes, in order."""
+    prev = int(rows[0]) - block_ns
+    for end in range(int(rows[0]), int(rows[-1]) + block_ns, block_ns):
+        samples = {}
+        for name, td in flight.topics.items():
+            a, b = np.searchsorted(td.t_ns, [prev, end], side="right")
+            if b > a:
+                samples[name] = (td.t_ns[a:b], {f: v[a:b] for f, v in td.fields.items()})
+        r0, r1 = np.searchsorted(rows, [prev, end], side="right")
+        yield samples, rows[r0:r1]
+        prev = end
+
+
+class Stream:
+    """The stream as an object for a caller that keeps no state: ``push(samples, rows)``
+    returns the block's :class:`Estimates` (:func:`step`)."""
+
+    def __init__(self, su: Setup) -> None:
+        self.setup = su
+        self.state = start(su)
+
+    def push(self, samples: Samples, rows: NDArray[np.int64]) -> Estimates:
+        self.state, est = step(self.setup, self.state, samples, rows)
+        return est
+
+    def prepare(self) -> int:
+        """Work a flight computer does before the flight and between blocks, in the
+        background: every gain a block could need, solved ahead (:func:`gain_codes`):
+        the rotor's and the lasers' tracks once, and each identification's before it
+        takes over. Returns how many Riccati equations it solved. The estimates do not
+        depend on it: a gain not solved ahead is solved in the block that needs it."""
+        su = self.setup
+        cur = next(iter(self.state.blades.values())).ident
+        todo = [(su.rotor, False)] + [(cm, False) for t in su.tracks.values()
+                                       for cm in t.values()]
+        if cur + 1 < len(su.axes):
+            todo += [(cm, True) for axes in su.axes[cur + 1].values() for cm in axes.values()]
+        done = 0
+        for cm, pseudo in todo:
+            before = len(cm.gains.index)
+            cm.gains.warm(gain_codes(cm, su.dt_s, pseudo))
+            done += len(cm.gains.index) - before
+        return done
+
+
+def gain_codes(cm: Compiled, dt_s: float, pseudo: bool) -> list[int]:
+    """The (availability, age bin) codes a filter meets: the pseudo rows both or neither
+    (``pseudo``: the axis filters'), with the laser, its extrapolation or neither, at
+    every age bin up to a grid step past the step (a sample is newer than its row's
+    step, but for a scattered clock's); only rows the filter can use."""
+    top = int(np.ceil(2 * dt_s / cm.bin_s)) + 1
+    laser = [0b0100, 0b1000]
+    masks = [m | p for m in laser + [0] for p in ((0, 0b0011) if pseudo else (0,))]
+    usable = int(cm.usable @ (1 << np.arange(4)))
+    return [m * rt.BIN_CODES + (b + 1 if m & 0b1100 else 0)
+            for m in masks if m and m & usable == m
+            for b in (range(top) if m & 0b1100 else (0,))]
+
+
+def run(m: rt.AxisModel, dt_s: float, z: Array, age_s: Array, x0: Array | None = None,
+        bin_s: float = rt.AGE_BIN_S) -> tuple[Array, Array]:
+    """One axis model over the rows of ``z`` (n, 4) as one block (:func:`advance`): from
+    ``x0``, else from its first measurement. States (n, d) and 1-σ (n, 3)."""
+    cm = compiled(m, dt_s, bin_s)
+    c = Carry(np.zeros(cm.d)) if x0 is None else Carry(np.asarray(x0, float), 0, True)
+    xs, sig, _ = advance(cm, z, age_s, c, rt.restart_states(z, cm.d))
+    return xs, sig

@@ -1,0 +1,148 @@
+"""The real-time estimator as a stream (docs/estimation.md §13.4, issue 27): one filter
+against its step-by-step definition, in any blocks, with its breaks; and a simulated
+flight pushed through the stream in blocks of 10 ms against the same flight as one block
+(the ``run --mode realtime`` path)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rascal_reduce.estimation import kalman, stream
+from rascal_reduce.estimation import realtime as rt
+
+
+def _model() -> rt.AxisModel:
+    F0, Q0 = kalman.jerk_model(1e-3, 2000.0)
+    R = np.array([[3e-7, -2e-4, 0, 0], [-2e-4, 0.35, 0, 0], [0, 0, 8e-8, 0],
+                  [0, 0, 0, 1e-5]])
+    return rt.AxisModel(F0, Q0, R, (rt.ErrorBand(12.0, 0.02, 1.0, -3.9e-4),))
+
+
+def _data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 1e-3
+    beta = 0.05 * np.cos(27 * t)
+    z = np.column_stack([beta + rng.normal(0, 5e-4, n), -0.05 * 729 * np.cos(27 * t)
+                         + rng.normal(0, 0.6, n), beta + rng.normal(0, 3e-4, n),
+                         np.full(n, np.nan)])
+    z[rng.random(n) < 0.5, 2] = np.nan
+    z[300:315] = np.nan  # 15 rows without anything: predictions
+    z[700:760] = np.nan  # 60: a break after 20
+    age = np.where(np.isfinite(z[:, 2]), rng.uniform(0, 1e-3, n), np.nan)
+    return z, age
+
+
+def _definition(m: rt.AxisModel, z: np.ndarray, age: np.ndarray) -> np.ndarray:
+    """Row by row: predict ``F x``, update with the steady-state gain of the row's
+    (availability, age bin) ``x + K (z − H x)``; after 20 blind rows no estimate, and
+    the next measured row starts from :func:`.realtime.restart_states`."""
+    F, Q, H = rt.augmented(m, 1e-3)
+    d = F.shape[0]
+    out = np.full((z.shape[0], d), np.nan)
+    x, live, blind = np.zeros(d), False, 0
+    for i in range(z.shape[0]):
+        sel = np.isfinite(z[i])
+        if not sel.any():
+            blind += 1
+            if live and blind <= rt.MAX_BLIND_SAMPLES:
+                x = F @ x
+                out[i] = x
+            else:
+                live = False
+            continue
+        if not live:
+            x = rt.restart_states(z[i:i + 1], d)[0]
+        blind, live = 0, True
+        a = np.rint(age[i] / rt.AGE_BIN_S) * rt.AGE_BIN_S if sel[2] else 0.0
+        Ha = rt.aged(H, a)
+        ss = kalman.steady_state(F, Q, Ha[sel], m.R[np.ix_(sel, sel)])
+        xp = F @ x
+        x = xp + ss.K @ (z[i, sel] - Ha[sel] @ xp)
+        out[i] = x
+    return out
+
+
+@pytest.mark.parametrize("cuts", ["whole", "10 rows", "random"])
+def test_a_filter_in_any_blocks_is_its_definition(cuts):
+    """:func:`.stream.advance` over 1200 rows in one block (the segmented recursion), in
+    blocks of 10 (the scan) and in blocks of 1 to 100 rows: the step-by-step definition,
+    to 1e-12 of each state's scale (measured 2e-13), with the same rows without an
+    estimate (the 60-row gap's last 40)."""
+    m = _model()
+    z, age = _data(1200, 41)
+    want = _definition(m, z, age)
+    cm = stream.compiled(m, 1e-3)
+    rng = np.random.default_rng(42)
+    edges = {"whole": [0, 1200], "10 rows": list(range(0, 1201, 10)),
+             "random": sorted({0, 1200, *rng.integers(1, 1200, 25).tolist()})}[cuts]
+    c = stream.Carry(np.zeros(cm.d))
+    parts = []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        x, _, c = stream.advance(cm, z[a:b], age[a:b], c, rt.restart_states(z[a:b], cm.d))
+        parts.append(x)
+    got = np.vstack(parts)
+    np.testing.assert_array_equal(np.isnan(got[:, 0]), np.isnan(want[:, 0]))
+    assert np.isnan(want[720:760, 0]).all() and np.isfinite(want[700:720, 0]).all()
+    ok = np.isfinite(want[:, 0])
+    scale = np.abs(want[ok]).max(axis=0)
+    assert (np.abs(got[ok] - want[ok]).max(axis=0) <= 1e-12 * scale).all()
+
+
+@pytest.fixture(scope="module")
+def captured(tmp_path_factory):
+    """A simulated 9-s manoeuvre with timing scatter reduced in the real-time mode; the
+    stream's set-up, the flight and the whole-flight estimates that reduction used."""
+    from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
+    from rascal_reduce.flightlog.reader import read_flight
+    from rascal_reduce.flightlog.writer import FlightWriter
+    from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+    from rascal_reduce.physics.config import load_config, shipped_config_path
+    from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight
+
+    cfg = load_config(shipped_config_path())
+    cal = load_calibration(shipped_calibration_path())
+    s = simulate_flight(cfg, SimulationOptions(duration_s=9.0, seed=27, scenario="maneuver"))
+    path = tmp_path_factory.mktemp("stream") / "f.mcap"
+    with FlightWriter(path, encoding="protobuf") as w:
+        w.write_segment(s.series)
+    flight = read_flight(path, workers=1)
+    got = {}
+    whole = stream.whole_flight
+
+    def capture(su, fl, rows):
+        got["su"], got["rows"] = su, rows
+        got["est"] = whole(su, fl, rows)
+        return got["est"]
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(stream, "whole_flight", capture)
+    try:
+        reduce_flight(flight, cfg, cal, ReduceOptions(mode="realtime", workers=1))
+    finally:
+        mp.undo()
+    return got["su"], flight, got["rows"], got["est"]
+
+
+def test_the_stream_in_10ms_blocks_is_the_whole_flight(captured):
+    """The flight pushed through :class:`.stream.Stream` in blocks of 10 ms, each with
+    the samples received in it, against the whole flight as one block: the same rows
+    without an estimate; angles within 1e-13 rad, rates 1e-11 rad/s, accelerations
+    1e-9 rad/s² (measured 3e-14, 2e-12, 2e-10; the rotor's Ω̇, a second difference of ψ,
+    carries the rounding into the accelerations). Since a block sees no sample after its own end,
+    the whole flight's estimates are causal too."""
+    su, flight, rows, want = captured
+    s = stream.Stream(su)
+    out = [s.push(samples, r) for samples, r in stream.replay(flight, rows, 10_000_000)]
+    np.testing.assert_array_equal(np.concatenate([o.t_ns for o in out]), rows)
+    started = rows >= su.t_start_ns + int(1e9)
+    for k in want.states:
+        for axis in ("flap", "lag"):
+            got = np.vstack([o.states[k][axis][0] for o in out])
+            ref = want.states[k][axis][0]
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+            assert np.isfinite(ref[started]).all()
+            for j, tol in enumerate((1e-13, 1e-11, 1e-9)):
+                assert np.nanmax(np.abs(got[:, j] - ref[:, j])) <= tol, (k, axis, j)
+        th = np.concatenate([o.theta[k][0] for o in out])
+        assert np.nanmax(np.abs(th - want.theta[k][0])) <= 1e-12
