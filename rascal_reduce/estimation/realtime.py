@@ -141,10 +141,17 @@ class Mode:
 def mode_of(F: Array, Q: Array, H: Array, R: Array, mask: tuple[bool, ...], age_s: float
             ) -> Mode:
     """The steady-state gain of one (availability, age bin) (est. 13.2)."""
-    Ha = aged(H, age_s)
     sel = np.array(mask, bool)
-    ss = kalman.steady_state(F, Q, Ha[sel], R[np.ix_(sel, sel)])
-    return Mode(ss.A, ss.K, sel, np.sqrt(np.diag(ss.P_filt)[:3]))
+    Hs = aged(H, age_s)[sel]
+    Rs = R[np.ix_(sel, sel)]
+    # the filter's half of est. 5.3–5.4 (no smoother: its gain needs P⁻¹, which a
+    # resonator the lasers do not see can make singular)
+    P = linalg.solve_discrete_are(F.T, Hs.T, Q, Rs)
+    P = 0.5 * (P + P.T)
+    K = linalg.solve(Hs @ P @ Hs.T + Rs, Hs @ P, assume_a="pos").T
+    IKH = np.eye(F.shape[0]) - K @ Hs
+    P_f = IKH @ P @ IKH.T + K @ Rs @ K.T
+    return Mode(IKH @ F, K, sel, np.sqrt(np.diag(P_f)[:3]))
 
 
 def restart_states(z: Array, d: int) -> Array:

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import signal
 
 from rascal_reduce.estimation import kalman
 from rascal_reduce.estimation import realtime as rt
@@ -52,6 +53,11 @@ HUB_CARRY = 8
 #: value. Healthy lasers (20 µm of noise on a 16-bit count) repeat all three in a row
 #: with a chance below 10⁻⁴ per sample; an accelerometer channel eight times, below
 #: 10⁻⁸. The latency: that many samples (8 ms at 500 Hz, 8 ms at 1 kHz).
+#: the time constant of a blade's θ offset from the others' swashplate, s (est. 13.5)
+THETA_OFFSET_S = 1.0
+#: a blade's laser track is its prior motion while its newest sample is at most this
+#: many laser periods old; beyond, the other blades' (est. 13.5)
+FRESH_PERIODS = 2.0
 STUCK_REPEATS_LASER = 4
 STUCK_REPEATS_ACCEL = 8
 #: the rotor filter's ψ is read from a new whole-turn reference every this long, ns
@@ -337,6 +343,11 @@ class State:
     rotor: Carry
     hub: tuple[NDArray[np.int64], Array]
     blades: dict[int, BladeCarry]
+    #: each blade's tracks over the last rows (:func:`_ahead`): (rows, 9) of
+    #: ``(α, α̇, α̈)`` for flap, lag and θ
+    history: dict[int, Array] = field(default_factory=dict)
+    #: each blade's θ less the others' swashplate, its exponential mean (:func:`_theta_prior`)
+    theta_offset: dict[int, float] = field(default_factory=dict)
 
 
 def start(su: Setup) -> State:
@@ -382,15 +393,21 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
     las = {k: _laser_rows(su, k, st.blades[k], got.get(schemas.laser_topic(k)), rows)
            for k in blades}
     tracks, track_carry = _tracks(su, st, las)
+    fresh = {k: _fresh(su, k, las[k], st.blades[k].tracks["flap"]) for k in blades}
+    prior, history = _ahead(su, st, tracks, fresh, rot)
+    offsets = _theta_prior(su, st, {k: np.column_stack([tracks[k][a][0] for a in ANGLES])
+                                    for k in tracks}, fresh, prior, rot)
     acc = {k: _accels(su, k, st.blades[k], got.get(schemas.accel_topic(k)), rows)
            for k in blades}
-    states, pseudo, axes, ident = _axes(su, st, rows, rot, hub, las, tracks, acc)
+    states, pseudo, axes, ident = _axes(su, st, rows, rot, hub, las, tracks, prior, acc)
     started = rows >= su.t_start_ns
-    theta = {k: (np.where(started, tracks[k]["theta"][0][:, 0], np.nan),
+    # θ: the lasers' track, else the blade ahead's at this azimuth (its σ not known: NaN)
+    theta = {k: (np.where(started, prior[k][:, 6], np.nan),
                  np.where(started, tracks[k]["theta"][1][:, 0], np.nan)) for k in blades}
     carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2])
              for k in blades}
-    new = State(int(rows[-1]), pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry)
+    new = State(int(rows[-1]), pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry,
+                history, offsets)
     return new, Estimates(rows, rot, states, theta, {k: las[k].ang for k in blades}, pseudo)
 
 
@@ -599,7 +616,7 @@ def _accels(su: Setup, k: int, bc: BladeCarry,
 
 def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
           hub: tuple[NDArray[np.int64], Array], las: dict[int, LaserRows],
-          tracks: dict[int, dict[str, tuple[Array, Array]]],
+          tracks: dict[int, dict[str, tuple[Array, Array]]], prior: dict[int, Array],
           acc: dict[int, tuple[Array, Array, Any]]) -> tuple[Any, Any, Any, int]:
     """Every blade's axis filters with the accelerometers (est. 13): each
     identification's models from its time on, the rigid state carried from one to the
@@ -618,14 +635,13 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
         return out, pseudo, axes, ident
     motion = {}
     for k in las:
-        fl, lg, th = (tracks[k][a][0] for a in ANGLES)
-        prior = BladeMotion(fl[:, 0], fl[:, 1], fl[:, 2], lg[:, 0], lg[:, 1], lg[:, 2],
-                            th[:, 0], rot[:, 1], rot[:, 2],
-                            blade_azimuth(rot[:, 0], k, su.cfg.n_blades))
+        p = prior[k]
+        known = BladeMotion(p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 4], p[:, 5], p[:, 6],
+                            rot[:, 1], rot[:, 2], blade_azimuth(rot[:, 0], k, su.cfg.n_blades))
         # the readings were taken their age before the row: the known inputs and the
         # de-rotation at their own time (est. 13.2)
         tau = np.where(np.isnan(acc[k][1]), 0.0, acc[k][1])
-        motion[k] = (rt.earlier(prior, th[:, 1], tau),
+        motion[k] = (rt.earlier(known, p[:, 7], tau),
                      hub_at(hub, rows - np.rint(tau * 1e9).astype(np.int64)))
     keys = [(k, a) for k in las for a in AXES]
     for i in np.unique(which[which >= 0]).tolist():
@@ -648,6 +664,123 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
             pseudo[k][a][0][r], pseudo[k][a][1][r] = Z[j, :, 0], Z[j, :, 1]
             axes[k][a] = cs[j]
     return out, pseudo, axes, ident
+
+
+def ahead_rows(su: Setup) -> int:
+    """Grid rows in a quarter revolution at the nominal speed: the time the blade ahead
+    takes to reach a blade's azimuth (for N blades, 1/N revolution)."""
+    return max(int(round(2 * np.pi / (su.cfg.n_blades * su.cfg.rotor.nominal_speed_rad_s
+                                      * su.dt_s))), 1)
+
+
+def _fresh(su: Setup, k: int, las: LaserRows, c: Carry) -> NDArray[np.bool_]:
+    """The rows where blade k's lasers' tracks are fresh: a sample at most
+    ``FRESH_PERIODS`` laser periods old (the rows since the last, carried in ``c``).
+    Beyond, a track is the jerk model's extrapolation, which drifts."""
+    n = las.ages.size
+    idx = np.arange(n)
+    last = np.maximum.accumulate(np.where(np.isfinite(las.either[:, 0]), idx, -1))
+    since = np.where(last >= 0, idx - last, idx + 1 + c.blind)
+    per_rows = su.periods.get(schemas.laser_topic(k), 0.0) * 1e-9 / su.dt_s
+    return since <= max(FRESH_PERIODS * per_rows, 1.0)
+
+
+def _ahead(su: Setup, st: State, tracks: dict[int, dict[str, tuple[Array, Array]]],
+           fresh: dict[int, NDArray[np.bool_]], rot: Array
+           ) -> tuple[dict[int, Array], dict[int, Array]]:
+    """Each blade's prior motion (n, 8: β, β̇, β̈, ζ, ζ̇, ζ̈, θ, θ̇) for the
+    accelerometers' known inputs and θ's de-rotation (est. 13.5): its lasers' tracks;
+    where they have no estimate (the lasers lost), the tracks of the blade ahead when
+    it passed this azimuth, ``m`` blades ahead ``m/N`` revolution earlier, the nearest
+    that has one. The blades share one swashplate and one flow: at one azimuth, their
+    motion differs by their dissimilarity and by what changed in that time. The
+    history carried is the rows the farthest blade ahead needs."""
+    N = su.cfg.n_blades
+    L = ahead_rows(su)
+    n = rot.shape[0]
+    keep = (N - 1) * L
+    own = {k: np.where(fresh[k][:, None], np.column_stack([tracks[k][a][0] for a in ANGLES]),
+                       np.nan) for k in tracks}
+    hist = {k: np.vstack([st.history.get(k, np.full((keep, 9), np.nan)), own[k]])
+            for k in own}
+    prior = {}
+    for k in own:
+        x = own[k].copy()
+        for m in range(1, N):
+            j = (k - 1 + m) % N + 1
+            if j not in hist:
+                continue
+            lost = np.isnan(x[:, 0])
+            if not lost.any():
+                break
+            src = hist[j][keep - m * L:keep - m * L + n]
+            x[lost] = src[lost]
+        prior[k] = x[:, :8]
+    return prior, {k: h[-keep:] for k, h in hist.items()}
+
+
+def swashplate(psi_k: Array, theta: Array, k: int) -> Array:
+    """Blade k's θ and θ̇ (n, 2) from the other blades' at the same rows (est. 13.5):
+    they share one swashplate, so at each instant ``θ_j = θ₀ + θ₁c cos ψ_j + θ₁s sin ψ_j``
+    (and θ̇_j likewise in cos ψ_j, sin ψ_j), fitted by least squares to those that have
+    one; NaN where fewer than three do. ``psi_k`` (n, N) every blade's azimuth, ``theta``
+    (n, N, 2) every blade's θ and θ̇."""
+    N = psi_k.shape[1]
+    others = [j for j in range(N) if j != k - 1]
+    A = np.stack([np.ones((psi_k.shape[0], len(others))), np.cos(psi_k[:, others]),
+                  np.sin(psi_k[:, others])], axis=2)
+    y = theta[:, others]
+    w = np.isfinite(y[..., 0])
+    A = np.where(w[..., None], A, 0.0)
+    AtA = np.einsum("nmi,nmj->nij", A, A)
+    Aty = np.einsum("nmi,nmc->nic", A, np.where(w[..., None], y, 0.0))
+    ok = w.sum(axis=1) >= 3
+    out = np.full((psi_k.shape[0], 2), np.nan)
+    if ok.any():
+        c = np.linalg.solve(AtA[ok], Aty[ok])
+        a = np.stack([np.ones(ok.sum()), np.cos(psi_k[ok, k - 1]), np.sin(psi_k[ok, k - 1])], 1)
+        out[ok] = np.einsum("ni,nic->nc", a, c)
+    return out
+
+
+def _theta_prior(su: Setup, st: State, own: dict[int, Array],
+                 fresh: dict[int, NDArray[np.bool_]], prior: dict[int, Array],
+                 rot: Array) -> dict[int, float]:
+    """θ and θ̇ of a blade without its lasers from :func:`swashplate` of the others,
+    plus the blade's own offset from it, learned while its lasers were there (an
+    exponential mean over ``THETA_OFFSET_S``); in ``prior`` in place. Returns the
+    offsets carried."""
+    N = su.cfg.n_blades
+    if N < 4:  # with one lost, the others cannot fit θ₀, θ₁c, θ₁s and check them
+        return dict(st.theta_offset)
+    own = {k: np.where(fresh[k][:, None], x, np.nan) for k, x in own.items()}
+    psi_k = np.column_stack([blade_azimuth(rot[:, 0], k, N) for k in range(1, N + 1)])
+    theta = np.stack([own[k][:, 6:8] if k in own else np.full((rot.shape[0], 2), np.nan)
+                      for k in range(1, N + 1)], axis=1)
+    a = min(su.dt_s / THETA_OFFSET_S, 1.0)
+    carried = {}
+    for k in own:
+        sw = swashplate(psi_k, theta, k)
+        diff = own[k][:, 6] - sw[:, 0]
+        seen = np.isfinite(diff)
+        prev = st.theta_offset.get(k, np.nan)
+        # the exponential mean over the rows where both are known, from the last block's
+        ema = np.full(diff.size, np.nan)
+        if seen.any():
+            x = diff[seen]
+            if np.isnan(prev):  # the first: from itself
+                prev = float(x[0])
+            y, _ = signal.lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * prev])
+            ema[seen] = y
+            carried[k] = float(y[-1])
+        else:
+            carried[k] = prev
+        idx = np.maximum.accumulate(np.where(seen, np.arange(diff.size), -1))
+        offset = np.where(idx >= 0, ema[np.maximum(idx, 0)], prev if np.isfinite(prev) else 0.0)
+        lost = np.isnan(own[k][:, 6]) & np.isfinite(sw[:, 0])
+        prior[k][lost, 6] = sw[lost, 0] + offset[lost]
+        prior[k][lost, 7] = sw[lost, 1]
+    return carried
 
 
 def _handover(c: Carry, d: int, x_track: Array) -> Carry:
