@@ -89,8 +89,11 @@ demo: $(STAMP)
 	$(BIN)/rascal-reduce calibrate fit $(DEMO)/sim/hangar.csv --out $(DEMO)/cal.toml --overwrite
 	$(BIN)/rascal-reduce run $(DEMO)/sim/flight.mcap --config $(DEMO)/sim/aircraft.toml --calibration $(DEMO)/cal.toml --out $(DEMO)/reduced --overwrite
 	$(BIN)/rascal-reduce report $(DEMO)/reduced --overwrite
+	$(BIN)/rascal-reduce run $(DEMO)/sim/flight.mcap --config $(DEMO)/sim/aircraft.toml --calibration $(DEMO)/cal.toml --out $(DEMO)/realtime --mode realtime --overwrite
+	$(BIN)/rascal-reduce report $(DEMO)/realtime --reference $(DEMO)/sim/truth.parquet --compare $(DEMO)/reduced --overwrite
 	@echo "demo: plots in $(CURDIR)/$(DEMO)/reduced/plots/"
 	@echo "demo: report at $(CURDIR)/$(DEMO)/reduced/report/index.html"
+	@echo "demo: the real-time mode's, with its frequency response, at $(CURDIR)/$(DEMO)/realtime/report/index.html"
 
 # Fuzz the flight-log reader (and the TOML parsers) far longer than CI does: fresh
 # randomness, the hypothesis "fuzz" profile's examples; shortened failing cases are saved

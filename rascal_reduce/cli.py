@@ -416,11 +416,18 @@ def _existing_dir(ctx: click.Context, param: click.Parameter, value: Path | None
 @click.argument("reduced", type=click.Path(path_type=Path), callback=_existing_dir)
 @click.option("--open", "open_browser", is_flag=True, help="Open the page in a browser.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing DIR/report/.")
-def report(reduced: Path, open_browser: bool, overwrite: bool) -> None:
+@click.option("--reference", type=click.Path(path_type=Path), default=None,
+              help="The frequency response's reference: a truth table (t_ns, beta_k) or "
+                   "the offline reduction of the same flight.")
+@click.option("--compare", type=click.Path(path_type=Path), multiple=True,
+              help="Another reduction of the same flight (its mode's flap in the frequency "
+                   "response); repeatable.")
+def report(reduced: Path, open_browser: bool, overwrite: bool, reference: Path | None,
+           compare: tuple[Path, ...]) -> None:
     """Build REDUCED/report/index.html: the summary table and every plot (docs/report.md)."""
     from rascal_reduce.products.report import build_report
 
-    index = build_report(reduced, overwrite=overwrite)
+    index = build_report(reduced, overwrite=overwrite, reference=reference, compare=compare)
     click.echo(f"report: {index}")
     if open_browser:
         import webbrowser

@@ -443,3 +443,26 @@ def test_renders_in_chromium(chromium: str, flight: tuple[Path, Path], report: P
     shutil.copytree(folder, broken)
     (broken / "health.png").unlink()
     assert _load_check(chromium, broken, tmp_path / "profile")["bad"] == ["health.png"]
+
+
+@pytest.mark.slow
+def test_the_report_draws_the_frequency_response_against_a_truth(tmp_path: Path,
+                                                                  flight: tuple[Path, Path]
+                                                                  ) -> None:
+    """The frequency-response section (``report --reference truth.parquet --compare
+    OTHER``): its PNG, a caption naming the truth; a reference that is not there is an
+    InputError naming it; without a reference, a caption that says so and no image.
+    (The page's own test, above, runs without a reference; the transfer's numbers are
+    tests/test_response.py's.)"""
+    from rascal_reduce.products import report as rep
+
+    sim, reduced = flight
+    inp = rep._load(reduced)
+    omega, _ = rep._rotor_speed(inp)
+    sec = rep._response(inp, tmp_path, omega, sim / "truth.parquet", [reduced])
+    assert sec.image == "response.png" and (tmp_path / "response.png").is_file()
+    assert "against truth" in sec.caption
+    with pytest.raises(InputError, match="nothing.parquet"):
+        rep._response(inp, tmp_path, omega, sim / "nothing.parquet", [])
+    sec = rep._response(inp, tmp_path / "none", omega, None, [])
+    assert sec.image is None and "no reference" in sec.caption

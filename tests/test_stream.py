@@ -128,10 +128,10 @@ def captured(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setattr(stream, "whole_flight", capture)
     try:
-        reduce_flight(flight, cfg, cal, ReduceOptions(mode="realtime", workers=1))
+        r = reduce_flight(flight, cfg, cal, ReduceOptions(mode="realtime", workers=1))
     finally:
         mp.undo()
-    return got["su"], flight, got["rows"], got["est"], s.truth
+    return got["su"], flight, got["rows"], got["est"], s.truth, r.realtime
 
 
 def test_the_stream_in_10ms_blocks_is_the_whole_flight(captured):
@@ -142,7 +142,7 @@ def test_the_stream_in_10ms_blocks_is_the_whole_flight(captured):
     lasers; the rotor's Ω̇, a second difference of ψ, carries the rounding into the
     accelerations). Since a block sees no sample after its own end,
     the whole flight's estimates are causal too."""
-    su, flight, rows, want, _ = captured
+    su, flight, rows, want, _, _ = captured
     s = stream.Stream(su)
     out = [s.push(samples, r) for samples, r in stream.replay(flight, rows, 10_000_000)]
     np.testing.assert_array_equal(np.concatenate([o.t_ns for o in out]), rows)
@@ -166,7 +166,7 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     0.045°; the issue's target 0.05°, unmet for ζ on a1); θ the blade ahead's, within
     0.06° (measured 0.045°). The other blades' estimates do not change there: blade 1's
     within 0.012° (measured 0.008°)."""
-    su, _, rows, est, truth = captured
+    su, _, rows, est, truth, _ = captured
     t0 = int(truth.t_ns.iloc[0])
     ts = (rows - t0) * 1e-9
     win = (ts >= LOST_S[0] + 0.5) & (ts < LOST_S[1])
@@ -184,3 +184,72 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     assert rms_deg(2, "lag", "zeta") <= 0.06
     assert rms_deg(2, None, "theta") <= 0.06
     assert rms_deg(1, "flap", "beta") <= 0.012
+
+
+def test_repeats_counts_exact_repeats_across_blocks():
+    """:func:`.stream.repeats`: per column, how many samples in a row have read the very
+    value of the one before, the count carried from one block into the next (a run that
+    spans the cut counts on); NaN never repeats."""
+    x = np.array([[1.0, 5.0], [1.0, 5.0], [1.0, 6.0], [2.0, 6.0], [2.0, np.nan],
+                  [2.0, np.nan], [2.0, 7.0]])
+    want = np.array([[0, 0], [1, 1], [2, 0], [0, 1], [1, 0], [2, 0], [3, 0]], float)
+    got, last = stream.repeats(x, None, None)
+    np.testing.assert_array_equal(got, want)
+    a, la = stream.repeats(x[:4], None, None)
+    b, _ = stream.repeats(x[4:], la, a[-1])
+    np.testing.assert_array_equal(np.vstack([a, b]), want)
+    np.testing.assert_array_equal(last, x[-1])
+
+
+def test_the_swashplate_gives_a_blade_its_theta_from_the_others():
+    """θ_j = θ₀ + θ₁c cos ψ_j + θ₁s sin ψ_j on four blades (coefficients varying in
+    time): blade 2's θ and θ̇ from blades 1, 3 and 4 exactly (1e-12); with only two of
+    them, none."""
+    rng = np.random.default_rng(3)
+    n = 500
+    psi = np.cumsum(np.full(n, 27e-3))
+    psi_k = np.column_stack([psi + j * np.pi / 2 for j in range(4)])
+    c = rng.normal(size=(n, 3, 2))
+    basis = np.stack([np.ones((n, 4)), np.cos(psi_k), np.sin(psi_k)], axis=2)
+    theta = np.einsum("nji,nic->njc", basis, c)
+    truth = theta[:, 1].copy()
+    theta[:, 1] = np.nan
+    got = stream.swashplate(psi_k, theta, 2)
+    np.testing.assert_allclose(got, truth, atol=1e-12)
+    theta[:, 3] = np.nan
+    assert np.isnan(stream.swashplate(psi_k, theta, 2)).all()
+
+
+def test_a_frozen_laser_is_lost_after_four_repeats(captured):
+    """Blade 1's lasers frozen at one sample's distances: the next three samples are
+    still used (the detector's latency), the fourth repeat and all after it are lost."""
+    su, flight, rows, _, _, _ = captured
+    td = flight.topics["/blade/1/laser"]
+    a = int(np.searchsorted(td.t_ns, rows[3000]))
+    t = td.t_ns[a:a + 60]
+    fields = {f: td.fields[f][a:a + 60].copy() for f in ("d1", "d2", "d3")}
+    for v in fields.values():
+        v[20:] = v[20]
+    r = rows[(rows >= t[0]) & (rows <= t[-1] + 2_000_000)]
+    bc = stream.start(su).blades[1]
+    las = stream._laser_rows(su, 1, bc, (t, fields), r)
+    at = np.searchsorted(r, t)  # the row each sample reaches
+    np.testing.assert_array_equal(np.isfinite(las.either[at, 0]),
+                                  np.arange(t.size) < 24)
+
+
+def test_the_summary_names_each_identification(captured):
+    """``summary.json`` ``realtime`` (docs/outputs.md): the first estimate 1 s after the
+    first row; on a 14-s flight the windows 0–2, 0–4 and 0–8 s, each applying from its
+    end; each with its bands per blade and axis, every band's frequency above 2.5/rev and
+    below half the grid's rate."""
+    su, _, rows, _, _, doc = captured
+    assert doc["first_estimate_s"] == pytest.approx(1.0)
+    assert [d["window_s"] for d in doc["identifications"]] == [[0, 2], [0, 4], [0, 8]]
+    assert [d["applies_from_s"] for d in doc["identifications"]] == [2, 4, 8]
+    rev_hz = su.cfg.rotor.nominal_speed_rad_s / (2 * np.pi)
+    for d in doc["identifications"]:
+        assert sorted(d["bands"]) == ["1", "2", "3", "4"]
+        for axes in d["bands"].values():
+            for bands in axes.values():
+                assert all(2.4 * rev_hz < b["freq_hz"] < 0.5 / su.dt_s for b in bands)

@@ -119,6 +119,7 @@ class PassB:
     baseline: bool
     budgets: dict[int, SigmaBudget]  # the errors beyond the white-noise model (est. 12)
     realtime: stream.Estimates | None = None  # the real-time mode's, on the grid (est. 13)
+    realtime_doc: dict[str, Any] | None = None  # its identifications, for summary.json
 
 
 def pass_b_chunks(inputs: FlightInputs, chunks: list[Chunk], margin: int,

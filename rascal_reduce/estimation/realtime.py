@@ -238,8 +238,11 @@ def error_bands(e1: Array, e2: Array, fs_hz: float, rev_hz: float,
         sel[max(lo - 1, 0):hi + 2] = True
         sel &= ~used
         used |= sel
-        rms = float(np.sqrt(P2[sel].sum() * df))
-        ratio = float(np.real(P12[sel].sum() / P2[sel].sum()))
+        power = float(P2[sel].sum())
+        if power <= 0:  # the band's bins all went to the bands before it
+            continue
+        rms = float(np.sqrt(power * df))
+        ratio = float(np.real(P12[sel].sum() / power))
         bands.append(ErrorBand(float(f[p]), damping, rms, ratio))
     rest = above & ~used
     if rest.any() and P2[rest].sum() > 0:
@@ -280,11 +283,12 @@ START_Q = 10.0 ** 5.5
 @dataclass(frozen=True)
 class Identification:
     """One identification (est. 13.3): from ``t_from_ns`` (its window's end) on, each
-    blade's axis models and accelerometer errors."""
+    blade's axis models and accelerometer errors; its window began at ``t_window_ns``."""
 
     t_from_ns: int
     axes: dict[int, dict[str, AxisModel]]
     errs: dict[int, dict[str, Any]]
+    t_window_ns: int = 0  # the window's start (it ends at t_from_ns)
 
 
 @dataclass(frozen=True)

@@ -215,6 +215,8 @@ class Reduction:
         default_factory=dict)
     #: per blade and channel, the windowed chi-square test of the two systems (est. 10)
     consistency: dict[int, dict[str, cons.WindowedTest]] = field(default_factory=dict)
+    #: the real-time mode's identifications (``summary.json`` ``realtime``, est. 13.3)
+    realtime: dict[str, Any] | None = None
 
     @property
     def duration_s(self) -> float:
@@ -351,7 +353,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
          "margin_s_next_to_lost_sensors": None if long_margin is None
          else max(plan.margin_b, long_margin) * dt},
         tb.periods, hub.topic is not None, warned, collected, health_s, fits.evidence,
-        fits.consistency)
+        fits.consistency, job.realtime_doc)
 
 
 def _collect(results: Iterator[ChunkOut], opts: ReduceOptions, N: int, dt_s: float,
@@ -523,8 +525,28 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                 if short:  # the errors as white noise: the accelerometers, trusted less
                     R_k[axis] = rt_mod.with_errors(R_k[axis], za - ref, zdd - ref_dd)
             axes[k] = rt_mod.identified(models, R_k, bands)
-        done.append(rt_mod.Identification(b, axes, r.accel_errors))
+        done.append(rt_mod.Identification(b, axes, r.accel_errors, a))
     return rt_mod.Realtime(t_start, lasers, tuple(done))
+
+
+def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
+    """``summary.json`` ``realtime`` (docs/outputs.md): the first estimate's time and each
+    identification's window and the time its models apply from, s from the first row,
+    with each blade's error bands."""
+    s = lambda t: round((t - t0_ns) * 1e-9, 6)  # noqa: E731
+    return {
+        "prefilter": "none: the elastic errors modelled (estimation.md §13.1)",
+        "first_estimate_s": s(models.t_start_ns),
+        "identifications": [
+            {"window_s": [s(ident.t_window_ns), s(ident.t_from_ns)],
+             "applies_from_s": s(ident.t_from_ns),
+             "bands": {str(k): {axis: [{"freq_hz": round(b.freq_hz, 3),
+                                        "damping": round(b.damping, 4), "rms_rad_s2": b.rms,
+                                        "ratio_s2": b.ratio_s2} for b in m.bands]
+                                for axis, m in axes.items()}
+                       for k, axes in ident.axes.items()}}
+            for ident in models.schedule],
+    }
 
 
 def _filter_names(mode: str) -> tuple[str, str]:
@@ -541,12 +563,13 @@ def _pass_b_job(flight: Flight, cal: Calibration, inputs: FlightInputs, fits: An
     in the real-time mode, its identified models (:func:`identify_realtime`)."""
     pf_off, pf_causal = pfs
     pf_mode = pf_off if opts.mode == "offline" else pf_causal
-    rt = None
+    rt = doc = None
     if rt_mod.is_realtime(opts.mode):  # the whole flight through the stream (est. 13.4)
-        su = stream.setup(inputs.cfg, cal, inputs.dt_s, inputs.tb.periods,
-                          identify_realtime(flight, inputs.cfg, cal, inputs, opts))
+        rt_models = identify_realtime(flight, inputs.cfg, cal, inputs, opts)
+        su = stream.setup(inputs.cfg, cal, inputs.dt_s, inputs.tb.periods, rt_models)
         rt = stream.whole_flight(su, flight, inputs.t_ns)
+        doc = realtime_doc(rt_models, int(inputs.t_ns[0]))
     return PassB(inputs, fits.errs, fits.R, models, offsets, pf_mode, pf_causal,
                  {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
                   for k in fits.errs}, opts.baseline,
-                 _budgets(inputs, fits, sigma, models, pf_mode), rt)
+                 _budgets(inputs, fits, sigma, models, pf_mode), rt, doc)

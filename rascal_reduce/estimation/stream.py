@@ -197,27 +197,36 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     blind = np.where(last >= 0, idx - last, idx + 1 + blind0)
     broken = ~meas & ((blind > rt.MAX_BLIND_SAMPLES) | ((last < 0) & dead0))
     restart = meas & np.concatenate([dead0, broken[:, :-1]], axis=1)
-    A = np.zeros((f, n, D, D))
-    K = np.zeros((f, n, D, 4))
     x0 = np.zeros((f, D))
     for i, cm in enumerate(cms):
-        d = cm.d
-        A[i, :, :d, :d] = cm.gains.A[invs[i]]
-        K[i, :, :d] = cm.gains.K[invs[i]]
         if cs[i].live:
-            x0[i, :d] = cs[i].x
-    u = np.einsum("fnij,fnj->fni", K, np.where(avail, z, 0.0))
-    if shift is not None:  # x_{k−1} − s enters the row: A (x − s) + u
-        u -= np.einsum("fnij,fnj->fni", A, np.where(restart[:, :, None], 0.0, shift))
-    if n <= SCAN_ROWS:
+            x0[i, :cm.d] = cs[i].x
+    zz = np.where(avail, z, 0.0)
+    s0 = None if shift is None else np.where(restart[:, :, None], 0.0, shift)
+    if n <= SCAN_ROWS:  # every row's matrices gathered: a few dozen rows
+        A = np.zeros((f, n, D, D))
+        K = np.zeros((f, n, D, 4))
+        for i, cm in enumerate(cms):
+            A[i, :, :cm.d, :cm.d] = cm.gains.A[invs[i]]
+            K[i, :, :cm.d] = cm.gains.K[invs[i]]
+        u = np.einsum("fnij,fnj->fni", K, zz)
+        if s0 is not None:  # x_{k−1} − s enters the row: A (x − s) + u
+            u -= np.einsum("fnij,fnj->fni", A, s0)
         xs = _scan(A, u, x0, restart, x_restart)
-    else:
+    else:  # a long block: per filter, per gain its rows, then the segmented recursion
         xs = np.zeros((f, n, D))
         for i, cm in enumerate(cms):
-            d = cm.d
+            d, g, inv = cm.d, cm.gains, invs[i]
+            ui = np.zeros((n, d))
+            order = np.argsort(inv, kind="stable")
+            bounds = np.searchsorted(inv[order], np.arange(g.A.shape[0] + 1))
+            for j in np.flatnonzero(np.diff(bounds)).tolist():
+                r = order[bounds[j]:bounds[j + 1]]
+                ui[r] = zz[i, r] @ g.K[j].T
+                if s0 is not None:
+                    ui[r] -= s0[i, r, :d] @ g.A[j].T
             xi = np.empty((n, d))
-            _segments(list(cm.gains.A), invs[i], np.ascontiguousarray(u[i, :, :d]), x0[i, :d],
-                      restart[i], x_restart[i, :, :d], xi)
+            _segments(list(g.A), inv, ui, x0[i, :d], restart[i], x_restart[i, :, :d], xi)
             xs[i, :, :d] = xi
     sig = np.stack([cm.gains.sigma3[inv] for cm, inv in zip(cms, invs, strict=True)])
     xs[broken] = np.nan

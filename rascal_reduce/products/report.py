@@ -296,6 +296,71 @@ def _spectra(inp: _Inputs, out: Path, omega: float, how: str) -> list[Section]:
     return sec
 
 
+def _betas(path: Path) -> tuple[NDArray[np.int64], dict[int, Array], str]:
+    """Per blade the flap ``beta_k`` of a reference or a compared reduction, its times and
+    its name: a reduced folder (its ``blades.parquet``, named by its summary's mode), or a
+    table of a truth (``t_ns`` and ``beta_k``, Parquet)."""
+    table = path / "blades.parquet" if path.is_dir() else path
+    if not table.is_file():
+        raise InputError(f"{table}: no such file (a reduced folder or a truth table with "
+                         "t_ns and beta_k columns)")
+    tb = _read_table(table)
+    ks = sorted(int(n.rsplit("_", 1)[1]) for n in tb.column_names
+                if n.startswith("beta_") and n.rsplit("_", 1)[1].isdigit())
+    if "t_ns" not in tb.column_names or not ks:
+        raise InputError(f"{table}: no 't_ns' and 'beta_k' columns")
+    name = "truth"
+    if path.is_dir():
+        try:
+            doc = json.loads((path / "summary.json").read_text(encoding="utf-8"))
+            name = f"{doc.get('mode', 'offline')} ({path.name})"
+        except (OSError, ValueError):
+            name = path.name
+    return (tb.column("t_ns").to_numpy().astype(np.int64),
+            {k: tb.column(f"beta_{k}").to_numpy().astype(np.float64) for k in ks}, name)
+
+
+def _response(inp: _Inputs, out: Path, omega: float, reference: Path | None,
+              compare: Sequence[Path]) -> Section:
+    from rascal_reduce.plots.response import BAND_PER_REV, plot_response, response
+
+    if reference is None:
+        return Section("response", "Frequency response", None,
+                       "Not drawn: no reference (`report --reference`: a truth table or "
+                       "the offline reduction of the same flight).")
+    if not np.isfinite(omega):
+        return Section("response", "Frequency response", None,
+                       "Not drawn: the rotor speed is not known, so no per-rev axis.")
+    t_ref, ref, ref_name = _betas(reference)
+    t = inp.t_ns
+
+    def on_rows(tt: NDArray[np.int64], x: Array) -> Array:
+        return np.interp(t, tt, x, left=np.nan, right=np.nan)
+
+    ref_rows = {k: on_rows(t_ref, x) for k, x in ref.items()}
+    series = {f"{inp.summary.get('mode', 'offline')} (this)":
+              {k: v["beta"] for k, v in inp.blades.items() if "beta" in v}}
+    for p in compare:
+        tc, bc, name = _betas(p)
+        series[name] = {k: on_rows(tc, x) for k, x in bc.items()}
+    tb = _read_table(inp.folder / "blades.parquet")
+    series["raw laser"] = {k: tb.column(f"laser_beta_{k}").to_numpy().astype(np.float64)
+                           for k in inp.blades if f"laser_beta_{k}" in tb.column_names}
+    fs = 1e9 / float(np.median(np.diff(t)))
+    rev_hz = omega / (2 * np.pi)
+    got = {n: r for n, x in series.items() if (r := response(ref_rows, x, fs, rev_hz))}
+    if not got:
+        return Section("response", "Frequency response", None,
+                       "Not drawn: no blade has a record long enough for the lowest "
+                       "frequency (20 revolutions per Welch segment).")
+    plot_response(got, out / "response.png", ref_name, rev_hz)
+    return Section("response", "Frequency response of the flap", "response.png",
+                   f"Gain and phase of each flap estimate against {ref_name}, "
+                   f"{BAND_PER_REV[0]:g} to {BAND_PER_REV[1]:g}/rev (Welch H₁ pooled over the "
+                   "blades; low-coherence frequencies left out). A delay shows as a phase "
+                   "falling with frequency; the legend gives the delay at 1/rev.")
+
+
 def _evidence(inp: _Inputs, faults: list[Any], out: Path) -> Section:
     from rascal_reduce.plots.evidence import Evidence, ScaleFit, plot_scale_evidence
 
@@ -611,8 +676,11 @@ def _page(inp: _Inputs, summary: Mapping[str, Any], sections: Sequence[Section])
         sections=secs, figure_groups=groups, summary=summary)
 
 
-def build_report(reduced_dir: Path, *, overwrite: bool = False) -> Path:
+def build_report(reduced_dir: Path, *, overwrite: bool = False, reference: Path | None = None,
+                 compare: Sequence[Path] = ()) -> Path:
     """Build ``reduced_dir/report/index.html`` with its PNGs, atomically; return its path.
+    ``reference`` (a truth table or a reduced folder) and ``compare`` (reduced folders of
+    the same flight) give the frequency-response figure.
 
     Raises
     ------
@@ -647,6 +715,7 @@ def build_report(reduced_dir: Path, *, overwrite: bool = False) -> Path:
             (5, 1.7, lambda: _evidence(inp, faults, tmp)),
             (6, 0.2, lambda: _health(inp, tmp)),
             (8, 1.8, lambda: _consistency(inp, faults, tmp)),
+            (4.5, 0.6, lambda: _response(inp, tmp, omega, reference, compare)),
         ]
         if isinstance(plan, _CalPlan):
             for i, b in enumerate(plan.blades):
