@@ -165,7 +165,8 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     azimuth (est. 13.5), within 0.025° and 0.06° RMS of the truth (measured 0.018°,
     0.045°; the issue's target 0.05°, unmet for ζ on a1); θ the blade ahead's, within
     0.06° (measured 0.045°). The other blades' estimates do not change there: blade 1's
-    within 0.012° (measured 0.008°)."""
+    within 0.012° (measured 0.008°). Its source is the other blades' there, its own
+    lasers' before."""
     su, _, rows, est, truth, _ = captured
     t0 = int(truth.t_ns.iloc[0])
     ts = (rows - t0) * 1e-9
@@ -178,8 +179,12 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
         assert np.isfinite(x).all()
         return float(np.degrees(np.sqrt(np.mean((x - ref) ** 2))))
 
-    print("MEAS", rms_deg(2, "flap", "beta"), rms_deg(2, "lag", "zeta"),
-          rms_deg(2, None, "theta"), rms_deg(1, "flap", "beta"))
+    # where the prior and θ came from (the outputs' theta_source and laser_status): the
+    # other blades' through the loss, blade 2's own lasers before it
+    from rascal_reduce.estimation.rebuild import SRC_EXTRAP, SRC_LASER, SRC_REBUILT
+    assert (est.source[2][win] == SRC_REBUILT).all()
+    before = (ts > 1.5) & (ts < LOST_S[0])
+    assert np.isin(est.source[2][before], (SRC_LASER, SRC_EXTRAP)).all()
     assert rms_deg(2, "flap", "beta") <= 0.025
     assert rms_deg(2, "lag", "zeta") <= 0.06
     assert rms_deg(2, None, "theta") <= 0.06

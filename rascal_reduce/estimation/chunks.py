@@ -32,7 +32,14 @@ from rascal_reduce.estimation.filtering import (
 )
 from rascal_reduce.estimation.inputs import LASER_COUNTS, BladeInputs, FlightInputs
 from rascal_reduce.estimation.measurements import CHANNELS
-from rascal_reduce.estimation.rebuild import SOURCES, TrackOffsets, prior_angles, rebuilder
+from rascal_reduce.estimation.rebuild import (
+    SOURCES,
+    SRC_EXTRAP,
+    SRC_LASER,
+    TrackOffsets,
+    prior_angles,
+    rebuilder,
+)
 from rascal_reduce.estimation.rotor import RotorState
 from rascal_reduce.estimation.setup import Chunk
 from rascal_reduce.estimation.uncertainty import SIGMA_COLUMNS, SigmaBudget, blade_sigma
@@ -277,6 +284,11 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     # lasers are degraded where extrapolated within the margin (cal. 2)
     las_ok = rows_finite(inp.ang[lo:lo + m])
     las_ext = rows_finite(inp.ang_margin[lo:lo + m])
+    if job.realtime is not None:  # what the real-time estimator had (est. 13.5)
+        src = job.realtime.source[k][rtr][lo:lo + m]
+        las_ok, las_ext = src == SRC_LASER, src == SRC_EXTRAP
+        theta_source = np.zeros(t.size, np.int8)
+        theta_source[lo:lo + m] = src
     out["laser_status"] = np.where(las_ok, HEALTH_OK, np.where(
         las_ext, HEALTH_DEGRADED, HEALTH_FAILED)).astype(np.int8)
     out["theta_source"] = np.ascontiguousarray(theta_source[lo:lo + m])

@@ -29,6 +29,7 @@ from rascal_reduce.estimation import kalman
 from rascal_reduce.estimation import realtime as rt
 from rascal_reduce.estimation.accel_errors import corrected_readings
 from rascal_reduce.estimation.measurements import CHANNELS, derotated, states_from_pq
+from rascal_reduce.estimation.rebuild import SRC_EXTRAP, SRC_LASER, SRC_NONE, SRC_REBUILT
 from rascal_reduce.estimation.screening import LASER_DISTANCES
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight
@@ -337,6 +338,7 @@ class BladeCarry:
     ident: int = -1
     laser_rep: tuple[Array, Array] | None = None  # the last distances, their repeats
     accel_rep: tuple[Array, Array] | None = None  # the last readings, their repeats
+    laser_kind: int = -1  # the last laser sample's source (rebuild.SOURCES), −1: none yet
 
 
 @dataclass(frozen=True)
@@ -380,6 +382,9 @@ class Estimates:
     theta: dict[int, tuple[Array, Array]]
     ang: dict[int, Array]
     pseudo: dict[int, dict[str, tuple[Array, Array]]]  # the axis rows' (α, α̈), est. 4.2
+    #: per blade and row, where its prior motion and θ came from (``rebuild.SOURCES``:
+    #: its lasers inside the grid, extrapolated, the other blades', none)
+    source: dict[int, NDArray[np.int8]] = field(default_factory=dict)
 
 
 Samples = dict[str, tuple[NDArray[np.int64], dict[str, Array]]]
@@ -413,11 +418,14 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
     # θ: the lasers' track, else the blade ahead's at this azimuth (its σ not known: NaN)
     theta = {k: (np.where(started, prior[k][:, 6], np.nan),
                  np.where(started, tracks[k]["theta"][1][:, 0], np.nan)) for k in blades}
-    carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2])
+    src = {k: _sources(las[k], fresh[k], prior[k][:, 6], st.blades[k].laser_kind)
+           for k in blades}
+    carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2], src[k][1])
              for k in blades}
     new = State(int(rows[-1]), pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry,
                 history, offsets)
-    return new, Estimates(rows, rot, states, theta, {k: las[k].ang for k in blades}, pseudo)
+    return new, Estimates(rows, rot, states, theta, {k: las[k].ang for k in blades}, pseudo,
+                          {k: src[k][0] for k in blades})
 
 
 def _empty(su: Setup) -> Estimates:
@@ -427,7 +435,8 @@ def _empty(su: Setup) -> Estimates:
                      {k: (e[:, 0], e[:, 0]) for k in range(1, su.cfg.n_blades + 1)},
                      {k: e for k in range(1, su.cfg.n_blades + 1)},
                      {k: {a: (e[:, 0], e[:, 0]) for a in AXES}
-                      for k in range(1, su.cfg.n_blades + 1)})
+                      for k in range(1, su.cfg.n_blades + 1)},
+                     {k: np.zeros(0, np.int8) for k in range(1, su.cfg.n_blades + 1)})
 
 
 def _split(pending: Samples, samples: Samples, t_end: int | None
@@ -692,6 +701,21 @@ def _fresh(su: Setup, k: int, las: LaserRows, c: Carry) -> NDArray[np.bool_]:
     since = np.where(last >= 0, idx - last, idx + 1 + c.blind)
     per_rows = su.periods.get(schemas.laser_topic(k), 0.0) * 1e-9 / su.dt_s
     return since <= max(FRESH_PERIODS * per_rows, 1.0)
+
+
+def _sources(las: LaserRows, fresh: NDArray[np.bool_], theta: Array, kind0: int
+             ) -> tuple[NDArray[np.int8], int]:
+    """Each row's source of the prior motion and θ (``rebuild.SOURCES``): the kind of
+    the blade's newest laser sample (inside the hangar grid or extrapolated) while its
+    track is fresh; else the other blades' where they gave θ; else none. And the newest
+    sample's kind, carried."""
+    kind = np.where(np.isfinite(las.ang[:, 0]), SRC_LASER,
+                    np.where(np.isfinite(las.ang_m[:, 0]), SRC_EXTRAP, -1))
+    idx = np.maximum.accumulate(np.where(kind >= 0, np.arange(kind.size), -1))
+    last = np.where(idx >= 0, kind[np.maximum(idx, 0)], kind0)
+    src = np.where(fresh & (last >= 0), last,
+                   np.where(np.isfinite(theta), SRC_REBUILT, SRC_NONE)).astype(np.int8)
+    return src, int(last[-1]) if last.size else kind0
 
 
 def _ahead(su: Setup, st: State, tracks: dict[int, dict[str, tuple[Array, Array]]],
