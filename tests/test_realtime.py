@@ -154,9 +154,14 @@ def test_error_bands_recover_a_resonance_and_its_ratio():
 
 
 def test_schedule_grows_then_slides():
-    """Windows end 2, 4, 8, 16 and 32 s after the start, from it; then every 30 s, the
-    last 60 s (est. 13.3)."""
+    """Windows end 1.5, 3, 6, 12, 24 and 48 s after the start, from it; then every 30 s,
+    the last 60 s (est. 13.3); each window's models apply a quarter of its length after
+    its end, 0.5 s at least."""
     s = int(1e9)
-    assert rt.schedule(0, 100 * s) == [(0, 2 * s), (0, 4 * s), (0, 8 * s), (0, 16 * s),
-                                       (0, 32 * s), (2 * s, 62 * s), (32 * s, 92 * s)]
-    assert rt.schedule(0, 3 * s) == [(0, 2 * s)]
+    h = s // 2
+    assert rt.schedule(0, 100 * s) == [(0, 3 * h), (0, 3 * s), (0, 6 * s), (0, 12 * s),
+                                       (0, 24 * s), (0, 48 * s), (18 * s, 78 * s)]
+    assert rt.schedule(0, 3 * s) == [(0, 3 * h)]
+    assert rt.applies_from(0, 3 * h) == 2 * s
+    assert rt.applies_from(0, 12 * s) == 15 * s
+    assert rt.applies_from(18 * s, 78 * s) == 93 * s

@@ -162,11 +162,11 @@ def test_the_stream_in_10ms_blocks_is_the_whole_flight(captured):
 def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(captured):
     """Blade 2's lasers lost for 10 s: from 0.5 s after the loss to its end, its β and
     ζ from its accelerometers alone, the prior motion the blade ahead's at the same
-    azimuth (est. 13.5), within 0.025° and 0.06° RMS of the truth (measured 0.018°,
-    0.045°; the issue's target 0.05°, unmet for ζ on a1); θ the blade ahead's, within
-    0.06° (measured 0.045°). The other blades' estimates do not change there: blade 1's
-    within 0.012° (measured 0.008°). Its source is the other blades' there, its own
-    lasers' before."""
+    azimuth (est. 13.5), within 0.045° and 0.047° RMS of the truth (measured 0.037°,
+    0.039°; the issue's target 0.05°); θ the other blades' swashplate's, within 0.065°
+    (measured 0.056°). The other blades' estimates do not suffer: blade 1's β within
+    0.0085° (measured 0.0070°). Its source is the other blades' there, its own lasers'
+    before."""
     su, _, rows, est, truth, _ = captured
     t0 = int(truth.t_ns.iloc[0])
     ts = (rows - t0) * 1e-9
@@ -185,10 +185,10 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     assert (est.source[2][win] == SRC_REBUILT).all()
     before = (ts > 1.5) & (ts < LOST_S[0])
     assert np.isin(est.source[2][before], (SRC_LASER, SRC_EXTRAP)).all()
-    assert rms_deg(2, "flap", "beta") <= 0.025
-    assert rms_deg(2, "lag", "zeta") <= 0.06
-    assert rms_deg(2, None, "theta") <= 0.06
-    assert rms_deg(1, "flap", "beta") <= 0.012
+    assert rms_deg(2, "flap", "beta") <= 0.045
+    assert rms_deg(2, "lag", "zeta") <= 0.047
+    assert rms_deg(2, None, "theta") <= 0.065
+    assert rms_deg(1, "flap", "beta") <= 0.0085
 
 
 def test_repeats_counts_exact_repeats_across_blocks():
@@ -245,13 +245,16 @@ def test_a_frozen_laser_is_lost_after_four_repeats(captured):
 
 def test_the_summary_names_each_identification(captured):
     """``summary.json`` ``realtime`` (docs/outputs.md): the first estimate 1 s after the
-    first row; on a 14-s flight the windows 0–2, 0–4 and 0–8 s, each applying from its
-    end; each with its bands per blade and axis, every band's frequency above 2.5/rev and
-    below half the grid's rate."""
+    first row; on a 14-s flight the windows 0–1.5, 0–3 and 0–6 s, each applying a
+    quarter of its window after its end (0.5 s at least), with the wall time it took; each with its bands per blade and
+    axis, every band's frequency above 2.5/rev and below half the grid's rate."""
     su, _, rows, _, _, doc = captured
     assert doc["first_estimate_s"] == pytest.approx(1.0)
-    assert [d["window_s"] for d in doc["identifications"]] == [[0, 2], [0, 4], [0, 8]]
-    assert [d["applies_from_s"] for d in doc["identifications"]] == [2, 4, 8]
+    assert [d["window_s"] for d in doc["identifications"]] == [[0, 1.5], [0, 3], [0, 6]]
+    # each a quarter of its window after its end (at least 0.5 s): the time to compute it
+    # (the 12-s window's would be ready after the flight: not computed)
+    assert [d["applies_from_s"] for d in doc["identifications"]] == [2.0, 3.75, 7.5]
+    assert all(d["compute_s"] > 0 for d in doc["identifications"])
     rev_hz = su.cfg.rotor.nominal_speed_rad_s / (2 * np.pi)
     for d in doc["identifications"]:
         assert sorted(d["bands"]) == ["1", "2", "3", "4"]

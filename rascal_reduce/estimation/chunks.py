@@ -230,11 +230,7 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     pad = padded_core(lo, m, t.size)
     if job.realtime is not None:
         rtr = realtime_rows(job.realtime, t)
-        est = {a: (job.realtime.states[k][a][0][rtr], job.realtime.states[k][a][1][rtr])
-               for a in ("flap", "lag")}
-        z = {a: np.column_stack([est[a][0][:, :1], est[a][0][:, 2:3],
-                                 job.realtime.ang[k][rtr, j:j + 1]])
-             for j, a in enumerate(("flap", "lag"))}
+        est, z = realtime_states(job.realtime, k, rtr)
     else:
         z = inputs.blocks(k, inp, h, job.pf, job.errs[k])
         blank_record_ends(z, ch, inputs.t_ns.size, job.pf)
@@ -285,10 +281,9 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     las_ok = rows_finite(inp.ang[lo:lo + m])
     las_ext = rows_finite(inp.ang_margin[lo:lo + m])
     if job.realtime is not None:  # what the real-time estimator had (est. 13.5)
-        src = job.realtime.source[k][rtr][lo:lo + m]
-        las_ok, las_ext = src == SRC_LASER, src == SRC_EXTRAP
-        theta_source = np.zeros(t.size, np.int8)
-        theta_source[lo:lo + m] = src
+        src = job.realtime.source[k][rtr]
+        las_ok, las_ext = src[lo:lo + m] == SRC_LASER, src[lo:lo + m] == SRC_EXTRAP
+        theta_source = src
     out["laser_status"] = np.where(las_ok, HEALTH_OK, np.where(
         las_ext, HEALTH_DEGRADED, HEALTH_FAILED)).astype(np.int8)
     out["theta_source"] = np.ascontiguousarray(theta_source[lo:lo + m])
@@ -303,6 +298,17 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
                                    np.where(n_acc == 0, HEALTH_FAILED,
                                             HEALTH_DEGRADED)).astype(np.int8)
     return out, padded, np.isfinite(inp.ang[lo:lo + m, 0])
+
+
+def realtime_states(est: stream.Estimates, k: int, rows: slice
+                    ) -> tuple[dict[str, tuple[Array, Array]], dict[str, Array]]:
+    """Blade k's real-time states and 1-σ per axis on ``rows``, and the measurement
+    columns the outputs' availability reads (α, α̈ and the laser's α)."""
+    states = {a: (est.states[k][a][0][rows], est.states[k][a][1][rows]) for a in ("flap", "lag")}
+    z = {a: np.column_stack([states[a][0][:, :1], states[a][0][:, 2:3],
+                             est.ang[k][rows, j:j + 1]])
+         for j, a in enumerate(("flap", "lag"))}
+    return states, z
 
 
 def realtime_rows(est: stream.Estimates, t: NDArray[np.int64]) -> slice:

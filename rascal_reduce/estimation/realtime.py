@@ -260,10 +260,22 @@ def error_bands(e1: Array, e2: Array, fs_hz: float, rev_hz: float,
 #: encoder's quantum over √12)
 PSI_JERK_PSD = 0.1
 PSI_SIGMA_RAD = 1.1e-4
-#: the identifications (est. 13.3): the first this long after the start, then at twice
+#: the identifications (est. 13.3): the first this long after the start (as short as the
+#: offline reduction takes: the accelerometers join 1 s after the first estimate), then at twice
 #: the time since the start while that is shorter than ``ID_WINDOW_S``, then every
 #: ``ID_EVERY_S`` over the last ``ID_WINDOW_S``, s
-ID_FIRST_S, ID_WINDOW_S, ID_EVERY_S = 2.0, 60.0, 30.0
+ID_FIRST_S, ID_WINDOW_S, ID_EVERY_S = 1.5, 60.0, 30.0
+#: an identification's models apply this long after its window's end: the time a flight
+#: computer needs to compute them, a quarter of the window (at least 0.5 s). Measured
+#: here: 0.13 s of wall time per second of window on 2 cores (a1, five windows), so the
+#: allowance is about twice that (the ``compute_s`` of ``summary.json`` ``realtime``)
+ID_COMPUTE_PER_S, ID_COMPUTE_MIN_S = 0.25, 0.5
+
+
+def applies_from(t_window_ns: int, t_end_ns: int) -> int:
+    """When the models of the window ``[t_window_ns, t_end_ns]`` are ready, ns."""
+    span = (t_end_ns - t_window_ns) * 1e-9
+    return t_end_ns + int(max(ID_COMPUTE_MIN_S, ID_COMPUTE_PER_S * span) * 1e9)
 #: the identified jerk density times this (est. 13.3): a window of hover fits a density
 #: twenty times below a pull-up's (a1: 52 against 1150), and the filter must follow the
 #: manoeuvre that comes after its window
@@ -282,13 +294,15 @@ START_Q = 10.0 ** 5.5
 
 @dataclass(frozen=True)
 class Identification:
-    """One identification (est. 13.3): from ``t_from_ns`` (its window's end) on, each
-    blade's axis models and accelerometer errors; its window began at ``t_window_ns``."""
+    """One identification (est. 13.3): from ``t_from_ns`` on (:func:`applies_from`, after
+    its window's end), each blade's axis models and accelerometer errors."""
 
     t_from_ns: int
     axes: dict[int, dict[str, AxisModel]]
     errs: dict[int, dict[str, Any]]
-    t_window_ns: int = 0  # the window's start (it ends at t_from_ns)
+    t_window_ns: int = 0  # the window's start
+    t_end_ns: int = 0  # the window's end (the models apply from t_from_ns, after it)
+    compute_s: float = float("nan")  # the wall time its identification took here
 
 
 @dataclass(frozen=True)
@@ -395,8 +409,9 @@ def identified(F0: dict[str, tuple[Array, Array]], R: dict[str, Array],
 
 def schedule(t0_ns: int, t1_ns: int) -> list[tuple[int, int]]:
     """The identification windows ``(from, to)``, ns, of a flight from ``t0_ns`` to
-    ``t1_ns`` (est. 13.3): 2, 4, 8, 16 and 32 s from the start, growing from it, then
-    every 30 s over the last 60 s. Each window's models apply from its end."""
+    ``t1_ns`` (est. 13.3): 1.5, 3, 6, 12, 24 and 48 s from the start, growing from it,
+    then every 30 s over the last 60 s. Each window's models apply once computed
+    (:func:`applies_from`)."""
     out = []
     span = ID_FIRST_S
     while span < ID_WINDOW_S and t0_ns + span * 1e9 < t1_ns:

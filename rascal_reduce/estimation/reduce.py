@@ -497,6 +497,9 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
               for k in range(1, cfg.n_blades + 1)}
     done: list[rt_mod.Identification] = []
     for a, b in rt_mod.schedule(t0, t1):
+        if rt_mod.applies_from(a, b) > t1:  # ready only after the flight
+            break
+        tic = time.perf_counter()
         log.info("real-time mode: identifying on %.1f to %.1f s", (a - t0) * 1e-9,
                  (b - t0) * 1e-9)
         window = rt_mod.until(flight, b) if a == t0 else rt_mod.between(flight, a, b)
@@ -525,21 +528,23 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                 if short:  # the errors as white noise: the accelerometers, trusted less
                     R_k[axis] = rt_mod.with_errors(R_k[axis], za - ref, zdd - ref_dd)
             axes[k] = rt_mod.identified(models, R_k, bands)
-        done.append(rt_mod.Identification(b, axes, r.accel_errors, a))
+        done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
+                                          b, time.perf_counter() - tic))
     return rt_mod.Realtime(t_start, lasers, tuple(done))
 
 
 def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
     """``summary.json`` ``realtime`` (docs/outputs.md): the first estimate's time and each
-    identification's window and the time its models apply from, s from the first row,
-    with each blade's error bands."""
+    identification's window, the time its models apply from and the wall time it took,
+    s from the first row, with each blade's error bands."""
     s = lambda t: round((t - t0_ns) * 1e-9, 6)  # noqa: E731
     return {
         "prefilter": "none: the elastic errors modelled (estimation.md §13.1)",
         "first_estimate_s": s(models.t_start_ns),
         "identifications": [
-            {"window_s": [s(ident.t_window_ns), s(ident.t_from_ns)],
+            {"window_s": [s(ident.t_window_ns), s(ident.t_end_ns)],
              "applies_from_s": s(ident.t_from_ns),
+             "compute_s": round(ident.compute_s, 3),
              "bands": {str(k): {axis: [{"freq_hz": round(b.freq_hz, 3),
                                         "damping": round(b.damping, 4), "rms_rad_s2": b.rms,
                                         "ratio_s2": b.ratio_s2} for b in m.bands]
