@@ -17,7 +17,7 @@ absolute figures for context. Sections grow with the issues:
   against run, and the import's memory from 5 to 30 minutes;
 * realtime: a 10-minute flight streamed through the real-time estimator in 10-ms
   blocks: the latency per block (median, 99.9th percentile) and its CPU, against the
-  whole flight as one block.
+  whole flight in long blocks (the run's own path).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ of 10-ms blocks, each with the samples received in it. Measured in one run:
   99.9th percentile, against the target of 2 ms; and its CPU time per block. Between
   blocks, :meth:`.stream.Stream.prepare` solves the next identification's gains ahead
   (a flight computer's background work), timed apart;
-* the stream's cost against the whole flight as one block (the ``run`` path), as a
+* the stream's cost against the whole flight in long blocks (the ``run`` path), as a
   ratio, and the largest difference between the two (angles, rates, accelerations).
 
 Run ``python bench/bench_realtime.py``; :func:`run` returns the numbers as a dict.
@@ -122,7 +122,7 @@ def format_lines(r: dict) -> list[str]:
         f"between blocks "
         f"{r['background_gains']} gains of the next models solved ahead "
         f"({r['background_cpu_s']:.1f} s CPU)",
-        f"the stream {r['stream_s']:.1f} s against the whole flight as one block "
+        f"the stream {r['stream_s']:.1f} s against the whole flight in long blocks "
         f"{r['whole_s']:.1f} s (ratio {r['stream_s'] / r['whole_s']:.1f}); largest "
         f"difference: angles {r['max_diff'][0]:.1e} rad, rates {r['max_diff'][1]:.1e} "
         f"rad/s, accelerations {r['max_diff'][2]:.1e} rad/s²; the whole run "

@@ -262,3 +262,32 @@ def test_the_summary_names_each_identification(captured):
         for axes in d["bands"].values():
             for bands in axes.values():
                 assert all(2.4 * rev_hz < b["freq_hz"] < 0.5 / su.dt_s for b in bands)
+
+
+def test_the_whole_flight_in_long_blocks_is_the_same(captured):
+    """``whole_flight`` steps through a flight in blocks of ``WHOLE_BLOCK_ROWS`` (its
+    working arrays a block's): in blocks of 3000 rows it gives the one-block estimates,
+    angles within 1e-12 rad and θ and its sources exactly alike in NaN and source."""
+    su, flight, rows, want, _, _ = captured
+    got = stream.whole_flight(su, flight, rows, block_rows=3000)
+    np.testing.assert_array_equal(got.t_ns, rows)
+    for k in want.states:
+        for axis in ("flap", "lag"):
+            a, b = got.states[k][axis][0], want.states[k][axis][0]
+            np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+            assert np.nanmax(np.abs(a[:, 0] - b[:, 0])) <= 1e-12
+        np.testing.assert_array_equal(got.source[k], want.source[k])
+        assert np.nanmax(np.abs(got.theta[k][0] - want.theta[k][0])) <= 1e-12
+
+
+def test_the_channels_at_a_row_are_its_newest_readings():
+    """:func:`.stream._channels`: at each row, the valid channels of the newest reading at
+    or before it, none once that reading is more than three periods old; before the
+    block's first reading, the carried one's."""
+    t = np.array([10, 20, 30], np.int64)
+    ok = np.array([[1, 1, 1, 1], [1, 0, 1, 1], [0, 0, 0, 0]], bool)
+    rows = np.array([5, 10, 25, 30, 59, 61], np.int64)
+    got = stream._channels(rows, t, ok, (0, np.array([1, 1, 0, 0], bool)), 10.0)
+    np.testing.assert_array_equal(got, [2, 4, 3, 0, 0, 0])
+    got = stream._channels(rows, t[:2], ok[:2], None, 10.0)
+    np.testing.assert_array_equal(got, [0, 4, 3, 3, 0, 0])

@@ -292,7 +292,8 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
                            las_ok, las_ext & ~las_ok, prior_sigma[lo:lo + m],
                            inp.rot.omega_rad_s[lo:lo + m],
                            {a: rows_finite(z[a][lo:lo + m, :3]) for a in ("flap", "lag")}))
-    n_acc = sum(np.isfinite(inp.raw[c][lo:lo + m]).astype(np.int8) for c in CHANNELS)
+    n_acc = sum(np.isfinite(inp.raw[c][lo:lo + m]).astype(np.int8) for c in CHANNELS) \
+        if job.realtime is None else job.realtime.channels[k][rtr][lo:lo + m]
     hub_assumed = cons.in_intervals(t[lo:lo + m], inputs.hub.gaps)
     out["accel_status"] = np.where((n_acc == len(CHANNELS)) & ~hub_assumed, HEALTH_OK,
                                    np.where(n_acc == 0, HEALTH_FAILED,

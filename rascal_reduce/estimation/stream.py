@@ -46,6 +46,9 @@ Array = NDArray[Any]
 #: a block of at most this many rows takes the stacked affine scan, a longer one the
 #: project's segmented recursion (est. 5.3): the two agree to 1e-12 (tests/test_stream.py)
 SCAN_ROWS = 64
+#: ``run --mode realtime`` steps through the flight in blocks of this many rows (65 s at
+#: 1 kHz): the working arrays of a block, not of the flight (est. 13.4)
+WHOLE_BLOCK_ROWS = 1 << 16
 #: the hub force's newest samples carried to the next block: a reading's age reaches back
 #: at most ``MAX_AGE_PERIODS`` accelerometer periods, a few hub samples
 HUB_CARRY = 8
@@ -339,6 +342,7 @@ class BladeCarry:
     laser_rep: tuple[Array, Array] | None = None  # the last distances, their repeats
     accel_rep: tuple[Array, Array] | None = None  # the last readings, their repeats
     laser_kind: int = -1  # the last laser sample's source (rebuild.SOURCES), −1: none yet
+    accel_last: tuple[int, NDArray[np.bool_]] | None = None  # newest reading: time, valid
 
 
 @dataclass(frozen=True)
@@ -385,6 +389,8 @@ class Estimates:
     #: per blade and row, where its prior motion and θ came from (``rebuild.SOURCES``:
     #: its lasers inside the grid, extrapolated, the other blades', none)
     source: dict[int, NDArray[np.int8]] = field(default_factory=dict)
+    #: per blade and row, how many accelerometer channels the estimator had
+    channels: dict[int, NDArray[np.int8]] = field(default_factory=dict)
 
 
 Samples = dict[str, tuple[NDArray[np.int64], dict[str, Array]]]
@@ -420,12 +426,12 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
                  np.where(started, tracks[k]["theta"][1][:, 0], np.nan)) for k in blades}
     src = {k: _sources(las[k], fresh[k], prior[k][:, 6], st.blades[k].laser_kind)
            for k in blades}
-    carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2], src[k][1])
-             for k in blades}
+    carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2], src[k][1],
+                           acc[k][4]) for k in blades}
     new = State(int(rows[-1]), pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry,
                 history, offsets)
     return new, Estimates(rows, rot, states, theta, {k: las[k].ang for k in blades}, pseudo,
-                          {k: src[k][0] for k in blades})
+                          {k: src[k][0] for k in blades}, {k: acc[k][3] for k in blades})
 
 
 def _empty(su: Setup) -> Estimates:
@@ -436,6 +442,7 @@ def _empty(su: Setup) -> Estimates:
                      {k: e for k in range(1, su.cfg.n_blades + 1)},
                      {k: {a: (e[:, 0], e[:, 0]) for a in AXES}
                       for k in range(1, su.cfg.n_blades + 1)},
+                     {k: np.zeros(0, np.int8) for k in range(1, su.cfg.n_blades + 1)},
                      {k: np.zeros(0, np.int8) for k in range(1, su.cfg.n_blades + 1)})
 
 
@@ -615,27 +622,48 @@ def _tracks(su: Setup, st: State, las: dict[int, LaserRows]
 
 def _accels(su: Setup, k: int, bc: BladeCarry,
             data: tuple[NDArray[np.int64], dict[str, Array]] | None, rows: NDArray[np.int64]
-            ) -> tuple[Array, Array, tuple[Array, Array] | None]:
-    """Blade k's accelerometer readings at the rows they arrived, their age and what
-    :func:`repeats` carries. A reading at 98 % of its range or beyond is saturated, one
-    that has repeated ``STUCK_REPEATS_ACCEL`` times running is stuck: neither is used
-    (faults.md, causal)."""
+            ) -> tuple[Array, Array, tuple[Array, Array] | None, NDArray[np.int8],
+                       tuple[int, NDArray[np.bool_]] | None]:
+    """Blade k's accelerometer readings at the rows they arrived, their age, what
+    :func:`repeats` carries, how many channels the estimator has at each row (its newest
+    reading at most three periods old, valid) and the newest reading's time and validity,
+    carried. A reading at 98 % of its range or beyond is saturated, one that has repeated
+    ``STUCK_REPEATS_ACCEL`` times running is stuck: neither is used (faults.md, causal)."""
     n = rows.size
+    per = su.periods[schemas.accel_topic(k)]
     if data is None:
-        return np.full((n, 4), np.nan), np.full(n, np.nan), bc.accel_rep
+        return (np.full((n, 4), np.nan), np.full(n, np.nan), bc.accel_rep,
+                _channels(rows, np.zeros(0, np.int64), np.zeros((0, 4), bool), bc.accel_last,
+                          per), bc.accel_last)
     x = np.column_stack([data[1][c] for c in CHANNELS])
     prev, cnt = bc.accel_rep if bc.accel_rep is not None else (None, None)
     runs, last = repeats(x, prev, cnt)
     rng = su.cfg.accel_for(k).range_m_s2
     x = np.where((runs >= STUCK_REPEATS_ACCEL) | (np.abs(x) >= 0.98 * rng), np.nan, x)
-    raw, age = rt.held(data[0], x, rows, su.periods[schemas.accel_topic(k)])
-    return raw, age, (last, runs[-1])
+    raw, age = rt.held(data[0], x, rows, per)
+    ok = np.isfinite(x)
+    used = _channels(rows, data[0], ok, bc.accel_last, per)
+    return raw, age, (last, runs[-1]), used, (int(data[0][-1]), ok[-1])
+
+
+def _channels(rows: NDArray[np.int64], t: NDArray[np.int64], ok: NDArray[np.bool_],
+              carried: tuple[int, NDArray[np.bool_]] | None, period_ns: float
+              ) -> NDArray[np.int8]:
+    """At each row, how many channels of the newest reading at or before it are valid,
+    that reading at most ``MAX_AGE_PERIODS`` periods old (0 without one)."""
+    i = np.searchsorted(t, rows, side="right") - 1
+    t_new = np.where(i >= 0, t[np.maximum(i, 0)] if t.size else 0,
+                     carried[0] if carried is not None else np.iinfo(np.int64).min // 2)
+    valid = np.where((i >= 0)[:, None], ok[np.maximum(i, 0)] if t.size else False,
+                     carried[1] if carried is not None else False)
+    fresh = (rows - t_new) <= rt.MAX_AGE_PERIODS * period_ns
+    return np.where(fresh, valid.sum(axis=1), 0).astype(np.int8)
 
 
 def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
           hub: tuple[NDArray[np.int64], Array], las: dict[int, LaserRows],
           tracks: dict[int, dict[str, tuple[Array, Array]]], prior: dict[int, Array],
-          acc: dict[int, tuple[Array, Array, Any]]) -> tuple[Any, Any, Any, int]:
+          acc: dict[int, tuple[Any, ...]]) -> tuple[Any, Any, Any, int]:
     """Every blade's axis filters with the accelerometers (est. 13): each
     identification's models from its time on, the rigid state carried from one to the
     next; before the first, the lasers' tracks. One :func:`advance_stack` per
@@ -827,7 +855,7 @@ def _handover(c: Carry, d: int, x_track: Array) -> Carry:
     return Carry(x, c.blind, True)
 
 
-def _pseudo(su: Setup, k: int, i: int, r: slice, acc: tuple[Array, Array, Any],
+def _pseudo(su: Setup, k: int, i: int, r: slice, acc: tuple[Any, ...],
             motion: tuple[BladeMotion, Array], las: LaserRows,
             tracks: dict[str, tuple[Array, Array]]) -> tuple[Array, Array]:
     """Blade k's measurement rows ``[pseudo α, pseudo α̈, laser, extrapolated laser]`` of
@@ -862,12 +890,46 @@ def _pseudo(su: Setup, k: int, i: int, r: slice, acc: tuple[Array, Array, Any],
 # --------------------------------------------------------------------------- drivers
 
 
-def whole_flight(su: Setup, flight: Flight, rows: NDArray[np.int64]) -> Estimates:
-    """The real-time estimates of a whole recorded flight on ``rows``: :func:`step` over
-    it as one block (``run --mode realtime``)."""
-    samples = {name: (td.t_ns, td.fields) for name, td in flight.topics.items()}
-    _, est = step(su, start(su), samples, rows)
-    return est
+def whole_flight(su: Setup, flight: Flight, rows: NDArray[np.int64],
+                 block_rows: int = WHOLE_BLOCK_ROWS) -> Estimates:
+    """The real-time estimates of a whole recorded flight on ``rows`` (``run --mode
+    realtime``): :func:`step` over it in blocks of ``block_rows`` rows, each with the
+    samples stamped up to its last row (the working arrays are a block's, not the
+    flight's)."""
+    st = start(su)
+    parts = []
+    prev: int | None = None
+    for i in range(0, rows.size, block_rows):
+        r = rows[i:i + block_rows]
+        samples = {}
+        for name, td in flight.topics.items():
+            a = 0 if prev is None else int(np.searchsorted(td.t_ns, prev, side="right"))
+            b = int(np.searchsorted(td.t_ns, r[-1], side="right"))
+            if b > a:
+                samples[name] = (td.t_ns[a:b], {f: v[a:b] for f, v in td.fields.items()})
+        st, est = step(su, st, samples, r)
+        parts.append(est)
+        prev = int(r[-1])
+    return parts[0] if len(parts) == 1 else _joined(parts)
+
+
+def _joined(parts: list[Estimates]) -> Estimates:
+    """Consecutive blocks' estimates as one."""
+    def cat(get: Any) -> Any:
+        return np.concatenate([get(p) for p in parts])
+
+    ks = list(parts[0].states)
+    return Estimates(
+        cat(lambda p: p.t_ns), cat(lambda p: p.rotor),
+        {k: {a: (cat(lambda p, k=k, a=a: p.states[k][a][0]),
+                 cat(lambda p, k=k, a=a: p.states[k][a][1])) for a in AXES} for k in ks},
+        {k: (cat(lambda p, k=k: p.theta[k][0]), cat(lambda p, k=k: p.theta[k][1]))
+         for k in ks},
+        {k: cat(lambda p, k=k: p.ang[k]) for k in ks},
+        {k: {a: (cat(lambda p, k=k, a=a: p.pseudo[k][a][0]),
+                 cat(lambda p, k=k, a=a: p.pseudo[k][a][1])) for a in AXES} for k in ks},
+        {k: cat(lambda p, k=k: p.source[k]) for k in ks},
+        {k: cat(lambda p, k=k: p.channels[k]) for k in ks})
 
 
 def replay(flight: Flight, rows: NDArray[np.int64], block_ns: int
