@@ -291,3 +291,34 @@ def test_the_channels_at_a_row_are_its_newest_readings():
     np.testing.assert_array_equal(got, [2, 4, 3, 0, 0, 0])
     got = stream._channels(rows, t[:2], ok[:2], None, 10.0)
     np.testing.assert_array_equal(got, [0, 4, 3, 3, 0, 0])
+
+
+def test_theta_through_the_swashplate_beats_each_laser(captured):
+    """θ through the swashplate's multi-blade coordinates (est. 13.5b): blades 1, 3 and 4,
+    whose lasers are there, from 2 s to the end, within 0.0045° RMS of the truth
+    (measured 0.0038°, 0.0039°, 0.0037°), where each blade's own laser track alone errs
+    by about 0.011° (the acceptance flights: a1 0.0112° to 0.0073°)."""
+    su, _, rows, est, truth, _ = captured
+    ts = (rows - int(truth.t_ns.iloc[0])) * 1e-9
+    win = (ts >= 2.0) & (ts < ts[-1] - 0.5)
+    tt = truth.t_ns.to_numpy()
+    for k in (1, 3, 4):
+        ref = np.interp(rows[win], tt, truth[f"theta_{k}"].to_numpy(float))
+        err = float(np.degrees(np.sqrt(np.mean((est.theta[k][0][win] - ref) ** 2))))
+        assert err <= 0.0045
+
+
+@pytest.mark.parametrize("N", [3, 4, 5])
+def test_the_multi_blade_basis_is_square_and_its_derivative_is_exact(N):
+    """:func:`.stream.mbc_basis` for 3, 4 and 5 blades: invertible, the collective and
+    the 1/rev pair first; its ψ-derivative equals the basis's central difference (1e-8)."""
+    psi = np.linspace(0, 7, 50)
+    psi_k = psi[:, None] + 2 * np.pi * np.arange(N) / N
+    B, dB = stream.mbc_basis(psi_k)
+    assert B.shape == (50, N, N)
+    np.testing.assert_allclose(np.linalg.inv(B) @ B, np.broadcast_to(np.eye(N), B.shape),
+                               atol=1e-12)
+    np.testing.assert_allclose(B[:, :, 1], np.cos(psi_k))
+    h = 1e-6
+    num = (stream.mbc_basis(psi_k + h)[0] - stream.mbc_basis(psi_k - h)[0]) / (2 * h)
+    np.testing.assert_allclose(dB, num, atol=1e-8)

@@ -57,6 +57,14 @@ HUB_CARRY = 8
 #: value. Healthy lasers (20 µm of noise on a 16-bit count) repeat all three in a row
 #: with a chance below 10⁻⁴ per sample; an accelerometer channel eight times, below
 #: 10⁻⁸. The latency: that many samples (8 ms at 500 Hz, 8 ms at 1 kHz).
+#: θ's multi-blade coordinates (13.5b) are tracked by the jerk model of this spectral
+#: density, (rad/s³)²/Hz: the swashplate's motion, far slower than a blade's θ, which
+#: turns it at 1/rev. Not fitted: on a1 and a3 the blades' θ errs by within 20 % of its
+#: best from 10 to 1000, a2 prefers 1 to 10 (docs/estimation.md §13.5)
+THETA_MBC_PSD = 100.0
+#: a coordinate's measurement noise, as a share of a laser θ track's variance (the
+#: tracks' own filtered noise, about the lasers' sample noise at 500 Hz)
+THETA_MBC_NOISE_SHARE = 1.0
 #: the time constant of a blade's θ offset from the others' swashplate, s (est. 13.5)
 THETA_OFFSET_S = 1.0
 #: a blade's laser track is its prior motion while its newest sample is at most this
@@ -309,6 +317,7 @@ class Setup:
     idents: tuple[rt.Identification, ...]
     axes: tuple[dict[int, dict[str, Compiled]], ...]
     rotor: Compiled
+    swash: Compiled | None = None  # the swashplate's multi-blade coordinates of θ (13.5)
 
 
 def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str, float],
@@ -323,9 +332,17 @@ def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str,
     axes = tuple({k: {a: compiled(m if bands else replace(m, bands=()), dt_s)
                       for a, m in ms.items()} for k, ms in ident.axes.items()}
                  for ident in models.schedule)
+    var = [m["theta"].R[2, 2] for m in models.lasers.values()
+           if np.isfinite(m["theta"].R[2, 2])]
+    swash = None
+    if var:  # its coordinates tracked as the lasers' θ is, its density the swashplate's
+        F1, Q1 = kalman.jerk_model(dt_s, THETA_MBC_PSD)
+        R1 = np.full((4, 4), np.inf)
+        R1[2, 2] = float(np.mean(var)) * THETA_MBC_NOISE_SHARE
+        swash = compiled(rt.AxisModel(F1, Q1, R1), dt_s, rt.TRACK_BIN_S)
     return Setup(cfg, cal, dt_s, dict(periods), models.t_start_ns, tracks,
                  np.array([i.t_from_ns for i in models.schedule], np.int64),
-                 models.schedule, axes, rotor)
+                 models.schedule, axes, rotor, swash)
 
 
 # --------------------------------------------------------------------------- the state
@@ -363,6 +380,8 @@ class State:
     history: dict[int, Array] = field(default_factory=dict)
     #: each blade's θ less the others' swashplate, its exponential mean (:func:`_theta_prior`)
     theta_offset: dict[int, float] = field(default_factory=dict)
+    #: the filters of θ's multi-blade coordinates (:func:`_theta_swash`)
+    swash: tuple[Carry, ...] = ()
 
 
 def start(su: Setup) -> State:
@@ -417,6 +436,7 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
     prior, history = _ahead(su, st, tracks, fresh, rot)
     offsets = _theta_prior(su, st, {k: np.column_stack([tracks[k][a][0] for a in ANGLES])
                                     for k in tracks}, fresh, prior, rot)
+    swash = _theta_swash(su, st, prior, rot)
     acc = {k: _accels(su, k, st.blades[k], got.get(schemas.accel_topic(k)), rows)
            for k in blades}
     states, pseudo, axes, ident = _axes(su, st, rows, rot, hub, las, tracks, prior, acc)
@@ -429,7 +449,7 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
     carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2], src[k][1],
                            acc[k][4]) for k in blades}
     new = State(int(rows[-1]), pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry,
-                history, offsets)
+                history, offsets, swash)
     return new, Estimates(rows, rot, states, theta, {k: las[k].ang for k in blades}, pseudo,
                           {k: src[k][0] for k in blades}, {k: acc[k][3] for k in blades})
 
@@ -842,6 +862,57 @@ def _theta_prior(su: Setup, st: State, own: dict[int, Array],
         prior[k][lost, 6] = sw[lost, 0] + offset[lost]
         prior[k][lost, 7] = sw[lost, 1]
     return carried
+
+
+def mbc_basis(psi_k: Array) -> tuple[Array, Array]:
+    """The multi-blade basis (n, N, N) at the blades' azimuths (n, N) and its derivative
+    in ψ: the collective 1, then cos mψ_k, sin mψ_k for m = 1 … (N − 1)/2, and for an
+    even N the reactionless (−1)^k: square and invertible (docs/estimation.md §7)."""
+    n, N = psi_k.shape
+    cols, dcols = [np.ones((n, N))], [np.zeros((n, N))]
+    for m in range(1, (N - 1) // 2 + 1):
+        cols += [np.cos(m * psi_k), np.sin(m * psi_k)]
+        dcols += [-m * np.sin(m * psi_k), m * np.cos(m * psi_k)]
+    if N % 2 == 0:
+        alt = np.tile((-1.0) ** np.arange(N), (n, 1))
+        cols.append(alt)
+        dcols.append(np.zeros((n, N)))
+    return np.stack(cols, axis=2), np.stack(dcols, axis=2)
+
+
+def _theta_swash(su: Setup, st: State, prior: dict[int, Array], rot: Array
+                 ) -> tuple[Carry, ...]:
+    """Every blade's θ and θ̇ through the swashplate (est. 13.5b): the blades' θ at each
+    row in multi-blade coordinates (:func:`mbc_basis`, an instantaneous change of basis),
+    each coordinate tracked by the jerk model of ``THETA_MBC_PSD`` (it is the
+    swashplate's motion, slow beside θ's 1/rev), and back: θ_k = Σ_j B_kj c_j, θ̇_k =
+    Σ_j (B_kj ċ_j + Ω ∂B_kj/∂ψ c_j). In ``prior`` in place where every blade has a θ.
+    Each blade thus reads the noise of all N lasers, less the motion's own bandwidth."""
+    N = su.cfg.n_blades
+    if su.swash is None or sorted(prior) != list(range(1, N + 1)):
+        return st.swash
+    n = rot.shape[0]
+    psi_k = np.column_stack([blade_azimuth(rot[:, 0], k, N) for k in range(1, N + 1)])
+    B, dB = mbc_basis(psi_k)
+    th = np.column_stack([prior[k][:, 6] for k in range(1, N + 1)])
+    ok = np.isfinite(th).all(axis=1) & np.isfinite(psi_k).all(axis=1)
+    c = np.full((n, N), np.nan)
+    if ok.any():
+        c[ok] = np.linalg.solve(B[ok], th[ok][..., None])[..., 0]
+    z = np.full((N, n, 4), np.nan)
+    z[:, :, 2] = c.T
+    xr = np.zeros((N, n, 3))
+    xr[:, :, 0] = np.where(np.isnan(z[:, :, 2]), 0.0, z[:, :, 2])
+    carry = st.swash if st.swash else tuple(Carry(np.zeros(3)) for _ in range(N))
+    xs, _, cs = advance_stack([su.swash] * N, z, np.zeros((N, n)), list(carry), xr)
+    cf, cd = xs[:, :, 0].T, xs[:, :, 1].T
+    theta = np.einsum("nkj,nj->nk", B, cf)
+    theta_dot = np.einsum("nkj,nj->nk", B, cd) + rot[:, 1:2] * np.einsum("nkj,nj->nk", dB, cf)
+    for k in range(1, N + 1):
+        use = np.isfinite(theta[:, k - 1])
+        prior[k][use, 6] = theta[use, k - 1]
+        prior[k][use, 7] = theta_dot[use, k - 1]
+    return tuple(cs)
 
 
 def _handover(c: Carry, d: int, x_track: Array) -> Carry:
