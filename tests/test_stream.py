@@ -164,7 +164,7 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     ζ from its accelerometers alone, the prior motion the blade ahead's at the same
     azimuth (est. 13.5), within 0.045° and 0.047° RMS of the truth (measured 0.037°,
     0.039°; the issue's target 0.05°); θ the other blades' swashplate's, within 0.065°
-    (measured 0.056°). The other blades' estimates do not suffer: blade 1's β within
+    (measured 0.055°). The other blades' estimates do not suffer: blade 1's β within
     0.0085° (measured 0.0070°). Its source is the other blades' there, its own lasers'
     before."""
     su, _, rows, est, truth, _ = captured
