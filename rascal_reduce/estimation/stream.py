@@ -5,9 +5,10 @@ estimates of the rows they complete out (docs/estimation.md §13.4).
 the block's rows; every filter's state, every sensor's newest sample and the azimuth's
 count of turns are carried from block to block, so that a flight cut into blocks of any
 length gives the estimates of the whole flight reduced as one block (to the rounding of
-the recursion, 1e-12; ``tests/test_stream.py``). ``run --mode realtime`` is this
-function over the whole flight (:func:`whole_flight`); :class:`Stream` wraps it for a
-caller that keeps no state of its own.
+the recursion: angles 1e-12 rad, accelerations 1e-9 rad/s²; ``tests/test_stream.py``).
+``run --mode realtime`` is this function over the whole flight in long blocks
+(:func:`whole_flight`); :class:`Stream` wraps it for a caller that keeps no state of its
+own.
 
 Nothing here reads a sample after the row it estimates, nor any statistic of the whole
 flight: the nominal sample periods and the grid are the recorder's configuration, the
@@ -441,7 +442,8 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
            for k in blades}
     states, pseudo, axes, ident = _axes(su, st, rows, rot, hub, las, tracks, prior, acc)
     started = rows >= su.t_start_ns
-    # θ: the lasers' track, else the blade ahead's at this azimuth (its σ not known: NaN)
+    # θ: through the swashplate (13.5b), from the lasers' tracks or, for a blade without
+    # them, the other blades' fit; σ the track's (NaN where its lasers are lost)
     theta = {k: (np.where(started, prior[k][:, 6], np.nan),
                  np.where(started, tracks[k]["theta"][1][:, 0], np.nan)) for k in blades}
     src = {k: _sources(las[k], fresh[k], prior[k][:, 6], st.blades[k].laser_kind)
