@@ -10,6 +10,7 @@ import pytest
 
 from rascal_reduce.estimation import kalman, stream
 from rascal_reduce.estimation import realtime as rt
+from rascal_reduce.estimation.filtering import MAX_BLIND_SAMPLES
 
 
 def _model() -> rt.AxisModel:
@@ -45,7 +46,7 @@ def _definition(m: rt.AxisModel, z: np.ndarray, age: np.ndarray) -> np.ndarray:
         sel = np.isfinite(z[i])
         if not sel.any():
             blind += 1
-            if live and blind <= rt.MAX_BLIND_SAMPLES:
+            if live and blind <= MAX_BLIND_SAMPLES:
                 x = F @ x
                 out[i] = x
             else:

@@ -11,7 +11,7 @@ is frozen: a stage that changes what is excluded (the consistency test) makes a 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -81,10 +81,9 @@ class BladeInputs:
     def rows(self, sub: slice) -> BladeInputs:
         """The readings, prior motion and angles on the rows ``sub`` only."""
         assert self.raw is not None and self.prior is not None
-        p = self.prior
         return replace(self, ang=self.ang[sub], ang_margin=self.ang_margin[sub],
                        raw={c: v[sub] for c, v in self.raw.items()},
-                       prior=replace(p, **{f.name: getattr(p, f.name)[sub] for f in fields(p)}))
+                       prior=self.prior.rows(sub))
 
 
 @dataclass(frozen=True)

@@ -92,6 +92,23 @@ class SteadyState:
     A: Array
 
 
+def filter_steady_state(F: Array, Q: Array, H: Array, R: Array
+                        ) -> tuple[Array, Array, Array, Array, Array]:
+    """The forward filter's half of est. 5.3–5.4: gain ``K``, a-priori ``P``, a-posteriori
+    ``P_f`` (Joseph form), innovation covariance ``S`` and ``I − K H``. Needs no ``P⁻¹``
+    (the smoother's gain does): a state the measurements do not see may leave P singular."""
+    # P = F P F' − F P H' (H P H' + R)⁻¹ H P F' + Q  (a-priori form)        (est. 5.4)
+    P = linalg.solve_discrete_are(F.T, H.T, Q, R)
+    P = 0.5 * (P + P.T)
+    S = H @ P @ H.T + R
+    # K = P H' S⁻¹                                                           (est. 5.3)
+    K = linalg.solve(S, H @ P, assume_a="pos").T
+    IKH = np.eye(F.shape[0]) - K @ H
+    # Joseph form: P_f = (I − KH) P (I − KH)' + K R K'
+    P_f = IKH @ P @ IKH.T + K @ R @ K.T
+    return K, P, P_f, S, IKH
+
+
 def steady_state(F: Array, Q: Array, H: Array, R: Array) -> SteadyState:
     """Solve the DARE and derive gain, covariances and RTS gain (est. 5.3–5.6)."""
     n = F.shape[0]
@@ -99,15 +116,7 @@ def steady_state(F: Array, Q: Array, H: Array, R: Array) -> SteadyState:
         inf = np.full((n, n), np.inf)
         return SteadyState(np.zeros((n, 0)), inf, inf, inf, np.zeros((0, 0)), F * 0 + np.eye(n),
                            F.copy())
-    # P = F P F' − F P H' (H P H' + R)⁻¹ H P F' + Q  (a-priori form)        (est. 5.4)
-    P = linalg.solve_discrete_are(F.T, H.T, Q, R)
-    P = 0.5 * (P + P.T)
-    S = H @ P @ H.T + R
-    # K = P H' S⁻¹                                                           (est. 5.3)
-    K = linalg.solve(S, H @ P, assume_a="pos").T
-    IKH = np.eye(n) - K @ H
-    # Joseph form: P_f = (I − KH) P (I − KH)' + K R K'
-    P_f = IKH @ P @ IKH.T + K @ R @ K.T
+    K, P, P_f, S, IKH = filter_steady_state(F, Q, H, R)
     # C = P_f F' P⁻¹                                                         (est. 5.5)
     C = linalg.solve(P, F @ P_f, assume_a="pos").T
     # P_s = P_f + C (P_s − P) C'  ⇒  P_s − C P_s C' = P_f − C P C'            (est. 5.6)

@@ -42,9 +42,6 @@ AGE_BIN_S = 1e-4
 #: the lasers' and the encoder's own tracks (three states, cheap gains) round the age to
 #: this: the encoder's 50 µs at Ω is 1.4 mrad of ψ, which made Ω̇ 1.4 rad/s² noisy
 TRACK_BIN_S = 1e-5
-#: a run of rows without any measurement longer than this is a break (as offline,
-#: ``filtering.MAX_BLIND_SAMPLES``)
-MAX_BLIND_SAMPLES = 20
 #: age bins coded per availability mask (more than any laser's oldest usable sample)
 BIN_CODES = 1 << 24
 #: a sample older than this at a row is not used there: the sensor is lost
@@ -142,15 +139,9 @@ def mode_of(F: Array, Q: Array, H: Array, R: Array, mask: tuple[bool, ...], age_
             ) -> Mode:
     """The steady-state gain of one (availability, age bin) (est. 13.2)."""
     sel = np.array(mask, bool)
-    Hs = aged(H, age_s)[sel]
-    Rs = R[np.ix_(sel, sel)]
-    # the filter's half of est. 5.3–5.4 (no smoother: its gain needs P⁻¹, which a
-    # resonator the lasers do not see can make singular)
-    P = linalg.solve_discrete_are(F.T, Hs.T, Q, Rs)
-    P = 0.5 * (P + P.T)
-    K = linalg.solve(Hs @ P @ Hs.T + Rs, Hs @ P, assume_a="pos").T
-    IKH = np.eye(F.shape[0]) - K @ Hs
-    P_f = IKH @ P @ IKH.T + K @ Rs @ K.T
+    # the filter's half only: a resonator the lasers do not see can make P singular
+    K, _, P_f, _, IKH = kalman.filter_steady_state(F, Q, aged(H, age_s)[sel],
+                                                   R[np.ix_(sel, sel)])
     return Mode(IKH @ F, K, sel, np.sqrt(np.diag(P_f)[:3]))
 
 
@@ -163,11 +154,6 @@ def restart_states(z: Array, d: int) -> Array:
     x[:, 0] = np.where(np.isnan(a), 0.0, a)
     x[:, 2] = np.where(np.isnan(z[:, 1]), 0.0, z[:, 1])
     return x
-
-
-def rigid(x: Array) -> Array:
-    """``(α, α̇, α̈)`` of the states (n, d)."""
-    return x[:, :3]
 
 
 def held(t_sample_ns: NDArray[np.int64], x: Array, t_rows_ns: NDArray[np.int64],
@@ -190,14 +176,6 @@ def held(t_sample_ns: NDArray[np.int64], x: Array, t_rows_ns: NDArray[np.int64],
     out[rr[fresh]] = x[last][fresh]
     age[rr[fresh]] = a[fresh]
     return out, age
-
-
-def predict(x3: Array, tau_s: Array) -> Array:
-    """``(α, α̇, α̈)`` carried ``tau_s`` ahead by the jerk model's mean: the estimate at a
-    time after its row (an output row between two grid rows, est. 13.2)."""
-    t = np.asarray(tau_s, float)
-    return np.column_stack([x3[:, 0] + t * x3[:, 1] + 0.5 * t * t * x3[:, 2],
-                            x3[:, 1] + t * x3[:, 2], x3[:, 2]])
 
 
 def error_bands(e1: Array, e2: Array, fs_hz: float, rev_hz: float,
@@ -267,15 +245,9 @@ PSI_SIGMA_RAD = 1.1e-4
 ID_FIRST_S, ID_WINDOW_S, ID_EVERY_S = 1.5, 60.0, 30.0
 #: an identification's models apply this long after its window's end: the time a flight
 #: computer needs to compute them, a quarter of the window (at least 0.5 s). Measured
-#: here: 0.13 s of wall time per second of window on 2 cores (a1, five windows), so the
-#: allowance is about twice that (the ``compute_s`` of ``summary.json`` ``realtime``)
+#: here on 2 cores (a1): 0.41, 0.47, 0.66, 1.14 and 2.05 s for the 1.5- to 24-s windows,
+#: each within its allowance (the ``compute_s`` of ``summary.json`` ``realtime``)
 ID_COMPUTE_PER_S, ID_COMPUTE_MIN_S = 0.25, 0.5
-
-
-def applies_from(t_window_ns: int, t_end_ns: int) -> int:
-    """When the models of the window ``[t_window_ns, t_end_ns]`` are ready, ns."""
-    span = (t_end_ns - t_window_ns) * 1e-9
-    return t_end_ns + int(max(ID_COMPUTE_MIN_S, ID_COMPUTE_PER_S * span) * 1e9)
 #: the identified jerk density times this (est. 13.3): a window of hover fits a density
 #: twenty times below a pull-up's (a1: 52 against 1150), and the filter must follow the
 #: manoeuvre that comes after its window
@@ -290,6 +262,12 @@ START_S = 1.0
 #: the jerk model's spectral density before the identification, (rad/s³)²/Hz: the
 #: acceptance flights' fitted densities lie within 10^5–10^6
 START_Q = 10.0 ** 5.5
+
+
+def applies_from(t_window_ns: int, t_end_ns: int) -> int:
+    """When the models of the window ``[t_window_ns, t_end_ns]`` are ready, ns."""
+    span = (t_end_ns - t_window_ns) * 1e-9
+    return t_end_ns + int(max(ID_COMPUTE_MIN_S, ID_COMPUTE_PER_S * span) * 1e9)
 
 
 @dataclass(frozen=True)
@@ -326,32 +304,23 @@ def laser_only(m: AxisModel, dt_s: float) -> AxisModel:
     return AxisModel(*kalman.jerk_model(dt_s, START_Q), R, ())
 
 
-def until(flight: Flight, t_ns: int) -> Flight:
-    """The flight up to ``t_ns``: every topic's samples at or before it (the data a
-    flight computer has at that time)."""
+def between(flight: Flight, t0_ns: int | None, t1_ns: int) -> Flight:
+    """The flight from ``t0_ns`` (``None``: its start) to ``t1_ns``: every topic's samples
+    in that span (up to ``t1_ns``: the data a flight computer has at that time), with the
+    blocks that start in it."""
     topics = {}
     for name, td in flight.topics.items():
-        j = int(np.searchsorted(td.t_ns, t_ns, side="right"))
-        nb = int(np.searchsorted(td.block_start, j, side="left"))
-        topics[name] = replace(td, t_ns=td.t_ns[:j],
-                               fields={f: v[:j] for f, v in td.fields.items()},
-                               block_t0_ns=td.block_t0_ns[:nb],
-                               block_start=td.block_start[:nb])
-    return replace(flight, topics={n: td for n, td in topics.items() if td.t_ns.size})
-
-
-def between(flight: Flight, t0_ns: int, t1_ns: int) -> Flight:
-    """The flight from ``t0_ns`` to ``t1_ns``: every topic's samples in that span."""
-    cut = until(flight, t1_ns)
-    topics = {}
-    for name, td in cut.topics.items():
-        i = int(np.searchsorted(td.t_ns, t0_ns, side="left"))
-        nb = int(np.searchsorted(td.block_start, i, side="left"))
-        topics[name] = replace(td, t_ns=td.t_ns[i:],
-                               fields={f: v[i:] for f, v in td.fields.items()},
-                               block_t0_ns=td.block_t0_ns[nb:],
-                               block_start=td.block_start[nb:] - i)
-    return replace(cut, topics={n: td for n, td in topics.items() if td.t_ns.size})
+        i = 0 if t0_ns is None else int(np.searchsorted(td.t_ns, t0_ns, side="left"))
+        j = int(np.searchsorted(td.t_ns, t1_ns, side="right"))
+        if j <= i:
+            continue
+        b0 = int(np.searchsorted(td.block_start, i, side="left"))
+        b1 = int(np.searchsorted(td.block_start, j, side="left"))
+        topics[name] = replace(td, t_ns=td.t_ns[i:j],
+                               fields={f: v[i:j] for f, v in td.fields.items()},
+                               block_t0_ns=td.block_t0_ns[b0:b1],
+                               block_start=td.block_start[b0:b1] - i)
+    return replace(flight, topics=topics)
 
 
 def earlier(m: BladeMotion, theta_dot: Array, tau_s: Array) -> BladeMotion:
@@ -364,13 +333,6 @@ def earlier(m: BladeMotion, theta_dot: Array, tau_s: Array) -> BladeMotion:
                        back(m.zeta_dot, m.zeta_ddot), m.zeta_ddot, back(m.theta, theta_dot),
                        back(m.omega, m.omega_dot), m.omega_dot,
                        back(m.psi_k, m.omega, m.omega_dot))
-
-
-def motion_rows(m: BladeMotion, rows: slice) -> BladeMotion:
-    """The motion on ``rows``."""
-    return BladeMotion(*(getattr(m, f)[rows] for f in (
-        "beta", "beta_dot", "beta_ddot", "zeta", "zeta_dot", "zeta_ddot", "theta", "omega",
-        "omega_dot", "psi_k")))
 
 
 def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float

@@ -502,7 +502,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         tic = time.perf_counter()
         log.info("real-time mode: identifying on %.1f to %.1f s", (a - t0) * 1e-9,
                  (b - t0) * 1e-9)
-        window = rt_mod.until(flight, b) if a == t0 else rt_mod.between(flight, a, b)
+        window = rt_mod.between(flight, None if a == t0 else a, b)
         r = reduce_flight(window, cfg, cal, ReduceOptions(workers=opts.workers,
                                                           chunk_s=opts.chunk_s))
         models = {ax: kalman.jerk_model(tb.dt_s, r.noise.process_jerk_psd[ax]) for ax in AXES}

@@ -29,13 +29,16 @@ from scipy import signal
 from rascal_reduce.estimation import kalman
 from rascal_reduce.estimation import realtime as rt
 from rascal_reduce.estimation.accel_errors import corrected_readings
+from rascal_reduce.estimation.filtering import MAX_BLIND_SAMPLES
+from rascal_reduce.estimation.hub import FIELDS as HUB_FIELDS
 from rascal_reduce.estimation.measurements import CHANNELS, derotated, states_from_pq
 from rascal_reduce.estimation.rebuild import SRC_EXTRAP, SRC_LASER, SRC_NONE, SRC_REBUILT
 from rascal_reduce.estimation.screening import LASER_DISTANCES
 from rascal_reduce.flightlog import schemas
 from rascal_reduce.flightlog.reader import Flight
 from rascal_reduce.physics import calibration as cal_mod
-from rascal_reduce.physics.accel_model import BladeMotion
+from rascal_reduce.physics import mbc
+from rascal_reduce.physics.accel_model import G_M_S2, BladeMotion
 from rascal_reduce.physics.calibration import Calibration
 from rascal_reduce.physics.config import AircraftConfig
 from rascal_reduce.physics.frames import blade_azimuth
@@ -55,28 +58,30 @@ WHOLE_BLOCK_ROWS = 1 << 16
 HUB_CARRY = 8
 #: a laser whose three distances, or an accelerometer channel, repeat the sample
 #: before's exactly this many times running is stuck from there: a frozen recorder
-#: value. Healthy lasers (20 µm of noise on a 16-bit count) repeat all three in a row
-#: with a chance below 10⁻⁴ per sample; an accelerometer channel eight times, below
-#: 10⁻⁸. The latency: that many samples (8 ms at 500 Hz, 8 ms at 1 kHz).
+#: value. On the acceptance flights (float recordings) no healthy sample repeats its
+#: predecessor even once: 158 040 laser and 1 196 156 accelerometer samples (a
+#: quantised recording is not measured yet, docs/faults.md). The latency: that many
+#: samples (8 ms at 500 Hz, 8 ms at 1 kHz).
+STUCK_REPEATS_LASER = 4
+STUCK_REPEATS_ACCEL = 8
 #: θ's multi-blade coordinates (13.5b) are tracked by the jerk model of this spectral
 #: density, (rad/s³)²/Hz: the swashplate's motion, far slower than a blade's θ, which
-#: turns it at 1/rev. Not fitted: on a1 and a3 the blades' θ errs by within 20 % of its
-#: best from 10 to 1000, a2 prefers 1 to 10 (docs/estimation.md §13.5)
+#: turns it at 1/rev. Not fitted: in a trial on a1's and a3's laser tracks the blades' θ
+#: erred least at 10 to 100 and 15–25 % more at 1000; a2's least at 1 to 10
+#: (docs/estimation.md §13.5)
 THETA_MBC_PSD = 100.0
-#: a coordinate's measurement noise, as a share of a laser θ track's variance (the
-#: tracks' own filtered noise, about the lasers' sample noise at 500 Hz)
+#: a coordinate's measurement noise, as a share of the lasers' θ sample noise variance
+#: (the mean over the blades of the lasers' own models)
 THETA_MBC_NOISE_SHARE = 1.0
 #: the time constant of a blade's θ offset from the others' swashplate, s (est. 13.5)
 THETA_OFFSET_S = 1.0
 #: a blade's laser track is its prior motion while its newest sample is at most this
 #: many laser periods old; beyond, the other blades' (est. 13.5)
 FRESH_PERIODS = 2.0
-STUCK_REPEATS_LASER = 4
-STUCK_REPEATS_ACCEL = 8
 #: the rotor filter's ψ is read from a new whole-turn reference every this long, ns
 PSI_EPOCH_NS = 100_000_000
 #: the ICD's hub force without the topic: the stationary vertical shaft, m/s² (S axes)
-HUB_STATIC = (0.0, 0.0, 9.80665)
+HUB_STATIC = (0.0, 0.0, G_M_S2)
 AXES = ("flap", "lag")
 ANGLES = ("flap", "lag", "theta")
 
@@ -105,19 +110,37 @@ class Gains:
         self.F, self.Q, self.H, self.R, self.bin_s = F, Q, H, R, bin_s
         d = F.shape[0]
         self.index: dict[int, int] = {}
-        self.A = F[None].copy()
-        self.K = np.zeros((1, d, 4))
-        self.sigma3 = np.full((1, 3), np.nan)
+        self._parts: tuple[list[Array], list[Array], list[Array]] = (
+            [F], [np.zeros((d, 4))], [np.full(3, np.nan)])
+        self._stacked: tuple[Array, Array, Array] | None = None
+
+    def _arrays(self) -> tuple[Array, Array, Array]:
+        if self._stacked is None:  # stacked again only after a gain was added
+            self._stacked = tuple(np.stack(p) for p in self._parts)  # type: ignore[assignment]
+        assert self._stacked is not None
+        return self._stacked
+
+    @property
+    def A(self) -> Array:
+        return self._arrays()[0]
+
+    @property
+    def K(self) -> Array:
+        return self._arrays()[1]
+
+    @property
+    def sigma3(self) -> Array:
+        return self._arrays()[2]
 
     def rows(self, code: NDArray[np.int64]) -> NDArray[np.intp]:
-        """Each row's entry."""
-        get = self.index.get
-        out = [get(c) for c in code.tolist()]
-        if None in out:
-            for c in {c for c, o in zip(code.tolist(), out, strict=True) if o is None}:
+        """Each row's entry: the block's distinct codes looked up, not each row's."""
+        uniq, inv = np.unique(code, return_inverse=True)
+        entry = np.empty(uniq.size, np.intp)
+        for i, c in enumerate(uniq.tolist()):
+            if c not in self.index:
                 self._add(c)
-            out = [self.index[c] for c in code.tolist()]
-        return np.array(out, np.intp)
+            entry[i] = self.index[c]
+        return entry[inv.reshape(-1)]
 
     def warm(self, codes: list[int]) -> None:
         """The gains of ``codes`` computed ahead of their rows (:meth:`Stream.prepare`)."""
@@ -134,33 +157,31 @@ class Gains:
                         max(code % rt.BIN_CODES - 1, 0) * self.bin_s)
         K4 = np.zeros((self.F.shape[0], 4))
         K4[:, md.sel] = md.K
-        self.index[code] = self.A.shape[0]
-        self.A = np.concatenate([self.A, md.A[None]])
-        self.K = np.concatenate([self.K, K4[None]])
-        self.sigma3 = np.concatenate([self.sigma3, md.sigma3[None]])
+        self.index[code] = len(self._parts[0])
+        for part, x in zip(self._parts, (md.A, K4, md.sigma3), strict=True):
+            part.append(x)
+        self._stacked = None
 
 
 @dataclass(frozen=True)
 class Compiled:
-    """One axis model ready to run (est. 13.2): its (F, Q, H, R), the age bin, which
-    rows have a finite noise, and its :class:`Gains`."""
+    """One axis model ready to run (est. 13.2): the age bin, which rows have a finite
+    noise, and its :class:`Gains` (which hold its F, Q, H and R)."""
 
-    F: Array
-    H: Array
     bin_s: float
     usable: NDArray[np.bool_]
     gains: Gains = field(compare=False)
 
     @property
     def d(self) -> int:
-        return int(self.F.shape[0])
+        return int(self.gains.F.shape[0])
 
 
 def compiled(m: rt.AxisModel, dt_s: float, bin_s: float = rt.AGE_BIN_S) -> Compiled:
     """An axis model's matrices (:func:`.realtime.augmented`) and an empty gain cache."""
     F, Q, H = rt.augmented(m, dt_s)
     R = np.ascontiguousarray(m.R, float)
-    return Compiled(F, H, bin_s, np.isfinite(np.diag(R)), Gains(F, Q, H, R, bin_s))
+    return Compiled(bin_s, np.isfinite(np.diag(R)), Gains(F, Q, H, R, bin_s))
 
 
 _CODE_BITS = (1 << np.arange(4)) * rt.BIN_CODES
@@ -208,7 +229,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     blind0 = np.array([c.blind for c in cs])[:, None]
     dead0 = ~np.array([c.live for c in cs])[:, None]
     blind = np.where(last >= 0, idx - last, idx + 1 + blind0)
-    broken = ~meas & ((blind > rt.MAX_BLIND_SAMPLES) | ((last < 0) & dead0))
+    broken = ~meas & ((blind > MAX_BLIND_SAMPLES) | ((last < 0) & dead0))
     restart = meas & np.concatenate([dead0, broken[:, :-1]], axis=1)
     x0 = np.zeros((f, D))
     for i, cm in enumerate(cms):
@@ -365,11 +386,10 @@ class BladeCarry:
 
 @dataclass(frozen=True)
 class State:
-    """What the stream carries from block to block: the last row's time, each topic's
-    samples after it, the encoder's last reading and turns, the rotor's filter, the hub
+    """What the stream carries from block to block: each topic's samples after the last
+    row, the encoder's last reading and turns, the rotor's filter, the hub
     force's newest samples and each blade's filters."""
 
-    t_last_ns: int | None
     pending: dict[str, tuple[NDArray[np.int64], dict[str, Array]]]
     psi_last: tuple[float, int, int, int, int] | None  # :func:`_rotor`'s
     psi_ref: float  # the rotor filter's reference, turns
@@ -388,7 +408,7 @@ class State:
 def start(su: Setup) -> State:
     """The state before the first block."""
     nb = su.cfg.n_blades
-    return State(None, {}, None, 0.0, Carry(np.zeros(3)), (np.zeros(0, np.int64), np.zeros((0, 3))),
+    return State({}, None, 0.0, Carry(np.zeros(3)), (np.zeros(0, np.int64), np.zeros((0, 3))),
                  {k: BladeCarry({a: Carry(np.zeros(3)) for a in ANGLES},
                                 {a: Carry(np.zeros(3)) for a in AXES})
                   for k in range(1, nb + 1)})
@@ -450,7 +470,7 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
            for k in blades}
     carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2], src[k][1],
                            acc[k][4]) for k in blades}
-    new = State(int(rows[-1]), pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry,
+    new = State(pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry,
                 history, offsets, swash)
     return new, Estimates(rows, rot, states, theta, {k: las[k].ang for k in blades}, pseudo,
                           {k: src[k][0] for k in blades}, {k: acc[k][3] for k in blades})
@@ -532,9 +552,8 @@ def _rotor(su: Setup, st: State, enc: tuple[NDArray[np.int64], dict[str, Array]]
                     int(ref_turns[-1]))
     # each row's reference: its sample's, else the last one's
     r_prev = float(st.psi_ref)
-    filled = np.where(np.isfinite(ref_rows), ref_rows, np.nan)
-    idx = np.maximum.accumulate(np.where(np.isfinite(filled), np.arange(n), -1))
-    ref_now = np.where(idx >= 0, filled[np.maximum(idx, 0)], r_prev)
+    idx = np.maximum.accumulate(np.where(np.isfinite(ref_rows), np.arange(n), -1))
+    ref_now = np.where(idx >= 0, ref_rows[np.maximum(idx, 0)], r_prev)
     shift = np.zeros((n, 3))
     shift[:, 0] = 2 * np.pi * (ref_now - np.r_[r_prev, ref_now[:-1]])
     xr = at_rest(z[:, 2], 3, np.where(np.isfinite(rv), rv, nominal))
@@ -549,7 +568,7 @@ def _hub_carry(hub: tuple[NDArray[np.int64], Array],
                ) -> tuple[NDArray[np.int64], Array]:
     if new is None:
         return hub
-    x = np.column_stack([new[1][f] for f in ("fx", "fy", "fz")])
+    x = np.column_stack([new[1][f] for f in HUB_FIELDS])
     ok = np.isfinite(x).all(axis=1)
     return np.r_[hub[0], new[0][ok]], np.vstack([hub[1], x[ok]])
 
@@ -808,22 +827,9 @@ def swashplate(psi_k: Array, theta: Array, k: int) -> Array:
     (and θ̇_j likewise in cos ψ_j, sin ψ_j), fitted by least squares to those that have
     one; NaN where fewer than three do. ``psi_k`` (n, N) every blade's azimuth, ``theta``
     (n, N, 2) every blade's θ and θ̇."""
-    N = psi_k.shape[1]
-    others = [j for j in range(N) if j != k - 1]
-    A = np.stack([np.ones((psi_k.shape[0], len(others))), np.cos(psi_k[:, others]),
-                  np.sin(psi_k[:, others])], axis=2)
-    y = theta[:, others]
-    w = np.isfinite(y[..., 0])
-    A = np.where(w[..., None], A, 0.0)
-    AtA = np.einsum("nmi,nmj->nij", A, A)
-    Aty = np.einsum("nmi,nmc->nic", A, np.where(w[..., None], y, 0.0))
-    ok = w.sum(axis=1) >= 3
-    out = np.full((psi_k.shape[0], 2), np.nan)
-    if ok.any():
-        c = np.linalg.solve(AtA[ok], Aty[ok])
-        a = np.stack([np.ones(ok.sum()), np.cos(psi_k[ok, k - 1]), np.sin(psi_k[ok, k - 1])], 1)
-        out[ok] = np.einsum("ni,nic->nc", a, c)
-    return out
+    # θ̇_j is linear in (1, cos ψ_j, sin ψ_j) too (mbc. 3): the same fit of the rates
+    # gives θ̇_k, the Ω terms included
+    return np.column_stack([mbc.rebuild_blade(theta[:, :, j], psi_k, k) for j in (0, 1)])
 
 
 def _theta_prior(su: Setup, st: State, own: dict[int, Array],
@@ -941,7 +947,7 @@ def _pseudo(su: Setup, k: int, i: int, r: slice, acc: tuple[Any, ...],
     geo = su.cfg.accel_for(k)
     e = su.cfg.rotor.hinge_offset_m
     m = r.stop - r.start
-    sub = rt.motion_rows(at_reading, r)
+    sub = at_reading.rows(r)
     # a channel the window could not fit is not used (a flight computer does not guess a
     # sensor's sensitivity)
     corrected = corrected_readings(

@@ -17,7 +17,7 @@ the closed form (eq. 2.11).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -47,6 +47,10 @@ class BladeMotion:
     omega: Array
     omega_dot: Array
     psi_k: Array
+
+    def rows(self, sub: slice) -> BladeMotion:
+        """The motion on the rows ``sub`` only."""
+        return replace(self, **{f.name: getattr(self, f.name)[sub] for f in fields(self)})
 
 
 @dataclass(frozen=True)
