@@ -1,6 +1,7 @@
 """The real-time mode's pieces (docs/estimation.md §13, issue 27): every sample at the
 first row after it with its age, the causal filter against its definition and against
-filterpy, causality itself, the error bands recovered from a known resonance, and the
+filterpy (its definition row by row, with each row's phase, is
+tests/test_stream.py's), causality itself, the error bands recovered from a known resonance, and the
 identification schedule."""
 
 from __future__ import annotations
@@ -43,27 +44,6 @@ def _measurements(rng, n, dt=1e-3):
     z[rng.random(n) < 0.02, :2] = np.nan  # a reading lost now and then
     age = np.where(np.isfinite(z[:, 2]), rng.uniform(0, 1e-3, n), np.nan)
     return z, age, beta
-
-
-def test_the_filter_equals_its_definition_step_by_step():
-    """``run``: per row, the gain of its (availability, age bin), ``x_k = (I − K H_k) F
-    x_{k−1} + K z_k`` step by step; with an error band in the state; to 1e-10."""
-    rng = np.random.default_rng(27)
-    m = _model((rt.ErrorBand(12.0, 0.02, 1.0, -3.9e-4),))
-    z, age, _ = _measurements(rng, 3000)
-    F, Q, H = rt.augmented(m, 1e-3)
-    got, _ = stream.run(m, 1e-3, z, age, np.zeros(F.shape[0]))
-    x = np.zeros(F.shape[0])
-    want = np.empty_like(got)
-    for i in range(z.shape[0]):
-        sel = np.isfinite(z[i])
-        Ha = rt.aged(H, np.rint(np.nan_to_num(age[i]) / rt.AGE_BIN_S) * rt.AGE_BIN_S)
-        x = F @ x
-        if sel.any():
-            ss = kalman.steady_state(F, Q, Ha[sel], m.R[np.ix_(sel, sel)])
-            x = x + ss.K @ (z[i, sel] - Ha[sel] @ x)
-        want[i] = x
-    assert (np.abs(got - want).max(axis=0) <= 1e-10 * np.abs(want).max(axis=0)).all()
 
 
 def test_the_gain_is_filterpys_converged_gain():

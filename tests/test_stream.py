@@ -34,16 +34,67 @@ def _data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return z, age
 
 
+#: the fixture's laser: every other row on average (its nominal period, 2 rows)
+PERIOD_S = 2e-3
+
+
+def _upd(P, H, R):
+    """One measurement update of P (Joseph form), written out."""
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    IKH = np.eye(P.shape[0]) - K @ H
+    return IKH @ P @ IKH.T + K @ R @ K.T
+
+
+def _chain(m, age_s, pseudo, p=2, dt_s=1e-3):
+    """The a-priori P of each phase (est. 13.2b), by running the time-varying Riccati
+    recursion on the nominal pattern (the pseudo rows at every row, the laser at age
+    ``age_s`` every ``p`` rows) until it repeats, then j rows on; the last phase the
+    pseudo rows' own limit."""
+    F, Q, H = rt.augmented(m, dt_s)
+    sB = np.array([pseudo, pseudo, False, False])
+    sL = sB | np.array([False, False, True, False])
+    HL, RL = rt.aged(H, age_s)[sL], m.R[np.ix_(sL, sL)]
+    HB, RB = H[sB], m.R[np.ix_(sB, sB)]
+
+    def row(P, h, r):
+        return F @ (_upd(P, h, r) if h.shape[0] else P) @ F.T + Q
+
+    P = np.eye(F.shape[0]) * 1e-2
+    for _ in range(20000):  # a priori at the row after a laser row
+        P_old = P
+        for _ in range(p - 1):
+            P = row(P, HB, RB)
+        P = row(P, HL, RL)
+        if np.abs(P - P_old).max() <= 1e-15 * np.abs(P).max():
+            break
+    chain = {1: P}
+    for j in range(2, stream.PHASES):
+        chain[j] = row(chain[j - 1], HB, RB)
+    if pseudo:
+        P = np.eye(F.shape[0]) * 1e-2
+        for _ in range(20000):
+            P = row(P, HB, RB)
+        chain[stream.PHASES] = P
+    else:
+        chain[stream.PHASES] = row(chain[stream.PHASES - 1], HB, RB)
+    return chain
+
+
 def _definition(m: rt.AxisModel, z: np.ndarray, age: np.ndarray) -> np.ndarray:
-    """Row by row: predict ``F x``, update with the steady-state gain of the row's
-    (availability, age bin) ``x + K (z − H x)``; after 20 blind rows no estimate, and
-    the next measured row starts from :func:`.realtime.restart_states`."""
+    """Row by row: predict ``F x``, update ``x + K (z − H x)`` with the gain of the row's
+    a-priori P, its phase's in the nominal pattern (:func:`_chain`: the rows since the
+    previous laser row, at the row's age bin; the pattern with the pseudo rows if the row
+    has them, else without); after 20 blind rows no estimate, and the next measured row
+    starts from :func:`.realtime.restart_states`."""
     F, Q, H = rt.augmented(m, 1e-3)
     d = F.shape[0]
     out = np.full((z.shape[0], d), np.nan)
-    x, live, blind = np.zeros(d), False, 0
+    x, live, blind, since = np.zeros(d), False, 0, stream.PHASES
+    chains = {}
     for i in range(z.shape[0]):
         sel = np.isfinite(z[i])
+        phase = min(since + 1, stream.PHASES)
+        since = 0 if sel[2] else phase
         if not sel.any():
             blind += 1
             if live and blind <= MAX_BLIND_SAMPLES:
@@ -55,25 +106,36 @@ def _definition(m: rt.AxisModel, z: np.ndarray, age: np.ndarray) -> np.ndarray:
         if not live:
             x = rt.restart_states(z[i:i + 1], d)[0]
         blind, live = 0, True
-        a = np.rint(age[i] / rt.AGE_BIN_S) * rt.AGE_BIN_S if sel[2] else 0.0
-        Ha = rt.aged(H, a)
-        ss = kalman.steady_state(F, Q, Ha[sel], m.R[np.ix_(sel, sel)])
+        b = int(np.rint(age[i] / rt.AGE_BIN_S)) if sel[2] else 0
+        key = (b, bool(sel[0] and sel[1]))
+        if key not in chains:
+            chains[key] = _chain(m, b * rt.AGE_BIN_S, key[1])
+        P = chains[key][phase]
+        Ha = rt.aged(H, b * rt.AGE_BIN_S)[sel]
+        K = P @ Ha.T @ np.linalg.inv(Ha @ P @ Ha.T + m.R[np.ix_(sel, sel)])
         xp = F @ x
-        x = xp + ss.K @ (z[i, sel] - Ha[sel] @ xp)
+        x = xp + K @ (z[i, sel] - Ha @ xp)
         out[i] = x
     return out
 
 
-@pytest.mark.parametrize("cuts", ["whole", "10 rows", "random"])
-def test_a_filter_in_any_blocks_is_its_definition(cuts):
-    """:func:`.stream.advance` over 1200 rows in one block (the segmented recursion), in
-    blocks of 10 (the scan) and in blocks of 1 to 100 rows: the step-by-step definition,
-    to 1e-12 of each state's scale (measured 2e-13), with the same rows without an
-    estimate (the 60-row gap's last 40)."""
+@pytest.fixture(scope="module")
+def defined():
+    """The fixture's rows and their definition (computed once: the oracle's Riccati
+    recursions run to their limit)."""
     m = _model()
     z, age = _data(1200, 41)
-    want = _definition(m, z, age)
-    cm = stream.compiled(m, 1e-3)
+    return m, z, age, _definition(m, z, age)
+
+
+@pytest.mark.parametrize("cuts", ["whole", "10 rows", "random"])
+def test_a_filter_in_any_blocks_is_its_definition(cuts, defined):
+    """:func:`.stream.advance` over 1200 rows in one block (the segmented recursion), in
+    blocks of 10 (the scan) and in blocks of 1 to 100 rows: the step-by-step definition,
+    to 3e-12 of each state's scale (measured 1.0e-12), with the same rows without an
+    estimate (the 60-row gap's last 40)."""
+    m, z, age, want = defined
+    cm = stream.compiled(m, 1e-3, period_s=PERIOD_S, pseudo=True)
     rng = np.random.default_rng(42)
     edges = {"whole": [0, 1200], "10 rows": list(range(0, 1201, 10)),
              "random": sorted({0, 1200, *rng.integers(1, 1200, 25).tolist()})}[cuts]
@@ -87,7 +149,7 @@ def test_a_filter_in_any_blocks_is_its_definition(cuts):
     assert np.isnan(want[720:760, 0]).all() and np.isfinite(want[700:720, 0]).all()
     ok = np.isfinite(want[:, 0])
     scale = np.abs(want[ok]).max(axis=0)
-    assert (np.abs(got[ok] - want[ok]).max(axis=0) <= 1e-12 * scale).all()
+    assert (np.abs(got[ok] - want[ok]).max(axis=0) <= 3e-12 * scale).all()
 
 
 #: blade 2's lasers are lost over this span of the fixture's flight, s
@@ -139,7 +201,7 @@ def test_the_stream_in_10ms_blocks_is_the_whole_flight(captured):
     """The flight pushed through :class:`.stream.Stream` in blocks of 10 ms, each with
     the samples received in it, against the whole flight as one block: the same rows
     without an estimate; angles within 1e-12 rad, rates 2e-11 rad/s, accelerations
-    1e-9 rad/s² (measured 3.5e-13, 8e-12, 4.5e-10, the largest where blade 2 has no
+    1e-9 rad/s² (measured 3.2e-13, 7e-12, 3.3e-10, the largest where blade 2 has no
     lasers; the rotor's Ω̇, a second difference of ψ, carries the rounding into the
     accelerations). Since a block sees no sample after its own end,
     the whole flight's estimates are causal too."""
@@ -166,7 +228,7 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     azimuth (est. 13.5), within 0.045° and 0.047° RMS of the truth (measured 0.037°,
     0.039°; the issue's target 0.05°); θ the other blades' swashplate's, within 0.065°
     (measured 0.055°). The other blades' estimates do not suffer: blade 1's β within
-    0.0085° (measured 0.0070°). Its source is the other blades' there, its own lasers'
+    0.0045° (measured 0.0038°). Its source is the other blades' there, its own lasers'
     before."""
     su, _, rows, est, truth, _ = captured
     t0 = int(truth.t_ns.iloc[0])
@@ -189,7 +251,7 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     assert rms_deg(2, "flap", "beta") <= 0.045
     assert rms_deg(2, "lag", "zeta") <= 0.047
     assert rms_deg(2, None, "theta") <= 0.065
-    assert rms_deg(1, "flap", "beta") <= 0.0085
+    assert rms_deg(1, "flap", "beta") <= 0.0045
 
 
 def test_repeats_counts_exact_repeats_across_blocks():
@@ -296,8 +358,8 @@ def test_the_channels_at_a_row_are_its_newest_readings():
 
 def test_theta_through_the_swashplate_beats_each_laser(captured):
     """θ through the swashplate's multi-blade coordinates (est. 13.5b): blades 1, 3 and 4,
-    whose lasers are there, from 2 s to the end, within 0.0045° RMS of the truth
-    (measured 0.0038°, 0.0039°, 0.0037°), where each blade's own laser track alone errs
+    whose lasers are there, from 2 s to the end, within 0.004° RMS of the truth
+    (measured 0.0035°, 0.0034°, 0.0034°), where each blade's own laser track alone errs
     by about 0.011° (the acceptance flights: a1 0.0112° to 0.0073°)."""
     su, _, rows, est, truth, _ = captured
     ts = (rows - int(truth.t_ns.iloc[0])) * 1e-9
@@ -306,7 +368,7 @@ def test_theta_through_the_swashplate_beats_each_laser(captured):
     for k in (1, 3, 4):
         ref = np.interp(rows[win], tt, truth[f"theta_{k}"].to_numpy(float))
         err = float(np.degrees(np.sqrt(np.mean((est.theta[k][0][win] - ref) ** 2))))
-        assert err <= 0.0045
+        assert err <= 0.004
 
 
 @pytest.mark.parametrize("N", [3, 4, 5])
@@ -323,3 +385,104 @@ def test_the_multi_blade_basis_is_square_and_its_derivative_is_exact(N):
     h = 1e-6
     num = (stream.mbc_basis(psi_k + h)[0] - stream.mbc_basis(psi_k - h)[0]) / (2 * h)
     np.testing.assert_allclose(dB, num, atol=1e-8)
+
+
+def _filterpy(F, Q, rows, x0, P0):
+    """filterpy's time-varying KalmanFilter over ``rows``: per row ``(z, H, R)`` or
+    None (a prediction); the a-posteriori states (n, d)."""
+    from filterpy.kalman import KalmanFilter
+
+    kf = KalmanFilter(dim_x=F.shape[0], dim_z=1)
+    kf.F, kf.Q, kf.x, kf.P = F, Q, x0.copy(), P0.copy()  # 1-D x (filterpy 2.0)
+    out = []
+    for r in rows:
+        kf.predict()
+        if r is not None:
+            z, H, R = r
+            kf.dim_z = z.size
+            kf.update(z, R=R, H=H)
+        out.append(kf.x.copy())
+    return np.array(out)
+
+
+def test_periodic_gains_are_the_time_varying_filter_on_its_pattern():
+    """A laser every other row and the pseudo rows at every row (a1's pattern): the
+    constant gains of each phase (est. 13.2b) are the time-varying Kalman filter's limit
+    on that pattern, so once filterpy's KalmanFilter has settled the two agree to 1e-9
+    of each state's scale (measured 2.3e-12)."""
+    m = _model()
+    n = 3000
+    rng = np.random.default_rng(7)
+    t = np.arange(n) * 1e-3
+    beta = 0.05 * np.cos(27 * t)
+    z = np.column_stack([beta + rng.normal(0, 5e-4, n), -0.05 * 729 * np.cos(27 * t)
+                         + rng.normal(0, 0.6, n), beta + rng.normal(0, 3e-4, n),
+                         np.full(n, np.nan)])
+    z[1::2, 2] = np.nan
+    age = np.where(np.isfinite(z[:, 2]), 0.0, np.nan)
+    cm = stream.compiled(m, 1e-3, period_s=2e-3, pseudo=True)
+    got, _, _ = stream.advance(cm, z, age, stream.Carry(np.zeros(cm.d)),
+                               rt.restart_states(z, cm.d))
+    F, Q, H = rt.augmented(m, 1e-3)
+    rows = []
+    for i in range(n):
+        sel = np.isfinite(z[i])
+        rows.append((z[i, sel], H[sel], m.R[np.ix_(sel, sel)]))
+    want = _filterpy(F, Q, rows, got[0], np.eye(cm.d))
+    late = slice(1500, None)
+    scale = np.abs(want[late]).max(axis=0)
+    assert (np.abs(got[late] - want[late]).max(axis=0) <= 1e-9 * scale).all()
+
+
+def test_a_laser_at_the_grid_rate_with_timing_scatter_stays_stable():
+    """a2's pattern: the laser at the grid's own rate (263 Hz), stamped near the rows
+    with a scatter of ±2 steps of 127 µs, so that a row often gets two samples (the
+    newest kept) and the next none: 24 % of the rows. With the gain of each phase (est.
+    13.2b) the laser's track errs by 1.13 times filterpy's time-varying filter on the
+    same rows; with the every-row steady-state gain at every laser row (the gains
+    before), by 1.99 times."""
+    dt = 1 / 263.0
+    n = 6000
+    rng = np.random.default_rng(11)
+    t_rows = np.arange(n) * dt
+    t_s = t_rows + rng.integers(-2, 3, n) * 1.27e-4  # the sampler's quantised scatter
+    theta = lambda t: 0.1 + 0.14 * np.cos(27 * t + 0.3) + 0.01 * np.sin(54 * t)  # noqa: E731
+    sigma = 1.36e-4
+    rows_ns = np.rint(t_rows * 1e9).astype(np.int64)
+    s_ns = np.sort(np.rint(t_s * 1e9).astype(np.int64))
+    held, age = rt.held(s_ns, theta(s_ns * 1e-9) + rng.normal(0, sigma, n), rows_ns,
+                        dt * 1e9)
+    assert 0.2 < np.isnan(held[200:]).mean() < 0.3  # rows without a sample
+    F0, Q0 = kalman.jerk_model(dt, 3.16e5)
+    R = np.full((4, 4), np.inf)
+    R[2, 2] = sigma**2
+    m = rt.AxisModel(F0, Q0, R)
+    z = np.full((n, 4), np.nan)
+    z[:, 2] = held
+    cm = stream.compiled(m, dt, rt.TRACK_BIN_S, period_s=dt)
+    got, _, _ = stream.advance(cm, z, age, stream.Carry(np.zeros(3)), rt.restart_states(z, 3))
+    F, Q, H = rt.augmented(m, dt)
+    b = np.rint(np.nan_to_num(age) / rt.TRACK_BIN_S) * rt.TRACK_BIN_S
+    rows = [None if np.isnan(held[i]) else
+            (held[i:i + 1], rt.aged(H, b[i])[2:3], R[2:3, 2:3]) for i in range(n)]
+    first = int(np.flatnonzero(np.isfinite(held))[0])
+    x0 = np.array([held[first], 0.0, 0.0])
+    want = _filterpy(F, Q, rows[first + 1:], x0, np.diag([sigma**2, 1.0, 1e4]))
+    truth = theta(t_rows[first + 1:])
+    keep = slice(200, None)
+    e_kf = np.sqrt(np.mean((want[keep, 0] - truth[keep]) ** 2))
+    e_got = np.sqrt(np.mean((got[first + 1:][keep, 0] - truth[keep]) ** 2))
+    assert e_got <= 1.2 * e_kf
+    # the every-row steady state at each laser row's age bin, as before
+    x, old, gains = x0.copy(), [], {}
+    for i in range(first + 1, n):
+        x = F @ x
+        if np.isfinite(held[i]):
+            if b[i] not in gains:
+                Ha = rt.aged(H, b[i])[2:3]
+                gains[b[i]] = (Ha, kalman.filter_steady_state(F, Q, Ha, R[2:3, 2:3])[0])
+            Ha, K = gains[b[i]]
+            x = x + K @ (held[i:i + 1] - Ha @ x)
+        old.append(x[0])
+    e_old = np.sqrt(np.nanmean((np.array(old)[keep] - truth[keep]) ** 2))
+    assert e_old >= 1.8 * e_kf

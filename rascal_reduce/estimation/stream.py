@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
+from scipy import linalg, signal
 
 from rascal_reduce.estimation import kalman
 from rascal_reduce.estimation import realtime as rt
@@ -88,35 +88,158 @@ ANGLES = ("flap", "lag", "theta")
 # --------------------------------------------------------------------------- one filter
 
 
+#: a row's phase: the rows since the previous row with a laser (or the one sensor of the
+#: rotor's and the swashplate's filters), 1 … PHASES − 1; ``PHASES`` is "that many or
+#: more", where the rows between have reached their own steady state (est. 13.2b)
+PHASES = MAX_BLIND_SAMPLES + 1
+#: the phase's place in a gain code, above the availability mask's and the age bin's
+PHASE_CODE = 16 * rt.BIN_CODES
+
+
 @dataclass(frozen=True)
 class Carry:
     """One filter's state after a block: ``x`` after its last row, the rows since its
-    last measurement, and whether it has an estimate (before its first measurement and
-    after a break it has none)."""
+    last measurement, whether it has an estimate (before its first measurement and
+    after a break it has none), and the rows since its last laser row (its phase)."""
 
     x: Array
     blind: int = 0
     live: bool = False
+    since: int = PHASES
+
+
+def _update(P: Array, H: Array, R: Array) -> Array:
+    """The a-posteriori covariances (b, d, d) of one measurement update of ``P`` (b, d, d)
+    by ``H`` (b, m, d) or (m, d) and ``R`` (m, m), Joseph form."""
+    if H.shape[-2] == 0:
+        return P
+    HP = H @ P
+    K = np.linalg.solve(HP @ np.swapaxes(H, -1, -2) + R, HP).swapaxes(-1, -2)
+    IKH = np.eye(P.shape[-1]) - K @ H
+    return IKH @ P @ IKH.swapaxes(-1, -2) + K @ R @ K.swapaxes(-1, -2)
+
+
+def _mask(bits: int) -> NDArray[np.bool_]:
+    return np.array([bool(bits >> j & 1) for j in range(4)])
+
+
+def periodic_chains(F: Array, Q: Array, H: Array, R: Array, laser: int, between: int,
+                    period_rows: int, ages_s: Array) -> Array:
+    """The a-priori covariance (b, PHASES + 1, d, d) of a row at each phase, for a laser
+    read at each of the ages ``ages_s`` (b,) (est. 13.2b).
+
+    The nominal pattern: a laser row (mask ``laser | between``, the sample that age old)
+    every ``period_rows`` rows, the rows between measured by ``between`` (the axis
+    filters' pseudo-measurements; nothing for the lasers' tracks). Its periodic steady
+    state, the time-varying filter's own limit on that pattern, is the DARE of the cycle
+    lifted to one step (:func:`lifted_cycle`). Phase j's a-priori P is the laser row's
+    a-posteriori P taken j rows on through the rows between; the last phase is the rows
+    between's own steady state (no laser for ``PHASES`` rows or more), or, with nothing
+    between, the chain's last. With a laser at every row, phase 1 is the every-row
+    steady state."""
+    sL, sB = _mask(laser | between), _mask(between)
+    RL, HB, RB = R[np.ix_(sL, sL)], H[sB], R[np.ix_(sB, sB)]
+    d, p = F.shape[0], period_rows
+    post = np.empty((len(ages_s), d, d))
+    for i, a in enumerate(ages_s):
+        HL = rt.aged(H, float(a))[sL]
+        P = lifted_cycle(F, Q, HB, RB, HL, RL, p)  # a priori at the row after a laser row
+        for _ in range(p - 1):  # through the rows between to the laser row
+            P = F @ _update(P, HB, RB) @ F.T + Q
+        post[i] = _update(P, HL, RL)
+    chain = np.full((len(ages_s), PHASES + 1, d, d), np.nan)  # (no phase 0)
+    for j in range(1, PHASES):
+        chain[:, j] = F @ post @ F.T + Q
+        post = _update(chain[:, j], HB, RB)
+    chain[:, PHASES] = (kalman.filter_steady_state(F, Q, HB, RB)[1] if sB.any()
+                        else F @ post @ F.T + Q)
+    return chain
+
+
+def lifted_cycle(F: Array, Q: Array, HB: Array, RB: Array, HL: Array, RL: Array,
+                 p: int) -> Array:
+    """The periodic steady state's a-priori P at the first row of the cycle: ``p − 1``
+    rows measured by ``HB``, then the laser row ``HL`` (est. 13.2b). The cycle is one step
+    of the lifted system: its state x₁ at the cycle's first row, x₁' = Fᵖ x₁ + w', its
+    measurements y_i = H_i F^{i−1} x₁ + v_i' with v_i' = H_i Σ_{l=2}^{i} F^{i−l} w_l + v_i
+    (the process noise of the rows before, correlated with w' = Σ_{l=2}^{p+1}
+    F^{p+1−l} w_l): one DARE with the cross covariance, whose a-priori P is the limit of
+    the time-varying filter on the pattern. With p = 1 it is the every-row DARE."""
+    d = F.shape[0]
+    Hs = [HB] * (p - 1) + [HL]
+    Rs = [RB] * (p - 1) + [RL]
+    Fk = [np.linalg.matrix_power(F, k) for k in range(p + 1)]
+    C = np.vstack([h @ Fk[i] for i, h in enumerate(Hs)])
+    at = np.r_[0, np.cumsum([h.shape[0] for h in Hs])]
+    m = int(at[-1])
+    Rl, S = np.zeros((m, m)), np.zeros((d, m))
+    Ql = np.zeros((d, d))
+    for j in range(2, p + 2):
+        Ql += Fk[p + 1 - j] @ Q @ Fk[p + 1 - j].T
+    for i in range(1, p + 1):  # rows 1 … p of the cycle
+        ri = slice(at[i - 1], at[i])
+        Rl[ri, ri] += Rs[i - 1]
+        for j in range(1, p + 1):
+            rj = slice(at[j - 1], at[j])
+            # cov(v_i', v_j') = H_i Σ_{l=2}^{min(i,j)} F^{i−l} Q F^{j−l}ᵀ H_jᵀ
+            for l in range(2, min(i, j) + 1):
+                Rl[ri, rj] += Hs[i - 1] @ Fk[i - l] @ Q @ Fk[j - l].T @ Hs[j - 1].T
+        # cov(w', v_i') = Σ_{l=2}^{i} F^{p+1−l} Q F^{i−l}ᵀ H_iᵀ
+        for l in range(2, i + 1):
+            S[:, ri] += Fk[p + 1 - l] @ Q @ Fk[i - l].T @ Hs[i - 1].T
+    P = linalg.solve_discrete_are(Fk[p].T, C.T, Ql, 0.5 * (Rl + Rl.T), s=S)
+    return 0.5 * (P + P.T)
+
+
+def modes(F: Array, H: Array, R: Array, P: Array, codes: NDArray[np.int64],
+          bin_s: float) -> tuple[Array, Array, Array]:
+    """The gains of gain codes (phase, availability mask, age bin), all at once, from
+    each code's a-priori ``P`` (c, d, d) (:func:`periodic_chains`): ``A`` (c, d, d) =
+    (I − K H) F, ``K`` (c, d, 4) = P Hᵀ (H P Hᵀ + R)⁻¹ and the 1-σ of ``(α, α̇, α̈)``
+    (c, 3). A row not available is a zero row of H and a unit, uncorrelated row of R,
+    which gives it a zero column of K."""
+    codes = np.asarray(codes, np.int64)
+    c, d = codes.size, F.shape[0]
+    mask = (codes % PHASE_CODE) // rt.BIN_CODES
+    age = np.maximum(codes % rt.BIN_CODES - 1, 0) * bin_s
+    sel = ((mask[:, None] >> np.arange(4)) & 1).astype(bool)  # (c, 4)
+    Hc = np.broadcast_to(H, (c,) + H.shape).copy()
+    # the laser rows read age earlier (realtime.aged): α − τ α̇ + τ²/2 α̈
+    Hc[:, 2:, 1] = -age[:, None] * H[None, 2:, 0]
+    Hc[:, 2:, 2] = 0.5 * age[:, None] ** 2 * H[None, 2:, 0]
+    Hc[~sel] = 0.0
+    both = sel[:, :, None] & sel[:, None, :]
+    Rc = np.where(both, np.where(np.isfinite(R), R, 0.0), 0.0) + np.eye(4) * (~sel)[:, :, None]
+    HP = Hc @ P
+    K = np.linalg.solve(HP @ Hc.swapaxes(1, 2) + Rc, HP).swapaxes(1, 2)
+    IKH = np.eye(d) - K @ Hc
+    Pf = IKH @ P @ IKH.swapaxes(1, 2) + K @ Rc @ K.swapaxes(1, 2)
+    sigma = np.sqrt(np.diagonal(Pf, axis1=1, axis2=2)[:, :3])
+    return IKH @ F, K, sigma
 
 
 class Gains:
-    """A filter's steady-state gains by (availability, age bin) code, as they are first
-    met, laid out for gathering per row: ``A`` (M, d, d), ``K`` (M, d, 4) with a zero
-    column for each row not available, and the 1-σ of ``(α, α̇, α̈)`` (M, 3). Entry 0 is
-    the prediction without a measurement. A cache: the gains are a function of the
-    model and the code."""
+    """A filter's gains by code (phase, availability mask, age bin; est. 13.2b), as
+    they are first met, laid out for gathering per row: ``A`` (M, d, d), ``K`` (M, d, 4)
+    with a zero column for each row not available, and the 1-σ of ``(α, α̇, α̈)``
+    (M, 3). A cache: the gains are a function of the model, its nominal pattern
+    (:func:`periodic_chains`, solved once per age bin when first wanted) and the code."""
 
-    def __init__(self, F: Array, Q: Array, H: Array, R: Array, bin_s: float) -> None:
+    def __init__(self, F: Array, Q: Array, H: Array, R: Array, bin_s: float,
+                 laser: int = 0b0100, between: int = 0, period_rows: int = 1) -> None:
         self.F, self.Q, self.H, self.R, self.bin_s = F, Q, H, R, bin_s
+        self.laser, self.between, self.period_rows = laser, between, period_rows
         d = F.shape[0]
         self.index: dict[int, int] = {}
+        #: by (age bin, the rows between's mask): the a-priori P by phase
+        self._chains: dict[tuple[int, int], Array] = {}
         self._parts: tuple[list[Array], list[Array], list[Array]] = (
-            [F], [np.zeros((d, 4))], [np.full(3, np.nan)])
+            [np.zeros((0, d, d))], [np.zeros((0, d, 4))], [np.zeros((0, 3))])
         self._stacked: tuple[Array, Array, Array] | None = None
 
     def _arrays(self) -> tuple[Array, Array, Array]:
-        if self._stacked is None:  # stacked again only after a gain was added
-            self._stacked = tuple(np.stack(p) for p in self._parts)  # type: ignore[assignment]
+        if self._stacked is None:  # stacked again only after gains were added
+            self._stacked = tuple(np.concatenate(p) for p in self._parts)  # type: ignore[assignment]
         assert self._stacked is not None
         return self._stacked
 
@@ -135,30 +258,38 @@ class Gains:
     def rows(self, code: NDArray[np.int64]) -> NDArray[np.intp]:
         """Each row's entry: the block's distinct codes looked up, not each row's."""
         uniq, inv = np.unique(code, return_inverse=True)
-        entry = np.empty(uniq.size, np.intp)
-        for i, c in enumerate(uniq.tolist()):
-            if c not in self.index:
-                self._add(c)
-            entry[i] = self.index[c]
+        keys = uniq.tolist()
+        self.warm(keys)
+        entry = np.array([self.index[c] for c in keys], np.intp)
         return entry[inv.reshape(-1)]
 
     def warm(self, codes: list[int]) -> None:
-        """The gains of ``codes`` computed ahead of their rows (:meth:`Stream.prepare`)."""
-        for c in codes:
-            if c not in self.index:
-                self._add(c)
-
-    def _add(self, code: int) -> None:
-        mask = tuple(bool((code // rt.BIN_CODES) >> j & 1) for j in range(4))
-        if not any(mask):
-            self.index[code] = 0
+        """The gains of ``codes`` computed ahead of their rows (:meth:`Stream.prepare`),
+        those not yet known, in one pass (:func:`modes`)."""
+        new = sorted({c for c in codes if c not in self.index})
+        if not new:
             return
-        md = rt.mode_of(self.F, self.Q, self.H, self.R, mask,
-                        max(code % rt.BIN_CODES - 1, 0) * self.bin_s)
-        K4 = np.zeros((self.F.shape[0], 4))
-        K4[:, md.sel] = md.K
-        self.index[code] = len(self._parts[0])
-        for part, x in zip(self._parts, (md.A, K4, md.sigma3), strict=True):
+        codes_ = np.array(new, np.int64)
+        mask = (codes_ % PHASE_CODE) // rt.BIN_CODES
+        # a laser row's chain at its own age, a row without one at the nominal age (0);
+        # a row with the pseudo-measurements the pattern with them between the lasers,
+        # one without (the accelerometers lost) the pattern without them
+        b = np.where(mask & 0b1100 > 0, np.maximum(codes_ % rt.BIN_CODES - 1, 0), 0)
+        w = np.where((mask & self.between) == self.between, self.between, 0)
+        keys = list(zip(b.tolist(), w.tolist(), strict=True))
+        for between in sorted({v for _, v in keys}):
+            need = sorted({i for i, v in keys if v == between}
+                          - {i for i, v in self._chains if v == between})
+            if need:
+                got = periodic_chains(self.F, self.Q, self.H, self.R, self.laser, between,
+                                      self.period_rows, np.array(need) * self.bin_s)
+                self._chains.update({(i, between): c for i, c in zip(need, got, strict=True)})
+        P = np.stack([self._chains[key][j] for key, j in
+                      zip(keys, (codes_ // PHASE_CODE).tolist(), strict=True)])
+        A, K, sig = modes(self.F, self.H, self.R, P, codes_, self.bin_s)
+        first = sum(len(p) for p in self._parts[0])
+        self.index.update({c: first + i for i, c in enumerate(new)})
+        for part, x in zip(self._parts, (A, K, sig), strict=True):
             part.append(x)
         self._stacked = None
 
@@ -177,11 +308,21 @@ class Compiled:
         return int(self.gains.F.shape[0])
 
 
-def compiled(m: rt.AxisModel, dt_s: float, bin_s: float = rt.AGE_BIN_S) -> Compiled:
-    """An axis model's matrices (:func:`.realtime.augmented`) and an empty gain cache."""
+def compiled(m: rt.AxisModel, dt_s: float, bin_s: float = rt.AGE_BIN_S,
+             period_s: float | None = None, pseudo: bool = False) -> Compiled:
+    """An axis model's matrices (:func:`.realtime.augmented`) and an empty gain cache.
+    Its nominal pattern (est. 13.2b): the laser row (the in-grid laser, else the
+    extrapolated one) every ``period_s`` (the sensor's nominal period; None: every row),
+    the rows between measured by the pseudo-measurements (``pseudo``: the axis
+    filters) or by nothing."""
     F, Q, H = rt.augmented(m, dt_s)
     R = np.ascontiguousarray(m.R, float)
-    return Compiled(bin_s, np.isfinite(np.diag(R)), Gains(F, Q, H, R, bin_s))
+    usable = np.isfinite(np.diag(R))
+    bits = int(usable @ (1 << np.arange(4)))
+    laser = 0b0100 if usable[2] else 0b1000
+    between = bits & 0b0011 if pseudo else 0
+    rows = 1 if period_s is None else max(int(round(period_s / dt_s)), 1)
+    return Compiled(bin_s, usable, Gains(F, Q, H, R, bin_s, laser, between, rows))
 
 
 _CODE_BITS = (1 << np.arange(4)) * rt.BIN_CODES
@@ -221,10 +362,17 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     laser = avail[:, :, 2] | avail[:, :, 3]
     bin_s = np.array([cm.bin_s for cm in cms])[:, None]
     bins = np.where(laser, np.rint(np.where(laser, age_s, 0.0) / bin_s), -1.0)
-    code = avail @ _CODE_BITS + (bins.astype(np.int64) + 1)
-    invs = [cm.gains.rows(code[i]) for i, cm in enumerate(cms)]
-    # rows since the last measurement, carried across the block's start
+    # the phase: rows since the previous laser row, carried across the block's start
     idx = np.arange(n)
+    last_l = np.maximum.accumulate(np.where(laser, idx, -1), axis=1)
+    prev_l = np.concatenate([np.full((f, 1), -1), last_l[:, :-1]], axis=1)
+    since0 = np.array([c.since for c in cs])[:, None]
+    phase = np.minimum(np.where(prev_l >= 0, idx - prev_l, idx + 1 + since0), PHASES)
+    code = phase * PHASE_CODE + avail @ _CODE_BITS + (bins.astype(np.int64) + 1)
+    invs = [cm.gains.rows(code[i]) for i, cm in enumerate(cms)]
+    since = np.minimum(np.where(last_l[:, -1] >= 0, n - 1 - last_l[:, -1], since0[:, 0] + n),
+                       PHASES)
+    # rows since the last measurement, carried across the block's start
     last = np.maximum.accumulate(np.where(meas, idx, -1), axis=1)
     blind0 = np.array([c.blind for c in cs])[:, None]
     dead0 = ~np.array([c.live for c in cs])[:, None]
@@ -269,7 +417,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     for i, cm in enumerate(cms):
         live = not bool(broken[i, -1])
         out.append(Carry(xs[i, -1, :cm.d].copy() if live else np.zeros(cm.d),
-                         int(blind[i, -1]), live))
+                         int(blind[i, -1]), live, int(since[i])))
     return xs, sig, out
 
 
@@ -348,10 +496,17 @@ def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str,
     F0, Q0 = kalman.jerk_model(dt_s, rt.PSI_JERK_PSD)
     R = np.full((4, 4), np.inf)
     R[2, 2] = rt.PSI_SIGMA_RAD**2
-    rotor = compiled(rt.AxisModel(F0, Q0, R), dt_s, rt.TRACK_BIN_S)
-    tracks = {k: {a: compiled(rt.laser_only(m, dt_s), dt_s, rt.TRACK_BIN_S)
+    def period_s(topic: str) -> float | None:  # the sensor's nominal period
+        p = periods.get(topic)
+        return None if p is None or not np.isfinite(p) or p <= 0 else float(p) * 1e-9
+
+    rotor = compiled(rt.AxisModel(F0, Q0, R), dt_s, rt.TRACK_BIN_S,
+                     period_s(schemas.AZIMUTH_TOPIC))
+    tracks = {k: {a: compiled(rt.laser_only(m, dt_s), dt_s, rt.TRACK_BIN_S,
+                              period_s(schemas.laser_topic(k)))
                   for a, m in ms.items()} for k, ms in models.lasers.items()}
-    axes = tuple({k: {a: compiled(m if bands else replace(m, bands=()), dt_s)
+    axes = tuple({k: {a: compiled(m if bands else replace(m, bands=()), dt_s,
+                                  period_s=period_s(schemas.laser_topic(k)), pseudo=True)
                       for a, m in ms.items()} for k, ms in ident.axes.items()}
                  for ident in models.schedule)
     var = [m["theta"].R[2, 2] for m in models.lasers.values()
@@ -929,9 +1084,9 @@ def _handover(c: Carry, d: int, x_track: Array) -> Carry:
     x = np.zeros(d)
     src = c.x[:3] if c.live else x_track[:3]
     if not np.isfinite(src).all():
-        return Carry(x, c.blind, False)
+        return Carry(x, c.blind, False, c.since)
     x[:3] = src
-    return Carry(x, c.blind, True)
+    return Carry(x, c.blind, True, c.since)
 
 
 def _pseudo(su: Setup, k: int, i: int, r: slice, acc: tuple[Any, ...],
@@ -1043,7 +1198,7 @@ class Stream:
         """Work a flight computer does before the flight and between blocks, in the
         background: every gain a block could need, solved ahead (:func:`gain_codes`):
         the rotor's and the lasers' tracks once, and each identification's before it
-        takes over. Returns how many Riccati equations it solved. The estimates do not
+        takes over. Returns how many gains it computed. The estimates do not
         depend on it: a gain not solved ahead is solved in the block that needs it."""
         su = self.setup
         cur = next(iter(self.state.blades.values())).ident
@@ -1060,24 +1215,30 @@ class Stream:
 
 
 def gain_codes(cm: Compiled, dt_s: float, pseudo: bool) -> list[int]:
-    """The (availability, age bin) codes a filter meets: the pseudo rows both or neither
-    (``pseudo``: the axis filters'), with the laser, its extrapolation or neither, at
-    every age bin up to a grid step past the step (a sample is newer than its row's
-    step, but for a scattered clock's); only rows the filter can use."""
+    """The (phase, availability, age bin) codes a filter meets: the pseudo rows both or
+    neither (``pseudo``: the axis filters'), with the laser, its extrapolation or
+    neither; a laser row at every age bin up to a grid step past the step (a sample is
+    newer than its row's step, but for a scattered clock's) and at the phases of its
+    nominal period, a row short or two long, and after a loss; a row without one at every
+    phase. Only rows the filter can use."""
     top = int(np.ceil(2 * dt_s / cm.bin_s)) + 1
-    laser = [0b0100, 0b1000]
-    masks = [m | p for m in laser + [0] for p in ((0, 0b0011) if pseudo else (0,))]
+    p = cm.gains.period_rows
+    laser_phases = sorted({*range(max(p - 1, 1), min(p + 2, PHASES - 1) + 1), PHASES})
+    masks = [m | q for m in (0b0100, 0b1000, 0) for q in ((0, 0b0011) if pseudo else (0,))]
     usable = int(cm.usable @ (1 << np.arange(4)))
-    return [m * rt.BIN_CODES + (b + 1 if m & 0b1100 else 0)
-            for m in masks if m and m & usable == m
+    return [j * PHASE_CODE + m * rt.BIN_CODES + (b + 1 if m & 0b1100 else 0)
+            for m in masks if m & usable == m
+            for j in (laser_phases if m & 0b1100 else range(1, PHASES + 1))
             for b in (range(top) if m & 0b1100 else (0,))]
 
 
 def run(m: rt.AxisModel, dt_s: float, z: Array, age_s: Array, x0: Array | None = None,
-        bin_s: float = rt.AGE_BIN_S) -> tuple[Array, Array]:
+        bin_s: float = rt.AGE_BIN_S, period_s: float | None = None
+        ) -> tuple[Array, Array]:
     """One axis model over the rows of ``z`` (n, 4) as one block (:func:`advance`): from
-    ``x0``, else from its first measurement. States (n, d) and 1-σ (n, 3)."""
-    cm = compiled(m, dt_s, bin_s)
+    ``x0``, else from its first measurement; its nominal pattern the pseudo rows at every
+    row and the laser every ``period_s`` (None: every row). States (n, d) and 1-σ (n, 3)."""
+    cm = compiled(m, dt_s, bin_s, period_s, pseudo=True)
     c = Carry(np.zeros(cm.d)) if x0 is None else Carry(np.asarray(x0, float), 0, True)
     xs, sig, _ = advance(cm, z, age_s, c, rt.restart_states(z, cm.d))
     return xs, sig
