@@ -11,6 +11,7 @@ import pytest
 from rascal_reduce.estimation import kalman, stream
 from rascal_reduce.estimation import realtime as rt
 from rascal_reduce.estimation.filtering import MAX_BLIND_SAMPLES
+from rascal_reduce.physics import mbc
 
 
 def _model() -> rt.AxisModel:
@@ -73,7 +74,9 @@ def _chain(m, age_s, pseudo, p=2, dt_s=1e-3):
     if pseudo:
         P = np.eye(F.shape[0]) * 1e-2
         for _ in range(20000):
-            P = row(P, HB, RB)
+            P_old, P = P, row(P, HB, RB)
+            if np.abs(P - P_old).max() <= 1e-15 * np.abs(P).max():
+                break
         chain[stream.PHASES] = P
     else:
         chain[stream.PHASES] = row(chain[stream.PHASES - 1], HB, RB)
@@ -269,10 +272,45 @@ def test_repeats_counts_exact_repeats_across_blocks():
     np.testing.assert_array_equal(last, x[-1])
 
 
+def test_a_quantised_channel_is_not_stuck_and_a_frozen_one_is():
+    """A 16-bit accelerometer channel whose noise is 0.4 counts, on a still blade: 57 %
+    of its samples repeat the one before, and healthy runs reach 30. With the fixed
+    minimum of 8 repeats it would be lost 2408 times in 40 s; with the run scaled to its
+    repeat share (pⁿ ≤ 10⁻⁹, :func:`.stream.stuck_runs`) never, and a freeze is still
+    found, after 38 samples (the least n with 0.574ⁿ ≤ 10⁻⁹). Cut into any blocks, the
+    flags are the same (integer counts carried)."""
+    rng = np.random.default_rng(5)
+    n, step = 60_000, 0.015
+    t = np.arange(n) * 1e-3
+    x = np.round((0.02 * np.sin(2 * np.pi * 0.3 * t) + rng.normal(0, 0.4 * step, n))
+                 / step) * step
+    x[40_000:45_000] = x[40_000]  # frozen at its last value
+    x = x[:, None]
+    runs, _ = stream.repeats(x, None, None)
+    assert 0.5 < (runs[:40_000] >= 1).mean() < 0.65
+    assert (runs[:40_000] >= stream.STUCK_REPEATS_ACCEL).sum() > 1000  # the fixed minimum
+    flags, _, _ = stream.stuck(x, None, stream.STUCK_REPEATS_ACCEL)
+    assert not flags[:40_000].any()
+    first = int(np.flatnonzero(flags[40_000:45_000, 0])[0])
+    assert first == 38 and flags[40_000 + first:45_000].all()
+    # a float channel keeps the minimum
+    f = rng.normal(size=(3000, 1))
+    f[1000:1100] = f[1000]
+    got, _, _ = stream.stuck(f, None, stream.STUCK_REPEATS_ACCEL)
+    assert np.flatnonzero(got[:, 0])[0] == 1000 + stream.STUCK_REPEATS_ACCEL
+    # any cutting, the same flags
+    cuts = sorted({0, n, *rng.integers(1, n, 40).tolist()})
+    carry, parts = None, []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        fl, _, carry = stream.stuck(x[a:b], carry, stream.STUCK_REPEATS_ACCEL)
+        parts.append(fl)
+    np.testing.assert_array_equal(np.vstack(parts), flags)
+
+
 def test_the_swashplate_gives_a_blade_its_theta_from_the_others():
     """θ_j = θ₀ + θ₁c cos ψ_j + θ₁s sin ψ_j on four blades (coefficients varying in
-    time): blade 2's θ and θ̇ from blades 1, 3 and 4 exactly (1e-12); with only two of
-    them, none."""
+    time): blade 2's θ and θ̇ from blades 1, 3 and 4 exactly (1e-12); every blade's at
+    once (:func:`.stream.swashplates`) each blade's alone; with only two of them, none."""
     rng = np.random.default_rng(3)
     n = 500
     psi = np.cumsum(np.full(n, 27e-3))
@@ -284,13 +322,22 @@ def test_the_swashplate_gives_a_blade_its_theta_from_the_others():
     theta[:, 1] = np.nan
     got = stream.swashplate(psi_k, theta, 2)
     np.testing.assert_allclose(got, truth, atol=1e-12)
+    # every blade's at once is each blade's alone (mbc.rebuild_blade)
+    full = np.einsum("nji,nic->njc", basis, c)
+    every = stream.swashplates(psi_k, full)
+    for k in range(1, 5):
+        one = np.column_stack([mbc.rebuild_blade(full[:, :, j], psi_k, k) for j in (0, 1)])
+        np.testing.assert_allclose(every[:, k - 1], one, rtol=0, atol=1e-14)
     theta[:, 3] = np.nan
     assert np.isnan(stream.swashplate(psi_k, theta, 2)).all()
 
 
 def test_a_frozen_laser_is_lost_after_four_repeats(captured):
-    """Blade 1's lasers frozen at one sample's distances: the next three samples are
+    """Blade 1's lasers frozen at one sample's distances, after 3 s of their healthy
+    samples (which never repeat: the minimum run holds): the next three samples are
     still used (the detector's latency), the fourth repeat and all after it are lost."""
+    from dataclasses import replace
+
     su, flight, rows, _, _, _ = captured
     td = flight.topics["/blade/1/laser"]
     a = int(np.searchsorted(td.t_ns, rows[3000]))
@@ -298,8 +345,12 @@ def test_a_frozen_laser_is_lost_after_four_repeats(captured):
     fields = {f: td.fields[f][a:a + 60].copy() for f in ("d1", "d2", "d3")}
     for v in fields.values():
         v[20:] = v[20]
-    r = rows[(rows >= t[0]) & (rows <= t[-1] + 2_000_000)]
     bc = stream.start(su).blades[1]
+    r0 = rows[rows < t[0]]
+    before = stream._laser_rows(su, 1, bc, (td.t_ns[:a], {f: td.fields[f][:a] for f in
+                                                         ("d1", "d2", "d3")}), r0)
+    bc = replace(bc, laser_rep=before.rep)
+    r = rows[(rows >= t[0]) & (rows <= t[-1] + 2_000_000)]
     las = stream._laser_rows(su, 1, bc, (t, fields), r)
     at = np.searchsorted(r, t)  # the row each sample reaches
     np.testing.assert_array_equal(np.isfinite(las.either[at, 0]),

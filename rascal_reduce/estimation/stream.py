@@ -59,11 +59,21 @@ HUB_CARRY = 8
 #: a laser whose three distances, or an accelerometer channel, repeat the sample
 #: before's exactly this many times running is stuck from there: a frozen recorder
 #: value. On the acceptance flights (float recordings) no healthy sample repeats its
-#: predecessor even once: 158 040 laser and 1 196 156 accelerometer samples (a
-#: quantised recording is not measured yet, docs/faults.md). The latency: that many
-#: samples (8 ms at 500 Hz, 8 ms at 1 kHz).
+#: predecessor even once: 158 040 laser and 1 196 156 accelerometer samples. The
+#: latency: that many samples (8 ms at 500 Hz, 8 ms at 1 kHz). The minimum run: a
+#: quantised channel's is longer (below)
 STUCK_REPEATS_LASER = 4
 STUCK_REPEATS_ACCEL = 8
+#: the run that a quantised channel, whose noise is near one count, reaches by chance:
+#: a run of n exact repeats is stuck only if a healthy channel with the repeat share p
+#: of its last ``REPEAT_WINDOW`` samples reaches it with a chance of at most this per
+#: sample, pⁿ ≤ ``STUCK_FALSE_ALARM`` (one in 17 hours of 16 channels at 1 kHz), and at
+#: least the minimum above; a float recording (p = 0) keeps the minimum (faults.md)
+STUCK_FALSE_ALARM = 1e-9
+REPEAT_WINDOW = 10_000
+#: before this many samples are counted, the share is taken as at least one half (a
+#: run of 30): a quantised channel must not be lost in its first second
+REPEAT_PRIOR_SAMPLES = 200
 #: θ's multi-blade coordinates (13.5b) are tracked by the jerk model of this spectral
 #: density, (rad/s³)²/Hz: the swashplate's motion, far slower than a blade's θ, which
 #: turns it at 1/rev. Not fitted: in a trial on a1's and a3's laser tracks the blades' θ
@@ -533,8 +543,8 @@ class BladeCarry:
     tracks: dict[str, Carry]
     axes: dict[str, Carry]
     ident: int = -1
-    laser_rep: tuple[Array, Array] | None = None  # the last distances, their repeats
-    accel_rep: tuple[Array, Array] | None = None  # the last readings, their repeats
+    laser_rep: Repeats | None = None  # the last distances' repeats (:func:`stuck`)
+    accel_rep: Repeats | None = None  # the last readings' repeats
     laser_kind: int = -1  # the last laser sample's source (rebuild.SOURCES), −1: none yet
     accel_last: tuple[int, NDArray[np.bool_]] | None = None  # newest reading: time, valid
 
@@ -756,16 +766,72 @@ def repeats(x: Array, prev: Array | None, count: Array | None) -> tuple[Array, A
 
 
 @dataclass(frozen=True)
+class Repeats:
+    """What :func:`stuck` carries per column: the last sample, its run of repeats, and
+    the last ``REPEAT_WINDOW`` samples' healthy repeats and counted samples (0/1)."""
+
+    last: Array
+    runs: Array
+    same: NDArray[np.int64]
+    counted: NDArray[np.int64]
+
+
+def stuck_runs(share: Array, minimum: int) -> Array:
+    """The run of exact repeats that is stuck for a channel with the repeat share ``p``:
+    the least n with pⁿ ≤ ``STUCK_FALSE_ALARM``, at least ``minimum``; never (a huge run)
+    for a channel that always repeats."""
+    p = np.asarray(share, float)
+    with np.errstate(divide="ignore"):
+        runs = np.ceil(np.log(STUCK_FALSE_ALARM) / np.log(np.clip(p, 1e-300, 1.0)))
+    return np.where(p >= 1.0, 1e18, np.maximum(runs, minimum))
+
+
+def stuck(x: Array, carry: Repeats | None, minimum: int
+          ) -> tuple[NDArray[np.bool_], Array, Repeats]:
+    """Which samples of ``x`` (m, c), or of all its columns together (``c`` = 1 after
+    the caller's ``min``), are stuck: their run of exact repeats (:func:`repeats`) at
+    least :func:`stuck_runs` of the repeat share over the ``REPEAT_WINDOW`` samples
+    before each (a sample in a run of twice the minimum or more is not counted: a stuck
+    run is not a healthy repeat). Integer counts, so that any cutting into blocks gives
+    the same flags. Returns the flags, the runs and the carry."""
+    runs, last = repeats(x, None if carry is None else carry.last,
+                         None if carry is None else carry.runs)
+    return _stuck_of(runs, last, carry, minimum)
+
+
+def _stuck_of(runs: Array, last: Array, carry: Repeats | None, minimum: int
+              ) -> tuple[NDArray[np.bool_], Array, Repeats]:
+    m, c = runs.shape
+    counted = (runs < 2 * minimum).astype(np.int64)
+    same = ((runs >= 1) & (counted > 0)).astype(np.int64)
+    h_same = np.zeros((0, c), np.int64) if carry is None else carry.same
+    h_cnt = np.zeros((0, c), np.int64) if carry is None else carry.counted
+    S = np.concatenate([h_same, same])
+    C = np.concatenate([h_cnt, counted])
+    cs = np.concatenate([np.zeros((1, c), np.int64), np.cumsum(S, axis=0)])
+    cc = np.concatenate([np.zeros((1, c), np.int64), np.cumsum(C, axis=0)])
+    end = h_same.shape[0] + np.arange(m)
+    start = np.maximum(end - REPEAT_WINDOW, 0)
+    k_same, k_cnt = cs[end] - cs[start], cc[end] - cc[start]
+    share = k_same / np.maximum(k_cnt, 1)
+    share = np.where(k_cnt < REPEAT_PRIOR_SAMPLES, np.maximum(share, 0.5), share)
+    # a float recording never repeats: the minimum, as before any count
+    share = np.where(k_same == 0, 0.0, share)
+    flags = runs >= stuck_runs(share, minimum)
+    return flags, runs, Repeats(last, runs[-1], S[-REPEAT_WINDOW:], C[-REPEAT_WINDOW:])
+
+
+@dataclass(frozen=True)
 class LaserRows:
     """One blade's lasers on a block's rows: the angles inside the hangar grid and those
     within its margin (cal. 2) at the rows they arrived, their age, the two together,
-    and what :func:`repeats` carries."""
+    and what :func:`stuck` carries."""
 
     ang: Array
     ang_m: Array
     ages: Array
     either: Array
-    rep: tuple[Array, Array] | None
+    rep: Repeats | None
 
 
 def _laser_rows(su: Setup, k: int, bc: BladeCarry,
@@ -779,10 +845,12 @@ def _laser_rows(su: Setup, k: int, bc: BladeCarry,
     if data is None or k not in su.cal.blades:
         return LaserRows(nan3, nan3, np.full(n, np.nan), nan3, bc.laser_rep)
     d = np.column_stack([data[1][f] for f in LASER_DISTANCES])
-    prev, cnt = bc.laser_rep if bc.laser_rep is not None else (None, None)
-    runs, last = repeats(d, prev, cnt)
-    run = runs.min(axis=1)  # all three repeated
-    d = np.where((run >= STUCK_REPEATS_LASER)[:, None], np.nan, d)
+    rep = bc.laser_rep
+    runs, last = repeats(d, None if rep is None else rep.last,
+                         None if rep is None else np.full(3, rep.runs[0]))
+    # all three repeated: one column, its share that of the three together
+    flags, _, rep = _stuck_of(runs.min(axis=1)[:, None], last, rep, STUCK_REPEATS_LASER)
+    d = np.where(flags, np.nan, d)
     la = cal_mod.apply_calibration(su.cal.blades[k], d, su.cfg.lasers.laser_min_m,
                                    su.cfg.lasers.laser_max_m)
     x = np.column_stack([la.beta, la.zeta, la.theta])
@@ -791,8 +859,7 @@ def _laser_rows(su: Setup, k: int, bc: BladeCarry,
     both, ages = rt.held(data[0], np.column_stack([x, xm]), rows, per)
     ang, ang_m = both[:, :3], both[:, 3:]
     # (the age of a row whose sample is neither: unused)
-    return LaserRows(ang, ang_m, ages, np.where(np.isfinite(ang), ang, ang_m),
-                     (last, np.full(3, run[-1])))
+    return LaserRows(ang, ang_m, ages, np.where(np.isfinite(ang), ang, ang_m), rep)
 
 
 def _tracks(su: Setup, st: State, las: dict[int, LaserRows]
@@ -818,7 +885,7 @@ def _tracks(su: Setup, st: State, las: dict[int, LaserRows]
 
 def _accels(su: Setup, k: int, bc: BladeCarry,
             data: tuple[NDArray[np.int64], dict[str, Array]] | None, rows: NDArray[np.int64]
-            ) -> tuple[Array, Array, tuple[Array, Array] | None, NDArray[np.int8],
+            ) -> tuple[Array, Array, Repeats | None, NDArray[np.int8],
                        tuple[int, NDArray[np.bool_]] | None]:
     """Blade k's accelerometer readings at the rows they arrived, their age, what
     :func:`repeats` carries, how many channels the estimator has at each row (its newest
@@ -832,14 +899,13 @@ def _accels(su: Setup, k: int, bc: BladeCarry,
                 _channels(rows, np.zeros(0, np.int64), np.zeros((0, 4), bool), bc.accel_last,
                           per), bc.accel_last)
     x = np.column_stack([data[1][c] for c in CHANNELS])
-    prev, cnt = bc.accel_rep if bc.accel_rep is not None else (None, None)
-    runs, last = repeats(x, prev, cnt)
+    flags, _, rep = stuck(x, bc.accel_rep, STUCK_REPEATS_ACCEL)
     rng = su.cfg.accel_for(k).range_m_s2
-    x = np.where((runs >= STUCK_REPEATS_ACCEL) | (np.abs(x) >= 0.98 * rng), np.nan, x)
+    x = np.where(flags | (np.abs(x) >= 0.98 * rng), np.nan, x)
     raw, age = rt.held(data[0], x, rows, per)
     ok = np.isfinite(x)
     used = _channels(rows, data[0], ok, bc.accel_last, per)
-    return raw, age, (last, runs[-1]), used, (int(data[0][-1]), ok[-1])
+    return raw, age, rep, used, (int(data[0][-1]), ok[-1])
 
 
 def _channels(rows: NDArray[np.int64], t: NDArray[np.int64], ok: NDArray[np.bool_],
@@ -984,7 +1050,16 @@ def swashplate(psi_k: Array, theta: Array, k: int) -> Array:
     (n, N, 2) every blade's θ and θ̇."""
     # θ̇_j is linear in (1, cos ψ_j, sin ψ_j) too (mbc. 3): the same fit of the rates
     # gives θ̇_k, the Ω terms included
-    return np.column_stack([mbc.rebuild_blade(theta[:, :, j], psi_k, k) for j in (0, 1)])
+    return swashplates(psi_k, theta)[:, k - 1]
+
+
+def swashplates(psi_k: Array, theta: Array) -> Array:
+    """:func:`swashplate` of every blade (n, N, 2), θ and θ̇ of all blades in one
+    :func:`.mbc.rebuild_blades`."""
+    n = theta.shape[0]
+    both = mbc.rebuild_blades(np.vstack([theta[:, :, 0], theta[:, :, 1]]),
+                              np.vstack([psi_k, psi_k]))
+    return np.stack([both[:n], both[n:]], axis=2)
 
 
 def _theta_prior(su: Setup, st: State, own: dict[int, Array],
@@ -1003,8 +1078,9 @@ def _theta_prior(su: Setup, st: State, own: dict[int, Array],
                       for k in range(1, N + 1)], axis=1)
     a = min(su.dt_s / THETA_OFFSET_S, 1.0)
     carried = {}
+    sws = swashplates(psi_k, theta)
     for k in own:
-        sw = swashplate(psi_k, theta, k)
+        sw = sws[:, k - 1]
         diff = own[k][:, 6] - sw[:, 0]
         seen = np.isfinite(diff)
         prev = st.theta_offset.get(k, np.nan)

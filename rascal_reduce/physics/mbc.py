@@ -274,6 +274,20 @@ def blades_from_tpp(coef: Array, psi_k: Array) -> Array:
     return np.einsum("nkp,np->nk", A, c)
 
 
+def rebuild_blades(values: Array, psi_k: Array) -> Array:
+    """Every blade's angle from the *other* blades' fit at once (n, N): column k − 1 is
+    :func:`rebuild_blade` of blade k, all N leave-one-out fits in one
+    :func:`fit_coefficients` over the N·n stacked rows (the real-time stream's θ prior,
+    one call per block instead of one per blade)."""
+    n, N = values.shape
+    others = np.repeat(values[None], N, axis=0)  # (N, n, N): blade k's rows without it
+    others[np.arange(N), :, np.arange(N)] = np.nan
+    coef, _ = fit_coefficients(others.reshape(N * n, N), np.tile(psi_k, (N, 1)))
+    coef = coef.reshape(N, n, 4)
+    c = psi_k.T
+    return (coef[..., 0] + coef[..., 1] * np.cos(c) + coef[..., 2] * np.sin(c)).T
+
+
 def rebuild_blade(values: Array, psi_k: Array, k: int, offset: float = 0.0,
                   weights: Array | None = None) -> Array:
     """Blade k's angle from the *other* blades' multi-blade fit (issue "Redundancy").
