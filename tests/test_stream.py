@@ -133,7 +133,7 @@ def defined():
 
 @pytest.mark.parametrize("cuts", ["whole", "10 rows", "random"])
 def test_a_filter_in_any_blocks_is_its_definition(cuts, defined):
-    """:func:`.stream.advance` over 1200 rows in one block (the segmented recursion), in
+    """:func:`.stream.advance` over 1200 rows in one block (the chunked recursion), in
     blocks of 10 (the scan) and in blocks of 1 to 100 rows: the step-by-step definition,
     to 3e-12 of each state's scale (measured 1.0e-12), with the same rows without an
     estimate (the 60-row gap's last 40)."""
@@ -537,3 +537,28 @@ def test_a_laser_at_the_grid_rate_with_timing_scatter_stays_stable():
         old.append(x[0])
     e_old = np.sqrt(np.nanmean((np.array(old)[keep] - truth[keep]) ** 2))
     assert e_old >= 1.8 * e_kf
+
+
+def test_a_long_block_is_short_blocks_with_every_identified_model(captured):
+    """Every identified axis model of the fixture's flight, over 4000 rows in one block
+    (the chunked recursion, :func:`.stream._chunked`) and in blocks of 10 (the scan):
+    within 1e-13 of each state's scale (measured 2.7e-14; the modal segmented recursion
+    it replaced, 3.0e-12, and 1.4e-8 rad/s² against the stream on a 2.5-minute flight)."""
+    su = captured[0]
+    z, age = _data(4000, 43)
+    for ax in su.axes:
+        for k in ax:
+            for a in ("flap", "lag"):
+                cm = ax[k][a]
+                c0 = stream.Carry(np.zeros(cm.d))
+                xr = rt.restart_states(z, cm.d)
+                one, _, _ = stream.advance(cm, z, age, c0, xr)
+                parts, c = [], c0
+                for j in range(0, len(z), 10):
+                    x, _, c = stream.advance(cm, z[j:j + 10], age[j:j + 10], c, xr[j:j + 10])
+                    parts.append(x)
+                ten = np.vstack(parts)
+                np.testing.assert_array_equal(np.isnan(one), np.isnan(ten))
+                ok = np.isfinite(one[:, 0])
+                scale = np.abs(ten[ok]).max(axis=0)
+                assert (np.abs(one[ok] - ten[ok]).max(axis=0) <= 1e-13 * scale).all()

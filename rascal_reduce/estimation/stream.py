@@ -47,8 +47,8 @@ log = logging.getLogger(__name__)
 
 Array = NDArray[Any]
 
-#: a block of at most this many rows takes the stacked affine scan, a longer one the
-#: project's segmented recursion (est. 5.3): the two agree to 1e-12 (tests/test_stream.py)
+#: a block of at most this many rows takes the stacked affine scan, a longer one goes in
+#: chunks of this many rows (:func:`_chunked`): the two agree to 1e-12 (tests/test_stream.py)
 SCAN_ROWS = 64
 #: ``run --mode realtime`` steps through the flight in blocks of this many rows (65 s at
 #: 1 kHz): the working arrays of a block, not of the flight (est. 13.4)
@@ -405,7 +405,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
         if s0 is not None:  # x_{k−1} − s enters the row: A (x − s) + u
             u -= np.einsum("fnij,fnj->fni", A, s0)
         xs = _scan(A, u, x0, restart, x_restart)
-    else:  # a long block: per filter, per gain its rows, then the segmented recursion
+    else:  # a long block: per filter, per gain its rows, then the chunked recursion
         xs = np.zeros((f, n, D))
         for i, cm in enumerate(cms):
             d, g, inv = cm.d, cm.gains, invs[i]
@@ -417,9 +417,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
                 ui[r] = zz[i, r] @ g.K[j].T
                 if s0 is not None:
                     ui[r] -= s0[i, r, :d] @ g.A[j].T
-            xi = np.empty((n, d))
-            _segments(list(g.A), inv, ui, x0[i, :d], restart[i], x_restart[i, :, :d], xi)
-            xs[i, :, :d] = xi
+            xs[i, :, :d] = _chunked(g.A, inv, ui, x0[i, :d], restart[i], x_restart[i, :, :d])
     sig = np.stack([cm.gains.sigma3[inv] for cm, inv in zip(cms, invs, strict=True)])
     xs[broken] = np.nan
     sig[broken] = np.nan
@@ -454,17 +452,42 @@ def _scan(A: Array, u: Array, x0: Array, restart: NDArray[np.bool_], x_restart: 
     return u
 
 
-def _segments(mats: list[Array], inv: NDArray[np.intp], u: Array, x0: Array,
-              restart: NDArray[np.bool_], x_restart: Array, out: Array) -> None:
-    """The same recursion over a long block: :func:`.kalman.segmented_recursion` over the
-    runs of equal matrices, a restart row beginning a run from its own start state."""
-    n = u.shape[0]
-    cut = np.flatnonzero((np.diff(inv) != 0) | restart[1:]) + 1
-    starts = np.r_[0, cut].astype(np.int64)
-    stops = np.r_[cut, n].astype(np.int64)
-    init = {j: x_restart[s] for j, s in enumerate(starts.tolist()) if restart[s]}
-    segs = kalman.Segments(starts, stops, inv[starts].astype(np.int64), init)
-    kalman.segmented_recursion(mats, segs, u, x0, out)
+def _chunked(mats: Array, inv: NDArray[np.intp], u: Array, x0: Array,
+             restart: NDArray[np.bool_], x_restart: Array) -> Array:
+    """``x_k = A_k x_{k−1} + u_k`` from ``x0`` over a long block, ``A_k = mats[inv[k]]``,
+    a restart row taking its own start state (est. 13.4). The rows in chunks of
+    ``SCAN_ROWS``, all chunks at once: each chunk's map from its start (its matrices'
+    product and its zero-start response, one step of the chunks' position at a time),
+    the chunks' start states by a scan of those maps (:func:`_scan`), then the rows
+    again from them. Row by row as the stream's own steps are, so a long block agrees
+    with short ones to rounding (a modal form loses digits with the gains' non-normal
+    matrices: 1e-8 rad/s² on a 2.5-minute flight)."""
+    n, d = u.shape
+    C = SCAN_ROWS
+    m = -(-n // C)
+    zero = mats.shape[0]  # the index of a zero matrix: a restart row, a pad row
+    A = np.concatenate([mats, np.zeros((1, d, d))])
+    idx = np.full(m * C, zero, np.intp)
+    idx[:n] = np.where(restart, zero, inv)
+    U = np.zeros((m * C, d))
+    U[:n] = u
+    if restart.any():  # the state before the row is its restart state
+        r = np.flatnonzero(restart)
+        U[r] += (mats[inv[r]] @ x_restart[r][:, :, None])[..., 0]
+    idx, U = idx.reshape(m, C), U.reshape(m, C, d)
+    phi = np.broadcast_to(np.eye(d), (m, d, d)).copy()
+    w = np.zeros((m, d))
+    for j in range(C):  # each chunk's map: x_end = phi x_start + w
+        Aj = A[idx[:, j]]
+        phi = Aj @ phi
+        w = (Aj @ w[:, :, None])[..., 0] + U[:, j]
+    ends = _scan(phi[None], w[None], x0[None], np.zeros((1, m), bool), np.zeros((1, m, d)))[0]
+    x = np.vstack([x0[None], ends[:-1]])
+    out = np.empty((m, C, d))
+    for j in range(C):
+        x = (A[idx[:, j]] @ x[:, :, None])[..., 0] + U[:, j]
+        out[:, j] = x
+    return out.reshape(m * C, d)[:n]
 
 
 def at_rest(v: Array, d: int, rate: Array | float = 0.0) -> Array:
