@@ -66,11 +66,15 @@ STUCK_REPEATS_LASER = 4
 STUCK_REPEATS_ACCEL = 8
 #: the run that a quantised channel, whose noise is near one count, reaches by chance:
 #: a run of n exact repeats is stuck only if a healthy channel with the repeat share p
-#: of its last ``REPEAT_WINDOW`` samples reaches it with a chance of at most this per
+#: of its last 10 000 samples or so reaches it with a chance of at most this per
 #: sample, pⁿ ≤ ``STUCK_FALSE_ALARM`` (one in 17 hours of 16 channels at 1 kHz), and at
 #: least the minimum above; a float recording (p = 0) keeps the minimum (faults.md)
 STUCK_FALSE_ALARM = 1e-9
-REPEAT_WINDOW = 10_000
+#: the window: the ``REPEAT_BUCKETS`` whole buckets of ``REPEAT_BUCKET`` samples before a
+#: sample's own, and its own to the sample (10 240 to 11 264 samples), counted by the
+#: samples' own numbers, so that any cutting into blocks gives the same window
+REPEAT_BUCKET = 1024
+REPEAT_BUCKETS = 10
 #: before this many samples are counted, the share is taken as at least one half (a
 #: run of 30): a quantised channel must not be lost in its first second
 REPEAT_PRIOR_SAMPLES = 200
@@ -265,14 +269,6 @@ class Gains:
     def sigma3(self) -> Array:
         return self._arrays()[2]
 
-    def rows(self, code: NDArray[np.int64]) -> NDArray[np.intp]:
-        """Each row's entry: the block's distinct codes looked up, not each row's."""
-        uniq, inv = np.unique(code, return_inverse=True)
-        keys = uniq.tolist()
-        self.warm(keys)
-        entry = np.array([self.index[c] for c in keys], np.intp)
-        return entry[inv.reshape(-1)]
-
     def warm(self, codes: list[int]) -> None:
         """The gains of ``codes`` computed ahead of their rows (:meth:`Stream.prepare`),
         those not yet known, in one pass (:func:`modes`)."""
@@ -379,7 +375,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     since0 = np.array([c.since for c in cs])[:, None]
     phase = np.minimum(np.where(prev_l >= 0, idx - prev_l, idx + 1 + since0), PHASES)
     code = phase * PHASE_CODE + avail @ _CODE_BITS + (bins.astype(np.int64) + 1)
-    invs = [cm.gains.rows(code[i]) for i, cm in enumerate(cms)]
+    invs = _entries(cms, code)
     since = np.minimum(np.where(last_l[:, -1] >= 0, n - 1 - last_l[:, -1], since0[:, 0] + n),
                        PHASES)
     # rows since the last measurement, carried across the block's start
@@ -450,6 +446,24 @@ def _scan(A: Array, u: Array, x0: Array, restart: NDArray[np.bool_], x_restart: 
         A, u = A_new, u_new
         s *= 2
     return u
+
+
+def _entries(cms: list[Compiled], code: NDArray[np.int64]) -> list[NDArray[np.intp]]:
+    """Each filter's gain entry at each row (f, n): the block's distinct codes found once
+    for all the filters, then looked up in each filter's own cache (:meth:`Gains.rows`)."""
+    f, n = code.shape
+    uniq, inv = np.unique(code, return_inverse=True)
+    inv = inv.reshape(f, n)
+    present = np.zeros((f, uniq.size), bool)
+    present[np.arange(f)[:, None], inv] = True
+    out = []
+    for i, cm in enumerate(cms):
+        keys = uniq[present[i]].tolist()
+        cm.gains.warm(keys)
+        entry = np.zeros(uniq.size, np.intp)
+        entry[present[i]] = [cm.gains.index[c] for c in keys]
+        out.append(entry[inv[i]])
+    return out
 
 
 def _chunked(mats: Array, inv: NDArray[np.intp], u: Array, x0: Array,
@@ -790,13 +804,17 @@ def repeats(x: Array, prev: Array | None, count: Array | None) -> tuple[Array, A
 
 @dataclass(frozen=True)
 class Repeats:
-    """What :func:`stuck` carries per column: the last sample, its run of repeats, and
-    the last ``REPEAT_WINDOW`` samples' healthy repeats and counted samples (0/1)."""
+    """What :func:`stuck` carries per column: the last sample and its run of repeats;
+    the samples seen; the healthy repeats and the counted samples since the first, in
+    all (``total``, (2, c)) and at the start of each of the last ``REPEAT_BUCKETS`` + 1
+    buckets of ``REPEAT_BUCKET`` samples begun (``starts``, (B + 1, 2, c))."""
 
     last: Array
     runs: Array
-    same: NDArray[np.int64]
-    counted: NDArray[np.int64]
+    seen: int
+    total: NDArray[np.int64]
+    starts: NDArray[np.int64]
+    first_bucket: int  # the bucket whose start is ``starts[0]``
 
 
 def stuck_runs(share: Array, minimum: int) -> Array:
@@ -813,10 +831,11 @@ def stuck(x: Array, carry: Repeats | None, minimum: int
           ) -> tuple[NDArray[np.bool_], Array, Repeats]:
     """Which samples of ``x`` (m, c), or of all its columns together (``c`` = 1 after
     the caller's ``min``), are stuck: their run of exact repeats (:func:`repeats`) at
-    least :func:`stuck_runs` of the repeat share over the ``REPEAT_WINDOW`` samples
-    before each (a sample in a run of twice the minimum or more is not counted: a stuck
-    run is not a healthy repeat). Integer counts, so that any cutting into blocks gives
-    the same flags. Returns the flags, the runs and the carry."""
+    least :func:`stuck_runs` of the repeat share over the 10 240 to 11 264 samples
+    before each (``REPEAT_BUCKETS``; a sample in a run of twice the minimum or more is
+    not counted: a stuck run is not a healthy repeat). Integer counts in buckets numbered
+    from the first sample, so that any cutting into blocks gives the same flags. Returns
+    the flags, the runs and the carry."""
     runs, last = repeats(x, None if carry is None else carry.last,
                          None if carry is None else carry.runs)
     return _stuck_of(runs, last, carry, minimum)
@@ -825,23 +844,32 @@ def stuck(x: Array, carry: Repeats | None, minimum: int
 def _stuck_of(runs: Array, last: Array, carry: Repeats | None, minimum: int
               ) -> tuple[NDArray[np.bool_], Array, Repeats]:
     m, c = runs.shape
-    counted = (runs < 2 * minimum).astype(np.int64)
-    same = ((runs >= 1) & (counted > 0)).astype(np.int64)
-    h_same = np.zeros((0, c), np.int64) if carry is None else carry.same
-    h_cnt = np.zeros((0, c), np.int64) if carry is None else carry.counted
-    S = np.concatenate([h_same, same])
-    C = np.concatenate([h_cnt, counted])
-    cs = np.concatenate([np.zeros((1, c), np.int64), np.cumsum(S, axis=0)])
-    cc = np.concatenate([np.zeros((1, c), np.int64), np.cumsum(C, axis=0)])
-    end = h_same.shape[0] + np.arange(m)
-    start = np.maximum(end - REPEAT_WINDOW, 0)
-    k_same, k_cnt = cs[end] - cs[start], cc[end] - cc[start]
+    counted = runs < 2 * minimum
+    both = np.stack([(runs >= 1) & counted, counted], axis=1).astype(np.int64)  # (m, 2, c)
+    B, W = REPEAT_BUCKETS, REPEAT_BUCKET
+    if carry is None:  # before the first sample: buckets −B … −1, empty
+        seen, total0, starts0, first = 0, np.zeros((2, c), np.int64), \
+            np.zeros((B, 2, c), np.int64), -B
+    else:
+        seen, total0, starts0, first = carry.seen, carry.total, carry.starts, \
+            carry.first_bucket
+    # each sample's counts from the first sample to just before it
+    before = total0 + np.concatenate([np.zeros((1, 2, c), np.int64),
+                                      np.cumsum(both, axis=0)[:-1]])
+    a = seen + np.arange(m)  # the samples' own numbers since the first
+    table = np.concatenate([starts0, before[a % W == 0]])  # the buckets begun in the block
+    # the window: the B whole buckets before the sample's own and its own to the sample
+    k = before - table[a // W - B - first]
+    k_same, k_cnt = k[:, 0], k[:, 1]
     share = k_same / np.maximum(k_cnt, 1)
     share = np.where(k_cnt < REPEAT_PRIOR_SAMPLES, np.maximum(share, 0.5), share)
     # a float recording never repeats: the minimum, as before any count
     share = np.where(k_same == 0, 0.0, share)
     flags = runs >= stuck_runs(share, minimum)
-    return flags, runs, Repeats(last, runs[-1], S[-REPEAT_WINDOW:], C[-REPEAT_WINDOW:])
+    total = total0 + both.sum(axis=0)
+    keep = table[-(B + 1):]
+    return flags, runs, Repeats(last, runs[-1], seen + m, total, keep,
+                                first + table.shape[0] - keep.shape[0])
 
 
 @dataclass(frozen=True)
