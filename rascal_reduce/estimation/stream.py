@@ -18,8 +18,10 @@ models (:class:`Setup`) come from the recorded past (:func:`.reduce.identify_rea
 from __future__ import annotations
 
 import logging
+from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -309,7 +311,7 @@ class Compiled:
     usable: NDArray[np.bool_]
     gains: Gains = field(compare=False)
 
-    @property
+    @cached_property
     def d(self) -> int:
         return int(self.gains.F.shape[0])
 
@@ -391,12 +393,10 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
             x0[i, :cm.d] = cs[i].x
     zz = np.where(avail, z, 0.0)
     s0 = None if shift is None else np.where(restart[:, :, None], 0.0, shift)
+    At, Kt, St, offset = _stacked(cms, D)
+    rows_in = np.stack(invs) + offset[:, None]  # each row's entry in the stacked tables
     if n <= SCAN_ROWS:  # every row's matrices gathered: a few dozen rows
-        A = np.zeros((f, n, D, D))
-        K = np.zeros((f, n, D, 4))
-        for i, cm in enumerate(cms):
-            A[i, :, :cm.d, :cm.d] = cm.gains.A[invs[i]]
-            K[i, :, :cm.d] = cm.gains.K[invs[i]]
+        A, K = At[rows_in], Kt[rows_in]
         u = np.einsum("fnij,fnj->fni", K, zz)
         if s0 is not None:  # x_{k−1} − s enters the row: A (x − s) + u
             u -= np.einsum("fnij,fnj->fni", A, s0)
@@ -414,7 +414,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
                 if s0 is not None:
                     ui[r] -= s0[i, r, :d] @ g.A[j].T
             xs[i, :, :d] = _chunked(g.A, inv, ui, x0[i, :d], restart[i], x_restart[i, :, :d])
-    sig = np.stack([cm.gains.sigma3[inv] for cm, inv in zip(cms, invs, strict=True)])
+    sig = St[rows_in]
     xs[broken] = np.nan
     sig[broken] = np.nan
     out = []
@@ -446,6 +446,43 @@ def _scan(A: Array, u: Array, x0: Array, restart: NDArray[np.bool_], x_restart: 
         A, u = A_new, u_new
         s *= 2
     return u
+
+
+#: the stacked gain tables of the filter lists met last (:func:`_stacked`), by their
+#: caches, the least recently used dropped beyond ``STACKS_KEPT`` (a flight's lasers'
+#: tracks, its rotor, θ's coordinates and its current identification's axes)
+_STACKS: OrderedDict[tuple[int, ...], tuple[tuple[int, ...],
+                                            tuple[Array, Array, Array, Array],
+                                            list[Gains]]] = OrderedDict()
+STACKS_KEPT = 8
+
+
+def _stacked(cms: list[Compiled], D: int) -> tuple[Array, Array, Array, Array]:
+    """The filters' gain tables laid end to end, each padded with zeros to ``D`` states:
+    ``A`` (M, D, D), ``K`` (M, D, 4), the 1-σ (M, 3), and each filter's first entry, so
+    that one gather takes every filter's rows (:func:`advance_stack`). Built again only
+    when one of the caches has grown (its size is its version)."""
+    gs = [cm.gains for cm in cms]
+    key = tuple(id(g) for g in gs)
+    version = tuple(len(g.index) for g in gs)
+    hit = _STACKS.get(key)
+    if hit is not None and hit[0] == version:
+        _STACKS.move_to_end(key)
+        return hit[1]
+    sizes = [g.A.shape[0] for g in gs]
+    M = sum(sizes)
+    A, K, S = np.zeros((M, D, D)), np.zeros((M, D, 4)), np.zeros((M, 3))
+    at = 0
+    for g, m in zip(gs, sizes, strict=True):
+        d = g.F.shape[0]
+        A[at:at + m, :d, :d], K[at:at + m, :d], S[at:at + m] = g.A, g.K, g.sigma3
+        at += m
+    offset = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.intp)
+    _STACKS[key] = (version, (A, K, S, offset), gs)  # the caches kept: their ids unique
+    _STACKS.move_to_end(key)
+    while len(_STACKS) > STACKS_KEPT:
+        _STACKS.popitem(last=False)
+    return A, K, S, offset
 
 
 def _entries(cms: list[Compiled], code: NDArray[np.int64]) -> list[NDArray[np.intp]]:
@@ -1316,6 +1353,7 @@ class Stream:
     def __init__(self, su: Setup) -> None:
         self.setup = su
         self.state = start(su)
+        self._warmed: set[int] = set()  # the gain caches warmed already (by id)
 
     def push(self, samples: Samples, rows: NDArray[np.int64]) -> Estimates:
         self.state, est = step(self.setup, self.state, samples, rows)
@@ -1329,15 +1367,25 @@ class Stream:
         depend on it: a gain not solved ahead is solved in the block that needs it."""
         su = self.setup
         cur = next(iter(self.state.blades.values())).ident
+        blades = sorted(self.state.blades)
         todo = [(su.rotor, False)] + [(cm, False) for t in su.tracks.values()
                                        for cm in t.values()]
+        stacks = [[su.tracks[k][a] for k in blades if k in su.tracks for a in ANGLES]]
         if cur + 1 < len(su.axes):
-            todo += [(cm, True) for axes in su.axes[cur + 1].values() for cm in axes.values()]
+            nxt = su.axes[cur + 1]
+            todo += [(cm, True) for axes in nxt.values() for cm in axes.values()]
+            stacks.append([nxt[k][a] for k in blades if k in nxt for a in AXES])
         done = 0
         for cm, pseudo in todo:
+            if id(cm.gains) in self._warmed:
+                continue
             before = len(cm.gains.index)
             cm.gains.warm(gain_codes(cm, su.dt_s, pseudo))
             done += len(cm.gains.index) - before
+            self._warmed.add(id(cm.gains))
+        for cms in stacks:  # their tables laid out as the block will gather them
+            if cms:
+                _stacked(cms, max(cm.d for cm in cms))
         return done
 
 
