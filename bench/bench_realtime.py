@@ -7,7 +7,9 @@ identified from the recorded past); the same set-up then takes the flight as a s
 of 10-ms blocks, each with the samples received in it. Measured in one run:
 
 * the latency of each block (wall clock of :meth:`.stream.Stream.push`): median and
-  99.9th percentile, against the target of 2 ms; and its CPU time per block. Between
+  99.9th percentile, against the target of 2 ms; and its CPU time per block. The cyclic
+  garbage collector is off during the loop, as in a real-time loop (the stream makes no
+  reference cycles: the count after the loop is printed). Between
   blocks, :meth:`.stream.Stream.prepare` solves the next identification's gains ahead
   (a flight computer's background work), timed apart;
 * the stream's cost against the whole flight in long blocks (the ``run`` path), as a
@@ -81,6 +83,11 @@ def run(minutes: float = 10.0) -> dict:
     before_s = time.process_time() - b0
     gc.collect()
     gc.freeze()  # the flight's arrays out of the collector's way, as a real-time loop would
+    # and the cyclic collector off during the loop, as a real-time loop would: the stream
+    # makes no reference cycles (counted below), so reference counting frees every block's
+    # garbage; with it on, its full collections over the kept estimates took single blocks
+    # to 24–40 ms on a 2.5-minute flight (7 ms at most without)
+    gc.disable()
     wall, cpu, out = [], [], []
     solved, background = 0, 0.0
     for samples, block_rows in stream.replay(flight, rows, BLOCK_NS):
@@ -91,6 +98,9 @@ def run(minutes: float = 10.0) -> dict:
         b0 = time.process_time()
         solved += s.prepare()  # between blocks: the next models' gains
         background += time.process_time() - b0
+    gc.enable()
+    cycles = gc.collect()  # what reference counting could not free: the stream's cycles
+    gc.unfreeze()
     wall_ms, cpu_ms = np.array(wall) * 1e3, np.array(cpu) * 1e3
     diff = [0.0, 0.0, 0.0]
     for k in want.states:
@@ -107,7 +117,8 @@ def run(minutes: float = 10.0) -> dict:
             "stream_s": float(wall_ms.sum() * 1e-3), "whole_s": got["whole_s"],
             "run_s": run_s, "max_diff": diff, "target_p999_ms": TARGET_P999_MS,
             "background_gains": solved, "background_cpu_s": background,
-            "preflight_gains": before_flight, "preflight_cpu_s": before_s}
+            "preflight_gains": before_flight, "preflight_cpu_s": before_s,
+            "cycles_left": cycles}
 
 
 def format_lines(r: dict) -> list[str]:
@@ -121,7 +132,8 @@ def format_lines(r: dict) -> list[str]:
         f"{r['preflight_gains']} before the flight ({r['preflight_cpu_s']:.1f} s CPU), "
         f"between blocks "
         f"{r['background_gains']} gains of the next models solved ahead "
-        f"({r['background_cpu_s']:.1f} s CPU)",
+        f"({r['background_cpu_s']:.1f} s CPU); the cyclic collector off during the loop, "
+        f"{r['cycles_left']} objects in reference cycles left after it",
         f"the stream {r['stream_s']:.1f} s against the whole flight in long blocks "
         f"{r['whole_s']:.1f} s (ratio {r['stream_s'] / r['whole_s']:.1f}); largest "
         f"difference: angles {r['max_diff'][0]:.1e} rad, rates {r['max_diff'][1]:.1e} "
