@@ -124,27 +124,6 @@ def aged(H: Array, age_s: float) -> Array:
     return Ha
 
 
-@dataclass(frozen=True)
-class Mode:
-    """The steady-state filter of one (availability, age bin): ``x_k = A x_{k−1} + K z_k``
-    over the available rows ``sel``, and the 1-σ of ``(α, α̇, α̈)``."""
-
-    A: Array
-    K: Array
-    sel: NDArray[np.bool_]
-    sigma3: Array
-
-
-def mode_of(F: Array, Q: Array, H: Array, R: Array, mask: tuple[bool, ...], age_s: float
-            ) -> Mode:
-    """The steady-state gain of one (availability, age bin) (est. 13.2)."""
-    sel = np.array(mask, bool)
-    # the filter's half only: a resonator the lasers do not see can make P singular
-    K, _, P_f, _, IKH = kalman.filter_steady_state(F, Q, aged(H, age_s)[sel],
-                                                   R[np.ix_(sel, sel)])
-    return Mode(IKH @ F, K, sel, np.sqrt(np.diag(P_f)[:3]))
-
-
 def restart_states(z: Array, d: int) -> Array:
     """The state (n, d) a filter starts again from at each row after a break: α from the
     laser row (else the pseudo-measurement), α̈ from the pseudo-measurement, at rest

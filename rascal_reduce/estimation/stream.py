@@ -487,7 +487,8 @@ def _stacked(cms: list[Compiled], D: int) -> tuple[Array, Array, Array, Array]:
 
 def _entries(cms: list[Compiled], code: NDArray[np.int64]) -> list[NDArray[np.intp]]:
     """Each filter's gain entry at each row (f, n): the block's distinct codes found once
-    for all the filters, then looked up in each filter's own cache (:meth:`Gains.rows`)."""
+    for all the filters, then looked up in each filter's own cache (:meth:`Gains.warm`
+    computes those it has not met)."""
     f, n = code.shape
     uniq, inv = np.unique(code, return_inverse=True)
     inv = inv.reshape(f, n)
