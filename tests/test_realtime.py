@@ -1,8 +1,7 @@
 """The real-time mode's pieces (docs/estimation.md §13, issue 27): every sample at the
-first row after it with its age, the causal filter against its definition and against
-filterpy (its definition row by row, with each row's phase, is
-tests/test_stream.py's), causality itself, the error bands recovered from a known resonance, and the
-identification schedule."""
+first row after it with its age, the causal filter against filterpy (its definition row
+by row, with each row's phase, is tests/test_stream.py's), causality itself, the error
+bands recovered from a known resonance, and the identification schedule."""
 
 from __future__ import annotations
 

@@ -289,20 +289,20 @@ def test_a_quantised_channel_is_not_stuck_and_a_frozen_one_is():
     runs, _ = stream.repeats(x, None, None)
     assert 0.5 < (runs[:40_000] >= 1).mean() < 0.65
     assert (runs[:40_000] >= stream.STUCK_REPEATS_ACCEL).sum() > 1000  # the fixed minimum
-    flags, _, _ = stream.stuck(x, None, stream.STUCK_REPEATS_ACCEL)
+    flags, _ = stream.stuck(x, None, stream.STUCK_REPEATS_ACCEL)
     assert not flags[:40_000].any()
     first = int(np.flatnonzero(flags[40_000:45_000, 0])[0])
     assert first == 38 and flags[40_000 + first:45_000].all()
     # a float channel keeps the minimum
     f = rng.normal(size=(3000, 1))
     f[1000:1100] = f[1000]
-    got, _, _ = stream.stuck(f, None, stream.STUCK_REPEATS_ACCEL)
+    got, _ = stream.stuck(f, None, stream.STUCK_REPEATS_ACCEL)
     assert np.flatnonzero(got[:, 0])[0] == 1000 + stream.STUCK_REPEATS_ACCEL
     # any cutting, the same flags
     cuts = sorted({0, n, *rng.integers(1, n, 40).tolist()})
     carry, parts = None, []
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-        fl, _, carry = stream.stuck(x[a:b], carry, stream.STUCK_REPEATS_ACCEL)
+        fl, carry = stream.stuck(x[a:b], carry, stream.STUCK_REPEATS_ACCEL)
         parts.append(fl)
     np.testing.assert_array_equal(np.vstack(parts), flags)
 

@@ -115,12 +115,14 @@ def augmented(m: AxisModel, dt_s: float) -> tuple[Array, Array, Array]:
     return F, Q, H
 
 
-def aged(H: Array, age_s: float) -> Array:
+def aged(H: Array, age_s: float | Array) -> Array:
     """The laser rows of ``H`` read ``age_s`` earlier: ``α(t − τ) = α − τ α̇ + τ²/2 α̈``
-    (est. 13.2; the jerk model's own, to third order)."""
-    Ha = H.copy()
-    Ha[2:, 1] = -age_s * H[2:, 0]
-    Ha[2:, 2] = 0.5 * age_s**2 * H[2:, 0]
+    (est. 13.2; the jerk model's own, to third order). An array of ages gives one ``H``
+    per age (…, 4, d)."""
+    age = np.asarray(age_s, float)[..., None]
+    Ha = np.broadcast_to(H, age.shape[:-1] + H.shape).copy()
+    Ha[..., 2:, 1] = -age * H[2:, 0]
+    Ha[..., 2:, 2] = 0.5 * age**2 * H[2:, 0]
     return Ha
 
 

@@ -496,6 +496,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     lasers = {k: rt_mod.laser_models(inputs, t_start, k, tb.dt_s)
               for k in range(1, cfg.n_blades + 1)}
     done: list[rt_mod.Identification] = []
+    su: stream.Setup | None = None
     for a, b in rt_mod.schedule(t0, t1):
         if rt_mod.applies_from(a, b) > t1:  # ready only after the flight
             break
@@ -512,8 +513,9 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
         short = (rows[-1] - rows[0]) * 1e-9 < rt_mod.BANDS_MIN_S  # too short for bands
         first = replace(plain, t_from_ns=int(rows[0]))
+        # the lasers' tracks and the rotor as the last window's (their gains solved once)
         su = stream.setup(cfg, cal, tb.dt_s, tb.periods,
-                          rt_mod.Realtime(t_start, lasers, (first,)), bands=False)
+                          rt_mod.Realtime(t_start, lasers, (first,)), bands=False, base=su)
         est = stream.whole_flight(su, flight, rows)
         t_ref = r.column("t_ns")
         for k in range(1, cfg.n_blades + 1):

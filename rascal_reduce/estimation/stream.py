@@ -124,15 +124,20 @@ class Carry:
     since: int = PHASES
 
 
-def _update(P: Array, H: Array, R: Array) -> Array:
-    """The a-posteriori covariances (b, d, d) of one measurement update of ``P`` (b, d, d)
-    by ``H`` (b, m, d) or (m, d) and ``R`` (m, m), Joseph form."""
-    if H.shape[-2] == 0:
-        return P
+def _gain(P: Array, H: Array, R: Array) -> tuple[Array, Array, Array]:
+    """One measurement update of the a-priori ``P`` (…, d, d) by ``H`` (…, m, d) and
+    ``R`` (…, m, m), batched: the gain ``K = P Hᵀ (H P Hᵀ + R)⁻¹``, ``I − K H`` and the
+    a-posteriori P in Joseph form (est. 5.3–5.4)."""
     HP = H @ P
     K = np.linalg.solve(HP @ np.swapaxes(H, -1, -2) + R, HP).swapaxes(-1, -2)
     IKH = np.eye(P.shape[-1]) - K @ H
-    return IKH @ P @ IKH.swapaxes(-1, -2) + K @ R @ K.swapaxes(-1, -2)
+    return K, IKH, IKH @ P @ IKH.swapaxes(-1, -2) + K @ R @ K.swapaxes(-1, -2)
+
+
+def _update(P: Array, H: Array, R: Array) -> Array:
+    """The a-posteriori covariances of one measurement update (:func:`_gain`); ``P``
+    itself without a measurement row."""
+    return P if H.shape[-2] == 0 else _gain(P, H, R)[2]
 
 
 def _mask(bits: int) -> NDArray[np.bool_]:
@@ -215,21 +220,14 @@ def modes(F: Array, H: Array, R: Array, P: Array, codes: NDArray[np.int64],
     (c, 3). A row not available is a zero row of H and a unit, uncorrelated row of R,
     which gives it a zero column of K."""
     codes = np.asarray(codes, np.int64)
-    c, d = codes.size, F.shape[0]
     mask = (codes % PHASE_CODE) // rt.BIN_CODES
     age = np.maximum(codes % rt.BIN_CODES - 1, 0) * bin_s
     sel = ((mask[:, None] >> np.arange(4)) & 1).astype(bool)  # (c, 4)
-    Hc = np.broadcast_to(H, (c,) + H.shape).copy()
-    # the laser rows read age earlier (realtime.aged): α − τ α̇ + τ²/2 α̈
-    Hc[:, 2:, 1] = -age[:, None] * H[None, 2:, 0]
-    Hc[:, 2:, 2] = 0.5 * age[:, None] ** 2 * H[None, 2:, 0]
+    Hc = rt.aged(H, age)  # the laser rows read their age earlier
     Hc[~sel] = 0.0
     both = sel[:, :, None] & sel[:, None, :]
     Rc = np.where(both, np.where(np.isfinite(R), R, 0.0), 0.0) + np.eye(4) * (~sel)[:, :, None]
-    HP = Hc @ P
-    K = np.linalg.solve(HP @ Hc.swapaxes(1, 2) + Rc, HP).swapaxes(1, 2)
-    IKH = np.eye(d) - K @ Hc
-    Pf = IKH @ P @ IKH.swapaxes(1, 2) + K @ Rc @ K.swapaxes(1, 2)
+    K, IKH, Pf = _gain(P, Hc, Rc)
     sigma = np.sqrt(np.diagonal(Pf, axis1=1, axis2=2)[:, :3])
     return IKH @ F, K, sigma
 
@@ -336,6 +334,28 @@ def compiled(m: rt.AxisModel, dt_s: float, bin_s: float = rt.AGE_BIN_S,
 _CODE_BITS = (1 << np.arange(4)) * rt.BIN_CODES
 
 
+def _places(mask: NDArray[np.bool_], axis: int) -> NDArray[np.intp]:
+    """Each place's index along ``axis``, shaped to broadcast against ``mask``."""
+    shape = [1] * mask.ndim
+    shape[axis] = mask.shape[axis]
+    return np.arange(mask.shape[axis]).reshape(shape)
+
+
+def _last(mask: NDArray[np.bool_], axis: int = -1) -> NDArray[np.intp]:
+    """Along ``axis``, the index of the last True at or before each place (−1: none yet):
+    the newest sample a row has, to gather it."""
+    return np.maximum.accumulate(np.where(mask, _places(mask, axis), -1), axis=axis)
+
+
+def _since(mask: NDArray[np.bool_], carried: Array | int, axis: int = -1) -> Array:
+    """Along ``axis``, the places since the last True at or before each (0 at a True),
+    counting on from ``carried`` (the count at the place before the first, broadcast)
+    where there is none yet."""
+    idx = _places(mask, axis)
+    last = _last(mask, axis)
+    return np.where(last >= 0, idx - last, idx + 1 + np.asarray(carried))
+
+
 def advance(cm: Compiled, z: Array, age_s: Array, c: Carry, x_restart: Array,
             shift: Array | None = None) -> tuple[Array, Array, Carry]:
     """One filter over a block's rows (est. 13.2): ``z`` (n, 4) the rows' measurements,
@@ -370,22 +390,18 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     laser = avail[:, :, 2] | avail[:, :, 3]
     bin_s = np.array([cm.bin_s for cm in cms])[:, None]
     bins = np.where(laser, np.rint(np.where(laser, age_s, 0.0) / bin_s), -1.0)
-    # the phase: rows since the previous laser row, carried across the block's start
-    idx = np.arange(n)
-    last_l = np.maximum.accumulate(np.where(laser, idx, -1), axis=1)
-    prev_l = np.concatenate([np.full((f, 1), -1), last_l[:, :-1]], axis=1)
+    # the phase: one more than the rows since a laser row at the row before, carried
+    # across the block's start
     since0 = np.array([c.since for c in cs])[:, None]
-    phase = np.minimum(np.where(prev_l >= 0, idx - prev_l, idx + 1 + since0), PHASES)
+    since = np.minimum(_since(laser, since0), PHASES)
+    phase = np.minimum(np.concatenate([since0, since[:, :-1]], axis=1) + 1, PHASES)
     code = phase * PHASE_CODE + avail @ _CODE_BITS + (bins.astype(np.int64) + 1)
     invs = _entries(cms, code)
-    since = np.minimum(np.where(last_l[:, -1] >= 0, n - 1 - last_l[:, -1], since0[:, 0] + n),
-                       PHASES)
-    # rows since the last measurement, carried across the block's start
-    last = np.maximum.accumulate(np.where(meas, idx, -1), axis=1)
-    blind0 = np.array([c.blind for c in cs])[:, None]
+    # rows since the last measurement, carried across the block's start (more than the
+    # row's own index: none in the block yet)
+    blind = _since(meas, np.array([c.blind for c in cs])[:, None])
     dead0 = ~np.array([c.live for c in cs])[:, None]
-    blind = np.where(last >= 0, idx - last, idx + 1 + blind0)
-    broken = ~meas & ((blind > MAX_BLIND_SAMPLES) | ((last < 0) & dead0))
+    broken = ~meas & ((blind > MAX_BLIND_SAMPLES) | ((blind > np.arange(n)) & dead0))
     restart = meas & np.concatenate([dead0, broken[:, :-1]], axis=1)
     x0 = np.zeros((f, D))
     for i, cm in enumerate(cms):
@@ -401,19 +417,15 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
         if s0 is not None:  # x_{k−1} − s enters the row: A (x − s) + u
             u -= np.einsum("fnij,fnj->fni", A, s0)
         xs = _scan(A, u, x0, restart, x_restart)
-    else:  # a long block: per filter, per gain its rows, then the chunked recursion
+    else:  # a long block: per filter (the working arrays a filter's), chunked
         xs = np.zeros((f, n, D))
         for i, cm in enumerate(cms):
-            d, g, inv = cm.d, cm.gains, invs[i]
-            ui = np.zeros((n, d))
-            order = np.argsort(inv, kind="stable")
-            bounds = np.searchsorted(inv[order], np.arange(g.A.shape[0] + 1))
-            for j in np.flatnonzero(np.diff(bounds)).tolist():
-                r = order[bounds[j]:bounds[j + 1]]
-                ui[r] = zz[i, r] @ g.K[j].T
-                if s0 is not None:
-                    ui[r] -= s0[i, r, :d] @ g.A[j].T
-            xs[i, :, :d] = _chunked(g.A, inv, ui, x0[i, :d], restart[i], x_restart[i, :, :d])
+            d = cm.d
+            ui = np.einsum("nij,nj->ni", Kt[rows_in[i], :d], zz[i])
+            if s0 is not None:
+                ui -= np.einsum("nij,nj->ni", At[rows_in[i], :d, :d], s0[i, :, :d])
+            xs[i, :, :d] = _chunked(cm.gains.A, invs[i], ui, x0[i, :d], restart[i],
+                                    x_restart[i, :, :d])
     sig = St[rows_in]
     xs[broken] = np.nan
     sig[broken] = np.nan
@@ -421,7 +433,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     for i, cm in enumerate(cms):
         live = not bool(broken[i, -1])
         out.append(Carry(xs[i, -1, :cm.d].copy() if live else np.zeros(cm.d),
-                         int(blind[i, -1]), live, int(since[i])))
+                         int(blind[i, -1]), live, int(since[i, -1])))
     return xs, sig, out
 
 
@@ -576,24 +588,31 @@ class Setup:
 
 
 def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str, float],
-          models: rt.Realtime, bands: bool = True) -> Setup:
-    """The :class:`Setup` of a flight's real-time models."""
-    F0, Q0 = kalman.jerk_model(dt_s, rt.PSI_JERK_PSD)
-    R = np.full((4, 4), np.inf)
-    R[2, 2] = rt.PSI_SIGMA_RAD**2
+          models: rt.Realtime, bands: bool = True, base: Setup | None = None) -> Setup:
+    """The :class:`Setup` of a flight's real-time models. ``base``: a set-up of the same
+    flight and lasers' models, whose rotor, laser tracks and θ coordinates (and the gains
+    they have solved) are taken as they are; only the identifications are compiled."""
     def period_s(topic: str) -> float | None:  # the sensor's nominal period
         p = periods.get(topic)
         return None if p is None or not np.isfinite(p) or p <= 0 else float(p) * 1e-9
 
+    axes = tuple({k: {a: compiled(m if bands else replace(m, bands=()), dt_s,
+                                  period_s=period_s(schemas.laser_topic(k)), pseudo=True)
+                      for a, m in ms.items()} for k, ms in ident.axes.items()}
+                 for ident in models.schedule)
+    schedule = (np.array([i.t_from_ns for i in models.schedule], np.int64), models.schedule,
+                axes)
+    if base is not None:
+        return replace(base, t_start_ns=models.t_start_ns, ident_t_ns=schedule[0],
+                       idents=schedule[1], axes=schedule[2])
+    F0, Q0 = kalman.jerk_model(dt_s, rt.PSI_JERK_PSD)
+    R = np.full((4, 4), np.inf)
+    R[2, 2] = rt.PSI_SIGMA_RAD**2
     rotor = compiled(rt.AxisModel(F0, Q0, R), dt_s, rt.TRACK_BIN_S,
                      period_s(schemas.AZIMUTH_TOPIC))
     tracks = {k: {a: compiled(rt.laser_only(m, dt_s), dt_s, rt.TRACK_BIN_S,
                               period_s(schemas.laser_topic(k)))
                   for a, m in ms.items()} for k, ms in models.lasers.items()}
-    axes = tuple({k: {a: compiled(m if bands else replace(m, bands=()), dt_s,
-                                  period_s=period_s(schemas.laser_topic(k)), pseudo=True)
-                      for a, m in ms.items()} for k, ms in ident.axes.items()}
-                 for ident in models.schedule)
     var = [m["theta"].R[2, 2] for m in models.lasers.values()
            if np.isfinite(m["theta"].R[2, 2])]
     swash = None
@@ -602,9 +621,8 @@ def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str,
         R1 = np.full((4, 4), np.inf)
         R1[2, 2] = float(np.mean(var)) * THETA_MBC_NOISE_SHARE
         swash = compiled(rt.AxisModel(F1, Q1, R1), dt_s, rt.TRACK_BIN_S)
-    return Setup(cfg, cal, dt_s, dict(periods), models.t_start_ns, tracks,
-                 np.array([i.t_from_ns for i in models.schedule], np.int64),
-                 models.schedule, axes, rotor, swash)
+    return Setup(cfg, cal, dt_s, dict(periods), models.t_start_ns, tracks, *schedule, rotor,
+                 swash)
 
 
 # --------------------------------------------------------------------------- the state
@@ -776,7 +794,7 @@ def _rotor(su: Setup, st: State, enc: tuple[NDArray[np.int64], dict[str, Array]]
             turns = (0 if last is None else last[1]) - np.cumsum(jumps)
             epoch = (t_e - su.t_start_ns) // PSI_EPOCH_NS
             new_epoch = np.r_[last is None or epoch[0] != last[3], epoch[1:] != epoch[:-1]]
-            ref = np.maximum.accumulate(np.where(new_epoch, np.arange(p.size), -1))
+            ref = _last(new_epoch)
             ref_turns = np.where(ref >= 0, turns[np.maximum(ref, 0)],
                                  0 if last is None else last[4])
             rel = p + 2 * np.pi * (turns - ref_turns)  # small integers: exact
@@ -792,7 +810,7 @@ def _rotor(su: Setup, st: State, enc: tuple[NDArray[np.int64], dict[str, Array]]
                     int(ref_turns[-1]))
     # each row's reference: its sample's, else the last one's
     r_prev = float(st.psi_ref)
-    idx = np.maximum.accumulate(np.where(np.isfinite(ref_rows), np.arange(n), -1))
+    idx = _last(np.isfinite(ref_rows))
     ref_now = np.where(idx >= 0, ref_rows[np.maximum(idx, 0)], r_prev)
     shift = np.zeros((n, 3))
     shift[:, 0] = 2 * np.pi * (ref_now - np.r_[r_prev, ref_now[:-1]])
@@ -831,13 +849,10 @@ def repeats(x: Array, prev: Array | None, count: Array | None) -> tuple[Array, A
     the sample before, carried from the last block (``prev``, ``count``): a frozen
     recorder channel repeats its last value exactly; a live one, with its noise, almost
     never twice."""
-    m, c = x.shape
+    c = x.shape[1]
     before = np.vstack([np.full((1, c), np.nan) if prev is None else prev[None], x[:-1]])
-    same = x == before
-    idx = np.arange(m)[:, None]
-    last_new = np.maximum.accumulate(np.where(same, -1, idx), axis=0)
-    c0 = np.zeros(c) if count is None else count
-    return np.where(last_new >= 0, idx - last_new, idx + 1 + c0).astype(float), x[-1]
+    runs = _since(x != before, np.zeros(c) if count is None else count, axis=0)
+    return runs.astype(float), x[-1]
 
 
 @dataclass(frozen=True)
@@ -852,7 +867,13 @@ class Repeats:
     seen: int
     total: NDArray[np.int64]
     starts: NDArray[np.int64]
-    first_bucket: int  # the bucket whose start is ``starts[0]``
+
+    @property
+    def first_bucket(self) -> int:
+        """The bucket whose start is ``starts[0]``: the last one begun is the last seen
+        sample's (−1 before any), and ``starts`` ends with it."""
+        last = (self.seen - 1) // REPEAT_BUCKET if self.seen else -1
+        return last - self.starts.shape[0] + 1
 
 
 def stuck_runs(share: Array, minimum: int) -> Array:
@@ -866,31 +887,29 @@ def stuck_runs(share: Array, minimum: int) -> Array:
 
 
 def stuck(x: Array, carry: Repeats | None, minimum: int
-          ) -> tuple[NDArray[np.bool_], Array, Repeats]:
+          ) -> tuple[NDArray[np.bool_], Repeats]:
     """Which samples of ``x`` (m, c), or of all its columns together (``c`` = 1 after
     the caller's ``min``), are stuck: their run of exact repeats (:func:`repeats`) at
     least :func:`stuck_runs` of the repeat share over the 10 240 to 11 264 samples
     before each (``REPEAT_BUCKETS``; a sample in a run of twice the minimum or more is
     not counted: a stuck run is not a healthy repeat). Integer counts in buckets numbered
     from the first sample, so that any cutting into blocks gives the same flags. Returns
-    the flags, the runs and the carry."""
+    the flags and the carry."""
     runs, last = repeats(x, None if carry is None else carry.last,
                          None if carry is None else carry.runs)
     return _stuck_of(runs, last, carry, minimum)
 
 
 def _stuck_of(runs: Array, last: Array, carry: Repeats | None, minimum: int
-              ) -> tuple[NDArray[np.bool_], Array, Repeats]:
+              ) -> tuple[NDArray[np.bool_], Repeats]:
     m, c = runs.shape
     counted = runs < 2 * minimum
     both = np.stack([(runs >= 1) & counted, counted], axis=1).astype(np.int64)  # (m, 2, c)
     B, W = REPEAT_BUCKETS, REPEAT_BUCKET
     if carry is None:  # before the first sample: buckets −B … −1, empty
-        seen, total0, starts0, first = 0, np.zeros((2, c), np.int64), \
-            np.zeros((B, 2, c), np.int64), -B
-    else:
-        seen, total0, starts0, first = carry.seen, carry.total, carry.starts, \
-            carry.first_bucket
+        carry = Repeats(last, runs[-1], 0, np.zeros((2, c), np.int64),
+                        np.zeros((B, 2, c), np.int64))
+    seen, total0, starts0, first = carry.seen, carry.total, carry.starts, carry.first_bucket
     # each sample's counts from the first sample to just before it
     before = total0 + np.concatenate([np.zeros((1, 2, c), np.int64),
                                       np.cumsum(both, axis=0)[:-1]])
@@ -904,10 +923,8 @@ def _stuck_of(runs: Array, last: Array, carry: Repeats | None, minimum: int
     # a float recording never repeats: the minimum, as before any count
     share = np.where(k_same == 0, 0.0, share)
     flags = runs >= stuck_runs(share, minimum)
-    total = total0 + both.sum(axis=0)
-    keep = table[-(B + 1):]
-    return flags, runs, Repeats(last, runs[-1], seen + m, total, keep,
-                                first + table.shape[0] - keep.shape[0])
+    return flags, Repeats(last, runs[-1], seen + m, total0 + both.sum(axis=0),
+                          table[-(B + 1):])
 
 
 @dataclass(frozen=True)
@@ -927,8 +944,8 @@ def _laser_rows(su: Setup, k: int, bc: BladeCarry,
                 data: tuple[NDArray[np.int64], dict[str, Array]] | None,
                 rows: NDArray[np.int64]) -> LaserRows:
     """Blade k's lasers on the rows (:class:`LaserRows`). A sample whose three distances
-    have repeated the sample before's ``STUCK_REPEATS_LASER`` times running is stuck,
-    and lost from there (faults.md, causal)."""
+    have repeated the sample before's :func:`stuck_runs` times running (at least
+    ``STUCK_REPEATS_LASER``) is stuck, and lost from there (faults.md, causal)."""
     n = rows.size
     nan3 = np.full((n, 3), np.nan)
     if data is None or k not in su.cal.blades:
@@ -938,7 +955,7 @@ def _laser_rows(su: Setup, k: int, bc: BladeCarry,
     runs, last = repeats(d, None if rep is None else rep.last,
                          None if rep is None else np.full(3, rep.runs[0]))
     # all three repeated: one column, its share that of the three together
-    flags, _, rep = _stuck_of(runs.min(axis=1)[:, None], last, rep, STUCK_REPEATS_LASER)
+    flags, rep = _stuck_of(runs.min(axis=1)[:, None], last, rep, STUCK_REPEATS_LASER)
     d = np.where(flags, np.nan, d)
     la = cal_mod.apply_calibration(su.cal.blades[k], d, su.cfg.lasers.laser_min_m,
                                    su.cfg.lasers.laser_max_m)
@@ -977,10 +994,11 @@ def _accels(su: Setup, k: int, bc: BladeCarry,
             ) -> tuple[Array, Array, Repeats | None, NDArray[np.int8],
                        tuple[int, NDArray[np.bool_]] | None]:
     """Blade k's accelerometer readings at the rows they arrived, their age, what
-    :func:`repeats` carries, how many channels the estimator has at each row (its newest
+    :func:`stuck` carries, how many channels the estimator has at each row (its newest
     reading at most three periods old, valid) and the newest reading's time and validity,
     carried. A reading at 98 % of its range or beyond is saturated, one that has repeated
-    ``STUCK_REPEATS_ACCEL`` times running is stuck: neither is used (faults.md, causal)."""
+    :func:`stuck_runs` times running (at least ``STUCK_REPEATS_ACCEL``) is stuck: neither
+    is used (faults.md, causal)."""
     n = rows.size
     per = su.periods[schemas.accel_topic(k)]
     if data is None:
@@ -988,7 +1006,7 @@ def _accels(su: Setup, k: int, bc: BladeCarry,
                 _channels(rows, np.zeros(0, np.int64), np.zeros((0, 4), bool), bc.accel_last,
                           per), bc.accel_last)
     x = np.column_stack([data[1][c] for c in CHANNELS])
-    flags, _, rep = stuck(x, bc.accel_rep, STUCK_REPEATS_ACCEL)
+    flags, rep = stuck(x, bc.accel_rep, STUCK_REPEATS_ACCEL)
     rng = su.cfg.accel_for(k).range_m_s2
     x = np.where(flags | (np.abs(x) >= 0.98 * rng), np.nan, x)
     raw, age = rt.held(data[0], x, rows, per)
@@ -1074,10 +1092,7 @@ def _fresh(su: Setup, k: int, las: LaserRows, c: Carry) -> NDArray[np.bool_]:
     """The rows where blade k's lasers' tracks are fresh: a sample at most
     ``FRESH_PERIODS`` laser periods old (the rows since the last, carried in ``c``).
     Beyond, a track is the jerk model's extrapolation, which drifts."""
-    n = las.ages.size
-    idx = np.arange(n)
-    last = np.maximum.accumulate(np.where(np.isfinite(las.either[:, 0]), idx, -1))
-    since = np.where(last >= 0, idx - last, idx + 1 + c.blind)
+    since = _since(np.isfinite(las.either[:, 0]), c.blind)
     per_rows = su.periods.get(schemas.laser_topic(k), 0.0) * 1e-9 / su.dt_s
     return since <= max(FRESH_PERIODS * per_rows, 1.0)
 
@@ -1090,7 +1105,7 @@ def _sources(las: LaserRows, fresh: NDArray[np.bool_], theta: Array, kind0: int
     sample's kind, carried."""
     kind = np.where(np.isfinite(las.ang[:, 0]), SRC_LASER,
                     np.where(np.isfinite(las.ang_m[:, 0]), SRC_EXTRAP, -1))
-    idx = np.maximum.accumulate(np.where(kind >= 0, np.arange(kind.size), -1))
+    idx = _last(kind >= 0)
     last = np.where(idx >= 0, kind[np.maximum(idx, 0)], kind0)
     src = np.where(fresh & (last >= 0), last,
                    np.where(np.isfinite(theta), SRC_REBUILT, SRC_NONE)).astype(np.int8)
@@ -1184,7 +1199,7 @@ def _theta_prior(su: Setup, st: State, own: dict[int, Array],
             carried[k] = float(y[-1])
         else:
             carried[k] = prev
-        idx = np.maximum.accumulate(np.where(seen, np.arange(diff.size), -1))
+        idx = _last(seen)
         offset = np.where(idx >= 0, ema[np.maximum(idx, 0)], prev if np.isfinite(prev) else 0.0)
         lost = np.isnan(own[k][:, 6]) & np.isfinite(sw[:, 0])
         prior[k][lost, 6] = sw[lost, 0] + offset[lost]
@@ -1300,16 +1315,22 @@ def whole_flight(su: Setup, flight: Flight, rows: NDArray[np.int64],
     prev: int | None = None
     for i in range(0, rows.size, block_rows):
         r = rows[i:i + block_rows]
-        samples = {}
-        for name, td in flight.topics.items():
-            a = 0 if prev is None else int(np.searchsorted(td.t_ns, prev, side="right"))
-            b = int(np.searchsorted(td.t_ns, r[-1], side="right"))
-            if b > a:
-                samples[name] = (td.t_ns[a:b], {f: v[a:b] for f, v in td.fields.items()})
-        st, est = step(su, st, samples, r)
+        st, est = step(su, st, _stamped(flight, prev, int(r[-1])), r)
         parts.append(est)
         prev = int(r[-1])
     return parts[0] if len(parts) == 1 else _joined(parts)
+
+
+def _stamped(flight: Flight, after_ns: int | None, upto_ns: int) -> Samples:
+    """Every topic's samples stamped after ``after_ns`` (``None``: from the first) and up
+    to ``upto_ns``: what a block receives."""
+    samples = {}
+    for name, td in flight.topics.items():
+        a = 0 if after_ns is None else int(np.searchsorted(td.t_ns, after_ns, side="right"))
+        b = int(np.searchsorted(td.t_ns, upto_ns, side="right"))
+        if b > a:
+            samples[name] = (td.t_ns[a:b], {f: v[a:b] for f, v in td.fields.items()})
+    return samples
 
 
 def _joined(parts: list[Estimates]) -> Estimates:
@@ -1337,13 +1358,8 @@ def replay(flight: Flight, rows: NDArray[np.int64], block_ns: int
     ``block_ns``, the samples stamped in it and the rows it completes, in order."""
     prev = int(rows[0]) - block_ns
     for end in range(int(rows[0]), int(rows[-1]) + block_ns, block_ns):
-        samples = {}
-        for name, td in flight.topics.items():
-            a, b = np.searchsorted(td.t_ns, [prev, end], side="right")
-            if b > a:
-                samples[name] = (td.t_ns[a:b], {f: v[a:b] for f, v in td.fields.items()})
         r0, r1 = np.searchsorted(rows, [prev, end], side="right")
-        yield samples, rows[r0:r1]
+        yield _stamped(flight, prev, end), rows[r0:r1]
         prev = end
 
 
