@@ -345,13 +345,13 @@ def test_a_frozen_laser_is_lost_after_four_repeats(captured):
     fields = {f: td.fields[f][a:a + 60].copy() for f in ("d1", "d2", "d3")}
     for v in fields.values():
         v[20:] = v[20]
-    bc = stream.start(su).blades[1]
+    st = stream.start(su)
     r0 = rows[rows < t[0]]
-    before = stream._laser_rows(su, 1, bc, (td.t_ns[:a], {f: td.fields[f][:a] for f in
-                                                         ("d1", "d2", "d3")}), r0)
-    bc = replace(bc, laser_rep=before.rep)
+    past = {"/blade/1/laser": (td.t_ns[:a], {f: td.fields[f][:a] for f in ("d1", "d2", "d3")})}
+    before = stream._laser_rows(su, st, past, r0)[1]
+    st = replace(st, blades={**st.blades, 1: replace(st.blades[1], laser_rep=before.rep)})
     r = rows[(rows >= t[0]) & (rows <= t[-1] + 2_000_000)]
-    las = stream._laser_rows(su, 1, bc, (t, fields), r)
+    las = stream._laser_rows(su, st, {"/blade/1/laser": (t, fields)}, r)[1]
     at = np.searchsorted(r, t)  # the row each sample reaches
     np.testing.assert_array_equal(np.isfinite(las.either[at, 0]),
                                   np.arange(t.size) < 24)
@@ -562,3 +562,67 @@ def test_a_long_block_is_short_blocks_with_every_identified_model(captured):
                 ok = np.isfinite(one[:, 0])
                 scale = np.abs(ten[ok]).max(axis=0)
                 assert (np.abs(one[ok] - ten[ok]).max(axis=0) <= 1e-13 * scale).all()
+
+
+def test_every_blade_calibrated_at_once_is_each_alone():
+    """The stream calibrates every blade's lasers in one pass (``stream._calibrated``):
+    its angles inside the hangar grid and within the extrapolation margin equal
+    ``calibration.apply_calibration``'s, blade by blade, for samples inside the grid,
+    in its margin, beyond the distance envelope, invalid and lost, the blades
+    interleaved, one blade's equations of a lower order than the others'."""
+    from dataclasses import replace
+
+    from rascal_reduce.physics import calibration as cal_mod
+    from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+    from rascal_reduce.physics.config import load_config, shipped_config_path
+
+    cfg = load_config(shipped_config_path())
+    cal = load_calibration(shipped_calibration_path())
+    rng = np.random.default_rng(27)
+    b3 = cal.blades[3]
+    d_fit = b3.mean_m + rng.uniform(-1, 1, (400, 3)) * (b3.d_max_m - b3.d_min_m) / 2
+    low = cal_mod.fit_blade(3, cal_mod.evaluate(b3, d_fit), d_fit, order=2)
+    cal = replace(cal, blades={**cal.blades, 3: low})
+    tab = stream.laser_tables(cal)
+    assert tab.blades == (1, 2, 3, 4) and low.angles["beta"].order == 2
+    assert max(f.order for f in cal.blades[1].angles.values()) > 2
+    lo, hi = cfg.lasers.laser_min_m, cfg.lasers.laser_max_m
+    n = 3000
+    j = rng.integers(0, 4, n)
+    d = np.empty((n, 3))
+    for b, k in enumerate(tab.blades):
+        bc = cal.blades[k]
+        span = bc.d_max_m - bc.d_min_m
+        at = j == b
+        d[at] = bc.d_min_m - 0.3 * span + rng.uniform(0, 1.6, (at.sum(), 3)) * span
+    d[rng.random(n) < 0.03, 1] = np.nan  # a lost reflection
+    d[rng.random(n) < 0.03, 2] = lo - 0.01  # below the valid window
+    grid, margin = stream._calibrated(tab, d, j, lo, hi)
+    kinds = np.zeros(3, int)
+    for b, k in enumerate(tab.blades):
+        at = j == b
+        la = cal_mod.apply_calibration(cal.blades[k], d[at], lo, hi)
+        want_grid = np.column_stack([la.beta, la.zeta, la.theta])
+        want_margin = np.where(la.in_margin()[:, None], la.extrapolated, np.nan)
+        np.testing.assert_allclose(grid[at], want_grid, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(margin[at], want_margin, rtol=1e-12, atol=1e-15)
+        kinds += [np.isfinite(want_grid[:, 0]).sum(), np.isfinite(want_margin[:, 0]).sum(),
+                  (np.isnan(want_grid[:, 0]) & np.isnan(want_margin[:, 0])).sum()]
+    assert (kinds > 100).all()  # every kind of sample met: in the grid, its margin, neither
+
+
+def test_the_multi_blade_basis_is_orthogonal_at_the_icds_azimuths():
+    """θ's multi-blade coordinates are solved as ``(BᵀB)⁻¹ Bᵀ θ`` with ``BᵀB`` diagonal
+    (``stream.mbc_weights``): the invariant, for 2 to 7 blades at random azimuths, and
+    the coordinates equal numpy's solve of the square basis."""
+    rng = np.random.default_rng(19)
+    for N in range(2, 8):
+        psi = rng.uniform(0, 2 * np.pi, 50)
+        psi_k = psi[:, None] + np.arange(N) * 2 * np.pi / N
+        B, _ = stream.mbc_basis(psi_k)
+        BtB = np.einsum("nki,nkj->nij", B, B)
+        np.testing.assert_allclose(BtB, np.broadcast_to(np.diag(1 / stream.mbc_weights(N)),
+                                                        BtB.shape), atol=1e-12)
+        th = rng.normal(size=(50, N))
+        c = np.einsum("nkj,nk->nj", B, th) * stream.mbc_weights(N)
+        np.testing.assert_allclose(c, np.linalg.solve(B, th[..., None])[..., 0], atol=1e-12)

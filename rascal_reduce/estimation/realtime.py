@@ -130,10 +130,10 @@ def restart_states(z: Array, d: int) -> Array:
     """The state (n, d) a filter starts again from at each row after a break: α from the
     laser row (else the pseudo-measurement), α̈ from the pseudo-measurement, at rest
     otherwise; the step into the row is taken from it, so it is the state before."""
-    x = np.zeros((z.shape[0], d))
-    a = np.where(np.isfinite(z[:, 2]), z[:, 2], z[:, 0])
-    x[:, 0] = np.where(np.isnan(a), 0.0, a)
-    x[:, 2] = np.where(np.isnan(z[:, 1]), 0.0, z[:, 1])
+    x = np.zeros(z.shape[:-1] + (d,))  # (any leading axes: several filters at once)
+    a = np.where(np.isfinite(z[..., 2]), z[..., 2], z[..., 0])
+    x[..., 0] = np.where(np.isnan(a), 0.0, a)
+    x[..., 2] = np.where(np.isnan(z[..., 1]), 0.0, z[..., 1])
     return x
 
 
@@ -142,20 +142,33 @@ def held(t_sample_ns: NDArray[np.int64], x: Array, t_rows_ns: NDArray[np.int64],
     """Each sample at the first row at or after its time, NaN at the other rows, and
     its age there, s (est. 13.2): what a flight computer has of the sensor at each row.
     A sample older than ``MAX_AGE_PERIODS`` periods at that row is not used."""
-    x = np.asarray(x, float)
-    out = np.full((t_rows_ns.size,) + x.shape[1:], np.nan)
-    age = np.full(t_rows_ns.size, np.nan)
-    if t_sample_ns.size == 0:
+    out, age = held_many([t_sample_ns], [np.asarray(x, float)], t_rows_ns, [period_ns])
+    return out[0], age[0]
+
+
+def held_many(t_sample_ns: list[NDArray[np.int64]], x: list[Array],
+              t_rows_ns: NDArray[np.int64], period_ns: list[float]) -> tuple[Array, Array]:
+    """:func:`held` of several sensors on the same rows at once (K, n, …): the samples
+    of all laid end to end, one search for all."""
+    K, n = len(x), t_rows_ns.size
+    out = np.full((K, n) + x[0].shape[1:], np.nan)
+    age = np.full((K, n), np.nan)
+    sizes = [t.size for t in t_sample_ns]
+    if not sum(sizes):
         return out, age
-    r = np.searchsorted(t_rows_ns, t_sample_ns, side="left")
-    ok = r < t_rows_ns.size
-    # several samples before one row: the last of them (the newest)
-    last = np.r_[r[1:] != r[:-1], True] & ok
-    rr = r[last]
-    a = (t_rows_ns[rr] - t_sample_ns[last]) * 1e-9
-    fresh = a <= MAX_AGE_PERIODS * period_ns * 1e-9
-    out[rr[fresh]] = x[last][fresh]
-    age[rr[fresh]] = a[fresh]
+    t = np.concatenate(t_sample_ns)
+    j = np.repeat(np.arange(K), sizes)
+    r = np.searchsorted(t_rows_ns, t, side="left")
+    ok = r < n
+    # several samples of one sensor before one row: the last of them (the newest)
+    last = ok.copy()
+    key = j * (n + 1) + r
+    last[:-1] &= key[1:] != key[:-1]
+    rr, jj = r[last], j[last]
+    a = (t_rows_ns[rr] - t[last]) * 1e-9
+    fresh = a <= MAX_AGE_PERIODS * np.asarray(period_ns, float)[jj] * 1e-9
+    out[jj[fresh], rr[fresh]] = np.concatenate(x)[last][fresh]
+    age[jj[fresh], rr[fresh]] = a[fresh]
     return out, age
 
 

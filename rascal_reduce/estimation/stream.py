@@ -28,9 +28,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, signal
 
+from rascal_reduce.core.arrays import rows_all
 from rascal_reduce.estimation import kalman
 from rascal_reduce.estimation import realtime as rt
-from rascal_reduce.estimation.accel_errors import corrected_readings
+from rascal_reduce.estimation.accel_errors import correction
 from rascal_reduce.estimation.filtering import MAX_BLIND_SAMPLES
 from rascal_reduce.estimation.hub import FIELDS as HUB_FIELDS
 from rascal_reduce.estimation.measurements import CHANNELS, derotated, states_from_pq
@@ -334,6 +335,12 @@ def compiled(m: rt.AxisModel, dt_s: float, bin_s: float = rt.AGE_BIN_S,
 _CODE_BITS = (1 << np.arange(4)) * rt.BIN_CODES
 
 
+def _prepend(first: Any, x: Array) -> Array:
+    """``first`` (of ``x``'s type) then ``x``: the values one place before (``np.r_``'s
+    result, without its index machinery, which costs more than the block's work)."""
+    return np.concatenate((np.asarray(first, x.dtype).reshape(1), x))
+
+
 def _places(mask: NDArray[np.bool_], axis: int) -> NDArray[np.intp]:
     """Each place's index along ``axis``, shaped to broadcast against ``mask``."""
     shape = [1] * mask.ndim
@@ -396,7 +403,6 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     since = np.minimum(_since(laser, since0), PHASES)
     phase = np.minimum(np.concatenate([since0, since[:, :-1]], axis=1) + 1, PHASES)
     code = phase * PHASE_CODE + avail @ _CODE_BITS + (bins.astype(np.int64) + 1)
-    invs = _entries(cms, code)
     # rows since the last measurement, carried across the block's start (more than the
     # row's own index: none in the block yet)
     blind = _since(meas, np.array([c.blind for c in cs])[:, None])
@@ -409,8 +415,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
             x0[i, :cm.d] = cs[i].x
     zz = np.where(avail, z, 0.0)
     s0 = None if shift is None else np.where(restart[:, :, None], 0.0, shift)
-    At, Kt, St, offset = _stacked(cms, D)
-    rows_in = np.stack(invs) + offset[:, None]  # each row's entry in the stacked tables
+    At, Kt, St, offset, rows_in = _rows_in(cms, D, code)  # each row's stacked entry
     if n <= SCAN_ROWS:  # every row's matrices gathered: a few dozen rows
         A, K = At[rows_in], Kt[rows_in]
         u = np.einsum("fnij,fnj->fni", K, zz)
@@ -424,7 +429,8 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
             ui = np.einsum("nij,nj->ni", Kt[rows_in[i], :d], zz[i])
             if s0 is not None:
                 ui -= np.einsum("nij,nj->ni", At[rows_in[i], :d, :d], s0[i, :, :d])
-            xs[i, :, :d] = _chunked(cm.gains.A, invs[i], ui, x0[i, :d], restart[i],
+            xs[i, :, :d] = _chunked(cm.gains.A, rows_in[i] - offset[i], ui, x0[i, :d],
+                                    restart[i],
                                     x_restart[i, :, :d])
     sig = St[rows_in]
     xs[broken] = np.nan
@@ -441,7 +447,9 @@ def _scan(A: Array, u: Array, x0: Array, restart: NDArray[np.bool_], x_restart: 
           ) -> Array:
     """``x_k = A_k x_{k−1} + u_k`` from ``x0`` over a short block (filters × rows), a
     restart row taking its own start state: a Hillis–Steele scan of the affine maps,
-    O(n log n) small products and no loop per row."""
+    O(n log n) small products and no loop per row. Row 0's map is constant (its A is
+    zero once ``x0`` is in ``u``), so after the step of s the first 2s rows' are: only
+    the rows beyond are composed, and the last step composes none."""
     A = A.copy()
     if restart.any():
         u[restart] += (A[restart] @ x_restart[restart][:, :, None])[..., 0]
@@ -453,9 +461,10 @@ def _scan(A: Array, u: Array, x0: Array, restart: NDArray[np.bool_], x_restart: 
     while s < n:
         u_new = u.copy()
         u_new[:, s:] += (A[:, s:] @ u[:, :-s, :, None])[..., 0]
-        A_new = A.copy()
-        A_new[:, s:] = A[:, s:] @ A[:, :-s]
-        A, u = A_new, u_new
+        if 2 * s < n:  # (rows s … 2s − 1 compose with constant maps: zero)
+            A[:, 2 * s:] = A[:, 2 * s:] @ A[:, s:-s]
+            A[:, s:2 * s] = 0.0
+        u = u_new
         s *= 2
     return u
 
@@ -463,17 +472,33 @@ def _scan(A: Array, u: Array, x0: Array, restart: NDArray[np.bool_], x_restart: 
 #: the stacked gain tables of the filter lists met last (:func:`_stacked`), by their
 #: caches, the least recently used dropped beyond ``STACKS_KEPT`` (a flight's lasers'
 #: tracks, its rotor, θ's coordinates and its current identification's axes)
-_STACKS: OrderedDict[tuple[int, ...], tuple[tuple[int, ...],
-                                            tuple[Array, Array, Array, Array],
-                                            list[Gains]]] = OrderedDict()
+_STACKS: OrderedDict[tuple[int, ...], tuple[tuple[int, ...], Stacked, list[Gains]]] = \
+    OrderedDict()
 STACKS_KEPT = 8
+#: a filter's place in a lookup key (:class:`Stacked`), above every gain code
+_FILTER_KEY = np.int64(1) << 40
 
 
-def _stacked(cms: list[Compiled], D: int) -> tuple[Array, Array, Array, Array]:
-    """The filters' gain tables laid end to end, each padded with zeros to ``D`` states:
-    ``A`` (M, D, D), ``K`` (M, D, 4), the 1-σ (M, 3), and each filter's first entry, so
-    that one gather takes every filter's rows (:func:`advance_stack`). Built again only
-    when one of the caches has grown (its size is its version)."""
+@dataclass(frozen=True)
+class Stacked:
+    """The gain tables of a list of filters laid end to end, each padded with zeros to
+    ``D`` states: ``A`` (M, D, D), ``K`` (M, D, 4), the 1-σ ``S`` (M, 3), each filter's
+    first entry (``offset``), and the lookup from a (filter, code) key (the filter's
+    place times ``_FILTER_KEY`` plus the code) to its entry: ``keys`` sorted, ``entry``
+    alike."""
+
+    A: Array
+    K: Array
+    S: Array
+    offset: NDArray[np.intp]
+    keys: NDArray[np.int64]
+    entry: NDArray[np.intp]
+
+
+def _stacked(cms: list[Compiled], D: int) -> Stacked:
+    """The filters' :class:`Stacked` tables, so that one gather takes every filter's
+    rows (:func:`advance_stack`). Built again only when one of the caches has grown (its
+    size is its version)."""
     gs = [cm.gains for cm in cms]
     key = tuple(id(g) for g in gs)
     version = tuple(len(g.index) for g in gs)
@@ -490,30 +515,39 @@ def _stacked(cms: list[Compiled], D: int) -> tuple[Array, Array, Array, Array]:
         A[at:at + m, :d, :d], K[at:at + m, :d], S[at:at + m] = g.A, g.K, g.sigma3
         at += m
     offset = np.r_[0, np.cumsum(sizes)[:-1]].astype(np.intp)
-    _STACKS[key] = (version, (A, K, S, offset), gs)  # the caches kept: their ids unique
+    keys = np.concatenate([np.zeros(0, np.int64)] + [
+        i * _FILTER_KEY + np.fromiter(g.index, np.int64, len(g.index))
+        for i, g in enumerate(gs)])
+    entry = np.concatenate([np.zeros(0, np.intp)] + [
+        offset[i] + np.fromiter(g.index.values(), np.intp, len(g.index))
+        for i, g in enumerate(gs)])
+    order = np.argsort(keys)
+    out = Stacked(A, K, S, offset, keys[order], entry[order])
+    _STACKS[key] = (version, out, gs)  # the caches kept: their ids unique
     _STACKS.move_to_end(key)
     while len(_STACKS) > STACKS_KEPT:
         _STACKS.popitem(last=False)
-    return A, K, S, offset
-
-
-def _entries(cms: list[Compiled], code: NDArray[np.int64]) -> list[NDArray[np.intp]]:
-    """Each filter's gain entry at each row (f, n): the block's distinct codes found once
-    for all the filters, then looked up in each filter's own cache (:meth:`Gains.warm`
-    computes those it has not met)."""
-    f, n = code.shape
-    uniq, inv = np.unique(code, return_inverse=True)
-    inv = inv.reshape(f, n)
-    present = np.zeros((f, uniq.size), bool)
-    present[np.arange(f)[:, None], inv] = True
-    out = []
-    for i, cm in enumerate(cms):
-        keys = uniq[present[i]].tolist()
-        cm.gains.warm(keys)
-        entry = np.zeros(uniq.size, np.intp)
-        entry[present[i]] = [cm.gains.index[c] for c in keys]
-        out.append(entry[inv[i]])
     return out
+
+
+def _rows_in(cms: list[Compiled], D: int, code: NDArray[np.int64]
+             ) -> tuple[Array, Array, Array, NDArray[np.intp], NDArray[np.intp]]:
+    """The stacked tables (:func:`_stacked`) and each filter's entry in them at each row
+    (f, n): one sorted lookup of every (filter, code) for all the filters. A code a
+    filter has not met is computed first (:meth:`Gains.warm`; :meth:`Stream.prepare`
+    warms every code a block could need)."""
+    f = code.shape[0]
+    want = np.arange(f, dtype=np.int64)[:, None] * _FILTER_KEY + code
+    st = _stacked(cms, D)
+    at = np.searchsorted(st.keys, want)
+    found = st.keys[np.minimum(at, st.keys.size - 1)] == want if st.keys.size else \
+        np.zeros(want.shape, bool)
+    if not found.all():
+        for i in np.flatnonzero(~found.all(axis=1)).tolist():
+            cms[i].gains.warm(np.unique(code[i][~found[i]]).tolist())
+        st = _stacked(cms, D)
+        at = np.searchsorted(st.keys, want)
+    return st.A, st.K, st.S, st.offset, st.entry[at]
 
 
 def _chunked(mats: Array, inv: NDArray[np.intp], u: Array, x0: Array,
@@ -585,6 +619,11 @@ class Setup:
     axes: tuple[dict[int, dict[str, Compiled]], ...]
     rotor: Compiled
     swash: Compiled | None = None  # the swashplate's multi-blade coordinates of θ (13.5)
+
+    @cached_property
+    def laser_tables(self) -> LaserTables:
+        """The lasers' calibration laid out for one pass over every blade."""
+        return laser_tables(self.cal)
 
 
 def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str, float],
@@ -708,16 +747,14 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
     (psi_last, psi_ref), rotor, rot = _rotor(su, st, got.get(schemas.AZIMUTH_TOPIC), rows)
     hub = _hub_carry(st.hub, got.get(schemas.HUB_FORCE_TOPIC))
     blades = sorted(st.blades)
-    las = {k: _laser_rows(su, k, st.blades[k], got.get(schemas.laser_topic(k)), rows)
-           for k in blades}
+    las = _laser_rows(su, st, got, rows)
     tracks, track_carry = _tracks(su, st, las)
     fresh = {k: _fresh(su, k, las[k], st.blades[k].tracks["flap"]) for k in blades}
     prior, history = _ahead(su, st, tracks, fresh, rot)
     offsets = _theta_prior(su, st, {k: np.column_stack([tracks[k][a][0] for a in ANGLES])
                                     for k in tracks}, fresh, prior, rot)
     swash = _theta_swash(su, st, prior, rot)
-    acc = {k: _accels(su, k, st.blades[k], got.get(schemas.accel_topic(k)), rows)
-           for k in blades}
+    acc = _accels(su, st, got, rows)
     states, pseudo, axes, ident = _axes(su, st, rows, rot, hub, las, tracks, prior, acc)
     started = rows >= su.t_start_ns
     # θ: through the swashplate (13.5b), from the lasers' tracks or, for a blade without
@@ -789,18 +826,18 @@ def _rotor(su: Setup, st: State, enc: tuple[NDArray[np.int64], dict[str, Array]]
         ok = np.isfinite(enc[1]["psi"])
         t_e, p = enc[0][ok], enc[1]["psi"][ok]
         if p.size:
-            p_prev = np.r_[p[0] if last is None else last[0], p[:-1]]
+            p_prev = _prepend(p[0] if last is None else last[0], p[:-1])
             jumps = np.rint((p - p_prev) / (2 * np.pi)).astype(np.int64)
             turns = (0 if last is None else last[1]) - np.cumsum(jumps)
             epoch = (t_e - su.t_start_ns) // PSI_EPOCH_NS
-            new_epoch = np.r_[last is None or epoch[0] != last[3], epoch[1:] != epoch[:-1]]
+            new_epoch = _prepend(last is None or epoch[0] != last[3], epoch[1:] != epoch[:-1])
             ref = _last(new_epoch)
             ref_turns = np.where(ref >= 0, turns[np.maximum(ref, 0)],
                                  0 if last is None else last[4])
             rel = p + 2 * np.pi * (turns - ref_turns)  # small integers: exact
-            t_prev = np.r_[t_e[0] if last is None else last[2], t_e[:-1]]
-            step_rad = (p - p_prev) + 2 * np.pi * (turns - np.r_[turns[0] if last is None
-                                                                 else last[1], turns[:-1]])
+            t_prev = _prepend(t_e[0] if last is None else last[2], t_e[:-1])
+            step_rad = (p - p_prev) + 2 * np.pi * (turns - _prepend(turns[0] if last is None
+                                                                    else last[1], turns[:-1]))
             dt = (t_e - t_prev) * 1e-9
             gap = 0.25 * 2 * np.pi / nominal  # a quarter turn: the count is still sure
             rate = np.where((dt > 0) & (dt < gap), step_rad / np.where(dt > 0, dt, 1), nominal)
@@ -813,7 +850,7 @@ def _rotor(su: Setup, st: State, enc: tuple[NDArray[np.int64], dict[str, Array]]
     idx = _last(np.isfinite(ref_rows))
     ref_now = np.where(idx >= 0, ref_rows[np.maximum(idx, 0)], r_prev)
     shift = np.zeros((n, 3))
-    shift[:, 0] = 2 * np.pi * (ref_now - np.r_[r_prev, ref_now[:-1]])
+    shift[:, 0] = 2 * np.pi * (ref_now - _prepend(r_prev, ref_now[:-1]))
     xr = at_rest(z[:, 2], 3, np.where(np.isfinite(rv), rv, nominal))
     xs, _, carry = advance(su.rotor, z, age, st.rotor, xr, shift)
     out = xs.copy()
@@ -828,7 +865,7 @@ def _hub_carry(hub: tuple[NDArray[np.int64], Array],
         return hub
     x = np.column_stack([new[1][f] for f in HUB_FIELDS])
     ok = np.isfinite(x).all(axis=1)
-    return np.r_[hub[0], new[0][ok]], np.vstack([hub[1], x[ok]])
+    return np.concatenate((hub[0], new[0][ok])), np.vstack([hub[1], x[ok]])
 
 
 def _hub_tail(hub: tuple[NDArray[np.int64], Array]) -> tuple[NDArray[np.int64], Array]:
@@ -851,7 +888,10 @@ def repeats(x: Array, prev: Array | None, count: Array | None) -> tuple[Array, A
     never twice."""
     c = x.shape[1]
     before = np.vstack([np.full((1, c), np.nan) if prev is None else prev[None], x[:-1]])
-    runs = _since(x != before, np.zeros(c) if count is None else count, axis=0)
+    changed = x != before
+    if changed.all():  # the usual block of a live channel: no repeat at all
+        return np.zeros(x.shape), x[-1]
+    runs = _since(changed, np.zeros(c) if count is None else count, axis=0)
     return runs.astype(float), x[-1]
 
 
@@ -903,13 +943,23 @@ def stuck(x: Array, carry: Repeats | None, minimum: int
 def _stuck_of(runs: Array, last: Array, carry: Repeats | None, minimum: int
               ) -> tuple[NDArray[np.bool_], Repeats]:
     m, c = runs.shape
-    counted = runs < 2 * minimum
-    both = np.stack([(runs >= 1) & counted, counted], axis=1).astype(np.int64)  # (m, 2, c)
     B, W = REPEAT_BUCKETS, REPEAT_BUCKET
     if carry is None:  # before the first sample: buckets −B … −1, empty
         carry = Repeats(last, runs[-1], 0, np.zeros((2, c), np.int64),
                         np.zeros((B, 2, c), np.int64))
     seen, total0, starts0, first = carry.seen, carry.total, carry.starts, carry.first_bucket
+    a0 = seen % W
+    top = runs.max()
+    if top < minimum and a0 != 0 and a0 + m <= W:
+        # the usual block: no run long enough to be stuck (the least stuck run is the
+        # minimum), and no bucket begun in it; the same counts as below (every sample
+        # counted, as its run is below twice the minimum)
+        same = (runs >= 1).sum(axis=0) if top > 0 else np.zeros(c, np.int64)
+        return np.zeros((m, c), bool), Repeats(last, runs[-1], seen + m,
+                                               total0 + np.stack([same, np.full(c, m)]),
+                                               starts0)
+    counted = runs < 2 * minimum
+    both = np.stack([(runs >= 1) & counted, counted], axis=1).astype(np.int64)  # (m, 2, c)
     # each sample's counts from the first sample to just before it
     before = total0 + np.concatenate([np.zeros((1, 2, c), np.int64),
                                       np.cumsum(both, axis=0)[:-1]])
@@ -940,32 +990,119 @@ class LaserRows:
     rep: Repeats | None
 
 
-def _laser_rows(su: Setup, k: int, bc: BladeCarry,
-                data: tuple[NDArray[np.int64], dict[str, Array]] | None,
-                rows: NDArray[np.int64]) -> LaserRows:
-    """Blade k's lasers on the rows (:class:`LaserRows`). A sample whose three distances
-    have repeated the sample before's :func:`stuck_runs` times running (at least
-    ``STUCK_REPEATS_LASER``) is stuck, and lost from there (faults.md, causal)."""
+@dataclass(frozen=True)
+class LaserTables:
+    """Every calibrated blade's laser equations (cal. 1–2) laid out for one pass over
+    all their samples (:func:`_calibrated`): by blade (``blades``, in this order), the
+    standardisation, the coefficients of one exponent list (zero where a blade's own
+    order is lower), each angle's range and margin, the distance envelope, and whether
+    its extrapolation error is known (else nothing is extrapolated)."""
+
+    blades: tuple[int, ...]
+    exps: NDArray[np.int64]
+    mean_m: Array  # (K, 3)
+    scale_m: Array  # (K, 3)
+    C: Array  # (K, M, 3)
+    angle_min_rad: Array  # (K, 3)
+    angle_max_rad: Array
+    margin_rad: Array
+    d_lo_m: Array
+    d_hi_m: Array
+    extrapolates: NDArray[np.bool_]  # (K,)
+
+
+def laser_tables(cal: Calibration) -> LaserTables:
+    """:class:`LaserTables` of a calibration (as :func:`.calibration.apply_calibration`
+    reads it)."""
+    ks = tuple(sorted(cal.blades))
+    bcs = [cal.blades[k] for k in ks]
+    exps = cal_mod.exponents(max([f.order for bc in bcs for f in bc.angles.values()],
+                                 default=0))
+    C = np.zeros((len(ks), exps.shape[0], 3))
+    for j, bc in enumerate(bcs):
+        for i, name in enumerate(cal_mod.ANGLES):
+            f = bc.angles[name]
+            C[j, :f.exponents.shape[0], i] = f.coefficients
+
+    def per(get: Any) -> Array:
+        return np.array([[get(bc.angles[a]) for a in cal_mod.ANGLES] for bc in bcs], float)
+
+    def dist(get: Any) -> Array:
+        return np.array([np.broadcast_to(get(bc), 3) for bc in bcs], float).reshape(-1, 3)
+
+    return LaserTables(ks, exps, dist(lambda b: b.mean_m), dist(lambda b: b.scale_m), C,
+                       per(lambda f: f.angle_min_rad), per(lambda f: f.angle_max_rad),
+                       per(lambda f: max(f.margin_rad, 1e-12)),
+                       dist(lambda b: b.d_min_m - b.d_margin_m),
+                       dist(lambda b: b.d_max_m + b.d_margin_m),
+                       np.array([all(np.isfinite(f.extrapolation_rms_rad)
+                                     for f in bc.angles.values()) for bc in bcs], bool))
+
+
+def _calibrated(tab: LaserTables, d_m: Array, j: NDArray[np.intp], laser_min_m: float,
+                laser_max_m: float) -> tuple[Array, Array]:
+    """The angles of distances ``d_m`` (N, 3), sample i of the blade ``tab.blades[j[i]]``,
+    in one pass for all blades, as :func:`.calibration.apply_calibration` gives them
+    (cal. 1–2): inside the hangar grid (NaN elsewhere), and beyond it within the
+    extrapolation margin (NaN elsewhere)."""
+    invalid = ~rows_all(np.isfinite(d_m) & (d_m >= laser_min_m) & (d_m <= laser_max_m))
+    mean = tab.mean_m[j]
+    z = (np.where(invalid[:, None], mean, d_m) - mean) / tab.scale_m[j]
+    mono = cal_mod.monomials(np.ascontiguousarray(z.T), tab.exps)
+    ang = np.empty(d_m.shape)
+    for b in np.unique(j).tolist():  # (a product per blade: its own coefficients)
+        at = j == b
+        ang[at] = (tab.C[b].T @ mono[:, at]).T
+    beyond = np.maximum(tab.angle_min_rad[j] - ang, ang - tab.angle_max_rad[j])
+    excess = np.maximum(np.where(beyond > 0, beyond / tab.margin_rad[j], 0.0), 0.0).max(axis=1)
+    excess[~rows_all((d_m >= tab.d_lo_m[j]) & (d_m <= tab.d_hi_m[j]))] = np.inf
+    excess[(excess > 0) & ~tab.extrapolates[j]] = np.inf  # no known extrapolation error
+    excess[invalid] = np.nan
+    ang[invalid] = np.nan
+    with np.errstate(invalid="ignore"):
+        grid = np.where((excess == 0)[:, None], ang, np.nan)
+        margin = np.where(((excess > 0) & (excess <= 1))[:, None], ang, np.nan)
+    return grid, margin
+
+
+def _laser_rows(su: Setup, st: State, got: Samples, rows: NDArray[np.int64]
+                ) -> dict[int, LaserRows]:
+    """Every blade's lasers on the rows (:class:`LaserRows`), calibrated in one pass. A
+    sample whose three distances have repeated the sample before's :func:`stuck_runs`
+    times running (at least ``STUCK_REPEATS_LASER``) is stuck, and lost from there
+    (faults.md, causal)."""
     n = rows.size
-    nan3 = np.full((n, 3), np.nan)
-    if data is None or k not in su.cal.blades:
-        return LaserRows(nan3, nan3, np.full(n, np.nan), nan3, bc.laser_rep)
-    d = np.column_stack([data[1][f] for f in LASER_DISTANCES])
-    rep = bc.laser_rep
-    runs, last = repeats(d, None if rep is None else rep.last,
-                         None if rep is None else np.full(3, rep.runs[0]))
-    # all three repeated: one column, its share that of the three together
-    flags, rep = _stuck_of(runs.min(axis=1)[:, None], last, rep, STUCK_REPEATS_LASER)
-    d = np.where(flags, np.nan, d)
-    la = cal_mod.apply_calibration(su.cal.blades[k], d, su.cfg.lasers.laser_min_m,
-                                   su.cfg.lasers.laser_max_m)
-    x = np.column_stack([la.beta, la.zeta, la.theta])
-    xm = np.where(la.in_margin()[:, None], la.extrapolated, np.nan)
-    per = su.periods[schemas.laser_topic(k)]
-    both, ages = rt.held(data[0], np.column_stack([x, xm]), rows, per)
-    ang, ang_m = both[:, :3], both[:, 3:]
-    # (the age of a row whose sample is neither: unused)
-    return LaserRows(ang, ang_m, ages, np.where(np.isfinite(ang), ang, ang_m), rep)
+    tab = su.laser_tables
+    out: dict[int, LaserRows] = {}
+    parts, reps = [], {}
+    for k in sorted(st.blades):
+        data = got.get(schemas.laser_topic(k))
+        bc = st.blades[k]
+        if data is None or k not in su.cal.blades:
+            nan3 = np.full((n, 3), np.nan)
+            out[k] = LaserRows(nan3, nan3, np.full(n, np.nan), nan3, bc.laser_rep)
+            continue
+        d = np.column_stack([data[1][f] for f in LASER_DISTANCES])
+        rep = bc.laser_rep
+        runs, last = repeats(d, None if rep is None else rep.last,
+                             None if rep is None else np.full(3, rep.runs[0]))
+        # all three repeated: one column, its share that of the three together
+        flags, reps[k] = _stuck_of(runs.min(axis=1)[:, None], last, rep, STUCK_REPEATS_LASER)
+        parts.append((k, data[0], np.where(flags, np.nan, d)))
+    if not parts:
+        return out
+    j = np.concatenate([np.full(p[2].shape[0], tab.blades.index(p[0]), np.intp)
+                        for p in parts])
+    grid, margin = _calibrated(tab, np.concatenate([p[2] for p in parts]), j,
+                               su.cfg.lasers.laser_min_m, su.cfg.lasers.laser_max_m)
+    x = np.split(np.column_stack([grid, margin]), np.cumsum([p[2].shape[0] for p in parts])[:-1])
+    both, ages = rt.held_many([p[1] for p in parts], x, rows,
+                              [su.periods[schemas.laser_topic(p[0])] for p in parts])
+    either = np.where(np.isfinite(both[:, :, :3]), both[:, :, :3], both[:, :, 3:])
+    for b, (k, _, _) in enumerate(parts):
+        # (the age of a row whose sample is neither: unused)
+        out[k] = LaserRows(both[b, :, :3], both[b, :, 3:], ages[b], either[b], reps[k])
+    return dict(sorted(out.items()))
 
 
 def _tracks(su: Setup, st: State, las: dict[int, LaserRows]
@@ -989,30 +1126,41 @@ def _tracks(su: Setup, st: State, las: dict[int, LaserRows]
     return tracks, carry
 
 
-def _accels(su: Setup, k: int, bc: BladeCarry,
-            data: tuple[NDArray[np.int64], dict[str, Array]] | None, rows: NDArray[np.int64]
-            ) -> tuple[Array, Array, Repeats | None, NDArray[np.int8],
-                       tuple[int, NDArray[np.bool_]] | None]:
-    """Blade k's accelerometer readings at the rows they arrived, their age, what
+def _accels(su: Setup, st: State, got: Samples, rows: NDArray[np.int64]
+            ) -> dict[int, tuple[Array, Array, Repeats | None, NDArray[np.int8],
+                                 tuple[int, NDArray[np.bool_]] | None]]:
+    """Every blade's accelerometer readings at the rows they arrived, their age, what
     :func:`stuck` carries, how many channels the estimator has at each row (its newest
     reading at most three periods old, valid) and the newest reading's time and validity,
     carried. A reading at 98 % of its range or beyond is saturated, one that has repeated
     :func:`stuck_runs` times running (at least ``STUCK_REPEATS_ACCEL``) is stuck: neither
-    is used (faults.md, causal)."""
+    is used (faults.md, causal). The blades' readings held on the rows in one pass."""
     n = rows.size
-    per = su.periods[schemas.accel_topic(k)]
-    if data is None:
-        return (np.full((n, 4), np.nan), np.full(n, np.nan), bc.accel_rep,
-                _channels(rows, np.zeros(0, np.int64), np.zeros((0, 4), bool), bc.accel_last,
-                          per), bc.accel_last)
-    x = np.column_stack([data[1][c] for c in CHANNELS])
-    flags, rep = stuck(x, bc.accel_rep, STUCK_REPEATS_ACCEL)
-    rng = su.cfg.accel_for(k).range_m_s2
-    x = np.where(flags | (np.abs(x) >= 0.98 * rng), np.nan, x)
-    raw, age = rt.held(data[0], x, rows, per)
-    ok = np.isfinite(x)
-    used = _channels(rows, data[0], ok, bc.accel_last, per)
-    return raw, age, rep, used, (int(data[0][-1]), ok[-1])
+    out: dict[int, Any] = {}
+    parts = []
+    for k in sorted(st.blades):
+        bc = st.blades[k]
+        data = got.get(schemas.accel_topic(k))
+        per = su.periods[schemas.accel_topic(k)]
+        if data is None:
+            out[k] = (np.full((n, 4), np.nan), np.full(n, np.nan), bc.accel_rep,
+                      _channels(rows, np.zeros(0, np.int64), np.zeros((0, 4), bool),
+                                bc.accel_last, per), bc.accel_last)
+            continue
+        x = np.column_stack([data[1][c] for c in CHANNELS])
+        flags, rep = stuck(x, bc.accel_rep, STUCK_REPEATS_ACCEL)
+        rng = su.cfg.accel_for(k).range_m_s2
+        x = np.where(flags | (np.abs(x) >= 0.98 * rng), np.nan, x)
+        ok = np.isfinite(x)
+        parts.append((k, data[0], x, per))
+        out[k] = (rep, _channels(rows, data[0], ok, bc.accel_last, per),
+                  (int(data[0][-1]), ok[-1]))
+    if parts:
+        raw, age = rt.held_many([p[1] for p in parts], [p[2] for p in parts], rows,
+                                [p[3] for p in parts])
+        for b, (k, *_) in enumerate(parts):
+            out[k] = (raw[b], age[b], *out[k])
+    return dict(sorted(out.items()))
 
 
 def _channels(rows: NDArray[np.int64], t: NDArray[np.int64], ok: NDArray[np.bool_],
@@ -1038,47 +1186,61 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
     next; before the first, the lasers' tracks. One :func:`advance_stack` per
     identification in the block for all blades and both axes."""
     n = rows.size
+    ks = list(las)
+    keys = [(k, a) for k in ks for a in AXES]
     started = rows >= su.t_start_ns
-    out = {k: {a: (np.where(started[:, None], tracks[k][a][0][:, :3], np.nan),
-                   np.where(started[:, None], tracks[k][a][1], np.nan)) for a in AXES}
-           for k in las}
-    pseudo = {k: {a: (np.full(n, np.nan), np.full(n, np.nan)) for a in AXES} for k in las}
-    axes = {k: dict(st.blades[k].axes) for k in las}
+    # every filter's states, σ and pseudo-measurements (2 K, n, ·): the tracks' before
+    # the first identification
+    X = np.stack([tracks[k][a][0][:, :3] for k, a in keys])
+    S = np.stack([tracks[k][a][1] for k, a in keys])
+    if not started.all():
+        X[:, ~started] = np.nan
+        S[:, ~started] = np.nan
+    P = np.full((len(keys), n, 2), np.nan)
+    axes = {k: dict(st.blades[k].axes) for k in ks}
     ident = next(iter(st.blades.values())).ident
     which = np.searchsorted(su.ident_t_ns, rows, side="right") - 1
-    if not (which >= 0).any():
-        return out, pseudo, axes, ident
-    motion = {}
-    for k in las:
-        p = prior[k]
-        known = BladeMotion(p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 4], p[:, 5], p[:, 6],
-                            rot[:, 1], rot[:, 2], blade_azimuth(rot[:, 0], k, su.cfg.n_blades))
-        # the readings were taken their age before the row: the known inputs and the
-        # de-rotation at their own time (est. 13.2)
-        tau = np.where(np.isnan(acc[k][1]), 0.0, acc[k][1])
-        motion[k] = (rt.earlier(known, p[:, 7], tau),
-                     hub_at(hub, rows - np.rint(tau * 1e9).astype(np.int64)))
-    keys = [(k, a) for k in las for a in AXES]
-    for i in np.unique(which[which >= 0]).tolist():
-        sel = np.flatnonzero(which == i)
-        r = slice(int(sel[0]), int(sel[-1]) + 1)
-        if i != ident:  # the new models from here: the rigid state carried over
-            axes = {k: {a: _handover(axes[k][a], su.axes[i][k][a].d, tracks[k][a][0][r.start])
-                        for a in AXES} for k in las}
-            ident = i
-        z = {k: _pseudo(su, k, i, r, acc[k], motion[k], las[k], tracks[k]) for k in las}
-        cms = [su.axes[i][k][a] for k, a in keys]
-        Z = np.stack([z[k][j] for k in las for j in range(2)])
-        xr = np.zeros(Z.shape[:2] + (max(cm.d for cm in cms),))
-        for j, cm in enumerate(cms):
-            xr[j, :, :cm.d] = rt.restart_states(Z[j], cm.d)
-        age = np.stack([las[k].ages[r] for k, _ in keys])
-        xs, sig, cs = advance_stack(cms, Z, age, [axes[k][a] for k, a in keys], xr)
-        for j, (k, a) in enumerate(keys):
-            out[k][a][0][r], out[k][a][1][r] = xs[j, :, :3], sig[j]
-            pseudo[k][a][0][r], pseudo[k][a][1][r] = Z[j, :, 0], Z[j, :, 1]
-            axes[k][a] = cs[j]
+    if (which >= 0).any():
+        motion = _motion(su, rows, rot, hub, [prior[k] for k in ks], [acc[k][1] for k in ks],
+                         ks)
+        for i in np.unique(which[which >= 0]).tolist():
+            sel = np.flatnonzero(which == i)
+            r = slice(int(sel[0]), int(sel[-1]) + 1)
+            if i != ident:  # the new models from here: the rigid state carried over
+                axes = {k: {a: _handover(axes[k][a], su.axes[i][k][a].d,
+                                         tracks[k][a][0][r.start]) for a in AXES} for k in ks}
+                ident = i
+            Z = _pseudo(su, ks, i, r, n, acc, motion, las, tracks)  # (2 K, m, 4)
+            cms = [su.axes[i][k][a] for k, a in keys]
+            xr = rt.restart_states(Z, max(cm.d for cm in cms))
+            age = np.stack([las[k].ages[r] for k in ks]).repeat(len(AXES), axis=0)
+            xs, sig, cs = advance_stack(cms, Z, age, [axes[k][a] for k, a in keys], xr)
+            X[:, r], S[:, r], P[:, r] = xs[:, :, :3], sig, Z[:, :, :2]
+            for j, (k, a) in enumerate(keys):
+                axes[k][a] = cs[j]
+    out = {k: {a: (X[j], S[j]) for j, a in zip(range(2 * b, 2 * b + 2), AXES, strict=True)}
+           for b, k in enumerate(ks)}
+    pseudo = {k: {a: (P[j, :, 0], P[j, :, 1])
+                  for j, a in zip(range(2 * b, 2 * b + 2), AXES, strict=True)}
+              for b, k in enumerate(ks)}
     return out, pseudo, axes, ident
+
+
+def _motion(su: Setup, rows: NDArray[np.int64], rot: Array,
+            hub: tuple[NDArray[np.int64], Array], prior: list[Array], age_s: list[Array],
+            ks: list[int]) -> tuple[BladeMotion, Array]:
+    """The blades' known motion where their readings were taken, their age before the
+    row (est. 13.2), and the hub's specific force then: the blades ``ks`` laid end to
+    end (blade-major, ``len(ks)`` × the rows), so that each step is one pass for all."""
+    K = len(ks)
+    p = np.concatenate(prior)
+    psi = np.concatenate([blade_azimuth(rot[:, 0], k, su.cfg.n_blades) for k in ks])
+    known = BladeMotion(p[:, 0], p[:, 1], p[:, 2], p[:, 3], p[:, 4], p[:, 5], p[:, 6],
+                        np.tile(rot[:, 1], K), np.tile(rot[:, 2], K), psi)
+    tau = np.concatenate(age_s)
+    tau = np.where(np.isnan(tau), 0.0, tau)
+    return (rt.earlier(known, p[:, 7], tau),
+            hub_at(hub, np.tile(rows, K) - np.rint(tau * 1e9).astype(np.int64)))
 
 
 def ahead_rows(su: Setup) -> int:
@@ -1159,8 +1321,15 @@ def swashplate(psi_k: Array, theta: Array, k: int) -> Array:
 
 def swashplates(psi_k: Array, theta: Array) -> Array:
     """:func:`swashplate` of every blade (n, N, 2), θ and θ̇ of all blades in one
-    :func:`.mbc.rebuild_blades`."""
-    n = theta.shape[0]
+    :func:`.mbc.rebuild_blades`. For four blades, the fit through three is exact, and
+    the ICD's azimuths are a quarter turn apart: ``θ_k + θ_{k+2} = 2θ₀ = θ_{k+1} +
+    θ_{k+3}``, so blade k's is ``θ_{k+1} + θ_{k+3} − θ_{k+2}`` (est. 13.5), NaN with
+    any of them missing, as the fit's."""
+    n, N = theta.shape[:2]
+    if N == 4:  # (and, as the fit's, NaN without the azimuth)
+        out = np.roll(theta, -1, axis=1) + np.roll(theta, -3, axis=1) - np.roll(theta, -2,
+                                                                              axis=1)
+        return np.where(np.isfinite(psi_k)[:, :, None], out, np.nan)
     both = mbc.rebuild_blades(np.vstack([theta[:, :, 0], theta[:, :, 1]]),
                               np.vstack([psi_k, psi_k]))
     return np.stack([both[:n], both[n:]], axis=2)
@@ -1223,6 +1392,16 @@ def mbc_basis(psi_k: Array) -> tuple[Array, Array]:
     return np.stack(cols, axis=2), np.stack(dcols, axis=2)
 
 
+def mbc_weights(N: int) -> Array:
+    """``1 / diag(BᵀB)`` of :func:`mbc_basis` for N blades equally spaced: 1/N for the
+    collective and the reactionless, 2/N for each cos mψ and sin mψ."""
+    w = np.full(N, 2.0 / N)
+    w[0] = 1.0 / N
+    if N % 2 == 0:
+        w[-1] = 1.0 / N
+    return w
+
+
 def _theta_swash(su: Setup, st: State, prior: dict[int, Array], rot: Array
                  ) -> tuple[Carry, ...]:
     """Every blade's θ and θ̇ through the swashplate (est. 13.5b): the blades' θ at each
@@ -1239,9 +1418,9 @@ def _theta_swash(su: Setup, st: State, prior: dict[int, Array], rot: Array
     B, dB = mbc_basis(psi_k)
     th = np.column_stack([prior[k][:, 6] for k in range(1, N + 1)])
     ok = np.isfinite(th).all(axis=1) & np.isfinite(psi_k).all(axis=1)
-    c = np.full((n, N), np.nan)
-    if ok.any():
-        c[ok] = np.linalg.solve(B[ok], th[ok][..., None])[..., 0]
+    # the basis's columns are orthogonal at the ICD's azimuths, (k − 1)/N turn apart:
+    # BᵀB = diag(N, N/2, …, N/2, N), so c = (BᵀB)⁻¹ Bᵀ θ without a solve
+    c = np.where(ok[:, None], np.einsum("nkj,nk->nj", B, th) * mbc_weights(N), np.nan)
     z = np.full((N, n, 4), np.nan)
     z[:, :, 2] = c.T
     xr = np.zeros((N, n, 3))
@@ -1269,36 +1448,56 @@ def _handover(c: Carry, d: int, x_track: Array) -> Carry:
     return Carry(x, c.blind, True, c.since)
 
 
-def _pseudo(su: Setup, k: int, i: int, r: slice, acc: tuple[Any, ...],
-            motion: tuple[BladeMotion, Array], las: LaserRows,
-            tracks: dict[str, tuple[Array, Array]]) -> tuple[Array, Array]:
-    """Blade k's measurement rows ``[pseudo α, pseudo α̈, laser, extrapolated laser]`` of
-    flap and lag over the rows ``r`` with identification i's accelerometer errors: the
-    pseudo-measurements (est. 4.0–4.2) from the corrected readings, the lasers at their
-    age (est. 13.2)."""
+def _pseudo(su: Setup, ks: list[int], i: int, r: slice, n: int, acc: dict[int, Any],
+            motion: tuple[BladeMotion, Array], las: dict[int, LaserRows],
+            tracks: dict[int, dict[str, tuple[Array, Array]]]) -> Array:
+    """The blades' measurement rows ``[pseudo α, pseudo α̈, laser, extrapolated laser]``
+    of flap and lag over the rows ``r`` with identification i's accelerometer errors,
+    (2 K, m, 4) in the order (blade, axis): the pseudo-measurements (est. 4.0–4.2) from
+    the corrected readings, the lasers at their age (est. 13.2). ``motion`` is
+    :func:`_motion`'s for the block's ``n`` rows; the blades sharing one geometry go in
+    one pass."""
     ident = su.idents[i]
-    raw, age_a = acc[0], acc[1]
-    at_reading, h = motion
-    geo = su.cfg.accel_for(k)
     e = su.cfg.rotor.hinge_offset_m
     m = r.stop - r.start
-    sub = at_reading.rows(r)
+    K = len(ks)
+    at_reading, h = motion
+    idx = (np.arange(K)[:, None] * n + np.arange(r.start, r.stop)).ravel()
+    sub = at_reading if m == n else at_reading.rows(idx)  # type: ignore[arg-type]
+    hs = h if m == n else h[idx]
+    raw = np.concatenate([acc[k][0][r] for k in ks])
+    age_a = np.concatenate([acc[k][1][r] for k in ks])
     # a channel the window could not fit is not used (a flight computer does not guess a
-    # sensor's sensitivity)
-    corrected = corrected_readings(
-        {c: raw[r, j] if np.isfinite(ident.errs[k][c].scale_factor) else np.full(m, np.nan)
-         for j, c in enumerate(CHANNELS)}, ident.errs[k])
-    PQ = derotated(corrected, sub, geo, e, h[r], None)
-    b, bdd, zz, zdd = states_from_pq(PQ, e, sub.omega**2).T
+    # sensor's sensitivity): its reading NaN
+    corr = [[correction(ident.errs[k][c]) for c in CHANNELS] for k in ks]
+    fitted = np.array([[np.isfinite(ident.errs[k][c].scale_factor) for c in CHANNELS]
+                       for k in ks])
+    bias = np.repeat([[c.bias_m_s2 for c in row] for row in corr], m, axis=0)
+    scale = np.repeat([[c.scale_factor for c in row] for row in corr], m, axis=0)
+    raw = np.where(np.repeat(fitted, m, axis=0), raw, np.nan)
+    corrected = (raw - bias) / scale  # (reading − b)/k, est. 3.3
+    est = np.empty((K * m, 4))
+    geos = [su.cfg.accel_for(k) for k in ks]
+    for geo in {g: None for g in geos}:  # each geometry's blades at once
+        bl = [j for j, g in enumerate(geos) if g == geo]
+        at = (np.array(bl)[:, None] * m + np.arange(m)).ravel()
+        part = sub if len(bl) == K else sub.rows(at)  # type: ignore[arg-type]
+        PQ = derotated({c: corrected[at, j] for j, c in enumerate(CHANNELS)}, part, geo, e,
+                       hs[at], None)
+        est[at] = states_from_pq(PQ, e, part.omega**2)
+    b, bdd, zz, zdd = est.T
     # each reading is its age old at the row: α then was α − τ α̇ (est. 13.2)
-    b, zz = b + age_a[r] * sub.beta_dot, zz + age_a[r] * sub.zeta_dot
-    ages = las.ages[r]
-    out = []
+    b, zz = b + age_a * sub.beta_dot, zz + age_a * sub.zeta_dot
+    ages = np.concatenate([las[k].ages[r] for k in ks])
+    Z = np.empty((K, 2, m, 4))
     for j, (axis, za, zdda) in enumerate((("flap", b, bdd), ("lag", zz, zdd))):
         # the lasers' age beyond its rounding, carried by the track's rate
-        rest = (ages - np.rint(ages / rt.AGE_BIN_S) * rt.AGE_BIN_S) * tracks[axis][0][r, 1]
-        out.append(np.column_stack([za, zdda, las.ang[r, j] + rest, las.ang_m[r, j] + rest]))
-    return out[0], out[1]
+        rate = np.concatenate([tracks[k][axis][0][r, 1] for k in ks])
+        rest = (ages - np.rint(ages / rt.AGE_BIN_S) * rt.AGE_BIN_S) * rate
+        ang = np.concatenate([las[k].ang[r, j] for k in ks])
+        ang_m = np.concatenate([las[k].ang_m[r, j] for k in ks])
+        Z[:, j] = np.stack([za, zdda, ang + rest, ang_m + rest], axis=1).reshape(K, m, 4)
+    return Z.reshape(2 * K, m, 4)
 
 
 # --------------------------------------------------------------------------- drivers
