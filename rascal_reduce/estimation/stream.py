@@ -391,21 +391,20 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     D = max(cm.d for cm in cms)
     if n == 0:
         return np.zeros((f, 0, D)), np.zeros((f, 0, 3)), list(cs)
-    usable = np.array([cm.usable for cm in cms])
-    avail = ~np.isnan(z) & usable[:, None, :]
-    meas = avail.any(axis=2)
+    tables = _stacked(cms, D)
+    avail: NDArray[np.bool_] = ~np.isnan(z) & tables.usable[:, None, :]
+    meas = np.asarray(avail.any(axis=2), bool)
     laser = avail[:, :, 2] | avail[:, :, 3]
-    bin_s = np.array([cm.bin_s for cm in cms])[:, None]
-    bins = np.where(laser, np.rint(np.where(laser, age_s, 0.0) / bin_s), -1.0)
+    bins = np.where(laser, np.rint(np.where(laser, age_s, 0.0) / tables.bin_s), -1.0)
     # the phase: one more than the rows since a laser row at the row before, carried
-    # across the block's start
+    # across the block's start; and the rows since the last measurement, carried too
+    # (more than the row's own index: none in the block yet); the two in one pass
     since0 = np.array([c.since for c in cs])[:, None]
-    since = np.minimum(_since(laser, since0), PHASES)
+    since, blind = _since(np.stack([laser, meas]),
+                          np.stack([since0, np.array([c.blind for c in cs])[:, None]]))
+    since = np.minimum(since, PHASES)
     phase = np.minimum(np.concatenate([since0, since[:, :-1]], axis=1) + 1, PHASES)
     code = phase * PHASE_CODE + avail @ _CODE_BITS + (bins.astype(np.int64) + 1)
-    # rows since the last measurement, carried across the block's start (more than the
-    # row's own index: none in the block yet)
-    blind = _since(meas, np.array([c.blind for c in cs])[:, None])
     dead0 = ~np.array([c.live for c in cs])[:, None]
     broken = ~meas & ((blind > MAX_BLIND_SAMPLES) | ((blind > np.arange(n)) & dead0))
     restart = meas & np.concatenate([dead0, broken[:, :-1]], axis=1)
@@ -415,7 +414,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
             x0[i, :cm.d] = cs[i].x
     zz = np.where(avail, z, 0.0)
     s0 = None if shift is None else np.where(restart[:, :, None], 0.0, shift)
-    At, Kt, St, offset, rows_in = _rows_in(cms, D, code)  # each row's stacked entry
+    At, Kt, St, offset, rows_in = _rows_in(cms, D, code, tables)  # each row's entry
     if n <= SCAN_ROWS:  # every row's matrices gathered: a few dozen rows
         A, K = At[rows_in], Kt[rows_in]
         u = np.einsum("fnij,fnj->fni", K, zz)
@@ -493,6 +492,8 @@ class Stacked:
     offset: NDArray[np.intp]
     keys: NDArray[np.int64]
     entry: NDArray[np.intp]
+    usable: NDArray[np.bool_]  # (f, 4): each filter's measurement rows with a noise
+    bin_s: Array  # (f, 1): each filter's age bin
 
 
 def _stacked(cms: list[Compiled], D: int) -> Stacked:
@@ -522,7 +523,8 @@ def _stacked(cms: list[Compiled], D: int) -> Stacked:
         offset[i] + np.fromiter(g.index.values(), np.intp, len(g.index))
         for i, g in enumerate(gs)])
     order = np.argsort(keys)
-    out = Stacked(A, K, S, offset, keys[order], entry[order])
+    out = Stacked(A, K, S, offset, keys[order], entry[order],
+                  np.array([cm.usable for cm in cms]), np.array([[cm.bin_s] for cm in cms]))
     _STACKS[key] = (version, out, gs)  # the caches kept: their ids unique
     _STACKS.move_to_end(key)
     while len(_STACKS) > STACKS_KEPT:
@@ -530,15 +532,14 @@ def _stacked(cms: list[Compiled], D: int) -> Stacked:
     return out
 
 
-def _rows_in(cms: list[Compiled], D: int, code: NDArray[np.int64]
+def _rows_in(cms: list[Compiled], D: int, code: NDArray[np.int64], st: Stacked
              ) -> tuple[Array, Array, Array, NDArray[np.intp], NDArray[np.intp]]:
-    """The stacked tables (:func:`_stacked`) and each filter's entry in them at each row
-    (f, n): one sorted lookup of every (filter, code) for all the filters. A code a
+    """The stacked tables (``st``, :func:`_stacked`'s) and each filter's entry in them at
+    each row (f, n): one sorted lookup of every (filter, code) for all the filters. A code a
     filter has not met is computed first (:meth:`Gains.warm`; :meth:`Stream.prepare`
     warms every code a block could need)."""
     f = code.shape[0]
     want = np.arange(f, dtype=np.int64)[:, None] * _FILTER_KEY + code
-    st = _stacked(cms, D)
     at = np.searchsorted(st.keys, want)
     found = st.keys[np.minimum(at, st.keys.size - 1)] == want if st.keys.size else \
         np.zeros(want.shape, bool)
@@ -624,6 +625,23 @@ class Setup:
     def laser_tables(self) -> LaserTables:
         """The lasers' calibration laid out for one pass over every blade."""
         return laser_tables(self.cal)
+
+    def corrections(self, i: int, ks: tuple[int, ...]) -> tuple[Array, Array]:
+        """Identification i's accelerometer corrections of the blades ``ks`` (K, 4):
+        ``(bias, scale)`` as :func:`.accel_errors.correction` gives them (est. 3.3), NaN
+        for a channel the window could not fit (a flight computer does not guess a
+        sensor's sensitivity: it is not used). Worked out once per identification."""
+        cache = self.__dict__.setdefault("_corrections", {})
+        got = cache.get((i, ks))
+        if got is None:
+            errs = self.idents[i].errs
+            corr = [[correction(errs[k][c]) for c in CHANNELS] for k in ks]
+            fitted = np.array([[np.isfinite(errs[k][c].scale_factor) for c in CHANNELS]
+                               for k in ks])
+            got = cache[(i, ks)] = (
+                np.where(fitted, [[c.bias_m_s2 for c in row] for row in corr], np.nan),
+                np.where(fitted, [[c.scale_factor for c in row] for row in corr], np.nan))
+        return got
 
 
 def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str, float],
@@ -744,12 +762,12 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
     got, pending = _split(st.pending, samples, int(rows[-1]) if rows.size else None)
     if rows.size == 0:
         return replace(st, pending=pending), _empty(su)
-    (psi_last, psi_ref), rotor, rot = _rotor(su, st, got.get(schemas.AZIMUTH_TOPIC), rows)
+    (psi_last, psi_ref), *rotor_in = _rotor(su, st, got.get(schemas.AZIMUTH_TOPIC), rows)
     hub = _hub_carry(st.hub, got.get(schemas.HUB_FORCE_TOPIC))
     blades = sorted(st.blades)
     las = _laser_rows(su, st, got, rows)
-    tracks, track_carry = _tracks(su, st, las)
-    fresh = {k: _fresh(su, k, las[k], st.blades[k].tracks["flap"]) for k in blades}
+    rotor, rot, tracks, track_carry = _filters(su, st, tuple(rotor_in), las)  # type: ignore[arg-type]
+    fresh = _fresh(su, st, las)
     prior, history = _ahead(su, st, tracks, fresh, rot)
     offsets = _theta_prior(su, st, {k: np.column_stack([tracks[k][a][0] for a in ANGLES])
                                     for k in tracks}, fresh, prior, rot)
@@ -761,14 +779,13 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
     # them, the other blades' fit; σ the track's (NaN where its lasers are lost)
     theta = {k: (np.where(started, prior[k][:, 6], np.nan),
                  np.where(started, tracks[k]["theta"][1][:, 0], np.nan)) for k in blades}
-    src = {k: _sources(las[k], fresh[k], prior[k][:, 6], st.blades[k].laser_kind)
-           for k in blades}
-    carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2], src[k][1],
+    src, kinds = _sources(las, fresh, prior, st)
+    carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2], kinds[k],
                            acc[k][4]) for k in blades}
     new = State(pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry,
                 history, offsets, swash)
     return new, Estimates(rows, rot, states, theta, {k: las[k].ang for k in blades}, pseudo,
-                          {k: src[k][0] for k in blades}, {k: acc[k][3] for k in blades})
+                          src, {k: acc[k][3] for k in blades})
 
 
 def _empty(su: Setup) -> Estimates:
@@ -790,7 +807,12 @@ def _split(pending: Samples, samples: Samples, t_end: int | None
     got: Samples = {}
     wait: Samples = {}
     for name in set(pending) | set(samples):
-        parts = [p for p in (pending.get(name), samples.get(name)) if p is not None]
+        new = samples.get(name)
+        if name not in pending and new is not None and (t_end is None
+                                                        or new[0][-1] <= t_end):
+            got[name] = new  # the usual: nothing waiting, and every sample used now
+            continue
+        parts = [p for p in (pending.get(name), new) if p is not None]
         t = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
         f = {c: np.concatenate([p[1][c] for p in parts]) if len(parts) > 1 else parts[0][1][c]
              for c in parts[-1][1]}
@@ -803,11 +825,12 @@ def _split(pending: Samples, samples: Samples, t_end: int | None
 
 
 def _rotor(su: Setup, st: State, enc: tuple[NDArray[np.int64], dict[str, Array]] | None,
-           rows: NDArray[np.int64]) -> tuple[Any, Carry, Array]:
-    """ψ (within one turn), Ω and Ω̇ on the rows: the encoder's reading unwrapped by whole
-    turns carried from the last block, held at the first row after it with its age,
-    tracked by the jerk model (est. 13.2). A restart takes the rate from the previous
-    reading, else the nominal speed.
+           rows: NDArray[np.int64]) -> tuple[Any, Array, Array, Array, Array]:
+    """The rotor filter's inputs on the rows (its measurement rows, their age, its
+    restart states and the shift of its reference) and what is carried: the encoder's
+    reading unwrapped by whole turns carried from the last block, held at the first row
+    after it with its age, for the jerk model of ψ, Ω and Ω̇ (est. 13.2; :func:`_filters`
+    runs it). A restart takes the rate from the previous reading, else the nominal speed.
 
     The filter's ψ is kept small: each ``PSI_EPOCH_NS`` of samples it is read from the
     turns of its epoch's first sample, and the state moves by the whole turns at the row
@@ -852,10 +875,7 @@ def _rotor(su: Setup, st: State, enc: tuple[NDArray[np.int64], dict[str, Array]]
     shift = np.zeros((n, 3))
     shift[:, 0] = 2 * np.pi * (ref_now - _prepend(r_prev, ref_now[:-1]))
     xr = at_rest(z[:, 2], 3, np.where(np.isfinite(rv), rv, nominal))
-    xs, _, carry = advance(su.rotor, z, age, st.rotor, xr, shift)
-    out = xs.copy()
-    out[:, 0] = np.mod(xs[:, 0], 2 * np.pi)
-    return (last, float(ref_now[-1])), carry, out
+    return (last, float(ref_now[-1])), z, age, xr, shift
 
 
 def _hub_carry(hub: tuple[NDArray[np.int64], Array],
@@ -1105,25 +1125,38 @@ def _laser_rows(su: Setup, st: State, got: Samples, rows: NDArray[np.int64]
     return dict(sorted(out.items()))
 
 
-def _tracks(su: Setup, st: State, las: dict[int, LaserRows]
-            ) -> tuple[dict[int, dict[str, tuple[Array, Array]]], dict[int, dict[str, Carry]]]:
-    """Every blade's three laser angles tracked alone (the estimate before the first
-    identification, and the prior motion of the accelerometers' known inputs and θ's
-    de-rotation): one :func:`advance_stack` for all of them."""
+def _filters(su: Setup, st: State, rotor_in: tuple[Array, Array, Array, Array],
+             las: dict[int, LaserRows]
+             ) -> tuple[Carry, Array, dict[int, dict[str, tuple[Array, Array]]],
+                        dict[int, dict[str, Carry]]]:
+    """The rotor's filter (:func:`_rotor`'s inputs; ψ within one turn, Ω and Ω̇ on the
+    rows) and every blade's three laser angles tracked alone (the estimate before the
+    first identification, and the prior motion of the accelerometers' known inputs and
+    θ's de-rotation): one :func:`advance_stack` for all of them, independent as they
+    are."""
+    z_r, age_r, xr_r, shift_r = rotor_in
     keys = [(k, a) for k in las for a in ANGLES]
-    z = np.full((len(keys), next(iter(las.values())).ages.size, 4), np.nan)
-    for i, (k, a) in enumerate(keys):
-        z[i, :, 2] = las[k].either[:, ANGLES.index(a)]
+    n = z_r.shape[0]
+    z = np.full((1 + len(keys), n, 4), np.nan)
+    z[0] = z_r
+    if keys:
+        z[1:, :, 2] = np.stack([las[k].either for k in las]).transpose(0, 2, 1).reshape(-1, n)
     xr = np.zeros(z.shape[:2] + (3,))
-    xr[:, :, 0] = np.where(np.isnan(z[:, :, 2]), 0.0, z[:, :, 2])
-    age = np.stack([las[k].ages for k, _ in keys])
-    xs, sig, cs = advance_stack([su.tracks[k][a] for k, a in keys], z, age,
-                                [st.blades[k].tracks[a] for k, a in keys], xr)
+    xr[0] = xr_r
+    xr[1:, :, 0] = np.where(np.isnan(z[1:, :, 2]), 0.0, z[1:, :, 2])
+    age = np.concatenate([age_r[None]] + [las[k].ages[None] for k, _ in keys])
+    shift = np.zeros(z.shape[:2] + (3,))
+    shift[0] = shift_r
+    xs, sig, cs = advance_stack([su.rotor] + [su.tracks[k][a] for k, a in keys], z, age,
+                                [st.rotor] + [st.blades[k].tracks[a] for k, a in keys], xr,
+                                shift)
+    rot = xs[0].copy()
+    rot[:, 0] = np.mod(xs[0, :, 0], 2 * np.pi)
     tracks: dict[int, dict[str, tuple[Array, Array]]] = {k: {} for k in las}
     carry: dict[int, dict[str, Carry]] = {k: {} for k in las}
-    for i, (k, a) in enumerate(keys):
+    for i, (k, a) in enumerate(keys, start=1):
         tracks[k][a], carry[k][a] = (xs[i], sig[i]), cs[i]
-    return tracks, carry
+    return cs[0], rot, tracks, carry
 
 
 def _accels(su: Setup, st: State, got: Samples, rows: NDArray[np.int64]
@@ -1250,28 +1283,38 @@ def ahead_rows(su: Setup) -> int:
                                       * su.dt_s))), 1)
 
 
-def _fresh(su: Setup, k: int, las: LaserRows, c: Carry) -> NDArray[np.bool_]:
-    """The rows where blade k's lasers' tracks are fresh: a sample at most
-    ``FRESH_PERIODS`` laser periods old (the rows since the last, carried in ``c``).
-    Beyond, a track is the jerk model's extrapolation, which drifts."""
-    since = _since(np.isfinite(las.either[:, 0]), c.blind)
-    per_rows = su.periods.get(schemas.laser_topic(k), 0.0) * 1e-9 / su.dt_s
-    return since <= max(FRESH_PERIODS * per_rows, 1.0)
+def _fresh(su: Setup, st: State, las: dict[int, LaserRows]) -> dict[int, NDArray[np.bool_]]:
+    """The rows where each blade's lasers' tracks are fresh: a sample at most
+    ``FRESH_PERIODS`` laser periods old (the rows since the last, carried in the flap
+    track's carry). Beyond, a track is the jerk model's extrapolation, which drifts."""
+    ks = list(las)
+    since = _since(np.isfinite(np.stack([las[k].either[:, 0] for k in ks])),
+                   np.array([st.blades[k].tracks["flap"].blind for k in ks])[:, None])
+    per_rows = np.array([su.periods.get(schemas.laser_topic(k), 0.0) for k in ks]) \
+        * 1e-9 / su.dt_s
+    fresh = since <= np.maximum(FRESH_PERIODS * per_rows, 1.0)[:, None]
+    return {k: fresh[b] for b, k in enumerate(ks)}
 
 
-def _sources(las: LaserRows, fresh: NDArray[np.bool_], theta: Array, kind0: int
-             ) -> tuple[NDArray[np.int8], int]:
-    """Each row's source of the prior motion and θ (``rebuild.SOURCES``): the kind of
-    the blade's newest laser sample (inside the hangar grid or extrapolated) while its
-    track is fresh; else the other blades' where they gave θ; else none. And the newest
-    sample's kind, carried."""
-    kind = np.where(np.isfinite(las.ang[:, 0]), SRC_LASER,
-                    np.where(np.isfinite(las.ang_m[:, 0]), SRC_EXTRAP, -1))
+def _sources(las: dict[int, LaserRows], fresh: dict[int, NDArray[np.bool_]],
+             prior: dict[int, Array], st: State
+             ) -> tuple[dict[int, NDArray[np.int8]], dict[int, int]]:
+    """Each blade's source of the prior motion and θ at each row (``rebuild.SOURCES``):
+    the kind of the blade's newest laser sample (inside the hangar grid or extrapolated)
+    while its track is fresh; else the other blades' where they gave θ; else none. And
+    the newest sample's kind, carried."""
+    ks = list(las)
+    ang = np.stack([las[k].ang[:, 0] for k in ks])
+    ang_m = np.stack([las[k].ang_m[:, 0] for k in ks])
+    kind = np.where(np.isfinite(ang), SRC_LASER, np.where(np.isfinite(ang_m), SRC_EXTRAP, -1))
     idx = _last(kind >= 0)
-    last = np.where(idx >= 0, kind[np.maximum(idx, 0)], kind0)
-    src = np.where(fresh & (last >= 0), last,
+    kind0 = np.array([st.blades[k].laser_kind for k in ks])[:, None]
+    last = np.where(idx >= 0, np.take_along_axis(kind, np.maximum(idx, 0), axis=1), kind0)
+    theta = np.stack([prior[k][:, 6] for k in ks])
+    src = np.where(np.stack([fresh[k] for k in ks]) & (last >= 0), last,
                    np.where(np.isfinite(theta), SRC_REBUILT, SRC_NONE)).astype(np.int8)
-    return src, int(last[-1]) if last.size else kind0
+    return ({k: src[b] for b, k in enumerate(ks)},
+            {k: int(last[b, -1]) for b, k in enumerate(ks)})
 
 
 def _ahead(su: Setup, st: State, tracks: dict[int, dict[str, tuple[Array, Array]]],
@@ -1352,26 +1395,33 @@ def _theta_prior(su: Setup, st: State, own: dict[int, Array],
     a = min(su.dt_s / THETA_OFFSET_S, 1.0)
     carried = {}
     sws = swashplates(psi_k, theta)
-    for k in own:
+    ks = list(own)
+    diff = np.stack([own[k][:, 6] - sws[:, k - 1, 0] for k in ks])  # (K, n)
+    seen = np.isfinite(diff)
+    prev0 = np.array([st.theta_offset.get(k, np.nan) for k in ks])
+    # the exponential mean over the rows where both are known, from the last block's
+    # (the first: from itself)
+    ema = np.full(diff.shape, np.nan)
+    if seen.all() and diff.shape[1]:  # the usual block: every blade's, in one filter
+        prev = np.where(np.isnan(prev0), diff[:, 0], prev0)
+        ema, _ = signal.lfilter([a], [1.0, a - 1.0], diff, axis=1,
+                                zi=((1.0 - a) * prev)[:, None])
+    else:
+        prev = prev0.copy()
+        for b in np.flatnonzero(seen.any(axis=1)).tolist():
+            x = diff[b, seen[b]]
+            if np.isnan(prev[b]):
+                prev[b] = x[0]
+            ema[b, seen[b]] = signal.lfilter([a], [1.0, a - 1.0], x,
+                                             zi=[(1.0 - a) * prev[b]])[0]
+    idx = _last(seen)
+    last_ema = ema[np.arange(len(ks))[:, None], np.maximum(idx, 0)]
+    offset = np.where(idx >= 0, last_ema, np.where(np.isfinite(prev), prev, 0.0)[:, None])
+    for b, k in enumerate(ks):
+        carried[k] = float(last_ema[b, -1]) if idx[b, -1] >= 0 else float(prev[b])
         sw = sws[:, k - 1]
-        diff = own[k][:, 6] - sw[:, 0]
-        seen = np.isfinite(diff)
-        prev = st.theta_offset.get(k, np.nan)
-        # the exponential mean over the rows where both are known, from the last block's
-        ema = np.full(diff.size, np.nan)
-        if seen.any():
-            x = diff[seen]
-            if np.isnan(prev):  # the first: from itself
-                prev = float(x[0])
-            y, _ = signal.lfilter([a], [1.0, a - 1.0], x, zi=[(1.0 - a) * prev])
-            ema[seen] = y
-            carried[k] = float(y[-1])
-        else:
-            carried[k] = prev
-        idx = _last(seen)
-        offset = np.where(idx >= 0, ema[np.maximum(idx, 0)], prev if np.isfinite(prev) else 0.0)
         lost = np.isnan(own[k][:, 6]) & np.isfinite(sw[:, 0])
-        prior[k][lost, 6] = sw[lost, 0] + offset[lost]
+        prior[k][lost, 6] = sw[lost, 0] + offset[b, lost]
         prior[k][lost, 7] = sw[lost, 1]
     return carried
 
@@ -1457,7 +1507,6 @@ def _pseudo(su: Setup, ks: list[int], i: int, r: slice, n: int, acc: dict[int, A
     the corrected readings, the lasers at their age (est. 13.2). ``motion`` is
     :func:`_motion`'s for the block's ``n`` rows; the blades sharing one geometry go in
     one pass."""
-    ident = su.idents[i]
     e = su.cfg.rotor.hinge_offset_m
     m = r.stop - r.start
     K = len(ks)
@@ -1467,14 +1516,7 @@ def _pseudo(su: Setup, ks: list[int], i: int, r: slice, n: int, acc: dict[int, A
     hs = h if m == n else h[idx]
     raw = np.concatenate([acc[k][0][r] for k in ks])
     age_a = np.concatenate([acc[k][1][r] for k in ks])
-    # a channel the window could not fit is not used (a flight computer does not guess a
-    # sensor's sensitivity): its reading NaN
-    corr = [[correction(ident.errs[k][c]) for c in CHANNELS] for k in ks]
-    fitted = np.array([[np.isfinite(ident.errs[k][c].scale_factor) for c in CHANNELS]
-                       for k in ks])
-    bias = np.repeat([[c.bias_m_s2 for c in row] for row in corr], m, axis=0)
-    scale = np.repeat([[c.scale_factor for c in row] for row in corr], m, axis=0)
-    raw = np.where(np.repeat(fitted, m, axis=0), raw, np.nan)
+    bias, scale = (np.repeat(v, m, axis=0) for v in su.corrections(i, tuple(ks)))
     corrected = (raw - bias) / scale  # (reading − b)/k, est. 3.3
     est = np.empty((K * m, 4))
     geos = [su.cfg.accel_for(k) for k in ks]
