@@ -24,20 +24,20 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture(scope="session")
-def cli_reduce() -> Callable[[Path, Path, Path], Path]:
+def cli_reduce() -> Callable[..., Path]:
     """A flight reduced as a user would, from the CLI: ``calibrate fit`` on the folder's
     ``hangar.csv`` into ``out/cal.toml``, then ``run`` of its ``flight.mcap`` with the
     configuration given into ``out/reduced`` (no plots). Returns ``out/reduced``; a
-    non-zero exit fails with what the CLI wrote."""
+    non-zero exit fails with what the CLI wrote. ``extra``: more options of ``run``."""
 
-    def run(folder: Path, config: Path, out: Path) -> Path:
+    def run(folder: Path, config: Path, out: Path, *extra: str) -> Path:
         err = io.StringIO()
         with redirect_stderr(err):
             assert main(["-q", "calibrate", "fit", str(folder / "hangar.csv"), "--out",
                          str(out / "cal.toml")]) == 0, err.getvalue()
             assert main(["-q", "run", str(folder / "flight.mcap"), "--config", str(config),
                          "--calibration", str(out / "cal.toml"), "--out",
-                         str(out / "reduced"), "--no-plots"]) == 0, err.getvalue()
+                         str(out / "reduced"), "--no-plots", *extra]) == 0, err.getvalue()
         return out / "reduced"
 
     return run

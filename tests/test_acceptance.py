@@ -85,7 +85,7 @@ def _bound(measured: float, target: float) -> float:
     c if c == "a2-rascal263-protobuf" else pytest.param(c, marks=pytest.mark.slow)
     for c in CASES])
 def case(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory,
-         cli_reduce: Callable[[Path, Path, Path], Path]) -> tuple[str, Path, Path, Score]:
+         cli_reduce: Callable[..., Path]) -> tuple[str, Path, Path, Score]:
     """One case reduced from the CLI into a temporary folder, and its score."""
     name = request.param
     src = ACCEPTANCE / name
@@ -259,3 +259,43 @@ def test_tip_path_plane(case: tuple[str, Path, Path, Score]) -> None:
     worst = max(s.tpp_deg.values())
     assert TPP_MEASURED[name] <= 0.005
     assert worst <= _bound(TPP_MEASURED[name], 0.005), (name, s.tpp_deg)
+
+
+#: the real-time mode's targets (issue 27): deg, rad/s, %; a blade's lasers lost, deg
+REALTIME_TARGETS = {"beta": 0.008, "zeta": 0.008, "theta": 0.008, "beta_dot": 0.01,
+                    "zeta_dot": 0.01, "beta_ddot": 10.0, "zeta_ddot": 10.0}
+LOST_TARGET_DEG = 0.05
+#: a1 in the real-time mode: the worst blade outside the fault windows (its ζ̈ misses
+#: the target: docs/estimation.md §13.6), and the blades without their lasers through
+#: their fault windows, onset included (blade 1's d2 null for 0.3 s, blade 3's lasers
+#: stuck for 5 s)
+REALTIME_MEASURED = {"beta": 0.00549, "zeta": 0.00441, "theta": 0.00684, "beta_dot": 0.00817,
+                     "zeta_dot": 0.00814, "beta_ddot": 4.96, "zeta_ddot": 49.5}
+LOST_MEASURED = {(1, "beta"): 0.0248, (1, "zeta"): 0.0139, (3, "beta"): 0.0219,
+                 (3, "zeta"): 0.0259}
+
+
+@pytest.mark.slow
+def test_realtime_mode_on_a1(tmp_path: Path, cli_reduce: Callable[..., Path]) -> None:
+    """a1 reduced with ``--mode realtime`` (strictly causal, docs/estimation.md §13),
+    scored by the README's rules: every blade outside its fault windows within the
+    issue's targets where they are met and within 5 % of the measurement where not; and
+    the blades whose lasers are lost, from their accelerometers with their own flap
+    estimate in the lag's known inputs (est. 13.5), within 0.05° (the issue's target)
+    and near what was measured: with the blade ahead's β there, blade 3's ζ erred by
+    0.072° and blade 1's by 0.026°. β̈ meets 10 % since
+    the identification's bands leave out the reference's untrusted edges
+    (``realtime.trusted_reference``: 10.9 % before)."""
+    src = ACCEPTANCE / "a1-maneuver"
+    if not (src / "flight.mcap").is_file():
+        pytest.skip(f"{src} is not here (the acceptance flights live in ../shared/)")
+    s = score_folder(cli_reduce(src, src / "aircraft.toml", tmp_path, "--mode", "realtime"),
+                     src, 4)
+    for state, target in REALTIME_TARGETS.items():
+        worst = max(s.blades[k][state] for k in s.blades)
+        measured = REALTIME_MEASURED[state]
+        bound = _bound(measured, target) if measured <= target else 1.05 * measured
+        assert worst <= bound, (state, worst, bound)
+    for key, measured in LOST_MEASURED.items():
+        assert measured <= LOST_TARGET_DEG
+        assert s.during_fault_deg[key] <= 1.15 * measured, (key, s.during_fault_deg[key])

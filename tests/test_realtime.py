@@ -132,6 +132,41 @@ def test_error_bands_recover_a_resonance_and_its_ratio():
     assert float(np.std(eta)) == pytest.approx(1.0, rel=0.1)  # the resonator's own RMS
 
 
+def test_bands_against_an_untrusted_reference_edge_are_the_bands_without_it():
+    """A window whose reference has the lasers alone over its first and last 1.5 s (its
+    own α̈ σ 200 against 0.1 rad/s², the offline reduction's prefilter margins), there
+    erring by 70 rad/s² at 150 Hz: those rows are left out, so the bands are those of
+    the trusted rows alone (the same 12-Hz resonance, the same ratio), where with the
+    edges the largest narrow band moves to 150 Hz. Interior rows never trusted are
+    NaN, not cut."""
+    fs, n, edge = 1000.0, 24_000, 1500
+    rng = np.random.default_rng(41)
+    F, Q = rt.resonator(1 / fs, 12.0, 0.02, 1.0)
+    w = rng.multivariate_normal(np.zeros(2), Q, n)
+    eta = np.empty(n)
+    s = np.zeros(2)
+    for i in range(n):
+        s = F @ s + w[i]
+        eta[i] = s[0]
+    e2 = eta + rng.normal(0, 0.2, n)
+    e1 = -3.9e-4 * eta + rng.normal(0, 2e-5, n)
+    t = np.arange(n) / fs
+    bad = np.r_[np.ones(edge, bool), np.zeros(n - 2 * edge, bool), np.ones(edge, bool)]
+    e2_bad = np.where(bad, e2 + 70 * np.sqrt(2) * np.sin(2 * np.pi * 150 * t), e2)
+    sigma = np.where(bad, 200.0, 0.1)
+    sigma[10_000:10_050] = 150.0  # an interior stretch without the accelerometers
+    a, b = rt.trusted_reference(e1, e2_bad, sigma)
+    assert a.size == b.size == n - 2 * edge
+    np.testing.assert_array_equal(np.isnan(b), sigma[edge:-edge] > 100)
+    np.testing.assert_array_equal(b[~np.isnan(b)], e2[edge:-edge][sigma[edge:-edge] < 1])
+    rev = 27 / (2 * np.pi)
+    narrow = lambda bands: max(bands, key=lambda x: x.rms if x.damping < 0.3 else 0)  # noqa: E731
+    kept = narrow(rt.error_bands(a, b, fs, rev))
+    assert abs(kept.freq_hz - 12.0) <= 0.25
+    assert kept.ratio_s2 == pytest.approx(-3.9e-4, rel=0.03)
+    assert abs(narrow(rt.error_bands(e1, e2_bad, fs, rev)).freq_hz - 150.0) <= 0.5
+
+
 def test_schedule_grows_then_slides():
     """Windows end 1.5, 3, 6, 12, 24 and 48 s after the start, from it; then every 30 s,
     the last 60 s (est. 13.3); each window's models apply a quarter of its length after

@@ -55,6 +55,11 @@ MAX_BANDS = 3
 BANDS_MIN_S = 2.5
 #: the rigid motion is at most this many revolutions per second: the bands lie above it
 RIGID_PER_REV = 2.5
+#: a reference row is trusted when its own 1-σ of α̈ is at most this many times the
+#: window's median (est. 13.3): the offline reduction's first and last prefilter
+#: margins have no pseudo-measurements, its α̈ there is the lasers' (σ 208 against
+#: 0.094 rad/s² on a1's 16-s window)
+REF_SIGMA_FACTOR = 3.0
 
 
 @dataclass(frozen=True)
@@ -172,6 +177,21 @@ def held_many(t_sample_ns: list[NDArray[np.int64]], x: list[Array],
     return out, age
 
 
+def trusted_reference(e1: Array, e2: Array, sigma_ref: Array) -> tuple[Array, Array]:
+    """The pseudo-measurements' errors ``e1``, ``e2`` against a reference, kept where
+    the reference is better than what it measures (est. 13.3): its own 1-σ of α̈,
+    ``sigma_ref``, at most ``REF_SIGMA_FACTOR`` times its median, NaN elsewhere, and
+    cut to the span from the first such row to the last (a window's edges, where the
+    offline reduction has the lasers alone, are not zeros in Welch's segments)."""
+    med = np.nanmedian(sigma_ref) if np.isfinite(sigma_ref).any() else np.nan
+    good = np.isfinite(sigma_ref) & (sigma_ref <= REF_SIGMA_FACTOR * med)
+    idx = np.flatnonzero(good)
+    if idx.size == 0:
+        return e1[:0], e2[:0]
+    span = slice(int(idx[0]), int(idx[-1]) + 1)
+    return (np.where(good, e1, np.nan)[span], np.where(good, e2, np.nan)[span])
+
+
 def error_bands(e1: Array, e2: Array, fs_hz: float, rev_hz: float,
                 max_bands: int = MAX_BANDS) -> tuple[ErrorBand, ...]:
     """The narrow bands of an axis's pseudo-measurement errors, ``e1`` of α (rad) and
@@ -183,6 +203,8 @@ def error_bands(e1: Array, e2: Array, fs_hz: float, rev_hz: float,
     (its real part: the two rows see one motion). The rest of the spectrum above the
     peaks is one broad band (damping 0.3) at its power-weighted frequency."""
     ok = np.isfinite(e1) & np.isfinite(e2)
+    if ok.sum() < 256:  # no spectrum to speak of
+        return ()
     a, b = np.where(ok, e1, 0.0), np.where(ok, e2, 0.0)
     nper = int(min(a.size, 2 ** round(np.log2(max(fs_hz * 4, 256)))))
     f, P2 = signal.welch(b, fs=fs_hz, nperseg=nper)

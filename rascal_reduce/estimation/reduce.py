@@ -525,10 +525,14 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                 ref = np.interp(rows, t_ref, r.column(f"{name}_{k}"))
                 ref_dd = np.interp(rows, t_ref, r.column(f"{name}_ddot_{k}"))
                 za, zdd = est.pseudo[k][axis]
-                bands[axis] = () if short else rt_mod.error_bands(
-                    za - ref, zdd - ref_dd, tb.fs_hz, inputs.rev_hz)
+                # against the reference where it is better than the pseudo-measurements
+                e1, e2 = rt_mod.trusted_reference(
+                    za - ref, zdd - ref_dd,
+                    np.interp(rows, t_ref, r.column(f"{name}_ddot_sigma_{k}")))
+                bands[axis] = () if short else rt_mod.error_bands(e1, e2, tb.fs_hz,
+                                                                  inputs.rev_hz)
                 if short:  # the errors as white noise: the accelerometers, trusted less
-                    R_k[axis] = rt_mod.with_errors(R_k[axis], za - ref, zdd - ref_dd)
+                    R_k[axis] = rt_mod.with_errors(R_k[axis], e1, e2)
             axes[k] = rt_mod.identified(models, R_k, bands)
         done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
                                           b, time.perf_counter() - tic))

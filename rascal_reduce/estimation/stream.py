@@ -773,7 +773,8 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
                                     for k in tracks}, fresh, prior, rot)
     swash = _theta_swash(su, st, prior, rot)
     acc = _accels(su, st, got, rows)
-    states, pseudo, axes, ident = _axes(su, st, rows, rot, hub, las, tracks, prior, acc)
+    states, pseudo, axes, ident = _axes(su, st, rows, rot, hub, las, tracks, prior, acc,
+                                        fresh)
     started = rows >= su.t_start_ns
     # θ: through the swashplate (13.5b), from the lasers' tracks or, for a blade without
     # them, the other blades' fit; σ the track's (NaN where its lasers are lost)
@@ -1213,11 +1214,14 @@ def _channels(rows: NDArray[np.int64], t: NDArray[np.int64], ok: NDArray[np.bool
 def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
           hub: tuple[NDArray[np.int64], Array], las: dict[int, LaserRows],
           tracks: dict[int, dict[str, tuple[Array, Array]]], prior: dict[int, Array],
-          acc: dict[int, tuple[Any, ...]]) -> tuple[Any, Any, Any, int]:
+          acc: dict[int, tuple[Any, ...]], fresh: dict[int, NDArray[np.bool_]]
+          ) -> tuple[Any, Any, Any, int]:
     """Every blade's axis filters with the accelerometers (est. 13): each
     identification's models from its time on, the rigid state carried from one to the
     next; before the first, the lasers' tracks. One :func:`advance_stack` per
-    identification in the block for all blades and both axes."""
+    identification in the block for all blades and both axes; for a blade whose prior
+    is another blade's somewhere in it (its lasers lost), its lag filter again with its
+    own flap estimate in the known inputs (:func:`_own_flap`, est. 13.5)."""
     n = rows.size
     ks = list(las)
     keys = [(k, a) for k in ks for a in AXES]
@@ -1247,7 +1251,12 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
             cms = [su.axes[i][k][a] for k, a in keys]
             xr = rt.restart_states(Z, max(cm.d for cm in cms))
             age = np.stack([las[k].ages[r] for k in ks]).repeat(len(AXES), axis=0)
-            xs, sig, cs = advance_stack(cms, Z, age, [axes[k][a] for k, a in keys], xr)
+            carried = [axes[k][a] for k, a in keys]
+            xs, sig, cs = advance_stack(cms, Z, age, carried, xr)
+            redo = [b for b, k in enumerate(ks) if not fresh[k][r].all()]
+            if redo:
+                _own_flap(su, i, r, rows, rot, hub, las, tracks, prior, acc, fresh, redo, ks,
+                          xs, sig, cs, Z, cms, age, carried)
             X[:, r], S[:, r], P[:, r] = xs[:, :, :3], sig, Z[:, :, :2]
             for j, (k, a) in enumerate(keys):
                 axes[k][a] = cs[j]
@@ -1257,6 +1266,45 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
                   for j, a in zip(range(2 * b, 2 * b + 2), AXES, strict=True)}
               for b, k in enumerate(ks)}
     return out, pseudo, axes, ident
+
+
+def _own_flap(su: Setup, i: int, r: slice, rows: NDArray[np.int64], rot: Array,
+              hub: tuple[NDArray[np.int64], Array], las: dict[int, LaserRows],
+              tracks: dict[int, dict[str, tuple[Array, Array]]], prior: dict[int, Array],
+              acc: dict[int, tuple[Any, ...]], fresh: dict[int, NDArray[np.bool_]],
+              redo: list[int], ks: list[int], xs: Array, sig: Array, cs: list[Carry],
+              Z: Array, cms: list[Compiled], age: Array, carried: list[Carry]) -> None:
+    """The lag filters of the blades ``redo`` (their places in ``ks``) again over the
+    rows ``r``, with the blade's own flap estimate (β, β̇, β̈ at the row, its flap
+    filter's, so causal) in the known inputs where its prior is another blade's
+    (est. 13.5). The lag readings carry the Coriolis term 2Ω(r−e)ββ̇ (physics.md
+    eq. 2.9, about 1 m/s²), and the blade ahead's β a quarter revolution earlier errs by
+    ten times the blade's own flap filter (a1's blade 3 while stuck: 0.18° against
+    0.019°). At a row where the prior is the blade's own, the pass is the first's, so
+    the result does not depend on where the blocks begin. ``xs``, ``sig``, ``cs`` and
+    ``Z`` (the stack's, blade-major) are updated in place."""
+    kr = [ks[b] for b in redo]
+    lag = [2 * b + 1 for b in redo]
+    pr = []
+    for k, b in zip(kr, redo, strict=True):
+        p = prior[k].copy()
+        flap = xs[2 * b, :, :3]
+        use = ~fresh[k][r] & np.isfinite(flap[:, 0])
+        p[r][use, :3] = flap[use]
+        pr.append(p)
+    Zk = _pseudo(su, kr, i, r, rows.size, acc,
+                 _motion(su, rows, rot, hub, pr, [acc[k][1] for k in kr], kr), las,
+                 tracks)[1::2]
+    sub = [cms[f] for f in lag]
+    d = max(cm.d for cm in sub)
+    x2, s2, c2 = advance_stack(sub, Zk, age[lag], [carried[f] for f in lag],
+                               rt.restart_states(Zk, d))
+    xs[lag] = 0.0
+    xs[lag, :, :d] = x2
+    sig[lag] = s2
+    Z[lag] = Zk
+    for f, c in zip(lag, c2, strict=True):
+        cs[f] = c
 
 
 def _motion(su: Setup, rows: NDArray[np.int64], rot: Array,
