@@ -269,8 +269,8 @@ LOST_TARGET_DEG = 0.05
 #: the target: docs/estimation.md §13.6), and the blades without their lasers through
 #: their fault windows, onset included (blade 1's d2 null for 0.3 s, blade 3's lasers
 #: stuck for 5 s)
-REALTIME_MEASURED = {"beta": 0.00549, "zeta": 0.00441, "theta": 0.00684, "beta_dot": 0.00817,
-                     "zeta_dot": 0.00814, "beta_ddot": 4.96, "zeta_ddot": 49.5}
+REALTIME_MEASURED = {"beta": 0.00521, "zeta": 0.00422, "theta": 0.00684, "beta_dot": 0.00744,
+                     "zeta_dot": 0.00696, "beta_ddot": 4.86, "zeta_ddot": 43.6}
 LOST_MEASURED = {(1, "beta"): 0.0248, (1, "zeta"): 0.0139, (3, "beta"): 0.0219,
                  (3, "zeta"): 0.0259}
 

@@ -229,11 +229,11 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     """Blade 2's lasers lost for 10 s: from 0.5 s after the loss to its end, its β and
     ζ from its accelerometers alone, the prior motion the blade ahead's at the same
     azimuth but for the blade's own flap estimate in the lag's known inputs
-    (est. 13.5), within 0.045° and 0.040° RMS of the truth (measured 0.037°, 0.035°;
+    (est. 13.5), within 0.030° and 0.040° RMS of the truth (measured 0.025°, 0.034°;
     0.039° for ζ with the blade ahead's β; the issue's target 0.05°); θ the other
     blades' swashplate's, within 0.065°
     (measured 0.055°). The other blades' estimates do not suffer: blade 1's β within
-    0.0045° (measured 0.0038°). Its source is the other blades' there, its own lasers'
+    0.0045° (measured 0.0042°). Its source is the other blades' there, its own lasers'
     before."""
     su, _, rows, est, truth, _ = captured
     t0 = int(truth.t_ns.iloc[0])
@@ -253,7 +253,7 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     assert (est.source[2][win] == SRC_REBUILT).all()
     before = (ts > 1.5) & (ts < LOST_S[0])
     assert np.isin(est.source[2][before], (SRC_LASER, SRC_EXTRAP)).all()
-    assert rms_deg(2, "flap", "beta") <= 0.045
+    assert rms_deg(2, "flap", "beta") <= 0.030
     assert rms_deg(2, "lag", "zeta") <= 0.040
     assert rms_deg(2, None, "theta") <= 0.065
     assert rms_deg(1, "flap", "beta") <= 0.0045

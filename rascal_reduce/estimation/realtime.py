@@ -50,9 +50,14 @@ MAX_AGE_PERIODS = 3.0
 DAMPING_BOUNDS = (0.01, 0.3)
 #: narrow bands identified per axis, above the rigid content (est. 13.3)
 MAX_BANDS = 3
-#: the shortest residual record whose spectrum gives the bands, s: a band 1 Hz wide is
-#: resolved with Welch's segments of 1 s
-BANDS_MIN_S = 2.5
+#: the shortest residual record whose spectrum gives the bands, s. The 3-s window's
+#: 2 s of rows give one periodogram of 0.5-Hz bins: its peaks that stand far above the
+#: rest (the flap pair's 3/rev, the lag pair's 4.6/rev on a1) are found, and the broad
+#: band's power is a mean over many bins. With it at 2.5 s (that window's errors as
+#: white noise), a1's β̇ erred by 0.0082 rad/s instead of 0.0074, a2's ζ̇ by 0.0133
+#: instead of 0.0110; on the project's simulated flights β̈ by 5–8 % less, ζ̇ by up to
+#: 13 % more (est. 13.3)
+BANDS_MIN_S = 1.5
 #: the rigid motion is at most this many revolutions per second: the bands lie above it
 RIGID_PER_REV = 2.5
 #: a reference row is trusted when its own 1-σ of α̈ is at most this many times the
@@ -270,7 +275,11 @@ ID_COMPUTE_PER_S, ID_COMPUTE_MIN_S = 0.25, 0.5
 Q_MARGIN = 20.0
 #: and kept within these bounds, (rad/s³)²/Hz: a short window's likelihood can run to its
 #: search bound (10⁹ on a1's 16-s window), with which the filter follows the
-#: accelerometers' noise; below the lower bound it lags a pull-up
+#: accelerometers' noise; below the lower bound it lags a pull-up. The lag's windows fit
+#: far less (1.4–19), but a floor of its own (10 or 100) cost ζ on the project's
+#: simulated flights (a 263-Hz hover 0.0028° → 0.0036–0.0042°, a 3-blade manoeuvre
+#: 0.0067° → 0.0079°) for ζ̈ and ζ̇ on the acceptance flights (a1's ζ̈ 43.6 → 36.8 %,
+#: a2's ζ̇ 0.0110 → 0.0100 rad/s): the angle, a target met, is kept (est. 13.3)
 Q_BOUNDS = (1e3, 1e4)
 #: the first rows: the lasers' noise and the jerk's density from this long a start, s
 #: (est. 13.3); before it, no estimate
