@@ -628,3 +628,44 @@ def test_the_multi_blade_basis_is_orthogonal_at_the_icds_azimuths():
         th = rng.normal(size=(50, N))
         c = np.einsum("nkj,nk->nj", B, th) * stream.mbc_weights(N)
         np.testing.assert_allclose(c, np.linalg.solve(B, th[..., None])[..., 0], atol=1e-12)
+
+
+def test_an_impact_burst_below_the_rail_is_gated_out(captured, monkeypatch):
+    """An impact burst on blade 1's f2 (0.09 s ringing below 50 Hz, 300 m/s² RMS, clipped
+    at the 500 m/s² rail, so that the range test keeps most of it), pushed through the
+    stream with the clean flight's set-up. Blade 1's flap pseudo-measurements are gated
+    out against its fresh laser track (est. 13.5), so its β over the burst and the 0.2 s
+    after it stays within 0.0037° RMS of the truth (measured 0.0030°); without the gate
+    the same stream errs by 0.04° or more (measured 0.052°). Before the burst the
+    estimates are the clean flight's exactly: the stream is causal, and nothing was
+    gated on the clean flight before it."""
+    from dataclasses import replace as dc_replace
+
+    su, flight, rows, clean, truth, _ = captured
+    topic = "/blade/1/accel"
+    td = flight.topics[topic]
+    ts = (td.t_ns - td.t_ns[0]) * 1e-9
+    burst = (ts >= 8.0) & (ts < 8.09)
+    rng = np.random.default_rng(52)
+    from scipy import signal
+    ring = signal.sosfilt(signal.butter(4, 50.0, fs=1000.0, output="sos"),
+                          rng.normal(0, 1, burst.sum()))  # the impact rings below 50 Hz
+    f2 = td.fields["f2"].copy()
+    f2[burst] = np.clip(f2[burst] + 300 * ring / ring.std(), -500, 500)
+    hit = dc_replace(flight, topics={**flight.topics,
+                                     topic: dc_replace(td, fields={**td.fields, "f2": f2})})
+    t_b = int(td.t_ns[burst][0])
+    during = (rows >= t_b) & (rows < t_b + int(0.29e9))
+    ref = np.interp(rows[during], truth.t_ns.to_numpy(), truth["beta_1"].to_numpy(float))
+
+    def beta_err(est):
+        return float(np.degrees(np.sqrt(np.mean((est.states[1]["flap"][0][during, 0] - ref)
+                                                ** 2))))
+
+    gated = stream.whole_flight(su, hit, rows)
+    before = rows < t_b
+    np.testing.assert_array_equal(gated.states[1]["flap"][0][before],
+                                  clean.states[1]["flap"][0][before])
+    assert beta_err(gated) <= 0.0037
+    monkeypatch.setattr(stream.rt, "GATE_SIGMAS", np.inf)
+    assert beta_err(stream.whole_flight(su, hit, rows)) >= 0.04

@@ -281,6 +281,10 @@ Q_MARGIN = 20.0
 #: 0.0067° → 0.0079°) for ζ̈ and ζ̇ on the acceptance flights (a1's ζ̈ 43.6 → 36.8 %,
 #: a2's ζ̇ 0.0110 → 0.0100 rad/s): the angle, a target met, is kept (est. 13.3)
 Q_BOUNDS = (1e3, 1e4)
+#: a row's pseudo-measurements of an axis are not used where their α differs from the
+#: blade's fresh laser track by more than this many of its expected errors (est. 13.5):
+#: an impact burst on an accelerometer below its rail, which the range test misses
+GATE_SIGMAS = 8.0
 #: the first rows: the lasers' noise and the jerk's density from this long a start, s
 #: (est. 13.3); before it, no estimate
 START_S = 1.0
@@ -379,6 +383,15 @@ def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float
         R[2, 2] = R[3, 3] = var if np.isfinite(var) and var > 0 else np.inf
         out[name] = AxisModel(F0, Q0, R)
     return out
+
+
+def pseudo_alpha_sigma(m: AxisModel) -> float:
+    """The expected error of an axis's pseudo-α, rad (est. 13.5): its white noise and
+    its error bands read by the α row (``ratio_s2`` times each band's RMS); NaN without
+    bands (the bands' own identification, where the errors are what is measured)."""
+    if not m.bands:
+        return float("nan")
+    return float(np.sqrt(m.R[0, 0] + sum((b.ratio_s2 * b.rms) ** 2 for b in m.bands)))
 
 
 def identified(F0: dict[str, tuple[Array, Array]], R: dict[str, Array],

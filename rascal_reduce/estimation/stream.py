@@ -620,6 +620,9 @@ class Setup:
     axes: tuple[dict[int, dict[str, Compiled]], ...]
     rotor: Compiled
     swash: Compiled | None = None  # the swashplate's multi-blade coordinates of θ (13.5)
+    #: per identification, blade and axis: the pseudo-α's expected error, rad (NaN: no
+    #: gate, the identification's own set-up without bands; est. 13.5)
+    gate_sigma: tuple[dict[int, dict[str, float]], ...] = ()
 
     @cached_property
     def laser_tables(self) -> LaserTables:
@@ -659,9 +662,12 @@ def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str,
                  for ident in models.schedule)
     schedule = (np.array([i.t_from_ns for i in models.schedule], np.int64), models.schedule,
                 axes)
+    gate = tuple({k: {a: rt.pseudo_alpha_sigma(m) if bands else float("nan")
+                      for a, m in ms.items()} for k, ms in ident.axes.items()}
+                 for ident in models.schedule)
     if base is not None:
         return replace(base, t_start_ns=models.t_start_ns, ident_t_ns=schedule[0],
-                       idents=schedule[1], axes=schedule[2])
+                       idents=schedule[1], axes=schedule[2], gate_sigma=gate)
     F0, Q0 = kalman.jerk_model(dt_s, rt.PSI_JERK_PSD)
     R = np.full((4, 4), np.inf)
     R[2, 2] = rt.PSI_SIGMA_RAD**2
@@ -679,7 +685,7 @@ def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str,
         R1[2, 2] = float(np.mean(var)) * THETA_MBC_NOISE_SHARE
         swash = compiled(rt.AxisModel(F1, Q1, R1), dt_s, rt.TRACK_BIN_S)
     return Setup(cfg, cal, dt_s, dict(periods), models.t_start_ns, tracks, *schedule, rotor,
-                 swash)
+                 swash, gate)
 
 
 # --------------------------------------------------------------------------- the state
@@ -1248,6 +1254,8 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
                                          tracks[k][a][0][r.start]) for a in AXES} for k in ks}
                 ident = i
             Z = _pseudo(su, ks, i, r, n, acc, motion, las, tracks)  # (2 K, m, 4)
+            P[:, r] = Z[:, :, :2]  # the pseudo-measurements themselves, before the gate
+            Z = _gated(su, i, ks, r, Z, tracks, fresh)
             cms = [su.axes[i][k][a] for k, a in keys]
             xr = rt.restart_states(Z, max(cm.d for cm in cms))
             age = np.stack([las[k].ages[r] for k in ks]).repeat(len(AXES), axis=0)
@@ -1256,8 +1264,8 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
             redo = [b for b, k in enumerate(ks) if not fresh[k][r].all()]
             if redo:
                 _own_flap(su, i, r, rows, rot, hub, las, tracks, prior, acc, fresh, redo, ks,
-                          xs, sig, cs, Z, cms, age, carried)
-            X[:, r], S[:, r], P[:, r] = xs[:, :, :3], sig, Z[:, :, :2]
+                          xs, sig, cs, Z, P, cms, age, carried)
+            X[:, r], S[:, r] = xs[:, :, :3], sig
             for j, (k, a) in enumerate(keys):
                 axes[k][a] = cs[j]
     out = {k: {a: (X[j], S[j]) for j, a in zip(range(2 * b, 2 * b + 2), AXES, strict=True)}
@@ -1268,12 +1276,41 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
     return out, pseudo, axes, ident
 
 
+def _gated(su: Setup, i: int, ks: list[int], r: slice, Z: Array,
+           tracks: dict[int, dict[str, tuple[Array, Array]]],
+           fresh: dict[int, NDArray[np.bool_]]) -> Array:
+    """``Z`` (2 K, m, 4, blade-major) with an axis's pseudo-measurements (α and α̈) left
+    out at a row where its α differs from the blade's fresh laser track by more than
+    ``GATE_SIGMAS`` of their expected difference (est. 13.5): the pseudo-α's error
+    (:func:`.realtime.pseudo_alpha_sigma`) and the track's σ. Each system checks the
+    other there; where the track is not fresh (the lasers lost), there is nothing to
+    check against. Row by row, so the blocks' starts do not matter."""
+    if not su.gate_sigma:
+        return Z
+    g = su.gate_sigma[i]
+    sig = np.array([g[k][a] for k in ks for a in AXES])
+    if not np.isfinite(sig).any():
+        return Z
+    track = np.stack([tracks[k][a][0][r, 0] for k in ks for a in AXES])
+    track_sig = np.stack([tracks[k][a][1][r, 0] for k in ks for a in AXES])
+    ok = np.stack([fresh[k][r] for k in ks for _ in AXES])
+    lim = rt.GATE_SIGMAS * np.sqrt(sig[:, None] ** 2 + track_sig**2)
+    out = np.abs(Z[:, :, 0] - track) > lim  # NaN compares False: kept
+    out &= ok & np.isfinite(lim)
+    if not out.any():
+        return Z
+    Z = Z.copy()
+    Z[:, :, :2][out] = np.nan
+    return Z
+
+
 def _own_flap(su: Setup, i: int, r: slice, rows: NDArray[np.int64], rot: Array,
               hub: tuple[NDArray[np.int64], Array], las: dict[int, LaserRows],
               tracks: dict[int, dict[str, tuple[Array, Array]]], prior: dict[int, Array],
               acc: dict[int, tuple[Any, ...]], fresh: dict[int, NDArray[np.bool_]],
               redo: list[int], ks: list[int], xs: Array, sig: Array, cs: list[Carry],
-              Z: Array, cms: list[Compiled], age: Array, carried: list[Carry]) -> None:
+              Z: Array, P: Array, cms: list[Compiled], age: Array, carried: list[Carry]
+              ) -> None:
     """The lag filters of the blades ``redo`` (their places in ``ks``) again over the
     rows ``r``, with the blade's own flap estimate (β, β̇, β̈ at the row, its flap
     filter's, so causal) in the known inputs where its prior is another blade's
@@ -1281,8 +1318,9 @@ def _own_flap(su: Setup, i: int, r: slice, rows: NDArray[np.int64], rot: Array,
     eq. 2.9, about 1 m/s²), and the blade ahead's β a quarter revolution earlier errs by
     ten times the blade's own flap filter (a1's blade 3 while stuck: 0.18° against
     0.019°). At a row where the prior is the blade's own, the pass is the first's, so
-    the result does not depend on where the blocks begin. ``xs``, ``sig``, ``cs`` and
-    ``Z`` (the stack's, blade-major) are updated in place."""
+    the result does not depend on where the blocks begin. ``xs``, ``sig``, ``cs``, ``Z``
+    (the stack's, blade-major) and ``P`` (the block's pseudo-measurements, rows ``r``)
+    are updated in place."""
     kr = [ks[b] for b in redo]
     lag = [2 * b + 1 for b in redo]
     pr = []
@@ -1292,9 +1330,10 @@ def _own_flap(su: Setup, i: int, r: slice, rows: NDArray[np.int64], rot: Array,
         use = ~fresh[k][r] & np.isfinite(flap[:, 0])
         p[r][use, :3] = flap[use]
         pr.append(p)
-    Zk = _pseudo(su, kr, i, r, rows.size, acc,
-                 _motion(su, rows, rot, hub, pr, [acc[k][1] for k in kr], kr), las,
-                 tracks)[1::2]
+    Zr = _pseudo(su, kr, i, r, rows.size, acc,
+                 _motion(su, rows, rot, hub, pr, [acc[k][1] for k in kr], kr), las, tracks)
+    P[lag, r] = Zr[1::2, :, :2]  # before the gate
+    Zk = _gated(su, i, kr, r, Zr, tracks, fresh)[1::2]
     sub = [cms[f] for f in lag]
     d = max(cm.d for cm in sub)
     x2, s2, c2 = advance_stack(sub, Zk, age[lag], [carried[f] for f in lag],
