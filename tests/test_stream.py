@@ -322,7 +322,7 @@ def test_the_swashplate_gives_a_blade_its_theta_from_the_others():
     theta = np.einsum("nji,nic->njc", basis, c)
     truth = theta[:, 1].copy()
     theta[:, 1] = np.nan
-    got = stream.swashplate(psi_k, theta, 2)
+    got = stream.swashplates(psi_k, theta)[:, 1]
     np.testing.assert_allclose(got, truth, atol=1e-12)
     # every blade's at once is each blade's alone (mbc.rebuild_blade)
     full = np.einsum("nji,nic->njc", basis, c)
@@ -331,7 +331,7 @@ def test_the_swashplate_gives_a_blade_its_theta_from_the_others():
         one = np.column_stack([mbc.rebuild_blade(full[:, :, j], psi_k, k) for j in (0, 1)])
         np.testing.assert_allclose(every[:, k - 1], one, rtol=0, atol=1e-14)
     theta[:, 3] = np.nan
-    assert np.isnan(stream.swashplate(psi_k, theta, 2)).all()
+    assert np.isnan(stream.swashplates(psi_k, theta)[:, 1]).all()
 
 
 def test_a_frozen_laser_is_lost_after_four_repeats(captured):
@@ -637,8 +637,7 @@ def test_an_impact_burst_below_the_rail_is_gated_out(captured, monkeypatch):
     out against its fresh laser track (est. 13.5), so its β over the burst and the 0.2 s
     after it stays within 0.0037° RMS of the truth (measured 0.0030°); without the gate
     the same stream errs by 0.04° or more (measured 0.052°). Before the burst the
-    estimates are the clean flight's exactly: the stream is causal, and nothing was
-    gated on the clean flight before it."""
+    estimates are the clean flight's exactly: the stream is causal."""
     from dataclasses import replace as dc_replace
 
     su, flight, rows, clean, truth, _ = captured

@@ -55,7 +55,7 @@ MAX_BANDS = 3
 #: rest (the flap pair's 3/rev, the lag pair's 4.6/rev on a1) are found, and the broad
 #: band's power is a mean over many bins. With it at 2.5 s (that window's errors as
 #: white noise), a1's β̇ erred by 0.0082 rad/s instead of 0.0074, a2's ζ̇ by 0.0133
-#: instead of 0.0110; on the project's simulated flights β̈ by 5–8 % less, ζ̇ by up to
+#: instead of 0.0110; on the project's simulated flights β̈ by 8–20 % less, ζ̇ by up to
 #: 13 % more (est. 13.3)
 BANDS_MIN_S = 1.5
 #: the rigid motion is at most this many revolutions per second: the bands lie above it

@@ -1438,28 +1438,15 @@ def _ahead(su: Setup, st: State, tracks: dict[int, dict[str, tuple[Array, Array]
     return prior, {k: h[-keep:] for k, h in hist.items()}
 
 
-def swashplate(psi_k: Array, theta: Array, k: int) -> Array:
-    """Blade k's θ and θ̇ (n, 2) from the other blades' at the same rows (est. 13.5):
-    they share one swashplate, so at each instant ``θ_j = θ₀ + θ₁c cos ψ_j + θ₁s sin ψ_j``
-    (and θ̇_j likewise in cos ψ_j, sin ψ_j), fitted by least squares to those that have
-    one; NaN where fewer than three do. ``psi_k`` (n, N) every blade's azimuth, ``theta``
-    (n, N, 2) every blade's θ and θ̇."""
+def swashplates(psi_k: Array, theta: Array) -> Array:
+    """Every blade's θ and θ̇ (n, N, 2) from the other blades' at the same rows
+    (est. 13.5): they share one swashplate, so at each instant ``θ_j = θ₀ + θ₁c cos ψ_j
+    + θ₁s sin ψ_j``, fitted to those that have one (:func:`.mbc.rebuild_blades`, all
+    leave-one-out fits at once); NaN where fewer than three do. ``psi_k`` (n, N) every
+    blade's azimuth, ``theta`` (n, N, 2) every blade's θ and θ̇."""
     # θ̇_j is linear in (1, cos ψ_j, sin ψ_j) too (mbc. 3): the same fit of the rates
     # gives θ̇_k, the Ω terms included
-    return swashplates(psi_k, theta)[:, k - 1]
-
-
-def swashplates(psi_k: Array, theta: Array) -> Array:
-    """:func:`swashplate` of every blade (n, N, 2), θ and θ̇ of all blades in one
-    :func:`.mbc.rebuild_blades`. For four blades, the fit through three is exact, and
-    the ICD's azimuths are a quarter turn apart: ``θ_k + θ_{k+2} = 2θ₀ = θ_{k+1} +
-    θ_{k+3}``, so blade k's is ``θ_{k+1} + θ_{k+3} − θ_{k+2}`` (est. 13.5), NaN with
-    any of them missing, as the fit's."""
-    n, N = theta.shape[:2]
-    if N == 4:  # (and, as the fit's, NaN without the azimuth)
-        out = np.roll(theta, -1, axis=1) + np.roll(theta, -3, axis=1) - np.roll(theta, -2,
-                                                                              axis=1)
-        return np.where(np.isfinite(psi_k)[:, :, None], out, np.nan)
+    n = theta.shape[0]
     both = mbc.rebuild_blades(np.vstack([theta[:, :, 0], theta[:, :, 1]]),
                               np.vstack([psi_k, psi_k]))
     return np.stack([both[:n], both[n:]], axis=2)
@@ -1707,15 +1694,21 @@ class Stream:
     def prepare(self) -> int:
         """Work a flight computer does before the flight and between blocks, in the
         background: every gain a block could need, solved ahead (:func:`gain_codes`):
-        the rotor's and the lasers' tracks once, and each identification's before it
-        takes over. Returns how many gains it computed. The estimates do not
+        the rotor's, the lasers' tracks' and θ's coordinates' once, and each
+        identification's before it takes over, with the stacked tables the blocks
+        gather from. Returns how many gains it computed. The estimates do not
         depend on it: a gain not solved ahead is solved in the block that needs it."""
         su = self.setup
         cur = next(iter(self.state.blades.values())).ident
         blades = sorted(self.state.blades)
         todo = [(su.rotor, False)] + [(cm, False) for t in su.tracks.values()
                                        for cm in t.values()]
-        stacks = [[su.tracks[k][a] for k in blades if k in su.tracks for a in ANGLES]]
+        # the stacks as the block takes them: the rotor with every laser track
+        # (:func:`_filters`), θ's coordinates (:func:`_theta_swash`), the next axes
+        stacks = [[su.rotor] + [su.tracks[k][a] for k in blades for a in ANGLES]]
+        if su.swash is not None:
+            todo.append((su.swash, False))
+            stacks.append([su.swash] * su.cfg.n_blades)
         if cur + 1 < len(su.axes):
             nxt = su.axes[cur + 1]
             todo += [(cm, True) for axes in nxt.values() for cm in axes.values()]

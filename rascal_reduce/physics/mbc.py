@@ -278,8 +278,15 @@ def rebuild_blades(values: Array, psi_k: Array) -> Array:
     """Every blade's angle from the *other* blades' fit at once (n, N): column k − 1 is
     :func:`rebuild_blade` of blade k, all N leave-one-out fits in one
     :func:`fit_coefficients` over the N·n stacked rows (the real-time stream's θ prior,
-    one call per block instead of one per blade)."""
+    one call per block instead of one per blade). For four blades at the ICD's
+    azimuths, a quarter turn apart, the fit through three is exact and
+    ``·_k + ·_{k+2} = 2·_0 = ·_{k+1} + ·_{k+3}``: blade k's is ``·_{k+1} + ·_{k+3} −
+    ·_{k+2}``, NaN where one of them or the azimuth is, as the fit's."""
     n, N = values.shape
+    if N == 4:
+        out = (np.roll(values, -1, axis=1) + np.roll(values, -3, axis=1)
+               - np.roll(values, -2, axis=1))
+        return np.where(np.isfinite(psi_k), out, np.nan)
     others = np.repeat(values[None], N, axis=0)  # (N, n, N): blade k's rows without it
     others[np.arange(N), :, np.arange(N)] = np.nan
     coef, _ = fit_coefficients(others.reshape(N * n, N), np.tile(psi_k, (N, 1)))
