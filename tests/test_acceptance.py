@@ -285,12 +285,15 @@ def test_realtime_mode_on_a1(tmp_path: Path, cli_reduce: Callable[..., Path]) ->
     and near what was measured: with the blade ahead's β there, blade 3's ζ erred by
     0.072° and blade 1's by 0.026°. β̈ meets 10 % since
     the identification's bands leave out the reference's untrusted edges
-    (``realtime.trusted_reference``: 10.9 % before)."""
+    (``realtime.trusted_reference``: 10.9 % before). No channel is read reversed
+    (est. 13.5)."""
     src = ACCEPTANCE / "a1-maneuver"
     if not (src / "flight.mcap").is_file():
         pytest.skip(f"{src} is not here (the acceptance flights live in ../shared/)")
-    s = score_folder(cli_reduce(src, src / "aircraft.toml", tmp_path, "--mode", "realtime"),
-                     src, 4)
+    out = cli_reduce(src, src / "aircraft.toml", tmp_path, "--mode", "realtime")
+    # no channel read the other way: a1's sensors are all as recorded (its truth.json)
+    assert json.loads((out / "summary.json").read_text())["realtime"]["reversed"] == []
+    s = score_folder(out, src, 4)
     for state, target in REALTIME_TARGETS.items():
         worst = max(s.blades[k][state] for k in s.blades)
         measured = REALTIME_MEASURED[state]

@@ -23,6 +23,7 @@ from rascal_reduce.estimation import prefilter
 from rascal_reduce.estimation.measurements import (
     CHANNELS,
     derotated,
+    flip_effects,
     hub_noise,
     pseudo_measurements,
     pseudo_noise,
@@ -89,6 +90,31 @@ def test_the_solve_returns_the_motion_that_made_the_readings(radii):
     err = PQ[:, 0] / (E * W2) - m.beta
     q0 = derotated_projections(m, E, h).lag0
     np.testing.assert_allclose(err, -1e-3 * q0 / (E * W2), rtol=0.01, atol=2e-7)
+
+
+@pytest.mark.parametrize("radii", LAYOUTS)
+def test_a_channel_read_the_other_way_moves_the_solve_by_its_flip_effect(radii):
+    """The reversal test's hypotheses (est. 13.5): the solve's (β, ζ) of the readings
+    with one channel's sign turned, less those as read, are that channel's
+    :func:`flip_effects` row, to rounding, at any stations, θ and Ω (the readings being
+    any values: the solve is affine in them)."""
+    geo = _geo(radii)
+    m, h = _motion(3, 500)
+    rng = np.random.default_rng(13)
+    a = {c: rng.normal(0, 30, 500) for c in CHANNELS}
+    W2 = m.omega**2
+
+    def solve(x):
+        PQ = derotated(x, m, geo, E, h)
+        return np.column_stack([PQ[:, 0] / (E * W2), PQ[:, 1] - PQ[:, 0] / E,
+                                PQ[:, 2] / (E * W2), PQ[:, 3]])
+
+    eff = flip_effects(np.column_stack([a[c] for c in CHANNELS]), m.theta, W2, geo, E)
+    as_read = solve(a)
+    for j, c in enumerate(CHANNELS):
+        turned = solve({**a, c: -a[c]})
+        np.testing.assert_allclose((turned - as_read)[:, [0, 2]], eff[:, j], rtol=1e-9,
+                                   atol=1e-12)
 
 
 @pytest.mark.parametrize("radii", LAYOUTS)

@@ -636,8 +636,9 @@ def test_an_impact_burst_below_the_rail_is_gated_out(captured, monkeypatch):
     stream with the clean flight's set-up. Blade 1's flap pseudo-measurements are gated
     out against its fresh laser track (est. 13.5), so its β over the burst and the 0.2 s
     after it stays within 0.0037° RMS of the truth (measured 0.0030°); without the gate
-    the same stream errs by 0.04° or more (measured 0.052°). Before the burst the
-    estimates are the clean flight's exactly: the stream is causal."""
+    the same stream errs by 0.04° or more (measured 0.052°). No channel is read the other
+    way (est. 13.5: no flip explains a burst for 20 ms). Before the burst the estimates
+    are the clean flight's exactly: the stream is causal."""
     from dataclasses import replace as dc_replace
 
     su, flight, rows, clean, truth, _ = captured
@@ -662,9 +663,87 @@ def test_an_impact_burst_below_the_rail_is_gated_out(captured, monkeypatch):
                                                 ** 2))))
 
     gated = stream.whole_flight(su, hit, rows)
+    assert not any(v.any() for v in gated.reversed.values())  # no flip explains a burst
     before = rows < t_b
     np.testing.assert_array_equal(gated.states[1]["flap"][0][before],
                                   clean.states[1]["flap"][0][before])
     assert beta_err(gated) <= 0.0037
     monkeypatch.setattr(stream.rt, "GATE_SIGMAS", np.inf)
     assert beta_err(stream.whole_flight(su, hit, rows)) >= 0.04
+
+
+def _reversed_flight(flight, su, blade: int, channel: str, from_s: float):
+    """``flight`` with ``channel`` of ``blade`` reading reversed from ``from_s`` (the
+    ICD's reading = k·f + b with k turned negative, b kept: 2b − reading, b the last
+    identification's), and the first reversed sample's time."""
+    from dataclasses import replace as dc_replace
+
+    topics = dict(flight.topics)
+    td = topics[f"/blade/{blade}/accel"]
+    ts = (td.t_ns - td.t_ns[0]) * 1e-9
+    b = su.idents[-1].errs[blade][channel].bias_m_s2
+    x = td.fields[channel]
+    topics[f"/blade/{blade}/accel"] = dc_replace(
+        td, fields={**td.fields, channel: np.where(ts >= from_s, 2 * b - x, x)})
+    return dc_replace(flight, topics=topics), int(td.t_ns[ts >= from_s][0])
+
+
+#: the reversal test's latency on the fixture's flight, s: at most ``REVERSED_HOLD_S``
+#: and a row for a flap channel (measured 20.0 ms), more for a lag one (72 ms)
+REVERSAL_LATENCY_S = {"f1": rt.REVERSED_HOLD_S + 1e-3, "l2": 0.08}
+
+
+@pytest.mark.parametrize("channel", ["f1", "l2"])
+def test_an_accelerometer_reversed_in_flight_is_read_the_other_way(captured, channel,
+                                                                   monkeypatch):
+    """Blade 2's ``channel`` turns reversed at 2.5 s, half a second before its lasers
+    are lost for 10 s. The reversal test (est. 13.5) finds it while the lasers are
+    fresh, within ``REVERSAL_LATENCY_S``, and from there that channel, and no other, is
+    read the other way to the flight's end (through an identification that does not
+    know it). Over the loss, the blade's β and ζ from its accelerometers are then the
+    clean flight's: within 0.0005° of its RMS errors against the truth (0.0248°,
+    0.0341°). Without the test, 0.3° or worse (measured f1: β 8.0°, ζ 4.7°; l2: 0.16°,
+    2.4°). The stream cut inside the detection and at odd places gives the same rows read
+    reversed and the same estimates."""
+    su, flight, rows, clean, truth, _ = captured
+    hit, t_on = _reversed_flight(flight, su, 2, channel, 2.5)
+    t0 = int(flight.topics["/blade/2/accel"].t_ns[0])
+    est = stream.whole_flight(su, hit, rows)
+    on = est.reversed[2] == 1 << stream.CHANNELS.index(channel)
+    first = int(rows[np.argmax(on)])
+    assert on.any() and 0 < (first - t_on) * 1e-9 <= REVERSAL_LATENCY_S[channel]
+    assert on[rows >= first].all() and not est.reversed[2][rows < first].any()
+    for k in (1, 3, 4):
+        assert not est.reversed[k].any()
+    from rascal_reduce.estimation.reduce import reversed_spans
+
+    assert reversed_spans(est, t0) == [{"blade": 2, "channel": channel,
+                                        "from_s": round((first - t0) * 1e-9, 6),
+                                        "to_s": round((int(rows[-1]) - t0) * 1e-9, 6)}]
+    win = (rows >= t0 + int((LOST_S[0] + 0.5) * 1e9)) & (rows < t0 + int(LOST_S[1] * 1e9))
+    tt = truth.t_ns.to_numpy()
+
+    def rms_deg(e, axis, col):
+        ref = np.interp(rows[win], tt, truth[f"{col}_2"].to_numpy(float))
+        return float(np.degrees(np.sqrt(np.mean((e.states[2][axis][0][win, 0] - ref) ** 2))))
+
+    for axis, col in (("flap", "beta"), ("lag", "zeta")):
+        assert abs(rms_deg(est, axis, col) - rms_deg(clean, axis, col)) <= 5e-4
+    if channel == "l2":  # cut 30 ms after the onset, inside the test, and at odd places
+        cut = int(np.searchsorted(rows, t_on + 30_000_000))
+        edges = [0, cut, cut + 7, cut + 1000, cut + 3331, rows.size]
+        st, parts, prev = stream.start(su), [], None
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            st, part = stream.step(su, st, stream._stamped(hit, prev, int(rows[b - 1])),
+                                   rows[a:b])
+            parts.append(part)
+            prev = int(rows[b - 1])
+        cutup = stream._joined(parts)
+        np.testing.assert_array_equal(cutup.reversed[2], est.reversed[2])
+        for axis in ("flap", "lag"):
+            assert np.nanmax(np.abs(cutup.states[2][axis][0][:, 0]
+                                    - est.states[2][axis][0][:, 0])) <= 1e-12
+    monkeypatch.setattr(stream.rt, "REVERSED_EVIDENCE", np.inf)
+    blind = stream.whole_flight(su, hit, rows)
+    assert not blind.reversed[2].any()
+    assert max(rms_deg(blind, "flap", "beta"), rms_deg(blind, "lag", "zeta")) >= 0.3

@@ -36,6 +36,7 @@ with noise ``T G Σ Gᵀ Tᵀ`` from the sensor noise Σ (est. 4.3).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -128,8 +129,13 @@ def station_fit(r1_m: float, r2_m: float, e_m: float) -> Array:
     return np.array([[rho2, -rho1], [-1.0, 1.0]]) / d
 
 
+@lru_cache(maxsize=64)
 def _stations(geo: AccelerometerConfig, e_m: float) -> tuple[Array, Array]:
-    return (station_fit(geo.r_f1_m, geo.r_f2_m, e_m), station_fit(geo.r_l1_m, geo.r_l2_m, e_m))
+    """Each axis's span fit (:func:`station_fit`), per geometry once (read-only)."""
+    out = (station_fit(geo.r_f1_m, geo.r_f2_m, e_m), station_fit(geo.r_l1_m, geo.r_l2_m, e_m))
+    for M in out:
+        M.setflags(write=False)
+    return out
 
 
 def derotated(a: dict[str, Array], prior: BladeMotion, geo: AccelerometerConfig, e_m: float,
@@ -264,6 +270,22 @@ def reading_transform(geo: AccelerometerConfig, e_m: float, theta_rad: float, om
     # (β, β̈, ζ, ζ̈) from (P⁰, P¹, Q⁰, Q¹): est. 4.2 applied to each basis vector
     T = states_from_pq(np.eye(4), e_m, omega2).T
     return T @ G
+
+
+def flip_effects(a: Array, theta_rad: Array, omega2: Array, geo: AccelerometerConfig,
+                 e_m: float) -> Array:
+    """What reading each channel with the other sign does to the pseudo-angles, (n, 4, 2):
+    per row, per channel (``CHANNELS``), the change of ``(β, ζ)``. They are linear in the
+    corrected readings ``a`` (n, 4) at θ and Ω² (est. 4.1–4.2): ``β = P⁰/(eΩ²)`` and
+    ``ζ = Q⁰/(eΩ²)`` with ``P⁰ = cos θ F⁰ − sin θ L⁰``, ``Q⁰ = sin θ F⁰ + cos θ L⁰`` and
+    ``F⁰``, ``L⁰`` the span fits' values at the hinge, so the change is ``−2 a_c`` times
+    the channel's share of them."""
+    MF, ML = _stations(geo, e_m)
+    c, s = np.cos(theta_rad)[:, None], np.sin(theta_rad)[:, None]
+    w = -2.0 * a / (e_m * np.asarray(omega2, float))[:, None]
+    f = np.array([MF[0, 0], MF[0, 1], 0.0, 0.0])  # the channel's share of F⁰
+    lag = np.array([0.0, 0.0, ML[0, 0], ML[0, 1]])  # of L⁰
+    return np.stack([w * (c * f - s * lag), w * (s * f + c * lag)], axis=-1)
 
 
 def pseudo_noise(geo: AccelerometerConfig, e_m: float, theta_rad: float, omega2: float,

@@ -285,6 +285,17 @@ Q_BOUNDS = (1e3, 1e4)
 #: blade's fresh laser track by more than this many of its expected errors (est. 13.5):
 #: an impact burst on an accelerometer below its rail, which the range test misses
 GATE_SIGMAS = 8.0
+#: a reversed accelerometer (est. 13.5, faults.md): where a blade's laser track is fresh,
+#: the gate's differences (each axis's pseudo-α less the track's, in their expected
+#: error) as read against with one channel read the other way: the CUSUM of the drop in
+#: their sum of squares (twice the log-likelihood ratio, were they white), carried from
+#: block to block. A channel is read the other way from the row where its CUSUM passes
+#: this
+REVERSED_EVIDENCE = 1000.0
+#: and where the flipped reading has kept every row since the CUSUM left zero within the
+#: gate, for at least this long, s: an impact burst, which no flip explains for long,
+#: cannot turn a channel
+REVERSED_HOLD_S = 0.02
 #: the first rows: the lasers' noise and the jerk's density from this long a start, s
 #: (est. 13.3); before it, no estimate
 START_S = 1.0
@@ -387,10 +398,10 @@ def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float
 
 def pseudo_alpha_sigma(m: AxisModel) -> float:
     """The expected error of an axis's pseudo-α, rad (est. 13.5): its white noise and
-    its error bands read by the α row (``ratio_s2`` times each band's RMS); NaN without
-    bands (the bands' own identification, where the errors are what is measured)."""
-    if not m.bands:
-        return float("nan")
+    its error bands read by the α row (``ratio_s2`` times each band's RMS). A window too
+    short for bands holds its errors in the white noise (:func:`with_errors`). The bands'
+    own identification, where the errors are what is measured, has no gate
+    (:func:`.stream.setup` with ``bands=False``)."""
     return float(np.sqrt(m.R[0, 0] + sum((b.ratio_s2 * b.rms) ** 2 for b in m.bands)))
 
 

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rascal_reduce.core.errors import AssumptionWarning, ExtrapolationWarning
+from rascal_reduce.core.errors import AssumptionWarning, ExtrapolationWarning, SensorFaultWarning
 from rascal_reduce.core.processes import Progress, resolve_workers
 from rascal_reduce.core.spill import Spill, release_mapped
 from rascal_reduce.estimation import consistency as cons
@@ -335,6 +335,8 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     sigma = _sigma(inputs, fits, models, laser_var, offsets)
     job = _pass_b_job(flight, cal, inputs, fits, models, offsets, sigma, opts,
                       (pf_off, pf_causal))
+    if job.realtime_doc is not None:
+        issue(_reversed_notes(job.realtime_doc["reversed"]), warned)
     fig4, delays, counts, health_s = _collect(
         pass_b(job, chunks_b, plan.mid, workers), opts, cfg.n_blades, tb.dt_s,
         sc.track.omega_bar, sink if sink is not None else collected.append,
@@ -560,6 +562,32 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
     }
 
 
+def reversed_spans(est: stream.Estimates, t0_ns: int) -> list[dict[str, Any]]:
+    """``summary.json`` ``realtime`` ``reversed`` (docs/outputs.md): each span over which
+    the real-time estimator read an accelerometer channel the other way
+    (:func:`.stream._oriented`, est. 13.5): blade, channel, the first and last rows', s
+    from the first row, and the sign it was read with against its identification's."""
+    out = []
+    for k, bits in est.reversed.items():
+        for j, c in enumerate(CHANNELS):
+            on = (bits.astype(np.int64) >> j) & 1 == 1
+            if not on.any():
+                continue
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], on.view(np.int8), [0]])))
+            for a, b in zip(edges[::2], edges[1::2], strict=True):
+                out.append({"blade": k, "channel": c,
+                            "from_s": round((int(est.t_ns[a]) - t0_ns) * 1e-9, 6),
+                            "to_s": round((int(est.t_ns[b - 1]) - t0_ns) * 1e-9, 6)})
+    return out
+
+
+def _reversed_notes(spans: list[dict[str, Any]]) -> list[Note]:
+    return [Note(SensorFaultWarning,
+                 f"blade {s['blade']}: accelerometer {s['channel']} read reversed by the "
+                 f"real-time estimator from {s['from_s']:.3f} s to {s['to_s']:.3f} s "
+                 "(its laser comparison, estimation.md §13.5)") for s in spans]
+
+
 def _filter_names(mode: str) -> tuple[str, str]:
     """Figure 4's name for the forward filter of a mode, and its note."""
     return (("real-time filter", "no prefilter, est. 13") if rt_mod.is_realtime(mode)
@@ -579,7 +607,8 @@ def _pass_b_job(flight: Flight, cal: Calibration, inputs: FlightInputs, fits: An
         rt_models = identify_realtime(flight, inputs.cfg, cal, inputs, opts)
         su = stream.setup(inputs.cfg, cal, inputs.dt_s, inputs.tb.periods, rt_models)
         rt = stream.whole_flight(su, flight, inputs.t_ns)
-        doc = realtime_doc(rt_models, int(inputs.t_ns[0]))
+        doc = realtime_doc(rt_models, int(inputs.t_ns[0])) | {
+            "reversed": reversed_spans(rt, int(inputs.t_ns[0]))}
     return PassB(inputs, fits.errs, fits.R, models, offsets, pf_mode, pf_causal,
                  {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
                   for k in fits.errs}, opts.baseline,

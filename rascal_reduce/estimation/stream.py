@@ -34,7 +34,12 @@ from rascal_reduce.estimation import realtime as rt
 from rascal_reduce.estimation.accel_errors import correction
 from rascal_reduce.estimation.filtering import MAX_BLIND_SAMPLES
 from rascal_reduce.estimation.hub import FIELDS as HUB_FIELDS
-from rascal_reduce.estimation.measurements import CHANNELS, derotated, states_from_pq
+from rascal_reduce.estimation.measurements import (
+    CHANNELS,
+    derotated,
+    flip_effects,
+    states_from_pq,
+)
 from rascal_reduce.estimation.rebuild import SRC_EXTRAP, SRC_LASER, SRC_NONE, SRC_REBUILT
 from rascal_reduce.estimation.screening import LASER_DISTANCES
 from rascal_reduce.flightlog import schemas
@@ -692,6 +697,22 @@ def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str,
 
 
 @dataclass(frozen=True)
+class Orientation:
+    """A blade's accelerometers as the reversal test (:func:`_oriented`) carries them:
+    the sign each channel's corrected reading is read with (+1, or −1 where it was found
+    reversed), each channel's evidence for reading it the other way (the CUSUM of
+    :func:`_oriented`) and the sign of the scale factor of the identification they were
+    read with (NaN: not fitted)."""
+
+    flip: Array
+    evidence: Array
+    k_sign: Array
+
+
+NO_ORIENTATION = Orientation(np.ones(4), np.zeros((3, 4)), np.full(4, np.nan))
+
+
+@dataclass(frozen=True)
 class BladeCarry:
     """One blade's carried filters: its lasers' tracks per angle and its axis filters,
     with the identification they run."""
@@ -703,6 +724,7 @@ class BladeCarry:
     accel_rep: Repeats | None = None  # the last readings' repeats
     laser_kind: int = -1  # the last laser sample's source (rebuild.SOURCES), −1: none yet
     accel_last: tuple[int, NDArray[np.bool_]] | None = None  # newest reading: time, valid
+    orient: Orientation = NO_ORIENTATION  # the reversal test's (:func:`_oriented`)
 
 
 @dataclass(frozen=True)
@@ -752,6 +774,9 @@ class Estimates:
     source: dict[int, NDArray[np.int8]] = field(default_factory=dict)
     #: per blade and row, how many accelerometer channels the estimator had
     channels: dict[int, NDArray[np.int8]] = field(default_factory=dict)
+    #: per blade and row, the channels read reversed (:func:`_oriented`): bit j for
+    #: ``CHANNELS[j]``
+    reversed: dict[int, NDArray[np.int8]] = field(default_factory=dict)
 
 
 Samples = dict[str, tuple[NDArray[np.int64], dict[str, Array]]]
@@ -779,8 +804,8 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
                                     for k in tracks}, fresh, prior, rot)
     swash = _theta_swash(su, st, prior, rot)
     acc = _accels(su, st, got, rows)
-    states, pseudo, axes, ident = _axes(su, st, rows, rot, hub, las, tracks, prior, acc,
-                                        fresh)
+    states, pseudo, axes, ident, orient, flipped = _axes(su, st, rows, rot, hub, las,
+                                                         tracks, prior, acc, fresh)
     started = rows >= su.t_start_ns
     # θ: through the swashplate (13.5b), from the lasers' tracks or, for a blade without
     # them, the other blades' fit; σ the track's (NaN where its lasers are lost)
@@ -788,11 +813,11 @@ def step(su: Setup, st: State, samples: Samples, rows: NDArray[np.int64]
                  np.where(started, tracks[k]["theta"][1][:, 0], np.nan)) for k in blades}
     src, kinds = _sources(las, fresh, prior, st)
     carry = {k: BladeCarry(track_carry[k], axes[k], ident, las[k].rep, acc[k][2], kinds[k],
-                           acc[k][4]) for k in blades}
+                           acc[k][4], orient[k]) for k in blades}
     new = State(pending, psi_last, psi_ref, rotor, _hub_tail(hub), carry,
                 history, offsets, swash)
     return new, Estimates(rows, rot, states, theta, {k: las[k].ang for k in blades}, pseudo,
-                          src, {k: acc[k][3] for k in blades})
+                          src, {k: acc[k][3] for k in blades}, flipped)
 
 
 def _empty(su: Setup) -> Estimates:
@@ -803,6 +828,7 @@ def _empty(su: Setup) -> Estimates:
                      {k: e for k in range(1, su.cfg.n_blades + 1)},
                      {k: {a: (e[:, 0], e[:, 0]) for a in AXES}
                       for k in range(1, su.cfg.n_blades + 1)},
+                     {k: np.zeros(0, np.int8) for k in range(1, su.cfg.n_blades + 1)},
                      {k: np.zeros(0, np.int8) for k in range(1, su.cfg.n_blades + 1)},
                      {k: np.zeros(0, np.int8) for k in range(1, su.cfg.n_blades + 1)})
 
@@ -1221,13 +1247,14 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
           hub: tuple[NDArray[np.int64], Array], las: dict[int, LaserRows],
           tracks: dict[int, dict[str, tuple[Array, Array]]], prior: dict[int, Array],
           acc: dict[int, tuple[Any, ...]], fresh: dict[int, NDArray[np.bool_]]
-          ) -> tuple[Any, Any, Any, int]:
+          ) -> tuple[Any, Any, Any, int, dict[int, Orientation], dict[int, NDArray[np.int8]]]:
     """Every blade's axis filters with the accelerometers (est. 13): each
     identification's models from its time on, the rigid state carried from one to the
     next; before the first, the lasers' tracks. One :func:`advance_stack` per
     identification in the block for all blades and both axes; for a blade whose prior
     is another blade's somewhere in it (its lasers lost), its lag filter again with its
-    own flap estimate in the known inputs (:func:`_own_flap`, est. 13.5)."""
+    own flap estimate in the known inputs (:func:`_own_flap`, est. 13.5). Each
+    accelerometer channel is read with the sign :func:`_oriented` finds for it."""
     n = rows.size
     ks = list(las)
     keys = [(k, a) for k in ks for a in AXES]
@@ -1241,6 +1268,8 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
         S[:, ~started] = np.nan
     P = np.full((len(keys), n, 2), np.nan)
     axes = {k: dict(st.blades[k].axes) for k in ks}
+    orient = {k: st.blades[k].orient for k in ks}
+    flipped = np.repeat(_bits(np.stack([orient[k].flip for k in ks])[:, None]), n, axis=1)
     ident = next(iter(st.blades.values())).ident
     which = np.searchsorted(su.ident_t_ns, rows, side="right") - 1
     if (which >= 0).any():
@@ -1253,9 +1282,18 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
                 axes = {k: {a: _handover(axes[k][a], su.axes[i][k][a].d,
                                          tracks[k][a][0][r.start]) for a in AXES} for k in ks}
                 ident = i
-            Z = _pseudo(su, ks, i, r, n, acc, motion, las, tracks)  # (2 K, m, 4)
+            Y = _corrected(su, ks, i, r, acc)
+            signs = _signs(su, i, ks, orient)
+            Z = _pseudo(su, ks, r, n, acc, Y * np.repeat(signs[0], r.stop - r.start, axis=0),
+                        motion, las, tracks)  # (2 K, m, 4)
+            terms = _gate_terms(su, i, ks, r, tracks, fresh)
+            sgn, orient, turned = _oriented(su, ks, r, n, Y, motion, Z, terms, orient, signs)
+            Y = Y * sgn
+            if turned:  # a channel read the other way from a row on
+                Z = _pseudo(su, ks, r, n, acc, Y, motion, las, tracks)
+            flipped[:, r] = _bits(sgn.reshape(len(ks), -1, 4))
             P[:, r] = Z[:, :, :2]  # the pseudo-measurements themselves, before the gate
-            Z = _gated(su, i, ks, r, Z, tracks, fresh)
+            Z = _gated(Z, terms)
             cms = [su.axes[i][k][a] for k, a in keys]
             xr = rt.restart_states(Z, max(cm.d for cm in cms))
             age = np.stack([las[k].ages[r] for k in ks]).repeat(len(AXES), axis=0)
@@ -1264,7 +1302,7 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
             redo = [b for b, k in enumerate(ks) if not fresh[k][r].all()]
             if redo:
                 _own_flap(su, i, r, rows, rot, hub, las, tracks, prior, acc, fresh, redo, ks,
-                          xs, sig, cs, Z, P, cms, age, carried)
+                          xs, sig, cs, Z, P, cms, age, carried, Y)
             X[:, r], S[:, r] = xs[:, :, :3], sig
             for j, (k, a) in enumerate(keys):
                 axes[k][a] = cs[j]
@@ -1273,28 +1311,47 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
     pseudo = {k: {a: (P[j, :, 0], P[j, :, 1])
                   for j, a in zip(range(2 * b, 2 * b + 2), AXES, strict=True)}
               for b, k in enumerate(ks)}
-    return out, pseudo, axes, ident
+    return out, pseudo, axes, ident, orient, {k: flipped[b] for b, k in enumerate(ks)}
 
 
-def _gated(su: Setup, i: int, ks: list[int], r: slice, Z: Array,
-           tracks: dict[int, dict[str, tuple[Array, Array]]],
-           fresh: dict[int, NDArray[np.bool_]]) -> Array:
-    """``Z`` (2 K, m, 4, blade-major) with an axis's pseudo-measurements (α and α̈) left
-    out at a row where its α differs from the blade's fresh laser track by more than
-    ``GATE_SIGMAS`` of their expected difference (est. 13.5): the pseudo-α's error
-    (:func:`.realtime.pseudo_alpha_sigma`) and the track's σ. Each system checks the
-    other there; where the track is not fresh (the lasers lost), there is nothing to
-    check against. Row by row, so the blocks' starts do not matter."""
+def _bits(sgn: Array) -> NDArray[np.int8]:
+    """The channels read reversed (sign −1 on the last axis, 4) as bits."""
+    return ((sgn < 0) * (1 << np.arange(4))).sum(axis=-1).astype(np.int8)
+
+
+GateTerms = tuple[Array, Array, NDArray[np.bool_]]
+
+
+def _gate_terms(su: Setup, i: int, ks: list[int], r: slice,
+                tracks: dict[int, dict[str, tuple[Array, Array]]],
+                fresh: dict[int, NDArray[np.bool_]]) -> GateTerms | None:
+    """What the gate (:func:`_gated`) and the reversal test (:func:`_oriented`) compare
+    the blades' pseudo-α with over the rows ``r`` under identification i, (2 K, m) in the
+    order (blade, axis): the laser tracks' α, the expected difference (the pseudo-α's
+    error, :func:`.realtime.pseudo_alpha_sigma`, and the track's σ) and where the track is
+    fresh. ``None`` where the identification has no gate (its own set-up, without bands)."""
     if not su.gate_sigma:
-        return Z
+        return None
     g = su.gate_sigma[i]
     sig = np.array([g[k][a] for k in ks for a in AXES])
     if not np.isfinite(sig).any():
-        return Z
+        return None
     track = np.stack([tracks[k][a][0][r, 0] for k in ks for a in AXES])
     track_sig = np.stack([tracks[k][a][1][r, 0] for k in ks for a in AXES])
     ok = np.stack([fresh[k][r] for k in ks for _ in AXES])
-    lim = rt.GATE_SIGMAS * np.sqrt(sig[:, None] ** 2 + track_sig**2)
+    return track, np.sqrt(sig[:, None] ** 2 + track_sig**2), ok
+
+
+def _gated(Z: Array, terms: GateTerms | None) -> Array:
+    """``Z`` (2 K, m, 4, blade-major) with an axis's pseudo-measurements (α and α̈) left
+    out at a row where its α differs from the blade's fresh laser track by more than
+    ``GATE_SIGMAS`` of their expected difference (est. 13.5, :func:`_gate_terms`). Each
+    system checks the other there; where the track is not fresh (the lasers lost), there
+    is nothing to check against. Row by row, so the blocks' starts do not matter."""
+    if terms is None:
+        return Z
+    track, scale, ok = terms
+    lim = rt.GATE_SIGMAS * scale
     out = np.abs(Z[:, :, 0] - track) > lim  # NaN compares False: kept
     out &= ok & np.isfinite(lim)
     if not out.any():
@@ -1309,8 +1366,8 @@ def _own_flap(su: Setup, i: int, r: slice, rows: NDArray[np.int64], rot: Array,
               tracks: dict[int, dict[str, tuple[Array, Array]]], prior: dict[int, Array],
               acc: dict[int, tuple[Any, ...]], fresh: dict[int, NDArray[np.bool_]],
               redo: list[int], ks: list[int], xs: Array, sig: Array, cs: list[Carry],
-              Z: Array, P: Array, cms: list[Compiled], age: Array, carried: list[Carry]
-              ) -> None:
+              Z: Array, P: Array, cms: list[Compiled], age: Array, carried: list[Carry],
+              Y: Array) -> None:
     """The lag filters of the blades ``redo`` (their places in ``ks``) again over the
     rows ``r``, with the blade's own flap estimate (β, β̇, β̈ at the row, its flap
     filter's, so causal) in the known inputs where its prior is another blade's
@@ -1320,7 +1377,8 @@ def _own_flap(su: Setup, i: int, r: slice, rows: NDArray[np.int64], rot: Array,
     0.019°). At a row where the prior is the blade's own, the pass is the first's, so
     the result does not depend on where the blocks begin. ``xs``, ``sig``, ``cs``, ``Z``
     (the stack's, blade-major) and ``P`` (the block's pseudo-measurements, rows ``r``)
-    are updated in place."""
+    are updated in place. ``Y``: the blades' corrected readings over ``r``, as read
+    (:func:`_oriented`)."""
     kr = [ks[b] for b in redo]
     lag = [2 * b + 1 for b in redo]
     pr = []
@@ -1330,10 +1388,11 @@ def _own_flap(su: Setup, i: int, r: slice, rows: NDArray[np.int64], rot: Array,
         use = ~fresh[k][r] & np.isfinite(flap[:, 0])
         p[r][use, :3] = flap[use]
         pr.append(p)
-    Zr = _pseudo(su, kr, i, r, rows.size, acc,
+    Yr = Y.reshape(len(ks), -1, 4)[redo].reshape(-1, 4)
+    Zr = _pseudo(su, kr, r, rows.size, acc, Yr,
                  _motion(su, rows, rot, hub, pr, [acc[k][1] for k in kr], kr), las, tracks)
     P[lag, r] = Zr[1::2, :, :2]  # before the gate
-    Zk = _gated(su, i, kr, r, Zr, tracks, fresh)[1::2]
+    Zk = _gated(Zr, _gate_terms(su, i, kr, r, tracks, fresh))[1::2]
     sub = [cms[f] for f in lag]
     d = max(cm.d for cm in sub)
     x2, s2, c2 = advance_stack(sub, Zk, age[lag], [carried[f] for f in lag],
@@ -1572,26 +1631,150 @@ def _handover(c: Carry, d: int, x_track: Array) -> Carry:
     return Carry(x, c.blind, True, c.since)
 
 
-def _pseudo(su: Setup, ks: list[int], i: int, r: slice, n: int, acc: dict[int, Any],
+def _at_rows(motion: tuple[BladeMotion, Array], K: int, n: int, r: slice
+             ) -> tuple[BladeMotion, Array]:
+    """:func:`_motion`'s known motion and hub force of the ``K`` blades over the rows
+    ``r`` of the block's ``n`` (blade-major)."""
+    at_reading, h = motion
+    if r.stop - r.start == n:
+        return at_reading, h
+    idx = (np.arange(K)[:, None] * n + np.arange(r.start, r.stop)).ravel()
+    return at_reading.rows(idx), h[idx]  # type: ignore[arg-type]
+
+
+def _corrected(su: Setup, ks: list[int], i: int, r: slice, acc: dict[int, Any]) -> Array:
+    """The blades' readings over the rows ``r`` corrected by identification i's errors,
+    ``(reading − b)/k`` (est. 3.3), (K m, 4) blade-major."""
+    m = r.stop - r.start
+    raw = np.concatenate([acc[k][0][r] for k in ks])
+    bias, scale = (np.repeat(v, m, axis=0) for v in su.corrections(i, tuple(ks)))
+    return (raw - bias) / scale
+
+
+def _signs(su: Setup, i: int, ks: list[int], orient: dict[int, Orientation]
+           ) -> tuple[Array, Array]:
+    """The sign each channel of the blades ``ks`` is read with under identification i
+    (K, 4), and the signs of its scale factors: the reading's own sign is kept where the
+    identification's scale factor has another than the one it was read with before
+    (:func:`_oriented`)."""
+    k_sign = np.sign(su.corrections(i, tuple(ks))[1])
+    prev = np.stack([orient[k].k_sign for k in ks])
+    flip = np.stack([orient[k].flip for k in ks])
+    flip = np.where(np.isfinite(k_sign) & np.isfinite(prev), flip * k_sign * prev, flip)
+    return flip, np.where(np.isfinite(k_sign), k_sign, prev)
+
+
+def _oriented(su: Setup, ks: list[int], r: slice, n: int, Y: Array,
+              motion: tuple[BladeMotion, Array], Z: Array, terms: GateTerms | None,
+              orient: dict[int, Orientation], signs: tuple[Array, Array]
+              ) -> tuple[Array, dict[int, Orientation], bool]:
+    """The sign each channel's corrected reading ``Y`` (K m, 4) is read with over the
+    rows ``r``: the reversal test (est. 13.5, faults.md). ``Z`` holds the
+    pseudo-measurements from the readings as carried in (:func:`_pseudo`).
+
+    Where the blade's laser track is fresh, the gate's differences (:func:`_gated`: each
+    axis's pseudo-α less the track's, in their expected error, ``d``) are set against
+    what they would be with one channel read the other way, ``d + Δ_c``
+    (:func:`.measurements.flip_effects`). The evidence for that channel is the CUSUM of
+    ``|d|² − |d + Δ_c|²``, twice the log-likelihood ratio were they white. A channel is
+    read the other way from the row where its CUSUM passes ``REVERSED_EVIDENCE``, the
+    flipped reading having kept every row within the gate since the CUSUM last stood at
+    zero, for at least ``REVERSED_HOLD_S``: a reversal fits from its onset on, an impact
+    burst no flip explains for long. The test then starts again from that row, with the
+    channel as now read. A healthy channel's evidence falls by ``|Δ_c|²`` a row.
+
+    ``signs``: :func:`_signs`'s, the channels' signs as carried into the identification
+    in force and its scale factors' (the reading's own sign is kept where a new
+    identification's scale factor has another). Each row's decision uses
+    the rows up to it, with the CUSUM carried, so the blocks' starts do not matter.
+    Returns the signs, the orientations carried on and whether any channel turned here."""
+    K, m = len(ks), r.stop - r.start
+    flip, k_sign = signs
+    carried = np.stack([orient[k].evidence for k in ks])  # (K, 3, 4)
+    if terms is None:
+        return (np.repeat(flip, m, axis=0), {k: Orientation(flip[b], carried[b], k_sign[b])
+                                             for b, k in enumerate(ks)}, False)
+    sub, _ = _at_rows(motion, K, n, r)
+    y = Y * np.repeat(flip, m, axis=0)  # as read
+    geos = [su.cfg.accel_for(k) for k in ks]
+    e = su.cfg.rotor.hinge_offset_m
+    if len(set(geos)) == 1:
+        eff = flip_effects(y, sub.theta, sub.omega**2, geos[0], e)
+    else:  # each geometry's blades at once
+        eff = np.empty((K * m, 4, 2))
+        for geo in {g_: None for g_ in geos}:
+            at = (np.array([j for j, g_ in enumerate(geos) if g_ == geo])[:, None] * m
+                  + np.arange(m)).ravel()
+            eff[at] = flip_effects(y[at], sub.theta[at], sub.omega[at] ** 2, geo, e)
+    track, scale, fresh_ = (x.reshape(K, 2, m).transpose(0, 2, 1) for x in terms)
+    base = (Z[:, :, 0].reshape(K, 2, m).transpose(0, 2, 1) - track) / scale  # (K, m, 2)
+    step_ = eff.reshape(K, m, 4, 2) / scale[:, :, None, :]  # each channel flipped
+    ok = (np.isfinite(base).all(axis=-1) & np.isfinite(step_).all(axis=(-1, -2))
+          & fresh_[..., 0])
+    if not ok.all():
+        base = np.where(ok[..., None], base, 0.0)
+        step_ = np.where(ok[..., None, None], step_, 0.0)
+    s = np.ones((K, m, 4))  # each channel's sign against ``flip``, row by row
+    hold = rt.REVERSED_HOLD_S / su.dt_s
+
+    def evidence(bs: Any, j: int, S0: Array) -> tuple[Array, Array, Array, Array]:
+        # the blades ``bs`` from row j: each channel flipped against as read, the drop of
+        # the squared differences (twice the Gaussian log-likelihood ratio), its CUSUM
+        # from S0 on (Lindley's recursion, S = C − min(0, min C), C its running sum);
+        # since the CUSUM last stood at zero, how many rows the flipped reading leaves
+        # beyond the gate, and how many rows that is; and where a channel turns
+        x = ((base[bs, j:, None] + s[bs, j:, :, None] * step_[bs, j:]) ** 2).sum(-1)
+        use = ok[bs, j:, None]
+        L = (base[bs, j:] ** 2).sum(-1)[..., None] - x  # 0 where not used (base, step 0)
+        if j == 0 and not (L > 0.0).any() and not S0[:, 0].any():
+            z = np.zeros((S0.shape[0], 1, 4))  # no evidence at all: the CUSUM stays at 0
+            return z, z, z, np.zeros((S0.shape[0], 1, 4), bool)
+        C = S0[:, :1] + np.cumsum(L, axis=1)
+        S = C - np.minimum(np.minimum.accumulate(C, axis=1), 0.0)
+        cb = np.cumsum(use & (x > rt.GATE_SIGMAS**2), axis=1)
+        rows_ = np.arange(S.shape[1])[None, :, None]
+        lz = np.maximum.accumulate(np.where(S <= 0.0, rows_, -1), axis=1)
+        since = lz >= 0
+        bad = np.where(since, cb - np.take_along_axis(cb, np.maximum(lz, 0), axis=1),
+                       S0[:, 1:2] + cb)
+        held = np.where(since, rows_ - lz, S0[:, 2:3] + rows_ + 1)
+        return S, bad, held, (S > rt.REVERSED_EVIDENCE) & (bad == 0) & (held >= hold)
+
+    S, bad, held, fit = evidence(slice(None), 0, carried)
+    last = np.stack([S[:, -1], bad[:, -1], held[:, -1]], axis=1)  # (K, 3, 4)
+    turned = bool(fit.any())
+    for b in np.flatnonzero(fit.any(axis=(1, 2))):  # rare: a blade with a channel turning
+        j, Sb, badb, heldb, fitb = 0, S[b:b + 1], bad[b:b + 1], held[b:b + 1], fit[b:b + 1]
+        while (hit := np.flatnonzero(fitb[0].any(axis=1))).size:
+            row = j + int(hit[0])
+            c = int(np.argmax(np.where(fitb[0, hit[0]], Sb[0, hit[0]], -np.inf)))
+            base[b, row:] += s[b, row:, c, None] * step_[b, row:, c]
+            s[b, row:, c] *= -1.0
+            if row + 1 == m:
+                Sb = badb = heldb = np.zeros((1, 1, 4))
+                break
+            j = row + 1
+            Sb, badb, heldb, fitb = evidence(slice(b, b + 1), j, np.zeros((1, 3, 4)))
+        last[b] = Sb[0, -1], badb[0, -1], heldb[0, -1]
+    sgn = flip[:, None] * s
+    out = {k: Orientation(sgn[b, -1], last[b], k_sign[b]) for b, k in enumerate(ks)}
+    return sgn.reshape(K * m, 4), out, turned
+
+
+def _pseudo(su: Setup, ks: list[int], r: slice, n: int, acc: dict[int, Any], corrected: Array,
             motion: tuple[BladeMotion, Array], las: dict[int, LaserRows],
             tracks: dict[int, dict[str, tuple[Array, Array]]]) -> Array:
     """The blades' measurement rows ``[pseudo α, pseudo α̈, laser, extrapolated laser]``
-    of flap and lag over the rows ``r`` with identification i's accelerometer errors,
-    (2 K, m, 4) in the order (blade, axis): the pseudo-measurements (est. 4.0–4.2) from
-    the corrected readings, the lasers at their age (est. 13.2). ``motion`` is
-    :func:`_motion`'s for the block's ``n`` rows; the blades sharing one geometry go in
-    one pass."""
+    of flap and lag over the rows ``r``, (2 K, m, 4) in the order (blade, axis): the
+    pseudo-measurements (est. 4.0–4.2) from the ``corrected`` readings
+    (:func:`_corrected`, as :func:`_oriented` reads them), the lasers at their age
+    (est. 13.2). ``motion`` is :func:`_motion`'s for the block's ``n`` rows; the blades
+    sharing one geometry go in one pass."""
     e = su.cfg.rotor.hinge_offset_m
     m = r.stop - r.start
     K = len(ks)
-    at_reading, h = motion
-    idx = (np.arange(K)[:, None] * n + np.arange(r.start, r.stop)).ravel()
-    sub = at_reading if m == n else at_reading.rows(idx)  # type: ignore[arg-type]
-    hs = h if m == n else h[idx]
-    raw = np.concatenate([acc[k][0][r] for k in ks])
+    sub, hs = _at_rows(motion, K, n, r)
     age_a = np.concatenate([acc[k][1][r] for k in ks])
-    bias, scale = (np.repeat(v, m, axis=0) for v in su.corrections(i, tuple(ks)))
-    corrected = (raw - bias) / scale  # (reading − b)/k, est. 3.3
     est = np.empty((K * m, 4))
     geos = [su.cfg.accel_for(k) for k in ks]
     for geo in {g: None for g in geos}:  # each geometry's blades at once
@@ -1664,7 +1847,8 @@ def _joined(parts: list[Estimates]) -> Estimates:
         {k: {a: (cat(lambda p, k=k, a=a: p.pseudo[k][a][0]),
                  cat(lambda p, k=k, a=a: p.pseudo[k][a][1])) for a in AXES} for k in ks},
         {k: cat(lambda p, k=k: p.source[k]) for k in ks},
-        {k: cat(lambda p, k=k: p.channels[k]) for k in ks})
+        {k: cat(lambda p, k=k: p.channels[k]) for k in ks},
+        {k: cat(lambda p, k=k: p.reversed[k]) for k in ks})
 
 
 def replay(flight: Flight, rows: NDArray[np.int64], block_ns: int
