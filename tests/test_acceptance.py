@@ -275,6 +275,15 @@ LOST_MEASURED = {(1, "beta"): 0.0248, (1, "zeta"): 0.0139, (3, "beta"): 0.0219,
                  (3, "zeta"): 0.0259}
 
 
+#: the real-time detectors' latency (est. 13.5), s: a laser sample invalid (a1's d2 null)
+#: leaves the track stale after two laser periods (``FRESH_PERIODS``, 4 ms at 500 Hz; measured
+#: 3 ms), a frozen laser is stuck after four repeats and stale two periods after its last
+#: valid sample (12 ms; measured 11 ms), an accelerometer block is lost three of its
+#: periods after its last reading (``MAX_AGE_PERIODS``, 3 ms at 1 kHz; measured 3 ms); a
+#: row (1 ms) more for the rows' grid
+REALTIME_LATENCY_S = {"lost": 0.005, "stuck": 0.013, "dropout": 0.004}
+
+
 @pytest.mark.slow
 def test_realtime_mode_on_a1(tmp_path: Path, cli_reduce: Callable[..., Path]) -> None:
     """a1 reduced with ``--mode realtime`` (strictly causal, docs/estimation.md §13),
@@ -285,14 +294,27 @@ def test_realtime_mode_on_a1(tmp_path: Path, cli_reduce: Callable[..., Path]) ->
     and near what was measured: with the blade ahead's β there, blade 3's ζ erred by
     0.072° and blade 1's by 0.026°. β̈ meets 10 % since
     the identification's bands leave out the reference's untrusted edges
-    (``realtime.trusted_reference``: 10.9 % before). No channel is read reversed
-    (est. 13.5)."""
+    (``realtime.trusted_reference``: 10.9 % before). Each of a1's three faults is
+    flagged causally within its stated latency and to its end, nothing else is, and no
+    channel is read reversed (est. 13.5)."""
     src = ACCEPTANCE / "a1-maneuver"
     if not (src / "flight.mcap").is_file():
         pytest.skip(f"{src} is not here (the acceptance flights live in ../shared/)")
     out = cli_reduce(src, src / "aircraft.toml", tmp_path, "--mode", "realtime")
+    doc = json.loads((out / "summary.json").read_text())["realtime"]
     # no channel read the other way: a1's sensors are all as recorded (its truth.json)
-    assert json.loads((out / "summary.json").read_text())["realtime"]["reversed"] == []
+    assert doc["reversed"] == []
+    # each fault flagged by the causal detectors, from the samples up to the row, within
+    # its stated latency (REALTIME_LATENCY_S), to its end, and nothing else flagged
+    truth = json.loads((src / "truth.json").read_text())
+    t0 = int(pd.read_parquet(out / "blades.parquet", columns=["t_ns"])["t_ns"].iloc[0])
+    assert len(doc["lost"]) == len(truth["faults"])
+    for f, got in zip(sorted(truth["faults"], key=lambda f: f["start_ns"]),
+                      sorted(doc["lost"], key=lambda d: d["from_s"]), strict=True):
+        assert (got["blade"], got["sensor"]) == (f["blade"], f["sensor"]), (f, got)
+        late = got["from_s"] - (f["start_ns"] - t0) * 1e-9
+        assert 0 <= late <= REALTIME_LATENCY_S[f["kind"]], (f, got)
+        assert abs(got["to_s"] - (f["end_ns"] - t0) * 1e-9) <= 2e-3, (f, got)
     s = score_folder(out, src, 4)
     for state, target in REALTIME_TARGETS.items():
         worst = max(s.blades[k][state] for k in s.blades)

@@ -234,7 +234,7 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     blades' swashplate's, within 0.065°
     (measured 0.055°). The other blades' estimates do not suffer: blade 1's β within
     0.0045° (measured 0.0042°). Its source is the other blades' there, its own lasers'
-    before."""
+    before, and the summary's ``realtime.lost`` has that one span."""
     su, _, rows, est, truth, _ = captured
     t0 = int(truth.t_ns.iloc[0])
     ts = (rows - t0) * 1e-9
@@ -253,6 +253,16 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     assert (est.source[2][win] == SRC_REBUILT).all()
     before = (ts > 1.5) & (ts < LOST_S[0])
     assert np.isin(est.source[2][before], (SRC_LASER, SRC_EXTRAP)).all()
+    # the summary's span (realtime.lost): from two laser periods after the last sample
+    # before the loss (the track stale; measured 5.0 ms after the loss) to its end, and
+    # nothing else
+    from rascal_reduce.estimation.reduce import lost_spans
+
+    [span] = lost_spans(est, int(rows[0]), su.t_start_ns)
+    t_first = (int(rows[0]) - t0) * 1e-9
+    assert (span["blade"], span["sensor"]) == (2, "laser")
+    assert 0 < span["from_s"] + t_first - LOST_S[0] <= 3 * PERIOD_S + 1e-3
+    assert abs(span["to_s"] + t_first - LOST_S[1]) <= PERIOD_S + 1e-3
     assert rms_deg(2, "flap", "beta") <= 0.030
     assert rms_deg(2, "lag", "zeta") <= 0.040
     assert rms_deg(2, None, "theta") <= 0.065

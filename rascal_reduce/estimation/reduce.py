@@ -75,7 +75,13 @@ from rascal_reduce.estimation.hub import hub_force_at, hub_gaps, hub_stage
 from rascal_reduce.estimation.inputs import LASER_COUNTS, FlightInputs
 from rascal_reduce.estimation.measurements import CHANNELS
 from rascal_reduce.estimation.notes import Note, issue
-from rascal_reduce.estimation.rebuild import SOURCES, TrackOffsets, track_offsets
+from rascal_reduce.estimation.rebuild import (
+    SOURCES,
+    SRC_EXTRAP,
+    SRC_LASER,
+    TrackOffsets,
+    track_offsets,
+)
 from rascal_reduce.estimation.screening import screen
 from rascal_reduce.estimation.setup import check_configuration, check_flight, chunk_plan
 from rascal_reduce.estimation.timebase import time_base
@@ -562,22 +568,39 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
     }
 
 
+def _runs(on: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """The runs of ``on``: (first, last) row of each."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], on.view(np.int8), [0]])))
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
 def reversed_spans(est: stream.Estimates, t0_ns: int) -> list[dict[str, Any]]:
     """``summary.json`` ``realtime`` ``reversed`` (docs/outputs.md): each span over which
     the real-time estimator read an accelerometer channel the other way
     (:func:`.stream._oriented`, est. 13.5): blade, channel, the first and last rows', s
-    from the first row, and the sign it was read with against its identification's."""
+    from the first row."""
+    s = lambda j: round((int(est.t_ns[j]) - t0_ns) * 1e-9, 6)  # noqa: E731
+    return [{"blade": k, "channel": c, "from_s": s(a), "to_s": s(b)}
+            for k, bits in est.reversed.items() for j, c in enumerate(CHANNELS)
+            for a, b in _runs((bits.astype(np.int64) >> j) & 1 == 1)]
+
+
+def lost_spans(est: stream.Estimates, t0_ns: int, t_start_ns: int) -> list[dict[str, Any]]:
+    """``summary.json`` ``realtime`` ``lost`` (docs/outputs.md): each span, from the first
+    estimate on, over which the real-time estimator had not a blade's lasers (its track
+    not fresh: lost, invalid, stuck, est. 13.5) or not all four of its accelerometer
+    channels (``channels``: the fewest it had), s from the first row. What it decided at
+    each row, from the samples up to the row."""
+    s = lambda j: round((int(est.t_ns[j]) - t0_ns) * 1e-9, 6)  # noqa: E731
+    live = est.t_ns >= t_start_ns
     out = []
-    for k, bits in est.reversed.items():
-        for j, c in enumerate(CHANNELS):
-            on = (bits.astype(np.int64) >> j) & 1 == 1
-            if not on.any():
-                continue
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], on.view(np.int8), [0]])))
-            for a, b in zip(edges[::2], edges[1::2], strict=True):
-                out.append({"blade": k, "channel": c,
-                            "from_s": round((int(est.t_ns[a]) - t0_ns) * 1e-9, 6),
-                            "to_s": round((int(est.t_ns[b - 1]) - t0_ns) * 1e-9, 6)})
+    for k in est.source:
+        gone = live & ~np.isin(est.source[k], (SRC_LASER, SRC_EXTRAP))
+        out += [{"blade": k, "sensor": "laser", "from_s": s(a), "to_s": s(b)}
+                for a, b in _runs(gone)]
+        short = live & (est.channels[k] < len(CHANNELS))
+        out += [{"blade": k, "sensor": "accel", "from_s": s(a), "to_s": s(b),
+                 "channels": int(est.channels[k][a:b + 1].min())} for a, b in _runs(short)]
     return out
 
 
@@ -607,8 +630,9 @@ def _pass_b_job(flight: Flight, cal: Calibration, inputs: FlightInputs, fits: An
         rt_models = identify_realtime(flight, inputs.cfg, cal, inputs, opts)
         su = stream.setup(inputs.cfg, cal, inputs.dt_s, inputs.tb.periods, rt_models)
         rt = stream.whole_flight(su, flight, inputs.t_ns)
-        doc = realtime_doc(rt_models, int(inputs.t_ns[0])) | {
-            "reversed": reversed_spans(rt, int(inputs.t_ns[0]))}
+        t0 = int(inputs.t_ns[0])
+        doc = realtime_doc(rt_models, t0) | {
+            "reversed": reversed_spans(rt, t0), "lost": lost_spans(rt, t0, rt_models.t_start_ns)}
     return PassB(inputs, fits.errs, fits.R, models, offsets, pf_mode, pf_causal,
                  {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
                   for k in fits.errs}, opts.baseline,
