@@ -229,12 +229,15 @@ def inspect(flight: Path, as_json: bool, tmats: str | None, date: str | None) ->
 @click.option("--laser-toggle", is_flag=True,
               help="Blade 1's d2 loses its reflection over a quarter of every revolution "
                    "(an obstruction): the lasers' availability changes at 1/rev.")
+@click.option("--reverse-accel", "reverse_accel", default=None, metavar="BLADE:CHANNEL:S",
+              help="An accelerometer turns reversed in flight: that blade's channel (f1, f2, "
+                   "l1, l2) reads -k*f + b from S seconds on (a fault of kind reversed).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
 def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encoding: str,
              rate_hz: float | None, rates_opt: tuple[str, ...], timing_scatter: float | None,
              config_path: Path | None, fmt: str, pcm_mode: str,
              recorder_faults: tuple[str, ...], analog_azimuth: bool, no_recording_date: bool,
-             laser_toggle: bool, overwrite: bool) -> None:
+             laser_toggle: bool, reverse_accel: str | None, overwrite: bool) -> None:
     """Simulate a flight: flight.mcap, hangar.csv, aircraft.toml, truth.parquet, truth.json
     (with --format ch10, also flight.ch10, flight.tmats and import-map.toml)."""
     from dataclasses import replace
@@ -275,8 +278,17 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
                                  "accelerometers and the azimuth run at twice it, the hub "
                                  "force at a quarter), and no --rate-hz or --timing-scatter",
                                  param_hint="'--format ch10'")
+    reversed_in_flight = None
+    if reverse_accel is not None:
+        blade, _, rest = reverse_accel.partition(":")
+        channel, _, start = rest.partition(":")
+        try:
+            reversed_in_flight = (int(blade), channel.strip(), float(start))
+        except ValueError:
+            raise click.BadParameter(f"{reverse_accel!r}: expected BLADE:CHANNEL:SECONDS, "
+                                     "e.g. 2:f1:12.5", param_hint="'--reverse-accel'") from None
     opt = SimulationOptions(duration_s=duration_s, seed=seed, scenario=scenario, rates=rates,
-                            laser_toggle=laser_toggle)
+                            laser_toggle=laser_toggle, reversed_in_flight=reversed_in_flight)
     if timing_scatter is not None:
         opt = replace(opt, timing_scatter=timing_scatter)
     from rascal_reduce.core.files import check_output_dir

@@ -110,6 +110,39 @@ def test_faults_scenario_needs_thirty_seconds():
         simulate_flight(CFG, SimulationOptions(duration_s=10.0, scenario="faults"))
 
 
+def test_an_accelerometer_reversed_in_flight(tmp_path, capsys):
+    """``reversed_in_flight`` (blade 2's l1 from 3 s): the same flight but for that
+    channel, which reads as before up to 3 s and ``−k·f + b`` after: the two readings'
+    mean there is the bias plus the noise (the same draws), their half-difference ``k·f``;
+    a fault of kind ``reversed`` from the first reversed sample to the end. A blade, a
+    channel or a time the flight has not is a clear error (exit 2 from the CLI)."""
+    from dataclasses import replace
+
+    from rascal_reduce.core.errors import InputError
+
+    opt = SimulationOptions(duration_s=6.0, seed=21, scenario="maneuver")
+    clean = simulate_flight(CFG, opt)
+    turned = simulate_flight(CFG, replace(opt, reversed_in_flight=(2, "l1", 3.0)))
+    t, a = clean.series["/blade/2/accel"]
+    _, b = turned.series["/blade/2/accel"]
+    after = (t - t[0]) * 1e-9 >= 3.0
+    np.testing.assert_array_equal(a["l1"][~after], b["l1"][~after])
+    for c in ("f1", "f2", "l2"):
+        np.testing.assert_array_equal(a[c], b[c])
+    err = clean.accel_errors[2]["l1"]
+    mean = 0.5 * (a["l1"][after] + b["l1"][after])  # b + noise
+    assert abs(float(np.mean(mean)) - err.bias_m_s2) < 0.01
+    assert float(np.std(mean)) < 0.1 * float(np.std(0.5 * (a["l1"] - b["l1"])[after]))
+    [f] = [f for f in turned.faults if f.kind == "reversed"]
+    assert (f.blade, f.channel, f.start_ns, f.end_ns) == (2, "l1", int(t[after][0]), int(t[-1]))
+    assert not [f for f in clean.faults if f.kind == "reversed"]
+    for bad in ((5, "l1", 3.0), (2, "x1", 3.0), (2, "l1", 6.0)):
+        with pytest.raises(InputError, match="reversed accelerometer"):
+            simulate_flight(CFG, replace(opt, reversed_in_flight=bad))
+    assert main(["simulate", "--out", str(tmp_path / "s"), "--reverse-accel", "2-l1"]) == 2
+    assert "BLADE:CHANNEL:SECONDS" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("encoding", ["json", "protobuf"])
 def test_files_decode_with_an_independent_reader(tmp_path, nominal, encoding):
     out = write_simulation(tmp_path / "sim", nominal, CFG, encoding=encoding)

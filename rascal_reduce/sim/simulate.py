@@ -111,6 +111,10 @@ class SimulationOptions:
     #: a laser whose reflection comes and goes once a revolution: blade 1's ``d2`` reads
     #: the out-of-range code over a quarter of each turn of its azimuth (an obstruction)
     laser_toggle: bool = False
+    #: an accelerometer that turns reversed in flight: (blade, channel, s from the start),
+    #: reading = −k·f + b from then on (a connector re-made backwards between two runs
+    #: of one recording); a fault of kind ``reversed`` from there to the end
+    reversed_in_flight: tuple[int, str, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -199,6 +203,13 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
             raise InputError(f"rate {name} = {hz} Hz is outside 20..20000 Hz")
     if not 0.0 <= opt.timing_scatter <= 0.45:
         raise InputError(f"timing scatter {opt.timing_scatter} is outside 0..0.45 periods")
+    if opt.reversed_in_flight is not None:
+        kr, cr, tr = opt.reversed_in_flight
+        if not (1 <= kr <= cfg.n_blades and cr in ACCEL_CHANNELS
+                and 0.0 <= tr < opt.duration_s):
+            raise InputError(f"reversed accelerometer {kr}:{cr}:{tr}: expected a blade "
+                             f"1..{cfg.n_blades}, a channel {'/'.join(ACCEL_CHANNELS)} and a "
+                             f"time within the flight's {opt.duration_s} s")
     rng = np.random.default_rng(opt.seed)
     N = cfg.n_blades
     e = cfg.rotor.hinge_offset_m
@@ -342,13 +353,15 @@ class _FaultPlan:
     accel_gain: tuple[int, str, float, float, float] | None = None
     #: an accelerometer wired backwards for the whole flight: blade, channel
     reversed_accel: tuple[int, str] | None = None
+    #: one that turns reversed in flight: blade, channel, start (s)
+    reversed_from: tuple[int, str, float] | None = None
     #: the INS hub-force feed drops out: start, length
     hub_gap: tuple[float, float] | None = None
 
 
 def _fault_plan(opt: SimulationOptions, n_blades: int) -> _FaultPlan:
     if opt.scenario != "faults":
-        return _FaultPlan()
+        return _FaultPlan(reversed_from=opt.reversed_in_flight)
     D = opt.duration_s
 
     def blade(k: int) -> int:
@@ -364,6 +377,7 @@ def _fault_plan(opt: SimulationOptions, n_blades: int) -> _FaultPlan:
         accel_gain=(blade(2), "f2", 0.84 * D, 3.0, 0.8),
         reversed_accel=(blade(3), "f1"),
         hub_gap=(0.28 * D, 2.0),
+        reversed_from=opt.reversed_in_flight,
     )
 
 
@@ -414,11 +428,17 @@ def _accelerometers(cfg: AircraftConfig, k: int, m: BladeMotion, e: float, hub_t
         gain = np.ones(n)
         if plan.reversed_accel == (k, ch):  # its true scale factor is negative (truth.json)
             faults.append(Fault(k, "accel", ch, int(t_ns[0]), int(t_ns[-1]), "reversed"))
+        if plan.reversed_from is not None and plan.reversed_from[:2] == (k, ch):
+            ts = (t_ns - t_ns[0]) * 1e-9
+            turned = ts >= plan.reversed_from[2]
+            gain[turned] = -1.0  # reading = −k·f + b from there
+            idx = np.flatnonzero(turned)
+            faults.append(Fault(k, "accel", ch, int(t_ns[idx[0]]), int(t_ns[-1]), "reversed"))
         if plan.accel_gain is not None and plan.accel_gain[:2] == (k, ch):
             _, _, start_s, length_s, factor = plan.accel_gain
             ts = (t_ns - t_ns[0]) * 1e-9
             span = (ts >= start_s) & (ts < start_s + length_s)
-            gain[span] = factor
+            gain[span] *= factor
             idx = np.flatnonzero(span)
             faults.append(Fault(k, "accel", ch, int(t_ns[idx[0]]), int(t_ns[idx[-1]]),
                                 "inconsistent"))
