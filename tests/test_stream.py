@@ -258,7 +258,7 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     # nothing else
     from rascal_reduce.estimation.reduce import lost_spans
 
-    [span] = lost_spans(est, int(rows[0]), su.t_start_ns)
+    [span] = lost_spans(est, int(rows[0]), su.t_start_ns, su.dt_s)
     t_first = (int(rows[0]) - t0) * 1e-9
     assert (span["blade"], span["sensor"]) == (2, "laser")
     assert 0 < span["from_s"] + t_first - LOST_S[0] <= 3 * PERIOD_S + 1e-3
@@ -640,6 +640,28 @@ def test_the_multi_blade_basis_is_orthogonal_at_the_icds_azimuths():
         np.testing.assert_allclose(c, np.linalg.solve(B, th[..., None])[..., 0], atol=1e-12)
 
 
+def _burst_flight(flight, length_s: float):
+    """``flight`` with an impact burst on blade 1's f2 from 8 s for ``length_s`` (ringing
+    below 50 Hz, 300 m/s² RMS, clipped at the 500 m/s² rail), and its first sample's
+    time."""
+    from dataclasses import replace as dc_replace
+
+    from scipy import signal
+
+    topic = "/blade/1/accel"
+    td = flight.topics[topic]
+    ts = (td.t_ns - td.t_ns[0]) * 1e-9
+    burst = (ts >= 8.0) & (ts < 8.0 + length_s)
+    rng = np.random.default_rng(52)
+    ring = signal.sosfilt(signal.butter(4, 50.0, fs=1000.0, output="sos"),
+                          rng.normal(0, 1, burst.sum()))  # the impact rings below 50 Hz
+    f2 = td.fields["f2"].copy()
+    f2[burst] = np.clip(f2[burst] + 300 * ring / ring.std(), -500, 500)
+    return (dc_replace(flight, topics={**flight.topics,
+                                       topic: dc_replace(td, fields={**td.fields, "f2": f2})}),
+            int(td.t_ns[burst][0]))
+
+
 def test_an_impact_burst_below_the_rail_is_gated_out(captured, monkeypatch):
     """An impact burst on blade 1's f2 (0.09 s ringing below 50 Hz, 300 m/s² RMS, clipped
     at the 500 m/s² rail, so that the range test keeps most of it), pushed through the
@@ -647,24 +669,11 @@ def test_an_impact_burst_below_the_rail_is_gated_out(captured, monkeypatch):
     out against its fresh laser track (est. 13.5), so its β over the burst and the 0.2 s
     after it stays within 0.0037° RMS of the truth (measured 0.0030°); without the gate
     the same stream errs by 0.04° or more (measured 0.052°). No channel is read the other
-    way (est. 13.5: no flip explains a burst for 20 ms). Before the burst the estimates
-    are the clean flight's exactly: the stream is causal."""
-    from dataclasses import replace as dc_replace
-
+    way (on this short burst even without the reversal test's hold; the next test needs
+    it). Before the burst the estimates are the clean flight's exactly: the stream is
+    causal."""
     su, flight, rows, clean, truth, _ = captured
-    topic = "/blade/1/accel"
-    td = flight.topics[topic]
-    ts = (td.t_ns - td.t_ns[0]) * 1e-9
-    burst = (ts >= 8.0) & (ts < 8.09)
-    rng = np.random.default_rng(52)
-    from scipy import signal
-    ring = signal.sosfilt(signal.butter(4, 50.0, fs=1000.0, output="sos"),
-                          rng.normal(0, 1, burst.sum()))  # the impact rings below 50 Hz
-    f2 = td.fields["f2"].copy()
-    f2[burst] = np.clip(f2[burst] + 300 * ring / ring.std(), -500, 500)
-    hit = dc_replace(flight, topics={**flight.topics,
-                                     topic: dc_replace(td, fields={**td.fields, "f2": f2})})
-    t_b = int(td.t_ns[burst][0])
+    hit, t_b = _burst_flight(flight, 0.09)
     during = (rows >= t_b) & (rows < t_b + int(0.29e9))
     ref = np.interp(rows[during], truth.t_ns.to_numpy(), truth["beta_1"].to_numpy(float))
 
@@ -680,6 +689,20 @@ def test_an_impact_burst_below_the_rail_is_gated_out(captured, monkeypatch):
     assert beta_err(gated) <= 0.0037
     monkeypatch.setattr(stream.rt, "GATE_SIGMAS", np.inf)
     assert beta_err(stream.whole_flight(su, hit, rows)) >= 0.04
+
+
+def test_a_long_impact_burst_turns_no_channel(captured, monkeypatch):
+    """The same burst for 0.25 s: no channel is read the other way, because no flip
+    explains it for ``REVERSED_HOLD_S`` (est. 13.5). Without the hold, the CUSUM and
+    the gate condition alone turn blade 1's f2 (measured)."""
+    su, flight, rows, _, _, _ = captured
+    hit, _ = _burst_flight(flight, 0.25)
+    assert not any(v.any() for v in stream.whole_flight(su, hit, rows).reversed.values())
+    monkeypatch.setattr(stream.rt, "REVERSED_HOLD_S", 0.0)
+    turned = stream.whole_flight(su, hit, rows).reversed
+    f2 = 1 << stream.CHANNELS.index("f2")
+    assert (turned[1] == f2).any() and np.isin(turned[1], (0, f2)).all()
+    assert not any(turned[k].any() for k in (2, 3, 4))
 
 
 def _reversed_flight(flight, su, blade: int, channel: str, from_s: float):
@@ -727,7 +750,7 @@ def test_an_accelerometer_reversed_in_flight_is_read_the_other_way(captured, cha
         assert not est.reversed[k].any()
     from rascal_reduce.estimation.reduce import reversed_spans
 
-    assert reversed_spans(est, t0) == [{"blade": 2, "channel": channel,
+    assert reversed_spans(est, t0, su.dt_s) == [{"blade": 2, "channel": channel,
                                         "from_s": round((first - t0) * 1e-9, 6),
                                         "to_s": round((int(rows[-1]) - t0) * 1e-9, 6)}]
     win = (rows >= t0 + int((LOST_S[0] + 0.5) * 1e9)) & (rows < t0 + int(LOST_S[1] * 1e9))
@@ -757,3 +780,39 @@ def test_an_accelerometer_reversed_in_flight_is_read_the_other_way(captured, cha
     blind = stream.whole_flight(su, hit, rows)
     assert not blind.reversed[2].any()
     assert max(rms_deg(blind, "flap", "beta"), rms_deg(blind, "lag", "zeta")) >= 0.3
+
+
+def test_blades_of_two_geometries_at_once_are_each_blade_alone(captured):
+    """With blade 3's accelerometers at other stations (a per-blade override, ICD
+    section 5), the pseudo-measurements of every blade in one pass per geometry
+    (``stream._by_geometry``) are each blade's computed alone, to rounding (any readings
+    and motion: the passes are row by row)."""
+    from dataclasses import replace as dc_replace
+
+    from rascal_reduce.physics.accel_model import BladeMotion
+
+    su, _, _, _, _, _ = captured
+    other = dc_replace(su.cfg.accel_for(3), r_f1_m=0.6, r_f2_m=0.95, r_l1_m=0.65,
+                       r_l2_m=1.1)
+    su2 = dc_replace(su, cfg=dc_replace(su.cfg, blade_accelerometers={3: other}))
+    ks, n = [1, 2, 3, 4], 40
+    assert [at is None for _, at in stream._by_geometry(su2, ks, n)] == [False, False]
+    rng = np.random.default_rng(8)
+    K = len(ks)
+    m_all = BladeMotion(*(rng.normal(0, 0.1, K * n) for _ in range(7)),
+                        27 + rng.normal(0, 0.3, K * n), rng.normal(0, 0.5, K * n),
+                        rng.uniform(0, 2 * np.pi, K * n))
+    hub = rng.normal(0, 1, (K * n, 3)) + [0, 0, 9.8]
+    y = rng.normal(0, 30, (K * n, 4))
+    zeros = np.zeros(n)
+    acc = {k: (None, zeros) for k in ks}
+    las = {k: stream.LaserRows(np.zeros((n, 3)), np.zeros((n, 3)), zeros, zeros, None)
+           for k in ks}
+    tracks = {k: {a: (np.zeros((n, 3)), np.zeros((n, 1))) for a in stream.AXES} for k in ks}
+    r = slice(0, n)
+    together = stream._pseudo(su2, ks, r, n, acc, y, (m_all, hub), las, tracks)
+    for b, k in enumerate(ks):
+        idx = np.arange(b * n, (b + 1) * n)
+        alone = stream._pseudo(su2, [k], r, n, acc, y[idx], (m_all.rows(idx), hub[idx]),
+                               las, tracks)
+        np.testing.assert_allclose(alone, together[2 * b:2 * b + 2], rtol=1e-12, atol=1e-15)

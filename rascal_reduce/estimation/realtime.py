@@ -287,10 +287,10 @@ Q_BOUNDS = (1e3, 1e4)
 GATE_SIGMAS = 8.0
 #: a reversed accelerometer (est. 13.5, faults.md): where a blade's laser track is fresh,
 #: the gate's differences (each axis's pseudo-α less the track's, in their expected
-#: error) as read against with one channel read the other way: the CUSUM of the drop in
-#: their sum of squares (twice the log-likelihood ratio, were they white), carried from
-#: block to block. A channel is read the other way from the row where its CUSUM passes
-#: this
+#: error) as read are set against those with one channel read the other way, and the
+#: CUSUM of the drop in their sum of squares (twice the log-likelihood ratio, were they
+#: white) is carried from block to block. A channel is read the other way from the row
+#: where its CUSUM passes this
 REVERSED_EVIDENCE = 1000.0
 #: and where the flipped reading has kept every row since the CUSUM left zero within the
 #: gate, for at least this long, s: an impact burst, which no flip explains for long,

@@ -58,6 +58,7 @@ from rascal_reduce.estimation.chunks import (
     pass_b_chunks,
 )
 from rascal_reduce.estimation.evidence import pass_a
+from rascal_reduce.estimation.faults import intervals
 from rascal_reduce.estimation.filtering import (
     AXES,
     H_BLOCK,
@@ -568,39 +569,36 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
     }
 
 
-def _runs(on: NDArray[np.bool_]) -> list[tuple[int, int]]:
-    """The runs of ``on``: (first, last) row of each."""
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], on.view(np.int8), [0]])))
-    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
-
-
-def reversed_spans(est: stream.Estimates, t0_ns: int) -> list[dict[str, Any]]:
+def reversed_spans(est: stream.Estimates, t0_ns: int, dt_s: float) -> list[dict[str, Any]]:
     """``summary.json`` ``realtime`` ``reversed`` (docs/outputs.md): each span over which
     the real-time estimator read an accelerometer channel the other way
     (:func:`.stream._oriented`, est. 13.5): blade, channel, the first and last rows', s
-    from the first row."""
-    s = lambda j: round((int(est.t_ns[j]) - t0_ns) * 1e-9, 6)  # noqa: E731
+    from the first row. ``dt_s``: the rows' step (a span is a run of whole rows)."""
+    s = lambda t: round((t - t0_ns) * 1e-9, 6)  # noqa: E731
     return [{"blade": k, "channel": c, "from_s": s(a), "to_s": s(b)}
             for k, bits in est.reversed.items() for j, c in enumerate(CHANNELS)
-            for a, b in _runs((bits.astype(np.int64) >> j) & 1 == 1)]
+            for a, b in intervals(est.t_ns, (bits >> j) & 1 == 1, 1.5 * dt_s * 1e9)]
 
 
-def lost_spans(est: stream.Estimates, t0_ns: int, t_start_ns: int) -> list[dict[str, Any]]:
+def lost_spans(est: stream.Estimates, t0_ns: int, t_start_ns: int, dt_s: float
+               ) -> list[dict[str, Any]]:
     """``summary.json`` ``realtime`` ``lost`` (docs/outputs.md): each span, from the first
     estimate on, over which the real-time estimator had not a blade's lasers (its track
     not fresh: lost, invalid, stuck, est. 13.5) or not all four of its accelerometer
     channels (``channels``: the fewest it had), s from the first row. What it decided at
     each row, from the samples up to the row."""
-    s = lambda j: round((int(est.t_ns[j]) - t0_ns) * 1e-9, 6)  # noqa: E731
+    s = lambda t: round((t - t0_ns) * 1e-9, 6)  # noqa: E731
     live = est.t_ns >= t_start_ns
+    gap = 1.5 * dt_s * 1e9
     out = []
     for k in est.source:
         gone = live & ~np.isin(est.source[k], (SRC_LASER, SRC_EXTRAP))
         out += [{"blade": k, "sensor": "laser", "from_s": s(a), "to_s": s(b)}
-                for a, b in _runs(gone)]
-        short = live & (est.channels[k] < len(CHANNELS))
+                for a, b in intervals(est.t_ns, gone, gap)]
+        spans = intervals(est.t_ns, live & (est.channels[k] < len(CHANNELS)), gap)
         out += [{"blade": k, "sensor": "accel", "from_s": s(a), "to_s": s(b),
-                 "channels": int(est.channels[k][a:b + 1].min())} for a, b in _runs(short)]
+                 "channels": int(est.channels[k][i0:i1].min())}
+                for (a, b), (i0, i1) in zip(spans, cons.rows_in(est.t_ns, spans), strict=True)]
     return out
 
 
@@ -632,7 +630,8 @@ def _pass_b_job(flight: Flight, cal: Calibration, inputs: FlightInputs, fits: An
         rt = stream.whole_flight(su, flight, inputs.t_ns)
         t0 = int(inputs.t_ns[0])
         doc = realtime_doc(rt_models, t0) | {
-            "reversed": reversed_spans(rt, t0), "lost": lost_spans(rt, t0, rt_models.t_start_ns)}
+            "reversed": reversed_spans(rt, t0, inputs.dt_s),
+            "lost": lost_spans(rt, t0, rt_models.t_start_ns, inputs.dt_s)}
     return PassB(inputs, fits.errs, fits.R, models, offsets, pf_mode, pf_causal,
                  {k: all(np.isfinite(fits.errs[k][c].scale_factor) for c in CHANNELS)
                   for k in fits.errs}, opts.baseline,

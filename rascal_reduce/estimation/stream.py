@@ -48,7 +48,7 @@ from rascal_reduce.physics import calibration as cal_mod
 from rascal_reduce.physics import mbc
 from rascal_reduce.physics.accel_model import G_M_S2, BladeMotion
 from rascal_reduce.physics.calibration import Calibration
-from rascal_reduce.physics.config import AircraftConfig
+from rascal_reduce.physics.config import AccelerometerConfig, AircraftConfig
 from rascal_reduce.physics.frames import blade_azimuth
 
 log = logging.getLogger(__name__)
@@ -1284,10 +1284,10 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
                 ident = i
             Y = _corrected(su, ks, i, r, acc)
             signs = _signs(su, i, ks, orient)
-            Z = _pseudo(su, ks, r, n, acc, Y * np.repeat(signs[0], r.stop - r.start, axis=0),
-                        motion, las, tracks)  # (2 K, m, 4)
+            y = Y * np.repeat(signs[0], r.stop - r.start, axis=0)  # as carried in
+            Z = _pseudo(su, ks, r, n, acc, y, motion, las, tracks)  # (2 K, m, 4)
             terms = _gate_terms(su, i, ks, r, tracks, fresh)
-            sgn, orient, turned = _oriented(su, ks, r, n, Y, motion, Z, terms, orient, signs)
+            sgn, orient, turned = _oriented(su, ks, r, n, y, motion, Z, terms, orient, signs)
             Y = Y * sgn
             if turned:  # a channel read the other way from a row on
                 Z = _pseudo(su, ks, r, n, acc, Y, motion, las, tracks)
@@ -1642,6 +1642,18 @@ def _at_rows(motion: tuple[BladeMotion, Array], K: int, n: int, r: slice
     return at_reading.rows(idx), h[idx]  # type: ignore[arg-type]
 
 
+def _by_geometry(su: Setup, ks: list[int], m: int
+                 ) -> list[tuple[AccelerometerConfig, NDArray[np.intp] | None]]:
+    """The blades ``ks`` by their accelerometers' geometry, for one pass per geometry:
+    each with its rows of a blade-major (K m)-row array, ``None`` where every blade has
+    it (the usual case: no gather)."""
+    geos = [su.cfg.accel_for(k) for k in ks]
+    if all(g == geos[0] for g in geos):
+        return [(geos[0], None)]
+    return [(geo, (np.array([j for j, g in enumerate(geos) if g == geo])[:, None] * m
+                   + np.arange(m)).ravel()) for geo in dict.fromkeys(geos)]
+
+
 def _corrected(su: Setup, ks: list[int], i: int, r: slice, acc: dict[int, Any]) -> Array:
     """The blades' readings over the rows ``r`` corrected by identification i's errors,
     ``(reading − b)/k`` (est. 3.3), (K m, 4) blade-major."""
@@ -1664,13 +1676,14 @@ def _signs(su: Setup, i: int, ks: list[int], orient: dict[int, Orientation]
     return flip, np.where(np.isfinite(k_sign), k_sign, prev)
 
 
-def _oriented(su: Setup, ks: list[int], r: slice, n: int, Y: Array,
+def _oriented(su: Setup, ks: list[int], r: slice, n: int, y: Array,
               motion: tuple[BladeMotion, Array], Z: Array, terms: GateTerms | None,
               orient: dict[int, Orientation], signs: tuple[Array, Array]
               ) -> tuple[Array, dict[int, Orientation], bool]:
-    """The sign each channel's corrected reading ``Y`` (K m, 4) is read with over the
-    rows ``r``: the reversal test (est. 13.5, faults.md). ``Z`` holds the
-    pseudo-measurements from the readings as carried in (:func:`_pseudo`).
+    """The sign each channel's corrected reading is read with over the rows ``r``: the
+    reversal test (est. 13.5, faults.md). ``y`` (K m, 4) holds the readings as carried in
+    (the corrected ones times ``signs``' first), ``Z`` the pseudo-measurements from them
+    (:func:`_pseudo`).
 
     Where the blade's laser track is fresh, the gate's differences (:func:`_gated`: each
     axis's pseudo-α less the track's, in their expected error, ``d``) are set against
@@ -1695,17 +1708,11 @@ def _oriented(su: Setup, ks: list[int], r: slice, n: int, Y: Array,
         return (np.repeat(flip, m, axis=0), {k: Orientation(flip[b], carried[b], k_sign[b])
                                              for b, k in enumerate(ks)}, False)
     sub, _ = _at_rows(motion, K, n, r)
-    y = Y * np.repeat(flip, m, axis=0)  # as read
-    geos = [su.cfg.accel_for(k) for k in ks]
     e = su.cfg.rotor.hinge_offset_m
-    if len(set(geos)) == 1:
-        eff = flip_effects(y, sub.theta, sub.omega**2, geos[0], e)
-    else:  # each geometry's blades at once
-        eff = np.empty((K * m, 4, 2))
-        for geo in {g_: None for g_ in geos}:
-            at = (np.array([j for j, g_ in enumerate(geos) if g_ == geo])[:, None] * m
-                  + np.arange(m)).ravel()
-            eff[at] = flip_effects(y[at], sub.theta[at], sub.omega[at] ** 2, geo, e)
+    eff = np.empty((K * m, 4, 2))
+    for geo, at in _by_geometry(su, ks, m):  # each geometry's blades at once
+        sel = slice(None) if at is None else at
+        eff[sel] = flip_effects(y[sel], sub.theta[sel], sub.omega[sel] ** 2, geo, e)
     track, scale, fresh_ = (x.reshape(K, 2, m).transpose(0, 2, 1) for x in terms)
     base = (Z[:, :, 0].reshape(K, 2, m).transpose(0, 2, 1) - track) / scale  # (K, m, 2)
     step_ = eff.reshape(K, m, 4, 2) / scale[:, :, None, :]  # each channel flipped
@@ -1776,14 +1783,11 @@ def _pseudo(su: Setup, ks: list[int], r: slice, n: int, acc: dict[int, Any], cor
     sub, hs = _at_rows(motion, K, n, r)
     age_a = np.concatenate([acc[k][1][r] for k in ks])
     est = np.empty((K * m, 4))
-    geos = [su.cfg.accel_for(k) for k in ks]
-    for geo in {g: None for g in geos}:  # each geometry's blades at once
-        bl = [j for j, g in enumerate(geos) if g == geo]
-        at = (np.array(bl)[:, None] * m + np.arange(m)).ravel()
-        part = sub if len(bl) == K else sub.rows(at)  # type: ignore[arg-type]
-        PQ = derotated({c: corrected[at, j] for j, c in enumerate(CHANNELS)}, part, geo, e,
-                       hs[at], None)
-        est[at] = states_from_pq(PQ, e, part.omega**2)
+    for geo, at in _by_geometry(su, ks, m):  # each geometry's blades at once
+        part, h, a = ((sub, hs, corrected) if at is None else
+                      (sub.rows(at), hs[at], corrected[at]))  # type: ignore[arg-type]
+        PQ = derotated({c: a[:, j] for j, c in enumerate(CHANNELS)}, part, geo, e, h, None)
+        est[slice(None) if at is None else at] = states_from_pq(PQ, e, part.omega**2)
     b, bdd, zz, zdd = est.T
     # each reading is its age old at the row: α then was α − τ α̇ (est. 13.2)
     b, zz = b + age_a * sub.beta_dot, zz + age_a * sub.zeta_dot
