@@ -269,10 +269,17 @@ LOST_TARGET_DEG = 0.05
 #: the target: docs/estimation.md §13.6), and the blades without their lasers through
 #: their fault windows, onset included (blade 1's d2 null for 0.3 s, blade 3's lasers
 #: stuck for 5 s)
-REALTIME_MEASURED = {"beta": 0.00521, "zeta": 0.00422, "theta": 0.00684, "beta_dot": 0.00744,
-                     "zeta_dot": 0.00696, "beta_ddot": 4.86, "zeta_ddot": 43.6}
-LOST_MEASURED = {(1, "beta"): 0.0248, (1, "zeta"): 0.0139, (3, "beta"): 0.0219,
-                 (3, "zeta"): 0.0259}
+REALTIME_MEASURED = {"beta": 0.00521, "zeta": 0.00423, "theta": 0.00657, "beta_dot": 0.00744,
+                     "zeta_dot": 0.00697, "beta_ddot": 4.86, "zeta_ddot": 43.5}
+LOST_MEASURED = {(1, "beta"): 0.0247, (1, "zeta"): 0.0140, (3, "beta"): 0.0220,
+                 (3, "zeta"): 0.0274}
+#: a2 in the real-time mode (263 Hz, no faults), the worst blade: θ through the
+#: swashplate from the tracks that predict the 1/rev (est. 13.5c; 0.0133° with the plain
+#: jerk tracks, the raw laser 0.0082–0.0089°); β, β̇, ζ̇ and the accelerations miss their
+#: targets (docs/estimation.md §13.6)
+REALTIME_MEASURED_A2 = {"beta": 0.00806, "zeta": 0.00697, "theta": 0.00868,
+                        "beta_dot": 0.0117, "zeta_dot": 0.01096, "beta_ddot": 6.33,
+                        "zeta_ddot": 49.1}
 
 
 #: the real-time detectors' latency (est. 13.5), s: a laser sample invalid (a1's d2 null)
@@ -282,6 +289,16 @@ LOST_MEASURED = {(1, "beta"): 0.0248, (1, "zeta"): 0.0139, (3, "beta"): 0.0219,
 #: periods after its last reading (``MAX_AGE_PERIODS``, 3 ms at 1 kHz; measured 3 ms); a
 #: row (1 ms) more for the rows' grid
 REALTIME_LATENCY_S = {"lost": 0.005, "stuck": 0.013, "dropout": 0.004}
+
+
+def _within_realtime(s: Score, measured: dict[str, float]) -> None:
+    """Every state of the worst blade within the issue's target where the measurement
+    meets it (:func:`_bound`), within 5 % of the measurement where not."""
+    for state, target in REALTIME_TARGETS.items():
+        worst = max(s.blades[k][state] for k in s.blades)
+        m = measured[state]
+        bound = _bound(m, target) if m <= target else 1.05 * m
+        assert worst <= bound, (state, worst, bound)
 
 
 @pytest.mark.slow
@@ -316,11 +333,28 @@ def test_realtime_mode_on_a1(tmp_path: Path, cli_reduce: Callable[..., Path]) ->
         assert 0 <= late <= REALTIME_LATENCY_S[f["kind"]], (f, got)
         assert abs(got["to_s"] - (f["end_ns"] - t0) * 1e-9) <= 2e-3, (f, got)
     s = score_folder(out, src, 4)
-    for state, target in REALTIME_TARGETS.items():
-        worst = max(s.blades[k][state] for k in s.blades)
-        measured = REALTIME_MEASURED[state]
-        bound = _bound(measured, target) if measured <= target else 1.05 * measured
-        assert worst <= bound, (state, worst, bound)
+    _within_realtime(s, REALTIME_MEASURED)
     for key, measured in LOST_MEASURED.items():
         assert measured <= LOST_TARGET_DEG
         assert s.during_fault_deg[key] <= 1.15 * measured, (key, s.during_fault_deg[key])
+
+
+@pytest.mark.slow
+def test_realtime_mode_on_a2(tmp_path: Path, cli_reduce: Callable[..., Path]) -> None:
+    """a2 (every sensor at 263 Hz, protobuf, no faults) reduced with ``--mode realtime``
+    and scored by the README's rules: every state of the worst blade within the issue's
+    target where it is met and within 5 % of the measurement where not; nothing flagged
+    lost or reversed."""
+    src = ACCEPTANCE / "a2-rascal263-protobuf"
+    if not (src / "flight.mcap").is_file():
+        pytest.skip(f"{src} is not here (the acceptance flights live in ../shared/)")
+    out = cli_reduce(src, src / "aircraft.toml", tmp_path, "--mode", "realtime")
+    doc = json.loads((out / "summary.json").read_text())["realtime"]
+    assert doc["reversed"] == [] and doc["lost"] == []
+    assert doc["theta_track_omega_assumed"] is False
+    # the speed of the first second (est. 13.5c), against the truth's mean there
+    # (measured: 0.004 rad/s apart)
+    tr = pd.read_parquet(src / "truth.parquet", columns=["t_ns", "omega"])
+    first = tr["omega"][tr["t_ns"] <= tr["t_ns"].iloc[0] + 1_000_000_000].mean()
+    assert abs(doc["theta_track_omega_rad_s"] - first) < 0.01
+    _within_realtime(score_folder(out, src, 4), REALTIME_MEASURED_A2)

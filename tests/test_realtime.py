@@ -179,3 +179,99 @@ def test_schedule_grows_then_slides():
     assert rt.applies_from(0, 3 * h) == 2 * s
     assert rt.applies_from(0, 12 * s) == 15 * s
     assert rt.applies_from(18 * s, 78 * s) == 93 * s
+
+
+def test_the_periodic_jerk_model_carries_the_1rev_and_is_the_jerk_model_at_rest():
+    """est. 13.5c: F carries a + b cos Ωt + c sin Ωt exactly (its free motion); Q is
+    q ∫₀ʰ e^{As} g gᵀ e^{Aᵀs} ds (quadrature); at Ω = 0 both are the jerk model's
+    closed form (est. 5.2)."""
+    from scipy import integrate, linalg
+
+    h, q, om = 1 / 263.0, 1e3, 27.0
+    F, Q = kalman.periodic_jerk_model(h, q, om)
+    a, b, c, t = 0.2, 0.07, -0.03, 0.31
+
+    def x(t: float) -> np.ndarray:
+        s, co = np.sin(om * t), np.cos(om * t)
+        return np.array([a + b * co + c * s, om * (c * co - b * s), -om**2 * (b * co + c * s)])
+
+    np.testing.assert_allclose(F @ x(t), x(t + h), rtol=0, atol=1e-14 * np.abs(x(t)).max())
+    A = np.array([[0, 1, 0], [0, 0, 1], [0, -om**2, 0]], float)
+    g = np.array([0.0, 0.0, 1.0])
+    want, _ = integrate.quad_vec(lambda s: q * np.outer(linalg.expm(A * s) @ g,
+                                                        linalg.expm(A * s) @ g), 0, h,
+                                 epsabs=0, epsrel=1e-13)
+    np.testing.assert_allclose(Q, want, rtol=1e-10, atol=0)
+    assert np.linalg.eigvalsh(Q).min() > 0
+    for got, closed in zip(kalman.periodic_jerk_model(h, q, 0.0), kalman.jerk_model(h, q),
+                           strict=True):
+        np.testing.assert_allclose(got, closed, rtol=1e-12, atol=0)
+
+
+def test_a_theta_track_that_predicts_the_1rev_errs_by_half_the_jerk_tracks():
+    """θ's laser track alone (est. 13.5c): a swashplate's 1/rev of 5° with its collective
+    stepping by 1° at 2 s, read at 263 Hz with a noise of 0.0085° (a2's lasers), each
+    sample up to a row before the row it is held at, with its age. At its rows the
+    periodic model of ``THETA_TRACK_PSD`` errs as the raw samples do (at their own
+    times); the plain jerk model of ``START_Q``, which follows the 1/rev by passing the
+    noise, twice as much (measured: 1.02 and 2.06 times the noise). The swashplate's
+    filter after it (13.5b) takes the rest."""
+    rng = np.random.default_rng(27)
+    dt, om, sigma = 1 / 263.0, 27.0, np.deg2rad(0.0085)
+    n = int(6 / dt)
+    t_rows = np.arange(n) * dt
+    t_s = t_rows - rng.uniform(0, dt, n)  # a scattered sampler, ahead of its row
+    truth = lambda t: np.deg2rad(5 * np.cos(om * t + 0.4) + 12 + (t > 2))  # noqa: E731
+    z = np.full((n, 4), np.nan)
+    z[:, 2] = truth(t_s) + rng.normal(0, sigma, n)
+    age = t_rows - t_s
+    R = np.full((4, 4), np.inf)
+    R[2, 2] = R[3, 3] = sigma**2
+    rms = {}
+    for name, (F, Q) in (("periodic", kalman.periodic_jerk_model(dt, rt.THETA_TRACK_PSD, om)),
+                         ("jerk", kalman.jerk_model(dt, rt.START_Q))):
+        xs, _ = stream.run(rt.laser_only(rt.AxisModel(F, Q, R)), dt, z, age,
+                           bin_s=rt.TRACK_BIN_S, period_s=dt)
+        keep = (t_rows > 1) & ((t_rows < 2) | (t_rows > 2.5))  # settled, past the step
+        rms[name] = np.sqrt(np.mean((xs[keep, 0] - truth(t_rows[keep])) ** 2)) / sigma
+    assert rms["periodic"] <= 1.02 * 1.1, rms
+    assert rms["jerk"] >= 2.06 / 1.1, rms
+
+
+def test_the_rotor_speed_is_the_encoders_slope_else_the_nominal_assumed():
+    """``realtime.rotor_speed``: the least-squares slope of the unwrapped azimuth up to
+    the time given (to rounding, on a scattered clock); the nominal, said to be
+    assumed, with too few samples or a gap of a quarter turn."""
+    from types import SimpleNamespace
+
+    from rascal_reduce.flightlog import schemas
+
+    rng = np.random.default_rng(3)
+    t_ns = np.cumsum(rng.integers(900_000, 1_100_000, 3000)).astype(np.int64)
+    psi = np.mod(1.0 + 26.7 * t_ns * 1e-9, 2 * np.pi)
+
+    def flight(t: np.ndarray, p: np.ndarray) -> SimpleNamespace:
+        return SimpleNamespace(topics={schemas.AZIMUTH_TOPIC: SimpleNamespace(
+            t_ns=t, fields={"psi": p})})
+
+    got, assumed = rt.rotor_speed(flight(t_ns, psi), int(t_ns[1000]), 27.0)  # type: ignore[arg-type]
+    assert got == pytest.approx(26.7, rel=1e-9) and not assumed
+    assert rt.rotor_speed(flight(t_ns[:5], psi[:5]), int(t_ns[-1]), 27.0) == (27.0, True)  # type: ignore[arg-type]
+    sparse = np.arange(0, 3000, 70)  # 70 ms apart: more than a quarter turn
+    assert rt.rotor_speed(flight(t_ns[sparse], psi[sparse]), int(t_ns[-1]), 27.0) == (27.0, True)  # type: ignore[arg-type]
+    assert rt.rotor_speed(SimpleNamespace(topics={}), 0, -27.0) == (27.0, True)  # type: ignore[arg-type]
+
+
+def test_an_assumed_rotor_speed_is_a_warning_and_a_summary_line():
+    """No silent fallbacks (faults.md): the nominal speed taken for θ's tracks is an
+    ``AssumptionWarning`` naming it, in ``summary.json`` ``warnings``; a fitted one is
+    none."""
+    from rascal_reduce.core.errors import AssumptionWarning
+    from rascal_reduce.estimation import reduce
+
+    notes = reduce._realtime_notes({"theta_track_omega_rad_s": 27.0,
+                                    "theta_track_omega_assumed": True, "reversed": []})
+    assert [n.cls for n in notes] == [AssumptionWarning]
+    assert "27 rad/s" in notes[0].line and notes[0].line.startswith("AssumptionWarning: ")
+    assert reduce._realtime_notes({"theta_track_omega_rad_s": 26.9,
+                                   "theta_track_omega_assumed": False, "reversed": []}) == []

@@ -421,9 +421,10 @@ def test_the_channels_at_a_row_are_its_newest_readings():
 
 def test_theta_through_the_swashplate_beats_each_laser(captured):
     """θ through the swashplate's multi-blade coordinates (est. 13.5b): blades 1, 3 and 4,
-    whose lasers are there, from 2 s to the end, within 0.004° RMS of the truth
-    (measured 0.0035°, 0.0034°, 0.0034°), where each blade's own laser track alone errs
-    by about 0.011° (the acceptance flights: a1 0.0112° to 0.0073°)."""
+    whose lasers are there, from 2 s to the end, within 0.0036° RMS of the truth
+    (measured 0.0033°, 0.0031°, 0.0031°; 0.0035°, 0.0034°, 0.0034° with the plain jerk
+    tracks before 13.5c), where each blade's own laser samples err by about 0.011° (the
+    acceptance flights: a1 0.0112° to 0.0066°)."""
     su, _, rows, est, truth, _ = captured
     ts = (rows - int(truth.t_ns.iloc[0])) * 1e-9
     win = (ts >= 2.0) & (ts < ts[-1] - 0.5)
@@ -431,7 +432,7 @@ def test_theta_through_the_swashplate_beats_each_laser(captured):
     for k in (1, 3, 4):
         ref = np.interp(rows[win], tt, truth[f"theta_{k}"].to_numpy(float))
         err = float(np.degrees(np.sqrt(np.mean((est.theta[k][0][win] - ref) ** 2))))
-        assert err <= 0.004
+        assert err <= 0.0036
 
 
 @pytest.mark.parametrize("N", [3, 4, 5])

@@ -65,6 +65,40 @@ def jerk_model(dt_s: float, q: float) -> tuple[Array, Array]:
     return F, Q
 
 
+def periodic_jerk_model(dt_s: float, q: float, omega_rad_s: float) -> tuple[Array, Array]:
+    """Exact discretisation of the jerk model that predicts the 1/rev (est. 13.5c):
+
+        d/dt α̈ = −Ω² α̇ + w,   E[w(t) w(s)] = q δ(t − s)                      (est. 13.5c)
+
+    in the state ``[α, α̇, α̈]`` of :func:`jerk_model`, which it is at Ω = 0. Its free
+    motion is ``a + b cos Ωt + c sin Ωt``: a constant and the 1/rev are carried without
+    noise, so ``q`` is the density of what is neither (the manoeuvre, the higher
+    harmonics). F and Q by Van Loan's method (``scipy.linalg.expm``).
+
+    Parameters
+    ----------
+    dt_s : float
+        Step, s.
+    q : float
+        Spectral density of the driving noise, (rad/s³)²/Hz.
+    omega_rad_s : float
+        The rotor's speed, rad/s (only Ω² enters).
+
+    Returns
+    -------
+    F, Q : ndarray, shape (3, 3)
+    """
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -omega_rad_s**2, 0.0]])
+    M = np.zeros((6, 6))
+    M[:3, :3] = -A
+    M[2, 5] = q  # G Qc Gᵀ, G = (0, 0, 1)
+    M[3:, 3:] = A.T
+    E = linalg.expm(M * dt_s)
+    F = E[3:, 3:].T
+    Q = F @ E[:3, 3:]
+    return F, 0.5 * (Q + Q.T)
+
+
 @dataclass(frozen=True)
 class SteadyState:
     """Steady-state quantities of one (F, Q, H, R).

@@ -302,6 +302,18 @@ START_S = 1.0
 #: the jerk model's spectral density before the identification, (rad/s³)²/Hz: the
 #: acceptance flights' fitted densities lie within 10^5–10^6
 START_Q = 10.0 ** 5.5
+#: θ's laser tracks predict the 1/rev (est. 13.5c): the density of what the periodic jerk
+#: model does not carry, (rad/s³)²/Hz. Not fitted: on a1, a2 and a3 (the swashplate's
+#: filter after it) θ erred least at 10 to 100 (a2, worst blade, 0.0090° at 10, 0.0083°
+#: at 100, 0.0087° at 1000, 0.0108° at 10⁵; with the plain jerk model at 10^5.5,
+#: 0.0133°, and 0.0134° at 10³, where it lags the 1/rev), but at 100 a simulated
+#: pull-up's collective step (6° in 0.3 s) erred by 0.0102° against 0.0075° at 1000 and
+#: 0.0075° before: 1000 makes no flight worse
+THETA_TRACK_PSD = 1000.0
+#: the speed of the periodic model is fitted on the encoder's samples of the first
+#: ``START_S`` (a slope); with fewer than this many, or a gap of a quarter turn, the
+#: nominal speed is assumed (a warning)
+SPEED_MIN_SAMPLES = 8
 
 
 def applies_from(t_window_ns: int, t_end_ns: int) -> int:
@@ -328,20 +340,41 @@ class Realtime:
     """What pass B's real-time mode needs (est. 13): the first estimated row's time,
     each blade's lasers' own models per angle (``flap``, ``lag``, ``theta``:
     :func:`laser_only`, the estimate before the first identification and the prior
-    motion after it), and the identifications in time order."""
+    motion after it), the identifications in time order, and the rotor speed θ's tracks
+    predict with (:func:`rotor_speed`; ``speed_assumed``: the nominal, for want of
+    encoder samples)."""
 
     t_start_ns: int
     lasers: dict[int, dict[str, AxisModel]]
     schedule: tuple[Identification, ...]
+    omega_rad_s: float = float("nan")
+    speed_assumed: bool = False
 
 
-def laser_only(m: AxisModel, dt_s: float) -> AxisModel:
-    """The axis's model without its accelerometers: the laser rows, and the jerk's
-    density of the motion itself, ``START_Q`` (the filter's own density is smaller: it
-    leans on the accelerometers for the fast motion)."""
+def laser_only(m: AxisModel) -> AxisModel:
+    """The lasers' own model of an angle (:func:`laser_models`) without its
+    accelerometer rows and error bands: its laser rows and its own dynamics."""
     R = np.full((4, 4), np.inf)
     R[2:, 2:] = m.R[2:, 2:]
-    return AxisModel(*kalman.jerk_model(dt_s, START_Q), R, ())
+    return AxisModel(m.F0, m.Q0, R, ())
+
+
+def rotor_speed(flight: Flight, t_end_ns: int, nominal_rad_s: float) -> tuple[float, bool]:
+    """The rotor's speed from the encoder's samples up to ``t_end_ns``: the slope of the
+    unwrapped azimuth (least squares), rad/s, and ``False``; the nominal and ``True``
+    with fewer than ``SPEED_MIN_SAMPLES`` valid samples, or a gap of a quarter turn
+    (the unwrapping is not sure)."""
+    td = flight.topics.get(schemas.AZIMUTH_TOPIC)
+    if td is not None:
+        j = int(np.searchsorted(td.t_ns, t_end_ns, side="right"))
+        psi = td.fields["psi"][:j]
+        ok = np.isfinite(psi)
+        t_s = (td.t_ns[:j][ok] - td.t_ns[0]) * 1e-9
+        quarter = 0.5 * np.pi / abs(nominal_rad_s)
+        if t_s.size >= SPEED_MIN_SAMPLES and np.diff(t_s).max() < quarter:
+            slope = np.polyfit(t_s, np.unwrap(psi[ok]), 1)[0]
+            return float(abs(slope)), False
+    return float(abs(nominal_rad_s)), True
 
 
 def between(flight: Flight, t0_ns: int | None, t1_ns: int) -> Flight:
@@ -375,11 +408,15 @@ def earlier(m: BladeMotion, theta_dot: Array, tau_s: Array) -> BladeMotion:
                        back(m.psi_k, m.omega, m.omega_dot))
 
 
-def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float
-                 ) -> dict[str, AxisModel]:
+def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float,
+                 omega_rad_s: float) -> dict[str, AxisModel]:
     """Blade k's lasers' own models (est. 13.3): each angle's white noise from the
-    samples before ``t_start_ns``, the jerk's density ``START_Q``."""
-    F0, Q0 = kalman.jerk_model(dt_s, START_Q)
+    samples before ``t_start_ns``; flap and lag the jerk model of density ``START_Q``,
+    θ the periodic jerk model at ``omega_rad_s`` (est. 13.5c) of ``THETA_TRACK_PSD``:
+    the swashplate turns it at 1/rev, and the jerk model of ``START_Q`` follows that
+    1/rev by passing the lasers' noise."""
+    jerk = kalman.jerk_model(dt_s, START_Q)
+    periodic = kalman.periodic_jerk_model(dt_s, THETA_TRACK_PSD, omega_rad_s)
     out = {}
     lt = schemas.laser_topic(k)
     td = inputs.flight.topics.get(lt)
@@ -392,7 +429,7 @@ def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float
                 var = noise_sigma(x, td.t_ns[:j]) ** 2
         R = np.full((4, 4), np.inf)
         R[2, 2] = R[3, 3] = var if np.isfinite(var) and var > 0 else np.inf
-        out[name] = AxisModel(F0, Q0, R)
+        out[name] = AxisModel(*(periodic if name == "theta" else jerk), R)
     return out
 
 

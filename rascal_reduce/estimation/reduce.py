@@ -343,7 +343,7 @@ def reduce_flight(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     job = _pass_b_job(flight, cal, inputs, fits, models, offsets, sigma, opts,
                       (pf_off, pf_causal))
     if job.realtime_doc is not None:
-        issue(_reversed_notes(job.realtime_doc["reversed"]), warned)
+        issue(_realtime_notes(job.realtime_doc), warned)
     fig4, delays, counts, health_s = _collect(
         pass_b(job, chunks_b, plan.mid, workers), opts, cfg.n_blades, tb.dt_s,
         sc.track.omega_bar, sink if sink is not None else collected.append,
@@ -502,7 +502,8 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     tb = inputs.tb
     t0, t1 = int(tb.t_ns[0]), int(tb.t_ns[-1])
     t_start = t0 + int(rt_mod.START_S * 1e9)
-    lasers = {k: rt_mod.laser_models(inputs, t_start, k, tb.dt_s)
+    omega, assumed = rt_mod.rotor_speed(flight, t_start, cfg.rotor.nominal_speed_rad_s)
+    lasers = {k: rt_mod.laser_models(inputs, t_start, k, tb.dt_s, omega)
               for k in range(1, cfg.n_blades + 1)}
     done: list[rt_mod.Identification] = []
     su: stream.Setup | None = None
@@ -524,7 +525,8 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         first = replace(plain, t_from_ns=int(rows[0]))
         # the lasers' tracks and the rotor as the last window's (their gains solved once)
         su = stream.setup(cfg, cal, tb.dt_s, tb.periods,
-                          rt_mod.Realtime(t_start, lasers, (first,)), bands=False, base=su)
+                          rt_mod.Realtime(t_start, lasers, (first,), omega, assumed),
+                          bands=False, base=su)
         est = stream.whole_flight(su, flight, rows)
         t_ref = r.column("t_ns")
         for k in range(1, cfg.n_blades + 1):
@@ -545,7 +547,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
             axes[k] = rt_mod.identified(models, R_k, bands)
         done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
                                           b, time.perf_counter() - tic))
-    return rt_mod.Realtime(t_start, lasers, tuple(done))
+    return rt_mod.Realtime(t_start, lasers, tuple(done), omega, assumed)
 
 
 def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
@@ -556,6 +558,8 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
     return {
         "prefilter": "none: the elastic errors modelled (estimation.md §13.1)",
         "first_estimate_s": s(models.t_start_ns),
+        "theta_track_omega_rad_s": round(models.omega_rad_s, 6),
+        "theta_track_omega_assumed": models.speed_assumed,
         "identifications": [
             {"window_s": [s(ident.t_window_ns), s(ident.t_end_ns)],
              "applies_from_s": s(ident.t_from_ns),
@@ -607,6 +611,19 @@ def _reversed_notes(spans: list[dict[str, Any]]) -> list[Note]:
                  f"blade {s['blade']}: accelerometer {s['channel']} read reversed by the "
                  f"real-time estimator from {s['from_s']:.3f} s to {s['to_s']:.3f} s "
                  "(its laser comparison, estimation.md §13.5)") for s in spans]
+
+
+def _realtime_notes(doc: dict[str, Any]) -> list[Note]:
+    """What the real-time mode found and assumed (``summary.json`` ``realtime``): the
+    channels it read reversed, and the nominal rotor speed of θ's tracks, for want of
+    the encoder's samples in the first ``START_S`` (est. 13.5c)."""
+    notes = _reversed_notes(doc["reversed"])
+    if not doc["theta_track_omega_assumed"]:
+        return notes
+    return notes + [Note(AssumptionWarning,
+                 f"too few /rotor/azimuth samples in the first {rt_mod.START_S:g} s: the "
+                 "real-time θ tracks predict the 1/rev at the nominal speed "
+                 f"{doc['theta_track_omega_rad_s']:g} rad/s (estimation.md §13.5)")]
 
 
 def _filter_names(mode: str) -> tuple[str, str]:

@@ -678,7 +678,7 @@ def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str,
     R[2, 2] = rt.PSI_SIGMA_RAD**2
     rotor = compiled(rt.AxisModel(F0, Q0, R), dt_s, rt.TRACK_BIN_S,
                      period_s(schemas.AZIMUTH_TOPIC))
-    tracks = {k: {a: compiled(rt.laser_only(m, dt_s), dt_s, rt.TRACK_BIN_S,
+    tracks = {k: {a: compiled(rt.laser_only(m), dt_s, rt.TRACK_BIN_S,
                               period_s(schemas.laser_topic(k)))
                   for a, m in ms.items()} for k, ms in models.lasers.items()}
     var = [m["theta"].R[2, 2] for m in models.lasers.values()
