@@ -269,16 +269,16 @@ LOST_TARGET_DEG = 0.05
 #: the target: docs/estimation.md §13.6), and the blades without their lasers through
 #: their fault windows, onset included (blade 1's d2 null for 0.3 s, blade 3's lasers
 #: stuck for 5 s)
-REALTIME_MEASURED = {"beta": 0.00521, "zeta": 0.00423, "theta": 0.00657, "beta_dot": 0.00744,
-                     "zeta_dot": 0.00697, "beta_ddot": 4.86, "zeta_ddot": 43.5}
-LOST_MEASURED = {(1, "beta"): 0.0247, (1, "zeta"): 0.0140, (3, "beta"): 0.0220,
-                 (3, "zeta"): 0.0274}
+REALTIME_MEASURED = {"beta": 0.00536, "zeta": 0.00413, "theta": 0.00657, "beta_dot": 0.00754,
+                     "zeta_dot": 0.00689, "beta_ddot": 4.84, "zeta_ddot": 43.5}
+LOST_MEASURED = {(1, "beta"): 0.0243, (1, "zeta"): 0.0142, (3, "beta"): 0.0258,
+                 (3, "zeta"): 0.0272}
 #: a2 in the real-time mode (263 Hz, no faults), the worst blade: θ through the
 #: swashplate from the tracks that predict the 1/rev (est. 13.5c; 0.0133° with the plain
-#: jerk tracks, the raw laser 0.0082–0.0089°); β, β̇, ζ̇ and the accelerations miss their
-#: targets (docs/estimation.md §13.6)
-REALTIME_MEASURED_A2 = {"beta": 0.00806, "zeta": 0.00697, "theta": 0.00868,
-                        "beta_dot": 0.0117, "zeta_dot": 0.01096, "beta_ddot": 6.33,
+#: jerk tracks, the raw laser 0.0082–0.0089°); θ, β̇, ζ̇ and ζ̈ miss their targets
+#: (docs/estimation.md §13.6)
+REALTIME_MEASURED_A2 = {"beta": 0.00798, "zeta": 0.00693, "theta": 0.00868,
+                        "beta_dot": 0.01164, "zeta_dot": 0.01095, "beta_ddot": 6.31,
                         "zeta_ddot": 49.1}
 
 

@@ -817,3 +817,61 @@ def test_blades_of_two_geometries_at_once_are_each_blade_alone(captured):
         alone = stream._pseudo(su2, [k], r, n, acc, y[idx], (m_all.rows(idx), hub[idx]),
                                las, tracks)
         np.testing.assert_allclose(alone, together[2 * b:2 * b + 2], rtol=1e-12, atol=1e-15)
+
+
+def test_the_axis_filters_read_each_laser_sample_with_its_own_noise(captured):
+    """est. 13.2, ``realtime.held_laser_noise``: offline a laser slower than the rows
+    enters every row, its variance times the rows per sample (2 here: lasers at 500 Hz
+    on a 1-kHz grid); the real-time filter takes each sample once, so its laser row's
+    variance is the sample's: the offline noise fit's, divided back, is the lasers' own
+    tracks' (their noise from the first second: two estimates from a few seconds of
+    samples) within 0.72–1.27 times (measured 0.76–1.21 over the identifications, blades
+    and axes; before, 1.5–2.4), and the extrapolated row is that plus the extrapolation
+    test's variance."""
+    su = captured[0]
+    cal = su.cal
+    for i, ident in enumerate(su.axes):
+        for k, axes in ident.items():
+            for axis, name in (("flap", "beta"), ("lag", "zeta")):
+                R = axes[axis].gains.R
+                own = su.tracks[k][axis].gains.R[2, 2]
+                assert 0.72 <= R[2, 2] / own <= 1.27, (i, k, axis, R[2, 2] / own)
+                ext = cal.blades[k].angles[name].extrapolation_rms_rad
+                assert R[3, 3] == pytest.approx(R[2, 2] + ext**2, rel=1e-12)
+    R = np.diag([1.0, 2.0, 6.0, 100.0])
+    got = rt.held_laser_noise(R, 3.0, 0.5)
+    np.testing.assert_array_equal(np.diag(got), [1.0, 2.0, 2.0, 2.25])
+    assert np.isinf(rt.held_laser_noise(R, 3.0, float("nan"))[3, 3])
+    assert R[2, 2] == 6.0  # not changed in place
+
+
+def test_a_blade_without_lasers_where_no_blade_ahead_had_them_takes_its_own_track():
+    """est. 13.5, ``stream._ahead``: a pull-up takes every blade's lasers beyond the grid
+    at one azimuth, so no blade ahead has a track there either; the blade's own track,
+    while it still predicts, is then its prior motion (without one the known inputs,
+    and so the pseudo-measurements, would be lost). Where a blade ahead had its lasers,
+    its track is taken as before; where nothing predicts, nothing is taken."""
+    from types import SimpleNamespace
+
+    N, n, L = 4, 60, 9  # a quarter turn: 9 rows
+    su = SimpleNamespace(cfg=SimpleNamespace(n_blades=N, rotor=SimpleNamespace(
+        nominal_speed_rad_s=2 * np.pi / (N * L * 1e-3))), dt_s=1e-3)
+    assert stream.ahead_rows(su) == L  # type: ignore[arg-type]
+    rng = np.random.default_rng(8)
+    tracks = {k: {a: (rng.normal(size=(n, 3)), np.ones((n, 3))) for a in stream.ANGLES}
+              for k in range(1, N + 1)}
+    tracks[1]["flap"][0][50:] = np.nan  # blade 1's own track stops predicting at 50
+    fresh = {k: np.ones(n, bool) for k in tracks}
+    for k in tracks:
+        fresh[k][:55] = False  # every blade's lasers gone at once (none before: NaN)
+    fresh[2][30:36] = True  # but blade 2, ahead of blade 1, had them for 6 rows
+    st = SimpleNamespace(history={})
+    prior, _ = stream._ahead(su, st, tracks, fresh, np.zeros((n, 3)))  # type: ignore[arg-type]
+    mine = np.column_stack([tracks[1][a][0] for a in stream.ANGLES])[:, :8]
+    ahead = np.column_stack([tracks[2][a][0] for a in stream.ANGLES])[:, :8]
+    np.testing.assert_array_equal(prior[1][39:45], ahead[30:36])  # blade 2's, L rows on
+    np.testing.assert_array_equal(prior[1][:39], mine[:39])  # its own, predicted
+    np.testing.assert_array_equal(prior[1][45:50], mine[45:50])
+    assert np.isnan(prior[1][50:55, :3]).all()  # nothing predicts: no flap taken
+    np.testing.assert_array_equal(prior[1][50:55, 3:], mine[50:55, 3:])
+    np.testing.assert_array_equal(prior[1][55:], mine[55:])  # its own, fresh again

@@ -477,6 +477,20 @@ def is_realtime(mode: str) -> bool:
     return mode == "realtime"
 
 
+def held_laser_noise(R: Array, rows_per_sample: float, ext_rms_rad: float) -> Array:
+    """An axis's noise ``R`` from the offline reduction (fits.py) made the real-time
+    filter's (est. 13.2): offline a laser slower than the rows enters every row,
+    interpolated, its variance times ``rows_per_sample``, and an extrapolated angle's
+    error counts once per half revolution of rows; here each sample enters once, at the
+    row it reaches (:func:`held`), and the filter's memory of the lasers is a few
+    samples, so the laser row is the sample's variance and the extrapolated row that plus
+    the extrapolation test's ``ext_rms_rad``² (infinite where it is not known)."""
+    out = np.array(R, float)
+    out[2, 2] = R[2, 2] / rows_per_sample
+    out[3, 3] = out[2, 2] + (ext_rms_rad**2 if np.isfinite(ext_rms_rad) else np.inf)
+    return out
+
+
 def with_errors(R: Array, e1: Array, e2: Array) -> Array:
     """``R`` with the pseudo-measurements' errors ``e1``, ``e2`` against a reference
     added as white noise (their covariance): for a window too short to resolve their

@@ -507,6 +507,13 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
               for k in range(1, cfg.n_blades + 1)}
     done: list[rt_mod.Identification] = []
     su: stream.Setup | None = None
+
+    def held(k: int, R_k: dict[str, Array]) -> dict[str, Array]:  # each sample once
+        return {axis: rt_mod.held_laser_noise(
+            R_k[axis], inputs.rows_per_sample(schemas.laser_topic(k)),
+            cal.blades[k].angles[name].extrapolation_rms_rad)
+            for axis, name in (("flap", "beta"), ("lag", "zeta"))}
+
     for a, b in rt_mod.schedule(t0, t1):
         if rt_mod.applies_from(a, b) > t1:  # ready only after the flight
             break
@@ -517,7 +524,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         r = reduce_flight(window, cfg, cal, ReduceOptions(workers=opts.workers,
                                                           chunk_s=opts.chunk_s))
         models = {ax: kalman.jerk_model(tb.dt_s, r.noise.process_jerk_psd[ax]) for ax in AXES}
-        axes = {k: rt_mod.identified(models, r.noise.R[k], {})
+        axes = {k: rt_mod.identified(models, held(k, r.noise.R[k]), {})
                 for k in range(1, cfg.n_blades + 1)}
         plain = rt_mod.Identification(b, axes, r.accel_errors)
         rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
@@ -544,7 +551,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                                                                   inputs.rev_hz)
                 if short:  # the errors as white noise: the accelerometers, trusted less
                     R_k[axis] = rt_mod.with_errors(R_k[axis], e1, e2)
-            axes[k] = rt_mod.identified(models, R_k, bands)
+            axes[k] = rt_mod.identified(models, held(k, R_k), bands)
         done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
                                           b, time.perf_counter() - tic))
     return rt_mod.Realtime(t_start, lasers, tuple(done), omega, assumed)

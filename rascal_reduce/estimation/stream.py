@@ -1477,8 +1477,8 @@ def _ahead(su: Setup, st: State, tracks: dict[int, dict[str, tuple[Array, Array]
     L = ahead_rows(su)
     n = rot.shape[0]
     keep = (N - 1) * L
-    own = {k: np.where(fresh[k][:, None], np.column_stack([tracks[k][a][0] for a in ANGLES]),
-                       np.nan) for k in tracks}
+    mine = {k: np.column_stack([tracks[k][a][0] for a in ANGLES]) for k in tracks}
+    own = {k: np.where(fresh[k][:, None], x, np.nan) for k, x in mine.items()}
     hist = {k: np.vstack([st.history.get(k, np.full((keep, 9), np.nan)), own[k]])
             for k in own}
     prior = {}
@@ -1493,6 +1493,13 @@ def _ahead(su: Setup, st: State, tracks: dict[int, dict[str, tuple[Array, Array]
                 break
             src = hist[j][keep - m * L:keep - m * L + n]
             x[lost] = src[lost]
+        # where no blade ahead had its lasers at this azimuth either (a pull-up takes
+        # every blade's beyond the grid at the same azimuth), the blade's own track
+        # while it still predicts (up to MAX_BLIND_SAMPLES rows): the known inputs'
+        # motion is needed only roughly, and without it there are no
+        # pseudo-measurements at all
+        lost = np.isnan(x[:, 0])
+        x[lost] = mine[k][lost]
         prior[k] = x[:, :8]
     return prior, {k: h[-keep:] for k, h in hist.items()}
 
