@@ -275,3 +275,35 @@ def test_an_assumed_rotor_speed_is_a_warning_and_a_summary_line():
     assert "27 rad/s" in notes[0].line and notes[0].line.startswith("AssumptionWarning: ")
     assert reduce._realtime_notes({"theta_track_omega_rad_s": 26.9,
                                    "theta_track_omega_assumed": False, "reversed": []}) == []
+
+
+def test_an_identification_windows_warnings_are_its_own_not_the_flights(tmp_path):
+    """est. 13.3: each identification reduces its window offline, and what that
+    reduction warns (its own counts and fits) is kept in ``summary.json`` ``realtime``
+    ``identifications`` ``warnings``, not issued again as the flight's: a flight without
+    the hub force topic warns of it once, and each identification lists it."""
+    import warnings
+
+    from rascal_reduce.core.errors import AssumptionWarning
+    from rascal_reduce.estimation.reduce import ReduceOptions, reduce_flight
+    from rascal_reduce.flightlog.reader import read_flight
+    from rascal_reduce.flightlog.writer import FlightWriter
+    from rascal_reduce.physics.calibration import load_calibration, shipped_calibration_path
+    from rascal_reduce.physics.config import load_config, shipped_config_path
+    from rascal_reduce.sim.simulate import SimulationOptions, simulate_flight
+
+    cfg = load_config(shipped_config_path())
+    cal = load_calibration(shipped_calibration_path())
+    s = simulate_flight(cfg, SimulationOptions(duration_s=6.0, seed=12, scenario="maneuver"))
+    series = {t: v for t, v in s.series.items() if t != "/aircraft/hub_force"}
+    with FlightWriter(tmp_path / "f.mcap", encoding="protobuf") as w:
+        w.write_segment(series)
+    flight = read_flight(tmp_path / "f.mcap", workers=1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = reduce_flight(flight, cfg, cal, ReduceOptions(mode="realtime", workers=1))
+    hub = [w for w in caught if "no /aircraft/hub_force topic" in str(w.message)]
+    assert [w.category for w in hub] == [AssumptionWarning]
+    idents = r.realtime["identifications"]
+    assert idents and all(any("no /aircraft/hub_force topic" in x for x in i["warnings"])
+                          for i in idents)

@@ -333,6 +333,7 @@ class Identification:
     t_window_ns: int = 0  # the window's start
     t_end_ns: int = 0  # the window's end (the models apply from t_from_ns, after it)
     compute_s: float = float("nan")  # the wall time its identification took here
+    warnings: tuple[str, ...] = ()  # what its window's reduction warned, each line once
 
 
 @dataclass(frozen=True)

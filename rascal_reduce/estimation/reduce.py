@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -35,7 +36,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rascal_reduce.core.errors import AssumptionWarning, ExtrapolationWarning, SensorFaultWarning
+from rascal_reduce.core.errors import (
+    AssumptionWarning,
+    ExtrapolationWarning,
+    RascalWarning,
+    SensorFaultWarning,
+)
 from rascal_reduce.core.processes import Progress, resolve_workers
 from rascal_reduce.core.spill import Spill, release_mapped
 from rascal_reduce.estimation import consistency as cons
@@ -521,8 +527,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         log.info("real-time mode: identifying on %.1f to %.1f s", (a - t0) * 1e-9,
                  (b - t0) * 1e-9)
         window = rt_mod.between(flight, None if a == t0 else a, b)
-        r = reduce_flight(window, cfg, cal, ReduceOptions(workers=opts.workers,
-                                                          chunk_s=opts.chunk_s))
+        r, said = _window_reduction(window, cfg, cal, opts)
         models = {ax: kalman.jerk_model(tb.dt_s, r.noise.process_jerk_psd[ax]) for ax in AXES}
         axes = {k: rt_mod.identified(models, held(k, r.noise.R[k]), {})
                 for k in range(1, cfg.n_blades + 1)}
@@ -553,8 +558,29 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                     R_k[axis] = rt_mod.with_errors(R_k[axis], e1, e2)
             axes[k] = rt_mod.identified(models, held(k, R_k), bands)
         done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
-                                          b, time.perf_counter() - tic))
+                                          b, time.perf_counter() - tic, said))
     return rt_mod.Realtime(t_start, lasers, tuple(done), omega, assumed)
+
+
+def _window_reduction(window: Flight, cfg: AircraftConfig, cal: Calibration,
+                      opts: ReduceOptions) -> tuple[Reduction, tuple[str, ...]]:
+    """An identification window reduced offline (est. 13.3), and what it warned, each
+    line once: the window's own findings (its counts, its fits), kept for
+    ``summary.json`` ``realtime`` ``identifications``, not issued as the flight's (the
+    flight's reduction issues its own). Other warnings pass through."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = reduce_flight(window, cfg, cal, ReduceOptions(workers=opts.workers,
+                                                          chunk_s=opts.chunk_s))
+    said = []
+    for w in caught:
+        if issubclass(w.category, RascalWarning):
+            said.append(f"{w.category.__name__}: {w.message}")
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    for line in dict.fromkeys(said):
+        log.info("real-time identification window: %s", line)
+    return r, tuple(dict.fromkeys(said))
 
 
 def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
@@ -571,6 +597,7 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
             {"window_s": [s(ident.t_window_ns), s(ident.t_end_ns)],
              "applies_from_s": s(ident.t_from_ns),
              "compute_s": round(ident.compute_s, 3),
+             "warnings": list(ident.warnings),
              "bands": {str(k): {axis: [{"freq_hz": round(b.freq_hz, 3),
                                         "damping": round(b.damping, 4), "rms_rad_s2": b.rms,
                                         "ratio_s2": b.ratio_s2} for b in m.bands]
