@@ -307,3 +307,27 @@ def test_an_identification_windows_warnings_are_its_own_not_the_flights(tmp_path
     idents = r.realtime["identifications"]
     assert idents and all(any("no /aircraft/hub_force topic" in x for x in i["warnings"])
                           for i in idents)
+
+
+def test_a_windows_other_warnings_pass_through_under_their_own_filters(monkeypatch):
+    """``reduce._window_reduction`` keeps a window's RascalWarnings (each line once) and
+    shows every other warning as it would have been shown: a numpy-style
+    RuntimeWarning raised twice at one place is shown once under the default filter."""
+    import warnings
+
+    from rascal_reduce.core.errors import AssumptionWarning
+    from rascal_reduce.estimation import reduce
+
+    def fake(*_: object, **__: object) -> str:
+        for _i in range(2):
+            warnings.warn("overflow", RuntimeWarning, stacklevel=1)
+            warnings.warn("q assumed", AssumptionWarning, stacklevel=1)
+        return "reduced"
+
+    monkeypatch.setattr(reduce, "reduce_flight", fake)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")
+        r, said = reduce._window_reduction(None, None, None,  # type: ignore[arg-type]
+                                           reduce.ReduceOptions())
+    assert r == "reduced" and said == ("AssumptionWarning: q assumed",)
+    assert [(w.category, str(w.message)) for w in caught] == [(RuntimeWarning, "overflow")]

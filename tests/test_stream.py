@@ -839,9 +839,12 @@ def test_the_axis_filters_read_each_laser_sample_with_its_own_noise(captured):
                 ext = cal.blades[k].angles[name].extrapolation_rms_rad
                 assert R[3, 3] == pytest.approx(R[2, 2] + ext**2, rel=1e-12)
     R = np.diag([1.0, 2.0, 6.0, 100.0])
-    got = rt.held_laser_noise(R, 3.0, 0.5)
+    got = rt.held_laser_noise(R, 2.0, 0.5)
     np.testing.assert_array_equal(np.diag(got), [1.0, 2.0, 2.0, 2.25])
-    assert np.isinf(rt.held_laser_noise(R, 3.0, float("nan"))[3, 3])
+    assert np.isinf(rt.held_laser_noise(R, 2.0, float("nan"))[3, 3])
+    # a sample variance not known (the offline one assumed): the assumed value stays
+    np.testing.assert_array_equal(np.diag(rt.held_laser_noise(R, float("nan"), 0.5)),
+                                  [1.0, 2.0, 6.0, 6.25])
     assert R[2, 2] == 6.0  # not changed in place
 
 

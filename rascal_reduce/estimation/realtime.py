@@ -127,8 +127,9 @@ def augmented(m: AxisModel, dt_s: float) -> tuple[Array, Array, Array]:
 
 def aged(H: Array, age_s: float | Array) -> Array:
     """The laser rows of ``H`` read ``age_s`` earlier: ``α(t − τ) = α − τ α̇ + τ²/2 α̈``
-    (est. 13.2; the jerk model's own, to third order). An array of ages gives one ``H``
-    per age (…, 4, d)."""
+    (est. 13.2; the jerk model's own, to third order). For θ's periodic model (est.
+    13.5c) the third-order term ``τ³ Ω² α̇ / 6`` is left out: under 0.001° for a 5° 1/rev
+    at a 3.8-ms age. An array of ages gives one ``H`` per age (…, 4, d)."""
     age = np.asarray(age_s, float)[..., None]
     Ha = np.broadcast_to(H, age.shape[:-1] + H.shape).copy()
     Ha[..., 2:, 1] = -age * H[2:, 0]
@@ -478,16 +479,19 @@ def is_realtime(mode: str) -> bool:
     return mode == "realtime"
 
 
-def held_laser_noise(R: Array, rows_per_sample: float, ext_rms_rad: float) -> Array:
+def held_laser_noise(R: Array, sample_var_rad2: float, ext_rms_rad: float) -> Array:
     """An axis's noise ``R`` from the offline reduction (fits.py) made the real-time
     filter's (est. 13.2): offline a laser slower than the rows enters every row,
-    interpolated, its variance times ``rows_per_sample``, and an extrapolated angle's
-    error counts once per half revolution of rows; here each sample enters once, at the
-    row it reaches (:func:`held`), and the filter's memory of the lasers is a few
-    samples, so the laser row is the sample's variance and the extrapolated row that plus
-    the extrapolation test's ``ext_rms_rad``² (infinite where it is not known)."""
+    interpolated, its sample variance ``sample_var_rad2`` times the rows per sample, and
+    an extrapolated angle's error counts once per half revolution of rows; here each
+    sample enters once, at the row it reaches (:func:`held`), and the filter's memory of
+    the lasers is a few samples, so the laser row is the sample's variance and the
+    extrapolated row that plus the extrapolation test's ``ext_rms_rad``² (infinite where
+    it is not known). Where the sample variance is not known (the offline reduction
+    assumed one), the laser row is ``R``'s, the assumed value."""
     out = np.array(R, float)
-    out[2, 2] = R[2, 2] / rows_per_sample
+    if np.isfinite(sample_var_rad2) and sample_var_rad2 > 0:
+        out[2, 2] = sample_var_rad2
     out[3, 3] = out[2, 2] + (ext_rms_rad**2 if np.isfinite(ext_rms_rad) else np.inf)
     return out
 

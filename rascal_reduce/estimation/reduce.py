@@ -514,9 +514,10 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     done: list[rt_mod.Identification] = []
     su: stream.Setup | None = None
 
-    def held(k: int, R_k: dict[str, Array]) -> dict[str, Array]:  # each sample once
+    def held(k: int, R_k: dict[str, Array], laser_var: dict[str, float]
+             ) -> dict[str, Array]:  # each sample once
         return {axis: rt_mod.held_laser_noise(
-            R_k[axis], inputs.rows_per_sample(schemas.laser_topic(k)),
+            R_k[axis], laser_var.get(name, np.nan),
             cal.blades[k].angles[name].extrapolation_rms_rad)
             for axis, name in (("flap", "beta"), ("lag", "zeta"))}
 
@@ -529,7 +530,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         window = rt_mod.between(flight, None if a == t0 else a, b)
         r, said = _window_reduction(window, cfg, cal, opts)
         models = {ax: kalman.jerk_model(tb.dt_s, r.noise.process_jerk_psd[ax]) for ax in AXES}
-        axes = {k: rt_mod.identified(models, held(k, r.noise.R[k]), {})
+        axes = {k: rt_mod.identified(models, held(k, r.noise.R[k], r.noise.laser_var[k]), {})
                 for k in range(1, cfg.n_blades + 1)}
         plain = rt_mod.Identification(b, axes, r.accel_errors)
         rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
@@ -556,7 +557,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                                                                   inputs.rev_hz)
                 if short:  # the errors as white noise: the accelerometers, trusted less
                     R_k[axis] = rt_mod.with_errors(R_k[axis], e1, e2)
-            axes[k] = rt_mod.identified(models, held(k, R_k), bands)
+            axes[k] = rt_mod.identified(models, held(k, R_k, r.noise.laser_var[k]), bands)
         done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
                                           b, time.perf_counter() - tic, said))
     return rt_mod.Realtime(t_start, lasers, tuple(done), omega, assumed)
@@ -568,16 +569,20 @@ def _window_reduction(window: Flight, cfg: AircraftConfig, cal: Calibration,
     line once: the window's own findings (its counts, its fits), kept for
     ``summary.json`` ``realtime`` ``identifications``, not issued as the flight's (the
     flight's reduction issues its own). Other warnings pass through."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    said: list[str] = []
+    show = warnings.showwarning
+
+    def keep(message: Warning | str, category: type[Warning], *rest: Any, **kw: Any) -> None:
+        if issubclass(category, RascalWarning):
+            said.append(f"{category.__name__}: {message}")
+        else:  # as it would have been shown, its filters and registry applied
+            show(message, category, *rest, **kw)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", RascalWarning)
+        warnings.showwarning = keep
         r = reduce_flight(window, cfg, cal, ReduceOptions(workers=opts.workers,
                                                           chunk_s=opts.chunk_s))
-    said = []
-    for w in caught:
-        if issubclass(w.category, RascalWarning):
-            said.append(f"{w.category.__name__}: {w.message}")
-        else:
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     for line in dict.fromkeys(said):
         log.info("real-time identification window: %s", line)
     return r, tuple(dict.fromkeys(said))
@@ -655,7 +660,8 @@ def _realtime_notes(doc: dict[str, Any]) -> list[Note]:
     if not doc["theta_track_omega_assumed"]:
         return notes
     return notes + [Note(AssumptionWarning,
-                 f"too few /rotor/azimuth samples in the first {rt_mod.START_S:g} s: the "
+                 f"too few /rotor/azimuth samples in the first {rt_mod.START_S:g} s (or "
+                 "a gap of a quarter turn between them): the "
                  "real-time θ tracks predict the 1/rev at the nominal speed "
                  f"{doc['theta_track_omega_rad_s']:g} rad/s (estimation.md §13.5)")]
 

@@ -1471,7 +1471,9 @@ def _ahead(su: Setup, st: State, tracks: dict[int, dict[str, tuple[Array, Array]
     where they have no estimate (the lasers lost), the tracks of the blade ahead when
     it passed this azimuth, ``m`` blades ahead ``m/N`` revolution earlier, the nearest
     that has one. The blades share one swashplate and one flow: at one azimuth, their
-    motion differs by their dissimilarity and by what changed in that time. The
+    motion differs by their dissimilarity and by what changed in that time. Where no
+    blade ahead had one either, the blade's own track while it still predicts (up to
+    ``MAX_BLIND_SAMPLES`` rows; the outputs' source says ``rebuilt`` there too). The
     history carried is the rows the farthest blade ahead needs."""
     N = su.cfg.n_blades
     L = ahead_rows(su)
