@@ -232,12 +232,16 @@ def inspect(flight: Path, as_json: bool, tmats: str | None, date: str | None) ->
 @click.option("--reverse-accel", "reverse_accel", default=None, metavar="BLADE:CHANNEL:S",
               help="An accelerometer turns reversed in flight: that blade's channel (f1, f2, "
                    "l1, l2) reads -k*f + b from S seconds on (a fault of kind reversed).")
+@click.option("--laser-noise-um", "laser_noise_um", type=click.FloatRange(0.0, 1000.0),
+              default=None, help="The lasers' distance noise in flight, µm (1 σ; default "
+                                 "10; the acceptance flights' lasers read about 45).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
 def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encoding: str,
              rate_hz: float | None, rates_opt: tuple[str, ...], timing_scatter: float | None,
              config_path: Path | None, fmt: str, pcm_mode: str,
              recorder_faults: tuple[str, ...], analog_azimuth: bool, no_recording_date: bool,
-             laser_toggle: bool, reverse_accel: str | None, overwrite: bool) -> None:
+             laser_toggle: bool, reverse_accel: str | None, laser_noise_um: float | None,
+             overwrite: bool) -> None:
     """Simulate a flight: flight.mcap, hangar.csv, aircraft.toml, truth.parquet, truth.json
     (with --format ch10, also flight.ch10, flight.tmats and import-map.toml)."""
     from dataclasses import replace
@@ -291,6 +295,8 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
                             laser_toggle=laser_toggle, reversed_in_flight=reversed_in_flight)
     if timing_scatter is not None:
         opt = replace(opt, timing_scatter=timing_scatter)
+    if laser_noise_um is not None:
+        opt = replace(opt, laser_noise_m=laser_noise_um * 1e-6)
     from rascal_reduce.core.files import check_output_dir
 
     check_output_dir(out_dir, overwrite)  # fail before the work, not after

@@ -222,3 +222,33 @@ def test_flight_content_that_changes_every_revolution():
     np.testing.assert_array_equal(d2[~lost], plain.series[topic][1]["d2"][~lost])
     np.testing.assert_array_equal(tog.series[schemas.laser_topic(2)][1]["d2"],
                                   plain.series[schemas.laser_topic(2)][1]["d2"])
+
+
+def test_the_lasers_noise_is_a_level_of_the_same_draws(tmp_path):
+    """``SimulationOptions.laser_noise_m`` (``--laser-noise-um``): the same flight at
+    another laser noise differs only by the noise, the same draws scaled (45 µm against
+    the default 10 µm: 4.5 times the difference from a noiseless flight, to rounding),
+    every other topic bit-identical; a noise outside 0..1 mm is an InputError, and a bad
+    value on the command line exits 2."""
+    from dataclasses import replace
+
+    from rascal_reduce.core.errors import InputError
+
+    base = SimulationOptions(duration_s=5.0, seed=6, scenario="maneuver")
+    runs = {s: simulate_flight(CFG, replace(base, laser_noise_m=s)).series
+            for s in (0.0, 10e-6, 45e-6)}
+    assert base.laser_noise_m == 10e-6
+    for topic, (t, fields) in runs[10e-6].items():
+        t0, f0 = runs[0.0][topic]
+        t45, f45 = runs[45e-6][topic]
+        np.testing.assert_array_equal(t, t45)
+        for name, v in fields.items():
+            if topic.endswith("/laser"):
+                np.testing.assert_allclose(f45[name] - f0[name], 4.5 * (v - f0[name]),
+                                           rtol=0, atol=1e-15)
+                assert 8e-6 < np.std(v - f0[name]) < 12e-6
+            else:
+                np.testing.assert_array_equal(f45[name], v)
+    with pytest.raises(InputError, match="laser noise"):
+        simulate_flight(CFG, replace(base, laser_noise_m=-1e-6))
+    assert main(["simulate", "--out", str(tmp_path / "x"), "--laser-noise-um", "-3"]) == 2

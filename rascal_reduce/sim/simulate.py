@@ -115,6 +115,10 @@ class SimulationOptions:
     #: reading = −k·f + b from then on (a connector re-made backwards between two runs
     #: of one recording); a fault of kind ``reversed`` from there to the end
     reversed_in_flight: tuple[int, str, float] | None = None
+    #: the lasers' distance noise in flight (1 σ), m: 10 µm by default; the independent
+    #: acceptance generator's lasers read about 4.5 times noisier in angle (a1's β
+    #: 0.0118° against 0.0026°, docs/simulator.md). The same draws at any level
+    laser_noise_m: float = LASER_NOISE_M
 
 
 @dataclass(frozen=True)
@@ -203,6 +207,8 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
             raise InputError(f"rate {name} = {hz} Hz is outside 20..20000 Hz")
     if not 0.0 <= opt.timing_scatter <= 0.45:
         raise InputError(f"timing scatter {opt.timing_scatter} is outside 0..0.45 periods")
+    if not (np.isfinite(opt.laser_noise_m) and 0.0 <= opt.laser_noise_m <= 1e-3):
+        raise InputError(f"laser noise {opt.laser_noise_m} m is outside 0..1e-3 m")
     if opt.reversed_in_flight is not None:
         kr, cr, tr = opt.reversed_in_flight
         if not (1 <= kr <= cfg.n_blades and cr in ACCEL_CHANNELS
@@ -287,7 +293,7 @@ def simulate_flight(cfg: AircraftConfig, opt: SimulationOptions) -> SimulatedFli
                 mj = model.blade(tj, k, model.rotor(tj), model.evaluate(tj))
                 d[:, j] = laser_model.laser_distances(geoms[k], mj.beta, mj.zeta,
                                                       mj.theta)[:, j]
-        d = d + rng.normal(0.0, LASER_NOISE_M, d.shape)
+        d = d + opt.laser_noise_m * rng.normal(0.0, 1.0, d.shape)
         if opt.laser_toggle and k == 1:  # lost over a quarter of each revolution
             lost = np.mod(model.rotor(_seconds(t_k, T0)).psi, 2 * np.pi) < np.pi / 2
             d[lost, 1] = 0.0  # the transducer's out-of-range code
