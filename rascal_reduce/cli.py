@@ -186,6 +186,19 @@ def inspect(flight: Path, as_json: bool, tmats: str | None, date: str | None) ->
         click.echo(result.format_text())
 
 
+def _reversed_accel(option: str | None) -> tuple[int, str, float] | None:
+    """``--reverse-accel BLADE:CHANNEL:S`` parsed (the simulator checks the values)."""
+    if option is None:
+        return None
+    blade, _, rest = option.partition(":")
+    channel, _, start = rest.partition(":")
+    try:
+        return (int(blade), channel.strip(), float(start))
+    except ValueError:
+        raise click.BadParameter(f"{option!r}: expected BLADE:CHANNEL:SECONDS, e.g. 2:f1:12.5",
+                                 param_hint="'--reverse-accel'") from None
+
+
 @cli.command()
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path),
               help="Output folder (must be new or empty, unless --overwrite).")
@@ -282,17 +295,9 @@ def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encodin
                                  "accelerometers and the azimuth run at twice it, the hub "
                                  "force at a quarter), and no --rate-hz or --timing-scatter",
                                  param_hint="'--format ch10'")
-    reversed_in_flight = None
-    if reverse_accel is not None:
-        blade, _, rest = reverse_accel.partition(":")
-        channel, _, start = rest.partition(":")
-        try:
-            reversed_in_flight = (int(blade), channel.strip(), float(start))
-        except ValueError:
-            raise click.BadParameter(f"{reverse_accel!r}: expected BLADE:CHANNEL:SECONDS, "
-                                     "e.g. 2:f1:12.5", param_hint="'--reverse-accel'") from None
     opt = SimulationOptions(duration_s=duration_s, seed=seed, scenario=scenario, rates=rates,
-                            laser_toggle=laser_toggle, reversed_in_flight=reversed_in_flight)
+                            laser_toggle=laser_toggle,
+                            reversed_in_flight=_reversed_accel(reverse_accel))
     if timing_scatter is not None:
         opt = replace(opt, timing_scatter=timing_scatter)
     if laser_noise_um is not None:
