@@ -447,3 +447,15 @@ def test_spectrogram_colours_span_the_data(tmp_path: Path, monkeypatch: pytest.M
     assert mesh.norm.vmin == pytest.approx(np.percentile(S[S > 0], 1.0), rel=1e-9)
     assert mesh.norm.vmax == pytest.approx(S.max(), rel=1e-12)
     assert mesh.norm.vmin < 1e-12 * mesh.norm.vmax  # the 3/rev and 4/rev lines in the scale
+
+
+def test_figure4_writes_a_small_delay_in_microseconds() -> None:
+    """Figure 4's zoom names the delay in ms to 0.1 ms, and below 0.1 ms in µs, so the
+    real-time mode's few µs do not read "-0.0 ms"."""
+    from rascal_reduce.plots.figure4 import delay_text
+
+    assert delay_text(52.04) == "52.0 ms"
+    assert delay_text(-1.26) == "-1.3 ms"
+    assert delay_text(0.0079) == "8 µs"
+    assert delay_text(-0.0002) == "0 µs"
+    assert delay_text(-0.03) == "-30 µs"

@@ -41,6 +41,14 @@ def _clock(t_ns: int) -> str:
     return _dt.datetime.fromtimestamp(t_ns * 1e-9, _dt.UTC).strftime("%H:%M:%S.%f")[:-3]
 
 
+def delay_text(d_ms: float) -> str:
+    """A delay for figure 4's zoom: in ms to 0.1 ms, or below 0.1 ms in µs (the real-time
+    mode's is some µs, which ``-0.0 ms`` hid), without a negative zero."""
+    if abs(d_ms) < 0.1:
+        return f"{round(d_ms * 1e3) + 0:.0f} µs"
+    return f"{d_ms:.1f} ms"
+
+
 def plot_figure4(fig4: Figure4, path: str | Path, revs: float = 4.0,
                  t0_ns: int | None = None) -> Path:
     """Laser flap, causal filter and smoother over a few revolutions; under them, the
@@ -139,13 +147,13 @@ def _zoom(az: Any, t: Any, fig4: Figure4, ok: Any, sl: slice, span: int, rev_s: 
         az.annotate("", xy=(d, y0), xytext=(0.0, y0),
                     arrowprops={"arrowstyle": "<->", "color": "k", "lw": 1.2})
         rng = np.nanmax(fig4.laser[zs] * DEG) - np.nanmin(fig4.laser[zs] * DEG)
-        az.text(0.5 * d, y0 + 0.04 * rng, f"delay {d:.1f} ms", ha="center",
+        az.text(0.5 * d, y0 + 0.04 * rng, f"delay {delay_text(d)}", ha="center",
                 va="bottom", fontsize=10, fontweight="bold",
                 bbox={"boxstyle": "round", "fc": "white", "ec": "none", "alpha": 0.8})
-        title = (f"Zoom: the {fig4.filter_name} lags the laser by {d:.1f} ms; the smoother "
-                 "does not") if offline else (
-            f"Zoom: the {fig4.filter_name} lags the laser by {d:.1f} ms (a causal run: no "
-            "smoother)")
+        title = (f"Zoom: the {fig4.filter_name} lags the laser by {delay_text(d)}; the "
+                 "smoother does not") if offline else (
+            f"Zoom: the {fig4.filter_name} lags the laser by {delay_text(d)} (a causal run: "
+            "no smoother)")
     else:
         title = "Zoom: causal delay not computable on this flight"
     az.set_xlabel("time from the marked laser sample (ms)")
