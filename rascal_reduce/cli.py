@@ -247,7 +247,7 @@ def _reversed_accel(option: str | None) -> tuple[int, str, float] | None:
                    "l1, l2) reads -k*f + b from S seconds on (a fault of kind reversed).")
 @click.option("--laser-noise-um", "laser_noise_um", type=click.FloatRange(0.0, 1000.0),
               default=None, help="The lasers' distance noise in flight, µm (1 σ; default "
-                                 "10; the acceptance flights' lasers read about 45).")
+                                 "10; 45 gives a1's flap angle noise).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output folder.")
 def simulate(out_dir: Path, duration_s: float, seed: int, scenario: str, encoding: str,
              rate_hz: float | None, rates_opt: tuple[str, ...], timing_scatter: float | None,

@@ -310,19 +310,23 @@ def test_an_identification_windows_warnings_are_its_own_not_the_flights(tmp_path
 
 
 def test_a_windows_other_warnings_pass_through_under_their_own_filters(monkeypatch):
-    """``reduce._window_reduction`` keeps a window's RascalWarnings (each line once) and
-    shows every other warning as it would have been shown: a numpy-style
-    RuntimeWarning raised twice at one place is shown once under the default filter."""
+    """``reduce._window_reduction`` keeps a window's RascalWarnings (its reduction's
+    ``warnings`` lines, each once) without issuing them, and shows every other warning
+    as it would have been shown: a numpy-style RuntimeWarning raised twice at one place
+    is shown once under the default filter."""
     import warnings
 
     from rascal_reduce.core.errors import AssumptionWarning
     from rascal_reduce.estimation import reduce
 
+    class Reduced(str):  # a reduction's lines, as reduce_flight records what it issues
+        warnings = ["AssumptionWarning: q assumed"] * 2
+
     def fake(*_: object, **__: object) -> str:
         for _i in range(2):
             warnings.warn("overflow", RuntimeWarning, stacklevel=1)
             warnings.warn("q assumed", AssumptionWarning, stacklevel=1)
-        return "reduced"
+        return Reduced("reduced")
 
     monkeypatch.setattr(reduce, "reduce_flight", fake)
     with warnings.catch_warnings(record=True) as caught:

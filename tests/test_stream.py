@@ -823,11 +823,12 @@ def test_the_axis_filters_read_each_laser_sample_with_its_own_noise(captured):
     """est. 13.2, ``realtime.held_laser_noise``: offline a laser slower than the rows
     enters every row, its variance times the rows per sample (2 here: lasers at 500 Hz
     on a 1-kHz grid); the real-time filter takes each sample once, so its laser row's
-    variance is the sample's: the offline noise fit's, divided back, is the lasers' own
-    tracks' (their noise from the first second: two estimates from a few seconds of
-    samples) within 0.72–1.27 times (measured 0.76–1.21 over the identifications, blades
-    and axes; before, 1.5–2.4), and the extrapolated row is that plus the extrapolation
-    test's variance."""
+    variance is the sample's: the offline noise fit's sample variance
+    (``NoiseFit.laser_var``) is the lasers' own tracks' (their noise from the first
+    second: two estimates from a few seconds of samples) within 0.72–1.27 times
+    (measured 0.76–1.21 over the identifications, blades and axes; before, the rows per
+    sample times that), and the extrapolated row is that plus the extrapolation test's
+    variance."""
     su = captured[0]
     cal = su.cal
     for i, ident in enumerate(su.axes):

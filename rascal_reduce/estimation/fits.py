@@ -375,7 +375,7 @@ def measurement_noise(inputs: FlightInputs, k: int, theta_rad: float, omega2: fl
         # a laser slower than the time base enters it at every row, interpolated: its
         # information per second is its own rate's, so each row carries the variance
         # times the ratio of the rates (est. 6.1)
-        lv *= inputs.rows_per_sample(lt)
+        lv *= max(1.0, inputs.fs_hz * inputs.period(lt) * 1e-9) if inputs.has(lt) else 1.0
         if not (np.isfinite(lv) and lv > 0):
             lv = ASSUMED_LASER_VAR_RAD2
             assumed.append(name)

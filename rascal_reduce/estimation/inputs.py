@@ -122,12 +122,6 @@ class FlightInputs:
     def has(self, topic: str) -> bool:
         return topic in self.flight.topics
 
-    def rows_per_sample(self, topic: str) -> float:
-        """The time base's rows per sample of a topic (at least 1; 1 without it): a
-        slower sensor interpolated onto every row carries its variance times this
-        (est. 6.1)."""
-        return max(1.0, self.fs_hz * self.period(topic) * 1e-9) if self.has(topic) else 1.0
-
     # ------------------------------------------------------------------ what is excluded
 
     def excluding(self, health: Health | None = None,

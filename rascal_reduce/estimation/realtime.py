@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, signal
 
-from rascal_reduce.estimation import kalman
+from rascal_reduce.estimation import kalman, rotor
 from rascal_reduce.estimation.inputs import FlightInputs
 from rascal_reduce.estimation.noise import noise_sigma
 from rascal_reduce.flightlog import schemas
@@ -306,8 +306,8 @@ START_Q = 10.0 ** 5.5
 #: θ's laser tracks predict the 1/rev (est. 13.5c): the density of what the periodic jerk
 #: model does not carry, (rad/s³)²/Hz. Not fitted: on a1, a2 and a3 (the swashplate's
 #: filter after it) θ erred least at 10 to 100 (a2, worst blade, 0.0090° at 10, 0.0083°
-#: at 100, 0.0087° at 1000, 0.0108° at 10⁵; with the plain jerk model at 10^5.5,
-#: 0.0133°, and 0.0134° at 10³, where it lags the 1/rev), but at 100 a simulated
+#: at 100, 0.0087° at 1000, 0.0108° at 10⁵; with the plain jerk model 0.0133° at
+#: 10^5.5, 0.0139° at 10⁴ and 0.029° at 10³, where it lags the 1/rev), but at 100 a simulated
 #: pull-up's collective step (6° in 0.3 s) erred by 0.0102° against 0.0075° at 1000 and
 #: 0.0075° before: 1000 makes no flight worse
 THETA_TRACK_PSD = 1000.0
@@ -370,12 +370,10 @@ def rotor_speed(flight: Flight, t_end_ns: int, nominal_rad_s: float) -> tuple[fl
     if td is not None:
         j = int(np.searchsorted(td.t_ns, t_end_ns, side="right"))
         psi = td.fields["psi"][:j]
-        ok = np.isfinite(psi)
-        t_s = (td.t_ns[:j][ok] - td.t_ns[0]) * 1e-9
-        quarter = 0.5 * np.pi / abs(nominal_rad_s)
-        if t_s.size >= SPEED_MIN_SAMPLES and np.diff(t_s).max() < quarter:
-            slope = np.polyfit(t_s, np.unwrap(psi[ok]), 1)[0]
-            return float(abs(slope)), False
+        if np.isfinite(psi).sum() >= SPEED_MIN_SAMPLES:
+            speed = rotor.mean_speed(td.t_ns[:j], psi, rotor.unwrap_gap_s(abs(nominal_rad_s)))
+            if np.isfinite(speed):
+                return float(abs(speed)), False
     return float(abs(nominal_rad_s)), True
 
 

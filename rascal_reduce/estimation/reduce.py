@@ -565,27 +565,19 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
 
 def _window_reduction(window: Flight, cfg: AircraftConfig, cal: Calibration,
                       opts: ReduceOptions) -> tuple[Reduction, tuple[str, ...]]:
-    """An identification window reduced offline (est. 13.3), and what it warned, each
-    line once: the window's own findings (its counts, its fits), kept for
-    ``summary.json`` ``realtime`` ``identifications``, not issued as the flight's (the
-    flight's reduction issues its own). Other warnings pass through."""
-    said: list[str] = []
-    show = warnings.showwarning
-
-    def keep(message: Warning | str, category: type[Warning], *rest: Any, **kw: Any) -> None:
-        if issubclass(category, RascalWarning):
-            said.append(f"{category.__name__}: {message}")
-        else:  # as it would have been shown, its filters and registry applied
-            show(message, category, *rest, **kw)
-
+    """An identification window reduced offline (est. 13.3), and what it warned
+    (its :attr:`Reduction.warnings`, each line once): the window's own findings (its
+    counts, its fits), kept for ``summary.json`` ``realtime`` ``identifications`` and
+    not issued as the flight's (the flight's reduction issues its own). Other warnings
+    pass through."""
     with warnings.catch_warnings():
-        warnings.simplefilter("always", RascalWarning)
-        warnings.showwarning = keep
+        warnings.simplefilter("ignore", RascalWarning)
         r = reduce_flight(window, cfg, cal, ReduceOptions(workers=opts.workers,
                                                           chunk_s=opts.chunk_s))
-    for line in dict.fromkeys(said):
+    said = tuple(dict.fromkeys(r.warnings))
+    for line in said:
         log.info("real-time identification window: %s", line)
-    return r, tuple(dict.fromkeys(said))
+    return r, said
 
 
 def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:

@@ -245,6 +245,18 @@ def _slope(x: Array, y: Array) -> float:
     return sxy / sxx
 
 
+def mean_speed(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, max_gap_s: float) -> float:
+    """The encoder's mean speed, rad/s: the least-squares slope of its unwrapped reading,
+    as :func:`rotor_track` fits ``omega_bar``; NaN with fewer than two valid samples or
+    across a gap longer than ``max_gap_s`` (:func:`unwrap_gap_s`: the count of turns is
+    not sure)."""
+    t_ref = int(t_enc_ns[0]) if t_enc_ns.size else 0
+    _, ts, psi_u = _unwrapped(t_enc_ns, psi_enc_rad, t_ref, None)
+    if ts.size < 2 or np.diff(ts).max() >= max_gap_s:
+        return float("nan")
+    return _slope(ts, psi_u)
+
+
 def rotor_state(t_enc_ns: NDArray[np.int64], psi_enc_rad: Array, t_ns: NDArray[np.int64],
                 t_ref_ns: int, max_gap_s: float = 0.05) -> RotorState:
     """ψ, Ω, Ω̇ at times ``t_ns`` from encoder samples (est. 2.1)."""

@@ -45,7 +45,7 @@ def delay_text(d_ms: float) -> str:
     """A delay for figure 4's zoom: in ms to 0.1 ms, or below 0.1 ms in µs (the real-time
     mode's is some µs, which ``-0.0 ms`` hid), without a negative zero."""
     if abs(d_ms) < 0.1:
-        return f"{round(d_ms * 1e3) + 0:.0f} µs"
+        return f"{round(d_ms * 1e3)} µs"  # an int: no negative zero
     return f"{d_ms:.1f} ms"
 
 

@@ -117,7 +117,8 @@ class SimulationOptions:
     reversed_in_flight: tuple[int, str, float] | None = None
     #: the lasers' distance noise in flight (1 σ), m: 10 µm by default; the independent
     #: acceptance generator's lasers read about 4.5 times noisier in angle (a1's β
-    #: 0.0118° against 0.0026°, docs/simulator.md). The same draws at any level
+    #: 0.0118° against 0.0026°): 45 µm gives β 0.0116° (docs/simulator.md). The same
+    #: draws at any level
     laser_noise_m: float = LASER_NOISE_M
 
 
