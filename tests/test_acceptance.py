@@ -269,17 +269,17 @@ LOST_TARGET_DEG = 0.05
 #: the target: docs/estimation.md §13.6), and the blades without their lasers through
 #: their fault windows, onset included (blade 1's d2 null for 0.3 s, blade 3's lasers
 #: stuck for 5 s)
-REALTIME_MEASURED = {"beta": 0.00536, "zeta": 0.00413, "theta": 0.00657, "beta_dot": 0.00754,
-                     "zeta_dot": 0.00689, "beta_ddot": 4.84, "zeta_ddot": 43.5}
-LOST_MEASURED = {(1, "beta"): 0.0243, (1, "zeta"): 0.0142, (3, "beta"): 0.0258,
-                 (3, "zeta"): 0.0272}
+REALTIME_MEASURED = {"beta": 0.00538, "zeta": 0.00400, "theta": 0.00657, "beta_dot": 0.00681,
+                     "zeta_dot": 0.00552, "beta_ddot": 4.54, "zeta_ddot": 34.7}
+LOST_MEASURED = {(1, "beta"): 0.0230, (1, "zeta"): 0.0132, (3, "beta"): 0.0266,
+                 (3, "zeta"): 0.0243}
 #: a2 in the real-time mode (263 Hz, no faults), the worst blade: θ through the
 #: swashplate from the tracks that predict the 1/rev (est. 13.5c; 0.0133° with the plain
-#: jerk tracks, the raw laser 0.0082–0.0089°); θ, β̇, ζ̇ and ζ̈ miss their targets
-#: (docs/estimation.md §13.6)
-REALTIME_MEASURED_A2 = {"beta": 0.00798, "zeta": 0.00693, "theta": 0.00868,
-                        "beta_dot": 0.01164, "zeta_dot": 0.01095, "beta_ddot": 6.31,
-                        "zeta_ddot": 49.1}
+#: jerk tracks, the raw laser 0.0082–0.0089°); β (by 0.4 %: the first identification's
+#: seconds, est. 13.6), θ, β̇ and ζ̈ miss their targets (docs/estimation.md §13.6)
+REALTIME_MEASURED_A2 = {"beta": 0.00803, "zeta": 0.00643, "theta": 0.00868,
+                        "beta_dot": 0.01142, "zeta_dot": 0.00843, "beta_ddot": 5.95,
+                        "zeta_ddot": 40.4}
 
 
 #: the real-time detectors' latency (est. 13.5), s: a laser sample invalid (a1's d2 null)

@@ -212,10 +212,10 @@ def test_a_theta_track_that_predicts_the_1rev_errs_by_half_the_jerk_tracks():
     """θ's laser track alone (est. 13.5c): a swashplate's 1/rev of 5° with its collective
     stepping by 1° at 2 s, read at 263 Hz with a noise of 0.0085° (a2's lasers), each
     sample up to a row before the row it is held at, with its age. At its rows the
-    periodic model of ``THETA_TRACK_PSD`` errs as the raw samples do (at their own
-    times); the plain jerk model of ``START_Q``, which follows the 1/rev by passing the
-    noise, twice as much (measured: 1.02 and 2.06 times the noise). The swashplate's
-    filter after it (13.5b) takes the rest."""
+    periodic model of ``TRACK_PSD`` errs as the raw samples do (at their own times);
+    the plain jerk model of 10^5.5 (every track's before), which follows the 1/rev by
+    passing the noise, twice as much (measured: 1.02 and 2.06 times the noise). The
+    swashplate's filter after it (13.5b) takes the rest."""
     rng = np.random.default_rng(27)
     dt, om, sigma = 1 / 263.0, 27.0, np.deg2rad(0.0085)
     n = int(6 / dt)
@@ -228,8 +228,8 @@ def test_a_theta_track_that_predicts_the_1rev_errs_by_half_the_jerk_tracks():
     R = np.full((4, 4), np.inf)
     R[2, 2] = R[3, 3] = sigma**2
     rms = {}
-    for name, (F, Q) in (("periodic", kalman.periodic_jerk_model(dt, rt.THETA_TRACK_PSD, om)),
-                         ("jerk", kalman.jerk_model(dt, rt.START_Q))):
+    for name, (F, Q) in (("periodic", kalman.periodic_jerk_model(dt, rt.TRACK_PSD, om)),
+                         ("jerk", kalman.jerk_model(dt, 10.0 ** 5.5))):
         xs, _ = stream.run(rt.laser_only(rt.AxisModel(F, Q, R)), dt, z, age,
                            bin_s=rt.TRACK_BIN_S, period_s=dt)
         keep = (t_rows > 1) & ((t_rows < 2) | (t_rows > 2.5))  # settled, past the step

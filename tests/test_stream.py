@@ -879,3 +879,78 @@ def test_a_blade_without_lasers_where_no_blade_ahead_had_them_takes_its_own_trac
     assert np.isnan(prior[1][50:55, :3]).all()  # nothing predicts: no flap taken
     np.testing.assert_array_equal(prior[1][50:55, 3:], mine[50:55, 3:])
     np.testing.assert_array_equal(prior[1][55:], mine[55:])  # its own, fresh again
+
+
+def _top_of_a_pull_up(flight, truth, n_blades: int):
+    """``flight`` with every blade's laser samples gone (NaN) while its azimuth is within
+    1.2 rad past 90° (44 ms at 27 rad/s), from 2 to 3 s: the lasers of a pull-up's top,
+    beyond the calibration at one azimuth on every blade. And the gaps' rows (k: mask
+    over ``truth``'s times)."""
+    from dataclasses import replace as dc_replace
+
+    from rascal_reduce.physics.frames import blade_azimuth
+
+    tt = truth.t_ns.to_numpy()
+    psi = np.unwrap(truth["psi"].to_numpy(float))
+    t0 = int(tt[0])
+
+    def gone(t_ns, k):
+        ts = (t_ns - t0) * 1e-9
+        a = np.mod(blade_azimuth(np.interp(t_ns, tt, psi), k, n_blades) - np.pi / 2,
+                   2 * np.pi)
+        return (ts >= 2.0) & (ts < 3.0) & (a < 1.2)
+
+    topics = dict(flight.topics)
+    for k in range(1, n_blades + 1):
+        td = topics[f"/blade/{k}/laser"]
+        cut = gone(td.t_ns, k)
+        topics[f"/blade/{k}/laser"] = dc_replace(
+            td, fields={f: np.where(cut, np.nan, v) for f, v in td.fields.items()})
+    return dc_replace(flight, topics=topics), gone
+
+
+def test_the_lasers_tracks_predict_through_a_gap_every_blade_shares(captured):
+    """Every blade's lasers gone for 44 ms at the same azimuth once a revolution (a
+    pull-up's top, :func:`_top_of_a_pull_up`): no blade ahead has its lasers there, so
+    each blade's prior motion is its own laser track, which predicts on for a quarter
+    revolution (``TRACK_HORIZON_REV``, est. 13.5d). Every blade keeps an estimate
+    through every gap; with the tracks breaking after ``MAX_BLIND_SAMPLES`` rows, as
+    every other filter does, each blade has none for part of each gap (measured 13–18
+    rows of 177–208) and starts again from rest. Against the truth, over the gaps β
+    within 0.065° and ζ within 0.028° RMS (measured 0.039–0.057° and 0.008–0.024°: the
+    accelerometers alone, as for a blade whose lasers are lost, est. 13.6), and over the
+    60 rows after each within 0.013° on the blades other than 2, whose lasers are lost
+    from 3 s (measured 0.003–0.011°). The tracks' own σ says nothing beyond
+    ``MAX_BLIND_SAMPLES`` rows without a sample: θ's σ is NaN there, finite in the gaps'
+    first rows."""
+    from dataclasses import replace as dc_replace
+
+    su, flight, rows, _, truth, _ = captured
+    N = su.cfg.n_blades
+    hit, gone = _top_of_a_pull_up(flight, truth, N)
+    short = dc_replace(su, tracks={k: {a: dc_replace(cm, max_blind=MAX_BLIND_SAMPLES)
+                                       for a, cm in ms.items()}
+                                   for k, ms in su.tracks.items()})
+    est, cut = stream.whole_flight(su, hit, rows), stream.whole_flight(short, hit, rows)
+    tt = truth.t_ns.to_numpy()
+    for k in range(1, N + 1):
+        g = gone(rows, k)
+        starts = np.flatnonzero(g & ~np.r_[False, g[:-1]])
+        ends = np.flatnonzero(g & ~np.r_[g[1:], False])
+        assert len(starts) >= 4
+        after = np.zeros(g.size, bool)
+        for e in ends:
+            after[e + 1:e + 61] = True
+        for axis, col in (("flap", "beta"), ("lag", "zeta")):
+            ref = np.interp(rows, tt, truth[f"{col}_{k}"].to_numpy(float))
+            x = est.states[k][axis][0][:, 0]
+            assert np.isfinite(x[g]).all() and np.isnan(cut.states[k][axis][0][g, 0]).sum() >= 10
+            e = np.degrees(x - ref)
+            assert np.sqrt(np.mean(e[g] ** 2)) <= {"beta": 0.065, "zeta": 0.028}[col], (k, col)
+            if k != 2:
+                assert np.sqrt(np.mean(e[after] ** 2)) <= 0.013, (k, col)
+        sig = est.theta[k][1]
+        for a, b in zip(starts, ends, strict=True):
+            blind = np.arange(b - a + 1)  # rows since the last sample, less one or two
+            assert np.isfinite(sig[a:b + 1][blind < MAX_BLIND_SAMPLES - 2]).all()
+            assert np.isnan(sig[a:b + 1][blind > MAX_BLIND_SAMPLES + 2]).all()

@@ -300,17 +300,18 @@ REVERSED_HOLD_S = 0.02
 #: the first rows: the lasers' noise and the jerk's density from this long a start, s
 #: (est. 13.3); before it, no estimate
 START_S = 1.0
-#: the jerk model's spectral density before the identification, (rad/s³)²/Hz: the
-#: acceptance flights' fitted densities lie within 10^5–10^6
-START_Q = 10.0 ** 5.5
-#: θ's laser tracks predict the 1/rev (est. 13.5c): the density of what the periodic jerk
-#: model does not carry, (rad/s³)²/Hz. Not fitted: on a1, a2 and a3 (the swashplate's
+#: every angle's laser track predicts the 1/rev (est. 13.5c): the density of what the
+#: periodic jerk model does not carry, (rad/s³)²/Hz. Flap and lag: with it (and the
+#: tracks' horizon, est. 13.5d) instead of the plain jerk model of 10^5.5, a1's β̇
+#: 0.0075 → 0.0068 rad/s, a2's ζ̇ 0.0109 → 0.0103 rad/s, a 263-Hz hover's β̈ 49 → 33 %
+#: (docs/estimation.md §13.5d); 10⁴ within 2 % of it, 10⁵ worse, 10^5.5 the plain
+#: model's numbers. θ: not fitted: on a1, a2 and a3 (the swashplate's
 #: filter after it) θ erred least at 10 to 100 (a2, worst blade, 0.0090° at 10, 0.0083°
 #: at 100, 0.0087° at 1000, 0.0108° at 10⁵; with the plain jerk model 0.0133° at
 #: 10^5.5, 0.0139° at 10⁴ and 0.029° at 10³, where it lags the 1/rev), but at 100 a simulated
 #: pull-up's collective step (6° in 0.3 s) erred by 0.0102° against 0.0075° at 1000 and
 #: 0.0075° before: 1000 makes no flight worse
-THETA_TRACK_PSD = 1000.0
+TRACK_PSD = 1000.0
 #: the speed of the periodic model is fitted on the encoder's samples of the first
 #: ``START_S`` (a slope); with fewer than this many, or a gap of a quarter turn, the
 #: nominal speed is assumed (a warning)
@@ -411,12 +412,11 @@ def earlier(m: BladeMotion, theta_dot: Array, tau_s: Array) -> BladeMotion:
 def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float,
                  omega_rad_s: float) -> dict[str, AxisModel]:
     """Blade k's lasers' own models (est. 13.3): each angle's white noise from the
-    samples before ``t_start_ns``; flap and lag the jerk model of density ``START_Q``,
-    θ the periodic jerk model at ``omega_rad_s`` (est. 13.5c) of ``THETA_TRACK_PSD``:
-    the swashplate turns it at 1/rev, and the jerk model of ``START_Q`` follows that
-    1/rev by passing the lasers' noise."""
-    jerk = kalman.jerk_model(dt_s, START_Q)
-    periodic = kalman.periodic_jerk_model(dt_s, THETA_TRACK_PSD, omega_rad_s)
+    samples before ``t_start_ns``, and the periodic jerk model at ``omega_rad_s`` (est.
+    13.5c) of ``TRACK_PSD``: flap, lag and θ move at 1/rev, which the plain jerk model
+    follows only by passing the lasers' noise, and which this one predicts through a
+    gap in the lasers (est. 13.5d)."""
+    periodic = kalman.periodic_jerk_model(dt_s, TRACK_PSD, omega_rad_s)
     out = {}
     lt = schemas.laser_topic(k)
     td = inputs.flight.topics.get(lt)
@@ -429,7 +429,7 @@ def laser_models(inputs: FlightInputs, t_start_ns: int, k: int, dt_s: float,
                 var = noise_sigma(x, td.t_ns[:j]) ** 2
         R = np.full((4, 4), np.inf)
         R[2, 2] = R[3, 3] = var if np.isfinite(var) and var > 0 else np.inf
-        out[name] = AxisModel(*(periodic if name == "theta" else jerk), R)
+        out[name] = AxisModel(*periodic, R)
     return out
 
 

@@ -540,7 +540,10 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         su = stream.setup(cfg, cal, tb.dt_s, tb.periods,
                           rt_mod.Realtime(t_start, lasers, (first,), omega, assumed),
                           bands=False, base=su)
-        est = stream.whole_flight(su, flight, rows)
+        # the stream from START_S before the rows (the flight's start at the earliest):
+        # the lasers' tracks settled when the rows begin, as in the flight's own pass
+        lead = tb.t_ns[(tb.t_ns >= max(a - int(rt_mod.START_S * 1e9), t0)) & (tb.t_ns <= b)]
+        pseudo = stream.whole_flight(su, flight, lead).pseudo
         t_ref = r.column("t_ns")
         for k in range(1, cfg.n_blades + 1):
             bands = {}
@@ -548,7 +551,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
             for axis, name in (("flap", "beta"), ("lag", "zeta")):
                 ref = np.interp(rows, t_ref, r.column(f"{name}_{k}"))
                 ref_dd = np.interp(rows, t_ref, r.column(f"{name}_ddot_{k}"))
-                za, zdd = est.pseudo[k][axis]
+                za, zdd = (p[-rows.size:] for p in pseudo[k][axis])
                 # against the reference where it is better than the pseudo-measurements
                 e1, e2 = rt_mod.trusted_reference(
                     za - ref, zdd - ref_dd,

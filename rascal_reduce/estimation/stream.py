@@ -100,6 +100,13 @@ THETA_OFFSET_S = 1.0
 #: a blade's laser track is its prior motion while its newest sample is at most this
 #: many laser periods old; beyond, the other blades' (est. 13.5)
 FRESH_PERIODS = 2.0
+#: a blade's laser tracks predict on without a sample for this share of a revolution at
+#: the nominal speed before they break (est. 13.5d); every other filter breaks after
+#: ``MAX_BLIND_SAMPLES`` rows. The tracks' prediction is the prior motion of the known
+#: inputs and of θ's swashplate where no blade ahead had its lasers (a pull-up takes every
+#: blade's beyond the calibration at one azimuth, for 60–80 ms on the project's simulated
+#: pull-up); their σ says nothing beyond ``MAX_BLIND_SAMPLES`` rows (NaN)
+TRACK_HORIZON_REV = 0.25
 #: the rotor filter's ψ is read from a new whole-turn reference every this long, ns
 PSI_EPOCH_NS = 100_000_000
 #: the ICD's hub force without the topic: the stationary vertical shaft, m/s² (S axes)
@@ -309,11 +316,13 @@ class Gains:
 @dataclass(frozen=True)
 class Compiled:
     """One axis model ready to run (est. 13.2): the age bin, which rows have a finite
-    noise, and its :class:`Gains` (which hold its F, Q, H and R)."""
+    noise, its :class:`Gains` (which hold its F, Q, H and R) and the rows it predicts
+    without a measurement before it breaks (``max_blind``; est. 13.5d)."""
 
     bin_s: float
     usable: NDArray[np.bool_]
     gains: Gains = field(compare=False)
+    max_blind: int = MAX_BLIND_SAMPLES
 
     @cached_property
     def d(self) -> int:
@@ -321,12 +330,14 @@ class Compiled:
 
 
 def compiled(m: rt.AxisModel, dt_s: float, bin_s: float = rt.AGE_BIN_S,
-             period_s: float | None = None, pseudo: bool = False) -> Compiled:
+             period_s: float | None = None, pseudo: bool = False,
+             max_blind: int = MAX_BLIND_SAMPLES) -> Compiled:
     """An axis model's matrices (:func:`.realtime.augmented`) and an empty gain cache.
     Its nominal pattern (est. 13.2b): the laser row (the in-grid laser, else the
     extrapolated one) every ``period_s`` (the sensor's nominal period; None: every row),
     the rows between measured by the pseudo-measurements (``pseudo``: the axis
-    filters) or by nothing."""
+    filters) or by nothing. ``max_blind``: the rows it predicts without a measurement
+    before it breaks."""
     F, Q, H = rt.augmented(m, dt_s)
     R = np.ascontiguousarray(m.R, float)
     usable = np.isfinite(np.diag(R))
@@ -334,7 +345,8 @@ def compiled(m: rt.AxisModel, dt_s: float, bin_s: float = rt.AGE_BIN_S,
     laser = 0b0100 if usable[2] else 0b1000
     between = bits & 0b0011 if pseudo else 0
     rows = 1 if period_s is None else max(int(round(period_s / dt_s)), 1)
-    return Compiled(bin_s, usable, Gains(F, Q, H, R, bin_s, laser, between, rows))
+    return Compiled(bin_s, usable, Gains(F, Q, H, R, bin_s, laser, between, rows),
+                    max(int(max_blind), MAX_BLIND_SAMPLES))
 
 
 _CODE_BITS = (1 << np.arange(4)) * rt.BIN_CODES
@@ -376,9 +388,11 @@ def advance(cm: Compiled, z: Array, age_s: Array, c: Carry, x_restart: Array,
     is moved by (a new reference, :func:`_rotor`). Returns the states (n, d), NaN where
     there is no estimate, the 1-σ of ``(α, α̇, α̈)`` (n, 3), and the carry out.
 
-    A row without a measurement is a prediction; after ``MAX_BLIND_SAMPLES`` of them the
-    filter has no estimate (a break), and it starts again at its next measurement from
-    ``x_restart``. That rule looks only backwards: the block's length cannot change it."""
+    A row without a measurement is a prediction; after ``cm.max_blind`` of them
+    (``MAX_BLIND_SAMPLES``, longer for the lasers' tracks) the filter has no estimate (a
+    break), and it starts again at its next measurement from ``x_restart``; beyond
+    ``MAX_BLIND_SAMPLES`` a prediction has no σ (NaN). That rule looks only backwards:
+    the block's length cannot change it."""
     xs, sig, out = advance_stack([cm], z[None], age_s[None], [c], x_restart[None],
                                  None if shift is None else shift[None])
     return xs[0], sig[0], out[0]
@@ -411,7 +425,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
     phase = np.minimum(np.concatenate([since0, since[:, :-1]], axis=1) + 1, PHASES)
     code = phase * PHASE_CODE + avail @ _CODE_BITS + (bins.astype(np.int64) + 1)
     dead0 = ~np.array([c.live for c in cs])[:, None]
-    broken = ~meas & ((blind > MAX_BLIND_SAMPLES) | ((blind > np.arange(n)) & dead0))
+    broken = ~meas & ((blind > tables.max_blind) | ((blind > np.arange(n)) & dead0))
     restart = meas & np.concatenate([dead0, broken[:, :-1]], axis=1)
     x0 = np.zeros((f, D))
     for i, cm in enumerate(cms):
@@ -438,7 +452,7 @@ def advance_stack(cms: list[Compiled], z: Array, age_s: Array, cs: list[Carry],
                                     x_restart[i, :, :d])
     sig = St[rows_in]
     xs[broken] = np.nan
-    sig[broken] = np.nan
+    sig[broken | (~meas & (blind > MAX_BLIND_SAMPLES))] = np.nan
     out = []
     for i, cm in enumerate(cms):
         live = not bool(broken[i, -1])
@@ -499,14 +513,15 @@ class Stacked:
     entry: NDArray[np.intp]
     usable: NDArray[np.bool_]  # (f, 4): each filter's measurement rows with a noise
     bin_s: Array  # (f, 1): each filter's age bin
+    max_blind: NDArray[np.int64]  # (f, 1): each filter's rows without a measurement
 
 
 def _stacked(cms: list[Compiled], D: int) -> Stacked:
     """The filters' :class:`Stacked` tables, so that one gather takes every filter's
     rows (:func:`advance_stack`). Built again only when one of the caches has grown (its
-    size is its version)."""
+    size is its version); keyed by the caches and each filter's ``max_blind``."""
     gs = [cm.gains for cm in cms]
-    key = tuple(id(g) for g in gs)
+    key = tuple(id(g) for g in gs) + tuple(cm.max_blind for cm in cms)
     version = tuple(len(g.index) for g in gs)
     hit = _STACKS.get(key)
     if hit is not None and hit[0] == version:
@@ -529,7 +544,8 @@ def _stacked(cms: list[Compiled], D: int) -> Stacked:
         for i, g in enumerate(gs)])
     order = np.argsort(keys)
     out = Stacked(A, K, S, offset, keys[order], entry[order],
-                  np.array([cm.usable for cm in cms]), np.array([[cm.bin_s] for cm in cms]))
+                  np.array([cm.usable for cm in cms]), np.array([[cm.bin_s] for cm in cms]),
+                  np.array([[cm.max_blind] for cm in cms], np.int64))
     _STACKS[key] = (version, out, gs)  # the caches kept: their ids unique
     _STACKS.move_to_end(key)
     while len(_STACKS) > STACKS_KEPT:
@@ -678,8 +694,10 @@ def setup(cfg: AircraftConfig, cal: Calibration, dt_s: float, periods: dict[str,
     R[2, 2] = rt.PSI_SIGMA_RAD**2
     rotor = compiled(rt.AxisModel(F0, Q0, R), dt_s, rt.TRACK_BIN_S,
                      period_s(schemas.AZIMUTH_TOPIC))
+    horizon = int(round(TRACK_HORIZON_REV * 2 * np.pi
+                        / (abs(cfg.rotor.nominal_speed_rad_s) * dt_s)))
     tracks = {k: {a: compiled(rt.laser_only(m), dt_s, rt.TRACK_BIN_S,
-                              period_s(schemas.laser_topic(k)))
+                              period_s(schemas.laser_topic(k)), max_blind=horizon)
                   for a, m in ms.items()} for k, ms in models.lasers.items()}
     var = [m["theta"].R[2, 2] for m in models.lasers.values()
            if np.isfinite(m["theta"].R[2, 2])]
@@ -1280,7 +1298,9 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
             r = slice(int(sel[0]), int(sel[-1]) + 1)
             if i != ident:  # the new models from here: the rigid state carried over
                 axes = {k: {a: _handover(axes[k][a], su.axes[i][k][a].d,
-                                         tracks[k][a][0][r.start]) for a in AXES} for k in ks}
+                                         tracks[k][a][0][r.start],
+                                         _laser_since(st, las, k, a, r.start))
+                            for a in AXES} for k in ks}
                 ident = i
             Y = _corrected(su, ks, i, r, acc)
             signs = _signs(su, i, ks, orient)
@@ -1473,8 +1493,8 @@ def _ahead(su: Setup, st: State, tracks: dict[int, dict[str, tuple[Array, Array]
     that has one. The blades share one swashplate and one flow: at one azimuth, their
     motion differs by their dissimilarity and by what changed in that time. Where no
     blade ahead had one either, the blade's own track while it still predicts (up to
-    ``MAX_BLIND_SAMPLES`` rows; the outputs' source says ``rebuilt`` there too). The
-    history carried is the rows the farthest blade ahead needs."""
+    ``TRACK_HORIZON_REV``, est. 13.5d; the outputs' source says ``rebuilt`` there too).
+    The history carried is the rows the farthest blade ahead needs."""
     N = su.cfg.n_blades
     L = ahead_rows(su)
     n = rot.shape[0]
@@ -1497,7 +1517,7 @@ def _ahead(su: Setup, st: State, tracks: dict[int, dict[str, tuple[Array, Array]
             x[lost] = src[lost]
         # where no blade ahead had its lasers at this azimuth either (a pull-up takes
         # every blade's beyond the grid at the same azimuth), the blade's own track
-        # while it still predicts (up to MAX_BLIND_SAMPLES rows): the known inputs'
+        # while it still predicts (up to TRACK_HORIZON_REV, est. 13.5d): the known inputs'
         # motion is needed only roughly, and without it there are no
         # pseudo-measurements at all
         lost = np.isnan(x[:, 0])
@@ -1629,15 +1649,28 @@ def _theta_swash(su: Setup, st: State, prior: dict[int, Array], rot: Array
     return tuple(cs)
 
 
-def _handover(c: Carry, d: int, x_track: Array) -> Carry:
+def _handover(c: Carry, d: int, x_track: Array, since_track: int) -> Carry:
     """An axis filter's carry into a new identification's model of ``d`` states: its
-    rigid state, or the lasers' track's where it had none (the first)."""
+    rigid state, or the lasers' track's where it had none (the first), with the rows
+    since the lasers' last sample (``since_track``, :func:`_laser_since`): the phase
+    its first row's gain is taken at (est. 13.2b), not "long ago" (``PHASES``, the gain
+    of a filter whose lasers have been lost; a1–a3's scores are the same to four
+    digits either way)."""
     x = np.zeros(d)
-    src = c.x[:3] if c.live else x_track[:3]
+    src, since = (c.x[:3], c.since) if c.live else (x_track[:3], since_track)
     if not np.isfinite(src).all():
-        return Carry(x, c.blind, False, c.since)
+        return Carry(x, c.blind, False, since)
     x[:3] = src
-    return Carry(x, c.blind, True, c.since)
+    return Carry(x, c.blind, True, since)
+
+
+def _laser_since(st: State, las: dict[int, LaserRows], k: int, axis: str, r0: int) -> int:
+    """Blade k's rows since its lasers' last sample of ``axis`` at the block's row
+    ``r0 − 1`` (0 at a sample), counted on from the track's carry (the rows since it at
+    the block's start) where the block has none before ``r0``; at most ``PHASES``."""
+    got = np.flatnonzero(np.isfinite(las[k].either[:r0, AXES.index(axis)]))
+    since = r0 - 1 - int(got[-1]) if got.size else st.blades[k].tracks[axis].since + r0
+    return min(since, PHASES)
 
 
 def _at_rows(motion: tuple[BladeMotion, Array], K: int, n: int, r: slice
