@@ -372,9 +372,10 @@ def test_a_frozen_laser_is_lost_after_four_repeats(captured):
 def test_the_summary_names_each_identification(captured):
     """``summary.json`` ``realtime`` (docs/outputs.md): the first estimate 1 s after the
     first row; on a 14-s flight the windows 0–1.5, 0–3 and 0–6 s, each applying a
-    quarter of its window after its end (0.5 s at least), with the wall time it took;
-    each with its bands per blade and axis, every band's frequency above 2.5/rev and
-    below half the grid's rate."""
+    quarter of its window after its end (0.5 s at least: its allowance), with the wall
+    time it took and whether that was within the allowance; each with its bands per
+    blade and axis, every band's frequency above 2.5/rev and below half the grid's
+    rate."""
     su, _, rows, _, _, doc = captured
     assert doc["first_estimate_s"] == pytest.approx(1.0)
     assert [d["window_s"] for d in doc["identifications"]] == [[0, 1.5], [0, 3], [0, 6]]
@@ -382,6 +383,9 @@ def test_the_summary_names_each_identification(captured):
     # (the 12-s window's would be ready after the flight: not computed)
     assert [d["applies_from_s"] for d in doc["identifications"]] == [2.0, 3.75, 7.5]
     assert all(d["compute_s"] > 0 for d in doc["identifications"])
+    assert [d["allowance_s"] for d in doc["identifications"]] == [0.5, 0.75, 1.5]
+    assert all(d["within_allowance"] == (d["compute_s"] <= d["allowance_s"])
+               for d in doc["identifications"])
     rev_hz = su.cfg.rotor.nominal_speed_rad_s / (2 * np.pi)
     for d in doc["identifications"]:
         assert sorted(d["bands"]) == ["1", "2", "3", "4"]

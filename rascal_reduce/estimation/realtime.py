@@ -268,7 +268,8 @@ ID_FIRST_S, ID_WINDOW_S, ID_EVERY_S = 1.5, 60.0, 30.0
 #: an identification's models apply this long after its window's end: the time a flight
 #: computer needs to compute them, a quarter of the window (at least 0.5 s). Measured
 #: here on 2 cores (a1): 0.41, 0.47, 0.66, 1.14 and 2.05 s for the 1.5- to 24-s windows,
-#: each within its allowance (the ``compute_s`` of ``summary.json`` ``realtime``)
+#: each within its allowance; a day later, slower, the first 0.53–0.56 s (est. 13.3:
+#: ``summary.json`` ``realtime`` says ``within_allowance`` per identification)
 ID_COMPUTE_PER_S, ID_COMPUTE_MIN_S = 0.25, 0.5
 #: the identified jerk density times this (est. 13.3): a window of hover fits a density
 #: twenty times below a pull-up's (a1: 52 against 1150), and the filter must follow the

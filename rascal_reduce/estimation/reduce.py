@@ -563,6 +563,11 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
             axes[k] = rt_mod.identified(models, held(k, R_k, r.noise.laser_var[k]), bands)
         done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
                                           b, time.perf_counter() - tic, said))
+        late = done[-1].compute_s - (done[-1].t_from_ns - b) * 1e-9
+        if late > 0:  # the replay applies them earlier than this computer had them
+            log.info("real-time identification on %.1f to %.1f s took %.3f s here, %.3f s "
+                     "beyond its allowance", (a - t0) * 1e-9, (b - t0) * 1e-9,
+                     done[-1].compute_s, late)
     return rt_mod.Realtime(t_start, lasers, tuple(done), omega, assumed)
 
 
@@ -585,8 +590,9 @@ def _window_reduction(window: Flight, cfg: AircraftConfig, cal: Calibration,
 
 def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
     """``summary.json`` ``realtime`` (docs/outputs.md): the first estimate's time and each
-    identification's window, the time its models apply from and the wall time it took,
-    s from the first row, with each blade's error bands."""
+    identification's window, the time its models apply from, the time that allows for
+    computing them and the wall time it took here (and whether within it), s from the
+    first row, with each blade's error bands."""
     s = lambda t: round((t - t0_ns) * 1e-9, 6)  # noqa: E731
     return {
         "prefilter": "none: the elastic errors modelled (estimation.md §13.1)",
@@ -596,7 +602,10 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
         "identifications": [
             {"window_s": [s(ident.t_window_ns), s(ident.t_end_ns)],
              "applies_from_s": s(ident.t_from_ns),
+             "allowance_s": round((ident.t_from_ns - ident.t_end_ns) * 1e-9, 6),
              "compute_s": round(ident.compute_s, 3),
+             "within_allowance": bool(ident.compute_s <= (ident.t_from_ns - ident.t_end_ns)
+                                      * 1e-9),
              "warnings": list(ident.warnings),
              "bands": {str(k): {axis: [{"freq_hz": round(b.freq_hz, 3),
                                         "damping": round(b.damping, 4), "rms_rad_s2": b.rms,
