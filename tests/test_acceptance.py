@@ -275,10 +275,10 @@ LOST_MEASURED = {(1, "beta"): 0.0230, (1, "zeta"): 0.0132, (3, "beta"): 0.0266,
                  (3, "zeta"): 0.0243}
 #: a2 in the real-time mode (263 Hz, no faults), the worst blade: θ through the
 #: swashplate from the tracks that predict the 1/rev (est. 13.5c; 0.0133° with the plain
-#: jerk tracks, the raw laser 0.0082–0.0089°); β (by 0.4 %: the first identification's
+#: jerk tracks, the raw laser 0.0082–0.0089°); β (by 0.06 %: the first identification's
 #: seconds, est. 13.6), θ, β̇ and ζ̈ miss their targets (docs/estimation.md §13.6)
-REALTIME_MEASURED_A2 = {"beta": 0.00803, "zeta": 0.00643, "theta": 0.00868,
-                        "beta_dot": 0.01142, "zeta_dot": 0.00843, "beta_ddot": 5.95,
+REALTIME_MEASURED_A2 = {"beta": 0.008005, "zeta": 0.00641, "theta": 0.00868,
+                        "beta_dot": 0.01145, "zeta_dot": 0.00842, "beta_ddot": 5.95,
                         "zeta_ddot": 40.4}
 
 

@@ -335,3 +335,21 @@ def test_a_windows_other_warnings_pass_through_under_their_own_filters(monkeypat
                                            reduce.ReduceOptions())
     assert r == "reduced" and said == ("AssumptionWarning: q assumed",)
     assert [(w.category, str(w.message)) for w in caught] == [(RuntimeWarning, "overflow")]
+
+
+def test_the_summary_says_which_identifications_kept_their_allowance():
+    """``reduce.realtime_doc``: each identification's ``allowance_s`` is the time from its
+    window's end to when its models apply (a quarter of the window, 0.5 s at least:
+    ``applies_from``), and ``within_allowance`` whether the wall time it took, as
+    written (ms), was at most that; a computer slower than its allowance is said so."""
+    from rascal_reduce.estimation.reduce import realtime_doc
+
+    t0 = 1_000_000_000
+    ends = [t0 + 1_500_000_000, t0 + 3_000_000_000, t0 + 6_000_000_000]
+    took = [0.6, 0.7504, 0.2]  # beyond 0.5 s, 0.75 s as written, within 1.5 s
+    ids = tuple(rt.Identification(rt.applies_from(t0, e), {}, {}, t0, e, c)
+                for e, c in zip(ends, took, strict=True))
+    doc = realtime_doc(rt.Realtime(t0 + 1_000_000_000, {}, ids, 27.0, False), t0)
+    got = [(d["allowance_s"], d["compute_s"], d["within_allowance"])
+           for d in doc["identifications"]]
+    assert got == [(0.5, 0.6, False), (0.75, 0.75, True), (1.5, 0.2, True)]

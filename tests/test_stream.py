@@ -924,9 +924,12 @@ def test_the_lasers_tracks_predict_through_a_gap_every_blade_shares(captured):
     within 0.065° and ζ within 0.028° RMS (measured 0.039–0.057° and 0.008–0.024°: the
     accelerometers alone, as for a blade whose lasers are lost, est. 13.6), and over the
     60 rows after each within 0.013° on the blades other than 2, whose lasers are lost
-    from 3 s (measured 0.003–0.011°). The tracks' own σ says nothing beyond
+    from 3 s (measured 0.003–0.011°). θ over the gaps, the swashplate's filter fed the
+    tracks' predictions, within 0.065° and better than with the tracks breaking (measured
+    0.048–0.059° against 0.052–0.067°). The tracks' own σ says nothing beyond
     ``MAX_BLIND_SAMPLES`` rows without a sample: θ's σ is NaN there, finite in the gaps'
-    first rows."""
+    first rows. Cut into blocks inside a gap and at odd places, the stream gives the
+    whole flight's estimates (to 1e-12 rad)."""
     from dataclasses import replace as dc_replace
 
     su, flight, rows, _, truth, _ = captured
@@ -953,8 +956,27 @@ def test_the_lasers_tracks_predict_through_a_gap_every_blade_shares(captured):
             assert np.sqrt(np.mean(e[g] ** 2)) <= {"beta": 0.065, "zeta": 0.028}[col], (k, col)
             if k != 2:
                 assert np.sqrt(np.mean(e[after] ** 2)) <= 0.013, (k, col)
+        truth_th = np.interp(rows, tt, truth[f"theta_{k}"].to_numpy(float))
+        th, th_cut = (np.degrees(e.theta[k][0][g] - truth_th[g]) for e in (est, cut))
+        assert np.sqrt(np.mean(th**2)) <= min(0.065, np.sqrt(np.mean(th_cut**2))), k
         sig = est.theta[k][1]
         for a, b in zip(starts, ends, strict=True):
             blind = np.arange(b - a + 1)  # rows since the last sample, less one or two
             assert np.isfinite(sig[a:b + 1][blind < MAX_BLIND_SAMPLES - 2]).all()
             assert np.isnan(sig[a:b + 1][blind > MAX_BLIND_SAMPLES + 2]).all()
+    # cut into blocks inside a gap and at odd places: the whole flight's estimates
+    g1 = np.flatnonzero(gone(rows, 1))
+    edges = [0, int(g1[30]), int(g1[30]) + 7, int(g1[-5]), int(g1[-5]) + 1000, rows.size]
+    st, parts, prev = stream.start(su), [], None
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        st, part = stream.step(su, st, stream._stamped(hit, prev, int(rows[b - 1])), rows[a:b])
+        parts.append(part)
+        prev = int(rows[b - 1])
+    cutup = stream._joined(parts)
+    for k in range(1, N + 1):
+        for axis in ("flap", "lag"):
+            np.testing.assert_array_equal(np.isnan(cutup.states[k][axis][0]),
+                                          np.isnan(est.states[k][axis][0]))
+            assert np.nanmax(np.abs(cutup.states[k][axis][0][:, 0]
+                                    - est.states[k][axis][0][:, 0])) <= 1e-12
+        assert np.nanmax(np.abs(cutup.theta[k][0] - est.theta[k][0])) <= 1e-12

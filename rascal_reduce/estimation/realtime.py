@@ -344,8 +344,8 @@ class Realtime:
     """What pass B's real-time mode needs (est. 13): the first estimated row's time,
     each blade's lasers' own models per angle (``flap``, ``lag``, ``theta``:
     :func:`laser_only`, the estimate before the first identification and the prior
-    motion after it), the identifications in time order, and the rotor speed θ's tracks
-    predict with (:func:`rotor_speed`; ``speed_assumed``: the nominal, for want of
+    motion after it), the identifications in time order, and the rotor speed the laser
+    tracks predict the 1/rev with (:func:`rotor_speed`; ``speed_assumed``: the nominal, for want of
     encoder samples)."""
 
     t_start_ns: int

@@ -604,8 +604,8 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
              "applies_from_s": s(ident.t_from_ns),
              "allowance_s": round((ident.t_from_ns - ident.t_end_ns) * 1e-9, 6),
              "compute_s": round(ident.compute_s, 3),
-             "within_allowance": bool(ident.compute_s <= (ident.t_from_ns - ident.t_end_ns)
-                                      * 1e-9),
+             "within_allowance": bool(round(ident.compute_s, 3)
+                                      <= round((ident.t_from_ns - ident.t_end_ns) * 1e-9, 6)),
              "warnings": list(ident.warnings),
              "bands": {str(k): {axis: [{"freq_hz": round(b.freq_hz, 3),
                                         "damping": round(b.damping, 4), "rms_rad_s2": b.rms,
@@ -658,15 +658,15 @@ def _reversed_notes(spans: list[dict[str, Any]]) -> list[Note]:
 
 def _realtime_notes(doc: dict[str, Any]) -> list[Note]:
     """What the real-time mode found and assumed (``summary.json`` ``realtime``): the
-    channels it read reversed, and the nominal rotor speed of θ's tracks, for want of
-    the encoder's samples in the first ``START_S`` (est. 13.5c)."""
+    channels it read reversed, and the nominal rotor speed of the laser tracks, for want
+    of the encoder's samples in the first ``START_S`` (est. 13.5c)."""
     notes = _reversed_notes(doc["reversed"])
     if not doc["theta_track_omega_assumed"]:
         return notes
     return notes + [Note(AssumptionWarning,
                  f"too few /rotor/azimuth samples in the first {rt_mod.START_S:g} s (or "
                  "a gap of a quarter turn between them): the "
-                 "real-time θ tracks predict the 1/rev at the nominal speed "
+                 "real-time laser tracks predict the 1/rev at the nominal speed "
                  f"{doc['theta_track_omega_rad_s']:g} rad/s (estimation.md §13.5)")]
 
 

@@ -101,8 +101,9 @@ THETA_OFFSET_S = 1.0
 #: many laser periods old; beyond, the other blades' (est. 13.5)
 FRESH_PERIODS = 2.0
 #: a blade's laser tracks predict on without a sample for this share of a revolution at
-#: the nominal speed before they break (est. 13.5d); every other filter breaks after
-#: ``MAX_BLIND_SAMPLES`` rows. The tracks' prediction is the prior motion of the known
+#: the nominal speed, and ``MAX_BLIND_SAMPLES`` rows at least (a 263-Hz grid's quarter
+#: revolution is 15 rows), before they break (est. 13.5d); every other filter breaks
+#: after ``MAX_BLIND_SAMPLES`` rows. The tracks' prediction is the prior motion of the known
 #: inputs and of θ's swashplate where no blade ahead had its lasers (a pull-up takes every
 #: blade's beyond the calibration at one azimuth, for 60–80 ms on the project's simulated
 #: pull-up); their σ says nothing beyond ``MAX_BLIND_SAMPLES`` rows (NaN)
@@ -1298,8 +1299,8 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
             r = slice(int(sel[0]), int(sel[-1]) + 1)
             if i != ident:  # the new models from here: the rigid state carried over
                 axes = {k: {a: _handover(axes[k][a], su.axes[i][k][a].d,
-                                         tracks[k][a][0][r.start],
-                                         _laser_since(st, las, k, a, r.start))
+                                         *_track_before(st, las, tracks, su.axes[i][k][a],
+                                                        k, a, r.start))
                             for a in AXES} for k in ks}
                 ident = i
             Y = _corrected(su, ks, i, r, acc)
@@ -1651,26 +1652,40 @@ def _theta_swash(su: Setup, st: State, prior: dict[int, Array], rot: Array
 
 def _handover(c: Carry, d: int, x_track: Array, since_track: int) -> Carry:
     """An axis filter's carry into a new identification's model of ``d`` states: its
-    rigid state, or the lasers' track's where it had none (the first), with the rows
-    since the lasers' last sample (``since_track``, :func:`_laser_since`): the phase
-    its first row's gain is taken at (est. 13.2b), not "long ago" (``PHASES``, the gain
-    of a filter whose lasers have been lost; a1–a3's scores are the same to four
-    digits either way)."""
+    rigid state, or, where it had none (the first identification, or after a break),
+    the lasers' track's state ``x_track`` after the row before, with the rows since the
+    lasers' last sample (``since_track``, :func:`_track_before`) as the rows since its
+    last measurement and since its last laser row: the phase its first row's gain is
+    taken at (est. 13.2b), not "long ago" (``PHASES``, the gain of a filter whose lasers
+    have been lost)."""
     x = np.zeros(d)
-    src, since = (c.x[:3], c.since) if c.live else (x_track[:3], since_track)
+    if c.live:
+        src, since, blind = c.x[:3], c.since, c.blind
+    else:
+        src, since, blind = x_track[:3], since_track, since_track
     if not np.isfinite(src).all():
         return Carry(x, c.blind, False, since)
     x[:3] = src
-    return Carry(x, c.blind, True, since)
+    return Carry(x, blind, True, since)
 
 
-def _laser_since(st: State, las: dict[int, LaserRows], k: int, axis: str, r0: int) -> int:
-    """Blade k's rows since its lasers' last sample of ``axis`` at the block's row
-    ``r0 − 1`` (0 at a sample), counted on from the track's carry (the rows since it at
-    the block's start) where the block has none before ``r0``; at most ``PHASES``."""
-    got = np.flatnonzero(np.isfinite(las[k].either[:r0, AXES.index(axis)]))
-    since = r0 - 1 - int(got[-1]) if got.size else st.blades[k].tracks[axis].since + r0
-    return min(since, PHASES)
+def _track_before(st: State, las: dict[int, LaserRows],
+                  tracks: dict[int, dict[str, tuple[Array, Array]]], cm: Compiled, k: int,
+                  axis: str, r0: int) -> tuple[Array, int]:
+    """Blade k's laser track of ``axis`` after the block's row ``r0 − 1`` (the carried
+    one for ``r0 = 0``; NaN where it had none), and the rows since its lasers' last
+    sample that the filter ``cm`` can use (the grid's where its laser row has a noise,
+    the margin's where its extrapolated row has; 0 at a sample), counted on from the
+    track's carry where the block has none before ``r0``; at most ``PHASES``. The
+    state after the row before: the row ``r0`` itself is the new filter's first."""
+    j = AXES.index(axis)
+    c = st.blades[k].tracks[axis]
+    x = tracks[k][axis][0][r0 - 1] if r0 else (c.x if c.live else np.full(3, np.nan))
+    seen = ((np.isfinite(las[k].ang[:r0, j]) & cm.usable[2])
+            | (np.isfinite(las[k].ang_m[:r0, j]) & cm.usable[3]))
+    got = np.flatnonzero(seen)
+    since = r0 - 1 - int(got[-1]) if got.size else c.since + r0
+    return x, min(since, PHASES)
 
 
 def _at_rows(motion: tuple[BladeMotion, Array], K: int, n: int, r: slice
