@@ -65,6 +65,21 @@ def jerk_model(dt_s: float, q: float) -> tuple[Array, Array]:
     return F, Q
 
 
+def van_loan(A: Array, GQG: Array, dt_s: float) -> tuple[Array, Array]:
+    """Exact discretisation of ``ẋ = A x + w``, ``E[w wᵀ] = GQG δ``, over ``dt_s``: the
+    transition F and the process noise Q, by Van Loan's method (one
+    ``scipy.linalg.expm`` of the block matrix ``[[−A, GQG], [0, Aᵀ]]``)."""
+    d = A.shape[0]
+    M = np.zeros((2 * d, 2 * d))
+    M[:d, :d] = -A
+    M[:d, d:] = GQG
+    M[d:, d:] = A.T
+    E = linalg.expm(M * dt_s)
+    F = E[d:, d:].T
+    Q = F @ E[:d, d:]
+    return F, 0.5 * (Q + Q.T)
+
+
 def periodic_jerk_model(dt_s: float, q: float, omega_rad_s: float) -> tuple[Array, Array]:
     """Exact discretisation of the jerk model that predicts the 1/rev (est. 13.5c):
 
@@ -73,7 +88,7 @@ def periodic_jerk_model(dt_s: float, q: float, omega_rad_s: float) -> tuple[Arra
     in the state ``[α, α̇, α̈]`` of :func:`jerk_model`, which it is at Ω = 0. Its free
     motion is ``a + b cos Ωt + c sin Ωt``: a constant and the 1/rev are carried without
     noise, so ``q`` is the density of what is neither (the manoeuvre, the higher
-    harmonics). F and Q by Van Loan's method (``scipy.linalg.expm``).
+    harmonics). F and Q by Van Loan's method (:func:`van_loan`).
 
     Parameters
     ----------
@@ -89,14 +104,9 @@ def periodic_jerk_model(dt_s: float, q: float, omega_rad_s: float) -> tuple[Arra
     F, Q : ndarray, shape (3, 3)
     """
     A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -omega_rad_s**2, 0.0]])
-    M = np.zeros((6, 6))
-    M[:3, :3] = -A
-    M[2, 5] = q  # G Qc Gᵀ, G = (0, 0, 1)
-    M[3:, 3:] = A.T
-    E = linalg.expm(M * dt_s)
-    F = E[3:, 3:].T
-    Q = F @ E[:3, 3:]
-    return F, 0.5 * (Q + Q.T)
+    GQG = np.zeros((3, 3))
+    GQG[2, 2] = q  # G = (0, 0, 1)
+    return van_loan(A, GQG, dt_s)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg, signal
+from scipy import signal
 
 from rascal_reduce.estimation import kalman, rotor
 from rascal_reduce.estimation.inputs import FlightInputs
@@ -94,18 +94,11 @@ class AxisModel:
 def resonator(dt_s: float, freq_hz: float, damping: float, rms: float) -> tuple[Array, Array]:
     """The discrete (F, Q) of ``η̈ + 2ζω η̇ + ω² η = w`` with white ``w`` of the spectral
     density that gives η the RMS ``rms`` (``S = 4ζω³ rms²``), by Van Loan's method
-    (est. 13.1)."""
+    (:func:`.kalman.van_loan`; est. 13.1)."""
     w = 2 * np.pi * freq_hz
     S = 4 * damping * w**3 * rms**2
     Ac = np.array([[0.0, 1.0], [-w * w, -2 * damping * w]])
-    M = np.zeros((4, 4))
-    M[:2, :2] = -Ac
-    M[:2, 2:] = np.array([[0.0, 0.0], [0.0, S]])
-    M[2:, 2:] = Ac.T
-    E = linalg.expm(M * dt_s)
-    F = E[2:, 2:].T
-    Q = F @ E[:2, 2:]
-    return F, 0.5 * (Q + Q.T)
+    return kalman.van_loan(Ac, np.array([[0.0, 0.0], [0.0, S]]), dt_s)
 
 
 def augmented(m: AxisModel, dt_s: float) -> tuple[Array, Array, Array]:
@@ -127,8 +120,8 @@ def augmented(m: AxisModel, dt_s: float) -> tuple[Array, Array, Array]:
 
 def aged(H: Array, age_s: float | Array) -> Array:
     """The laser rows of ``H`` read ``age_s`` earlier: ``α(t − τ) = α − τ α̇ + τ²/2 α̈``
-    (est. 13.2; the jerk model's own, to third order). For θ's periodic model (est.
-    13.5c) the third-order term ``τ³ Ω² α̇ / 6`` is left out: under 0.001° for a 5° 1/rev
+    (est. 13.2; the jerk model's own, to third order). For the laser tracks' periodic
+    model (est. 13.5c) the third-order term ``τ³ Ω² α̇ / 6`` is left out: under 0.001° for a 5° 1/rev
     at a 3.8-ms age. An array of ages gives one ``H`` per age (…, 4, d)."""
     age = np.asarray(age_s, float)[..., None]
     Ha = np.broadcast_to(H, age.shape[:-1] + H.shape).copy()
@@ -337,6 +330,12 @@ class Identification:
     t_end_ns: int = 0  # the window's end (the models apply from t_from_ns, after it)
     compute_s: float = float("nan")  # the wall time its identification took here
     warnings: tuple[str, ...] = ()  # what its window's reduction warned, each line once
+
+    @property
+    def allowance_s(self) -> float:
+        """The time its models' start leaves for computing them after its window's end
+        (:func:`applies_from`), s."""
+        return (self.t_from_ns - self.t_end_ns) * 1e-9
 
 
 @dataclass(frozen=True)

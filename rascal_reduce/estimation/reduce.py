@@ -563,7 +563,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
             axes[k] = rt_mod.identified(models, held(k, R_k, r.noise.laser_var[k]), bands)
         done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
                                           b, time.perf_counter() - tic, said))
-        late = done[-1].compute_s - (done[-1].t_from_ns - b) * 1e-9
+        late = done[-1].compute_s - done[-1].allowance_s
         if late > 0:  # the replay applies them earlier than this computer had them
             log.info("real-time identification on %.1f to %.1f s took %.3f s here, %.3f s "
                      "beyond its allowance", (a - t0) * 1e-9, (b - t0) * 1e-9,
@@ -602,10 +602,10 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
         "identifications": [
             {"window_s": [s(ident.t_window_ns), s(ident.t_end_ns)],
              "applies_from_s": s(ident.t_from_ns),
-             "allowance_s": round((ident.t_from_ns - ident.t_end_ns) * 1e-9, 6),
+             "allowance_s": round(ident.allowance_s, 6),
              "compute_s": round(ident.compute_s, 3),
              "within_allowance": bool(round(ident.compute_s, 3)
-                                      <= round((ident.t_from_ns - ident.t_end_ns) * 1e-9, 6)),
+                                      <= round(ident.allowance_s, 6)),
              "warnings": list(ident.warnings),
              "bands": {str(k): {axis: [{"freq_hz": round(b.freq_hz, 3),
                                         "damping": round(b.damping, 4), "rms_rad_s2": b.rms,
