@@ -240,17 +240,26 @@ def test_sigma_is_calibrated(case: tuple[str, Path, Path, Score]) -> None:
     a band not met is open with its reason, at its measurement; and every cell within 1
     point and 0.03 of what was measured."""
     name, src, reduced, _ = case
+    _sigma_bands(reduced, src, SIGMA_MEASURED[name], {st for n, st in SIGMA_OPEN if n == name})
+
+
+def _sigma_bands(reduced: Path, src: Path, measured: dict[str, tuple[float, float]],
+                 open_: set[str]) -> None:
+    """A reduction's σ columns against the truth (``sigma_calibration``): in the bands
+    (90–99 % within ±2σ; for the angles a median |error|/σ of 0.45–0.9) but for the
+    states ``open_`` (still outside them), and every cell within 1 point and 0.03 of
+    ``measured``."""
     cal = sigma_calibration(pd.read_parquet(reduced / "blades.parquet"),
                             pd.read_parquet(src / "truth.parquet"), 4)
-    for st, (within, med) in SIGMA_MEASURED[name].items():
-        if (name, st) in SIGMA_OPEN:
-            assert not 0.90 <= within <= 0.99, (name, st)  # still open
+    for st, (within, med) in measured.items():
+        if st in open_:
+            assert not 0.90 <= within <= 0.99, st  # still open
         else:
-            assert 0.90 <= cal.within_2sigma[st] <= 0.991, (name, st, cal)
+            assert 0.90 <= cal.within_2sigma[st] <= 0.991, (st, cal)
             if st in ANGLES:
-                assert 0.45 <= cal.median_ratio[st] <= 0.9, (name, st, cal)
-        assert abs(cal.within_2sigma[st] - within) <= 0.01, (name, st, cal)
-        assert abs(cal.median_ratio[st] - med) <= 0.03, (name, st, cal)
+                assert 0.45 <= cal.median_ratio[st] <= 0.9, (st, cal)
+        assert abs(cal.within_2sigma[st] - within) <= 0.01, (st, cal)
+        assert abs(cal.median_ratio[st] - med) <= 0.03, (st, cal)
 
 
 def test_tip_path_plane(case: tuple[str, Path, Path, Score]) -> None:
@@ -291,6 +300,30 @@ REALTIME_MEASURED_A2 = {"beta": 0.008005, "zeta": 0.00641, "theta": 0.00868,
 REALTIME_LATENCY_S = {"lost": 0.005, "stuck": 0.013, "dropout": 0.004}
 
 
+#: the real-time mode's 1-σ columns against the truth (as SIGMA_MEASURED: share within
+#: ±2σ, median |error|/σ, every blade, fault windows included). θ's σ is the real-time
+#: estimator's own (its laser track's) since 2026-12-25: with the offline smoother's θ
+#: noise it was 55–59 % within ±2σ at a median ratio of 1.60–1.77. β̈ (and a1's ζ̈)
+#: fall below the 90 % band: open (docs/estimation.md §13.6)
+REALTIME_SIGMA_MEASURED = {
+    "a1-maneuver": {"beta": (0.961, 0.61), "zeta": (0.971, 0.60), "theta": (0.959, 0.62),
+                    "beta_dot": (0.946, 0.62), "zeta_dot": (0.948, 0.64),
+                    "beta_ddot": (0.790, 1.06), "zeta_ddot": (0.829, 0.98)},
+    "a2-rascal263-protobuf": {"beta": (0.957, 0.65), "zeta": (0.974, 0.60),
+                              "theta": (0.965, 0.60), "beta_dot": (0.970, 0.56),
+                              "zeta_dot": (0.978, 0.55), "beta_ddot": (0.829, 0.96),
+                              "zeta_ddot": (0.905, 0.81)},
+}
+REALTIME_SIGMA_OPEN = {("a1-maneuver", "beta_ddot"), ("a1-maneuver", "zeta_ddot"),
+                       ("a2-rascal263-protobuf", "beta_ddot")}
+
+
+def _realtime_sigma(out: Path, src: Path) -> None:
+    """The real-time σ columns against the truth (:func:`_sigma_bands`)."""
+    _sigma_bands(out, src, REALTIME_SIGMA_MEASURED[src.name],
+                 {st for n, st in REALTIME_SIGMA_OPEN if n == src.name})
+
+
 def _within_realtime(s: Score, measured: dict[str, float]) -> None:
     """Every state of the worst blade within the issue's target where the measurement
     meets it (:func:`_bound`), within 5 % of the measurement where not."""
@@ -313,7 +346,8 @@ def test_realtime_mode_on_a1(tmp_path: Path, cli_reduce: Callable[..., Path]) ->
     the identification's bands leave out the reference's untrusted edges
     (``realtime.trusted_reference``: 10.9 % before). Each of a1's three faults is
     flagged causally within its stated latency and to its end, nothing else is, and no
-    channel is read reversed (est. 13.5)."""
+    channel is read reversed (est. 13.5). The σ columns describe the errors
+    (:func:`_realtime_sigma`)."""
     src = ACCEPTANCE / "a1-maneuver"
     if not (src / "flight.mcap").is_file():
         pytest.skip(f"{src} is not here (the acceptance flights live in ../shared/)")
@@ -334,6 +368,7 @@ def test_realtime_mode_on_a1(tmp_path: Path, cli_reduce: Callable[..., Path]) ->
         assert abs(got["to_s"] - (f["end_ns"] - t0) * 1e-9) <= 2e-3, (f, got)
     s = score_folder(out, src, 4)
     _within_realtime(s, REALTIME_MEASURED)
+    _realtime_sigma(out, src)
     for key, measured in LOST_MEASURED.items():
         assert measured <= LOST_TARGET_DEG
         assert s.during_fault_deg[key] <= 1.15 * measured, (key, s.during_fault_deg[key])
@@ -344,7 +379,7 @@ def test_realtime_mode_on_a2(tmp_path: Path, cli_reduce: Callable[..., Path]) ->
     """a2 (every sensor at 263 Hz, protobuf, no faults) reduced with ``--mode realtime``
     and scored by the README's rules: every state of the worst blade within the issue's
     target where it is met and within 5 % of the measurement where not; nothing flagged
-    lost or reversed."""
+    lost or reversed; the σ columns describe the errors (:func:`_realtime_sigma`)."""
     src = ACCEPTANCE / "a2-rascal263-protobuf"
     if not (src / "flight.mcap").is_file():
         pytest.skip(f"{src} is not here (the acceptance flights live in ../shared/)")
@@ -358,3 +393,4 @@ def test_realtime_mode_on_a2(tmp_path: Path, cli_reduce: Callable[..., Path]) ->
     first = tr["omega"][tr["t_ns"] <= tr["t_ns"].iloc[0] + 1_000_000_000].mean()
     assert abs(doc["theta_track_omega_rad_s"] - first) < 0.01
     _within_realtime(score_folder(out, src, 4), REALTIME_MEASURED_A2)
+    _realtime_sigma(out, src)

@@ -127,6 +127,14 @@ def test_blade_sigma_terms_by_health() -> None:
     # the rates: the surface error's rate Ω·σ_surf inside the grid only (est. 12.1b)
     np.testing.assert_allclose(out["zeta_dot_sigma"], [np.hypot(1e-5, 27.0 * 2e-5), 1e-5,
                                                        1e-5])
+    # the real-time mode: θ's own noise at each row (its laser track's) in place of the
+    # smoother's inside the grid, the surface's still added; elsewhere as before
+    rt = blade_sigma(_budget(), model, states, inside, extrap, prior, 27.0,
+                     theta_noise_rad=np.array([6e-5, 1.0, 1.0]))
+    np.testing.assert_allclose(rt["theta_sigma"], [np.hypot(6e-5, 1e-5), 7e-5, 1e-3])
+    for c in out:
+        if c != "theta_sigma":
+            np.testing.assert_array_equal(rt[c], out[c])
 
 
 def test_systematic_covariance_is_the_residual_through_the_pseudo_map() -> None:

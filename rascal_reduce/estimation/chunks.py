@@ -267,8 +267,9 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     assert inp.prior is not None and inp.raw is not None
     theta = inp.prior.theta
     theta = pf_mod.apply(job.pf_causal, theta) if causal else theta
+    theta_noise = None  # θ's own noise at each row where not the smoother's (est. 13.6)
     if job.realtime is not None:
-        theta = job.realtime.theta[k][0][rtr]
+        theta, theta_noise = (v[rtr] for v in job.realtime.theta[k])
     out["theta"] = theta[lo:lo + m]
     for j, col in enumerate(LASER_COLUMNS):
         out[col] = np.ascontiguousarray(inp.ang[lo:lo + m, j])
@@ -291,13 +292,13 @@ def blade_b(job: PassB, ch: Chunk, k: int, inp: BladeInputs, h: Array, t: NDArra
     out.update(blade_sigma(job.budgets[k], {a: s[core] for a, s in model_sigma.items()}, out,
                            las_ok, las_ext & ~las_ok, prior_sigma[lo:lo + m],
                            inp.rot.omega_rad_s[lo:lo + m],
-                           {a: rows_finite(z[a][lo:lo + m, :3]) for a in ("flap", "lag")}))
+                           {a: rows_finite(z[a][lo:lo + m, :3]) for a in ("flap", "lag")},
+                           None if theta_noise is None else theta_noise[lo:lo + m]))
     n_acc = sum(np.isfinite(inp.raw[c][lo:lo + m]).astype(np.int8) for c in CHANNELS) \
         if job.realtime is None else job.realtime.channels[k][rtr][lo:lo + m]
     hub_assumed = cons.in_intervals(t[lo:lo + m], inputs.hub.gaps)
-    out["accel_status"] = np.where((n_acc == len(CHANNELS)) & ~hub_assumed, HEALTH_OK,
-                                   np.where(n_acc == 0, HEALTH_FAILED,
-                                            HEALTH_DEGRADED)).astype(np.int8)
+    out["accel_status"] = np.where((n_acc == len(CHANNELS)) & ~hub_assumed, HEALTH_OK, np.where(
+        n_acc == 0, HEALTH_FAILED, HEALTH_DEGRADED)).astype(np.int8)
     return out, padded, np.isfinite(inp.ang[lo:lo + m, 0])
 
 

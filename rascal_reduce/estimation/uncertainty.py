@@ -136,7 +136,8 @@ def _add(*variances: Array) -> Array:
 def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array],
                 inside: NDArray[np.bool_], extrapolated: NDArray[np.bool_],
                 prior_sigma: Array, omega_rad_s: Array | float,
-                every_sensor: dict[str, NDArray[np.bool_]] | None = None) -> dict[str, Array]:
+                every_sensor: dict[str, NDArray[np.bool_]] | None = None,
+                theta_noise_rad: Array | None = None) -> dict[str, Array]:
     """Per-sample 1-σ of a blade's seven states (``SIGMA_COLUMNS``), est. 12.5.
 
     Parameters
@@ -156,6 +157,9 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
     every_sensor : dict of axis to ndarray of bool, shape (n,), optional
         The rows where the axis's pseudo-measurements and its lasers inside the grid are
         all available (``ROWS_ALL``): there, with ``b.in_band``, est. 12.7's variances.
+    theta_noise_rad : ndarray, shape (n,), optional
+        The θ estimate's own noise at each row, in place of ``b.theta_noise_rad`` (the
+        offline smoother's): the real-time mode's, whose θ is causal (est. 13.5b–c).
     """
     out: dict[str, Array] = {}
     sig_theta = prior_sigma[:, 2]
@@ -187,10 +191,10 @@ def blade_sigma(b: SigmaBudget, model: dict[str, Array], states: dict[str, Array
         acc = np.where(lost, sys_cov[1, 1], 0.0)
         out[f"{name}_ddot_sigma"] = _add(s[:, 2] ** 2, acc,
                                          (b.scale_rel[axis] * states[f"{name}_ddot"]) ** 2)
-    theta_in = b.theta_noise_rad ** 2 + b.surface_rad[2] ** 2
-    out["theta_sigma"] = np.where(inside, math.sqrt(theta_in) if np.isfinite(theta_in)
-                                  else np.nan, np.where(np.isfinite(sig_theta), sig_theta,
-                                                        np.nan))
+    noise = b.theta_noise_rad if theta_noise_rad is None else theta_noise_rad
+    theta_in = np.asarray(noise, float) ** 2 + b.surface_rad[2] ** 2
+    out["theta_sigma"] = np.where(inside, np.sqrt(theta_in), np.where(
+        np.isfinite(sig_theta), sig_theta, np.nan))
     for name in ("beta", "zeta", "theta"):
         out[f"{name}_sigma"] = np.where(np.isfinite(states[name]), out[f"{name}_sigma"], np.nan)
     return {c: np.ascontiguousarray(out[c]) for c in SIGMA_COLUMNS}
