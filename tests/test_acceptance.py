@@ -301,21 +301,20 @@ REALTIME_LATENCY_S = {"lost": 0.005, "stuck": 0.013, "dropout": 0.004}
 
 
 #: the real-time mode's 1-σ columns against the truth (as SIGMA_MEASURED: share within
-#: ±2σ, median |error|/σ, every blade, fault windows included). θ's σ is the real-time
-#: estimator's own (its laser track's) since 2026-12-25: with the offline smoother's θ
-#: noise it was 55–59 % within ±2σ at a median ratio of 1.60–1.77. β̈ (and a1's ζ̈)
-#: fall below the 90 % band: open (docs/estimation.md §13.6)
+#: ±2σ, median |error|/σ, every blade, fault windows included; docs/estimation.md §13.6):
+#: θ's the real-time estimator's own (its laser track's), the axis filters' scaled by each
+#: identification's window (est. 13.3b). Before 2026-12-25: θ 55–59 % within ±2σ at a
+#: median ratio of 1.60–1.77 (the offline smoother's noise), β̈ and ζ̈ 75–91 %
 REALTIME_SIGMA_MEASURED = {
-    "a1-maneuver": {"beta": (0.961, 0.61), "zeta": (0.971, 0.60), "theta": (0.959, 0.62),
-                    "beta_dot": (0.946, 0.62), "zeta_dot": (0.948, 0.64),
-                    "beta_ddot": (0.790, 1.06), "zeta_ddot": (0.829, 0.98)},
+    "a1-maneuver": {"beta": (0.970, 0.58), "zeta": (0.973, 0.60), "theta": (0.959, 0.62),
+                    "beta_dot": (0.976, 0.59), "zeta_dot": (0.967, 0.61),
+                    "beta_ddot": (0.951, 0.68), "zeta_ddot": (0.949, 0.69)},
     "a2-rascal263-protobuf": {"beta": (0.957, 0.65), "zeta": (0.974, 0.60),
-                              "theta": (0.965, 0.60), "beta_dot": (0.970, 0.56),
-                              "zeta_dot": (0.978, 0.55), "beta_ddot": (0.829, 0.96),
-                              "zeta_ddot": (0.905, 0.81)},
+                              "theta": (0.965, 0.60), "beta_dot": (0.983, 0.55),
+                              "zeta_dot": (0.983, 0.54), "beta_ddot": (0.930, 0.74),
+                              "zeta_ddot": (0.949, 0.70)},
 }
-REALTIME_SIGMA_OPEN = {("a1-maneuver", "beta_ddot"), ("a1-maneuver", "zeta_ddot"),
-                       ("a2-rascal263-protobuf", "beta_ddot")}
+REALTIME_SIGMA_OPEN: set[tuple[str, str]] = set()
 
 
 def _realtime_sigma(out: Path, src: Path) -> None:

@@ -167,6 +167,25 @@ def test_bands_against_an_untrusted_reference_edge_are_the_bands_without_it():
     assert abs(narrow(rt.error_bands(e1, e2_bad, fs, rev)).freq_hz - 150.0) <= 0.5
 
 
+def test_sigma_scale_is_the_error_beyond_the_reference_over_sigma():
+    """est. 13.3b against its closed form: an estimate erring by N(0, 2²) against a
+    reference of σ 1, its own σ claiming 1: √(4 − 1) = √3 (within the sample's spread,
+    40 000 rows); the reference's untrusted edge (σ 100 times its median, errors of 50)
+    left out; at least 1 (an estimate better than its σ keeps it); 1 without rows to
+    tell."""
+    rng = np.random.default_rng(133)
+    n = 40_000
+    err = rng.normal(0.0, 2.0, n)
+    ones = np.ones(n)
+    assert rt.sigma_scale(err, ones, ones) == pytest.approx(np.sqrt(3.0), rel=0.02)
+    edge = err.copy()
+    edge[:500], ref = 50.0, ones.copy()
+    ref[:500] = 100.0
+    assert rt.sigma_scale(edge, ones, ref) == pytest.approx(np.sqrt(3.0), rel=0.02)
+    assert rt.sigma_scale(rng.normal(0.0, 0.5, n), ones, 0.1 * ones) == 1.0
+    assert rt.sigma_scale(np.full(n, np.nan), ones, ones) == 1.0
+
+
 def test_schedule_grows_then_slides():
     """Windows end 1.5, 3, 6, 12, 24 and 48 s after the start, from it; then every 30 s,
     the last 60 s (est. 13.3); each window's models apply a quarter of its length after

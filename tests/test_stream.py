@@ -5,6 +5,8 @@ flight pushed through the stream in blocks of 10 ms against the same flight as o
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -388,10 +390,38 @@ def test_the_summary_names_each_identification(captured):
                for d in doc["identifications"])
     rev_hz = su.cfg.rotor.nominal_speed_rad_s / (2 * np.pi)
     for d in doc["identifications"]:
+        # the σ scales of est. 13.3b: per blade and axis, α's, α̇'s and α̈'s, at least 1
+        assert sorted(d["sigma_scale"]) == ["1", "2", "3", "4"]
+        assert all(len(v) == 3 and min(v) >= 1.0 for axes in d["sigma_scale"].values()
+                   for v in axes.values())
         assert sorted(d["bands"]) == ["1", "2", "3", "4"]
         for axes in d["bands"].values():
             for bands in axes.values():
                 assert all(2.4 * rev_hz < b["freq_hz"] < 0.5 / su.dt_s for b in bands)
+
+
+def test_an_identifications_sigma_scale_scales_its_sigma_alone(captured):
+    """Each identification's σ scales (est. 13.3b) multiply its axis filters' 1-σ of
+    (α, α̇, α̈) from its time on, blade by blade and axis by axis, and leave the states
+    (bit for bit) and every other σ as they were: the fixture's flight to 4.5 s (two
+    identifications) with scales of 1 and with distinct ones."""
+    su, flight, rows, _, _, _ = captured
+    rows = rows[rows <= rows[0] + 4_500_000_000]
+    plain = replace(su, idents=tuple(replace(i, sigma_scale={}) for i in su.idents))
+    scales = {k: {a: (1.5 + k, 2.0 + j, 3.0 + k + j) for j, a in enumerate(("flap", "lag"))}
+              for k in range(1, su.cfg.n_blades + 1)}
+    scaled = replace(su, idents=tuple(replace(i, sigma_scale=scales) for i in su.idents))
+    a, b = stream.whole_flight(plain, flight, rows), stream.whole_flight(scaled, flight, rows)
+    on = rows >= su.ident_t_ns[0]
+    assert on.any() and not on.all()
+    for k in a.states:
+        np.testing.assert_array_equal(a.theta[k][1], b.theta[k][1])
+        for axis in ("flap", "lag"):
+            np.testing.assert_array_equal(a.states[k][axis][0], b.states[k][axis][0])
+            sa, sb = a.states[k][axis][1], b.states[k][axis][1]
+            np.testing.assert_array_equal(sa[~on], sb[~on])  # the tracks' before it
+            np.testing.assert_allclose(sb[on], sa[on] * np.array(scales[k][axis]),
+                                       rtol=1e-15)
 
 
 def test_the_whole_flight_in_long_blocks_is_the_same(captured):

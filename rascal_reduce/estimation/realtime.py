@@ -20,7 +20,7 @@ Pure functions over arrays; :mod:`.chunks` calls them for the ``realtime`` mode.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -65,6 +65,25 @@ RIGID_PER_REV = 2.5
 #: margins have no pseudo-measurements, its α̈ there is the lasers' (σ 208 against
 #: 0.094 rad/s² on a1's 16-s window)
 REF_SIGMA_FACTOR = 3.0
+
+
+def sigma_scale(err: Array, sigma: Array, sigma_ref: Array) -> float:
+    """What an identification's models' 1-σ of one state is multiplied by (est. 13.3b):
+    over its window, the real-time estimate's RMS error against the reference (the
+    window's offline reduction), less the reference's own error variance (its 1-σ), over
+    the estimate's RMS σ; at least 1 (a model is not believed more precise than it
+    proved), 1 without rows to tell.
+
+    ``sqrt(max(mean(err²) − mean(σ_ref²), 0) / mean(σ²))`` over the rows where all
+    three are finite and the reference is trusted (its σ at most ``REF_SIGMA_FACTOR``
+    times its median: not its edges, where the offline reduction has the lasers alone)."""
+    ok = np.isfinite(err) & np.isfinite(sigma) & np.isfinite(sigma_ref) & (sigma > 0)
+    if ok.any():
+        ok &= sigma_ref <= REF_SIGMA_FACTOR * np.median(sigma_ref[ok])
+    if ok.sum() < 2:
+        return 1.0
+    excess = float(np.mean(err[ok] ** 2) - np.mean(sigma_ref[ok] ** 2))
+    return max(float(np.sqrt(max(excess, 0.0) / np.mean(sigma[ok] ** 2))), 1.0)
 
 
 @dataclass(frozen=True)
@@ -330,6 +349,14 @@ class Identification:
     t_end_ns: int = 0  # the window's end (the models apply from t_from_ns, after it)
     compute_s: float = float("nan")  # the wall time its identification took here
     warnings: tuple[str, ...] = ()  # what its window's reduction warned, each line once
+    #: per blade and axis, what the models' 1-σ of ``(α, α̇, α̈)`` is multiplied by
+    #: (:func:`sigma_scale`, est. 13.3b); none: 1
+    sigma_scale: dict[int, dict[str, tuple[float, float, float]]] = field(
+        default_factory=dict)
+
+    def scale(self, k: int, axis: str) -> Array:
+        """Blade k's ``axis`` σ scale (3,): :attr:`sigma_scale`'s, else ones."""
+        return np.asarray(self.sigma_scale.get(k, {}).get(axis, (1.0, 1.0, 1.0)), float)
 
     @property
     def allowance_s(self) -> float:

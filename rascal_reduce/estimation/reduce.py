@@ -561,14 +561,38 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                 if short:  # the errors as white noise: the accelerometers, trusted less
                     R_k[axis] = rt_mod.with_errors(R_k[axis], e1, e2)
             axes[k] = rt_mod.identified(models, held(k, R_k, r.noise.laser_var[k]), bands)
+        ident = rt_mod.Identification(int(rows[0]), axes, r.accel_errors)
+        scales = _sigma_scales(stream.setup(cfg, cal, tb.dt_s, tb.periods, rt_mod.Realtime(
+            t_start, lasers, (ident,), omega, assumed), base=su), flight, lead, rows, r)
         done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
-                                          b, time.perf_counter() - tic, said))
+                                          b, time.perf_counter() - tic, said, scales))
         late = done[-1].compute_s - done[-1].allowance_s
         if late > 0:  # the replay applies them earlier than this computer had them
             log.info("real-time identification on %.1f to %.1f s took %.3f s here, %.3f s "
                      "beyond its allowance", (a - t0) * 1e-9, (b - t0) * 1e-9,
                      done[-1].compute_s, late)
     return rt_mod.Realtime(t_start, lasers, tuple(done), omega, assumed)
+
+
+def _sigma_scales(trial: stream.Setup, flight: Flight, lead: NDArray[np.int64],
+                  rows: NDArray[np.int64], r: Reduction
+                  ) -> dict[int, dict[str, tuple[float, float, float]]]:
+    """Each blade's and axis's σ scales of an identification (est. 13.3b): ``trial``,
+    its models from the window's first row, streamed over the window (from ``lead``'s
+    first row, as the bands' run), its states' errors and 1-σ against the window's
+    offline reduction ``r`` (:func:`.realtime.sigma_scale`)."""
+    est = stream.whole_flight(trial, flight, lead)
+    t_ref = r.column("t_ns")
+    out: dict[int, dict[str, tuple[float, float, float]]] = {}
+    for k in est.states:
+        out[k] = {}
+        for axis, name in (("flap", "beta"), ("lag", "zeta")):
+            x, sig = (v[-rows.size:] for v in est.states[k][axis])
+            out[k][axis] = tuple(rt_mod.sigma_scale(  # type: ignore[assignment]
+                x[:, j] - np.interp(rows, t_ref, r.column(f"{name}{suffix}_{k}")), sig[:, j],
+                np.interp(rows, t_ref, r.column(f"{name}{suffix}_sigma_{k}")))
+                for j, suffix in enumerate(("", "_dot", "_ddot")))
+    return out
 
 
 def _window_reduction(window: Flight, cfg: AircraftConfig, cal: Calibration,
@@ -607,6 +631,8 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
              "within_allowance": bool(round(ident.compute_s, 3)
                                       <= round(ident.allowance_s, 6)),
              "warnings": list(ident.warnings),
+             "sigma_scale": {str(k): {axis: [round(v, 4) for v in sc] for axis, sc in d.items()}
+                             for k, d in ident.sigma_scale.items()},
              "bands": {str(k): {axis: [{"freq_hz": round(b.freq_hz, 3),
                                         "damping": round(b.damping, 4), "rms_rad_s2": b.rms,
                                         "ratio_s2": b.ratio_s2} for b in m.bands]

@@ -651,6 +651,16 @@ class Setup:
         """The lasers' calibration laid out for one pass over every blade."""
         return laser_tables(self.cal)
 
+    def sigma_scales(self, i: int, ks: list[int]) -> Array:
+        """Identification i's σ scales (:attr:`.realtime.Identification.sigma_scale`)
+        of the blades ``ks``' axis filters, (2 K, 1, 3) in the order (blade, axis)."""
+        cache = self.__dict__.setdefault("_sigma_scales", {})
+        got = cache.get((i, tuple(ks)))
+        if got is None:
+            got = cache[(i, tuple(ks))] = np.stack(
+                [self.idents[i].scale(k, a) for k in ks for a in AXES])[:, None, :]
+        return got
+
     def corrections(self, i: int, ks: tuple[int, ...]) -> tuple[Array, Array]:
         """Identification i's accelerometer corrections of the blades ``ks`` (K, 4):
         ``(bias, scale)`` as :func:`.accel_errors.correction` gives them (est. 3.3), NaN
@@ -1324,7 +1334,8 @@ def _axes(su: Setup, st: State, rows: NDArray[np.int64], rot: Array,
             if redo:
                 _own_flap(su, i, r, rows, rot, hub, las, tracks, prior, acc, fresh, redo, ks,
                           xs, sig, cs, Z, P, cms, age, carried, Y)
-            X[:, r], S[:, r] = xs[:, :, :3], sig
+            # σ as the identification found it over its window (est. 13.3b)
+            X[:, r], S[:, r] = xs[:, :, :3], sig * su.sigma_scales(i, ks)
             for j, (k, a) in enumerate(keys):
                 axes[k][a] = cs[j]
     out = {k: {a: (X[j], S[j]) for j, a in zip(range(2 * b, 2 * b + 2), AXES, strict=True)}
