@@ -9,7 +9,8 @@ of 10-ms blocks, each with the samples received in it. Measured in one run:
 * the latency of each block (wall clock of :meth:`.stream.Stream.push`): median and
   99.9th percentile, against the target of 2 ms; and its CPU time per block. The cyclic
   garbage collector is off during the loop, as in a real-time loop (the stream makes no
-  reference cycles: the count after the loop is printed). Between
+  reference cycles: the count after the loop is printed), and BLAS on one thread
+  (``threadpoolctl``). Between
   blocks, :meth:`.stream.Stream.prepare` solves the next identification's gains ahead
   (a flight computer's background work), timed apart;
 * the stream's cost against the whole flight in long blocks (the ``run`` path), as a
@@ -28,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 TARGET_P999_MS = 2.0
 BLOCK_NS = 10_000_000
@@ -81,6 +83,12 @@ def run(minutes: float = 10.0) -> dict:
     b0 = time.process_time()
     before_flight = s.prepare()  # the tracks' gains and the first models', before the flight
     before_s = time.process_time() - b0
+    # BLAS on one thread, as a flight computer's loop would have it: with its pool free,
+    # 61 of a 1-minute flight's 5 700 blocks woke its threads (CPU 13 ms in 5 ms of
+    # wall), the largest block 7.4-8.3 ms against 5.4-6.0 ms pinned. Set before the
+    # collector is frozen and given back after the count, so that its own objects are
+    # not counted as the stream's
+    blas = threadpool_limits(limits=1, user_api="blas")
     gc.collect()
     gc.freeze()  # the flight's arrays out of the collector's way, as a real-time loop would
     # and the cyclic collector off during the loop, as a real-time loop would: the stream
@@ -101,6 +109,7 @@ def run(minutes: float = 10.0) -> dict:
     gc.enable()
     cycles = gc.collect()  # what reference counting could not free: the stream's cycles
     gc.unfreeze()
+    blas.restore_original_limits()
     wall_ms, cpu_ms = np.array(wall) * 1e3, np.array(cpu) * 1e3
     diff = [0.0, 0.0, 0.0]
     for k in want.states:
