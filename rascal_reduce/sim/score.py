@@ -76,6 +76,11 @@ def _rms(x: Array) -> float:
     return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
 
 
+def _num(x: float | None) -> float:
+    """A summary.json number: null (NaN or ±inf when written) as NaN."""
+    return float("nan") if x is None else float(x)
+
+
 def _windows(faults: list[dict[str, Any]], blade: int | None = None) -> list[tuple[int, int]]:
     return [(int(f["start_ns"]), int(f["end_ns"])) for f in faults
             if blade is None or int(f["blade"]) == blade]
@@ -161,9 +166,10 @@ def score(blades: pd.DataFrame, tpp: pd.DataFrame, summary: dict[str, Any],
     bias: dict[int, dict[str, float]] = {}
     for k_s, chans in truth_summary["accelerometers"].items():
         est = summary["accelerometers"].get(k_s, {})
-        sf[int(k_s)] = {c: est[c]["scale_factor"] / v["scale_factor"] - 1.0
+        # a channel the reduction could not fit has null (summary.json's NaN): NaN here
+        sf[int(k_s)] = {c: _num(est[c]["scale_factor"]) / v["scale_factor"] - 1.0
                         for c, v in chans.items() if c in est}
-        bias[int(k_s)] = {c: est[c]["bias_m_s2"] - v["bias_m_s2"]
+        bias[int(k_s)] = {c: _num(est[c]["bias_m_s2"]) - v["bias_m_s2"]
                           for c, v in chans.items() if c in est}
     # the truth's own multi-blade coefficients, where no blade is in a fault window
     healthy = inner & ~_inside(t, _windows(injected), pad)
