@@ -67,25 +67,6 @@ RIGID_PER_REV = 2.5
 REF_SIGMA_FACTOR = 3.0
 
 
-def sigma_scale(err: Array, sigma: Array, sigma_ref: Array) -> float:
-    """What an identification's models' 1-σ of one state is multiplied by (est. 13.3b):
-    over its window, the real-time estimate's RMS error against the reference (the
-    window's offline reduction), less the reference's own error variance (its 1-σ), over
-    the estimate's RMS σ; at least 1 (a model is not believed more precise than it
-    proved), 1 without rows to tell.
-
-    ``sqrt(max(mean(err²) − mean(σ_ref²), 0) / mean(σ²))`` over the rows where all
-    three are finite and the reference is trusted (its σ at most ``REF_SIGMA_FACTOR``
-    times its median: not its edges, where the offline reduction has the lasers alone)."""
-    ok = np.isfinite(err) & np.isfinite(sigma) & np.isfinite(sigma_ref) & (sigma > 0)
-    if ok.any():
-        ok &= sigma_ref <= REF_SIGMA_FACTOR * np.median(sigma_ref[ok])
-    if ok.sum() < 2:
-        return 1.0
-    excess = float(np.mean(err[ok] ** 2) - np.mean(sigma_ref[ok] ** 2))
-    return max(float(np.sqrt(max(excess, 0.0) / np.mean(sigma[ok] ** 2))), 1.0)
-
-
 @dataclass(frozen=True)
 class ErrorBand:
     """One band of an axis's pseudo-measurement error (est. 13.1): a resonator at
@@ -195,19 +176,43 @@ def held_many(t_sample_ns: list[NDArray[np.int64]], x: list[Array],
     return out, age
 
 
+def trusted_rows(sigma_ref: Array) -> NDArray[np.bool_]:
+    """The rows where a reference is better than what it measures (est. 13.3): its own
+    1-σ finite and at most ``REF_SIGMA_FACTOR`` times its median."""
+    with np.errstate(invalid="ignore"):
+        med = np.nanmedian(sigma_ref) if np.isfinite(sigma_ref).any() else np.nan
+        return np.isfinite(sigma_ref) & (sigma_ref <= REF_SIGMA_FACTOR * med)
+
+
 def trusted_reference(e1: Array, e2: Array, sigma_ref: Array) -> tuple[Array, Array]:
     """The pseudo-measurements' errors ``e1``, ``e2`` against a reference, kept where
     the reference is better than what it measures (est. 13.3): its own 1-σ of α̈,
     ``sigma_ref``, at most ``REF_SIGMA_FACTOR`` times its median, NaN elsewhere, and
     cut to the span from the first such row to the last (a window's edges, where the
     offline reduction has the lasers alone, are not zeros in Welch's segments)."""
-    med = np.nanmedian(sigma_ref) if np.isfinite(sigma_ref).any() else np.nan
-    good = np.isfinite(sigma_ref) & (sigma_ref <= REF_SIGMA_FACTOR * med)
+    good = trusted_rows(sigma_ref)
     idx = np.flatnonzero(good)
     if idx.size == 0:
         return e1[:0], e2[:0]
     span = slice(int(idx[0]), int(idx[-1]) + 1)
     return (np.where(good, e1, np.nan)[span], np.where(good, e2, np.nan)[span])
+
+
+def sigma_scale(err: Array, sigma: Array, sigma_ref: Array) -> float:
+    """What an identification's models' 1-σ of one state is multiplied by (est. 13.3b):
+    over its window, the real-time estimate's RMS error against the reference (the
+    window's offline reduction), less the reference's own error variance (its 1-σ), over
+    the estimate's RMS σ; at least 1 (a model is not believed more precise than it
+    proved), 1 without rows to tell.
+
+    ``sqrt(max(mean(err²) − mean(σ_ref²), 0) / mean(σ²))`` over the rows where all
+    three are finite and the reference is trusted (its σ at most ``REF_SIGMA_FACTOR``
+    times its median: not its edges, where the offline reduction has the lasers alone)."""
+    ok = trusted_rows(sigma_ref) & np.isfinite(err) & np.isfinite(sigma) & (sigma > 0)
+    if ok.sum() < 2:
+        return 1.0
+    excess = float(np.mean(err[ok] ** 2) - np.mean(sigma_ref[ok] ** 2))
+    return max(float(np.sqrt(max(excess, 0.0) / np.mean(sigma[ok] ** 2))), 1.0)
 
 
 def error_bands(e1: Array, e2: Array, fs_hz: float, rev_hz: float,
