@@ -278,17 +278,18 @@ LOST_TARGET_DEG = 0.05
 #: the target: docs/estimation.md §13.6), and the blades without their lasers through
 #: their fault windows, onset included (blade 1's d2 null for 0.3 s, blade 3's lasers
 #: stuck for 5 s)
-REALTIME_MEASURED = {"beta": 0.00538, "zeta": 0.00400, "theta": 0.00657, "beta_dot": 0.00681,
-                     "zeta_dot": 0.00552, "beta_ddot": 4.54, "zeta_ddot": 34.7}
-LOST_MEASURED = {(1, "beta"): 0.0230, (1, "zeta"): 0.0132, (3, "beta"): 0.0266,
-                 (3, "zeta"): 0.0243}
+REALTIME_MEASURED = {"beta": 0.00532, "zeta": 0.00366, "theta": 0.00657, "beta_dot": 0.00667,
+                     "zeta_dot": 0.00481, "beta_ddot": 4.43, "zeta_ddot": 24.9}
+LOST_MEASURED = {(1, "beta"): 0.0247, (1, "zeta"): 0.0122, (3, "beta"): 0.0269,
+                 (3, "zeta"): 0.0262}
 #: a2 in the real-time mode (263 Hz, no faults), the worst blade: θ through the
 #: swashplate from the tracks that predict the 1/rev (est. 13.5c; 0.0133° with the plain
-#: jerk tracks, the raw laser 0.0082–0.0089°); β (by 0.06 %: the first identification's
-#: seconds, est. 13.6), θ, β̇ and ζ̈ miss their targets (docs/estimation.md §13.6)
-REALTIME_MEASURED_A2 = {"beta": 0.008005, "zeta": 0.00641, "theta": 0.00868,
-                        "beta_dot": 0.01145, "zeta_dot": 0.00842, "beta_ddot": 5.95,
-                        "zeta_ddot": 40.4}
+#: jerk tracks, the raw laser 0.0082–0.0089°); θ, β̇ and ζ̈ miss their targets
+#: (docs/estimation.md §13.6). β met it with the axes' periodic model (est. 13.3c:
+#: 0.008005° before)
+REALTIME_MEASURED_A2 = {"beta": 0.00754, "zeta": 0.00581, "theta": 0.00868,
+                        "beta_dot": 0.01056, "zeta_dot": 0.00724, "beta_ddot": 5.79,
+                        "zeta_ddot": 26.0}
 
 
 #: the real-time detectors' latency (est. 13.5), s: a laser sample invalid (a1's d2 null)
@@ -306,13 +307,13 @@ REALTIME_LATENCY_S = {"lost": 0.005, "stuck": 0.013, "dropout": 0.004}
 #: identification's window (est. 13.3b). Before 2026-12-25: θ 55–59 % within ±2σ at a
 #: median ratio of 1.60–1.77 (the offline smoother's noise), β̈ and ζ̈ 75–91 %
 REALTIME_SIGMA_MEASURED = {
-    "a1-maneuver": {"beta": (0.970, 0.58), "zeta": (0.973, 0.60), "theta": (0.959, 0.62),
-                    "beta_dot": (0.976, 0.59), "zeta_dot": (0.967, 0.61),
-                    "beta_ddot": (0.951, 0.68), "zeta_ddot": (0.949, 0.69)},
-    "a2-rascal263-protobuf": {"beta": (0.957, 0.65), "zeta": (0.974, 0.60),
-                              "theta": (0.965, 0.60), "beta_dot": (0.983, 0.55),
-                              "zeta_dot": (0.983, 0.54), "beta_ddot": (0.930, 0.74),
-                              "zeta_ddot": (0.949, 0.70)},
+    "a1-maneuver": {"beta": (0.971, 0.58), "zeta": (0.971, 0.62), "theta": (0.959, 0.62),
+                    "beta_dot": (0.975, 0.60), "zeta_dot": (0.950, 0.67),
+                    "beta_ddot": (0.951, 0.68), "zeta_ddot": (0.949, 0.70)},
+    "a2-rascal263-protobuf": {"beta": (0.955, 0.66), "zeta": (0.962, 0.63),
+                              "theta": (0.965, 0.60), "beta_dot": (0.965, 0.64),
+                              "zeta_dot": (0.966, 0.64), "beta_ddot": (0.925, 0.75),
+                              "zeta_ddot": (0.958, 0.67)},
 }
 REALTIME_SIGMA_OPEN: set[tuple[str, str]] = set()
 

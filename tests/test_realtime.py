@@ -186,6 +186,61 @@ def test_sigma_scale_is_the_error_beyond_the_reference_over_sigma():
     assert rt.sigma_scale(np.full(n, np.nan), ones, ones) == 1.0
 
 
+def _periodic_motion(rng, q, om, n, dt=1e-3):
+    """(α̇, α̈) of the periodic jerk model driven at density ``q`` (est. 13.5c), exactly
+    discretised, from a 1/rev of 0.05 rad."""
+    F, Q = kalman.periodic_jerk_model(dt, q, om)
+    w = rng.multivariate_normal(np.zeros(3), Q, n)
+    x = np.empty((n, 3))
+    x[0] = [0.02, 0.05 * om, 0.0]
+    for i in range(1, n):  # a test's oracle, not a production path
+        x[i] = F @ x[i - 1] + w[i]
+    return x[:, 1], x[:, 2]
+
+
+def test_periodic_density_is_the_driving_noise_of_the_models_own_motion():
+    """est. 13.3c against its closed form: the motion of the periodic jerk model driven
+    at q = 40 (rad/s³)²/Hz (60 s at 1 kHz) gives q back (Welch's mean over 0.05–2.4/rev:
+    over 20 seeds 39.4 ± 1.3, so within 10 %); its free motion alone, a constant and a
+    1/rev of 0.05 rad, gives none (its central difference's 1/rev, 10⁻⁵ of that q); an
+    untrusted edge (a tenth of
+    the rows, α̈ wrong by 1000 rad/s², its σ 1000 times the median) changes nothing
+    beyond the spread; too few trusted rows tell nothing (NaN)."""
+    rng = np.random.default_rng(7)
+    om, fs, n = 27.0, 1000.0, 60_000
+    rev = om / (2 * np.pi)
+    ad, add = _periodic_motion(rng, 40.0, om, n)
+    ones = np.ones(n)
+    assert rt.periodic_density(ad, add, ones, om, fs, rev) == pytest.approx(40.0, rel=0.10)
+    t = np.arange(n) / fs
+    free = rt.periodic_density(-0.05 * om * np.sin(om * t), -0.05 * om**2 * np.cos(om * t),
+                               ones, om, fs, rev)
+    assert 0 <= free < 4e-4
+    edge, sig = add.copy(), ones.copy()
+    edge[: n // 10] += rng.normal(0, 1000.0, n // 10)
+    sig[: n // 10] = 1000.0
+    assert rt.periodic_density(ad, edge, sig, om, fs, rev) == pytest.approx(40.0, rel=0.10)
+    few = rt.PERIODIC_MIN_ROWS - 1
+    assert np.isnan(rt.periodic_density(ad[:few], add[:few], ones[:few], om, fs, rev))
+
+
+def test_an_identified_axis_takes_the_periodic_model_where_given_else_the_jerk_models():
+    """``realtime.identified``: an axis given a periodic model (est. 13.3c) takes its F, Q
+    and density as they are, marked periodic; the other keeps the window's jerk model at
+    ``Q_MARGIN`` times its density within ``Q_BOUNDS`` (a density of 20 becomes 10³)."""
+    jerk = kalman.jerk_model(1e-3, 20.0)
+    per = kalman.periodic_jerk_model(1e-3, 7.5, 27.0)
+    R = {"flap": np.eye(4), "lag": 2 * np.eye(4)}
+    got = rt.identified({"flap": jerk, "lag": jerk}, R, {}, {"lag": (*per, 7.5)})
+    assert got["lag"].periodic and got["lag"].psd == 7.5
+    np.testing.assert_array_equal(got["lag"].F0, per[0])
+    np.testing.assert_array_equal(got["lag"].Q0, per[1])
+    np.testing.assert_array_equal(got["lag"].R, R["lag"])
+    assert not got["flap"].periodic
+    assert got["flap"].psd == pytest.approx(1e3, rel=1e-9)
+    np.testing.assert_allclose(got["flap"].Q0, kalman.jerk_model(1e-3, 1e3)[1], rtol=1e-9)
+
+
 def test_schedule_grows_then_slides():
     """Windows end 1.5, 3, 6, 12, 24 and 48 s after the start, from it; then every 30 s,
     the last 60 s (est. 13.3); each window's models apply a quarter of its length after
@@ -372,3 +427,20 @@ def test_the_summary_says_which_identifications_kept_their_allowance():
     got = [(d["allowance_s"], d["compute_s"], d["within_allowance"])
            for d in doc["identifications"]]
     assert got == [(0.5, 0.6, False), (0.75, 0.75, True), (1.5, 0.2, True)]
+
+
+def test_the_summary_gives_each_axis_rigid_model_and_its_density():
+    """``reduce.realtime_doc`` ``rigid_model``: per blade and axis, ``periodic`` (est.
+    13.3c) or ``jerk`` and the density the filter ran with, to four digits."""
+    from rascal_reduce.estimation.reduce import realtime_doc
+
+    jerk = kalman.jerk_model(1e-3, 20.0)
+    per = kalman.periodic_jerk_model(1e-3, 7.5, 27.0)
+    axes = {2: rt.identified({"flap": jerk, "lag": jerk}, {"flap": np.eye(4), "lag": np.eye(4)},
+                             {}, {"lag": (*per, 7.123456)})}
+    t0 = 1_000_000_000
+    ident = rt.Identification(t0 + 2_000_000_000, axes, {}, t0, t0 + 1_500_000_000, 0.1)
+    doc = realtime_doc(rt.Realtime(t0, {}, (ident,), 27.0, False), t0)
+    assert doc["identifications"][0]["rigid_model"] == {
+        "2": {"flap": {"model": "jerk", "psd": 1000.0},
+              "lag": {"model": "periodic", "psd": 7.123}}}

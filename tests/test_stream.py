@@ -231,11 +231,12 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     """Blade 2's lasers lost for 10 s: from 0.5 s after the loss to its end, its β and
     ζ from its accelerometers alone, the prior motion the blade ahead's at the same
     azimuth but for the blade's own flap estimate in the lag's known inputs
-    (est. 13.5), within 0.030° and 0.040° RMS of the truth (measured 0.025°, 0.034°;
-    0.039° for ζ with the blade ahead's β; the issue's target 0.05°); θ the other
+    (est. 13.5), within 0.028° and 0.040° RMS of the truth (measured 0.023°, 0.034°;
+    β 0.025° with the plain jerk model before est. 13.3c, 0.039° for ζ with the blade
+    ahead's β; the issue's target 0.05°); θ the other
     blades' swashplate's, within 0.065°
     (measured 0.055°). The other blades' estimates do not suffer: blade 1's β within
-    0.0045° (measured 0.0042°). Its source is the other blades' there, its own lasers'
+    0.0045° (measured 0.0041°). Its source is the other blades' there, its own lasers'
     before, and the summary's ``realtime.lost`` has that one span."""
     su, _, rows, est, truth, _ = captured
     t0 = int(truth.t_ns.iloc[0])
@@ -265,7 +266,7 @@ def test_a_blade_whose_lasers_are_lost_is_estimated_from_its_accelerometers(capt
     assert (span["blade"], span["sensor"]) == (2, "laser")
     assert 0 < span["from_s"] + t_first - LOST_S[0] <= 3 * PERIOD_S + 1e-3
     assert abs(span["to_s"] + t_first - LOST_S[1]) <= PERIOD_S + 1e-3
-    assert rms_deg(2, "flap", "beta") <= 0.030
+    assert rms_deg(2, "flap", "beta") <= 0.028
     assert rms_deg(2, "lag", "zeta") <= 0.040
     assert rms_deg(2, None, "theta") <= 0.065
     assert rms_deg(1, "flap", "beta") <= 0.0045
@@ -702,11 +703,12 @@ def test_an_impact_burst_below_the_rail_is_gated_out(captured, monkeypatch):
     at the 500 m/s² rail, so that the range test keeps most of it), pushed through the
     stream with the clean flight's set-up. Blade 1's flap pseudo-measurements are gated
     out against its fresh laser track (est. 13.5), so its β over the burst and the 0.2 s
-    after it stays within 0.0037° RMS of the truth (measured 0.0030°); without the gate
-    the same stream errs by 0.04° or more (measured 0.052°). No channel is read the other
-    way (on this short burst even without the reversal test's hold; the next test needs
-    it). Before the burst the estimates are the clean flight's exactly: the stream is
-    causal."""
+    after it stays within 0.0035° RMS of the truth (measured 0.0032°); without the gate
+    the same stream errs by 0.033° or more (measured 0.037°; 0.052° with the plain jerk
+    model before est. 13.3c, whose larger density followed the burst further). No channel
+    is read the other way (on this short burst even without the reversal test's hold;
+    the next test needs it). Before the burst the estimates are the clean flight's
+    exactly: the stream is causal."""
     su, flight, rows, clean, truth, _ = captured
     hit, t_b = _burst_flight(flight, 0.09)
     during = (rows >= t_b) & (rows < t_b + int(0.29e9))
@@ -721,9 +723,9 @@ def test_an_impact_burst_below_the_rail_is_gated_out(captured, monkeypatch):
     before = rows < t_b
     np.testing.assert_array_equal(gated.states[1]["flap"][0][before],
                                   clean.states[1]["flap"][0][before])
-    assert beta_err(gated) <= 0.0037
+    assert beta_err(gated) <= 0.0035
     monkeypatch.setattr(stream.rt, "GATE_SIGMAS", np.inf)
-    assert beta_err(stream.whole_flight(su, hit, rows)) >= 0.04
+    assert beta_err(stream.whole_flight(su, hit, rows)) >= 0.033
 
 
 def test_a_long_impact_burst_turns_no_channel(captured, monkeypatch):

@@ -81,7 +81,8 @@ class ErrorBand:
 
 @dataclass(frozen=True)
 class AxisModel:
-    """One axis's real-time model: the rigid jerk model (``F0``, ``Q0``), the
+    """One axis's real-time model: the rigid model (``F0``, ``Q0``: the periodic jerk
+    model of the window's density, est. 13.3c, else the plain one), the
     measurement noise ``R`` of the rows ``[pseudo α, pseudo α̈, laser α, extrapolated
     laser α]`` and the error bands."""
 
@@ -89,6 +90,10 @@ class AxisModel:
     Q0: Array
     R: Array
     bands: tuple[ErrorBand, ...] = ()
+    #: the rigid model's driving density, (rad/s³)²/Hz, and whether it is the periodic
+    #: jerk model (est. 13.5c, 13.3c) or the plain one
+    psd: float = float("nan")
+    periodic: bool = False
 
 
 def resonator(dt_s: float, freq_hz: float, damping: float, rms: float) -> tuple[Array, Array]:
@@ -215,6 +220,36 @@ def sigma_scale(err: Array, sigma: Array, sigma_ref: Array) -> float:
     return max(float(np.sqrt(max(excess, 0.0) / np.mean(sigma[ok] ** 2))), 1.0)
 
 
+def periodic_density(alpha_dot: Array, alpha_ddot: Array, sigma_ref: Array,
+                     omega_rad_s: float, fs_hz: float, rev_hz: float) -> float:
+    """The density ``q`` of the periodic jerk model (est. 13.5c) that a reference motion
+    implies (est. 13.3c), (rad/s³)²/Hz; NaN with too few rows to tell.
+
+    The model's driving noise is ``w = d/dt α̈ + Ω² α̇``: what is neither a constant nor
+    the 1/rev. It is formed from the reference's own ``α̇`` and ``α̈`` (the window's
+    offline reduction, on the rows where it is trusted: :func:`trusted_rows` of its 1-σ
+    of α̈) and its two-sided spectral density averaged over ``PERIODIC_BAND_REV``, the
+    band the reference holds (its prefilter passes 2.5/rev): the manoeuvre, the lag's
+    own mode, the higher harmonics, as white noise of the same power there."""
+    good = trusted_rows(sigma_ref) & np.isfinite(alpha_dot) & np.isfinite(alpha_ddot)
+    idx = np.flatnonzero(good)
+    if idx.size < PERIODIC_MIN_ROWS:
+        return float("nan")
+    span = slice(int(idx[0]), int(idx[-1]) + 1)
+    ok = good[span]
+    ad = np.where(ok, alpha_dot[span], 0.0)
+    add = np.where(ok, alpha_ddot[span], 0.0)
+    w = np.gradient(add, 1.0 / fs_hz) + omega_rad_s**2 * ad
+    w[~ok] = 0.0
+    nper = int(min(w.size, 2 ** round(np.log2(max(fs_hz * 4, 256)))))
+    f, P = signal.welch(w, fs=fs_hz, nperseg=nper)  # one-sided
+    lo, hi = PERIODIC_BAND_REV
+    band = (f >= lo * rev_hz) & (f <= hi * rev_hz)
+    if not band.any():
+        return float("nan")
+    return float(np.mean(P[band]) / 2 / ok.mean())
+
+
 def error_bands(e1: Array, e2: Array, fs_hz: float, rev_hz: float,
                 max_bands: int = MAX_BANDS) -> tuple[ErrorBand, ...]:
     """The narrow bands of an axis's pseudo-measurement errors, ``e1`` of α (rad) and
@@ -315,6 +350,20 @@ REVERSED_EVIDENCE = 1000.0
 #: gate, for at least this long, s: an impact burst, which no flip explains for long,
 #: cannot turn a channel
 REVERSED_HOLD_S = 0.02
+#: each axis filter's rigid model is the periodic jerk model (est. 13.3c, 13.5c), its
+#: density the window's reference motion's (:func:`periodic_density`) over this band,
+#: per rev (below the offline prefilter's 2.5/rev, above the window's mean), from at
+#: least ``PERIODIC_MIN_ROWS`` trusted rows; with fewer, the plain jerk model of the
+#: identified density (``Q_MARGIN``, ``Q_BOUNDS``) as before
+PERIODIC_BAND_REV = (0.05, 2.4)
+PERIODIC_MIN_ROWS = 256
+#: the density measured on a window, times this (est. 13.3c): the model must follow what
+#: comes after its window, and a window's density is a mean over it. On a1–a3 every state
+#: gained at 1, 2, 3, 5 and 10 (ζ̈ most at 1: a1 16 % against 25 % at 5), but at 2 and 3
+#: the project's simulated `faults` flight's ζ erred by 0.0095° and 0.0082° against 0.0037°
+#: with the plain jerk model (its identification windows hold a hub-force dropout and a
+#: blade's inconsistent lasers), and at 5 by 0.0068°
+PERIODIC_MARGIN = 5.0
 #: the first rows: the lasers' noise and the jerk's density from this long a start, s
 #: (est. 13.3); before it, no estimate
 START_S = 1.0
@@ -475,15 +524,23 @@ def pseudo_alpha_sigma(m: AxisModel) -> float:
 
 
 def identified(F0: dict[str, tuple[Array, Array]], R: dict[str, Array],
-               bands: dict[str, tuple[ErrorBand, ...]]) -> dict[str, AxisModel]:
-    """A blade's identified models: each axis's jerk model and noise from the
-    identification window's reduction, and its error bands."""
-    out = {}
+               bands: dict[str, tuple[ErrorBand, ...]],
+               periodic: dict[str, tuple[Array, Array, float]] | None = None
+               ) -> dict[str, AxisModel]:
+    """A blade's identified models: each axis's noise from the identification window's
+    reduction, its error bands, and its rigid model: ``periodic[axis]`` where given (the
+    periodic jerk model of the reference's density, est. 13.3c), else the window's jerk
+    model at ``Q_MARGIN`` times its density within ``Q_BOUNDS``."""
+    out: dict[str, AxisModel] = {}
     for a in ("flap", "lag"):
+        if periodic is not None and a in periodic:
+            F, Q, qp = periodic[a]
+            out[a] = AxisModel(F, Q, R[a], bands.get(a, ()), qp, True)
+            continue
         F, Q = F0[a]
         q = Q[2, 2] / F[1, 2]  # the model's density: Q₃₃ = q Δt
         scale = float(np.clip(q * Q_MARGIN, *Q_BOUNDS) / q) if q > 0 else 1.0
-        out[a] = AxisModel(F, Q * scale, R[a], bands.get(a, ()))
+        out[a] = AxisModel(F, Q * scale, R[a], bands.get(a, ()), q * scale)
     return out
 
 

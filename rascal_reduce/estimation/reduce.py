@@ -530,10 +530,14 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         window = rt_mod.between(flight, None if a == t0 else a, b)
         r, said = _window_reduction(window, cfg, cal, opts)
         models = {ax: kalman.jerk_model(tb.dt_s, r.noise.process_jerk_psd[ax]) for ax in AXES}
-        axes = {k: rt_mod.identified(models, held(k, r.noise.R[k], r.noise.laser_var[k]), {})
+        rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
+        q = _periodic_densities(r, rows, omega, tb.fs_hz, inputs.rev_hz, cfg.n_blades)
+        periodic = {ax: (*kalman.periodic_jerk_model(tb.dt_s, v, omega), v)
+                    for ax, v in q.items() if np.isfinite(v)}
+        axes = {k: rt_mod.identified(models, held(k, r.noise.R[k], r.noise.laser_var[k]), {},
+                                     periodic)
                 for k in range(1, cfg.n_blades + 1)}
         plain = rt_mod.Identification(b, axes, r.accel_errors)
-        rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
         short = (rows[-1] - rows[0]) * 1e-9 < rt_mod.BANDS_MIN_S  # too short for bands
         first = replace(plain, t_from_ns=int(rows[0]))
         # the lasers' tracks and the rotor as the last window's (their gains solved once)
@@ -560,7 +564,8 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                                                                   inputs.rev_hz)
                 if short:  # the errors as white noise: the accelerometers, trusted less
                     R_k[axis] = rt_mod.with_errors(R_k[axis], e1, e2)
-            axes[k] = rt_mod.identified(models, held(k, R_k, r.noise.laser_var[k]), bands)
+            axes[k] = rt_mod.identified(models, held(k, R_k, r.noise.laser_var[k]), bands,
+                                        periodic)
         ident = rt_mod.Identification(int(rows[0]), axes, r.accel_errors)
         scales = _sigma_scales(stream.setup(cfg, cal, tb.dt_s, tb.periods, rt_mod.Realtime(
             t_start, lasers, (ident,), omega, assumed), base=su), flight, lead, rows, r)
@@ -572,6 +577,25 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                      "beyond its allowance", (a - t0) * 1e-9, (b - t0) * 1e-9,
                      done[-1].compute_s, late)
     return rt_mod.Realtime(t_start, lasers, tuple(done), omega, assumed)
+
+
+def _periodic_densities(r: Reduction, rows: NDArray[np.int64], omega_rad_s: float,
+                        fs_hz: float, rev_hz: float, n_blades: int) -> dict[str, float]:
+    """Each axis's density of the periodic jerk model (est. 13.3c): the mean over the
+    blades of what the window's offline reduction ``r`` implies on the identification's
+    ``rows`` (:func:`.realtime.periodic_density`; the blades fly one rotor's azimuths),
+    times ``PERIODIC_MARGIN``; NaN where no blade's rows tell."""
+    t_ref = r.column("t_ns")
+    out = {}
+    for axis, name in (("flap", "beta"), ("lag", "zeta")):
+        q = []
+        for k in range(1, n_blades + 1):
+            ad, add, sig = (np.interp(rows, t_ref, r.column(f"{name}_{d}{k}"))
+                            for d in ("dot_", "ddot_", "ddot_sigma_"))
+            q.append(rt_mod.periodic_density(ad, add, sig, omega_rad_s, fs_hz, rev_hz))
+        told = [v for v in q if np.isfinite(v)]
+        out[axis] = rt_mod.PERIODIC_MARGIN * float(np.mean(told)) if told else float("nan")
+    return out
 
 
 def _sigma_scales(trial: stream.Setup, flight: Flight, lead: NDArray[np.int64],
@@ -633,6 +657,10 @@ def realtime_doc(models: rt_mod.Realtime, t0_ns: int) -> dict[str, Any]:
              "warnings": list(ident.warnings),
              "sigma_scale": {str(k): {axis: [round(v, 4) for v in sc] for axis, sc in d.items()}
                              for k, d in ident.sigma_scale.items()},
+             "rigid_model": {str(k): {axis: {"model": "periodic" if m.periodic else "jerk",
+                                             "psd": float(f"{m.psd:.4g}")}
+                                      for axis, m in axes.items()}
+                             for k, axes in ident.axes.items()},
              "bands": {str(k): {axis: [{"freq_hz": round(b.freq_hz, 3),
                                         "damping": round(b.damping, 4), "rms_rad_s2": b.rms,
                                         "ratio_s2": b.ratio_s2} for b in m.bands]
