@@ -203,9 +203,10 @@ def test_periodic_density_is_the_driving_noise_of_the_models_own_motion():
     at q = 40 (rad/s³)²/Hz (60 s at 1 kHz) gives q back (Welch's mean over 0.05–2.4/rev:
     over 20 seeds 39.4 ± 1.3, so within 10 %); its free motion alone, a constant and a
     1/rev of 0.05 rad, gives none (its central difference's 1/rev, 10⁻⁵ of that q); an
-    untrusted edge (a tenth of
-    the rows, α̈ wrong by 1000 rad/s², its σ 1000 times the median) changes nothing
-    beyond the spread; too few trusted rows tell nothing (NaN)."""
+    untrusted edge (a tenth of the rows, α̈ wrong by 1000 rad/s², its σ 1000 times the
+    median), or untrusted rows inside the span (every 20th of its second half, the
+    differences that reach them left out with them: 57 with them), change nothing beyond
+    the spread; too few trusted rows tell nothing (NaN)."""
     rng = np.random.default_rng(7)
     om, fs, n = 27.0, 1000.0, 60_000
     rev = om / (2 * np.pi)
@@ -220,6 +221,10 @@ def test_periodic_density_is_the_driving_noise_of_the_models_own_motion():
     edge[: n // 10] += rng.normal(0, 1000.0, n // 10)
     sig[: n // 10] = 1000.0
     assert rt.periodic_density(ad, edge, sig, om, fs, rev) == pytest.approx(40.0, rel=0.10)
+    gaps, sig = add.copy(), ones.copy()  # and untrusted rows inside the span, 1 in 20
+    gaps[n // 2::20] += 1000.0  # (57 with the differences into them kept)
+    sig[n // 2::20] = 1000.0
+    assert rt.periodic_density(ad, gaps, sig, om, fs, rev) == pytest.approx(40.0, rel=0.10)
     few = rt.PERIODIC_MIN_ROWS - 1
     assert np.isnan(rt.periodic_density(ad[:few], add[:few], ones[:few], om, fs, rev))
 

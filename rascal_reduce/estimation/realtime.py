@@ -240,6 +240,8 @@ def periodic_density(alpha_dot: Array, alpha_ddot: Array, sigma_ref: Array,
     ad = np.where(ok, alpha_dot[span], 0.0)
     add = np.where(ok, alpha_ddot[span], 0.0)
     w = np.gradient(add, 1.0 / fs_hz) + omega_rad_s**2 * ad
+    # a difference reaching into an untrusted row is not w: those rows count as gaps too
+    ok = ok & np.r_[True, ok[:-1]] & np.r_[ok[1:], True]
     w[~ok] = 0.0
     nper = int(min(w.size, 2 ** round(np.log2(max(fs_hz * 4, 256)))))
     f, P = signal.welch(w, fs=fs_hz, nperseg=nper)  # one-sided
