@@ -287,9 +287,9 @@ LOST_MEASURED = {(1, "beta"): 0.0247, (1, "zeta"): 0.0122, (3, "beta"): 0.0269,
 #: jerk tracks, the raw laser 0.0082–0.0089°); θ, β̇ and ζ̈ miss their targets
 #: (docs/estimation.md §13.6). β met it with the axes' periodic model (est. 13.3c:
 #: 0.008005° before)
-REALTIME_MEASURED_A2 = {"beta": 0.00754, "zeta": 0.00581, "theta": 0.00868,
-                        "beta_dot": 0.01056, "zeta_dot": 0.00724, "beta_ddot": 5.79,
-                        "zeta_ddot": 26.0}
+REALTIME_MEASURED_A2 = {"beta": 0.00754, "zeta": 0.00569, "theta": 0.00868,
+                        "beta_dot": 0.01046, "zeta_dot": 0.00620, "beta_ddot": 5.62,
+                        "zeta_ddot": 19.7}
 
 
 #: the real-time detectors' latency (est. 13.5), s: a laser sample invalid (a1's d2 null)
@@ -310,10 +310,10 @@ REALTIME_SIGMA_MEASURED = {
     "a1-maneuver": {"beta": (0.971, 0.58), "zeta": (0.971, 0.62), "theta": (0.959, 0.62),
                     "beta_dot": (0.975, 0.60), "zeta_dot": (0.950, 0.67),
                     "beta_ddot": (0.951, 0.68), "zeta_ddot": (0.949, 0.70)},
-    "a2-rascal263-protobuf": {"beta": (0.955, 0.66), "zeta": (0.962, 0.63),
+    "a2-rascal263-protobuf": {"beta": (0.954, 0.66), "zeta": (0.964, 0.62),
                               "theta": (0.965, 0.60), "beta_dot": (0.965, 0.64),
-                              "zeta_dot": (0.966, 0.64), "beta_ddot": (0.925, 0.75),
-                              "zeta_ddot": (0.958, 0.67)},
+                              "zeta_dot": (0.969, 0.61), "beta_ddot": (0.923, 0.77),
+                              "zeta_ddot": (0.961, 0.66)},
 }
 REALTIME_SIGMA_OPEN: set[tuple[str, str]] = set()
 

@@ -206,7 +206,9 @@ def test_periodic_density_is_the_driving_noise_of_the_models_own_motion():
     untrusted edge (a tenth of the rows, α̈ wrong by 1000 rad/s², its σ 1000 times the
     median), or untrusted rows inside the span (every 20th of its second half, the
     differences that reach them left out with them: 57 with them), change nothing beyond
-    the spread; too few trusted rows tell nothing (NaN)."""
+    the spread, nor does a block of 30 % of the rows untrusted inside it (the density
+    over the rows left: 27 without that correction); under ``PERIODIC_MIN_S`` of trusted
+    rows tell nothing (NaN)."""
     rng = np.random.default_rng(7)
     om, fs, n = 27.0, 1000.0, 60_000
     rev = om / (2 * np.pi)
@@ -225,8 +227,39 @@ def test_periodic_density_is_the_driving_noise_of_the_models_own_motion():
     gaps[n // 2::20] += 1000.0  # (57 with the differences into them kept)
     sig[n // 2::20] = 1000.0
     assert rt.periodic_density(ad, gaps, sig, om, fs, rev) == pytest.approx(40.0, rel=0.10)
-    few = rt.PERIODIC_MIN_ROWS - 1
+    block, sig = add.copy(), ones.copy()  # a block of 30 % untrusted inside the span
+    block[20_000:38_000] += 1000.0  # (27 without the correction for the rows left out)
+    sig[20_000:38_000] = 1000.0
+    assert rt.periodic_density(ad, block, sig, om, fs, rev) == pytest.approx(40.0, rel=0.10)
+    few = int(rt.PERIODIC_MIN_S * fs) - 1
     assert np.isnan(rt.periodic_density(ad[:few], add[:few], ones[:few], om, fs, rev))
+
+
+def test_an_axis_density_is_the_blades_mean_times_the_margin():
+    """``reduce._periodic_densities`` (est. 13.3c) on a window's reduction: blades driven
+    at 20 and 60 give each axis their mean, 40, times ``PERIODIC_MARGIN`` (within the
+    estimates' spread); a blade without a trusted row (its σ NaN) is left out, not
+    counted as nothing; an axis no blade tells is NaN (its jerk model kept)."""
+    from rascal_reduce.estimation.reduce import _periodic_densities
+
+    rng = np.random.default_rng(11)
+    om, fs, n = 27.0, 1000.0, 60_000
+    rows = np.arange(n, dtype=np.int64) * 1_000_000
+    cols = {"t_ns": rows}
+    for k, q in ((1, 20.0), (2, 60.0), (3, 40.0)):
+        ad, add = _periodic_motion(rng, q, om, n)
+        cols |= {f"beta_dot_{k}": ad, f"beta_ddot_{k}": add,
+                 f"beta_ddot_sigma_{k}": np.ones(n) if k < 3 else np.full(n, np.nan)}
+        for d in ("dot_", "ddot_", "ddot_sigma_"):
+            cols[f"zeta_{d}{k}"] = np.full(n, np.nan)
+
+    class _Window:  # the reduction's columns, as Reduction.column gives them
+        def column(self, name: str) -> np.ndarray:
+            return cols[name]
+
+    got = _periodic_densities(_Window(), rows, om, fs, om / (2 * np.pi), 3)  # type: ignore[arg-type]
+    assert got["flap"] == pytest.approx(40.0 * rt.PERIODIC_MARGIN, rel=0.10)
+    assert np.isnan(got["lag"])
 
 
 def test_an_identified_axis_takes_the_periodic_model_where_given_else_the_jerk_models():

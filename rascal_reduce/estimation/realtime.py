@@ -125,9 +125,10 @@ def augmented(m: AxisModel, dt_s: float) -> tuple[Array, Array, Array]:
 
 def aged(H: Array, age_s: float | Array) -> Array:
     """The laser rows of ``H`` read ``age_s`` earlier: ``α(t − τ) = α − τ α̇ + τ²/2 α̈``
-    (est. 13.2; the jerk model's own, to third order). For the laser tracks' periodic
-    model (est. 13.5c) the third-order term ``τ³ Ω² α̇ / 6`` is left out: under 0.001° for a 5° 1/rev
-    at a 3.8-ms age. An array of ages gives one ``H`` per age (…, 4, d)."""
+    (est. 13.2; the jerk model's own, to third order). For the periodic model (est.
+    13.5c: the laser tracks', and the axis filters' since est. 13.3c) the third-order
+    term ``τ³ Ω² α̇ / 6`` is left out: under 0.001° for a 5° 1/rev at a 3.8-ms age. An
+    array of ages gives one ``H`` per age (…, 4, d)."""
     age = np.asarray(age_s, float)[..., None]
     Ha = np.broadcast_to(H, age.shape[:-1] + H.shape).copy()
     Ha[..., 2:, 1] = -age * H[2:, 0]
@@ -233,7 +234,7 @@ def periodic_density(alpha_dot: Array, alpha_ddot: Array, sigma_ref: Array,
     own mode, the higher harmonics, as white noise of the same power there."""
     good = trusted_rows(sigma_ref) & np.isfinite(alpha_dot) & np.isfinite(alpha_ddot)
     idx = np.flatnonzero(good)
-    if idx.size < PERIODIC_MIN_ROWS:
+    if idx.size < 3:
         return float("nan")
     span = slice(int(idx[0]), int(idx[-1]) + 1)
     ok = good[span]
@@ -242,6 +243,8 @@ def periodic_density(alpha_dot: Array, alpha_ddot: Array, sigma_ref: Array,
     w = np.gradient(add, 1.0 / fs_hz) + omega_rad_s**2 * ad
     # a difference reaching into an untrusted row is not w: those rows count as gaps too
     ok = ok & np.r_[True, ok[:-1]] & np.r_[ok[1:], True]
+    if ok.sum() < PERIODIC_MIN_S * fs_hz:
+        return float("nan")
     w[~ok] = 0.0
     nper = int(min(w.size, 2 ** round(np.log2(max(fs_hz * 4, 256)))))
     f, P = signal.welch(w, fs=fs_hz, nperseg=nper)  # one-sided
@@ -355,13 +358,18 @@ REVERSED_HOLD_S = 0.02
 #: each axis filter's rigid model is the periodic jerk model (est. 13.3c, 13.5c), its
 #: density the window's reference motion's (:func:`periodic_density`) over this band,
 #: per rev (below the offline prefilter's 2.5/rev, above the window's mean), from at
-#: least ``PERIODIC_MIN_ROWS`` trusted rows; with fewer, the plain jerk model of the
-#: identified density (``Q_MARGIN``, ``Q_BOUNDS``) as before
+#: least ``PERIODIC_MIN_S`` of trusted rows (a revolution); with fewer, the plain jerk
+#: model of the identified density (``Q_MARGIN``, ``Q_BOUNDS``). Short is crude but not
+#: biased: over 200 seeds a density of 40 read from 256 rows at 1 kHz spread by 88 %,
+#: from 2 000 by 30 %; the first windows' models apply for a second or two, with the
+#: margin. With ``BANDS_MIN_S`` (1.5 s) instead, the first window's models were the jerk
+#: model's, and a1's ζ̈ erred by 26.4 % against 24.9 %, a3's by 235 against 217 %
 PERIODIC_BAND_REV = (0.05, 2.4)
-PERIODIC_MIN_ROWS = 256
+PERIODIC_MIN_S = 0.25
 #: the density measured on a window, times this (est. 13.3c): the model must follow what
-#: comes after its window, and a window's density is a mean over it. On a1–a3 every state
-#: gained at 1, 2, 3, 5 and 10 (ζ̈ most at 1: a1 16 % against 25 % at 5), but at 2 and 3
+#: comes after its window, and a window's density is a mean over it. On a1–a3 ζ, ζ̇ and
+#: ζ̈ gained at every margin from 1 to 10 (ζ̈ most at 1: a1 16 % against 25 % at 5), β and
+#: β̇ at 2 and above (at 1 a1's β 0.0057° against 0.0054°), but at 2 and 3
 #: the project's simulated `faults` flight's ζ erred by 0.0095° and 0.0082° against 0.0037°
 #: with the plain jerk model (its identification windows hold a hub-force dropout and a
 #: blade's inconsistent lasers), and at 5 by 0.0068°

@@ -531,7 +531,10 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         r, said = _window_reduction(window, cfg, cal, opts)
         models = {ax: kalman.jerk_model(tb.dt_s, r.noise.process_jerk_psd[ax]) for ax in AXES}
         rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
-        q = _periodic_densities(r, rows, omega, tb.fs_hz, inputs.rev_hz, cfg.n_blades)
+        # per rev at the tracks' speed (the encoder's up to START_S): causal, and the
+        # models' own Ω (the flight's mean speed, inputs.rev_hz, is not known yet here)
+        rev_hz = omega / (2 * np.pi)
+        q = _periodic_densities(r, rows, omega, tb.fs_hz, rev_hz, cfg.n_blades)
         periodic = {ax: (*kalman.periodic_jerk_model(tb.dt_s, v, omega), v)
                     for ax, v in q.items() if np.isfinite(v)}
         axes = {k: rt_mod.identified(models, held(k, r.noise.R[k], r.noise.laser_var[k]), {},
@@ -560,8 +563,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                 e1, e2 = rt_mod.trusted_reference(
                     za - ref, zdd - ref_dd,
                     np.interp(rows, t_ref, r.column(f"{name}_ddot_sigma_{k}")))
-                bands[axis] = () if short else rt_mod.error_bands(e1, e2, tb.fs_hz,
-                                                                  inputs.rev_hz)
+                bands[axis] = () if short else rt_mod.error_bands(e1, e2, tb.fs_hz, rev_hz)
                 if short:  # the errors as white noise: the accelerometers, trusted less
                     R_k[axis] = rt_mod.with_errors(R_k[axis], e1, e2)
             axes[k] = rt_mod.identified(models, held(k, R_k, r.noise.laser_var[k]), bands,
