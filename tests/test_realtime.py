@@ -236,11 +236,12 @@ def test_periodic_density_is_the_driving_noise_of_the_models_own_motion():
 
 
 def test_an_axis_density_is_the_blades_mean_times_the_margin():
-    """``reduce._periodic_densities`` (est. 13.3c) on a window's reduction: blades driven
-    at 20 and 60 give each axis their mean, 40, times ``PERIODIC_MARGIN`` (within the
+    """``reduce._periodic_densities`` (est. 13.3c) on a window's reduction (read on its rows
+    by ``reduce._on_rows``): blades driven at 20 and 60 give each axis their mean, 40,
+    times ``PERIODIC_MARGIN`` (within the
     estimates' spread); a blade without a trusted row (its σ NaN) is left out, not
     counted as nothing; an axis no blade tells is NaN (its jerk model kept)."""
-    from rascal_reduce.estimation.reduce import _periodic_densities
+    from rascal_reduce.estimation.reduce import _on_rows, _periodic_densities
 
     rng = np.random.default_rng(11)
     om, fs, n = 27.0, 1000.0, 60_000
@@ -257,7 +258,8 @@ def test_an_axis_density_is_the_blades_mean_times_the_margin():
         def column(self, name: str) -> np.ndarray:
             return cols[name]
 
-    got = _periodic_densities(_Window(), rows, om, fs, om / (2 * np.pi), 3)  # type: ignore[arg-type]
+    ref = _on_rows(_Window(), rows)  # type: ignore[arg-type]
+    got = _periodic_densities(ref, om, fs, om / (2 * np.pi), 3)
     assert got["flap"] == pytest.approx(40.0 * rt.PERIODIC_MARGIN, rel=0.10)
     assert np.isnan(got["lag"])
 

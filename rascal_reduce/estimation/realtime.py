@@ -232,15 +232,11 @@ def periodic_density(alpha_dot: Array, alpha_ddot: Array, sigma_ref: Array,
     of α̈) and its two-sided spectral density averaged over ``PERIODIC_BAND_REV``, the
     band the reference holds (its prefilter passes 2.5/rev): the manoeuvre, the lag's
     own mode, the higher harmonics, as white noise of the same power there."""
-    good = trusted_rows(sigma_ref) & np.isfinite(alpha_dot) & np.isfinite(alpha_ddot)
-    idx = np.flatnonzero(good)
-    if idx.size < 3:
+    ad, add = trusted_reference(alpha_dot, alpha_ddot, sigma_ref)  # NaN where untrusted
+    ok = np.isfinite(ad) & np.isfinite(add)
+    if ok.sum() < 3:
         return float("nan")
-    span = slice(int(idx[0]), int(idx[-1]) + 1)
-    ok = good[span]
-    ad = np.where(ok, alpha_dot[span], 0.0)
-    add = np.where(ok, alpha_ddot[span], 0.0)
-    w = np.gradient(add, 1.0 / fs_hz) + omega_rad_s**2 * ad
+    w = np.gradient(np.where(ok, add, 0.0), 1.0 / fs_hz) + omega_rad_s**2 * np.where(ok, ad, 0.0)
     # a difference reaching into an untrusted row is not w: those rows count as gaps too
     ok = ok & np.r_[True, ok[:-1]] & np.r_[ok[1:], True]
     if ok.sum() < PERIODIC_MIN_S * fs_hz:
@@ -360,8 +356,8 @@ REVERSED_HOLD_S = 0.02
 #: per rev (below the offline prefilter's 2.5/rev, above the window's mean), from at
 #: least ``PERIODIC_MIN_S`` of trusted rows (a revolution); with fewer, the plain jerk
 #: model of the identified density (``Q_MARGIN``, ``Q_BOUNDS``). Short is crude but not
-#: biased: over 200 seeds a density of 40 read from 256 rows at 1 kHz spread by 88 %,
-#: from 2 000 by 30 %; the first windows' models apply for a second or two, with the
+#: biased: over 200 seeds a density of 40 read from 256 rows at 1 kHz spread by 81 %,
+#: from 2 000 by 29 %; the first windows' models apply for a second or two, with the
 #: margin. With ``BANDS_MIN_S`` (1.5 s) instead, the first window's models were the jerk
 #: model's, and a1's ζ̈ erred by 26.4 % against 24.9 %, a3's by 235 against 217 %
 PERIODIC_BAND_REV = (0.05, 2.4)

@@ -26,6 +26,7 @@ whole-flight pass, and memory is bounded by the chunk, not by the flight.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 import warnings
@@ -513,6 +514,9 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
               for k in range(1, cfg.n_blades + 1)}
     done: list[rt_mod.Identification] = []
     su: stream.Setup | None = None
+    # revolutions at the tracks' speed (the encoder's up to START_S): causal, and the
+    # models' own Ω (the flight's mean speed, inputs.rev_hz, is not known yet here)
+    rev_hz = omega / (2 * np.pi)
 
     def held(k: int, R_k: dict[str, Array], laser_var: dict[str, float]
              ) -> dict[str, Array]:  # each sample once
@@ -531,10 +535,8 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         r, said = _window_reduction(window, cfg, cal, opts)
         models = {ax: kalman.jerk_model(tb.dt_s, r.noise.process_jerk_psd[ax]) for ax in AXES}
         rows = tb.t_ns[(tb.t_ns >= max(a, t_start)) & (tb.t_ns <= b)]
-        # per rev at the tracks' speed (the encoder's up to START_S): causal, and the
-        # models' own Ω (the flight's mean speed, inputs.rev_hz, is not known yet here)
-        rev_hz = omega / (2 * np.pi)
-        q = _periodic_densities(r, rows, omega, tb.fs_hz, rev_hz, cfg.n_blades)
+        ref = _on_rows(r, rows)
+        q = _periodic_densities(ref, omega, tb.fs_hz, rev_hz, cfg.n_blades)
         periodic = {ax: (*kalman.periodic_jerk_model(tb.dt_s, v, omega), v)
                     for ax, v in q.items() if np.isfinite(v)}
         axes = {k: rt_mod.identified(models, held(k, r.noise.R[k], r.noise.laser_var[k]), {},
@@ -551,18 +553,15 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
         # the lasers' tracks settled when the rows begin, as in the flight's own pass
         lead = tb.t_ns[(tb.t_ns >= max(a - int(rt_mod.START_S * 1e9), t0)) & (tb.t_ns <= b)]
         pseudo = stream.whole_flight(su, flight, lead).pseudo
-        t_ref = r.column("t_ns")
         for k in range(1, cfg.n_blades + 1):
             bands = {}
             R_k = dict(r.noise.R[k])
             for axis, name in (("flap", "beta"), ("lag", "zeta")):
-                ref = np.interp(rows, t_ref, r.column(f"{name}_{k}"))
-                ref_dd = np.interp(rows, t_ref, r.column(f"{name}_ddot_{k}"))
                 za, zdd = (p[-rows.size:] for p in pseudo[k][axis])
                 # against the reference where it is better than the pseudo-measurements
-                e1, e2 = rt_mod.trusted_reference(
-                    za - ref, zdd - ref_dd,
-                    np.interp(rows, t_ref, r.column(f"{name}_ddot_sigma_{k}")))
+                e1, e2 = rt_mod.trusted_reference(za - ref(f"{name}_{k}"),
+                                                  zdd - ref(f"{name}_ddot_{k}"),
+                                                  ref(f"{name}_ddot_sigma_{k}"))
                 bands[axis] = () if short else rt_mod.error_bands(e1, e2, tb.fs_hz, rev_hz)
                 if short:  # the errors as white noise: the accelerometers, trusted less
                     R_k[axis] = rt_mod.with_errors(R_k[axis], e1, e2)
@@ -570,7 +569,7 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
                                         periodic)
         ident = rt_mod.Identification(int(rows[0]), axes, r.accel_errors)
         scales = _sigma_scales(stream.setup(cfg, cal, tb.dt_s, tb.periods, rt_mod.Realtime(
-            t_start, lasers, (ident,), omega, assumed), base=su), flight, lead, rows, r)
+            t_start, lasers, (ident,), omega, assumed), base=su), flight, lead, rows.size, ref)
         done.append(rt_mod.Identification(rt_mod.applies_from(a, b), axes, r.accel_errors, a,
                                           b, time.perf_counter() - tic, said, scales))
         late = done[-1].compute_s - done[-1].allowance_s
@@ -581,42 +580,51 @@ def identify_realtime(flight: Flight, cfg: AircraftConfig, cal: Calibration,
     return rt_mod.Realtime(t_start, lasers, tuple(done), omega, assumed)
 
 
-def _periodic_densities(r: Reduction, rows: NDArray[np.int64], omega_rad_s: float,
-                        fs_hz: float, rev_hz: float, n_blades: int) -> dict[str, float]:
-    """Each axis's density of the periodic jerk model (est. 13.3c): the mean over the
-    blades of what the window's offline reduction ``r`` implies on the identification's
-    ``rows`` (:func:`.realtime.periodic_density`; the blades fly one rotor's azimuths),
-    times ``PERIODIC_MARGIN``; NaN where no blade's rows tell."""
+def _on_rows(r: Reduction, rows: NDArray[np.int64]) -> Callable[[str], Array]:
+    """The window's offline reduction ``r`` as the identification reads it: a column on
+    its ``rows`` (linear interpolation), each column once."""
     t_ref = r.column("t_ns")
+
+    @functools.cache
+    def column(name: str) -> Array:
+        return np.interp(rows, t_ref, r.column(name))
+
+    return column
+
+
+def _periodic_densities(ref: Callable[[str], Array], omega_rad_s: float, fs_hz: float,
+                        rev_hz: float, n_blades: int) -> dict[str, float]:
+    """Each axis's density of the periodic jerk model (est. 13.3c): the mean over the
+    blades of what the window's offline reduction implies on the identification's rows
+    (``ref``, :func:`_on_rows`; :func:`.realtime.periodic_density`; the blades fly one
+    rotor's azimuths), times ``PERIODIC_MARGIN``; NaN where no blade's rows tell."""
     out = {}
     for axis, name in (("flap", "beta"), ("lag", "zeta")):
-        q = []
-        for k in range(1, n_blades + 1):
-            ad, add, sig = (np.interp(rows, t_ref, r.column(f"{name}_{d}{k}"))
-                            for d in ("dot_", "ddot_", "ddot_sigma_"))
-            q.append(rt_mod.periodic_density(ad, add, sig, omega_rad_s, fs_hz, rev_hz))
+        q = [rt_mod.periodic_density(ref(f"{name}_dot_{k}"), ref(f"{name}_ddot_{k}"),
+                                     ref(f"{name}_ddot_sigma_{k}"), omega_rad_s, fs_hz, rev_hz)
+             for k in range(1, n_blades + 1)]
         told = [v for v in q if np.isfinite(v)]
         out[axis] = rt_mod.PERIODIC_MARGIN * float(np.mean(told)) if told else float("nan")
     return out
 
 
-def _sigma_scales(trial: stream.Setup, flight: Flight, lead: NDArray[np.int64],
-                  rows: NDArray[np.int64], r: Reduction
+def _sigma_scales(trial: stream.Setup, flight: Flight, lead: NDArray[np.int64], n_rows: int,
+                  ref: Callable[[str], Array]
                   ) -> dict[int, dict[str, tuple[float, float, float]]]:
     """Each blade's and axis's σ scales of an identification (est. 13.3b): ``trial``,
     its models from the window's first row, streamed over the window (from ``lead``'s
-    first row, as the bands' run), its states' errors and 1-σ against the window's
-    offline reduction ``r`` (:func:`.realtime.sigma_scale`)."""
+    first row, as the bands' run), its states' errors and 1-σ on the last ``n_rows``
+    against the window's offline reduction there (``ref``, :func:`_on_rows`;
+    :func:`.realtime.sigma_scale`)."""
     est = stream.whole_flight(trial, flight, lead)
-    t_ref = r.column("t_ns")
     out: dict[int, dict[str, tuple[float, float, float]]] = {}
     for k in est.states:
         out[k] = {}
         for axis, name in (("flap", "beta"), ("lag", "zeta")):
-            x, sig = (v[-rows.size:] for v in est.states[k][axis])
+            x, sig = (v[-n_rows:] for v in est.states[k][axis])
             out[k][axis] = tuple(rt_mod.sigma_scale(  # type: ignore[assignment]
-                x[:, j] - np.interp(rows, t_ref, r.column(f"{name}{suffix}_{k}")), sig[:, j],
-                np.interp(rows, t_ref, r.column(f"{name}{suffix}_sigma_{k}")))
+                x[:, j] - ref(f"{name}{suffix}_{k}"), sig[:, j],
+                ref(f"{name}{suffix}_sigma_{k}"))
                 for j, suffix in enumerate(("", "_dot", "_ddot")))
     return out
 
